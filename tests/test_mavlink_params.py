@@ -10,8 +10,9 @@ from pathlib import Path
 
 import pytest
 
-from flightstack.config import config_to_dict, load_config
+from flightstack.config import ConfigError, config_to_dict, load_config
 from flightstack.mavlink.params import (
+    OPTIONAL,
     REAL32,
     ParamStore,
     Rejection,
@@ -37,12 +38,14 @@ def store(cfg, tmp_path):
 
 
 def test_table_names_are_mavlink_safe_unique_and_cover_every_gain(cfg):
-    """GIVEN the paper's quad THEN every name is upper-case, <= 16 chars (param_id is char[16]), unique, and
-    every gain of every loop/axis/controller kind is a parameter (Table 2 gains: 7 FTSMC, 4 PID, 5 ASMC per axis)."""
+    """GIVEN the paper's quad THEN every name is upper-case, <= 15 chars (param_id is char[16]: a 16-byte id is
+    then always a truncation), unique, and every gain of every loop/axis/controller kind is a parameter (Table 2
+    gains: 7 FTSMC, 4 PID, 5 ASMC per axis)."""
     table = build_table(config_to_dict(cfg))
     names = [p.name for p in table]
     assert len(set(names)) == len(names)
-    assert all(len(n) <= 16 and n == n.upper() and n.isascii() for n in names)
+    assert all(len(n) <= 15 and n == n.upper() and n.isascii() for n in names), [n for n in names if len(n) > 15]
+    assert all(len(p.name) <= 15 for p in OPTIONAL)  # the keys a configuration may add
     paths = {p.path for p in table}
     for loop, axes in (("attitude", ("roll", "pitch", "yaw")), ("position", ("x", "y", "z"))):
         for axis in axes:
@@ -53,8 +56,8 @@ def test_table_names_are_mavlink_safe_unique_and_cover_every_gain(cfg):
             for key in ("lam", "eta", "k0", "gamma", "phi"):
                 assert ("control", loop, "asmc", axis, key) in paths
     # limits, timeouts and rates are there too
-    for name in ("ATT_TRQ_MAX_NM", "POS_TILT_MAX_DEG", "LOOP_ATT_HZ", "PWM_MIN_US", "MOC_TIMEOUT_S",
-                 "MAV_OB_TIMEOUT_S", "MOT4_SPIN"):
+    for name in ("ATT_TRQ_MAX_NM", "POS_TILTMAX_DEG", "LOOP_ATT_HZ", "PWM_MIN_US", "MOC_TIMEOUT_S",
+                 "MAV_OB_TMOUT_S", "MOT4_SPIN", "ATT_ASMC_R_GAM", "SAF_PA_MOCAGE_S"):
         assert name in names
 
 
@@ -63,7 +66,7 @@ def test_values_are_the_yaml_values_in_yaml_units(store):
     THEN the parameters carry those numbers, degrees where the YAML key says _deg, enums as their index."""
     assert store.value_by_name("ATT_R_KP1") == 6.0
     assert store.value_by_name("ATT_R_BETA") == 0.9
-    assert math.isclose(store.value_by_name("POS_TILT_MAX_DEG"), 30.0, rel_tol=1e-12)
+    assert math.isclose(store.value_by_name("POS_TILTMAX_DEG"), 30.0, rel_tol=1e-12)
     assert store.value_by_name("LOOP_ATT_HZ") == 200.0
     assert store.value_by_name("ATT_CTRL") == 0.0  # ftsmc
     assert store.value_by_name("MOT1_SPIN") == 1.0 and store.value_by_name("MOT2_SPIN") == -1.0  # ccw, cw
@@ -135,13 +138,70 @@ def test_non_finite_wrong_type_and_unknown_names_are_refused(store):
 
 
 def test_locked_parameters_are_refused_while_armed_but_gains_are_not(store):
-    """GIVEN the vehicle armed THEN loop rates, motor geometry and output pulse limits are refused; gains pass."""
-    for name, value in (("LOOP_ATT_HZ", 250.0), ("MOT1_X", 0.3), ("PWM_MAX_US", 1950.0)):
+    """GIVEN the vehicle armed THEN loop rates, motor geometry, the PWM rate and the geofence are refused (a fence
+    widened to 1e6 m in the air would remove the containment the flight was armed with); gains pass."""
+    for name, value in (("LOOP_ATT_HZ", 250.0), ("MOT1_X", 0.3), ("PWM_RATE_HZ", 300.0), ("SAF_GF_MAX_X", 1e6),
+                        ("SAF_GF_MIN_Y", -1e6), ("SAF_GF_MAX_Z", 3.5)):
         r = store.check(name, value, REAL32, armed=True)
-        assert isinstance(r, Rejection) and "armed" in r.reason
+        assert isinstance(r, Rejection) and "armed" in r.reason, name
+    assert store.value_by_name("SAF_GF_MAX_X") == 4.0 and store.revision == 0
     assert not isinstance(store.check("ATT_R_KP1", 6.5, REAL32, armed=True), Rejection)
-    # disarmed, the same locked value goes through the loader
-    assert isinstance(store.set("PWM_MAX_US", 1950.0, armed=False), ValidatedSet)
+    # disarmed, the same locked values go through the loader
+    assert isinstance(store.set("PWM_RATE_HZ", 300.0, armed=False), ValidatedSet)
+    assert isinstance(store.set("SAF_GF_MAX_Z", 3.5, armed=False), ValidatedSet)
+    assert store.cfg.safety.geofence_max_m[2] == 3.5
+
+
+@pytest.mark.parametrize("armed", [False, True])
+def test_output_pulses_are_never_settable_over_mavlink(store, tmp_path, armed):
+    """The attack: PARAM_SET PWM_MIN_US = 1899 then PWM_DISARM_US = 1899 while disarmed, persisted, and the next
+    start writes 1899 us from the first PWM open. THEN both (and PWM_MAX_US) are refused, armed or not, with a
+    reason naming the YAML key; they stay readable with their YAML values; nothing is committed or saved."""
+    for name, key in (("PWM_MIN_US", "output.pulse_min_us"), ("PWM_DISARM_US", "output.disarmed_pulse_us"),
+                      ("PWM_MAX_US", "output.pulse_max_us")):
+        before = store.value_by_name(name)
+        r = store.set(name, 1899.0, armed=armed)
+        assert isinstance(r, Rejection) and r.index == store.index_of(name)
+        assert "read-only" in r.reason and key in r.reason and r.reason.startswith(name)
+        assert store.value_by_name(name) == before
+    assert (store.value_by_name("PWM_MIN_US"), store.value_by_name("PWM_DISARM_US")) == (1100.0, 1000.0)
+    assert store.revision == 0 and store.snapshot()[1] == {}
+    store.save(store.snapshot()[1])
+    assert load_config([QUAD, tmp_path / "params.yaml"]).output.disarmed_pulse_us == 1000.0
+
+
+@pytest.mark.parametrize("text, key", [
+    ("output:\n  disarmed_pulse_us: 1000.0\n  pulse_min_us: 1100.0\n", "output.disarmed_pulse_us"),  # old overlay
+    ("output:\n  pulse_max_us: 1900.0\n", "output.pulse_max_us"),
+    ("mavlink:\n  gcs_system_ids: [66]\n", "mavlink.gcs_system_ids"),  # a hand edit: not a parameter at all
+])
+def test_an_overlay_with_keys_mavlink_may_not_set_is_refused_at_load(tmp_path, text, key):
+    """GIVEN an overlay next to the base file that holds a key MAVLink may not set (values the loader itself
+    accepts, so only this rule can refuse them) THEN loading the configuration with its overlay fails naming the
+    file and the key, and so does building a parameter store on it (which would re-persist the key); an overlay
+    with parameter keys only loads."""
+    base = tmp_path / "quad.yaml"
+    shutil.copy(QUAD, base)
+    overlay = tmp_path / "params.yaml"
+    overlay.write_text("control:\n  attitude:\n    roll: {kp1: 6.5}\n" + text)
+    with pytest.raises(ConfigError) as err:
+        load_config_with_overlay([base])
+    assert any(p.startswith(f"{overlay}: {key}: expected only keys that MAVLink may set") for p in err.value.problems)
+    assert not any(": control." in p for p in err.value.problems)
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        load_config_with_overlay([base, overlay])  # the systemd unit passes it with --optional-config
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        ParamStore(load_config(base), overlay)
+    overlay.write_text("control:\n  attitude:\n    roll: {kp1: 6.5}\nvehicle:\n  inertia_kgm2: [0.01, 0.01, 0.02]\n")
+    assert load_config_with_overlay([base]).control.attitude.roll.kp1 == 6.5
+
+
+def test_a_name_that_fills_all_16_bytes_is_refused_as_a_truncation(store):
+    """pymavlink cuts a 17-character name to 16: SAF_PA_MOC_AGE_SX would arrive as the old 16-character name of
+    another parameter. No name is 16 long any more, and a 16-character id is refused as a likely truncation."""
+    r = store.set("SAF_PA_MOC_AGE_S", 1.0)
+    assert isinstance(r, Rejection) and "name too long: truncated?" in r.reason and r.index == -1
+    assert store.revision == 0
 
 
 def test_float32_values_are_stored_as_their_shortest_decimal(store):
@@ -171,3 +231,18 @@ def test_write_atomic_replaces_and_leaves_no_temp_file(tmp_path):
     write_atomic(target, "new: 2\n")
     assert target.read_text() == "new: 2\n"
     assert os.listdir(tmp_path) == ["params.yaml"]
+
+
+def test_the_readme_parameter_table_is_the_table(cfg):
+    """The README's parameter table lists every parameter of the quad, in index order, with its YAML key and how
+    it applies (so a rename or a lock shows up there)."""
+    readme = (QUAD.parents[1] / "README.md").read_text().splitlines()
+    start = readme.index("| MAVLink name | YAML key | applies | unit | renamed from |") + 2
+    rows = []
+    for line in readme[start:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        rows.append((cells[0].split("`")[1], cells[1].strip("`"), cells[2]))
+    table = build_table(config_to_dict(cfg))
+    assert rows == [(p.name, ".".join(str(k) for k in p.path), p.apply) for p in table]

@@ -65,11 +65,13 @@ from flightstack.mavlink.gcs_mission import (
     mode_from_px4,
 )
 from flightstack.mavlink.params import (
+    PARAM_ID_BYTES,
     REAL32,
     ParamStore,
     PendingSet,
     Rejection,
     ValidatedSet,
+    name_too_long,
     save_overlay,
     validate_data,
 )
@@ -684,6 +686,9 @@ class MavlinkEndpoint:
         index = msg.param_index
         if index < 0:
             name = msg.param_id
+            if len(name) >= PARAM_ID_BYTES:  # a 16-byte id is a truncated longer name: never answer another one
+                self._statustext(_SEV_WARNING, name_too_long(name), link)
+                return
             found = p.index_of(name)
             if found is None:
                 self._statustext(_SEV_WARNING, f"unknown parameter {name}", link)

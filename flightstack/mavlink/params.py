@@ -1,7 +1,10 @@
 """The YAML configuration seen as MAVLink parameters, and their persistence to the overlay YAML.
 
-Every tunable value of the configuration gets a stable, upper-case name of at most 16 characters (pymavlink's
-`mavparm` and MAVProxy upper-case names; `param_id` is char[16]). All parameters travel as
+Every tunable value of the configuration gets a stable, upper-case name of at most 15 characters (pymavlink's
+`mavparm` and MAVProxy upper-case names). `param_id` is char[16], NUL-terminated only when shorter: pymavlink
+silently cuts a 17-character name to 16, so a vehicle with 16-character names could not tell a truncated name from
+an exact one. With every name at most 15 characters, an id that fills all 16 bytes is always a truncation and is
+refused ("name too long: truncated?"). All parameters travel as
 MAV_PARAM_TYPE_REAL32: under MAV_AUTOPILOT_GENERIC the clients disagree on the integer encodings
 (reference/mavlink.md §3), so integers and enumerations are sent as floats (an enumeration as its index).
 Values are in YAML units (degrees where the YAML key says `_deg`), i.e. what `config_to_dict` returns.
@@ -17,7 +20,15 @@ How a value takes effect (`ParamSpec.apply`):
   MAVLink timeouts and budget are read by the endpoint. Gains of a controller kind that is not running are saved
   and used when that kind is selected.
 - "restart": saved now, used at the next start (the runtime builds those objects once).
-- "locked": like "restart", and refused while armed (loop rates, motor geometry and outputs, sensor set-up).
+- "locked": like "restart", and refused while armed (loop rates, motor geometry and outputs, sensor set-up, the
+  geofence: a fence widened in the air would remove the containment the flight was armed with).
+- "readonly": reported, never settable over MAVLink (the output pulses PWM_MIN_US, PWM_MAX_US, PWM_DISARM_US: the
+  disarmed pulse is what every exit path and ExecStopPost write, from the first PWM open of the next start, so a
+  ground station must not be able to make it a throttle value). Change them in the YAML.
+
+The overlay holds only keys MAVLink may set. An overlay that holds any other key (an old overlay from before a
+parameter became read-only, a hand edit) is refused when the configuration is loaded (`check_overlay`), naming
+the file and the key, instead of being applied or silently re-persisted.
 """
 
 from __future__ import annotations
@@ -37,8 +48,11 @@ from flightstack.config import Config, ConfigError, config_to_dict, from_dict, l
 
 #: MAV_PARAM_TYPE_REAL32, the only parameter type this vehicle uses.
 REAL32 = 9
-#: param_id is char[16] on the wire.
-MAX_NAME_LEN = 16
+#: param_id is char[16] on the wire; our names are one shorter so that a 16-byte id is always a truncation.
+MAX_NAME_LEN = 15
+PARAM_ID_BYTES = 16
+#: ParamSpec.apply values (see the module docstring).
+APPLY_KINDS = ("live", "restart", "locked", "readonly")
 
 Path_ = tuple[Any, ...]  # a key path into config_to_dict(cfg): str keys and int list indices
 
@@ -47,7 +61,7 @@ _POS_AXES = (("x", "X"), ("y", "Y"), ("z", "Z"))
 _FTSMC = (("kp1", "KP1"), ("alpha", "ALPHA"), ("kp2", "KP2"), ("ki", "KI"), ("kd", "KD"), ("beta", "BETA"),
           ("band", "BAND"))
 _PID = (("kp1", "KP1"), ("kp2", "KP2"), ("ki", "KI"), ("kd", "KD"))
-_ASMC = (("lam", "LAM"), ("eta", "ETA"), ("k0", "K0"), ("gamma", "GAMMA"), ("phi", "PHI"))
+_ASMC = (("lam", "LAM"), ("eta", "ETA"), ("k0", "K0"), ("gamma", "GAM"), ("phi", "PHI"))
 _KINDS = ("ftsmc", "pid", "asmc")
 _AXES_ENUM = ("ned", "nwu", "zup", "yup")
 _SPIN = {1.0: "ccw", -1.0: "cw"}
@@ -58,7 +72,7 @@ class ParamSpec:
     """One parameter: its MAVLink name, where it lives in the YAML, how it is encoded and applied.
 
     kind: "float", "int" (the float must be integral) or "enum" (choices: param value -> YAML value).
-    apply: "live", "restart" or "locked" (see the module docstring)."""
+    apply: "live", "restart", "locked" or "readonly" (see the module docstring)."""
 
     name: str
     path: Path_
@@ -116,6 +130,12 @@ class ValidatedSet:
 
     pending: PendingSet
     cfg: Config
+
+
+def name_too_long(name: str) -> str:
+    """The refusal of a param_id that fills all 16 bytes: pymavlink cuts longer names to 16, and no name of this
+    vehicle is longer than 15, so such an id is a truncation (SAF_PA_MOC_AGE_S1 would otherwise set another one)."""
+    return f"{name}: name too long: truncated? (names are at most {MAX_NAME_LEN} characters)"
 
 
 def float32_shortest(value: float) -> float:
@@ -178,7 +198,7 @@ def build_table(data: dict[str, Any]) -> tuple[ParamSpec, ...]:
     add(ParamSpec("ATT_TRQ_MAX_NM", c + ("torque_limit_nm",), unit="N m"))
     add(ParamSpec("ATT_YTRQ_MAX_NM", c + ("yaw_torque_limit_nm",), unit="N m"))
     c = ("control", "position")
-    add(ParamSpec("POS_TILT_MAX_DEG", c + ("max_tilt_deg",), unit="deg"))
+    add(ParamSpec("POS_TILTMAX_DEG", c + ("max_tilt_deg",), unit="deg"))
     add(ParamSpec("POS_ACC_MAX", c + ("accel_limit_mps2",), unit="m/s^2"))
     add(ParamSpec("POS_U1_MIN", c + ("u1_min_mps2",), unit="m/s^2"))
     add(ParamSpec("POS_U1_MAX", c + ("u1_max_mps2",), unit="m/s^2"))
@@ -189,9 +209,10 @@ def build_table(data: dict[str, Any]) -> tuple[ParamSpec, ...]:
     add(ParamSpec("LOOP_ATT_HZ", ("loops", "attitude_hz"), apply="locked", unit="Hz"))
     add(ParamSpec("LOOP_POS_HZ", ("loops", "position_hz"), apply="locked", unit="Hz"))
     for key, name, unit in (("pulse_min_us", "PWM_MIN_US", "us"), ("pulse_max_us", "PWM_MAX_US", "us"),
-                            ("disarmed_pulse_us", "PWM_DISARM_US", "us"), ("thrust_expo", "MOT_THST_EXPO", ""),
-                            ("pwm_rate_hz", "PWM_RATE_HZ", "Hz")):
-        add(ParamSpec(name, ("output", key), apply="locked", unit=unit))
+                            ("disarmed_pulse_us", "PWM_DISARM_US", "us")):
+        add(ParamSpec(name, ("output", key), apply="readonly", unit=unit))  # YAML only (module docstring)
+    add(ParamSpec("MOT_THST_EXPO", ("output", "thrust_expo"), apply="locked"))
+    add(ParamSpec("PWM_RATE_HZ", ("output", "pwm_rate_hz"), apply="locked", unit="Hz"))
     add(ParamSpec("PWM_OSC_HZ", ("pwm", "oscillator_hz"), apply="locked", unit="Hz"))
     v = ("vehicle",)
     add(ParamSpec("VEH_MASS_KG", v + ("mass_kg",), unit="kg"))
@@ -224,9 +245,9 @@ def build_table(data: dict[str, Any]) -> tuple[ParamSpec, ...]:
     pa = sa + ("prearm",)
     for key, name, unit in (("max_tilt_deg", "SAF_PA_TILT_DEG", "deg"), ("max_gyro_rads", "SAF_PA_GYRO", "rad/s"),
                             ("max_estimator_error_deg", "SAF_PA_EST_DEG", "deg"),
-                            ("max_mocap_age_s", "SAF_PA_MOC_AGE_S", "s"), ("min_mocap_rate_hz", "SAF_PA_MOC_HZ", "Hz"),
-                            ("max_mocap_tilt_error_deg", "SAF_PA_MTILT_DEG", "deg"),
-                            ("max_mocap_yaw_rate_error_rads", "SAF_PA_MYAW_RATE", "rad/s"),
+                            ("max_mocap_age_s", "SAF_PA_MOCAGE_S", "s"), ("min_mocap_rate_hz", "SAF_PA_MOC_HZ", "Hz"),
+                            ("max_mocap_tilt_error_deg", "SAF_PA_MTLT_DEG", "deg"),
+                            ("max_mocap_yaw_rate_error_rads", "SAF_PA_MYAWRATE", "rad/s"),
                             ("max_lateness_p99_us", "SAF_PA_LATE_US", "us")):
         add(ParamSpec(name, pa + (key,), unit=unit))
     for key, name, kind, unit in (("mocap_ride_through_s", "SAF_MOC_RIDE_S", "float", "s"),
@@ -247,16 +268,17 @@ def build_table(data: dict[str, Any]) -> tuple[ParamSpec, ...]:
         add(ParamSpec(name, sa + (key,), kind, unit=unit))
     for bound in ("min", "max"):
         for i, axis in enumerate("XYZ"):
-            add(ParamSpec(f"SAF_GF_{bound.upper()}_{axis}", sa + (f"geofence_{bound}_m", i), unit="m"))
+            add(ParamSpec(f"SAF_GF_{bound.upper()}_{axis}", sa + (f"geofence_{bound}_m", i), apply="locked", unit="m"))
     add(ParamSpec("MAV_SYS_ID", ("mavlink", "system_id"), "int", "restart"))
-    add(ParamSpec("MAV_HB_TIMEOUT_S", ("mavlink", "heartbeat_timeout_s"), apply="live", unit="s"))
-    add(ParamSpec("MAV_OB_TIMEOUT_S", ("mavlink", "offboard_timeout_s"), apply="live", unit="s"))
+    add(ParamSpec("MAV_HB_TMOUT_S", ("mavlink", "heartbeat_timeout_s"), apply="live", unit="s"))
+    add(ParamSpec("MAV_OB_TMOUT_S", ("mavlink", "offboard_timeout_s"), apply="live", unit="s"))
     add(ParamSpec("MAV_MAX_MSGS", ("mavlink", "max_messages_per_tick"), "int", "live"))
     t.extend(OPTIONAL)
     table = tuple(p for p in t if _has(data, p.path))
     names = [p.name for p in table]
     assert len(set(names)) == len(names), "duplicate parameter names"
     assert all(len(n) <= MAX_NAME_LEN and n == n.upper() for n in names), "parameter name too long or lower-case"
+    assert all(p.apply in APPLY_KINDS for p in table), "unknown apply kind"
     return table
 
 
@@ -264,7 +286,7 @@ def build_table(data: dict[str, Any]) -> tuple[ParamSpec, ...]:
 OPTIONAL: tuple[ParamSpec, ...] = (
     ParamSpec("MIS_TKO_ALT_M", ("mavlink", "takeoff_altitude_m"), apply="live", unit="m"),
     ParamSpec("MIS_TKO_SPD_MPS", ("mavlink", "takeoff_speed_mps"), apply="live", unit="m/s"),
-    ParamSpec("MIS_LAND_SPD_MPS", ("mavlink", "land_speed_mps"), apply="live", unit="m/s"),
+    ParamSpec("MIS_LND_SPD_MPS", ("mavlink", "land_speed_mps"), apply="live", unit="m/s"),
     ParamSpec("MIS_SPEED_MPS", ("mavlink", "cruise_speed_mps"), apply="live", unit="m/s"),
     ParamSpec("MIS_OB_LAND_S", ("mavlink", "offboard_loss_land_s"), apply="live", unit="s"),
 )
@@ -280,13 +302,60 @@ def overlay_path_for(cfg: Config) -> Path:
 
 def load_config_with_overlay(paths: Sequence[str | Path]) -> Config:
     """Load the configuration files, then again with the parameter overlay appended if that file exists
-    (the overlay is named by the merged configuration itself, so it is found in a first pass)."""
+    (the overlay is named by the merged configuration itself, so it is found in a first pass).
+
+    Raises ConfigError if the overlay holds a key MAVLink may not set (`check_overlay`), whether it was found
+    through mavlink.params_overlay or given among `paths` (the systemd unit passes it with --optional-config)."""
     paths = [str(p) for p in paths]
     cfg = load_config(paths)
     overlay = overlay_path_for(cfg)
-    if overlay.exists() and str(overlay) not in paths and str(overlay.resolve()) not in paths:
-        cfg = load_config(paths + [str(overlay)])
+    if overlay.exists():
+        problems = check_overlay(overlay, read_yaml(overlay), build_table(config_to_dict(cfg)))
+        if problems:
+            raise ConfigError(problems)
+        if str(overlay) not in paths and str(overlay.resolve()) not in paths:
+            cfg = load_config(paths + [str(overlay)])
     return cfg
+
+
+def _cut(path: Path_) -> Path_:
+    """A key path cut at its first list index: lists replace as a whole in an overlay merge, so an override of
+    one element is stored (and checked) as the whole list."""
+    for n, key in enumerate(path):
+        if isinstance(key, int):
+            return path[:n]
+    return path
+
+
+def check_overlay(source: str | Path, overrides: Any, table: Sequence[ParamSpec]) -> list[str]:
+    """The problems of a parameter overlay: every key in it must be one that MAVLink may set (a parameter of
+    `table` that is not read-only). One problem per offending key, in the loader's format
+    "<file>: <key>: expected ..., found ..."; [] if the overlay is acceptable (an empty file is)."""
+    if overrides is None:
+        return []
+    if not isinstance(overrides, dict):
+        return [f"{source}: expected a mapping of parameter keys at the top level, found {type(overrides).__name__}"]
+    roots = {_cut(p.path) for p in table if p.apply != "readonly"}
+    readonly = {_cut(p.path): p.name for p in table if p.apply == "readonly"}
+    problems: list[str] = []
+
+    def walk(node: dict[Any, Any], prefix: Path_) -> None:
+        for key, value in node.items():
+            path = prefix + (key,)
+            if path in roots:
+                continue
+            if isinstance(value, dict) and any(r[:len(path)] == path for r in roots):
+                walk(value, path)
+                continue
+            if path in readonly:
+                why = f"{readonly[path]} is read-only over MAVLink: set it in the base configuration"
+            else:
+                why = "not a MAVLink parameter: set it in the base configuration"
+            problems.append(f"{source}: {loader_key(path)}: expected only keys that MAVLink may set ({why}, "
+                            f"and delete it here), found {value!r}")
+
+    walk(overrides, ())
+    return problems
 
 
 def write_atomic(path: Path, text: str) -> None:
@@ -341,6 +410,9 @@ class ParamStore:
         self._overrides: dict[str, Any] = {}
         if self.overlay_path is not None and self.overlay_path.exists():
             loaded = read_yaml(self.overlay_path)
+            problems = check_overlay(self.overlay_path, loaded, self.table)
+            if problems:  # never re-persist (or apply at the next start) a key MAVLink may not set
+                raise ConfigError(problems)
             if isinstance(loaded, dict):
                 self._overrides = loaded
         self.revision = 0  # commits so far (a debounced writer saves the newest)
@@ -365,11 +437,15 @@ class ParamStore:
     # -------------------------------------------------------------------------------------------- a set
 
     def check(self, name: str, value: float, param_type: int, armed: bool) -> PendingSet | Rejection:
-        """The cheap checks of a PARAM_SET (name, type, finite, integer/enum, armed lock)."""
+        """The cheap checks of a PARAM_SET (name, read-only, type, finite, integer/enum, armed lock)."""
+        if len(name) >= PARAM_ID_BYTES:
+            return Rejection(name, -1, name_too_long(name))
         index = self._index.get(name)
         if index is None:
             return Rejection(name, -1, f"unknown parameter {name}")
         spec = self.table[index]
+        if spec.apply == "readonly":
+            return Rejection(name, index, f"{name}: read-only over MAVLink (set {loader_key(spec.path)} in the YAML)")
         if param_type != REAL32:
             return Rejection(name, index, f"{name}: type must be REAL32 (9), got {param_type}")
         if not math.isfinite(value):
@@ -401,12 +477,7 @@ class ParamStore:
         old = self.cfg
         self._data = p.data
         self.cfg = validated.cfg
-        # Lists replace as a whole in an overlay merge, so the override is cut at the first list index.
-        cut = p.spec.path
-        for n, key in enumerate(p.spec.path):
-            if isinstance(key, int):
-                cut = p.spec.path[:n]
-                break
+        cut = _cut(p.spec.path)  # lists replace as a whole in an overlay merge
         node = self._overrides
         for key in cut[:-1]:
             nxt = node.get(key)
