@@ -108,6 +108,7 @@ MAX_DATAGRAM_BYTES = 2048
 
 _ACTION_LAND = int(Action.LAND)  # a failsafe at least this strong flies the vehicle itself (land, blind descent)
 _OUTQ_MAX = 64  # queued telemetry per link; beyond it due streams are skipped (rates asked beyond capacity)
+_ECHOES_MAX = 256  # confirmations waiting for their save (only grows while saving fails)
 
 FORCE_MAGIC = 21196.0  # ARM_DISARM p2: force (MAVLink spec); QGC's force-arm sends 2989
 QGC_FORCE_ARM = 2989.0
@@ -293,6 +294,10 @@ class MavlinkEndpoint:
         self._validating: tuple[Link, PendingSet, Future] | None = None
         self._saving: tuple[int, Future] | None = None
         self._saved_revision = 0
+        self._save_retry_s = -math.inf  # after a failed save, the next attempt not before this time (s)
+        # PARAM_VALUE answers to sets, waiting for the overlay revision they report to be on disk:
+        # (revision, index, value, note for the sender, sender's link, to every link (an accepted set))
+        self._echoes: collections.deque[tuple[int, int, float, str, Link, bool]] = collections.deque()
         self.saves = 0  # overlay writes completed
         self._next_flush_s = 0.0
         self._mission_raw: list[tuple] = []
@@ -427,9 +432,14 @@ class MavlinkEndpoint:
             self._saving = None
         p = self.params
         if p is not None and p.overlay_path is not None and self._saved_revision < p.revision:
-            p.save(p.snapshot()[1])  # at exit the control loop is over: writing here blocks nobody
-            self._saved_revision = p.revision
-            self.saves += 1
+            try:
+                p.save(p.snapshot()[1])  # at exit the control loop is over: writing here blocks nobody
+            except OSError as exc:
+                self._event(f"parameter save failed at exit: {exc}")
+            else:
+                self._saved_revision = p.revision
+                self.saves += 1
+        self._send_echoes()  # what is on disk now is confirmed; the rest never was
         for link in self.links:
             link.close()
         self.links = []
@@ -657,10 +667,12 @@ class MavlinkEndpoint:
 
     # ------------------------------------------------------------------------------------- parameters
 
-    def _param_value(self, mav: Any, index: int) -> Any:
+    def _param_value(self, mav: Any, index: int, value: float | None = None) -> Any:
+        """PARAM_VALUE of parameter `index` with `value` (default: the current one)."""
         p = self.params
         assert p is not None
-        return mav.param_value_encode(p.table[index].name.encode(), p.value(index), REAL32, p.count, index)
+        v = p.value(index) if value is None else value
+        return mav.param_value_encode(p.table[index].name.encode(), v, REAL32, p.count, index)
 
     def _on_param_request_list(self, link: Link, msg: Any, now: float) -> None:
         if self.params is not None and self.params.count:
@@ -717,21 +729,23 @@ class MavlinkEndpoint:
         self._poll_params(now)
 
     def _reject_set(self, link: Link, rejection: Rejection) -> None:
-        """Refused: echo the unchanged value (how clients detect a failed set) and say why."""
+        """Refused: say why now, and echo the unchanged value (how clients detect a failed set) to the sender. If an
+        earlier set of the vehicle is still being saved, the echo waits for that save like a confirmation would:
+        the value it carries may be that earlier, not yet saved, one."""
         self.counters.param_rejected += 1
-        if rejection.index >= 0:
-            self._send(link, self._param_value(link.mav, rejection.index))
         self._statustext(_SEV_WARNING, rejection.reason, link)
+        p = self.params
+        if rejection.index >= 0 and p is not None:
+            self._echoes.append((p.revision, rejection.index, p.value(rejection.index), "", link, False))
+            self._send_echoes()
 
     def _poll_params(self, now: float) -> None:
         """Advance the parameter pipeline: one validation in flight at a time, applied here (control thread)."""
         p = self.params
         if p is None:
             return
-        if self._validating is not None:
+        if self._validating is not None and self._validating[2].done():
             link, pending, fut = self._validating
-            if not fut.done():
-                return
             self._validating = None
             try:
                 result = p.conclude(pending, fut.result())
@@ -756,13 +770,16 @@ class MavlinkEndpoint:
             self._saving = None
             exc = fut.exception()
             if exc is not None:
-                self._statustext(_SEV_WARNING, f"parameter save failed: {type(exc).__name__}: {exc}")
+                self._statustext(_SEV_WARNING, f"parameter save failed ({type(exc).__name__}: {exc}): the value "
+                                 "is in use but not saved nor confirmed; retrying")
                 self._worker_failed(exc)
+                self._save_retry_s = now + 1.0
             else:
                 self._saved_revision = revision
                 self.saves += 1
-            if self._saved_revision < p.revision:
-                self._save()
+                self._send_echoes()
+        if self._saved_revision < p.revision and now >= self._save_retry_s:
+            self._save()
 
     def _worker_failed(self, exc: BaseException) -> None:
         if isinstance(exc, BrokenExecutor) and self._executor is not None:
@@ -770,6 +787,9 @@ class MavlinkEndpoint:
             self._event("parameter worker process died: using a thread")
 
     def _finish_set(self, link: Link, result: ValidatedSet | Rejection) -> None:
+        """An accepted set is committed and applied now; its PARAM_VALUE (the client's confirmation) goes out only
+        once the overlay that holds it is on disk (written, fsync'd, renamed): a vehicle killed right after a
+        confirmation must still have the value at the next start."""
         p = self.params
         assert p is not None
         if isinstance(result, Rejection):
@@ -777,10 +797,30 @@ class MavlinkEndpoint:
             return
         p.commit(result)
         note = self._apply(result)
-        self._send_all(self._param_value(link.mav, result.pending.index))
-        if note:
-            self._statustext(_SEV_INFO, note, link)
+        index = result.pending.index
+        self._echoes.append((p.revision, index, p.value(index), note, link, True))
+        if len(self._echoes) > _ECHOES_MAX:  # saving keeps failing and a client keeps setting: forget the oldest
+            self._echoes.popleft()
+        if p.overlay_path is None:  # nothing to persist: confirmed at once
+            self._saved_revision = p.revision
+            self._send_echoes()
+            return
         self._save()
+
+    def _send_echoes(self) -> None:
+        """PARAM_VALUE (to every link, so other ground stations see the change) for each set now on disk."""
+        p = self.params
+        q = self._echoes
+        if p is None or not self.links:
+            return
+        while q and q[0][0] <= self._saved_revision:
+            _, index, value, note, link, to_all = q.popleft()
+            if to_all:
+                self._send_all(self._param_value(self._mav, index, value))
+            elif link in self.links:
+                self._send(link, self._param_value(link.mav, index, value))
+            if note and link in self.links:
+                self._statustext(_SEV_INFO, note, link)
 
     def _save(self) -> None:
         """Persist the newest revision (debounced: one write in flight; the next one takes all that came since)."""
@@ -789,9 +829,16 @@ class MavlinkEndpoint:
             return
         revision, overrides = p.snapshot()
         if self._executor is None:
-            p.save(overrides)
+            try:
+                p.save(overrides)
+            except OSError as exc:
+                self._statustext(_SEV_WARNING, f"parameter save failed ({exc}): the value is in use but not saved "
+                                 "nor confirmed; retrying")
+                self._save_retry_s = self.stack.now_s() + 1.0
+                return
             self._saved_revision = revision
             self.saves += 1
+            self._send_echoes()
             return
         self._saving = (revision, self._executor.submit(save_overlay, p.overlay_path, overrides))
 
