@@ -274,10 +274,10 @@ def test_replayed_signed_param_set_is_rejected(rig):
     g.wait_type("PARAM_VALUE", lambda m: m.param_id == "ATT_P_KP1" and abs(m.param_value - 5.5) < 1e-6)
     assert g.param_set("ATT_P_KP1", 7.0).param_value == pytest.approx(7.0)
     c = rig.sitl.endpoint.counters
-    n0, sets0 = c.bad_signature, c.param_sets
+    n0, r0, sets0 = c.bad_signature, c.replayed, c.param_sets
     rig.tx.sendto(captured, rig.vehicle)
     _until(rig, lambda: c.bad_signature > n0, "replay counted")
-    assert c.param_sets == sets0
+    assert c.param_sets == sets0 and c.replayed == r0 + 1  # the right key: counted as a replay
     assert _param(rig, "ATT_P_KP1") == pytest.approx(7.0)
 
 

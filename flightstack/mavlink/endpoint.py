@@ -18,8 +18,10 @@ and pymavlink clients against a MAV_AUTOPILOT_GENERIC quadrotor:
 - FILE_TRANSFER_PROTOCOL: NAK (UnknownCommand) so MAVProxy falls back to the parameter protocol at once.
 - STATUSTEXT for the stack's events and for refusals; AUTOPILOT_VERSION; TIMESYNC and PING answers.
 - MAVLink 2 signing (`signing.py`) when a key is given (mavlink.signing_key_file): every link signs what it sends
-  and ignores, counting them (`unsigned`, `bad_signature`), unsigned frames (except RADIO_STATUS), frames with a
-  wrong signature and replays (a timestamp not newer than the last of its stream).
+  and ignores, counting them (`unsigned`, `bad_signature`, of which `replayed`), unsigned frames (except
+  RADIO_STATUS), frames with a wrong signature and replays (a timestamp not newer than the last of its stream, on
+  any link). The timestamp persists in `signing_state.json` next to the parameter overlay (`SigningState`), so a
+  frame captured before a restart is refused after it.
 
 Frames: the stack is NWU/FLU; every conversion goes through `frames` (MAVLink NED/FRD).
 
@@ -75,7 +77,7 @@ from flightstack.mavlink.params import (
     save_overlay,
     validate_data,
 )
-from flightstack.mavlink.signing import is_signed_frame, key_path_for, load_key, setup_signing
+from flightstack.mavlink.signing import SigningState, is_signed_frame, key_path_for, load_key, save_state, state_path_for
 from flightstack.mavlink.tlog import TlogWriter
 from flightstack.mavlink.worker import ProcessWorker
 from flightstack.rotation import quat_rotate_inv
@@ -168,6 +170,7 @@ class EndpointCounters:
     denied_sender: int = 0  # writes from a system id not in gcs_system_ids
     unsigned: int = 0  # signing on: unsigned frames ignored (all but RADIO_STATUS)
     bad_signature: int = 0  # signing on: wrong key, altered frame, or replay (timestamp not newer)
+    replayed: int = 0  # of bad_signature: the right key but a stale timestamp (a replay, also across a restart)
     handler_errors: int = 0  # a handler raised (logged, the loop goes on)
     send_errors: int = 0
     io_errors: int = 0
@@ -241,6 +244,9 @@ class MavlinkEndpoint:
     param_worker: where parameter validation and the overlay's fsync run: "process" (default), "thread" or
         "inline" (the control thread: only for tools).
     signing_key: the 32-byte MAVLink 2 signing secret (None: no signing, everything accepted unsigned).
+    signing_state_path: where the signing timestamp persists across restarts (`signing.SigningState`; None: not
+        persisted, a frame captured in the minute before a restart could be replayed after it).
+    signing_clock: the wall clock for signing, s since the Unix epoch (default time.time).
     """
 
     def __init__(self, stack: Any, links: Sequence[str], *, params: ParamStore | None = None,
@@ -251,11 +257,16 @@ class MavlinkEndpoint:
                  stream_rates_hz: dict[str, float] | None = None, min_stream_interval_s: float = 0.02,
                  max_stream_sends_per_tick: int = 3,
                  tlog_path: str | Path | None = None, param_worker: str = "process",
-                 signing_key: bytes | None = None):
+                 signing_key: bytes | None = None, signing_state_path: str | Path | None = None,
+                 signing_clock: Callable[[], float] | None = None):
         self.stack = stack
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError(f"signing_key must be 32 bytes, got {len(signing_key)}")
         self.signing_key = None if signing_key is None else bytes(signing_key)
+        self._signing_state_path = signing_state_path
+        self._signing_clock = signing_clock
+        self.signing: SigningState | None = None
+        self._signing_saving: tuple[int, Future] | None = None
         self.urls = tuple(links)
         self.params = params
         self.gcs = gcs
@@ -394,12 +405,16 @@ class MavlinkEndpoint:
         """Create the sockets (non-blocking) and the log; start the parameter worker."""
         now = self.stack.now_s()
         self._t_boot_s = now
+        if self.signing_key is not None:  # before any socket: a bad state file is a start-up error
+            kw = {} if self._signing_clock is None else {"clock": self._signing_clock}
+            self.signing = SigningState(self.signing_key, self._signing_state_path, **kw)
+            self.signing.open()
         for url in self.urls:
             conn = mavutil.mavlink_connection(url, source_system=self.system_id,
                                               source_component=self.component_id, dialect="common")
             conn.mav.robust_parsing = True
-            if self.signing_key is not None:
-                setup_signing(conn.mav, self.signing_key, link_id=len(self.links))
+            if self.signing is not None:
+                self.signing.attach(conn.mav, len(self.links))
             datagram = isinstance(conn, (mavutil.mavudp, mavutil.mavmcast))
             link = Link(url, conn, datagram)
             for i, (mid, interval) in enumerate(self._default_interval.items()):
@@ -410,6 +425,7 @@ class MavlinkEndpoint:
             self.tlog.open()
         if self.params is not None:
             self._saved_revision = self.params.revision
+        if self.params is not None or (self.signing is not None and self.signing.path is not None):
             self._executor = _make_executor(self._param_worker)
 
     def readers(self) -> list[tuple[Any, Callable[[], None]]]:
@@ -430,6 +446,12 @@ class MavlinkEndpoint:
             if fut is not None and fut.done() and not fut.cancelled() and fut.exception() is None:
                 self._saved_revision = self._saving[0]  # type: ignore[index]
             self._saving = None
+            self._signing_saving = None
+        if self.signing is not None:
+            try:
+                self.signing.close()  # the exact final timestamp, marked clean (module doc of signing.py)
+            except OSError as exc:
+                self._event(f"signing state save failed at exit: {exc}")
         p = self.params
         if p is not None and p.overlay_path is not None and self._saved_revision < p.revision:
             try:
@@ -464,6 +486,7 @@ class MavlinkEndpoint:
                 self.counters.budget_exhausted += 1
                 break
         self.counters.max_per_tick = max(self.counters.max_per_tick, used)
+        self._signing_checkpoint(now)
         self._poll_params(now)
         self._gcs_outputs(now)
         self._forward_events()
@@ -512,7 +535,7 @@ class MavlinkEndpoint:
                     continue
             handled += 1
             if msg.get_type() == "BAD_DATA":
-                self._count_bad(msg)
+                self._count_bad(msg, mav)
                 if datagram:
                     # legitimate senders put whole frames in a datagram: drop the rest of a corrupt one at once
                     # (scanning junk byte by byte would cost the loop far more than the junk is worth)
@@ -521,12 +544,44 @@ class MavlinkEndpoint:
             self._handle(link, msg, now)
         return handled
 
-    def _count_bad(self, msg: Any) -> None:
+    def _signing_checkpoint(self, now: float) -> None:
+        """Keep the persisted signing timestamp within half a save period of the newest one (one save in flight,
+        off the control thread)."""
+        sg = self.signing
+        if sg is None:
+            return
+        if self._signing_saving is not None:
+            ts, fut = self._signing_saving
+            if not fut.done():
+                sg.due(now)  # the wall-clock refresh goes on
+                return
+            self._signing_saving = None
+            exc = fut.exception()
+            if exc is None:
+                sg.saved(ts)
+            else:
+                self._statustext(_SEV_WARNING, f"signing state save failed ({type(exc).__name__}: {exc})")
+                self._worker_failed(exc)
+        ts = sg.due(now)
+        if ts is None or sg.path is None:
+            return
+        if self._executor is None:
+            try:
+                save_state(sg.path, ts, False)
+            except OSError as exc:
+                self._statustext(_SEV_WARNING, f"signing state save failed ({exc})")
+                return
+            sg.saved(ts)
+            return
+        self._signing_saving = (ts, self._executor.submit(save_state, sg.path, ts, False))
+
+    def _count_bad(self, msg: Any, mav: Any) -> None:
         reason = getattr(msg, "reason", "")
         c = self.counters
         if reason == "Invalid signature":
             if is_signed_frame(msg.data):
                 c.bad_signature += 1
+                c.replayed += bool(getattr(mav.signing, "replay", False))
             else:
                 c.unsigned += 1
         elif "CRC" in reason:
@@ -1667,6 +1722,7 @@ def attach_endpoint(stack: Any, cfg: Any, *, links: Sequence[str] | None = None,
     else:
         overlay = overlay_path or None
     gcs = stack.mission if isinstance(stack.mission, GcsMission) else None
+    kw.setdefault("signing_state_path", state_path_for(overlay))  # the signing state lives next to the overlay
     endpoint = MavlinkEndpoint.from_config(stack, cfg, params=ParamStore(cfg, overlay), gcs=gcs, links=links,
                                            tlog_path=tlog_path, **kw)
     endpoint.open()

@@ -14,20 +14,50 @@ hash, so one forged frame with a far-future timestamp would make every later gen
 like a replay (a denial of service by anyone on the link). `_check_signature_hash_first` checks the hash first and
 is installed on each MAVLink object this module sets up.
 
-Time: the signing timestamp is in 10 µs units since 2015-01-01 00:00 UTC; it is read from the wall clock once at
-setup (not per tick) and advances by one per frame sent and to the newest valid timestamp received.
+Time: the signing timestamp is in 10 µs units since 2015-01-01 00:00 UTC. It advances by one per frame sent, to the
+newest valid timestamp received, and (`SigningState`) to the wall clock once a second.
+
+Replay across a restart (`SigningState`). After a restart the stream table is empty, so without more a frame
+captured before the restart is accepted as a "new stream" if it is at most one minute older than the vehicle's
+timestamp. So the newest timestamp is persisted, and at boot the vehicle starts from
+
+    max(clock, stored + SAVE_PERIOD_S + 60 s)     after a crash (the state was last checkpointed while running),
+    max(clock, stored + 60 s + 10 µs)             after a clean stop (close() saved the exact final value),
+
+which refuses every frame accepted before the restart (the spec's and ArduPilot's arithmetic, MAVLink signing
+spec "timestamp handling"; ArduPilot saves every 30 s and boots at stored + 60 s, which leaves ~30 s replayable).
+A checkpoint is written whenever the timestamp has grown by half a save period since the last one on disk (so
+with the wall-clock refresh, about every 5 s; and at once after a jump), always atomically: temp file, fsync,
+rename, fsync of the folder (`params.write_atomic`). The boot value itself is written before any frame is read,
+so a crash right after a start cannot fall back to an older value. The stream table is shared by all links of
+the vehicle, so a frame captured on one link cannot be replayed on another.
+
+After a restart the vehicle's timestamp may be up to ~70 s ahead of the wall clock. pymavlink (so MAVProxy) and
+the MAVLink C library (QGroundControl) raise their own timestamp to a valid signed frame they receive, so a
+ground station that hears the vehicle's signed heartbeat before it sends carries on; one that only sends, seeded
+from its own clock, is refused until that clock is within a minute of the vehicle's. If the vehicle's clock was
+ever far in the future (a bad RTC), delete the state file to start over.
+
+Where: `signing_state.json` in the folder of the parameter overlay (mavlink.params_overlay: the systemd
+StateDirectory /var/lib/flightstack on an installed Pi), `state_path_for`. Without an overlay path nothing is
+persisted and the boot timestamp is the clock alone.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
+import math
 import os
 import stat
 import sys
 import time
 import types
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from flightstack.config import ConfigError
 
 KEY_BYTES = 32
 _EPOCH_2015_S = 1420070400  # 2015-01-01T00:00:00Z, the MAVLink signing epoch
@@ -38,8 +68,19 @@ _MSG_ID_RADIO_STATUS = 109
 UNSIGNED_ALLOWED_IDS = frozenset({_MSG_ID_RADIO_STATUS})
 
 
-class KeyFileError(ValueError):
-    """The key file is missing, malformed or readable by others."""
+#: The signing state is checkpointed at least this often (s of signing time, see the module docstring).
+SAVE_PERIOD_S = 10.0
+#: The signing state's file name, in the folder of the parameter overlay.
+STATE_FILE_NAME = "signing_state.json"
+_TICKS_PER_S = 100_000  # signing timestamp units (10 µs) per second
+_MAX_TIMESTAMP = (1 << 48) - 1
+
+
+class KeyFileError(ConfigError, ValueError):
+    """The key file is missing, malformed or readable by others (a configuration error: one line, no traceback)."""
+
+    def __init__(self, message: str):
+        super().__init__([message])
 
 
 def load_key(path: str | Path) -> bytes:
@@ -118,9 +159,138 @@ def key_path_for(cfg: Any) -> Path | None:
     return Path(cfg.sources[0]).resolve().parent / p
 
 
+def to_timestamp(unix_s: float) -> int:
+    """Unix time (s) as a signing timestamp (10 µs units since 2015-01-01 UTC; a clock before 2015 gives 0)."""
+    return int((max(unix_s, _EPOCH_2015_S) - _EPOCH_2015_S) * _TICKS_PER_S)
+
+
 def wall_timestamp() -> int:
-    """Now as a signing timestamp (10 µs units since 2015-01-01 UTC); wall clock, read at setup only."""
-    return int((max(time.time(), _EPOCH_2015_S) - _EPOCH_2015_S) * 100_000)
+    """Now (the wall clock) as a signing timestamp."""
+    return to_timestamp(time.time())
+
+
+def state_path_for(overlay_path: str | Path | None) -> Path | None:
+    """Where the signing state lives: next to the parameter overlay (None: no overlay, nothing persisted)."""
+    return None if overlay_path is None else Path(overlay_path).parent / STATE_FILE_NAME
+
+
+def read_state(path: str | Path) -> tuple[int, bool] | None:
+    """(stored timestamp, written by a clean stop) from the state file; None if there is none yet.
+    A file that exists but cannot be used raises ConfigError naming it (never a silent fallback to the clock)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise ConfigError([f"{p}: cannot read the signing state ({exc.strerror or exc})"]) from None
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        doc = None
+    ts = doc.get("timestamp") if isinstance(doc, dict) else None
+    clean = doc.get("clean") if isinstance(doc, dict) else None
+    if not isinstance(ts, int) or isinstance(ts, bool) or not 0 <= ts <= _MAX_TIMESTAMP or not isinstance(clean, bool):
+        raise ConfigError([f"{p}: timestamp: expected the signing state {{\"timestamp\": 0..2^48-1, \"clean\": "
+                           f"true|false}}, found {text.strip()[:80]!r} (delete the file to start from the clock; "
+                           f"frames captured in the last minute before the restart could then be replayed)"])
+    return ts, clean
+
+
+def save_state(path: str | Path, timestamp: int, clean: bool) -> None:
+    """Write the signing state atomically (a plain function: may run in the parameter worker process)."""
+    from flightstack.mavlink.params import write_atomic
+
+    doc = {"timestamp": int(timestamp), "clean": bool(clean),
+           "note": "MAVLink signing: the newest timestamp (10 us since 2015); the next start refuses older frames"}
+    write_atomic(Path(path), json.dumps(doc) + "\n")
+
+
+def boot_timestamp(stored: tuple[int, bool] | None, now: int, save_period_s: float = SAVE_PERIOD_S) -> int:
+    """The timestamp to start from: max(clock, stored + (save period, unless the stop was clean) + 60 s + 10 µs),
+    so that every frame accepted before the restart is more than a minute behind it (module docstring)."""
+    if stored is None:
+        return now
+    ts, clean = stored
+    margin = _NEW_STREAM_WINDOW + 1 + (0 if clean else int(math.ceil(save_period_s * _TICKS_PER_S)))
+    return min(max(now, ts + margin), _MAX_TIMESTAMP)
+
+
+class SigningState:
+    """The signing timestamp of one vehicle, shared by its links and persisted across restarts.
+
+    Parameters
+    ----------
+    key: the 32-byte secret.
+    path: the state file (None: not persisted; boot from the clock alone).
+    clock: wall time in s since the Unix epoch (default time.time; a test injects its own).
+    save_period_s: the checkpoint period that the boot arithmetic assumes (s).
+
+    Use: `open()` before the first frame (returns the boot timestamp), `attach(mav, link_id)` for each link,
+    `due(now_s)` once per tick (a timestamp to checkpoint, or None), `saved(ts)` when that checkpoint is on disk,
+    `close()` at exit (the clean final save). Control thread only."""
+
+    def __init__(self, key: bytes, path: str | Path | None, *, clock: Callable[[], float] = time.time,
+                 save_period_s: float = SAVE_PERIOD_S):
+        if len(key) != KEY_BYTES:
+            raise ValueError(f"signing key must be {KEY_BYTES} bytes, got {len(key)}")
+        self.key = bytes(key)
+        self.path = None if path is None else Path(path)
+        self.clock = clock
+        self.save_period_s = float(save_period_s)
+        self.mavs: list[Any] = []
+        self.streams: dict[tuple[int, int, int], int] = {}  # (link id, system, component) -> newest timestamp
+        self.boot = 0
+        self.stored: tuple[int, bool] | None = None  # what the file held at open()
+        self.durable = 0  # the newest timestamp known to be on disk
+        self._next_refresh_s = -math.inf
+
+    def open(self) -> int:
+        """Read the state, compute the boot timestamp and put it on disk (synchronously: the loops are not running
+        yet) before any frame is accepted."""
+        now = to_timestamp(self.clock())
+        if self.path is None:
+            self.boot = now
+            return now
+        self.stored = read_state(self.path)
+        self.boot = boot_timestamp(self.stored, now, self.save_period_s)
+        save_state(self.path, self.boot, clean=False)
+        self.durable = self.boot
+        return self.boot
+
+    def attach(self, mav: Any, link_id: int) -> None:
+        """Sign on `mav` (one link) from the boot timestamp, with the vehicle's shared stream table."""
+        setup_signing(mav, self.key, link_id=link_id, initial_timestamp=self.boot)
+        mav.signing.stream_timestamps = self.streams
+        self.mavs.append(mav)
+
+    def current(self) -> int:
+        """The newest timestamp of any link (sent or accepted)."""
+        return max((m.signing.timestamp for m in self.mavs), default=self.boot)
+
+    def due(self, now_s: float) -> int | None:
+        """Once a second, raise every link to max(links, wall clock); return the timestamp to checkpoint if it has
+        grown by half a save period since the last one on disk (None: nothing to save, or no file)."""
+        if now_s >= self._next_refresh_s:
+            self._next_refresh_s = now_s + 1.0
+            ts = max(self.current(), to_timestamp(self.clock()))
+            for m in self.mavs:
+                m.signing.timestamp = ts
+        if self.path is None:
+            return None
+        ts = self.current()
+        return ts if ts - self.durable >= self.save_period_s * _TICKS_PER_S / 2 else None
+
+    def saved(self, ts: int) -> None:
+        """A checkpoint of `ts` is on disk."""
+        self.durable = max(self.durable, ts)
+
+    def close(self) -> None:
+        """The clean stop: save the exact final timestamp (nothing is accepted after this)."""
+        if self.path is not None:
+            ts = self.current()
+            save_state(self.path, ts, clean=True)
+            self.durable = ts
 
 
 def _allow_unsigned(mav: Any, msg_id: int) -> bool:
@@ -128,8 +298,10 @@ def _allow_unsigned(mav: Any, msg_id: int) -> bool:
 
 
 def _check_signature_hash_first(self: Any, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
-    """pymavlink's check with the hash verified before the stream's timestamp is touched (see module doc)."""
+    """pymavlink's check with the hash verified before the stream's timestamp is touched (see module doc).
+    Sets `self.signing.replay` to whether a refusal was a replay (right key, timestamp too old)."""
     sig = self.signing
+    sig.replay = False
     h = hashlib.sha256(sig.secret_key)
     h.update(msgbuf[:-6])
     if h.digest()[:6] != msgbuf[-6:]:
@@ -140,9 +312,11 @@ def _check_signature_hash_first(self: Any, msgbuf: bytearray, src_system: int, s
     last = sig.stream_timestamps.get(stream_key)
     if last is not None:
         if timestamp <= last:
+            sig.replay = True
             return False  # replay (or reordering): not newer than the last accepted frame of this stream
     elif timestamp + _NEW_STREAM_WINDOW < sig.timestamp:
-        return False  # a new stream more than a minute in the past: a recording
+        sig.replay = True
+        return False  # a new stream more than a minute in the past: a recording (or one from before a restart)
     sig.stream_timestamps[stream_key] = timestamp
     sig.timestamp = max(sig.timestamp, timestamp)
     return True
@@ -163,6 +337,7 @@ def setup_signing(mav: Any, key: bytes, *, link_id: int = 0, sign_outgoing: bool
     s.allow_unsigned_callback = _allow_unsigned if allow_unsigned else None
     s.link_id = int(link_id) & 0xFF
     s.timestamp = wall_timestamp() if initial_timestamp is None else int(initial_timestamp)
+    s.replay = False
     mav.check_signature = types.MethodType(_check_signature_hash_first, mav)
 
 

@@ -8,7 +8,9 @@ interval (5 ms, a whole attitude period) each time it wakes. `multiprocessing` w
 stdout. In the parent, one helper thread does the blocking pipe I/O (it holds the GIL only to pickle a few kB).
 
 `ProcessWorker.submit(fn, *args)` has the `concurrent.futures.Executor` signature for the functions it knows
-(`params.validate_data`, `params.save_overlay`); a dead worker fails its futures with `BrokenExecutor`.
+(`params.validate_data`, `params.save_overlay`, `signing.save_state`); a dead worker fails its futures with
+`BrokenExecutor`. A future completes only after the function returned in the child, so for the two savers it
+means "fsync'd and renamed": the endpoint confirms a parameter set (PARAM_VALUE) only then.
 """
 
 from __future__ import annotations
@@ -31,8 +33,9 @@ _LEN = struct.Struct("<I")
 
 def _ops() -> dict[str, Callable[..., Any]]:
     from flightstack.mavlink.params import save_overlay, validate_data
+    from flightstack.mavlink.signing import save_state
 
-    return {"validate_data": validate_data, "save_overlay": save_overlay}
+    return {"validate_data": validate_data, "save_overlay": save_overlay, "save_state": save_state}
 
 
 def _read_frame(f: BinaryIO) -> Any:
