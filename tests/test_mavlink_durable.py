@@ -245,3 +245,160 @@ def test_checkpoints_follow_the_timestamp_and_links_share_one_stream_table(tmp_p
     frame = tx.heartbeat_encode(6, 8, 0, 0, 0).pack(tx)
     assert a.parse_char(frame).get_type() == "HEARTBEAT"
     assert b.parse_char(bytes(frame)).get_type() == "BAD_DATA" and b.signing.replay
+
+
+# ------------------------------------------------------------------ a flood from a stranger's system id
+
+_FLOOD = r"""
+import os, socket, sys, time
+os.environ["MAVLINK20"] = "1"
+from pymavlink.dialects.v20 import common as m2
+host, port, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+mav = m2.MAVLink(None, 66, 1)  # valid frames from a system id that may not command
+frames = [mav.heartbeat_encode(6, 8, 0, 0, 0).pack(mav),
+          mav.command_long_encode(1, 1, 400, 0, 1, 21196, 0, 0, 0, 0, 0).pack(mav),
+          mav.param_set_encode(1, 1, b"ATT_R_KP1", 1000.0, 9).pack(mav),
+          mav.param_request_read_encode(1, 1, b"ATT_R_KP1", -1).pack(mav)]
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.setblocking(False)
+n, refused, t_end = 0, 0, time.monotonic() + seconds
+while time.monotonic() < t_end:
+    for f in frames:
+        try:
+            s.sendto(f, (host, port))
+            n += 1
+        except BlockingIOError:
+            refused += 1
+print(n, refused)
+"""
+
+
+def test_a_flood_from_a_stranger_costs_the_ground_station_nothing(tmp_path):
+    """The attack: 20 kHz of valid frames from system id 66 dropped 44 % of all datagrams unread, the real ground
+    station's heartbeats with them, and in 2 of 4 runs the vehicle declared the link lost. GIVEN a vehicle with an
+    allowed ground station (255) that sends HEARTBEAT at 1 Hz and a PARAM_REQUEST_READ at 10 Hz WHEN another
+    process floods valid frames from system id 66 (heartbeats, force-disarm, PARAM_SET, reads) as fast as it can
+    for 2 s THEN the link is never lost, every request of the ground station is answered, the stranger changes
+    nothing, and its frames are dropped by the header pre-filter (counted) without costing the loops their rate."""
+    shutil.copy(QUAD, tmp_path / "quad.yaml")
+    (tmp_path / "fast.yaml").write_text("imu:\n  calibration_samples: 20\n")
+    cfg = load_config([tmp_path / "quad.yaml", tmp_path / "fast.yaml"])
+    gcs = GcsClient()
+    sitl = SitlMavlink(cfg, [f"udpout:127.0.0.1:{gcs.port}"], param_worker="thread")
+    sitl.start()
+    flood = None
+    try:
+        gcs.wait_type("HEARTBEAT", timeout_s=30.0)
+        ep = sitl.endpoint
+        gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        gcs.wait(lambda m: ep._gcs_seen_s > -1e300, 3.0, "the vehicle hears the ground station")
+        vehicle = ep.links[0].conn.port.getsockname()
+        ticks0 = sitl.stack.attitude_task.stats.ticks
+        flood = subprocess.Popen([sys.executable, "-c", _FLOOD, vehicle[0], str(vehicle[1]), "2.0"],
+                                 stdout=subprocess.PIPE, text=True, env={**os.environ, "MAVLINK20": "1"})
+        t0 = time.monotonic()
+        asked, answered = set(), set()
+        next_hb, next_req, k = t0, t0, 0
+        while time.monotonic() - t0 < 2.0 or flood.poll() is None:
+            now = time.monotonic()
+            assert now - t0 < 20.0, "the flood did not end"
+            if now >= next_hb:
+                gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                next_hb += 1.0
+            if now >= next_req and now - t0 < 2.0:
+                index = k % sitl.params.count
+                gcs.mav.param_request_read_send(1, 1, b"", index)
+                asked.add(index)
+                k += 1
+                next_req += 0.1
+            m = gcs.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.01)
+            if m is not None:
+                answered.add(m.param_index)
+            assert not ep.gcs_lost, "the vehicle lost its ground station"
+        wall = time.monotonic() - t0
+        rate = (sitl.stack.attitude_task.stats.ticks - ticks0) / wall
+        sent, _ = (int(x) for x in flood.communicate(timeout=10)[0].split())
+        c = ep.counters
+        deadline = time.monotonic() + 6.0
+        while time.monotonic() < deadline:  # the last answers, the kernel's drop count (1 Hz), the release
+            if time.monotonic() >= next_hb:
+                gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                next_hb += 1.0
+            assert not ep.gcs_lost, "the vehicle lost its ground station"
+            m = gcs.conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=0.05)
+            if m is not None:
+                answered.add(m.param_index)
+            if asked <= answered and c.prefiltered + c.kernel_dropped >= 0.9 * sent and not ep.links[0].kernel_filter:
+                break
+        print(f"flood: {sent} datagrams ({sent / 2.0:.0f}/s) from sysid 66; kernel_dropped {c.kernel_dropped}, "
+              f"prefiltered {c.prefiltered}, denied_sender {c.denied_sender}; GCS requests answered "
+              f"{len(asked & answered)}/{len(asked)}; attitude {rate:.0f} ticks/s")
+        assert sent > 10_000
+        assert asked <= answered and len(asked) >= 15  # every request of the ground station answered
+        assert not ep.gcs_lost and not any("GCS heartbeat lost" in text for _, text in sitl.stack.events)
+        assert c.floods >= 1 and c.prefiltered > 0 and c.denied_sender > 0
+        assert c.prefiltered + c.kernel_dropped >= 0.9 * sent  # the drops are counted
+        assert not ep.links[0].kernel_filter  # released once the flood is over
+        assert not sitl.stack.armed and sitl.stack.att_ctrl.axes[0].gains.kp1 == 6.0
+        assert rate > 0.85 * 200.0
+    finally:
+        if flood is not None and flood.poll() is None:
+            flood.kill()
+            flood.wait()
+        sitl.stop()
+        gcs.close()
+
+
+def test_the_kernel_filter_passes_allowed_ids_samples_the_rest_and_counts_its_drops():
+    """The socket filter on a real UDP socket: MAVLink 2 and MAVLink 1 frames from allowed ids pass, a stranger's
+    pass about 1 in 64 (the kernel's random sample), the others are counted in the socket's drop counter; after
+    detach everything passes again."""
+    from pymavlink.dialects.v10 import common as M1
+
+    from flightstack.mavlink import sockfilter
+
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setblocking(False)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        if not sockfilter.attach(rx, sockfilter.sysid_filter({255, 245}, sample_log2=6)):
+            pytest.skip("this system has no socket filters (not Linux)")
+        v2 = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        v1 = M1.MAVLink(None, srcSystem=245, srcComponent=190)
+        st = M.MAVLink(None, srcSystem=66, srcComponent=1)
+        good = [v2.heartbeat_encode(6, 8, 0, 0, 0).pack(v2), v1.heartbeat_encode(6, 8, 0, 0, 0).pack(v1)]
+        assert good[1][0] == 0xFE
+        stranger = st.heartbeat_encode(6, 8, 0, 0, 0).pack(st)
+        drops0 = sockfilter.kernel_drops(rx)
+        for f in good:
+            tx.sendto(f, rx.getsockname())
+        n = 2000
+        for _ in range(n):
+            tx.sendto(stranger, rx.getsockname())
+        got = []
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            try:
+                got.append(rx.recv(300))
+            except BlockingIOError:
+                if sockfilter.kernel_drops(rx) - drops0 + len(got) >= n + 2:
+                    break
+                time.sleep(0.01)
+        passed = sum(g == stranger for g in got)
+        assert all(f in got for f in good)
+        assert 0 < passed < 200  # ~31 expected; P(0) ~ 1e-14
+        assert sockfilter.kernel_drops(rx) - drops0 == n - passed
+        sockfilter.detach(rx)
+        tx.sendto(stranger, rx.getsockname())
+        deadline = time.monotonic() + 2.0
+        while True:
+            try:
+                assert rx.recv(300) == stranger
+                break
+            except BlockingIOError:
+                assert time.monotonic() < deadline, "nothing passes after detach"
+                time.sleep(0.01)
+    finally:
+        rx.close()
+        tx.close()

@@ -382,8 +382,15 @@ def test_bad_crc_unknown_ids_truncated_frames_and_a_flood_leave_the_loops_runnin
         assert rate > 0.85 * 200.0, f"attitude loop at {rate:.0f} ticks/s during the flood"
         assert c.max_per_tick <= sitl.endpoint.max_messages_per_tick
         assert c.garbage > 0 and c.bad_crc > before[0] + 1
-        g.mav.param_request_read_send(1, 1, b"POS_Z_KP2", -1)
-        g.wait_type("PARAM_VALUE", lambda m: m.param_id == "POS_Z_KP2", timeout_s=3.0)
+        # the vehicle answers normally afterwards. This ground station did not read its socket while the flood
+        # ran, so its own receive buffer may still be full of telemetry: it asks again, as real clients do.
+        for attempt in range(3):
+            g.mav.param_request_read_send(1, 1, b"POS_Z_KP2", -1)
+            try:
+                g.wait_type("PARAM_VALUE", lambda m: m.param_id == "POS_Z_KP2", timeout_s=1.0)
+                break
+            except TimeoutError:
+                assert attempt < 2, "the vehicle does not answer after the flood"
         assert g.count.get("HEARTBEAT", 0) - hb0 >= 1  # and they reached the GCS
         assert sitl.running and sitl.error is None
     finally:

@@ -28,7 +28,10 @@ Frames: the stack is NWU/FLU; every conversion goes through `frames` (MAVLink NE
 Non-blocking and bounded: the links are pymavlink `mavutil` connections (UDP/TCP sockets are non-blocking);
 `on_tick` (call it after every scheduler tick; it works on position ticks) handles at most `max_messages_per_tick`
 messages, and each reader callback registered with the scheduler (`readers()`) at most as many per call, so a
-flooding client costs idle time but never a deadline. A UDP datagram that ends inside a frame is discarded whole
+flooding client costs idle time but never a deadline. On UDP links a look at each datagram's raw header sorts it
+before anything is parsed: the allowed system ids' frames first, the others within a small budget per tick, the
+rest dropped unread and counted; a flood from other ids attaches a kernel socket filter that drops them before
+they take buffer space (`_read`, `sockfilter.py`), so the ground station's heartbeats are never crowded out. A UDP datagram that ends inside a frame is discarded whole
 (it must not swallow the start of the next datagram), and so is the rest of a datagram after a corrupt frame.
 Parameter validation (the loader's `from_dict`, milliseconds of Python) and the overlay's fsync run in a worker
 process (`worker.py`: a thread would hold the GIL the loop needs); results are applied on the control thread at the
@@ -43,7 +46,9 @@ from __future__ import annotations
 
 import collections
 import math
+import socket
 import struct
+import time
 import zlib
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import BrokenExecutor, Future, ThreadPoolExecutor
@@ -51,7 +56,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flightstack.mavlink import frames, mavutil
+from flightstack.mavlink import frames, mavutil, sockfilter
 from flightstack.rotation import euler_to_quat, quat_to_euler
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.gcs_mission import (
@@ -107,6 +112,20 @@ DEFAULT_STREAMS_HZ: dict[int, tuple[str, float]] = {
 
 #: A MAVLink 2 frame is at most 280 bytes; routers may pack a few per datagram. Longer datagrams are junk.
 MAX_DATAGRAM_BYTES = 2048
+#: Datagrams read from a socket per read call at most (the cheap part: a recv and a look at the header, ~2 µs
+#: each here); the reader runs again while time is left before the next deadline, so a flood is drained at up to
+#: ~1e5 datagrams/s of idle time without one call taking more than ~0.2 ms.
+READ_BATCH = 96
+#: Allowed senders' datagrams waiting to be parsed, per link at most (beyond: dropped, `backlog_dropped`).
+INBOX_MAX = 512
+_RCVBUF_BYTES = 4 * 1024 * 1024
+#: Strangers' datagrams per position tick (~7.7 kHz at 120 Hz) that attach the kernel filter; it is released when
+#: the flood, as far as the filter's 1-in-64 sample shows, has fallen below a quarter of that for 2 s.
+FLOOD_PER_TICK = 64
+_FLOOD_RELEASE_S = 2.0
+_FLOOD_SAMPLE_LOG2 = 6  # the attached filter still passes 1 in 64 strangers' datagrams (to see the flood go on)
+_KERNEL_DROPS_PERIOD_S = 1.0
+_MAGIC_V2, _MAGIC_V1 = 0xFD, 0xFE
 
 _ACTION_LAND = int(Action.LAND)  # a failsafe at least this strong flies the vehicle itself (land, blind descent)
 _OUTQ_MAX = 64  # queued telemetry per link; beyond it due streams are skipped (rates asked beyond capacity)
@@ -168,6 +187,10 @@ class EndpointCounters:
     not_for_us: int = 0  # addressed to another system/component
     ignored: int = 0  # valid messages this vehicle does not handle
     denied_sender: int = 0  # writes from a system id not in gcs_system_ids
+    prefiltered: int = 0  # datagrams from other system ids (or not MAVLink) dropped unparsed: over their budget
+    kernel_dropped: int = 0  # datagrams the kernel dropped on a link's socket: the flood filter's, buffer overflows
+    floods: int = 0  # times a flood from other system ids attached the kernel filter
+    backlog_dropped: int = 0  # datagrams from allowed system ids dropped unparsed: INBOX_MAX waiting already
     unsigned: int = 0  # signing on: unsigned frames ignored (all but RADIO_STATUS)
     bad_signature: int = 0  # signing on: wrong key, altered frame, or replay (timestamp not newer)
     replayed: int = 0  # of bad_signature: the right key but a stale timestamp (a replay, also across a restart)
@@ -209,6 +232,20 @@ class Link:
         self.outq: collections.deque = collections.deque()  # stream messages due, sent a few per tick
         self.warned: set[str] = set()
         self.last_gcs_s = -math.inf
+        # datagrams read and sorted by the header pre-filter, waiting to be parsed: (bytes, sender address)
+        self.inbox: collections.deque[tuple[bytes, Any]] = collections.deque()  # from allowed system ids
+        self.strangers: collections.deque[tuple[bytes, Any]] = collections.deque()  # the others, within budget
+        port_out = getattr(conn, "port_out", None)  # mavmcast sends from its own socket and hears itself on it
+        self.own_port = port_out.getsockname()[1] if port_out is not None else -1
+        # the flood guard (`MavlinkEndpoint._flood_guard`)
+        self.strangers_seen = 0  # datagrams from other system ids read from the socket
+        self.strangers_mark = 0  # strangers_seen at the last position tick
+        self.kernel_filter = False  # the kernel socket filter is attached
+        self.kernel_filter_failed = False  # this system refused it: do not try again
+        self.flood_window = 0  # strangers seen since the filter's last release check
+        self.release_check_s = 0.0
+        self.kernel_drops_seen: int | None = None  # the socket's drop counter when last read
+        self.next_drops_s = 0.0
 
     def fileno(self) -> int:
         return self.conn.fd
@@ -235,6 +272,9 @@ class MavlinkEndpoint:
     gcs_system_ids: system ids allowed to change anything (commands, parameters, missions, setpoints).
     heartbeat_timeout_s: a GCS is "lost" after this long without its heartbeat (s).
     max_messages_per_tick: bound on messages handled per tick and per reader call.
+    stranger_messages_per_tick: datagrams from system ids outside gcs_system_ids (or not MAVLink) parsed per
+        position tick, all links together; the rest is dropped unread (`_read`). Their read-only requests are
+        answered within it.
     home_lat_deg, home_lon_deg, home_alt_m: the fixed origin of the local frame (deg, deg, m AMSL).
     param_stream_hz: PARAM_VALUE messages per second while a parameter list is sent (per link).
     stream_rates_hz: overrides of DEFAULT_STREAMS_HZ by message name (Hz, 0 = off).
@@ -255,7 +295,7 @@ class MavlinkEndpoint:
                  max_messages_per_tick: int = 20, home_lat_deg: float = 47.397742, home_lon_deg: float = 8.545594,
                  home_alt_m: float = 488.0, param_stream_hz: float = 100.0,
                  stream_rates_hz: dict[str, float] | None = None, min_stream_interval_s: float = 0.02,
-                 max_stream_sends_per_tick: int = 3,
+                 max_stream_sends_per_tick: int = 3, stranger_messages_per_tick: int = 2,
                  tlog_path: str | Path | None = None, param_worker: str = "process",
                  signing_key: bytes | None = None, signing_state_path: str | Path | None = None,
                  signing_clock: Callable[[], float] | None = None):
@@ -275,6 +315,8 @@ class MavlinkEndpoint:
         self.gcs_system_ids = frozenset(int(s) for s in gcs_system_ids)
         self.heartbeat_timeout_s = float(heartbeat_timeout_s)
         self.max_messages_per_tick = int(max_messages_per_tick)
+        self.stranger_messages_per_tick = int(stranger_messages_per_tick)
+        self._stranger_left = self.stranger_messages_per_tick
         self.home = (float(home_lat_deg), float(home_lon_deg), float(home_alt_m))
         self.param_stream_hz = float(param_stream_hz)
         self.min_stream_interval_s = float(min_stream_interval_s)
@@ -416,6 +458,12 @@ class MavlinkEndpoint:
             if self.signing is not None:
                 self.signing.attach(conn.mav, len(self.links))
             datagram = isinstance(conn, (mavutil.mavudp, mavutil.mavmcast))
+            if datagram:
+                # room for bursts between drains (best effort: the kernel caps it at net.core.rmem_max)
+                try:
+                    conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
+                except OSError:
+                    pass  # the default buffer still works; it only absorbs shorter bursts
             link = Link(url, conn, datagram)
             for i, (mid, interval) in enumerate(self._default_interval.items()):
                 link.interval_s[mid] = interval
@@ -478,6 +526,13 @@ class MavlinkEndpoint:
         budget = self.max_messages_per_tick
         used = 0
         links = self.links
+        self._stranger_left = self.stranger_messages_per_tick  # a new tick's budget for other system ids
+        for link in links:
+            if link.strangers:  # admitted last tick but never reached (allowed traffic came first): dropped
+                self.counters.prefiltered += len(link.strangers)
+                link.strangers.clear()
+            if link.datagram:
+                self._flood_guard(link, now)
         n = len(links)
         self._rr = (self._rr + 1) % n if n else 0  # a different link goes first each tick: none can starve another
         for i in range(n):
@@ -504,31 +559,45 @@ class MavlinkEndpoint:
     # ------------------------------------------------------------------------------------------ reading
 
     def _read(self, link: Link, budget: int, now: float) -> int:
-        """Handle up to `budget` units of input from one link (a decoded message, a rejected frame or a dropped
-        datagram is one unit); returns the units used."""
+        """Handle up to `budget` units of input from one link (a decoded message or a rejected frame is one unit);
+        returns the units used.
+
+        Datagram links (UDP) first drain up to READ_BATCH datagrams from the socket and sort them by a look at the
+        raw header, before pymavlink parses anything (`_prefilter`): frames from `gcs_system_ids` wait in the
+        link's inbox and are parsed first; anything else (other system ids, our own echoes, a radio's
+        RADIO_STATUS, bytes that are not MAVLink) gets `stranger_messages_per_tick` parses per position tick in
+        all, the rest is dropped unread and counted (`prefiltered`). So a flood from a system id that may not
+        command costs a recv per datagram instead of a parse; past FLOOD_PER_TICK datagrams a tick the kernel
+        drops them before they take space in the socket's buffer (`_flood_guard`), so the ground station's
+        datagrams are never pushed out. The pre-filter only schedules: what a sender may do is still decided per
+        message (`_handle`), and with signing a forged header still has to carry a valid signature."""
         mav = link.mav
-        conn = link.conn
         datagram = link.datagram
         c = self.counters
         handled = 0
+        if datagram:
+            self._prefilter(link)
         while handled < budget:
             msg = mav.parse_char(b"") if mav.buf_len() > 0 else None
             if msg is None:
-                if datagram and mav.buf_len() > 0:
-                    # the datagram ended inside a frame: drop the fragment so the next datagram parses cleanly
-                    c.truncated += 1
-                    _reset_parser(mav)
-                try:
-                    data = conn.recv() if datagram else conn.recv(4096)
-                except OSError:
-                    c.io_errors += 1
-                    break
-                if isinstance(data, str) or data is None:  # pymavlink returns "" when nothing is waiting
-                    break
-                if not data or (datagram and len(data) > MAX_DATAGRAM_BYTES):
-                    c.oversize += bool(data)
-                    handled += 1
-                    continue
+                if datagram:
+                    if mav.buf_len() > 0:
+                        # the datagram ended inside a frame: drop the fragment so the next one parses cleanly
+                        c.truncated += 1
+                        _reset_parser(mav)
+                    box = link.inbox or link.strangers
+                    if not box:
+                        break
+                    data, addr = box.popleft()
+                    self._learn_address(link, addr)
+                else:
+                    try:
+                        data = link.conn.recv(4096)
+                    except OSError:
+                        c.io_errors += 1
+                        break
+                    if isinstance(data, str) or not data:  # pymavlink returns "" when nothing is waiting
+                        break
                 msg = mav.parse_char(data)
                 if msg is None:
                     handled += 1
@@ -543,6 +612,95 @@ class MavlinkEndpoint:
                 continue
             self._handle(link, msg, now)
         return handled
+
+    def _prefilter(self, link: Link) -> None:
+        """Read up to READ_BATCH datagrams and sort them by the sender's system id in the raw header (MAVLink 2:
+        magic 0xFD, sysid at byte 5; MAVLink 1: magic 0xFE, sysid at byte 3) into the link's inbox (allowed ids)
+        or, within the stranger budget, its strangers queue; drop the rest, counted."""
+        sock = link.conn.port
+        allowed = self.gcs_system_ids
+        inbox, strangers = link.inbox, link.strangers
+        c = self.counters
+        own_port = link.own_port
+        for _ in range(READ_BATCH):
+            try:
+                data, addr = sock.recvfrom(MAX_DATAGRAM_BYTES + 1)  # longer ones are cut, then dropped
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:  # an ICMP error for something we sent: nothing to read
+                return
+            except OSError:
+                c.io_errors += 1
+                return
+            n = len(data)
+            if n == 0 or addr[1] == own_port:  # nothing, or a multicast link hearing its own frames
+                continue
+            if n > MAX_DATAGRAM_BYTES:
+                c.oversize += 1
+                continue
+            b0 = data[0]
+            if b0 == _MAGIC_V2:
+                sysid = data[5] if n > 5 else -1
+            elif b0 == _MAGIC_V1:
+                sysid = data[3] if n > 3 else -1
+            else:
+                sysid = -1
+            if sysid in allowed:
+                if len(inbox) < INBOX_MAX:
+                    inbox.append((data, addr))
+                else:
+                    c.backlog_dropped += 1
+                continue
+            link.strangers_seen += 1
+            if self._stranger_left > 0:
+                self._stranger_left -= 1
+                strangers.append((data, addr))
+            else:
+                c.prefiltered += 1
+
+    def _flood_guard(self, link: Link, now: float) -> None:
+        """Once per position tick: attach the kernel filter (`sockfilter`) to a datagram link's socket when more
+        than FLOOD_PER_TICK strangers' datagrams arrived since the last tick, release it when the flood is over;
+        add the socket's kernel drops to `kernel_dropped` once a second."""
+        seen = link.strangers_seen - link.strangers_mark
+        link.strangers_mark = link.strangers_seen
+        sock = link.conn.port
+        if not link.kernel_filter:
+            if seen >= FLOOD_PER_TICK and not link.kernel_filter_failed:
+                if sockfilter.attach(sock, sockfilter.sysid_filter(self.gcs_system_ids, _FLOOD_SAMPLE_LOG2)):
+                    link.kernel_filter = True
+                    link.flood_window = 0
+                    link.release_check_s = now + _FLOOD_RELEASE_S
+                    self.counters.floods += 1
+                    self._event(f"MAVLink flood from other system ids on {link.url}: dropping them in the kernel")
+                else:
+                    link.kernel_filter_failed = True
+        else:
+            link.flood_window += seen
+            if now >= link.release_check_s:
+                rate_hz = link.flood_window * (1 << _FLOOD_SAMPLE_LOG2) / _FLOOD_RELEASE_S
+                if rate_hz < FLOOD_PER_TICK * self._tick_hz / 4:
+                    sockfilter.detach(sock)
+                    link.kernel_filter = False
+                    self._event(f"MAVLink flood on {link.url} over: kernel filter released")
+                link.flood_window = 0
+                link.release_check_s = now + _FLOOD_RELEASE_S
+        drops = sockfilter.kernel_drops(sock) if now >= link.next_drops_s else None
+        if drops is not None:
+            link.next_drops_s = now + _KERNEL_DROPS_PERIOD_S
+            if link.kernel_drops_seen is not None:
+                self.counters.kernel_dropped += (drops - link.kernel_drops_seen) & 0xFFFFFFFF
+            link.kernel_drops_seen = drops
+
+    def _learn_address(self, link: Link, addr: Any) -> None:
+        """What pymavlink's mavudp.recv does with a sender's address, for the datagrams that are parsed: a udpin
+        link answers every client it has heard, a broadcast link locks on to the first."""
+        conn = link.conn
+        if getattr(conn, "udp_server", False):
+            conn.clients.add(addr)
+            conn.clients_last_alive[addr] = time.time()
+        elif getattr(conn, "broadcast", False):
+            conn.last_address = addr
 
     def _signing_checkpoint(self, now: float) -> None:
         """Keep the persisted signing timestamp within half a save period of the newest one (one save in flight,
