@@ -143,6 +143,36 @@ def test_a_bad_value_is_refused_with_the_unchanged_value_and_a_reason(rig):
     assert rig.sitl.endpoint.saves == saves
 
 
+def test_output_pulses_cannot_be_set_over_mavlink(rig):
+    """The attack: PARAM_SET PWM_MIN_US = 1899, then PWM_DISARM_US = 1899 (disarmed), accepted and persisted, so the
+    next start wrote 1899 us on every exit. THEN each is answered with its unchanged value and a STATUSTEXT saying
+    it is read-only, and the overlay a restart loads keeps the YAML's pulses."""
+    g = rig.gcs
+    assert not rig.sitl.stack.armed
+    for name, yaml_value in (("PWM_MIN_US", 1100.0), ("PWM_DISARM_US", 1000.0), ("PWM_MAX_US", 1900.0)):
+        assert g.param_set(name, 1899.0).param_value == yaml_value
+        assert "read-only" in g.text_containing(f"{name}: read-only")
+    restarted = load_config_with_overlay([rig.base])
+    assert (restarted.output.pulse_min_us, restarted.output.disarmed_pulse_us) == (1100.0, 1000.0)
+    assert rig.sitl.stack.cfg.output.disarmed_pulse_us == 1000.0
+
+
+def test_a_17_character_name_cut_to_16_by_pymavlink_is_refused(rig):
+    """pymavlink cuts param_id to 16 bytes: "SAF_PA_MOC_AGE_SX" arrives as "SAF_PA_MOC_AGE_S" (once a real name).
+    No name is 16 characters any more, and a full 16-byte id is refused (set and read by name) with a reason; the
+    renamed parameter keeps its value."""
+    g = rig.gcs
+    before = rig.sitl.params.value_by_name("SAF_PA_MOCAGE_S")
+    g.mav.param_set_send(1, 1, b"SAF_PA_MOC_AGE_SX", before + 1.0, M.MAV_PARAM_TYPE_REAL32)
+    assert "name too long: truncated?" in g.text_containing("SAF_PA_MOC_AGE_S: name too long")
+    g.texts.clear()
+    g.mav.param_request_read_send(1, 1, b"SAF_PA_MOC_AGE_SX", -1)
+    assert "truncated?" in g.text_containing("SAF_PA_MOC_AGE_S: name too long")
+    g.mav.param_request_read_send(1, 1, b"SAF_PA_MOCAGE_S", -1)
+    assert g.wait_type("PARAM_VALUE", lambda m: m.param_id == "SAF_PA_MOCAGE_S").param_value == pytest.approx(before)
+    assert rig.sitl.params.value_by_name("SAF_PA_MOCAGE_S") == before
+
+
 # -------------------------------------------------------------------------------------------- telemetry
 
 
