@@ -402,3 +402,12 @@ def test_the_kernel_filter_passes_allowed_ids_samples_the_rest_and_counts_its_dr
     finally:
         rx.close()
         tx.close()
+
+
+def test_an_unwritable_signing_state_is_a_start_up_error(tmp_path):
+    """GIVEN the state file's folder does not exist (or is not writable) THEN opening the signing state fails with
+    one configuration error naming the file, before any frame could be accepted."""
+    st = SigningState(bytes(range(32)), tmp_path / "missing" / STATE_FILE_NAME)
+    with pytest.raises(ConfigError) as err:
+        st.open()
+    assert err.value.problems[0].startswith(f"{tmp_path / 'missing' / STATE_FILE_NAME}: cannot write")

@@ -254,7 +254,11 @@ class SigningState:
             return now
         self.stored = read_state(self.path)
         self.boot = boot_timestamp(self.stored, now, self.save_period_s)
-        save_state(self.path, self.boot, clean=False)
+        try:
+            save_state(self.path, self.boot, clean=False)
+        except OSError as exc:  # without it a restart could not refuse what was captured before: do not start
+            raise ConfigError([f"{self.path}: cannot write the signing state ({exc.strerror or exc}); the folder "
+                               f"of mavlink.params_overlay must be writable"]) from None
         self.durable = self.boot
         return self.boot
 
