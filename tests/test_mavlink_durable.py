@@ -160,7 +160,8 @@ def test_a_signed_param_set_captured_before_a_restart_is_refused_after_it(tmp_pa
     genuine ground station started after the restart sets parameters normally."""
     shutil.copy(QUAD, tmp_path / "quad.yaml")
     key = generate_key(tmp_path / "vehicle.key")
-    (tmp_path / "signed.yaml").write_text("imu:\n  calibration_samples: 20\nmavlink:\n  signing_key_file: vehicle.key\n")
+    (tmp_path / "signed.yaml").write_text("imu:\n  calibration_samples: 20\n"
+                                          "mavlink:\n  signing_key_file: vehicle.key\n")
     state = tmp_path / STATE_FILE_NAME
     clock = FakeWallClock()
     gcs = _signed_gcs(key, clock)

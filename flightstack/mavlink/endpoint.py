@@ -31,8 +31,9 @@ messages, and each reader callback registered with the scheduler (`readers()`) a
 flooding client costs idle time but never a deadline. On UDP links a look at each datagram's raw header sorts it
 before anything is parsed: the allowed system ids' frames first, the others within a small budget per tick, the
 rest dropped unread and counted; a flood from other ids attaches a kernel socket filter that drops them before
-they take buffer space (`_read`, `sockfilter.py`), so the ground station's heartbeats are never crowded out. A UDP datagram that ends inside a frame is discarded whole
-(it must not swallow the start of the next datagram), and so is the rest of a datagram after a corrupt frame.
+they take buffer space (`_read`, `sockfilter.py`), so the ground station's heartbeats are never crowded out. A
+UDP datagram that ends inside a frame is discarded whole (it must not swallow the start of the next datagram),
+and so is the rest of a datagram after a corrupt frame.
 Parameter validation (the loader's `from_dict`, milliseconds of Python) and the overlay's fsync run in a worker
 process (`worker.py`: a thread would hold the GIL the loop needs); results are applied on the control thread at the
 next tick. Telemetry is queued when due and sent a few messages per tick.
@@ -82,7 +83,14 @@ from flightstack.mavlink.params import (
     save_overlay,
     validate_data,
 )
-from flightstack.mavlink.signing import SigningState, is_signed_frame, key_path_for, load_key, save_state, state_path_for
+from flightstack.mavlink.signing import (
+    SigningState,
+    is_signed_frame,
+    key_path_for,
+    load_key,
+    save_state,
+    state_path_for,
+)
 from flightstack.mavlink.tlog import TlogWriter
 from flightstack.mavlink.worker import ProcessWorker
 from flightstack.rotation import quat_rotate_inv
