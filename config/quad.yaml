@@ -92,6 +92,8 @@ estimator:
   # Velocity for the position loop: mocap position fused with the accelerometer (flightstack/velocity.py);
   # below this bandwidth the velocity follows mocap, above it the accelerometer. ASSUMPTION
   velocity_bandwidth_hz: 3.0
+  mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
+  mocap_gyro_bias_tau_s: 0.3       # ... with the IMU: the gyro less a bias learned against mocap (this tau)
 
 imu:                               # MPU-9250 on I2C (hardware.md §1)
   bus: 1
@@ -143,6 +145,28 @@ safety:                            # pre-arm checks and failsafes (flightstack/s
   sliding_slack_s: 1.0
   link_hold_s: 2.0                 # GCS/offboard link lost: hold this long, then land
   mocap_innovation_m: 0.3          # mocap 0.3 m from the inertial prediction for 0.3 s: mocap not trusted
+  mocap_max_rate_rads: 20.0        # mocap attitude turning faster than this between poses: not trusted
+  degraded_max_tilt_deg: 15.0      # tilt limit of a failsafe landing on the mocap attitude or a weak motor
+  authority:                       # loss of control authority (flightstack.safety.AuthorityMonitor) -> land
+    residual_rads2: 9.0            # |commanded - measured| roll/pitch angular acceleration, while saturated
+    time_s: 0.1                    # ... accumulated this long (50 % motor: caught 0.25 s after onset)
+    filter_hz: 5.0                 # second-order low-pass on both sides
+    motor_time_constant_s: 0.03    # the motors' lag applied to the command (as sim.plant.motor_time_constant_s)
+    noise_factor: 3.0              # the threshold rises to 3 x the residual's RMS (a vibrating vehicle)
+    noise_window_s: 2.0
+    ground_band_m: 0.15            # not checked below this height (the ground pushes)
+  descent:                         # the blind descent (flightstack.descent), at blind_descent_mps
+    vz_gain_per_s: 2.0
+    velocity_gain_per_s: 2.0       # damps the inertial horizontal velocity (sweep in the README)
+    max_tilt_deg: 15.0
+    u1_min_frac: 0.5               # U1 within [0.5, 1.3] g
+    u1_max_frac: 1.3
+    probe_frac: 0.85               # touchdown probe: thrust lowered to 0.85 g ...
+    still_frac: 0.03               # ... the accelerometer at 1 g within 3 % for quiet_s: on the ground
+    airborne_frac: 0.92            # ... below 0.92 g: still in the air, probe again after probe_retry_s
+    quiet_s: 0.5
+    probe_retry_s: 1.0
+    eta_margin_s: 1.0              # the probe starts at height / rate + this
 
 mavlink:                           # MAVLink 2 to ground stations and offboard clients (common dialect)
   system_id: 1

@@ -193,6 +193,8 @@ class EstimatorConfig:
     mocap_yaw_gain: float = spec(lo=0.0)
     mocap_accel_cutoff_hz: float = spec(lo=0.0, lo_open=True)
     velocity_bandwidth_hz: float = spec(lo=0.0, hi=30.0, lo_open=True)
+    mocap_rate_cutoff_hz: float = spec(default=15.0, lo=1.0, hi=60.0, unit="Hz")  # flightstack.mocap_attitude
+    mocap_gyro_bias_tau_s: float = spec(default=0.3, lo=0.02, hi=10.0, unit="s")
 
 
 @dataclass(frozen=True)
@@ -238,6 +240,36 @@ class PreArmConfig:
 
 
 @dataclass(frozen=True)
+class AuthorityConfig:
+    """Loss-of-authority detector (flightstack.safety.AuthorityMonitor)."""
+
+    residual_rads2: float = spec(default=9.0, lo=1.0, hi=200.0, unit="rad/s²")
+    time_s: float = spec(default=0.1, lo=0.01, hi=2.0, unit="s")
+    filter_hz: float = spec(default=5.0, lo=1.0, hi=50.0, unit="Hz")
+    motor_time_constant_s: float = spec(default=0.03, lo=0.001, hi=0.5, unit="s")
+    noise_factor: float = spec(default=3.0, lo=1.0, hi=20.0)
+    noise_window_s: float = spec(default=2.0, lo=0.1, hi=60.0, unit="s")
+    ground_band_m: float = spec(default=0.15, lo=0.0, hi=2.0, unit="m")
+
+
+@dataclass(frozen=True)
+class DescentConfig:
+    """The blind descent (flightstack.descent.BlindDescent); the rate is `safety.blind_descent_mps`."""
+
+    vz_gain_per_s: float = spec(default=2.0, lo=0.1, hi=20.0, unit="1/s")
+    velocity_gain_per_s: float = spec(default=2.0, lo=0.0, hi=10.0, unit="1/s")
+    max_tilt_rad: float = spec(default=15.0 * DEG, yaml_key="max_tilt_deg", scale=DEG, lo=0.0, hi=30.0 * DEG)
+    u1_min_frac: float = spec(default=0.5, lo=0.0, hi=1.0)
+    u1_max_frac: float = spec(default=1.3, lo=1.0, hi=2.0)
+    probe_frac: float = spec(default=0.85, lo=0.3, hi=0.99)
+    still_frac: float = spec(default=0.03, lo=0.005, hi=0.2)
+    airborne_frac: float = spec(default=0.92, lo=0.3, hi=0.995)
+    quiet_s: float = spec(default=0.5, lo=0.05, hi=5.0, unit="s")
+    probe_retry_s: float = spec(default=1.0, lo=0.1, hi=10.0, unit="s")
+    eta_margin_s: float = spec(default=1.0, lo=0.0, hi=10.0, unit="s")
+
+
+@dataclass(frozen=True)
 class SafetyConfig:
     prearm: PreArmConfig = spec()
     mocap_ride_through_s: float = spec(lo=0.0, hi=5.0)
@@ -257,6 +289,11 @@ class SafetyConfig:
     sliding_slack_s: float = spec(lo=0.0)
     link_hold_s: float = spec(lo=0.0)
     mocap_innovation_m: float = spec(lo=0.0, lo_open=True)
+    mocap_max_rate_rads: float = spec(default=20.0, lo=5.0, hi=500.0, unit="rad/s")
+    degraded_max_tilt_rad: float = spec(default=15.0 * DEG, yaml_key="degraded_max_tilt_deg", scale=DEG,
+                                        lo=2.0 * DEG, hi=45.0 * DEG)
+    authority: AuthorityConfig = spec(default=AuthorityConfig())
+    descent: DescentConfig = spec(default=DescentConfig())
 
 
 @dataclass(frozen=True)

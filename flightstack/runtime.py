@@ -28,12 +28,14 @@ from flightstack.config import Config
 from flightstack.control.attitude import AttitudeController
 from flightstack.control.filters import FilteredDerivative
 from flightstack.control.position import PositionController
+from flightstack.descent import BlindDescent, DescentParams
 from flightstack.estimator import MahonyEstimator
 from flightstack.messages import AttitudeSetpoint, PositionSetpoint, Vec3
 from flightstack.missions import Land, Mission
 from flightstack.mocap import MocapReceiver
-from flightstack.safety import (Action, Failsafe, FailsafeMonitor, PreArmLimits, SafetyParams, SlidingHealth,
-                                prearm_failures)
+from flightstack.mocap_attitude import MocapAttitude
+from flightstack.safety import (Action, AuthorityMonitor, AuthorityParams, Failsafe, FailsafeMonitor, PreArmLimits,
+                                SafetyParams, SlidingHealth, Source, prearm_failures)
 from flightstack.rotation import (euler_rates_from_body, euler_to_quat, quat_rotate_inv, quat_to_euler,
                                  quat_to_matrix, wrap_pi)
 from flightstack.scheduler import Clock, Scheduler, Task
@@ -201,12 +203,32 @@ class FlightStack:
                          estimator_divergence_time_s=sf.estimator_divergence_time_s,
                          sliding_trigger=sf.sliding_trigger, sliding_band=sf.sliding_band,
                          sliding_slack_s=sf.sliding_slack_s, link_hold_s=sf.link_hold_s,
-                         mocap_innovation_m=sf.mocap_innovation_m),
+                         mocap_innovation_m=sf.mocap_innovation_m,
+                         mocap_max_rate_rads=sf.mocap_max_rate_rads),
             sliding=[SlidingHealth(g_, sf.sliding_trigger, sf.sliding_band, sf.sliding_slack_s)
                      for g_ in (cfg.control.attitude.roll, cfg.control.attitude.pitch)]
             if cfg.control.attitude.controller == "ftsmc" else [],
             on_event=self.event)
         self.sliding_axes = self.att_ctrl.axes[:2] if cfg.control.attitude.controller == "ftsmc" else ()
+        au = sf.authority
+        lam = self.allocator.effectiveness
+        self.authority = AuthorityMonitor(
+            AuthorityParams(residual_rads2=au.residual_rads2, time_s=au.time_s, filter_hz=au.filter_hz,
+                            motor_time_constant_s=au.motor_time_constant_s, noise_factor=au.noise_factor,
+                            noise_window_s=au.noise_window_s),
+            motor_columns=[(lam[1][i], lam[2][i]) for i in range(len(cfg.vehicle.motors))])
+        att = cfg.control.attitude
+        self._u_limits = (att.torque_limit_nm / cfg.vehicle.inertia_kgm2[0],
+                          att.torque_limit_nm / cfg.vehicle.inertia_kgm2[1])
+        self.ground_band_m = sf.authority.ground_band_m
+        de = sf.descent
+        self.descent = BlindDescent(DescentParams(
+            rate_mps=sf.blind_descent_mps, vz_gain_per_s=de.vz_gain_per_s, velocity_gain_per_s=de.velocity_gain_per_s,
+            max_tilt_rad=de.max_tilt_rad, u1_min_frac=de.u1_min_frac, u1_max_frac=de.u1_max_frac,
+            probe_frac=de.probe_frac, still_frac=de.still_frac, airborne_frac=de.airborne_frac, quiet_s=de.quiet_s,
+            probe_retry_s=de.probe_retry_s, eta_margin_s=de.eta_margin_s), g)
+        self._mocap_rate_q: tuple[float, float, float, float] | None = None
+        self._mocap_rate_t = 0.0
         pa = sf.prearm
         self.prearm_limits = PreArmLimits(
             max_tilt_rad=pa.max_tilt_rad, max_gyro_rads=pa.max_gyro_rads,
@@ -215,24 +237,17 @@ class FlightStack:
             max_mocap_yaw_rate_error_rads=pa.max_mocap_yaw_rate_error_rads,
             max_lateness_p99_us=pa.max_lateness_p99_us)
         self._on_mocap_attitude = False
-        self._mocap_att_seq = -1
-        self._mocap_att_last: Vec3 | None = None
-        self._mocap_att_t = 0.0
-        self._mocap_rates: Vec3 = (0.0, 0.0, 0.0)
+        self.mocap_att = MocapAttitude(e.mocap_rate_cutoff_hz, e.mocap_gyro_bias_tau_s)
         self.gyro_calibrated = False
         self.imu_same_samples = 0
         self._last_gyro: Vec3 = (0.0, 0.0, 0.0)
+        self._last_raw_accel: Vec3 = (0.0, 0.0, 0.0)
         self._overruns_seen = 0
         self._overruns_at_start = 0
         self.last_prearm_reasons: list[str] = []
         self._last_refusal = ""
         self._landing = False
         self._mission_before_failsafe: Any = None
-        self._descending = False
-        self._quiet_since: float | None = None
-        self._descent_t0: float | None = None
-        self._descent_eta = 0.0
-        self._probe_until = 0.0
         self.aborted = False  # a failsafe ended the flight: the mission does not re-arm
         self._refused_since: float | None = None
         self._started = False
@@ -356,8 +371,16 @@ class FlightStack:
     # VehicleView for missions: the stack's own estimates.
     @property
     def position_m(self) -> Vec3:
+        """The trusted position (world NWU, m): the newest pose while it is fresh and inside the observer's gate,
+        else the observer's prediction (a short gap, a rejected glitch). Missions, the geofence and the landings
+        all read this one, so a rejected pose never moves the vehicle."""
         pose = self.mocap.latest
-        return pose.position_m if pose is not None else (0.0, 0.0, 0.0)
+        if pose is None:
+            return (0.0, 0.0, 0.0)
+        if self.now_s() - pose.t_s < self.cfg.mocap.timeout_s and not self.observer.last_rejected:
+            return pose.position_m
+        p = self.observer.p
+        return (p[0], p[1], p[2])
 
     @property
     def velocity_mps(self) -> Vec3:
@@ -378,28 +401,32 @@ class FlightStack:
             dt = self.att_dt.step(sample.t_s)
             ax, ay, az = sample.accel_mps2
             finite = math.isfinite(ax + ay + az + sum(sample.gyro_rads))
-            if sample.accel_mps2 == self.last_accel and sample.gyro_rads == self._last_gyro:
+            if sample.accel_mps2 == self._last_raw_accel and sample.gyro_rads == self._last_gyro:
                 self.imu_same_samples += 1
             else:
                 self.imu_same_samples = 0
             self._last_gyro = sample.gyro_rads
-            if finite and not self.safety.attitude_from_mocap:
+            self._last_raw_accel = sample.accel_mps2
+            if finite and self.safety.trusts(Source.IMU | Source.ESTIMATE):
                 # remove the linear acceleration seen by mocap, so the tilt correction sees gravity alone
                 lx, ly, lz = quat_rotate_inv(est.q, self.accel_world)
                 est.update(sample.gyro_rads, (ax - lx, ay - ly, az - lz), dt)
                 self.observer.predict(sample.accel_mps2, est.q, dt)
+            if finite and self.safety.trusts(Source.IMU):
                 self.last_accel = sample.accel_mps2
         else:
             dt = self.att_dt.step(t)
             finite = True
             self.imu_failures += 1
-        if sample is None or self.safety.attitude_from_mocap:
+        if sample is None or not self.safety.trusts(Source.IMU | Source.ESTIMATE):
             self.observer.coast(dt)
         pose = self.mocap.latest
         mocap_age = t - pose.t_s if pose is not None else math.inf
         fresh = mocap_age < self.cfg.mocap.timeout_s
-        # a pose the accelerometer cannot explain (outside the observer's gate) is not used for yaw either
-        mocap_q = pose.q_wxyz if fresh and not self.observer.last_rejected else None
+        # a pose the accelerometer cannot explain (outside the observer's gate) is not used for yaw either, and
+        # nothing of mocap is used once it is declared bad
+        mocap_q = (pose.q_wxyz if fresh and not self.observer.last_rejected and self.safety.trusts(Source.MOCAP)
+                   else None)
         if mocap_q is not None:
             yaw_mocap = quat_to_euler(mocap_q)[2]
             if not self.yaw_initialized:
@@ -408,29 +435,28 @@ class FlightStack:
             else:
                 est.correct_yaw(yaw_mocap, dt)
         safety = self.safety
-        if self.armed:
+        if self.armed and safety.trusts(Source.IMU):
             safety.check_imu(t, self.imu.consecutive_failures, self.imu_same_samples, finite, fresh)
         if safety.attitude_from_mocap and not self._on_mocap_attitude:
             # The estimate just stopped being trusted: start the attitude loop afresh on the mocap attitude
             # (its integrals were built on the wrong angles).
             self._on_mocap_attitude = True
             self.att_ctrl.reset()
-        if safety.attitude_from_mocap and mocap_q is not None:
-            # IMU failed (or the estimator diverged): fly the attitude loop on the mocap attitude; rates from
-            # consecutive poses over the sender's time step, held between poses and low-passed.
-            e = quat_to_euler(mocap_q)
-            if pose.seq != self._mocap_att_seq:
-                if self._mocap_att_last is not None and pose.sender_t_s > self._mocap_att_t:
-                    h = pose.sender_t_s - self._mocap_att_t
-                    last = self._mocap_att_last
-                    raw = ((e[0] - last[0]) / h, (e[1] - last[1]) / h, wrap_pi(e[2] - last[2]) / h)
-                    a = min(1.0, h * 2.0 * math.pi * 15.0)
-                    r = self._mocap_rates
-                    self._mocap_rates = (r[0] + a * (raw[0] - r[0]), r[1] + a * (raw[1] - r[1]),
-                                         r[2] + a * (raw[2] - r[2]))
-                self._mocap_att_seq, self._mocap_att_last, self._mocap_att_t = pose.seq, e, pose.sender_t_s
-            self.euler = e
-            rates = self._mocap_rates
+            self.mocap_att.reset()
+            self.pos_ctrl.set_max_tilt(min(self.cfg.safety.degraded_max_tilt_rad,
+                                           self.cfg.control.position.max_tilt_rad))
+        if safety.attitude_from_mocap:
+            # IMU failed or the estimator diverged: the attitude loop flies on the mocap attitude
+            # (flightstack.mocap_attitude: the gyro less a bias learned against mocap while the IMU answers)
+            ma = self.mocap_att
+            imu_ok = sample is not None and finite and safety.trusts(Source.IMU)
+            if imu_ok:
+                ma.gyro(sample.gyro_rads)
+            if mocap_q is not None:
+                ma.pose(pose.seq, mocap_q, pose.sender_t_s)
+            if ma.euler is not None:
+                self.euler = ma.euler
+            rates = ma.rates(imu_ok)
         else:
             roll, pitch, yaw = est.euler()
             self.euler = (roll, pitch, yaw)
@@ -439,7 +465,9 @@ class FlightStack:
             q = est.q
             # tilt from the attitude the loop flies on (the estimate may be the thing that failed)
             tilt = tilt_of(mocap_q) if safety.attitude_from_mocap and mocap_q is not None else tilt_of(q)
-            safety.check_attitude(t, tilt, _angle_between(q, mocap_q) if mocap_q is not None else None,
+            if safety.attitude_source == Source.NONE:
+                tilt = 0.0  # nothing to measure it with; the monitor is disarming anyway
+            safety.check_attitude(t, tilt, _tilt_between(q, mocap_q) if mocap_q is not None else None,
                                   self.observer.innovation_m)
             overruns = self.attitude_task.stats.overruns + self.position_task.stats.overruns
             safety.check_overruns(t, overruns - self._overruns_seen)
@@ -452,6 +480,8 @@ class FlightStack:
                 self.aborted = True
         sp: AttitudeSetpoint = self.mailbox.value
         u2, u3, u4 = self.att_ctrl.update(self.euler, rates, sp, dt)
+        if safety.yaw_released:
+            u4 = 0.0  # authority lost: every motor's thrust goes to roll, pitch and collective (the yaw spins)
         result = self.allocator.allocate(sp.u1_mps2, u2, u3, u4)
         self.u = result.achieved
         self.saturated = result.saturated
@@ -463,7 +493,16 @@ class FlightStack:
             self.att_ctrl.reset()
         self.pulses_us = pulses
         self.pwm.write_pulses(pulses)
-        if t >= self._next_recheck_s and not safety.attitude_from_mocap:
+        if self.armed and sample is not None and finite and safety.trusts(Source.IMU | Source.ACTUATORS):
+            # body rates: the estimator's (bias-corrected gyro) while trusted, else the gyro less the bias learned
+            # against mocap (flightstack.mocap_attitude)
+            if safety.trusts(Source.ESTIMATE):
+                body_rates = est.rates_rads
+            else:
+                g, b = sample.gyro_rads, self.mocap_att.bias
+                body_rates = (g[0] - b[0], g[1] - b[1], g[2] - b[2])
+            self._check_authority(t, result.achieved, u2, u3, result.saturated, body_rates, dt)
+        if t >= self._next_recheck_s and safety.trusts(Source.IMU):
             self._next_recheck_s = t + self.cfg.imu.recheck_period_s
             if self.imu.check_config():
                 self.imu_recheck_failures += 1
@@ -488,8 +527,9 @@ class FlightStack:
                                     else self.mocap.velocity_mps)
             else:
                 self.observer.correct(pose.position_m, interval)
-                if self.armed and self.safety.action < Action.BLIND_DESCENT:
+                if self.armed and self.safety.trusts(Source.MOCAP):
                     self.safety.check_mocap_consistency(t, self.observer.innovation_m)
+                    self._check_mocap_rate(t, pose)
             self._last_pose_seq = pose.seq
             self._last_pose_sender_t = pose.sender_t_s
         elif not fresh:
@@ -503,10 +543,11 @@ class FlightStack:
             for f in self.accel_filters:
                 f.reset()
         safety = self.safety
-        if self.armed and safety.state != Failsafe.MOCAP_INCONSISTENT:
+        if self.armed and safety.trusts(Source.MOCAP):
             safety.check_mocap(t, mocap_age)
-            if fresh:
-                safety.check_geofence(t, pose.position_m)
+            if pose is not None and safety.trusts(Source.MOCAP):
+                # the filtered position (a pose the observer rejected is not believed), never the raw pose
+                safety.check_geofence(t, self.position_m)
         self._apply_failsafe(t)
         mission = self.mission
         sp = mission.update(t, self)
@@ -526,6 +567,10 @@ class FlightStack:
         if not self.armed:
             if self.safety.state != Failsafe.NONE and self._on_ground():
                 self.safety.reset()
+                self.descent.reset()
+                self.authority.reset()
+                self._on_mocap_attitude = False
+                self.pos_ctrl.set_max_tilt(self.cfg.control.position.max_tilt_rad)
             self.pos_ctrl.reset()
             self.mailbox.put(AttitudeSetpoint(t, 0.0, 0.0, self.euler[2], g))
             return
@@ -537,7 +582,7 @@ class FlightStack:
             self.mailbox.put(AttitudeSetpoint(t, 0.0, 0.0, self.euler[2], g))
             return
         # A short mocap gap, or a pose outside the observer's gate, is ridden through on the prediction.
-        position = pose.position_m if fresh and not self.observer.last_rejected else tuple(self.observer.p)
+        position = self.position_m
         out = self.pos_ctrl.update(position, self.observer.velocity_mps, sp, dt, t)
         override = getattr(mission, "attitude_override", None)
         att = override(t) if override is not None else None
@@ -567,45 +612,50 @@ class FlightStack:
             # (the GCS sees the failsafe in STATUSTEXT and may fly again once it clears); a scripted mission ends.
             self.mission = self._mission_before_failsafe
             self._landing = False
-        elif action == Action.BLIND_DESCENT and not self._descending:
-            self._descending = True
-            self._quiet_since = None
 
     def _blind_descent(self, t: float, dt: float) -> AttitudeSetpoint:
-        """Level attitude, descend at the set rate on the accelerometer-integrated vertical speed; disarm on
-        touchdown, detected from thrust and accelerometer: once the vehicle should be down (altitude at entry /
-        rate + 1 s) the thrust is lowered below hover; on the ground the accelerometer still reads 1 g (the ground
-        carries the rest), in the air it would read the lower thrust, and the descent resumes."""
-        g = self.cfg.vehicle.gravity_mps2
-        rate = self.cfg.safety.blind_descent_mps
-        if self._descent_t0 is None:
-            self._descent_t0 = t
-            self._descent_eta = t + max(0.0, self.observer.p[2]) / rate + 1.0
-            self._quiet_since = None
-            self._probe_until = 0.0
-        ax, ay, az = self.last_accel
-        f = math.sqrt(ax * ax + ay * ay + az * az)
-        vz = self.observer.v[2]
-        u1 = min(max(g + 2.0 * (-rate - vz), 0.5 * g), 1.3 * g)
-        if t >= self._descent_eta and t >= self._probe_until:
-            u1 = 0.85 * g  # probe
-            if abs(f - g) < 0.03 * g:
-                if self._quiet_since is None:
-                    self._quiet_since = t
-                elif t - self._quiet_since > 0.5:
-                    self.disarm("failsafe: touchdown in blind descent")
-                    self.aborted = True
-            elif f < 0.92 * g:  # still in the air: resume the descent and probe again in a second
-                self._quiet_since = None
-                self._probe_until = t + 1.0
-        return AttitudeSetpoint(t, 0.0, 0.0, self.euler[2], u1)
+        """No position: flightstack.descent.BlindDescent on the observer's inertial velocity and the accelerometer;
+        disarm on the touchdown it detects."""
+        d = self.descent
+        if not d.started:
+            d.start(t, self.observer.p[2])
+        cmd = d.update(t, self.observer.velocity_mps, self.last_accel, self.euler[2])
+        if cmd.touchdown:
+            self.disarm("failsafe: touchdown in blind descent")
+            self.aborted = True
+        return AttitudeSetpoint(t, cmd.roll_rad, cmd.pitch_rad, self.euler[2], cmd.u1_mps2)
 
     def _commanded_by_gcs(self) -> bool:
         return hasattr(self._mission_before_failsafe, "set_mode")
 
     def _on_ground(self) -> bool:
-        pose = self.mocap.latest
-        return pose is None or pose.position_m[2] < 0.1
+        return self.mocap.latest is None or self.position_m[2] < 0.1
+
+    def _check_authority(self, t: float, achieved: tuple[float, ...], u2: float, u3: float, saturated: bool,
+                         rates: Vec3, dt: float) -> None:
+        """Loss of control authority (safety.AuthorityMonitor): airborne only, where the ground cannot push."""
+        if self.position_m[2] < self.ground_band_m:
+            self.authority.reset()
+            return
+        lim_r, lim_p = self._u_limits
+        limited = saturated or abs(u2) >= 0.999 * lim_r or abs(u3) >= 0.999 * lim_p
+        if self.authority.update(achieved[1], achieved[2], rates[0], rates[1], limited, dt):
+            m = self.authority.suspect_motor()
+            rx, ry = self.authority.residual
+            self.pos_ctrl.set_max_tilt(min(self.cfg.safety.degraded_max_tilt_rad,
+                                           self.cfg.control.position.max_tilt_rad))
+            self.safety.check_authority(t, True, f"angular acceleration {math.hypot(rx, ry):.1f} rad/s^2 short of "
+                                        "the command while saturated" +
+                                        (f"; motor {m + 1} weakest" if m is not None else "") +
+                                        ": landing with yaw released")
+
+    def _check_mocap_rate(self, t: float, pose: Any) -> None:
+        """Attitude change between consecutive poses, over the sender's time step (safety.check_mocap_rate)."""
+        q = pose.q_wxyz
+        if self._mocap_rate_q is not None and pose.sender_t_s > self._mocap_rate_t:
+            h = pose.sender_t_s - self._mocap_rate_t
+            self.safety.check_mocap_rate(t, _angle_between(self._mocap_rate_q, q) / h)
+        self._mocap_rate_q, self._mocap_rate_t = q, pose.sender_t_s
 
     def prearm_reasons(self) -> list[str]:
         now = self.now_s()
@@ -625,6 +675,16 @@ class FlightStack:
 
 def _inside(p: Vec3, sf: Any) -> bool:
     return all(lo <= v <= hi for v, lo, hi in zip(p, sf.geofence_min_m, sf.geofence_max_m))
+
+
+def _tilt_between(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> float:
+    """Angle (rad) between the body z axes of two attitudes: how far apart they say "up" is. Yaw is left out: the
+    estimate's heading follows mocap by design, and a fast yaw (a vehicle that gave yaw up) shows mocap's latency
+    as a heading difference that says nothing of the tilt the loops depend on."""
+    ax = 2.0 * (a[1] * a[3] + a[0] * a[2]), 2.0 * (a[2] * a[3] - a[0] * a[1]), 1.0 - 2.0 * (a[1] ** 2 + a[2] ** 2)
+    bx = 2.0 * (b[1] * b[3] + b[0] * b[2]), 2.0 * (b[2] * b[3] - b[0] * b[1]), 1.0 - 2.0 * (b[1] ** 2 + b[2] ** 2)
+    c = ax[0] * bx[0] + ax[1] * bx[1] + ax[2] * bx[2]
+    return math.acos(max(-1.0, min(1.0, c)))
 
 
 def _angle_between(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> float:

@@ -1,26 +1,54 @@
 """Safety: pre-arm checks and the failsafe state machine (pure logic: numbers in, decisions out).
 
-Every failure the stack can see leads to a stated action. Actions, from the strongest:
+Every failure the stack can see leads to a stated action. The monitor keeps the set of active failsafe kinds and
+recomputes the action from all of them at every check (PX4's way: level-triggered, the worst wins, and when one
+clears the next worst shows), so two faults at once compose instead of the last one overwriting the first.
 
-- DISARM: motors to the disarmed pulse now (crash / tip-over, kill switch, IMU lost with no mocap to fly on).
-- BLIND_DESCENT: no position (mocap lost beyond the ride-through): hold level attitude and descend at a set rate on
-  the accelerometer-integrated vertical speed; disarm on touchdown (thrust below hover and the accelerometer at 1 g
-  with no vertical motion).
-- LAND: land on the position loop (geofence breach, sustained loop overruns, estimator divergence, sliding-variable
-  fault, GCS/offboard link loss after the hold time). IMU failure with fresh mocap also lands, flying the attitude
-  loop on the mocap attitude: it is the safest action left, because without an attitude estimate a multirotor
-  tips over within a second.
-- HOLD: short mocap gaps are ridden through on the velocity observer; a lost GCS link first holds position.
+**Actions**, in the total order the resolution uses (the strongest wins):
 
-States latch until the vehicle is disarmed on the ground; the kill switch latches until re-armed. Every transition
-is reported through `on_event(text)` (log + STATUSTEXT).
+NONE < HOLD < LAND < BLIND_DESCENT < DISARM
+
+- HOLD: hold position on the position loop (a short mocap gap ridden through on the velocity observer; a lost GCS
+  link before its hold time runs out).
+- LAND: land on the position loop (geofence, sustained loop overruns, sliding-variable fault, loss of control
+  authority, IMU failure or estimator divergence with mocap to fly on, GCS link lost after the hold time).
+- BLIND_DESCENT: no position (mocap lost or not trusted): level attitude, descend at a set rate on the
+  accelerometer-integrated vertical speed; disarm on touchdown (thrust below hover and the accelerometer at 1 g).
+- DISARM: motors to the disarmed pulse now (tip-over, kill switch, or no attitude source left to fly on).
+
+**Sources and trust.** Each failsafe kind names the sources it declares bad; a bad source stays bad until the vehicle
+is disarmed on the ground (`reset`), and no action is ever flown on a bad source:
+
+| failsafe | action it asks for | declares bad |
+|---|---|---|
+| MOCAP_GAP (pose older than `mocap_fresh_s`, up to the ride-through) | HOLD (clears when poses return) | — |
+| MOCAP_LOST (no pose beyond the ride-through) | BLIND_DESCENT | MOCAP |
+| MOCAP_INCONSISTENT (positions the accelerometer cannot explain, or an attitude jump no vehicle can make) | BLIND_DESCENT | MOCAP |
+| IMU_FAILED (I2C failures, stuck or non-finite data) | LAND | IMU, ESTIMATE |
+| ESTIMATOR_DIVERGED (estimate far from the mocap attitude, mocap consistent) | LAND | ESTIMATE |
+| AUTHORITY_LOST (commanded vs measured angular acceleration while saturated) | LAND, yaw released | ACTUATORS |
+| GEOFENCE, LOOP_OVERRUN, SLIDING_FAULT | LAND | — |
+| LINK_LOST | HOLD, LAND after `link_hold_s` (HOLD clears when the link returns) | — |
+| TIPOVER, KILL | DISARM | — |
+
+What each action needs: HOLD and LAND need a position (MOCAP trusted) and an attitude (ESTIMATE trusted, or MOCAP
+trusted with a fresh pose); BLIND_DESCENT needs the IMU and the ESTIMATE; DISARM needs nothing. When the action
+asked for cannot run on the trusted sources, the next stronger one that can is flown (LAND -> BLIND_DESCENT ->
+DISARM); a DISARM reached this way is reported as NO_ATTITUDE ("no trusted attitude source left"), the least
+damage when nothing can tell the vehicle which way is up (a multirotor with a wrong attitude flies itself into the
+ground with its motors on). The attitude loop flies on the estimate while it is trusted, else on the mocap
+attitude; touchdown detection uses only what the action trusts (the position loop's height on LAND, the
+accelerometer in the blind descent).
+
+Every transition is reported through `on_event(text)` (log + STATUSTEXT) and recorded in `history`.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from enum import IntEnum
+from enum import IntEnum, IntFlag
 from typing import Callable
 
 from flightstack.control.gains import FtsmcGains, reach_time_bound
@@ -49,6 +77,42 @@ class Failsafe(IntEnum):
     TIPOVER = 9
     KILL = 10
     MOCAP_INCONSISTENT = 11
+    AUTHORITY_LOST = 12
+    NO_ATTITUDE = 13  # the action asked for cannot run on the trusted sources: disarm (see the module docstring)
+
+
+class Source(IntFlag):
+    """What the vehicle can trust. IMU: gyro and accelerometer samples; ESTIMATE: the attitude estimator's output;
+    MOCAP: mocap poses (position and attitude); ACTUATORS: full control authority of the motors."""
+
+    NONE = 0
+    IMU = 1
+    ESTIMATE = 2
+    MOCAP = 4
+    ACTUATORS = 8
+
+
+ALL_SOURCES = Source.IMU | Source.ESTIMATE | Source.MOCAP | Source.ACTUATORS
+
+#: failsafe kind -> (the action it asks for, the sources it declares bad)
+POLICY: dict[Failsafe, tuple[Action, Source]] = {
+    Failsafe.MOCAP_GAP: (Action.HOLD, Source.NONE),
+    Failsafe.MOCAP_LOST: (Action.BLIND_DESCENT, Source.MOCAP),
+    Failsafe.MOCAP_INCONSISTENT: (Action.BLIND_DESCENT, Source.MOCAP),
+    Failsafe.IMU_FAILED: (Action.LAND, Source.IMU | Source.ESTIMATE),
+    Failsafe.ESTIMATOR_DIVERGED: (Action.LAND, Source.ESTIMATE),
+    Failsafe.AUTHORITY_LOST: (Action.LAND, Source.ACTUATORS),
+    Failsafe.GEOFENCE: (Action.LAND, Source.NONE),
+    Failsafe.LOOP_OVERRUN: (Action.LAND, Source.NONE),
+    Failsafe.SLIDING_FAULT: (Action.LAND, Source.NONE),
+    Failsafe.LINK_LOST: (Action.HOLD, Source.NONE),  # LAND once lost for link_hold_s
+    Failsafe.TIPOVER: (Action.DISARM, Source.NONE),
+    Failsafe.KILL: (Action.DISARM, Source.NONE),
+    Failsafe.NO_ATTITUDE: (Action.DISARM, Source.NONE),
+}
+
+#: failsafes that end by themselves when their condition clears (all others latch until disarmed on the ground)
+CLEARS_BY_ITSELF = frozenset({Failsafe.MOCAP_GAP, Failsafe.LINK_LOST})
 
 
 @dataclass(frozen=True)
@@ -74,6 +138,7 @@ class SafetyParams:
     link_hold_s: float = 2.0
     mocap_innovation_m: float = 0.3  # mocap position vs the accelerometer-propagated prediction
     mocap_innovation_time_s: float = 0.3
+    mocap_max_rate_rads: float = 20.0  # attitude change between consecutive poses faster than this: inconsistent
 
 
 class Detector:
@@ -132,54 +197,222 @@ class SlidingHealth:
         self.deadline_s = None
 
 
-_ACTION = {
-    Failsafe.MOCAP_GAP: Action.HOLD, Failsafe.MOCAP_LOST: Action.BLIND_DESCENT, Failsafe.IMU_FAILED: Action.LAND,
-    Failsafe.ESTIMATOR_DIVERGED: Action.LAND, Failsafe.GEOFENCE: Action.LAND, Failsafe.LOOP_OVERRUN: Action.LAND,
-    Failsafe.SLIDING_FAULT: Action.LAND, Failsafe.LINK_LOST: Action.HOLD, Failsafe.TIPOVER: Action.DISARM,
-    Failsafe.KILL: Action.DISARM, Failsafe.MOCAP_INCONSISTENT: Action.BLIND_DESCENT,
-}
+@dataclass(frozen=True)
+class AuthorityParams:
+    """Loss-of-authority detector (SI). residual_rads2: |commanded - measured| roll/pitch angular acceleration that
+    counts as unexplained (at least); time_s: how long it must coincide with saturation; filter_hz: the low-pass
+    applied to both sides (second order); noise_factor, noise_window_s: the threshold rises to noise_factor x the
+    residual's RMS over noise_window_s; motor_time_constant_s: the motors' first-order lag applied to the command (thrust follows the pulse with
+    this lag, so the measured response does too)."""
+
+    residual_rads2: float = 9.0
+    time_s: float = 0.1
+    filter_hz: float = 5.0
+    motor_time_constant_s: float = 0.03
+    noise_factor: float = 3.0
+    noise_window_s: float = 2.0
+
+
+class AuthorityMonitor:
+    """Loss of control authority: the angular acceleration the allocation says it commands against the one the gyro
+    measures, while the allocation (or the attitude controller's output limit) is saturated.
+
+    The command is the allocator's *achieved* (U2, U3) [rad/s^2] passed through the motors' first-order lag; the
+    measurement is the backward difference of the body rates. Both go through the same second-order low-pass (two
+    first-order stages at `filter_hz`: a derivative of gyro noise needs the second order), so the filter delay
+    cancels in their difference, the residual r. A motor that lost thrust, a broken prop or a torque the motors
+    cannot match shows as a residual that persists while the controller is already at its limit; a weaker motor that
+    the integrators compensate (a residual without saturation) is flown on. The threshold is the larger of
+    `residual_rads2` and `noise_factor` times the residual's own RMS (averaged over `noise_window_s`, frozen while
+    the condition holds), so a vibrating vehicle does not trip it. The condition must accumulate `time_s` (a leaky
+    timer: it drains at the rate it fills, so a flickering saturation flag does not reset it).
+
+    Measured in SITL (hover, seed 1; see the README's failsafe section for the sweep): a motor at 50 % gives
+    |r| ~ 14 rad/s^2 within 0.15 s of onset and saturates; fault-free flights stay far below the threshold while
+    saturated.
+
+    `motor_columns` are the allocation's (roll, pitch) effectiveness per motor [rad/s^2 per N]; they name the
+    motor whose thrust deficit best explains the residual, for the log."""
+
+    __slots__ = ("p", "motor_columns", "_lag", "_lp", "_prev_w", "_primed", "_score", "_ms", "residual",
+                 "threshold")
+
+    def __init__(self, params: AuthorityParams, motor_columns: Sequence[tuple[float, float]] = ()):
+        self.p = params
+        self.motor_columns = tuple(motor_columns)
+        self.reset()
+
+    def reset(self) -> None:
+        self._lag = [0.0, 0.0]
+        self._lp = [0.0] * 8  # two stages x (command roll, pitch, rate roll, pitch)
+        self._prev_w = [0.0, 0.0]
+        self._primed = False
+        self._score = 0.0
+        self._ms = 0.0  # mean square of the residual
+        self.residual = (0.0, 0.0)
+        self.threshold = self.p.residual_rads2
+
+    def update(self, u_roll: float, u_pitch: float, rate_x: float, rate_y: float, saturated: bool,
+               dt: float) -> bool:
+        """One attitude tick: achieved U2, U3 [rad/s^2], body rates [rad/s], saturation, dt [s]. True = lost."""
+        if not dt > 0.0:
+            return False
+        p = self.p
+        lag, lp = self._lag, self._lp
+        km = dt / (p.motor_time_constant_s + dt)
+        kf = dt / (1.0 / (2.0 * math.pi * p.filter_hz) + dt)
+        lag[0] += km * (u_roll - lag[0])
+        lag[1] += km * (u_pitch - lag[1])
+        if self._primed:
+            ax = (rate_x - self._prev_w[0]) / dt
+            ay = (rate_y - self._prev_w[1]) / dt
+        else:
+            ax = ay = 0.0
+            self._primed = True
+            lp[0] = lp[4] = lag[0]
+            lp[1] = lp[5] = lag[1]
+        self._prev_w[0], self._prev_w[1] = rate_x, rate_y
+        for i, x in enumerate((lag[0], lag[1], ax, ay)):
+            lp[i] += kf * (x - lp[i])
+            lp[4 + i] += kf * (lp[i] - lp[4 + i])
+        rx, ry = lp[4] - lp[6], lp[5] - lp[7]
+        self.residual = (rx, ry)
+        r2 = rx * rx + ry * ry
+        thr = max(p.residual_rads2, p.noise_factor * math.sqrt(self._ms))
+        self.threshold = thr
+        if saturated and r2 > thr * thr:
+            self._score += dt
+        else:
+            self._score = max(0.0, self._score - dt)
+            self._ms += min(1.0, dt / p.noise_window_s) * (r2 - self._ms)
+        return self._score >= p.time_s
+
+    def suspect_motor(self) -> int | None:
+        """The motor (index) whose thrust deficit best explains the residual, or None."""
+        rx, ry = self.residual
+        best, best_i = 0.0, None
+        for i, (cx, cy) in enumerate(self.motor_columns):
+            n2 = cx * cx + cy * cy
+            if n2 > 0.0:
+                deficit = (cx * rx + cy * ry) / n2  # N of thrust missing on motor i, least squares
+                if deficit > best:
+                    best, best_i = deficit, i
+        return best_i
+
+
+_ESCALATION = (Action.HOLD, Action.LAND, Action.BLIND_DESCENT, Action.DISARM)
 
 
 class FailsafeMonitor:
-    """Explicit failsafe states and transitions. The runtime calls the `check_*` methods from its ticks and
-    applies `action`; `reset()` when disarmed on the ground."""
+    """Explicit failsafe states and transitions, composed by the trust table of the module docstring. The runtime
+    calls the `check_*` methods from its ticks and applies `action` with the attitude from `attitude_source`;
+    `reset()` when disarmed on the ground."""
 
     def __init__(self, params: SafetyParams, sliding: list[SlidingHealth] | None = None,
                  on_event: Callable[[str], None] | None = None):
         self.p = params
         self.sliding = sliding or []
         self.say = on_event or (lambda text: None)
-        self.state = Failsafe.NONE
+        self.state = Failsafe.NONE  # the kind that decides the action flown now
         self.action = Action.NONE
+        self.active: dict[Failsafe, Action] = {}  # kind -> the action it asks for now
+        self.distrusted = Source.NONE
         self.history: list[tuple[float, str, str]] = []  # (t, failsafe, action)
-        self.attitude_from_mocap = False
+        self._mocap_fresh = True
         self._tip = Detector(params.tipover_time_s)
         self._diverged = Detector(params.estimator_divergence_time_s)
         self._innovation = Detector(params.mocap_innovation_time_s)
         self._overrun_times: list[float] = []
         self._link_lost_since: float | None = None
 
+    # ------------------------------------------------------------------------------------------------ trust
+
+    @property
+    def trusted(self) -> Source:
+        return ALL_SOURCES & ~self.distrusted
+
+    def trusts(self, source: Source) -> bool:
+        return not (self.distrusted & source)
+
+    @property
+    def attitude_source(self) -> Source:
+        """What the attitude loop flies on now: Source.ESTIMATE while it is trusted, else Source.MOCAP (the mocap
+        attitude, trusted and fresh), else Source.NONE (nothing: the resolution disarms)."""
+        if not self.distrusted & Source.ESTIMATE:
+            return Source.ESTIMATE
+        if not self.distrusted & Source.MOCAP and self._mocap_fresh:
+            return Source.MOCAP
+        return Source.NONE
+
+    @property
+    def attitude_from_mocap(self) -> bool:
+        return self.attitude_source == Source.MOCAP
+
+    @property
+    def yaw_released(self) -> bool:
+        """Control authority lost: the allocation gives yaw up so that roll, pitch and thrust keep every motor."""
+        return bool(self.distrusted & Source.ACTUATORS)
+
+    def _can_run(self, action: Action) -> bool:
+        d = self.distrusted
+        if action in (Action.HOLD, Action.LAND):
+            attitude = not d & Source.ESTIMATE or (not d & Source.MOCAP and self._mocap_fresh)
+            return not d & Source.MOCAP and attitude
+        if action == Action.BLIND_DESCENT:
+            return not d & (Source.IMU | Source.ESTIMATE)
+        return True
+
     # ------------------------------------------------------------------------------------------ transitions
 
-    def _enter(self, kind: Failsafe, t_s: float, detail: str) -> None:
-        action = _ACTION[kind]
-        if kind == Failsafe.IMU_FAILED and not self.attitude_from_mocap:
-            action = Action.DISARM
-        if kind == Failsafe.LINK_LOST and t_s - (self._link_lost_since or t_s) >= self.p.link_hold_s:
-            action = Action.LAND
-        if self.state != Failsafe.NONE and action <= self.action:
-            return  # an equal or stronger failsafe is already active: it keeps the vehicle
+    def _enter(self, kind: Failsafe, t_s: float, detail: str, action: Action | None = None) -> None:
+        """Activate (or update) a failsafe kind and recompute the action from every active kind."""
+        want, bad = POLICY[kind]
+        if action is not None:
+            want = action
+        new = kind not in self.active or self.active[kind] != want
+        self.active[kind] = want
+        newly_bad = bad & ~self.distrusted
+        self.distrusted |= bad
+        if new or newly_bad:
+            self._resolve(t_s, kind, detail)
+
+    def _clear(self, kind: Failsafe, t_s: float, text: str) -> None:
+        if kind in self.active:
+            del self.active[kind]
+            self.say(text)
+            self._resolve(t_s, None, "")
+
+    def _resolve(self, t_s: float, cause: Failsafe | None, detail: str) -> None:
+        if not self.active:  # the last self-clearing failsafe ended (said by the caller; history keeps entries)
+            self.state, self.action = Failsafe.NONE, Action.NONE
+            return
+        kind = max(self.active, key=lambda k: (self.active[k], k == cause))
+        want = self.active[kind]
+        action = next(a for a in _ESCALATION if a >= want and self._can_run(a))
+        if action > want:
+            bad = ", ".join(s.name.lower() for s in Source if s and self.distrusted & s) or "none"
+            detail = (f"{kind.name.lower().replace('_', ' ')} asks for {want.name.lower().replace('_', ' ')}, "
+                      f"which cannot run on the trusted sources (not trusted: {bad})"
+                      + (f"; {detail}" if detail else ""))
+            if action == Action.DISARM:
+                kind = Failsafe.NO_ATTITUDE
+                self.active[kind] = action  # latched: a disarm in the air is not undone
+        changed = (kind, action) != (self.state, self.action)
         self.state, self.action = kind, action
-        self.history.append((t_s, kind.name, action.name))
-        self.say(f"FAILSAFE {kind.name.lower().replace('_', ' ')}: {action.name.lower().replace('_', ' ')} "
-                 f"({detail})")
+        if changed or (cause is not None and kind != Failsafe.NO_ATTITUDE):
+            shown = cause if cause is not None and kind != Failsafe.NO_ATTITUDE else kind
+            self.history.append((t_s, shown.name, action.name))
+            self.say(f"FAILSAFE {shown.name.lower().replace('_', ' ')}: {action.name.lower().replace('_', ' ')}"
+                     + (f" ({detail})" if detail else ""))
 
     def reset(self) -> None:
         """Disarmed on the ground: clear everything but the record."""
         if self.state != Failsafe.NONE:
             self.say("failsafe cleared")
         self.state, self.action = Failsafe.NONE, Action.NONE
-        self.attitude_from_mocap = False
+        self.active.clear()
+        self.distrusted = Source.NONE
+        self._mocap_fresh = True
         self._tip.reset()
         self._diverged.reset()
         self._innovation.reset()
@@ -194,19 +427,22 @@ class FailsafeMonitor:
     # ----------------------------------------------------------------------------------------------- checks
 
     def check_mocap(self, t_s: float, age_s: float) -> None:
-        if age_s <= self.p.mocap_fresh_s:
-            if self.state == Failsafe.MOCAP_GAP:  # the gap closed in time: back to normal
-                self.state, self.action = Failsafe.NONE, Action.NONE
-                self.say("mocap back: failsafe cleared")
+        fresh = age_s <= self.p.mocap_fresh_s
+        if fresh != self._mocap_fresh:
+            self._mocap_fresh = fresh
+            if self.active and not self.distrusted & Source.MOCAP:
+                self._resolve(t_s, None, "")  # flying on the mocap attitude depends on fresh poses
+        if fresh:
+            self._clear(Failsafe.MOCAP_GAP, t_s, "mocap back: failsafe cleared")
             return
         if age_s <= self.p.mocap_ride_through_s:
-            if self.state == Failsafe.NONE:
+            if Failsafe.MOCAP_GAP not in self.active and not self.distrusted & Source.MOCAP:
                 self._enter(Failsafe.MOCAP_GAP, t_s, f"no pose for {age_s * 1000:.0f} ms: riding through")
             return
         self._enter(Failsafe.MOCAP_LOST, t_s, f"no pose for {age_s:.2f} s")
 
     def check_imu(self, t_s: float, consecutive_failures: int, same_samples: int, finite: bool,
-                  mocap_fresh: bool) -> None:
+                  mocap_fresh: bool = True) -> None:
         reason = None
         if consecutive_failures >= self.p.imu_max_consecutive_failures:
             reason = f"{consecutive_failures} consecutive I2C failures"
@@ -214,29 +450,29 @@ class FailsafeMonitor:
             reason = f"data stuck for {same_samples} samples"
         elif not finite:
             reason = "non-finite data"
-        if reason is not None:
-            if self.state != Failsafe.IMU_FAILED:
-                self.attitude_from_mocap = mocap_fresh
+        if reason is not None and Failsafe.IMU_FAILED not in self.active:
+            self._mocap_fresh = self._mocap_fresh and mocap_fresh
+            on_mocap = not self.distrusted & Source.MOCAP and self._mocap_fresh
             self._enter(Failsafe.IMU_FAILED, t_s,
-                        reason + ("; flying on the mocap attitude" if self.attitude_from_mocap else
-                                  "; no mocap attitude either"))
+                        reason + ("; flying on the mocap attitude" if on_mocap else "; no mocap attitude either"))
 
     def check_attitude(self, t_s: float, tilt_rad: float, est_vs_mocap_rad: float | None,
                        mocap_innovation_m: float = 0.0) -> None:
         """Tip-over, and the estimate disagreeing with the mocap attitude. Which one is wrong? Mocap positions
         that the accelerometer cannot explain blame mocap (descend blind on the estimator); otherwise the
-        estimator is blamed and the attitude loop flies on the mocap attitude while landing."""
+        estimator is blamed and the attitude loop flies on the mocap attitude while landing. Once either is
+        distrusted there is nothing left to compare."""
         if self._tip.update(tilt_rad > self.p.tipover_tilt_rad, t_s):
             self._enter(Failsafe.TIPOVER, t_s, f"tilt {math.degrees(tilt_rad):.0f} deg")
-        if est_vs_mocap_rad is not None and not self.attitude_from_mocap and self._diverged.update(
-                est_vs_mocap_rad > self.p.estimator_divergence_rad, t_s):
+        if est_vs_mocap_rad is None or self.distrusted & (Source.ESTIMATE | Source.MOCAP | Source.IMU):
+            self._diverged.reset()
+            return
+        if self._diverged.update(est_vs_mocap_rad > self.p.estimator_divergence_rad, t_s):
             detail = f"estimate {math.degrees(est_vs_mocap_rad):.0f} deg from mocap"
             if mocap_innovation_m > 0.5 * self.p.mocap_innovation_m:
                 self._enter(Failsafe.MOCAP_INCONSISTENT, t_s, detail + f", mocap {mocap_innovation_m:.2f} m from "
                                                                        "the inertial prediction: mocap blamed")
             else:
-                if self.state != Failsafe.ESTIMATOR_DIVERGED:
-                    self.attitude_from_mocap = True
                 self._enter(Failsafe.ESTIMATOR_DIVERGED, t_s, detail + ": flying on the mocap attitude")
 
     def check_mocap_consistency(self, t_s: float, innovation_m: float) -> None:
@@ -245,6 +481,18 @@ class FailsafeMonitor:
         if self._innovation.update(innovation_m > self.p.mocap_innovation_m, t_s):
             self._enter(Failsafe.MOCAP_INCONSISTENT, t_s,
                         f"mocap {innovation_m:.2f} m from the inertial prediction: check the axis mapping")
+
+    def check_mocap_rate(self, t_s: float, rate_rads: float) -> None:
+        """The mocap attitude turned between two consecutive poses faster than any vehicle can (a changed axis
+        convention, a swapped rigid body): mocap is not trusted, whether or not the IMU is there to compare."""
+        if rate_rads > self.p.mocap_max_rate_rads:
+            self._enter(Failsafe.MOCAP_INCONSISTENT, t_s,
+                        f"mocap attitude jumped at {rate_rads:.0f} rad/s between poses: check the axis mapping")
+
+    def check_authority(self, t_s: float, lost: bool, detail: str = "") -> None:
+        if lost:
+            self._enter(Failsafe.AUTHORITY_LOST, t_s, detail or "commanded and measured angular acceleration "
+                                                                 "disagree while saturated")
 
     def check_geofence(self, t_s: float, position_m: tuple[float, float, float]) -> None:
         lo, hi = self.p.geofence_min_m, self.p.geofence_max_m
@@ -274,14 +522,15 @@ class FailsafeMonitor:
 
     def check_link(self, t_s: float, lost: bool) -> None:
         if not lost:
-            if self.state == Failsafe.LINK_LOST and self.action == Action.HOLD:
-                self.state, self.action = Failsafe.NONE, Action.NONE
-                self.say("link back: failsafe cleared")
+            if self.active.get(Failsafe.LINK_LOST) == Action.HOLD:
+                self._clear(Failsafe.LINK_LOST, t_s, "link back: failsafe cleared")
             self._link_lost_since = None
             return
         if self._link_lost_since is None:
             self._link_lost_since = t_s
-        self._enter(Failsafe.LINK_LOST, t_s, f"lost for {t_s - self._link_lost_since:.1f} s")
+        lost_s = t_s - self._link_lost_since
+        self._enter(Failsafe.LINK_LOST, t_s, f"lost for {lost_s:.1f} s",
+                    Action.LAND if lost_s >= self.p.link_hold_s else Action.HOLD)
 
 
 def tilt_from_accel(accel: tuple[float, float, float]) -> float:

@@ -8,6 +8,7 @@ the start of the flight loops.
 |---|---|---|
 | mocap-loss | the mocap emitter stops sending for DURATION (default: for good) | |
 | mocap-axes | the bridge sends another axis convention for DURATION | convention (default yup) |
+| mocap-jump | the poses jump ARG metres along +x for DURATION (a reflection, a swapped marker) | metres (default 5) |
 | i2c-nack | the MPU-9250 NACKs (errno 121) for DURATION | |
 | imu-stuck | the MPU-9250 returns the same bytes for DURATION | |
 | motor-efficiency | motor 0 gives ARG of its thrust from T on (a damaged prop) | fraction (default 0.5) |
@@ -26,7 +27,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-KINDS = ("mocap-loss", "mocap-axes", "i2c-nack", "imu-stuck", "motor-efficiency", "wind-gust", "loop-stall",
+KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "i2c-nack", "imu-stuck", "motor-efficiency", "wind-gust", "loop-stall",
          "torque", "gcs-loss", "gyro-bias")
 
 
@@ -61,7 +62,7 @@ def parse_fault(spec: str) -> Fault:
     if t < 0 or (duration is not None and duration <= 0):
         raise FaultSpecError(f"--fault {spec!r}: expected T >= 0 and DURATION > 0")
     arg = parts[2] if len(parts) > 2 and parts[2] != "" else None
-    if kind in ("motor-efficiency", "wind-gust", "loop-stall", "torque", "gyro-bias") and arg is not None:
+    if kind in ("motor-efficiency", "wind-gust", "loop-stall", "torque", "gyro-bias", "mocap-jump") and arg is not None:
         try:
             float(arg)
         except ValueError:
@@ -103,6 +104,8 @@ class FaultInjector:
         elif f.kind == "mocap-axes":
             self._axes_before = world.emitter.axes.name
             world.emitter.set_axes(f.arg or "yup")
+        elif f.kind == "mocap-jump":
+            world.emitter.offset_m = (float(f.arg or 5.0), 0.0, 0.0)
         elif f.kind == "i2c-nack":
             # transactions to refuse: reads and retries at 200 Hz (~10 min when no duration is given)
             reads = 250_000 if f.duration_s is None else int(f.duration_s * 400) + 1
@@ -137,6 +140,8 @@ class FaultInjector:
         plant, bus = world.plant, world.bus
         if f.kind == "mocap-axes" and self._axes_before is not None:
             world.emitter.set_axes(self._axes_before)
+        elif f.kind == "mocap-jump":
+            world.emitter.offset_m = (0.0, 0.0, 0.0)
         elif f.kind == "i2c-nack":
             bus.clear_faults(self.imu_address)
         elif f.kind == "imu-stuck":

@@ -116,6 +116,7 @@ class MocapEmitter:
         self._queue: deque[tuple[float, bytes]] = deque()  # (send time s, datagram); FIFO: constant latency
         self._paused_until_s = -math.inf
 
+        self.offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # a glitch added to the position (faults)
         self.captures = 0  # capture instants reached
         self.dropped = 0  # lost to dropout_prob
         self.paused = 0  # skipped by pause()
@@ -213,10 +214,11 @@ class MocapEmitter:
         n = rng.standard_normal(6)
         position, q = truth_fn()
         ps, qs = self._pos_sigma, self._att_sigma
+        off = self.offset_m
         p_noisy = (
-            position[0] + ps * float(n[0]),
-            position[1] + ps * float(n[1]),
-            position[2] + ps * float(n[2]),
+            position[0] + ps * float(n[0]) + off[0],
+            position[1] + ps * float(n[1]) + off[1],
+            position[2] + ps * float(n[2]) + off[2],
         )
         # Small rotation in the body frame: q (x) exp(dtheta / 2).
         q_noisy = quat_normalize(

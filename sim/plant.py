@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightstack.rotation import quat_normalize, quat_rotate_inv, quat_to_euler
+from flightstack.rotation import quat_conj, quat_mul, quat_normalize, quat_rotate_inv, quat_to_euler
 from sim.disturbances import DisturbanceParams, DisturbanceSchedule
 
 Vec3 = tuple[float, float, float]
@@ -187,7 +187,17 @@ class Plant:
     z = 0 in flight, a `Touchdown` (time, speed norm, tilt) is appended to `touchdowns`; faster than
     crash_speed_mps or tilted more than crash_tilt_rad is a crash (`crashed`, `crash_reason`, `crash_t_s`).
     A landed vehicle is levelled and rests; a crashed one lies where it hit and never lifts off again.
+
+    A tilted touchdown does not level the vehicle at once: it rocks onto its legs, its tilt decaying to level
+    with time constant SETTLE_TIME_CONSTANT_S about the tilt's own axis, and the body rates of that rotation are
+    what the gyro reads (an attitude that jumped without a rate would be a sensor no estimator could follow).
+    Likewise the stop: the body origin rests at once, but the accelerometer reads the deceleration of a stop
+    over CONTACT_TIME_CONSTANT_S (an exponential whose integral is the velocity at contact), so an inertial
+    velocity estimate sees the vehicle come to rest.
     """
+
+    SETTLE_TIME_CONSTANT_S = 0.04  # ASSUMPTION: ~0.1 s for a 550 mm quadrotor to rock level on its legs
+    CONTACT_TIME_CONSTANT_S = 0.02  # ASSUMPTION: legs and ground stop the vehicle in a few tens of ms
 
     def __init__(
         self,
@@ -232,8 +242,10 @@ class Plant:
         self.crash_reason: str | None = None
         self.crash_t_s: float | None = None
         self.on_ground = self._p[2] <= 0.0
+        self._settle: tuple[tuple[float, float, float, float], Vec3, float, float] | None = None
+        self._stop: tuple[Vec3, float] | None = None  # (velocity at contact, contact time) for the accelerometer
         if self.on_ground:
-            self._rest()
+            self._rest(settle=False)
 
         self._build_constants()
         self._update_motor_sums()
@@ -276,14 +288,45 @@ class Plant:
         self._expo = float(p.thrust_expo)
         self._tmax = tuple(p.thrust_max_n * s for s in p.thrust_scale)
 
-    def _rest(self) -> None:
-        """Put the vehicle at rest on the ground: z = 0, no motion, level (yaw kept)."""
+    def _rest(self, settle: bool = True) -> None:
+        """Put the vehicle at rest on the ground: z = 0, no motion, levelled (yaw kept) — at once at start-up,
+        or by rocking onto its legs after a touchdown (`_settle_to`)."""
         self._p = (self._p[0], self._p[1], 0.0)
         self._v = (0.0, 0.0, 0.0)
         self._w = (0.0, 0.0, 0.0)
-        if not self.crashed:
-            yaw = quat_to_euler(self._q)[2]
-            self._q = (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
+        self._settle = None
+        if self.crashed:
+            return
+        yaw = quat_to_euler(self._q)[2]
+        level = (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
+        r = quat_mul(quat_conj(level), self._q)  # the tilt left once yaw is taken out
+        if r[0] < 0.0:
+            r = (-r[0], -r[1], -r[2], -r[3])
+        sin_half = math.sqrt(r[1] * r[1] + r[2] * r[2] + r[3] * r[3])
+        theta = 2.0 * math.atan2(sin_half, r[0])
+        if not settle or theta < 1e-6:
+            self._q = level
+            return
+        axis = (r[1] / sin_half, r[2] / sin_half, r[3] / sin_half)
+        self._settle = (level, axis, theta, self._t)
+        self._settle_to(self._t)
+
+    def _settle_to(self, t: float) -> None:
+        """Attitude and body rates at time t of the rocking after a tilted touchdown:
+        q = level ⊗ rot(axis, θ), θ = θ0 exp(-(t - t0)/τ), body rate θ' axis."""
+        level, axis, theta0, t0 = self._settle  # type: ignore[misc]
+        tau = self.SETTLE_TIME_CONSTANT_S
+        age = t - t0
+        if age >= 8.0 * tau:  # tilt below 3e-4 of its start: level, at rest
+            self._q = level
+            self._w = (0.0, 0.0, 0.0)
+            self._settle = None
+            return
+        theta = theta0 * math.exp(-age / tau)
+        c, sn = math.cos(0.5 * theta), math.sin(0.5 * theta)
+        self._q = quat_normalize(quat_mul(level, (c, axis[0] * sn, axis[1] * sn, axis[2] * sn)))
+        rate = -theta / tau
+        self._w = (axis[0] * rate, axis[1] * rate, axis[2] * rate)
 
     def _update_motor_sums(self) -> None:
         """Constants of the motor sums: S(t) = S_c + dS * decay for thrust and the three torques."""
@@ -395,6 +438,11 @@ class Plant:
 
     def _sit(self, t_end: float) -> None:
         """On the ground up to t_end, or until the net vertical force lifts the vehicle off."""
+        self._sit_motors(t_end)
+        if self._settle is not None:
+            self._settle_to(self._t)
+
+    def _sit_motors(self, t_end: float) -> None:
         ms = self._m
         t = self._t
         if self.crashed:
@@ -590,6 +638,7 @@ class Plant:
         r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
         tilt = math.acos(max(-1.0, min(1.0, r33)))
         self.touchdowns.append(Touchdown(self._t, speed, tilt))
+        self._stop = ((vx, vy, vz), self._t)
         p = self.params
         if speed > p.crash_speed_mps:
             self._crash(f"touchdown at {speed:.2f} m/s > {p.crash_speed_mps:.2f} m/s")
@@ -669,7 +718,18 @@ class Plant:
         """
         q = self._q
         if self.on_ground:
-            return quat_rotate_inv(q, (0.0, 0.0, self._g))
+            ax = ay = 0.0
+            az = self._g
+            if self._stop is not None:
+                (v0x, v0y, v0z), t0 = self._stop
+                tau = self.CONTACT_TIME_CONSTANT_S
+                age = self._t - t0
+                if age < 10.0 * tau:
+                    k = -math.exp(-age / tau) / tau  # a = d/dt (v0 exp(-age/tau))
+                    ax, ay, az = k * v0x, k * v0y, az + k * v0z
+                else:
+                    self._stop = None
+            return quat_rotate_inv(q, (ax, ay, az))
         kx, ky, kz = self.params.drag_per_s
         vx, vy, vz = self._v
         wx, wy, wz = self._dist.wind_mps

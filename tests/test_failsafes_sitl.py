@@ -202,3 +202,46 @@ def test_estimator_divergence_lands_on_the_mocap_attitude():
     assert div[1] == "LAND" and div[2] - t0 < 0.4
     assert s["failsafe_landed"] and not s["crashed"]
     assert [f[0] for f in fired(s)] == ["ESTIMATOR_DIVERGED"]  # no false tip-over from the diverged estimate
+
+
+def test_a_mocap_glitch_across_the_fence_is_not_believed():
+    # GIVEN a hover 4 m inside the fence WHEN the poses jump 5 m for 0.1 s (a reflection: outside the fence, and
+    # outside the observer's gate) THEN the fence and the landing read the filtered position: no failsafe, the
+    # vehicle holds (before: GEOFENCE -> a landing flown from the false position, 1.4 m/s touchdown)
+    _, s = fly(["mocap-jump@6:0.1:5"])
+    assert s["ok"] and s["failsafes"] == [], s["failsafes"]
+    assert s["tracking_error"]["hold"]["max_m"] < 0.15
+
+
+def test_a_real_breach_still_lands(tmp_path):
+    # a mission that really flies through a fence 0.5 m ahead: the filtered position crosses it too
+    plan = tmp_path / "through.yaml"
+    plan.write_text("mission:\n  - takeoff: {altitude_m: 1.0}\n  - goto: {position_m: [1.5, 0.0, 1.0]}\n"
+                    "  - land: {}\n")
+    over = tmp_path / "fence.yaml"
+    over.write_text(yaml.safe_dump({"safety": {"geofence_max_m": [0.5, 4.0, 3.0]}}))
+    from flightstack.missions import load_mission
+    s = Sitl(load_config([QUAD, over]), load_mission(str(plan)), seed=1).run(timeout_s=60.0)
+    fence = next(f for f in fired(s) if f[0] == "GEOFENCE")
+    assert fence[1] == "LAND" and s["failsafe_landed"] and not s["crashed"]
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_no_false_alarm_at_a_tilted_touchdown_in_random_wind(seed, tmp_path):
+    # GIVEN the Fig. 6c random force (12 N) WHEN the demo lands, tilted by the wind THEN no failsafe: the plant now
+    # rocks the vehicle level on its legs with the rates the gyro sees (before: the plant levelled it at once and
+    # 36 of 40 flights ended with ESTIMATOR_DIVERGED 0.1 s after touchdown). 40 seeds: the slow test below.
+    _, s = fly(mission="demo", seed=seed, overlay={"sim": {"disturbance": {"random_force_max_n": 12.0}}},
+               tmp_path=tmp_path)
+    assert s["ok"] and s["failsafes"] == [] and not s["crashed"], (s["failsafes"], s["touchdowns"])
+
+
+@pytest.mark.slow
+def test_no_false_alarm_at_tilted_touchdowns_in_random_wind_over_40_seeds(tmp_path):
+    bad = []
+    for seed in range(1, 41):
+        _, s = fly(mission="demo", seed=seed, overlay={"sim": {"disturbance": {"random_force_max_n": 12.0}}},
+                   tmp_path=tmp_path)
+        if not s["ok"] or s["failsafes"] or s["crashed"]:
+            bad.append((seed, s["failsafes"], s["touchdowns"]))
+    assert bad == []

@@ -161,6 +161,12 @@ class PositionController:
         self.u1_mps2 = u1
         return AttitudeSetpoint(t_s, roll, pitch, psi, u1)
 
+    def set_max_tilt(self, max_tilt_rad: float) -> None:
+        """Change the tilt limit of (17) (a degraded failsafe landing flies gentler than normal flight)."""
+        if not (0.0 < max_tilt_rad < 0.5 * math.pi):
+            raise ValueError(f"max_tilt_rad = {max_tilt_rad!r}: must be in (0, pi/2)")
+        self._tan_tilt = math.tan(max_tilt_rad)
+
     def reset(self) -> None:
         for ax in self.axes:
             ax.reset()
