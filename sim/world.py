@@ -176,7 +176,15 @@ class World:
             self._apply_pwm(t)
             self._pwm_next_ns = _NEVER
             return
-        self._pwm_next_ns = _to_ns(nxt) if self._motor_pulses(nxt) != self._pulses else _NEVER
+        if self._motor_pulses(nxt) == self._pulses:
+            self._pwm_next_ns = _NEVER
+            return
+        # The first whole ns at or after the boundary: rounded to the nearest ns, a boundary one float ulp above it
+        # would be handled before the chip latches, and the event would repeat at the same instant forever.
+        ns = _to_ns(nxt)
+        while ns * 1e-9 < nxt:
+            ns += 1
+        self._pwm_next_ns = ns
 
     def close(self) -> None:
         if self.emitter is not None:
