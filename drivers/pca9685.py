@@ -7,7 +7,9 @@ disarmed pulse to every motor channel, because ESCs arm only on a continuous val
 OCH = 0 all of them latch at the same STOP, at the next PWM period boundary.
 
 SAFETY: `safe()` writes the disarmed pulse to every motor channel; `close()` calls it. Non-finite pulses
-are replaced by the disarmed pulse (counted in `invalid_pulses`).
+are replaced by the disarmed pulse (counted in `invalid_pulses`). The disarmed pulse itself must be below
+`DISARMED_PULSE_MAX_US` whatever the caller passes: no configuration, argument or default can make "disarmed"
+a throttle command.
 """
 
 from __future__ import annotations
@@ -21,6 +23,13 @@ from drivers import pca9685_registers as P
 from drivers.bus import I2C_BLOCK_MAX, RETRYABLE_ERRNOS, I2CBus
 
 WAKE_WAIT_S = 2 * P.OSCILLATOR_STARTUP_S  # >= 500 us between clearing SLEEP and RESTART, with margin
+
+#: SAFETY hard limit (µs): the disarmed pulse must be shorter than this, whatever the configuration says.
+#: Hobby PWM ESCs are calibrated with a 1000 µs low end (BLHeli_S: 1000–2000 µs) and arm only on a pulse they read
+#: as zero throttle, below about 1100 µs; a longer "disarmed" pulse can spin an ESC that kept its factory
+#: calibration. 0 (no pulse at all) is not offered: an ESC without a signal stops but does not arm, and a valid
+#: minimum pulse is the stop command the ESCs expect.
+DISARMED_PULSE_MAX_US = 1100.0
 
 
 class PwmError(RuntimeError):
@@ -37,7 +46,7 @@ class Pca9685:
     pwm_rate_hz: requested PWM frame rate (Hz); the achieved rate is `frequency_hz` (400 -> 406.9 Hz).
     oscillator_hz: the oscillator frequency assumed for the PRE_SCALE and count maths (Hz); 25 MHz nominal,
         calibrate it with a scope (hardware.md §2.1).
-    disarmed_pulse_us: the pulse that keeps ESCs disarmed / motors stopped (us).
+    disarmed_pulse_us: the pulse that keeps ESCs disarmed / motors stopped (us); in (0, DISARMED_PULSE_MAX_US).
     retries: extra attempts per transfer on errno 121/110/5.
     """
 
@@ -81,9 +90,12 @@ class Pca9685:
         self.frequency_hz = P.frequency_for(prescale, oscillator_hz)  # what the chip really runs at
         self.period_us = 1e6 / self.frequency_hz
         self._counts_per_us = P.COUNTS_PER_PERIOD * self.frequency_hz / 1e6
-        if not 0.0 < disarmed_pulse_us < self.period_us:
+        top = min(self.period_us, DISARMED_PULSE_MAX_US)
+        if not 0.0 < disarmed_pulse_us < top:  # SAFETY: also refuses NaN
             raise ValueError(
-                f"disarmed_pulse_us must be in (0, {self.period_us:.1f}) us at {self.frequency_hz:.1f} Hz"
+                f"disarmed_pulse_us must be in (0, {top:.1f}) us (at {self.frequency_hz:.1f} Hz; a disarmed pulse "
+                f"of {DISARMED_PULSE_MAX_US:g} us or more can spin an ESC calibrated to the usual 1000 us low end), "
+                f"got {disarmed_pulse_us!r}"
             )
         self.disarmed_pulse_us = float(disarmed_pulse_us)
         self._first_register = P.led_on_l(chans[0])

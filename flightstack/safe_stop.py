@@ -44,10 +44,21 @@ class SafeStopResult:
     message: str
 
 
-def _make_pwm(bus: Any, cfg: Any, sleep_s: Callable[[float], None]) -> Pca9685:
-    return Pca9685(bus, cfg.pwm.address, sleep_s=sleep_s, channels=[m.channel for m in cfg.vehicle.motors],
-                   pwm_rate_hz=cfg.output.pwm_rate_hz, oscillator_hz=cfg.pwm.oscillator_hz,
-                   disarmed_pulse_us=cfg.output.disarmed_pulse_us)
+#: The pulse written when the configuration's own is refused by the driver (above DISARMED_PULSE_MAX_US: only a
+#: Config built by hand can hold one, the loader refuses it): the usual ESC low end.
+FALLBACK_PULSE_US = 1000.0
+
+
+def _make_pwm(bus: Any, cfg: Any, sleep_s: Callable[[float], None]) -> tuple[Pca9685, str]:
+    """The driver with the configured disarmed pulse, or with FALLBACK_PULSE_US if the driver refuses that pulse
+    (SAFETY: the driver never takes a disarmed pulse at or above its hard limit); the note says which."""
+    kw = dict(sleep_s=sleep_s, channels=[m.channel for m in cfg.vehicle.motors], pwm_rate_hz=cfg.output.pwm_rate_hz,
+              oscillator_hz=cfg.pwm.oscillator_hz)
+    try:
+        return Pca9685(bus, cfg.pwm.address, disarmed_pulse_us=cfg.output.disarmed_pulse_us, **kw), ""
+    except ValueError as exc:
+        pwm = Pca9685(bus, cfg.pwm.address, disarmed_pulse_us=FALLBACK_PULSE_US, **kw)
+        return pwm, f" (the configured pulse was refused: {exc}; wrote {FALLBACK_PULSE_US:g} us instead)"
 
 
 def _block(pwm: Pca9685) -> list[int]:
@@ -65,7 +76,7 @@ def safe_stop(bus: Any, cfg: Any, *, sleep_s: Callable[[float], None] = time.sle
     sleep_s: blocking wait (s) for retries and the oscillator start-up of a re-initialisation.
     Never raises for bus errors: the result says what happened.
     """
-    pwm = _make_pwm(bus, cfg, sleep_s)
+    pwm, note = _make_pwm(bus, cfg, sleep_s)
     addr = pwm.address
     block = _block(pwm)
     first = P.led_on_l(pwm.channels[0])
@@ -91,7 +102,8 @@ def safe_stop(bus: Any, cfg: Any, *, sleep_s: Callable[[float], None] = time.sle
         if list(back) == block:
             return SafeStopResult(True, method, pwm.disarmed_pulse_us, pwm.channels,
                                   f"PCA9685 0x{addr:02X}: disarmed pulse {pwm.disarmed_pulse_us:g} us on channels "
-                                  f"{','.join(map(str, pwm.channels))} ({method}, {pwm.frequency_hz:.1f} Hz)")
+                                  f"{','.join(map(str, pwm.channels))} ({method}, {pwm.frequency_hz:.1f} Hz)"
+                                  f"{note}")
         last_error = f"read back {list(back)} instead of {block}"
     return SafeStopResult(False, "failed", pwm.disarmed_pulse_us, pwm.channels,
                           f"PCA9685 0x{addr:02X}: could not write the disarmed pulse after {ATTEMPTS} attempts: "
