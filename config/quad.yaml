@@ -3,7 +3,9 @@
 # Units are SI unless the key says otherwise (_deg, _us, _hz, _dps, _g); degrees are converted to radians once,
 # by the loader. Frames: world NWU (x north/forward, y west/left, z up), body FLU. Quaternions (w, x, y, z).
 # "ASSUMPTION" marks every constant the paper does not give; each is kept consistent with the ratios of Table 1.
-# Check a file with:  flightstack check-config config/quad.yaml [overlay.yaml ...]
+# Check a file with:  flightstack check-config config/quad.yaml [overlay.yaml ...]  (it also loads the parameter
+# overlay mavlink.params_overlay if a ground station saved one, as `run` and `sitl` do). Every number has a range:
+# see the class docstrings in flightstack/config.py.
 
 vehicle:
   name: paper-quad
@@ -29,6 +31,8 @@ vehicle:
 output:
   # ESC pulse widths. The thrust curve is ArduPilot's MOT_THST_EXPO model: T = Fmax((1-e)a + e a²),
   # a = (pulse - pulse_min)/(pulse_max - pulse_min). ASSUMPTION: expo 0.65 (ArduPilot's default), 1100–1900 µs.
+  # SAFETY: pulse_min_us 900–1400, pulse_max_us 1600–2100 (at least 400 apart); the disarmed pulse at most
+  # pulse_min_us and below the hard limit of 1100 µs that no setting lifts (ESCs arm below ~1100 µs).
   pulse_min_us: 1100.0             # slowest spinning pulse when armed
   pulse_max_us: 1900.0
   disarmed_pulse_us: 1000.0        # written whenever the vehicle is not armed
@@ -132,7 +136,9 @@ safety:                            # pre-arm checks and failsafes (flightstack/s
   imu_stuck_samples: 40            # 200 ms of identical data -> IMU failed
   tipover_tilt_deg: 60.0           # crash / tip-over -> disarm
   tipover_time_s: 0.3
-  geofence_min_m: [-4.0, -4.0, -1.0]   # box in the local frame (x forward, y left, z up)
+  # box in the local frame (x forward, y left, z up): |x|, |y| <= 100 m, z in [-5, 50] m, and it must contain the
+  # take-off box [-0.5, 0.5] x [-0.5, 0.5] x [-0.1, 0.5] m around the origin
+  geofence_min_m: [-4.0, -4.0, -1.0]
   geofence_max_m: [4.0, 4.0, 3.0]
   overrun_window_s: 1.0
   overrun_max_per_window: 20       # sustained overruns -> land

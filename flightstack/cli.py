@@ -13,6 +13,7 @@ EXIT_CONFIG = 2
 
 
 def _config_paths(args: argparse.Namespace) -> list[str]:
+    """The --config files (default config/quad.yaml) and the --optional-config files that exist, in order."""
     from pathlib import Path
 
     from flightstack.config import default_config_path
@@ -24,10 +25,22 @@ def _config_paths(args: argparse.Namespace) -> list[str]:
 
 
 def _load(args: argparse.Namespace):
-    """The configuration files, plus the parameters a ground station saved (mavlink.params_overlay) if any."""
-    from flightstack.mavlink.params import load_config_with_overlay
+    """The configuration every command flies with: `flightstack.config.load_layered` of the --config files (default
+    config/quad.yaml), the --optional-config files that exist and the parameter overlay a ground station saved
+    (mavlink.params_overlay) if it exists."""
+    from flightstack.config import default_config_path, load_layered
 
-    return load_config_with_overlay(_config_paths(args))
+    paths = list(args.config) if getattr(args, "config", None) else [str(default_config_path())]
+    return load_layered(paths, optional=getattr(args, "optional_config", None) or ())
+
+
+def startup_failure(exc: BaseException, hint: str = "") -> int:
+    """One line for a vehicle that could not start (a socket the configuration names, a device that does not
+    answer, a vehicle that is not still); the exit code: the exception's `exit_code` (BindError: 2 if the
+    configuration cannot work on this host, 1 if the port is in use), else 1 (the environment)."""
+    text = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+    print(f"error: {' '.join((text + hint).split())}", file=sys.stderr)
+    return int(getattr(exc, "exit_code", 1))
 
 
 def _add_config(p: argparse.ArgumentParser) -> None:
@@ -41,11 +54,21 @@ def _add_config(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_check_config(args: argparse.Namespace) -> int:
-    from flightstack.config import load_config, summary
+    """Load exactly what the runtime would (`load_layered`) and say which files that was."""
+    import os
 
-    files = list(args.files)
-    cfg = load_config(files)
-    print(f"OK {' + '.join(files)}")
+    from flightstack.config import load_layered, params_overlay_path, summary
+
+    cfg = load_layered(list(args.files), optional=args.optional_config or ())
+    loaded = [os.path.realpath(s) for s in cfg.sources]
+    print(f"OK {' + '.join(cfg.sources)}")
+    for p in args.optional_config or ():
+        print(f"optional overlay {p}: {'loaded' if os.path.realpath(p) in loaded else 'absent, not applied'}")
+    overlay = params_overlay_path(cfg)
+    if os.path.realpath(overlay) in loaded:
+        print(f"parameter overlay (mavlink.params_overlay): {overlay} (loaded)")
+    else:
+        print(f"parameter overlay (mavlink.params_overlay): none yet at {overlay}")
     print(summary(cfg))
     return 0
 
@@ -142,8 +165,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Finite-time sliding-mode flight stack (MPU-9250 + PCA9685 on a Raspberry Pi, or SITL).")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    p = sub.add_parser("check-config", help="validate YAML files (base + overlays) and summarise them")
+    p = sub.add_parser("check-config", help="validate YAML files (base + overlays) and summarise them; reads what "
+                                            "`run`/`sitl` read: also the parameter overlay (mavlink.params_overlay)")
     p.add_argument("files", nargs="+", metavar="FILE")
+    p.add_argument("--optional-config", action="append", metavar="FILE",
+                   help="an overlay applied after the files only if it exists (as for `run`)")
     p.set_defaults(func=cmd_check_config)
 
     p = sub.add_parser("gains", help="gain tools: reach-time bound (15), PID -> finite-time renaming (25)")
@@ -221,7 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from flightstack.config import ConfigError
+    from flightstack.config import BindError, ConfigError
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -236,6 +262,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for line in exc.problems:
             print(f"  {line}", file=sys.stderr)
         return EXIT_CONFIG
+    except BindError as exc:  # a socket the configuration names, at start-up (outputs are already disarmed)
+        return startup_failure(exc)
     except KeyboardInterrupt:
         return 130
 

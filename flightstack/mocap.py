@@ -8,6 +8,7 @@ sender's timestamps, not from arrival times (reference/hardware.md §6: Wi-Fi ad
 
 from __future__ import annotations
 
+import errno
 import math
 import socket
 from collections.abc import Sequence
@@ -109,7 +110,10 @@ class MocapReceiver:
     # ---------------------------------------------------------------------------------------------- socket
 
     def open(self) -> None:
-        """Create the non-blocking UDP socket and bind it to (bind_address, port)."""
+        """Create the non-blocking UDP socket and bind it to (bind_address, port).
+
+        Raises `flightstack.config.BindError` (an OSError with the errno) naming mocap.bind_address / mocap.port
+        if the address is not on this host, the port is in use or not allowed."""
         if self._sock is not None:
             raise RuntimeError("MocapReceiver already open")
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -119,9 +123,14 @@ class MocapReceiver:
             # the kernel's queue before the next drain. Best effort: the kernel caps it at net.core.rmem_max.
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
             sock.bind((self._bind_address, self._requested_port))
-        except OSError:
+        except (OSError, ValueError) as exc:
             sock.close()
-            raise
+            from flightstack.config import BindError
+
+            code = getattr(exc, "errno", None) or errno.EINVAL
+            reason = getattr(exc, "strerror", None) or str(exc)
+            raise BindError(code, f"mocap: cannot receive on UDP {self._bind_address}:{self._requested_port} "
+                                  f"(mocap.bind_address, mocap.port): {reason}") from None
         self._sock = sock
 
     def close(self) -> None:

@@ -636,28 +636,47 @@ def _angle_between(a: tuple[float, float, float, float], b: tuple[float, float, 
 def run_on_hardware(args: Any) -> int:
     """`flightstack run`: the runtime on the Pi with smbus2 and the real clock. SIGINT/SIGTERM -> disarmed, exit 0."""
     from drivers.bus import BusUnavailableError, open_smbus
-    from flightstack.cli import _load
+    from drivers.mpu9250 import ImuError
+    from drivers.pca9685 import PwmError
+    from flightstack.cli import _load, startup_failure
     from flightstack.clock import RealClock
-    from flightstack.missions import load_mission
+    from flightstack.config import BindError
+    from flightstack.missions import MissionError, load_mission
 
     cfg = _load(args)
-    if args.mission == "gcs":
-        from flightstack.mavlink.gcs_mission import GcsMission
+    try:
+        if args.mission == "gcs":
+            from flightstack.mavlink.gcs_mission import GcsMission
 
-        mission = GcsMission.from_config(cfg)
-    else:
-        mission = load_mission(args.mission)
+            mission = GcsMission.from_config(cfg)
+        else:
+            mission = load_mission(args.mission)
+    except MissionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     try:
         bus = open_smbus(cfg.imu.bus)
     except BusUnavailableError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     clock = RealClock(spin_us=0.0)
-    stack = FlightStack(cfg, bus, clock, mission, auto_arm=args.auto_arm)
     from flightstack.mavlink.endpoint import attach_endpoint
+    from flightstack.mavlink.signing import KeyFileError
 
     tlog = args.tlog or (str(Path(args.log) / time.strftime("mavlink-%Y%m%d-%H%M%S.tlog")) if args.log else None)
-    endpoint = attach_endpoint(stack, cfg, links=args.mavlink or None, tlog_path=tlog)
+    try:  # nothing is written to the chips before stack.start(): only the bus needs closing on a failure here
+        stack = FlightStack(cfg, bus, clock, mission, auto_arm=args.auto_arm)
+        endpoint = attach_endpoint(stack, cfg, links=args.mavlink or None, tlog_path=tlog)
+    except KeyFileError as exc:  # the key file changed since the configuration was checked
+        bus.close()
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except BindError as exc:
+        bus.close()
+        return startup_failure(exc)
+    except BaseException:
+        bus.close()
+        raise
 
     def on_signal(signum: int, frame: Any) -> None:
         stack.request_stop()
@@ -671,7 +690,10 @@ def run_on_hardware(args: Any) -> int:
     warmup_ticks = int(cfg.loops.attitude_hz)  # 1 s of attitude ticks, then freeze the garbage collector
     log = None
     try:
-        stack.start()  # PWM disarmed, IMU configured and checked, gyro calibrated at rest
+        try:
+            stack.start()  # PWM disarmed, IMU configured and checked, gyro calibrated at rest
+        except (BindError, ImuError, PwmError) as exc:  # the finally below leaves the outputs disarmed
+            return startup_failure(exc)
         rt = apply_realtime(DEFAULT_FIFO_PRIORITY, None, True, True)
         stack.event(rt.summary())
         for w in rt.warnings:
@@ -697,7 +719,11 @@ def run_on_hardware(args: Any) -> int:
         stack.run(on_tick=on_tick)
     finally:
         notifier.stopping()
-        stack.shutdown()
+        if stack.pwm.is_open:
+            stack.shutdown()
+        else:  # the PCA9685 never opened (it did not answer): nothing can be written to it; close the rest
+            stack.mocap.close()
+            stack.scheduler.close()
         endpoint.close()
         if log is not None:
             log.close()

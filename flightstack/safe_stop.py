@@ -7,7 +7,9 @@ something outside the dead process has to tell it to stop (hardware.md §5).
 
 What is written: the disarmed pulse (`output.disarmed_pulse_us`, a valid minimum pulse, which the reference
 prefers over "full off", hardware.md §2.3) on the configured motor channels, as one auto-increment block, the
-same write the runtime makes. Only the motor block, not ALL_LED: other channels may drive other things.
+same write the runtime makes. Only the motor block, not ALL_LED: other channels may drive other things. SAFETY: the
+driver refuses a disarmed pulse at or above its hard limit (1100 µs, `DISARMED_PULSE_MAX_US`); handed one (only a
+Config built by hand can hold it), this writes `FALLBACK_PULSE_US` = 1000 µs instead and says so.
 If the chip is not running at the configured PWM rate (asleep after a power cycle, another prescale), the pulse
 counts would be wrong, so the chip is re-initialised first with the driver's `open()` (which itself ends with
 the disarmed pulses). The block is read back and compared.

@@ -303,9 +303,12 @@ def _mission(cfg: Config, name: str) -> Mission:
 
 
 def run_sitl(args: Any) -> int:
-    from flightstack.cli import _load
-
+    from drivers.mpu9250 import ImuError
+    from drivers.pca9685 import PwmError
+    from flightstack.cli import _load, startup_failure
+    from flightstack.config import BindError, link_url_problem
     from flightstack.missions import MissionError
+    from flightstack.mavlink.signing import KeyFileError
     from sim.faults import FaultSpecError, parse_fault
 
     cfg = _load(args)
@@ -315,9 +318,29 @@ def run_sitl(args: Any) -> int:
     except (MissionError, FaultSpecError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    # command-line values that reach the world and the stack: refused here with the option, not deep inside
     port = cfg.mocap.port if getattr(args, "mocap_port", None) is None else args.mocap_port
-    sitl = Sitl(cfg, mission, seed=args.seed, lockstep=args.lockstep, mocap_port=port, quiet=args.quiet,
-                faults=faults, log_dir=args.log)
+    problems = []
+    if not 0 <= port <= 65535:
+        problems.append(f"--mocap-port: expected 0..65535, found {port}")
+    if args.seed is not None and not 0 <= args.seed <= 2**32 - 1:
+        problems.append(f"--seed: expected 0..{2**32 - 1}, found {args.seed}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= 0.0):
+        problems.append(f"--duration: expected a finite number of seconds >= 0, found {args.duration}")
+    for url in args.mavlink or ():
+        reason = link_url_problem(url)
+        if reason:
+            problems.append(f"--mavlink: expected {reason}, found {url!r}")
+    if problems:
+        for line in problems:
+            print(f"error: {line}", file=sys.stderr)
+        return 2
+    try:
+        sitl = Sitl(cfg, mission, seed=args.seed, lockstep=args.lockstep, mocap_port=port, quiet=args.quiet,
+                    faults=faults, log_dir=args.log)
+    except (KeyFileError, ValueError) as exc:  # the key file changed since the check, or the world refused a value
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     import signal
 
     def on_signal(signum: int, frame: Any) -> None:  # SIGTERM / SIGINT: disarmed pulses, clean exit
@@ -326,15 +349,23 @@ def run_sitl(args: Any) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     endpoint = None
-    if args.mission == "gcs" or args.mavlink or not args.lockstep:
-        # MAVLink links: the YAML's (QGroundControl/MAVProxy on 14550, MAVSDK on 14540) or --mavlink URL ...
-        from flightstack.mavlink.endpoint import attach_endpoint
-
-        tlog = args.tlog or (str(Path(args.log) / "mavlink.tlog") if args.log else None)
-        endpoint = sitl.attach_mavlink(args.mavlink or list(cfg.mavlink.links), tlog_path=tlog)
     try:
+        if args.mission == "gcs" or args.mavlink or not args.lockstep:
+            # MAVLink links: the YAML's (QGroundControl/MAVProxy on 14550, MAVSDK on 14540) or --mavlink URL ...
+            tlog = args.tlog or (str(Path(args.log) / "mavlink.tlog") if args.log else None)
+            endpoint = sitl.attach_mavlink(args.mavlink or list(cfg.mavlink.links), tlog_path=tlog)
         summary = sitl.run(duration_s=args.duration,
                            timeout_s=math.inf if args.mission == "gcs" else 300.0)
+    except (BindError, ImuError, PwmError) as exc:
+        # Start-up failed (a socket the configuration names; the IMU calibration at rest refused): outputs to the
+        # disarmed pulse if the PWM was opened, everything closed. In SITL the world is configuration too.
+        if sitl.stack.pwm.is_open:
+            sitl.stack.shutdown()
+        sitl.world.close()
+        hint = ("" if isinstance(exc, BindError) else
+                " (in SITL, sim.imu noise and biases and sim.disturbance decide how still the vehicle is at rest)")
+        code = startup_failure(exc, hint)
+        return code if isinstance(exc, BindError) else 2
     finally:
         if endpoint is not None:
             endpoint.close()

@@ -388,8 +388,20 @@ class MavlinkEndpoint:
         now = self.stack.now_s()
         self._t_boot_s = now
         for url in self.urls:
-            conn = mavutil.mavlink_connection(url, source_system=self.system_id,
-                                              source_component=self.component_id, dialect="common")
+            try:
+                conn = mavutil.mavlink_connection(url, source_system=self.system_id,
+                                                  source_component=self.component_id, dialect="common")
+            except (OSError, ValueError) as exc:  # address not on this host, port in use, a form pymavlink refuses
+                import errno
+
+                from flightstack.config import BindError
+
+                for link in self.links:
+                    link.close()
+                self.links = []
+                code = getattr(exc, "errno", None) or errno.EINVAL
+                raise BindError(code, f"MAVLink link {url!r} (mavlink.links or --mavlink): cannot open it: "
+                                      f"{getattr(exc, 'strerror', None) or exc}") from None
             conn.mav.robust_parsing = True
             if self.signing_key is not None:
                 setup_signing(conn.mav, self.signing_key, link_id=len(self.links))
@@ -1608,8 +1620,13 @@ def attach_endpoint(stack: Any, cfg: Any, *, links: Sequence[str] | None = None,
     configured mavlink.params_overlay next to the first config file; None/False: not persisted). The stack's mission
     is flown under GCS control when it is a GcsMission. Call `on_tick(task)` after every tick and `close()` at exit.
     """
+    from flightstack.config import ConfigError, link_url_problem
     from flightstack.mavlink.params import overlay_path_for
 
+    for url in links or ():  # links given on the command line: the YAML's were checked by the loader
+        reason = link_url_problem(url)
+        if reason:
+            raise ConfigError([f"command line: --mavlink: expected {reason}, found {url!r}"])
     if overlay_path is True:
         overlay: str | Path | None = overlay_path_for(cfg)
     else:

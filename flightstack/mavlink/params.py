@@ -279,14 +279,11 @@ def overlay_path_for(cfg: Config) -> Path:
 
 
 def load_config_with_overlay(paths: Sequence[str | Path]) -> Config:
-    """Load the configuration files, then again with the parameter overlay appended if that file exists
-    (the overlay is named by the merged configuration itself, so it is found in a first pass)."""
-    paths = [str(p) for p in paths]
-    cfg = load_config(paths)
-    overlay = overlay_path_for(cfg)
-    if overlay.exists() and str(overlay) not in paths and str(overlay.resolve()) not in paths:
-        cfg = load_config(paths + [str(overlay)])
-    return cfg
+    """The configuration files with the parameter overlay appended if that file exists: the layering of every
+    command, `flightstack.config.load_layered` (kept here for existing callers)."""
+    from flightstack.config import load_layered
+
+    return load_layered(paths)
 
 
 def write_atomic(path: Path, text: str) -> None:

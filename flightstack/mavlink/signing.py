@@ -45,16 +45,29 @@ class KeyFileError(ValueError):
 def load_key(path: str | Path) -> bytes:
     """The 32-byte secret key from `path` (64 hex characters, whitespace around them ignored).
 
-    Raises KeyFileError if the file is missing, not 64 hex characters, or accessible by group/others."""
+    Raises KeyFileError if the file is missing, not a regular file (a FIFO would block the read), not 64 hex
+    characters, or accessible by group/others."""
     p = Path(path)
     try:
         st = p.stat()
-    except OSError as exc:
-        raise KeyFileError(f"signing key file {p}: {exc.strerror}") from None
+    except (OSError, ValueError) as exc:
+        raise KeyFileError(f"signing key file {p}: {getattr(exc, 'strerror', None) or exc}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise KeyFileError(f"signing key file {p} is not a regular file")
     if st.st_mode & 0o077:
         raise KeyFileError(f"signing key file {p} is accessible by group or others (mode "
                            f"{stat.S_IMODE(st.st_mode):04o}); run: chmod 600 {p}")
-    text = p.read_text(encoding="ascii", errors="replace").strip()
+    try:
+        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
+        try:
+            if not stat.S_ISREG(os.fstat(fd).st_mode):  # replaced since the stat above
+                raise KeyFileError(f"signing key file {p} is not a regular file")
+            raw = os.read(fd, 4 * KEY_BYTES + 64)  # a key line and some whitespace; more is not a key file
+        finally:
+            os.close(fd)
+    except OSError as exc:
+        raise KeyFileError(f"signing key file {p}: {exc.strerror or exc}") from None
+    text = raw.decode("ascii", errors="replace").strip()
     if len(text) != 2 * KEY_BYTES:
         raise KeyFileError(f"signing key file {p}: expected {2 * KEY_BYTES} hex characters, got {len(text)}")
     try:
