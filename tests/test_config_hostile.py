@@ -446,7 +446,10 @@ def test_sitl_and_run_refuse_a_bad_configuration_with_exit_2(tmp_path, command, 
         argv += ["--config", f]
     if command == "sitl":
         argv += ["--lockstep", "--duration", "1", "--mocap-port", "0", "--quiet"]
+    t0 = time.monotonic()
     proc = subprocess.run(argv, capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    # interpreter start-up and imports take ~1 s here; anything near the timeout would be a hang
+    assert time.monotonic() - t0 < 10.0
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr
     assert any(str(named) in line and fragment in line for line in proc.stderr.splitlines()), proc.stderr
@@ -723,3 +726,25 @@ def test_run_bind_failure_is_one_line_and_leaves_the_outputs_disarmed(tmp_path, 
     assert [line for line in err.splitlines() if line.startswith("error:")] == [err.strip().splitlines()[-1]]
     pulses = world.pca.pulses_us(world.t_ns * 1e-9 + 0.01)
     assert [pulses[c] for c in world.channels] == pytest.approx([1000.0] * 4, abs=1.0)
+
+
+@pytest.mark.parametrize("argv", [
+    ["gains", "reach-time", "--loop", "attitude", "--axis", "roll", "--error-deg", "30"],
+    ["bench", "control"],
+    ["experiment", "all"],
+    ["tune", "--loop", "attitude", "--budget", "1"],
+    ["selftest"],
+    ["esc-calibrate", "--dry-run"],
+    ["sitl", "--lockstep"],
+    ["run"],
+], ids=lambda a: a[0])
+def test_every_command_that_reads_configuration_exits_2(tmp_path, capsys, argv):
+    """GIVEN the attack overlay (disarmed pulse 1899 µs) WHEN any command loads it THEN exit 2 naming the overlay and
+    the key, before any hardware, world or search is touched."""
+    over = tmp_path / "attack.yaml"
+    over.write_text("output: {pulse_min_us: 1899.0, disarmed_pulse_us: 1899.0}\n")
+    with deadline(10.0):
+        rc = main([*argv, "--config", str(QUAD), "--config", str(over)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err
+    assert f"{over}: output.disarmed_pulse_us: expected < 1100" in err
