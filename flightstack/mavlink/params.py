@@ -301,21 +301,12 @@ def overlay_path_for(cfg: Config) -> Path:
 
 
 def load_config_with_overlay(paths: Sequence[str | Path]) -> Config:
-    """Load the configuration files, then again with the parameter overlay appended if that file exists
-    (the overlay is named by the merged configuration itself, so it is found in a first pass).
+    """The configuration files with the parameter overlay appended if that file exists: the layering of every
+    command, `flightstack.config.load_layered` (kept here for existing callers; the overlay's keys are checked
+    there with `check_overlay`)."""
+    from flightstack.config import load_layered
 
-    Raises ConfigError if the overlay holds a key MAVLink may not set (`check_overlay`), whether it was found
-    through mavlink.params_overlay or given among `paths` (the systemd unit passes it with --optional-config)."""
-    paths = [str(p) for p in paths]
-    cfg = load_config(paths)
-    overlay = overlay_path_for(cfg)
-    if overlay.exists():
-        problems = check_overlay(overlay, read_yaml(overlay), build_table(config_to_dict(cfg)))
-        if problems:
-            raise ConfigError(problems)
-        if str(overlay) not in paths and str(overlay.resolve()) not in paths:
-            cfg = load_config(paths + [str(overlay)])
-    return cfg
+    return load_layered(paths)
 
 
 def _cut(path: Path_) -> Path_:
