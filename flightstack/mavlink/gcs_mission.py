@@ -206,6 +206,12 @@ class GcsMission:
         return custom_mode(self.mode)
 
     @property
+    def phase_log(self) -> list[tuple[str, float]]:
+        """The built-in Mission's (phase name, start time s) log, read by the SITL summary. A ground-station session
+        has no fixed phase list (the modes are reported in HEARTBEAT), so it is empty."""
+        return []
+
+    @property
     def phase(self) -> str:
         if not self._armed:
             return "preflight"
