@@ -9,12 +9,26 @@ and pymavlink clients against a MAV_AUTOPILOT_GENERIC quadrotor:
   link: SYS_STATUS (health bits from the stack's real flags), ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
   GLOBAL_POSITION_INT (from the fixed local origin), VFR_HUD, BATTERY_STATUS, EXTENDED_SYS_STATE, HOME_POSITION,
   MISSION_CURRENT, DEBUG_VECT (the sliding variables), optional SERVO_OUTPUT_RAW and ODOMETRY.
-- Every COMMAND_LONG / COMMAND_INT gets a COMMAND_ACK addressed to the sender; unknown -> UNSUPPORTED; NaN
-  parameters mean "unset".
+- Every COMMAND_LONG / COMMAND_INT gets a COMMAND_ACK addressed to the sender; unknown -> UNSUPPORTED. Each
+  handler states the parameters it reads: NaN means "unset" where MAVLink says so (ARM p2, TAKEOFF p7,
+  REPOSITION p1/p4-p7, MISSION_START p1, DO_SET_MODE p3), a required NaN, an inf or an out-of-range value is
+  DENIED with the reason in a STATUSTEXT (counted: bad_command).
+- One sender gate for everything (`_handle`): every dispatch entry is a `Route` with an `Access` class, required
+  when the tables are built. READ_ONLY entries (parameter and mission reads, REQUEST_MESSAGE, message intervals,
+  PING, TIMESYNC, FTP's NAK) are answered to anyone; AUTHORITY entries (every command that acts, every setpoint,
+  mission uploads and edits, parameter sets, and HEARTBEAT, which proves the GCS link alive) from a system id
+  outside gcs_system_ids are refused before their handler runs, counted (denied_sender) and answered as their
+  protocol expects (COMMAND_ACK / MISSION_ACK DENIED, the unchanged PARAM_VALUE) or not at all. So only an
+  allowed sender's heartbeat keeps the link-loss failsafe away, and only its setpoints keep offboard alive.
+- Setpoint streams (SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT, SET_ATTITUDE_TARGET) read only the fields their
+  type_mask uses; a setpoint that cannot be flown (a used field non-finite, outside the fence, a thrust outside
+  [0, 1], a quaternion that is not one) is dropped and counted (bad_setpoint), said at most once a second.
+  Mission items are checked field by field as they arrive; one bad item refuses the whole upload with the
+  MAV_MISSION_RESULT naming the field and a STATUSTEXT naming the item (GcsMission holds the fence rules).
 - The parameter protocol over `params.ParamStore` (REAL32 only, paced list in index order, PARAM_VALUE for every
   set, rejected or not, with a STATUSTEXT giving the reason).
 - The mission protocol (MISSION_ITEM_INT and MISSION_ITEM) for local-NED and global items (take-off, waypoint,
-  loiter-time, land, return), empty fence and rally lists, MISSION_ACK with the mission_type echoed.
+  loiter-time, land, return), empty fence and rally lists, MISSION_ACK with the mission_type echoed; DO_REPOSITION.
 - FILE_TRANSFER_PROTOCOL: NAK (UnknownCommand) so MAVProxy falls back to the parameter protocol at once.
 - STATUSTEXT for the stack's events and for refusals; AUTOPILOT_VERSION; TIMESYNC and PING answers.
 - MAVLink 2 signing (`signing.py`) when a key is given (mavlink.signing_key_file): every link signs what it sends
@@ -40,10 +54,11 @@ while a failsafe lands the vehicle, the heartbeat reports AUTO.LAND / EMERGENCY 
 from __future__ import annotations
 
 import collections
+import enum
 import math
 import struct
 import zlib
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import BrokenExecutor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,6 +70,7 @@ from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.gcs_mission import (
     HOLD,
     LAND,
+    MAX_HOLD_S,
     MISSION,
     RTL,
     GcsMission,
@@ -124,13 +140,25 @@ _COV_UNKNOWN = [math.nan] + [0.0] * 20
 _FTP_NAK = 129
 _FTP_ERR_UNKNOWN_COMMAND = 7
 
+_COMMAND_TYPES = ("COMMAND_LONG", "COMMAND_INT")
+_WAYPOINT_COMMANDS = (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME)
+_MISSION_COMMANDS = _WAYPOINT_COMMANDS + (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+#: MISSION_ACK result for a refused target, by the axis GcsMission.check_item names (x, y, z).
+_AXIS_RESULT = {0: M.MAV_MISSION_INVALID_PARAM5_X, 1: M.MAV_MISSION_INVALID_PARAM6_Y, 2: M.MAV_MISSION_INVALID_PARAM7}
+
 _GLOBAL_FRAMES = {M.MAV_FRAME_GLOBAL: "amsl", M.MAV_FRAME_GLOBAL_INT: "amsl",
                   M.MAV_FRAME_GLOBAL_RELATIVE_ALT: "rel", M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: "rel"}
 
 
-def _nan_to(value: float, default: float) -> float:
-    """MAVSDK sends NaN in unused command parameters: NaN means "unset" (reference/mavlink.md §8.2)."""
-    return default if math.isnan(value) else value
+def _used(v: tuple[float, float, float], mask: int, bit: int) -> tuple[float, float, float]:
+    """The components of a SET_POSITION_TARGET vector the type_mask uses (bit, bit << 1, bit << 2 = ignore x, y,
+    z); ignored ones read as 0.0."""
+    return tuple(0.0 if mask & (bit << i) else float(v[i]) for i in range(3))  # type: ignore[return-value]
+
+
+def _command_name(cmd: int) -> str:
+    entry = M.enums["MAV_CMD"].get(cmd)
+    return entry.name[len("MAV_CMD_"):] if entry is not None else f"command {cmd}"
 
 
 def _clamp_int(value: float, lo: int, hi: int) -> int:
@@ -148,6 +176,79 @@ def _i32(v: float) -> int:
     return _clamp_int(v, -2147483648, 2147483647)
 
 
+INT32_MAX = 2147483647  # COMMAND_INT x/y: "unused" (MAVLink), read as NaN
+
+
+class Access(enum.Enum):
+    """Who may send a message (or a COMMAND) that the endpoint handles. Every dispatch entry has one."""
+
+    #: Answered to anyone: it changes nothing on the vehicle but what this link receives (parameter and mission
+    #: reads, REQUEST_MESSAGE, message intervals, PING, TIMESYNC, FTP's NAK).
+    READ_ONLY = "read-only"
+    #: Changes the vehicle's state, or proves the ground-station link or the offboard stream alive (commands,
+    #: setpoints of every kind, mission uploads, parameter sets, heartbeats): system ids in gcs_system_ids only.
+    AUTHORITY = "authority"
+
+
+@dataclass(frozen=True)
+class Route:
+    """One entry of a dispatch table: the handler, its access class (required: an entry cannot be unclassified),
+    and the answer a refused sender gets (None: the frame is only counted)."""
+
+    handler: Callable[..., Any]
+    access: Access
+    refuse: Callable[[Any, Any], None] | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.access, Access):
+            raise TypeError(f"route {getattr(self.handler, '__name__', self.handler)!r}: access must be "
+                            f"Access.READ_ONLY or Access.AUTHORITY, found {self.access!r}")
+
+
+def build_routes(entries: Mapping[Any, Route]) -> dict[Any, Route]:
+    """A dispatch table (message name or command id -> Route). Every entry must be a classified Route: a bare
+    handler raises TypeError, so a new handler cannot skip the sender check by being forgotten."""
+    table: dict[Any, Route] = {}
+    for key, route in entries.items():
+        if not isinstance(route, Route):
+            raise TypeError(f"dispatch entry {key!r}: expected Route(handler, Access.READ_ONLY | Access.AUTHORITY), "
+                            f"found {route!r}")
+        table[key] = route
+    return table
+
+
+class CommandRefused(Exception):
+    """A command parameter cannot be used: COMMAND_ACK DENIED, the reason in a STATUSTEXT."""
+
+
+def _opt(p: Sequence[float], i: int, what: str) -> float | None:
+    """Command parameter i: NaN -> None ("unset", MAVLink); +-inf refused; else the value."""
+    v = p[i]
+    if math.isnan(v):
+        return None
+    if not math.isfinite(v):
+        raise CommandRefused(f"{what} (param{i + 1}) is {v}")
+    return float(v)
+
+
+def _req(p: Sequence[float], i: int, what: str) -> float:
+    """Command parameter i, required finite."""
+    v = _opt(p, i, what)
+    if v is None:
+        raise CommandRefused(f"{what} (param{i + 1}) is NaN")
+    return v
+
+
+def _int(p: Sequence[float], i: int, what: str, lo: int, hi: int, unset: int | None = None) -> int:
+    """Command parameter i as an integer in [lo, hi]; NaN -> `unset` (refused if None)."""
+    v = _req(p, i, what) if unset is None else _opt(p, i, what)
+    if v is None:
+        return unset  # type: ignore[return-value]
+    if v != int(v) or not lo <= v <= hi:
+        raise CommandRefused(f"{what} (param{i + 1}) = {v:g}: an integer in [{lo}, {hi}] expected")
+    return int(v)
+
+
 @dataclass
 class EndpointCounters:
     """What the endpoint did, counted since open (tests, logs and the hostile-input checks read these)."""
@@ -162,7 +263,10 @@ class EndpointCounters:
     unknown_msg: int = 0  # message ids the common dialect does not have
     not_for_us: int = 0  # addressed to another system/component
     ignored: int = 0  # valid messages this vehicle does not handle
-    denied_sender: int = 0  # writes from a system id not in gcs_system_ids
+    denied_sender: int = 0  # authority messages from a system id not in gcs_system_ids (refused by the gate)
+    bad_setpoint: int = 0  # offboard setpoints dropped: non-finite, out of range, outside the fence, bad frame
+    bad_command: int = 0  # commands refused for a parameter (non-finite, out of range, outside the fence)
+    bad_mission_item: int = 0  # mission uploads refused at an item that cannot be flown
     unsigned: int = 0  # signing on: unsigned frames ignored (all but RADIO_STATUS)
     bad_signature: int = 0  # signing on: wrong key, altered frame, or replay (timestamp not newer)
     handler_errors: int = 0  # a handler raised (logged, the loop goes on)
@@ -202,6 +306,7 @@ class Link:
         self.upload: _Upload | None = None
         self.outq: collections.deque = collections.deque()  # stream messages due, sent a few per tick
         self.warned: set[str] = set()
+        self.next_warning_s = -math.inf  # rate limit of refusal STATUSTEXTs on this link
         self.last_gcs_s = -math.inf
 
     def fileno(self) -> int:
@@ -226,7 +331,8 @@ class MavlinkEndpoint:
     gcs: the GCS-driven setpoint source if the stack flies one (None: a built-in mission flies; mode commands
         are refused).
     system_id, component_id: this vehicle's ids (the autopilot must be component 1 for QGC).
-    gcs_system_ids: system ids allowed to change anything (commands, parameters, missions, setpoints).
+    gcs_system_ids: system ids allowed to change anything (commands, parameters, missions, setpoints) or to count
+        as the ground-station link (heartbeats); the gate in `_handle` refuses the rest.
     heartbeat_timeout_s: a GCS is "lost" after this long without its heartbeat (s).
     max_messages_per_tick: bound on messages handled per tick and per reader call.
     home_lat_deg, home_lon_deg, home_alt_m: the fixed origin of the local frame (deg, deg, m AMSL).
@@ -304,48 +410,49 @@ class MavlinkEndpoint:
             len(cfg.vehicle.motors), M.MAV_TYPE_GENERIC_MULTIROTOR)
         # AUTOPILOT_VERSION.uid must be nonzero and stable: a hash of the vehicle's name and system id
         self.uid = zlib.crc32(f"{cfg.vehicle.name}/{self.system_id}".encode()) | (1 << 32)
-        self._commands: dict[int, Callable[..., tuple[int, str]]] = {
-            M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
-            M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
-            M.MAV_CMD_NAV_LAND: self._cmd_land,
-            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: self._cmd_rtl,
-            M.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
-            M.MAV_CMD_MISSION_START: self._cmd_mission_start,
-            M.MAV_CMD_DO_FLIGHTTERMINATION: self._cmd_terminate,
-            M.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_interval,
-            M.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_interval,
-            M.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
-            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_version,
-            M.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home,
-        }
-        # commands anyone may send (they change nothing but what this link receives)
-        self._read_only_commands = {M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_GET_MESSAGE_INTERVAL,
-                                    M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                                    M.MAV_CMD_GET_HOME_POSITION}
-        self._handlers: dict[str, Callable[[Link, Any, float], None]] = {
-            "HEARTBEAT": self._on_heartbeat,
-            "PARAM_REQUEST_LIST": self._on_param_request_list,
-            "PARAM_REQUEST_READ": self._on_param_request_read,
-            "PARAM_SET": self._on_param_set,
-            "COMMAND_LONG": self._on_command,
-            "COMMAND_INT": self._on_command,
-            "SET_MODE": self._on_set_mode,
-            "SET_POSITION_TARGET_LOCAL_NED": self._on_position_target_local,
-            "SET_POSITION_TARGET_GLOBAL_INT": self._on_position_target_global,
-            "SET_ATTITUDE_TARGET": self._on_attitude_target,
-            "MISSION_COUNT": self._on_mission_count,
-            "MISSION_ITEM_INT": self._on_mission_item,
-            "MISSION_ITEM": self._on_mission_item,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
-            "MISSION_REQUEST_INT": self._on_mission_request,
-            "MISSION_REQUEST": self._on_mission_request,
-            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
-            "MISSION_SET_CURRENT": self._on_mission_set_current,
-            "MISSION_ACK": self._on_ignore,
-            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
-            "TIMESYNC": self._on_timesync,
-            "PING": self._on_ping,
-        }
+        # The dispatch tables. Each entry is a Route with its access class; the gate in `_handle` refuses (and
+        # counts) AUTHORITY entries from a system id outside gcs_system_ids before any handler runs.
+        ro, auth = Access.READ_ONLY, Access.AUTHORITY
+        refuse_cmd = self._refuse_command
+        self._commands: dict[int, Route] = build_routes({
+            M.MAV_CMD_COMPONENT_ARM_DISARM: Route(self._cmd_arm, auth, refuse_cmd),
+            M.MAV_CMD_NAV_TAKEOFF: Route(self._cmd_takeoff, auth, refuse_cmd),
+            M.MAV_CMD_NAV_LAND: Route(self._cmd_land, auth, refuse_cmd),
+            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Route(self._cmd_rtl, auth, refuse_cmd),
+            M.MAV_CMD_DO_SET_MODE: Route(self._cmd_set_mode, auth, refuse_cmd),
+            M.MAV_CMD_DO_REPOSITION: Route(self._cmd_reposition, auth, refuse_cmd),
+            M.MAV_CMD_MISSION_START: Route(self._cmd_mission_start, auth, refuse_cmd),
+            M.MAV_CMD_DO_FLIGHTTERMINATION: Route(self._cmd_terminate, auth, refuse_cmd),
+            M.MAV_CMD_SET_MESSAGE_INTERVAL: Route(self._cmd_set_interval, ro),  # this link's telemetry only
+            M.MAV_CMD_GET_MESSAGE_INTERVAL: Route(self._cmd_get_interval, ro),
+            M.MAV_CMD_REQUEST_MESSAGE: Route(self._cmd_request_message, ro),
+            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Route(self._cmd_request_version, ro),
+            M.MAV_CMD_GET_HOME_POSITION: Route(self._cmd_get_home, ro),
+        })
+        self._unknown_command = Route(self._cmd_unsupported, ro)  # UNSUPPORTED, to anyone: it changes nothing
+        # COMMAND_LONG / COMMAND_INT are routed by their command (self._commands), everything else by name
+        self._routes: dict[str, Route] = build_routes({
+            "HEARTBEAT": Route(self._on_heartbeat, auth),  # only an allowed sender's heartbeat is the GCS link
+            "PARAM_REQUEST_LIST": Route(self._on_param_request_list, ro),
+            "PARAM_REQUEST_READ": Route(self._on_param_request_read, ro),
+            "PARAM_SET": Route(self._on_param_set, auth, self._refuse_param_set),
+            "SET_MODE": Route(self._on_set_mode, auth, self._refuse_set_mode),
+            "SET_POSITION_TARGET_LOCAL_NED": Route(self._on_position_target_local, auth),
+            "SET_POSITION_TARGET_GLOBAL_INT": Route(self._on_position_target_global, auth),
+            "SET_ATTITUDE_TARGET": Route(self._on_attitude_target, auth),
+            "MISSION_COUNT": Route(self._on_mission_count, auth, self._refuse_mission),
+            "MISSION_ITEM_INT": Route(self._on_mission_item, auth),
+            "MISSION_ITEM": Route(self._on_mission_item, auth),
+            "MISSION_REQUEST_LIST": Route(self._on_mission_request_list, ro),
+            "MISSION_REQUEST_INT": Route(self._on_mission_request, ro),
+            "MISSION_REQUEST": Route(self._on_mission_request, ro),
+            "MISSION_CLEAR_ALL": Route(self._on_mission_clear_all, auth, self._refuse_mission),
+            "MISSION_SET_CURRENT": Route(self._on_mission_set_current, auth),
+            "MISSION_ACK": Route(self._on_ignore, ro),
+            "FILE_TRANSFER_PROTOCOL": Route(self._on_ftp, ro),
+            "TIMESYNC": Route(self._on_timesync, ro),
+            "PING": Route(self._on_ping, ro),
+        })
         self._stream_senders: dict[int, Callable[[float], Any]] = {
             M.MAVLINK_MSG_ID_SYS_STATUS: self._msg_sys_status,
             M.MAVLINK_MSG_ID_ATTITUDE: self._msg_attitude,
@@ -533,8 +640,9 @@ class MavlinkEndpoint:
         if mtype.startswith("UNKNOWN_"):
             c.unknown_msg += 1
             return
-        handler = self._handlers.get(mtype)
-        if handler is None:
+        command = mtype in _COMMAND_TYPES
+        route = self._commands.get(msg.command, self._unknown_command) if command else self._routes.get(mtype)
+        if route is None:
             c.ignored += 1
             return
         ts = getattr(msg, "target_system", None)
@@ -545,17 +653,47 @@ class MavlinkEndpoint:
         if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() == self.component_id:
             c.ignored += 1  # our own frames echoed back (e.g. a broadcast link)
             return
+        # SAFETY: the one sender check. Nothing that changes the vehicle or proves the link alive runs for a
+        # system id outside gcs_system_ids; the handlers below need no check of their own.
+        if route.access is Access.AUTHORITY and msg.get_srcSystem() not in self.gcs_system_ids:
+            self._refuse_sender(link, msg, route, now)
+            return
         try:
-            handler(link, msg, now)
+            if command:
+                self._on_command(link, msg, route, now)
+            else:
+                route.handler(link, msg, now)
         except Exception as exc:  # noqa: BLE001  a handler bug must not take the flight loop down: count it, say it
             c.handler_errors += 1
             self._statustext(_SEV_WARNING, f"error handling {mtype}: {type(exc).__name__}: {exc}", link)
 
-    def _allowed(self, msg: Any) -> bool:
-        if msg.get_srcSystem() in self.gcs_system_ids:
-            return True
+    def _refuse_sender(self, link: Link, msg: Any, route: Route, now: float) -> None:
+        """An authority message from a system id outside gcs_system_ids: counted, answered as its protocol
+        expects (COMMAND_ACK / MISSION_ACK DENIED, PARAM_VALUE unchanged) or not at all, and said once a second."""
         self.counters.denied_sender += 1
-        return False
+        if route.refuse is not None:
+            route.refuse(link, msg)
+        if now >= link.next_warning_s:  # checked first: a flood of strangers costs no string formatting
+            what = msg.get_type() + (f" {msg.command}" if msg.get_type() in _COMMAND_TYPES else "")
+            self._warn_limited(link, f"{what} denied: system {msg.get_srcSystem()} is not in "
+                                     f"mavlink.gcs_system_ids", now)
+
+    def _refuse_command(self, link: Link, msg: Any) -> None:
+        self._ack(link, msg, msg.command, M.MAV_RESULT_DENIED)
+
+    def _refuse_set_mode(self, link: Link, msg: Any) -> None:
+        self._ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
+
+    def _refuse_mission(self, link: Link, msg: Any) -> None:
+        self._mission_ack(link, (msg.get_srcSystem(), msg.get_srcComponent()), M.MAV_MISSION_DENIED,
+                          msg.mission_type)
+
+    def _refuse_param_set(self, link: Link, msg: Any) -> None:
+        """PARAM_SET refused: echo the unchanged value (how clients see a failed set)."""
+        p = self.params
+        index = p.index_of(msg.param_id) if p is not None else None
+        if index is not None:
+            self._send(link, self._param_value(link.mav, index))
 
     # ------------------------------------------------------------------------------------------ sending
 
@@ -700,10 +838,6 @@ class MavlinkEndpoint:
             return
         self.counters.param_sets += 1
         name = msg.param_id
-        if not self._allowed(msg):
-            self._reject_set(link, Rejection(name, p.index_of(name) if p.index_of(name) is not None else -1,
-                                             f"{name}: system {msg.get_srcSystem()} may not set parameters"))
-            return
         if len(self._set_queue) >= 16:
             idx = p.index_of(name)
             self._reject_set(link, Rejection(name, -1 if idx is None else idx, f"{name}: busy, try again"))
@@ -817,35 +951,34 @@ class MavlinkEndpoint:
 
     # --------------------------------------------------------------------------------------- commands
 
-    def _on_command(self, link: Link, msg: Any, now: float) -> None:
+    def _on_command(self, link: Link, msg: Any, route: Route, now: float) -> None:
+        """COMMAND_LONG / COMMAND_INT (already through the gate): decode the 7 parameters, run the command's
+        handler, ACK. A parameter the handler cannot use (CommandRefused) -> DENIED with the reason."""
         self.counters.commands += 1
         cmd = msg.command
         if msg.get_type() == "COMMAND_INT":
             frame = msg.frame
-            x, y = msg.x, msg.y
-            if frame in _GLOBAL_FRAMES or frame in (M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,):
-                p5, p6 = x * 1e-7, y * 1e-7
-            else:
-                p5, p6 = x * 1e-4, y * 1e-4
+            scale = 1e-7 if frame in _GLOBAL_FRAMES or frame == M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT else 1e-4
+            p5 = math.nan if msg.x == INT32_MAX else msg.x * scale  # INT32_MAX: unused (MAVLink)
+            p6 = math.nan if msg.y == INT32_MAX else msg.y * scale
             params = (msg.param1, msg.param2, msg.param3, msg.param4, float(p5), float(p6), msg.z)
             self._cmd_frame = frame
         else:
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
             self._cmd_frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT
-        handler = self._commands.get(cmd)
-        if handler is None:
-            self._ack(link, msg, cmd, M.MAV_RESULT_UNSUPPORTED)
-            return
-        if cmd not in self._read_only_commands and not self._allowed(msg):
-            self._ack(link, msg, cmd, M.MAV_RESULT_DENIED)
-            self._statustext(_SEV_WARNING, f"command {cmd} denied: system {msg.get_srcSystem()} not a GCS", link)
-            return
-        result, text, after = handler(link, params, now)
+        try:
+            result, text, after = route.handler(link, params, now)
+        except CommandRefused as exc:
+            self.counters.bad_command += 1
+            result, text, after = M.MAV_RESULT_DENIED, f"{_command_name(cmd)} refused: {exc}", None
         self._ack(link, msg, cmd, result)
         if after is not None:
             after()
         if text:
             self._statustext(_SEV_WARNING if result != M.MAV_RESULT_ACCEPTED else _SEV_INFO, text, link)
+
+    def _cmd_unsupported(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
+        return M.MAV_RESULT_UNSUPPORTED, "", None
 
     def _no_gcs(self) -> tuple[int, str, None]:
         if self.gcs is not None:
@@ -875,14 +1008,20 @@ class MavlinkEndpoint:
             reasons.append(f"IMU failing ({st.imu.consecutive_failures} reads)")
         return "arming denied: " + (", ".join(reasons) if reasons else "not ready")
 
+    # Command parameters (MAVLink: NaN = "unset" where the command allows it; +-inf and out-of-range refused).
+    # Each handler states what it reads; parameters it does not name are not used, whatever they hold.
+
     def _cmd_arm(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        arm = _nan_to(p[0], 0.0) > 0.5
-        force = _nan_to(p[1], 0.0) in (FORCE_MAGIC, QGC_FORCE_ARM)
+        """ARM_DISARM: p1 1 arm / 0 disarm (required); p2 21196 force (disarm in the air: the kill switch), 2989
+        QGC's force-arm (no bypass here), NaN unset."""
+        arm = _int(p, 0, "arm", 0, 1) == 1
+        magic = _opt(p, 1, "force") or 0.0
+        force = magic in (FORCE_MAGIC, QGC_FORCE_ARM)
         st = self.stack
         if not arm:
             if not st.armed:
                 return M.MAV_RESULT_ACCEPTED, "", None
-            if _nan_to(p[1], 0.0) == FORCE_MAGIC:  # SAFETY-CRITICAL: the emergency stop always disarms
+            if magic == FORCE_MAGIC:  # SAFETY-CRITICAL: the emergency stop always disarms
                 self._kill(now, "force-disarm (MAVLink)")
                 return M.MAV_RESULT_ACCEPTED, "", None
             if self.gcs is not None and self._gcs_flying():
@@ -905,12 +1044,14 @@ class MavlinkEndpoint:
         return M.MAV_RESULT_ACCEPTED, "", None
 
     def _cmd_takeoff(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
+        """NAV_TAKEOFF: p7 altitude (m above home; COMMAND_INT in an AMSL frame: AMSL), NaN or <= 0 the default.
+        p1 (pitch), p4 (yaw) and p5/p6 (position) are not used: the vehicle climbs straight up at its heading."""
         if self.gcs is None:
             return self._no_gcs()
-        z = p[6]
-        if _GLOBAL_FRAMES.get(self._cmd_frame) == "amsl":  # COMMAND_INT in an AMSL frame
+        z = _opt(p, 6, "altitude")
+        if z is not None and _GLOBAL_FRAMES.get(self._cmd_frame) == "amsl":
             z -= self.home[2]
-        alt = z if not math.isnan(z) and z > 0.0 else None  # p7 = metres above home; NaN or <= 0: the default
+        alt = z if z is not None and z > 0.0 else None
         ok, reason = self.gcs.takeoff(alt, now, self.stack)
         return (M.MAV_RESULT_ACCEPTED, "", None) if ok else (M.MAV_RESULT_DENIED, reason, None)
 
@@ -923,31 +1064,76 @@ class MavlinkEndpoint:
         return (M.MAV_RESULT_ACCEPTED, "", None) if ok else (M.MAV_RESULT_DENIED, reason, None)
 
     def _cmd_land(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
+        """NAV_LAND: lands where the vehicle is (p4 yaw and p5-p7 position are not used)."""
         return self._mode(LAND, now)
 
     def _cmd_rtl(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
         return self._mode(RTL, now)
 
     def _cmd_set_mode(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        base = int(_nan_to(p[0], 0.0))  # never an arm request, even with SAFETY_ARMED set (MAVSDK sends 129)
+        """DO_SET_MODE: p1 base mode (needs CUSTOM_MODE_ENABLED; SAFETY_ARMED there is never an arm request: MAVSDK
+        sends 129), p2 PX4 main mode, p3 sub mode (NaN: 0); integers 0..255."""
+        base = _int(p, 0, "base mode", 0, 255)
         if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return M.MAV_RESULT_DENIED, "DO_SET_MODE needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (PX4 modes)", None
-        main, sub = int(_nan_to(p[1], 0.0)), int(_nan_to(p[2], 0.0))
+        main, sub = _int(p, 1, "main mode", 0, 255), _int(p, 2, "sub mode", 0, 255, unset=0)
         mode = mode_from_px4(main, sub)
         if mode is None:
             return M.MAV_RESULT_DENIED, f"mode {main}/{sub} not supported", None
         return self._mode(mode, now)
 
-    def _cmd_mission_start(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
+    def _cmd_reposition(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
+        """DO_REPOSITION: fly to a point and hold there (mode HOLD, as PX4's Loiter). p1 ground speed (m/s; -1,
+        0 or NaN: the cruise speed), p4 yaw (deg, NED; NaN: keep the heading), p5/p6 latitude/longitude (deg; both
+        NaN: stay over the current setpoint; one alone is refused), p7 altitude (m above home, or AMSL in an AMSL
+        COMMAND_INT frame; NaN: keep). COMMAND_INT in MAV_FRAME_LOCAL_NED: x/y in 1e-4 m, z in m, NED. The target
+        must lie inside the fence by its margin (GcsMission.check_target)."""
         if self.gcs is None:
             return self._no_gcs()
-        first = _nan_to(p[0], -1.0)
-        if first >= 0 and not self.gcs.set_current(int(first), now, self.stack):
-            return M.MAV_RESULT_DENIED, f"mission start: no item {int(first)}", None
+        speed = _opt(p, 0, "ground speed")
+        speed = speed if speed is not None and speed > 0.0 else None
+        yaw_deg = _opt(p, 3, "yaw")
+        if yaw_deg is not None and abs(yaw_deg) > 360.0:
+            raise CommandRefused(f"yaw (param4) = {yaw_deg:g} deg outside [-360, 360]")
+        a, b, c = _opt(p, 4, "x/latitude"), _opt(p, 5, "y/longitude"), _opt(p, 6, "z/altitude")
+        if (a is None) != (b is None):
+            raise CommandRefused("the horizontal position (param5, param6) must be given whole or not at all")
+        frame = self._cmd_frame
+        kind = _GLOBAL_FRAMES.get(frame)
+        if kind is not None:
+            lat0, lon0, alt0 = self.home
+            x = y = None
+            if a is not None:
+                if not (-90.0 <= a <= 90.0 and -180.0 <= b <= 180.0):  # type: ignore[operator]
+                    raise CommandRefused(f"latitude/longitude {a:g}, {b:g} out of range")
+                x, y, _ = frames.local_from_global(a, b, alt0, lat0, lon0, alt0)  # type: ignore[arg-type]
+            up = None if c is None else (c if kind == "rel" else c - alt0)
+            target = (x, y, up)
+        elif frame == M.MAV_FRAME_LOCAL_NED:
+            target = (a, None if b is None else -b, None if c is None else -c)
+        else:
+            raise CommandRefused(f"frame {frame} not supported (global frames or MAV_FRAME_LOCAL_NED)")
+        if not self._gcs_flying() or self._safety_action() >= _ACTION_LAND:
+            return M.MAV_RESULT_DENIED, f"{self._failsafe_text()}: the vehicle is landing by itself", None
+        yaw = None if yaw_deg is None else frames.yaw_nwu_from_ned(math.radians(yaw_deg))
+        ok, reason = self.gcs.reposition(target, yaw, speed, now, self.stack)
+        if not ok:
+            self.counters.bad_command += 1
+            return M.MAV_RESULT_DENIED, reason, None
+        return M.MAV_RESULT_ACCEPTED, "", None
+
+    def _cmd_mission_start(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
+        """MISSION_START: p1 first item (NaN or negative: the current one); p2 (last item) is not used."""
+        if self.gcs is None:
+            return self._no_gcs()
+        first = _int(p, 0, "first item", -1, 65535, unset=-1)
+        if first >= 0 and not self.gcs.set_current(first, now, self.stack):
+            return M.MAV_RESULT_DENIED, f"mission start: no item {first}", None
         return self._mode(MISSION, now)
 
     def _cmd_terminate(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        if _nan_to(p[0], 0.0) > 0.5:
+        """DO_FLIGHTTERMINATION: p1 > 0.5 terminates (motors off: the kill switch); p1 must be finite."""
+        if _req(p, 0, "terminate") > 0.5:
             self._kill(now, "flight termination (MAVLink)")
         return M.MAV_RESULT_ACCEPTED, "", None
 
@@ -969,8 +1155,9 @@ class MavlinkEndpoint:
         return f"failsafe {safety.state.name.lower()} ({safety.action.name.lower()})"
 
     def _cmd_set_interval(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        mid = int(_nan_to(p[0], -1.0))
-        interval_us = _nan_to(p[1], 0.0)
+        """SET_MESSAGE_INTERVAL: p1 message id, p2 interval (us; -1 off, 0 the default). This link only."""
+        mid = _int(p, 0, "message id", 0, 0xFFFFFF)
+        interval_us = _req(p, 1, "interval")
         if mid not in self._stream_senders:
             return M.MAV_RESULT_UNSUPPORTED, "", None
         if interval_us == -1.0:
@@ -985,7 +1172,7 @@ class MavlinkEndpoint:
         return M.MAV_RESULT_ACCEPTED, "", None
 
     def _cmd_get_interval(self, link: Link, p: tuple, now: float) -> tuple[int, str, Callable[[], None]]:
-        mid = int(_nan_to(p[0], -1.0))
+        mid = _int(p, 0, "message id", 0, 0xFFFFFF)
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
             us = 1_000_000
         elif mid in self._stream_senders:
@@ -996,7 +1183,7 @@ class MavlinkEndpoint:
         return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, link.mav.message_interval_encode(mid, us))
 
     def _cmd_request_message(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
-        mid = int(_nan_to(p[0], -1.0))
+        mid = _int(p, 0, "message id", 0, 0xFFFFFF)
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, self._msg_autopilot_version())
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
@@ -1016,9 +1203,6 @@ class MavlinkEndpoint:
 
     def _on_set_mode(self, link: Link, msg: Any, now: float) -> None:
         """Legacy SET_MODE: ACKed as COMMAND_ACK(command = SET_MODE's message id), as ArduPilot does."""
-        if not self._allowed(msg):
-            self._ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
-            return
         if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             self._ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
             return
@@ -1032,49 +1216,70 @@ class MavlinkEndpoint:
             self._statustext(_SEV_WARNING, text, link)
 
     # --------------------------------------------------------------------------------------- offboard
+    # A setpoint stream has no acknowledgement: a setpoint that cannot be used is dropped, counted (bad_setpoint)
+    # and said in a STATUSTEXT at most once a second. Only the fields the type_mask uses are read: an ignored
+    # field may hold anything (NaN included). A used field must be finite (GcsMission checks it, and the fence).
+
+    def _drop_setpoint(self, link: Link, reason: str, now: float) -> None:
+        self.counters.bad_setpoint += 1
+        self._warn_limited(link, reason, now)
 
     def _on_position_target_local(self, link: Link, msg: Any, now: float) -> None:
-        if not self._allowed(msg) or self.gcs is None:
+        if self.gcs is None:
+            self._warn_once(link, "pos", "SET_POSITION_TARGET ignored: not flown from a ground station")
             return
         frame = msg.coordinate_frame
         mask = msg.type_mask
         if mask & M.POSITION_TARGET_TYPEMASK_FORCE_SET:
-            self._warn_once(link, "force", "force setpoints are not supported")
+            self._drop_setpoint(link, "setpoint refused: force setpoints are not supported", now)
             return
         st = self.stack
         here_ned = frames.ned_from_nwu(st.position_m)
         yaw_ned = frames.yaw_ned_from_nwu(st.yaw_rad)
-        pos = (msg.x, msg.y, msg.z)
-        vel = (msg.vx, msg.vy, msg.vz)
-        acc = (msg.afx, msg.afy, msg.afz)
+        # ignored fields read as 0, so that a rotation below cannot mix an ignored NaN into a used axis
+        pos = _used((msg.x, msg.y, msg.z), mask, 1)
+        vel = _used((msg.vx, msg.vy, msg.vz), mask, 8)
+        acc = _used((msg.afx, msg.afy, msg.afz), mask, 64)
         if frame == M.MAV_FRAME_LOCAL_NED:
             pass
         elif frame == M.MAV_FRAME_LOCAL_OFFSET_NED:
             pos = tuple(a + b for a, b in zip(here_ned, pos))
         elif frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED, M.MAV_FRAME_BODY_FRD):
+            if any(bool(mask & b) != bool(mask & (b << 1)) for b in (1, 8, 64)):
+                self._drop_setpoint(link, "setpoint refused: body-frame x and y must be used together", now)
+                return
             off = frames.ned_from_body_yaw(pos, yaw_ned)
             pos = tuple(a + b for a, b in zip(here_ned, off))
             vel = frames.ned_from_body_yaw(vel, yaw_ned)
             acc = frames.ned_from_body_yaw(acc, yaw_ned)
         else:
-            self._warn_once(link, f"frame{frame}", f"SET_POSITION_TARGET_LOCAL_NED frame {frame} not supported")
+            self._drop_setpoint(link, f"setpoint refused: SET_POSITION_TARGET_LOCAL_NED frame {frame} not "
+                                      f"supported", now)
             return
         self._offboard(link, mask, frames.nwu_from_ned(pos), frames.nwu_from_ned(vel), frames.nwu_from_ned(acc),
                        msg.yaw, msg.yaw_rate, now)
 
     def _on_position_target_global(self, link: Link, msg: Any, now: float) -> None:
-        if not self._allowed(msg) or self.gcs is None:
+        if self.gcs is None:
+            self._warn_once(link, "pos", "SET_POSITION_TARGET ignored: not flown from a ground station")
             return
         frame = msg.coordinate_frame
         kind = _GLOBAL_FRAMES.get(frame)
-        if kind is None:
-            self._warn_once(link, f"gframe{frame}", f"SET_POSITION_TARGET_GLOBAL_INT frame {frame} not supported")
+        if kind is None or msg.type_mask & M.POSITION_TARGET_TYPEMASK_FORCE_SET:
+            self._drop_setpoint(link, f"setpoint refused: SET_POSITION_TARGET_GLOBAL_INT frame {frame} / force "
+                                      f"not supported", now)
+            return
+        lat, lon = msg.lat_int * 1e-7, msg.lon_int * 1e-7
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            self._drop_setpoint(link, f"setpoint refused: latitude/longitude {lat:g}, {lon:g} out of range", now)
             return
         lat0, lon0, alt0 = self.home
-        alt = msg.alt + (alt0 if kind == "rel" else 0.0)
-        pos = frames.local_from_global(msg.lat_int * 1e-7, msg.lon_int * 1e-7, alt, lat0, lon0, alt0)
-        self._offboard(link, msg.type_mask, pos, frames.nwu_from_ned((msg.vx, msg.vy, msg.vz)),
-                       frames.nwu_from_ned((msg.afx, msg.afy, msg.afz)), msg.yaw, msg.yaw_rate, now)
+        alt = _used((0.0, 0.0, msg.alt), msg.type_mask, 1)[2] + (alt0 if kind == "rel" else 0.0)
+        # north depends on the latitude alone, west on the longitude alone: each axis converts on its own
+        x, y, z = frames.local_from_global(lat, lon, alt, lat0, lon0, alt0)
+        self._offboard(link, msg.type_mask, (x, y, z), frames.nwu_from_ned(_used((msg.vx, msg.vy, msg.vz),
+                       msg.type_mask, 8)), frames.nwu_from_ned(_used((msg.afx, msg.afy, msg.afz), msg.type_mask,
+                                                                     64)), msg.yaw, msg.yaw_rate, now)
 
     def _offboard(self, link: Link, mask: int, pos: tuple, vel: tuple, acc: tuple, yaw_ned: float,
                   yaw_rate_ned: float, now: float) -> None:
@@ -1084,30 +1289,46 @@ class MavlinkEndpoint:
         v = tuple(None if mask & (8 << i) else vel[i] for i in range(3))
         a = None if (mask & (64 | 128 | 256)) == (64 | 128 | 256) else tuple(
             0.0 if mask & (64 << i) else acc[i] for i in range(3))
-        yaw = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else frames.yaw_nwu_from_ned(yaw_ned)
+        yaw = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else yaw_ned
+        if yaw is not None and math.isfinite(yaw):
+            yaw = frames.yaw_nwu_from_ned(yaw) if abs(yaw) <= 2.0 * math.pi else yaw  # out of range: refused below
         rate = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else -yaw_rate_ned
         ok, reason = self.gcs.offboard_setpoint(now, OffboardTarget(p, v, a, yaw, rate))  # type: ignore[union-attr]
         if not ok:
-            self._warn_once(link, reason, reason)
+            self._drop_setpoint(link, reason, now)
 
     def _on_attitude_target(self, link: Link, msg: Any, now: float) -> None:
-        """SET_ATTITUDE_TARGET (offboard): the attitude quaternion (NED/FRD) and thrust 0..1; body rates are not
-        followed (type_mask must ignore them or they are ignored anyway: the attitude loop tracks angles)."""
+        """SET_ATTITUDE_TARGET (offboard): the attitude quaternion (NED/FRD, finite, norm within 10 % of 1) and
+        thrust 0..1; body rates are not followed (type_mask must ignore them or they are ignored anyway: the
+        attitude loop tracks angles)."""
         if self.gcs is None:
             self._warn_once(link, "att", "SET_ATTITUDE_TARGET ignored: not flown from a ground station")
             return
         if msg.type_mask & 128:  # attitude ignored: nothing this vehicle can follow
-            self._warn_once(link, "att-mask", "SET_ATTITUDE_TARGET refused: attitude ignored by type_mask")
+            self._drop_setpoint(link, "attitude setpoint refused: attitude ignored by type_mask", now)
             return
-        q = frames.quat_nwu_from_ned(tuple(msg.q))
-        roll, pitch, _ = quat_to_euler(q)
+        if msg.type_mask & 64:
+            self._drop_setpoint(link, "attitude setpoint refused: this vehicle needs the thrust (type_mask)", now)
+            return
+        q = tuple(float(c) for c in msg.q)
+        norm = math.sqrt(sum(c * c for c in q)) if all(math.isfinite(c) for c in q) else math.nan
+        if not 0.9 <= norm <= 1.1:
+            self._drop_setpoint(link, f"attitude setpoint refused: quaternion norm {norm:g} (1 expected)", now)
+            return
+        roll, pitch, _ = quat_to_euler(frames.quat_nwu_from_ned(tuple(c / norm for c in q)))
         ok, reason = self.gcs.attitude_setpoint(now, roll, pitch, float(msg.thrust))
         if not ok:
-            self._warn_once(link, reason, reason)
+            self._drop_setpoint(link, reason, now)
 
     def _warn_once(self, link: Link, key: str, text: str) -> None:
         if key not in link.warned:
             link.warned.add(key)
+            self._statustext(_SEV_WARNING, text, link)
+
+    def _warn_limited(self, link: Link, text: str, now: float) -> None:
+        """A refusal said at most once a second per link (a flood of bad input must not become a flood of text)."""
+        if now >= link.next_warning_s:
+            link.next_warning_s = now + 1.0
             self._statustext(_SEV_WARNING, text, link)
 
     # ---------------------------------------------------------------------------------------- missions
@@ -1115,9 +1336,6 @@ class MavlinkEndpoint:
     def _on_mission_count(self, link: Link, msg: Any, now: float) -> None:
         mtype = msg.mission_type
         partner = (msg.get_srcSystem(), msg.get_srcComponent())
-        if not self._allowed(msg):
-            self._mission_ack(link, partner, M.MAV_MISSION_DENIED, mtype)
-            return
         if mtype != M.MAV_MISSION_TYPE_MISSION:
             self._mission_ack(link, partner, M.MAV_MISSION_ACCEPTED if msg.count == 0 else M.MAV_MISSION_UNSUPPORTED,
                               mtype)
@@ -1155,16 +1373,17 @@ class MavlinkEndpoint:
             if msg.seq < up.next_seq:
                 self._request_item(link, up, now)  # a duplicate: ask again for the one we need
             return
-        is_int = msg.get_type() == "MISSION_ITEM_INT"
-        raw = _raw_item(msg, is_int)
-        item, error = self._convert_item(raw)
+        raw = _raw_item(msg, msg.get_type() == "MISSION_ITEM_INT")
+        item, error, reason = self._convert_item(raw)
         if item is None:
+            # one item that cannot be flown refuses the whole upload (the old mission stays)
             link.upload = None
+            self.counters.bad_mission_item += 1
             self._mission_ack(link, up.partner, error, M.MAV_MISSION_TYPE_MISSION)
-            self._statustext(_SEV_WARNING, f"mission item {msg.seq} refused (command {raw[1]}, frame {raw[0]})",
-                             link)
+            self._statustext(_SEV_WARNING, f"mission refused: item {msg.seq} (command {raw[1]}, frame {raw[0]}): "
+                                           f"{reason}", link)
             return
-        up.raw.append(raw)
+        up.raw.append(_storable(raw))
         up.items.append(item)
         up.next_seq += 1
         up.retries = 0
@@ -1172,44 +1391,80 @@ class MavlinkEndpoint:
             self._request_item(link, up, now)
             return
         link.upload = None
+        ok, reason = self.gcs.set_items(up.items)  # type: ignore[union-attr]
+        if not ok:  # each item passed on its own above: this is a second line of defence
+            self.counters.bad_mission_item += 1
+            self._mission_ack(link, up.partner, M.MAV_MISSION_INVALID, M.MAV_MISSION_TYPE_MISSION)
+            self._statustext(_SEV_WARNING, reason, link)
+            return
         self._mission_raw = up.raw
-        self.gcs.set_items(up.items)  # type: ignore[union-attr]
         self._mission_ack(link, up.partner, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION)
         self._event(f"mission of {len(up.items)} items received")
 
-    def _convert_item(self, raw: tuple) -> tuple[MissionItem | None, int]:
-        """A stored item (frame, command, current, autocontinue, p1..p4, x, y, z; x/y as MISSION_ITEM_INT ints)
-        -> MissionItem in the stack frame, or (None, MAV_MISSION_RESULT)."""
+    def _convert_item(self, raw: tuple) -> tuple[MissionItem | None, int, str]:
+        """A received item (frame, command, current, autocontinue, p1..p4, x, y, z; x/y as MISSION_ITEM_INT
+        integers, or scaled floats from MISSION_ITEM) -> (MissionItem in the stack frame, ACCEPTED, '') or
+        (None, the MAV_MISSION_RESULT naming the field, the reason).
+
+        Fields, per the MAVLink mission protocol: p1 the hold time of a waypoint (s; NaN: 0), p4 the yaw (deg, NED;
+        NaN: keep the heading), x/y the position (required for waypoints; not used by take-off, land and return:
+        this vehicle takes off and lands where it is), z the altitude (NaN: keep the current one for a waypoint,
+        the default for a take-off). p2 (acceptance radius: acceptance_radius_m applies) and p3 are not used.
+        Non-finite or out-of-range values are refused; so is a target outside the fence (GcsMission.check_item)."""
         frame, command, _, _, p1, _p2, _p3, p4, x, y, z = raw
-        yaw = None if math.isnan(p4) else frames.yaw_nwu_from_ned(math.radians(p4))
+        if command not in _MISSION_COMMANDS:
+            return None, M.MAV_MISSION_UNSUPPORTED, "command not supported"
+        if math.isnan(p4):
+            yaw = None
+        elif not (math.isfinite(p4) and abs(p4) <= 360.0):
+            return None, M.MAV_MISSION_INVALID_PARAM4, f"yaw (param4) {p4:g} deg: NaN (keep) or within +-360"
+        else:
+            yaw = frames.yaw_nwu_from_ned(math.radians(p4))
+        if math.isnan(p1):
+            p1 = 0.0
+        if not (math.isfinite(p1) and 0.0 <= p1 <= MAX_HOLD_S) and command in _WAYPOINT_COMMANDS:
+            return None, M.MAV_MISSION_INVALID_PARAM1, f"hold time (param1) {p1:g} s outside [0, {MAX_HOLD_S:g}]"
+        if math.isinf(z):
+            return None, M.MAV_MISSION_INVALID_PARAM7, f"z {z}"
+        needs_xy = command in _WAYPOINT_COMMANDS
+        if needs_xy:
+            for v, code, name in ((x, M.MAV_MISSION_INVALID_PARAM5_X, "x"), (y, M.MAV_MISSION_INVALID_PARAM6_Y, "y")):
+                if not (math.isfinite(v) and abs(v) <= INT32_MAX):
+                    return None, code, f"{name} {v:g} (a finite position is needed)"
+        up: float | None = None if math.isnan(z) else float(z)  # up/down decided by the frame below
         if frame == M.MAV_FRAME_LOCAL_NED:
-            pos = frames.nwu_from_ned((x * 1e-4, y * 1e-4, z))
-            alt = -z
+            pos: tuple[float | None, float | None, float | None] = (
+                x * 1e-4, -y * 1e-4, None if up is None else -up)
+            alt = None if up is None else -up
         elif frame in _GLOBAL_FRAMES:
             lat0, lon0, alt0 = self.home
-            amsl = z + alt0 if _GLOBAL_FRAMES[frame] == "rel" else z
-            if x == 0 and y == 0:
-                pos = (None, None, amsl - alt0)
+            alt = None if up is None else (up if _GLOBAL_FRAMES[frame] == "rel" else up - alt0)
+            if not needs_xy or (x == 0 and y == 0):
+                pos = (None, None, alt)
             else:
-                pos = frames.local_from_global(x * 1e-7, y * 1e-7, amsl, lat0, lon0, alt0)
-            alt = amsl - alt0
+                lat, lon = x * 1e-7, y * 1e-7
+                if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                    return None, M.MAV_MISSION_INVALID_PARAM5_X, f"latitude/longitude {lat:g}, {lon:g} out of range"
+                px, py, _ = frames.local_from_global(lat, lon, alt0, lat0, lon0, alt0)
+                pos = (px, py, alt)
         elif frame == M.MAV_FRAME_MISSION and command in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
             pos, alt = (None, None, None), None
         else:
-            return None, M.MAV_MISSION_UNSUPPORTED_FRAME
-        if command in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME):
-            if not all(c is not None and math.isfinite(c) for c in pos):
-                return None, M.MAV_MISSION_INVALID_PARAM5_X
-            return MissionItem("waypoint", pos, hold_s=max(0.0, _nan_to(p1, 0.0)), yaw_rad=yaw), M.MAV_MISSION_ACCEPTED
-        if command == M.MAV_CMD_NAV_TAKEOFF:
-            if alt is None or not (0.1 <= alt <= 20.0):
-                return None, M.MAV_MISSION_INVALID_PARAM7
-            return MissionItem("takeoff", altitude_m=alt, yaw_rad=yaw), M.MAV_MISSION_ACCEPTED
-        if command == M.MAV_CMD_NAV_LAND:
-            return MissionItem("land"), M.MAV_MISSION_ACCEPTED
-        if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return MissionItem("rtl"), M.MAV_MISSION_ACCEPTED
-        return None, M.MAV_MISSION_UNSUPPORTED
+            return None, M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {frame} not supported"
+        if needs_xy:
+            if pos[0] is None or pos[1] is None:
+                return None, M.MAV_MISSION_INVALID_PARAM5_X, "a waypoint needs x and y"
+            item = MissionItem("waypoint", pos, hold_s=p1, yaw_rad=yaw)
+        elif command == M.MAV_CMD_NAV_TAKEOFF:
+            item = MissionItem("takeoff", altitude_m=alt, yaw_rad=yaw)
+        elif command == M.MAV_CMD_NAV_LAND:
+            item = MissionItem("land")
+        else:
+            item = MissionItem("rtl")
+        reason, axis = self.gcs.check_item(item) if self.gcs is not None else ("", -1)
+        if reason:
+            return None, _AXIS_RESULT.get(axis, M.MAV_MISSION_INVALID), reason
+        return item, M.MAV_MISSION_ACCEPTED, ""
 
     def _on_mission_request_list(self, link: Link, msg: Any, now: float) -> None:
         mtype = msg.mission_type
@@ -1236,9 +1491,6 @@ class MavlinkEndpoint:
     def _on_mission_clear_all(self, link: Link, msg: Any, now: float) -> None:
         partner = (msg.get_srcSystem(), msg.get_srcComponent())
         mtype = msg.mission_type
-        if not self._allowed(msg):
-            self._mission_ack(link, partner, M.MAV_MISSION_DENIED, mtype)
-            return
         if mtype in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
             self._mission_raw = []
             if self.gcs is not None:
@@ -1246,7 +1498,7 @@ class MavlinkEndpoint:
         self._mission_ack(link, partner, M.MAV_MISSION_ACCEPTED, mtype)
 
     def _on_mission_set_current(self, link: Link, msg: Any, now: float) -> None:
-        if self.gcs is None or not self._allowed(msg):
+        if self.gcs is None:
             return
         if self.gcs.set_current(msg.seq, now, self.stack):
             self._send_all(self._msg_mission_current(now))
@@ -1257,12 +1509,12 @@ class MavlinkEndpoint:
         return None
 
     def _on_heartbeat(self, link: Link, msg: Any, now: float) -> None:
-        if msg.type == M.MAV_TYPE_GCS or msg.get_srcSystem() in self.gcs_system_ids:
-            link.last_gcs_s = now
-            self._gcs_seen_s = now
-            if self.gcs_lost:
-                self.gcs_lost = False
-                self._event("GCS heartbeat regained")
+        """A heartbeat that passed the gate (an allowed system id, whatever its MAV_TYPE) is the GCS link alive."""
+        link.last_gcs_s = now
+        self._gcs_seen_s = now
+        if self.gcs_lost:
+            self.gcs_lost = False
+            self._event("GCS heartbeat regained")
 
     def _on_ftp(self, link: Link, msg: Any, now: float) -> None:
         """No FTP here: NAK every request (UnknownCommand) so that MAVProxy falls back at once."""
@@ -1631,10 +1883,17 @@ def _reset_parser(mav: Any) -> None:
 
 
 def _raw_item(msg: Any, is_int: bool) -> tuple:
-    """(frame, command, current, autocontinue, p1..p4, x, y, z) with x/y as MISSION_ITEM_INT integers."""
+    """(frame, command, current, autocontinue, p1..p4, x, y, z) with x/y in MISSION_ITEM_INT units (a MISSION_ITEM's
+    floats are scaled, not rounded: a NaN, an inf or an out-of-range value stays visible to _convert_item)."""
     x, y = msg.x, msg.y
     if not is_int:
         scale = 1e7 if msg.frame in _GLOBAL_FRAMES else 1e4
-        x, y = _i32(x * scale), _i32(y * scale)
+        x, y = float(x) * scale, float(y) * scale
     return (msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1, msg.param2, msg.param3, msg.param4,
-            int(x), int(y), float(msg.z))
+            x, y, float(msg.z))
+
+
+def _storable(raw: tuple) -> tuple:
+    """An accepted item as kept for download: x/y as int32 (fields the item does not use, possibly NaN, as 0)."""
+    x, y = raw[8], raw[9]
+    return raw[:8] + (_i32(x) if math.isfinite(x) else 0, _i32(y) if math.isfinite(y) else 0) + raw[10:]
