@@ -126,6 +126,7 @@ def test_a_strangers_attitude_target_cannot_move_the_vehicle_held_in_offboard():
                                                                           mav=f.stranger)))
     f.gcs.at(15.0, lambda g, t: g.set_mode(LAND))
     f.run(until_s=21.0)
+    assert not f.plant.crashed, f.plant.crash_reason  # the unfixed code: flown past the fence, crashed
     assert f.mode_at(8.0) == OFFBOARD and f.mode_at(14.0) == OFFBOARD
     worst = max(math.hypot(r[1], r[2]) for r in f.rows(9.0, 15.0))
     assert worst < 0.05, f"the stranger moved the vehicle {worst:.2f} m"
@@ -206,7 +207,8 @@ def test_non_finite_mission_fields_are_refused_with_the_item_number_and_nan_yaw_
 #: flood the setpoint is made of the pieces normal flight uses: legs started from rest, brakes at 2 m/s^2, the
 #: offboard carrot at <= 1 m/s and <= 2 m/s^2. Normal flight with them tracks within 0.14 m (0.5 m/s legs) and
 #: 0.22 m (a 1 m/s offboard leg, then LAND); the bound is the fence margin (0.30 m), so a flood costs no more
-#: than the margin the fence already keeps. The unfixed code reached 0.36-0.52 m, and crashed when toggled.
+#: than the margin the fence already keeps. Measured under the floods: 0.14 m (RTL/HOLD), at most 0.18 m (random,
+#: 10 seeds); the unfixed code reached 0.36-0.53 m, and crashed when toggled.
 FLOOD_TRACKING_M = 0.3
 #: The position loop never asks for more than its max_tilt (30 deg); the attack's swing reached 51-59 deg.
 FLOOD_TILT_DEG = 30.0
@@ -236,6 +238,7 @@ def _flood_flight(seed: int, chooser, t0: float = 11.0, t1: float = 17.0) -> Fli
 
 
 def _assert_no_swing(f: Flight, t0: float) -> None:
+    assert f.failsafes() == []  # the unfixed code tripped the estimator-divergence failsafe in the swing
     _assert_soft_landing(f)
     airborne = [r for r in f.rows(t0) if r[8] and r[3] > 0.3]
     worst = max(math.dist(r[1:4], r[4:7]) for r in airborne)
@@ -249,22 +252,22 @@ def test_rtl_hold_toggled_at_120_hz_does_not_swing_or_strike_the_ground():
     THEN the setpoint stays continuous: no ground strike, tracking within FLOOD_TRACKING_M, tilt below 20 deg."""
     toggle = iter(range(10 ** 6))
     f = _flood_flight(1, lambda rng: RTL if next(toggle) % 2 == 0 else HOLD)
+    _assert_no_swing(f, 11.0)  # the unfixed code: +-2 m swing, ground strike at 3.2 m/s, 51 deg
     assert f.gcs.results(M.MAV_CMD_DO_SET_MODE).count(M.MAV_RESULT_ACCEPTED) > 600  # the flood was handled
-    _assert_no_swing(f, 11.0)
 
 
 ALL_MODES = (HOLD, "posctl", OFFBOARD, "takeoff", LAND, MISSION, RTL)
 
 
 def _random_mode(rng):
-    return ALL_MODES[int(rng.integers(len(ALL_MODES)))] if rng.random() < 0.5 else None
+    return ALL_MODES[int(rng.integers(len(ALL_MODES)))]
 
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_random_mode_switching_does_not_swing_or_strike_the_ground(seed):
-    """GIVEN the vehicle flying a mission WHEN random modes (all seven, POSCTL included) are commanded on about
-    half of the position ticks for 6 s THEN no ground strike, bounded tracking and tilt (fast subset of the
-    10-seed sweep)."""
+    """GIVEN the vehicle flying a mission WHEN a random mode (of all seven, POSCTL included) is commanded on every
+    position tick (120 Hz) for 6 s THEN no ground strike, no failsafe, bounded tracking and tilt (fast subset of
+    the 10-seed sweep)."""
     _assert_no_swing(_flood_flight(seed, _random_mode), 11.0)
 
 
