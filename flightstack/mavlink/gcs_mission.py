@@ -23,8 +23,9 @@ an idle timeout on the ground, when it is False for one tick so that the runtime
 
 Offboard follows PX4: the mode is refused unless setpoints are streaming; when they stop for `offboard_timeout_s`
 the vehicle holds, and lands if nothing else is commanded within `offboard_loss_land_s`. Position setpoints are
-approached along a straight line at most `offboard_max_speed_mps` (a step setpoint does not become a
-full-authority step of the position loop), with the given velocity as feed-forward once reached.
+approached by a "carrot" at most `offboard_max_speed_mps` and `brake_accel_mps2` that plans its stop on the target
+(a step setpoint does not become a full-authority step of the position loop), with the given velocity as
+feed-forward once reached; velocity setpoints are integrated into the target, reached at `brake_accel_mps2` too.
 
 **Nothing non-finite or out of bounds reaches a setpoint.** Every input is checked here, whoever calls:
 
@@ -297,6 +298,7 @@ class GcsMission:
         self._ob_brake: Brake | None = None  # entering offboard in motion: the setpoint is brought to rest first
         self._carrot: list[float] = [0.0, 0.0, 0.0]
         self._carrot_v: list[float] = [0.0, 0.0, 0.0]  # the carrot's velocity (m/s, NWU)
+        self._ob_iv: list[float] = [0.0, 0.0, 0.0]  # velocity-controlled axes: the integrated speed (m/s)
         self._ob_des: list[float] = [0.0, 0.0, 0.0]
         self._ob_yaw_des = 0.0
         self._yaw_sp = 0.0
@@ -364,6 +366,12 @@ class GcsMission:
         return t_s - self._ob_t <= self.offboard_timeout_s
 
     # ------------------------------------------------------------------------------------------ bounds
+
+    @property
+    def _profile_accel(self) -> float:
+        """The deceleration the offboard carrot plans its stops with (m/s^2): 80 % of brake_accel_mps2, so that a
+        carrot limited to brake_accel_mps2 per tick can follow the plan and does not pass its stop."""
+        return 0.8 * self.brake_accel_mps2
 
     @property
     def fence_margin_m(self) -> float:
@@ -726,6 +734,7 @@ class GcsMission:
                 start = self._ob_brake.stop_m
         self._carrot = list(start)
         self._carrot_v = [0.0, 0.0, 0.0]
+        self._ob_iv = [0.0, 0.0, 0.0]
         self._ob_des = list(start)
         self._yaw_sp = self._last.yaw_rad if self._last is not None and view.armed else view.yaw_rad
         self._ob_yaw_des = self._yaw_sp
@@ -906,7 +915,7 @@ class GcsMission:
             self._ob_brake = None
             for i in range(3):
                 c[i] = des[i] = view.position_m[i]
-                self._carrot_v[i] = view.velocity_mps[i]
+                self._carrot_v[i] = self._ob_iv[i] = view.velocity_mps[i]
             return PositionSetpoint(view.position_m, view.velocity_mps, yaw_rad=self._yaw_sp)
         if self._ob_brake is not None:
             if not self._ob_brake.done(t_s, view):
@@ -915,22 +924,34 @@ class GcsMission:
         tgt = self._ob
         vff = [0.0, 0.0, 0.0]
         box = self.target_box
+        cv, iv = self._carrot_v, self._ob_iv
+        a_dt = self.brake_accel_mps2 * dt
         if tgt is not None:
             for i in range(3):
                 p, v = tgt.position_m[i], tgt.velocity_mps[i]
                 if p is not None:
                     des[i] = p
                     vff[i] = v if v is not None else 0.0
+                    iv[i] = cv[i]  # an axis that turns to velocity control starts from the carrot's speed
                 elif v is not None:
-                    moved = des[i] + v * dt
+                    # The commanded velocity is reached at brake_accel_mps2 (the carrot can follow without lag),
+                    # slowed down on the way to the box (sqrt(2 a d): it stops there, not abruptly) and clamped
+                    # at it: never pushed out of it, nor pulled in from where it already is.
+                    w = iv[i] + max(-a_dt, min(a_dt, v - iv[i]))
                     if box is not None:
-                        # clamped at the box, never pushed out of it nor pulled in from where it already is
-                        if v > 0.0 and moved > box.max_m[i]:
-                            moved, v = max(box.max_m[i], des[i]), 0.0
-                        elif v < 0.0 and moved < box.min_m[i]:
-                            moved, v = min(box.min_m[i], des[i]), 0.0
+                        room = box.max_m[i] - des[i] if w > 0.0 else des[i] - box.min_m[i]
+                        w_max = math.sqrt(2.0 * self._profile_accel * max(room, 0.0))
+                        w = max(-w_max, min(w_max, w))
+                    moved = des[i] + w * dt
+                    if box is not None:
+                        if w > 0.0 and moved > box.max_m[i]:
+                            moved, w = max(box.max_m[i], des[i]), 0.0
+                        elif w < 0.0 and moved < box.min_m[i]:
+                            moved, w = min(box.min_m[i], des[i]), 0.0
                     des[i] = moved
-                    vff[i] = v
+                    iv[i] = vff[i] = w
+                else:
+                    iv[i] = cv[i]
             if tgt.yaw_rad is not None:
                 self._ob_yaw_des = tgt.yaw_rad
             elif tgt.yaw_rate_rads is not None:
@@ -938,12 +959,10 @@ class GcsMission:
         # The carrot: a point that chases the target with a speed limit (offboard_max_speed_mps) and an
         # acceleration limit (brake_accel_mps2), and slows down on the way in (sqrt(2 a d)) so that it stops on the
         # target instead of passing it. A step target or a mode change never makes its velocity jump.
-        cv = self._carrot_v
         d0, d1, d2 = des[0] - c[0], des[1] - c[1], des[2] - c[2]
         n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
         speed = math.sqrt(cv[0] * cv[0] + cv[1] * cv[1] + cv[2] * cv[2])
         acc: Vec3 = (0.0, 0.0, 0.0)
-        a_dt = self.brake_accel_mps2 * dt
         vmax = self.offboard_max_speed_mps
         if n <= max(speed * dt, 1e-4) and all(abs(cv[i] - vff[i]) <= a_dt + 1e-9 for i in range(3)):
             c[0], c[1], c[2] = des  # on the target (within this tick's step): follow it exactly
@@ -951,7 +970,7 @@ class GcsMission:
             if tgt is not None and tgt.accel_mps2 is not None:
                 acc = tgt.accel_mps2
         else:
-            k = min(vmax, math.sqrt(2.0 * self.brake_accel_mps2 * n)) / n if n > 1e-9 else 0.0
+            k = min(vmax, math.sqrt(2.0 * self._profile_accel * n)) / n if n > 1e-9 else 0.0
             want = [vff[0] + d0 * k, vff[1] + d1 * k, vff[2] + d2 * k]
             w = math.sqrt(want[0] ** 2 + want[1] ** 2 + want[2] ** 2)
             if w > vmax:
