@@ -193,11 +193,13 @@ class Access(enum.Enum):
 @dataclass(frozen=True)
 class Route:
     """One entry of a dispatch table: the handler, its access class (required: an entry cannot be unclassified),
-    and the answer a refused sender gets (None: the frame is only counted)."""
+    the answer a refused sender gets (None: the frame is only counted), and whether a refusal is said in a
+    STATUSTEXT (not for heartbeats: other vehicles and companions on the network send them all the time)."""
 
     handler: Callable[..., Any]
     access: Access
     refuse: Callable[[Any, Any], None] | None = None
+    say: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.access, Access):
@@ -432,7 +434,7 @@ class MavlinkEndpoint:
         self._unknown_command = Route(self._cmd_unsupported, ro)  # UNSUPPORTED, to anyone: it changes nothing
         # COMMAND_LONG / COMMAND_INT are routed by their command (self._commands), everything else by name
         self._routes: dict[str, Route] = build_routes({
-            "HEARTBEAT": Route(self._on_heartbeat, auth),  # only an allowed sender's heartbeat is the GCS link
+            "HEARTBEAT": Route(self._on_heartbeat, auth, say=False),  # only an allowed sender's is the GCS link
             "PARAM_REQUEST_LIST": Route(self._on_param_request_list, ro),
             "PARAM_REQUEST_READ": Route(self._on_param_request_read, ro),
             "PARAM_SET": Route(self._on_param_set, auth, self._refuse_param_set),
@@ -673,7 +675,7 @@ class MavlinkEndpoint:
         self.counters.denied_sender += 1
         if route.refuse is not None:
             route.refuse(link, msg)
-        if now >= link.next_warning_s:  # checked first: a flood of strangers costs no string formatting
+        if route.say and now >= link.next_warning_s:  # checked first: a flood costs no string formatting
             what = msg.get_type() + (f" {msg.command}" if msg.get_type() in _COMMAND_TYPES else "")
             self._warn_limited(link, f"{what} denied: system {msg.get_srcSystem()} is not in "
                                      f"mavlink.gcs_system_ids", now)

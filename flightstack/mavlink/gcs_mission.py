@@ -421,8 +421,9 @@ class GcsMission:
             return f"yaw {item.yaw_rad} rad not finite or beyond 2 pi", -1
         if not (math.isfinite(item.hold_s) and 0.0 <= item.hold_s <= MAX_HOLD_S):
             return f"hold {item.hold_s} s outside [0, {MAX_HOLD_S:g}]", -1
-        if item.command == "takeoff" and item.altitude_m is not None:
-            reason = self._check_altitude(item.altitude_m, "takeoff")
+        if item.command == "takeoff":
+            alt = item.altitude_m if item.altitude_m is not None and item.altitude_m > 0 else self.takeoff_altitude_m
+            reason = self._check_altitude(alt, "takeoff")
             if reason:
                 return reason, 2
         if item.command == "waypoint":
