@@ -234,9 +234,8 @@ def test_the_endpoints_tables_classify_every_handler(rig):
     assert read_only == {"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
                          "MISSION_REQUEST", "MISSION_ACK", "FILE_TRANSFER_PROTOCOL", "TIMESYNC", "PING"}
     open_commands = {c for c, r in ep._commands.items() if r.access is Access.READ_ONLY}
-    assert open_commands == {M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAV_CMD_GET_MESSAGE_INTERVAL,
-                             M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                             M.MAV_CMD_GET_HOME_POSITION}
+    assert open_commands == {M.MAV_CMD_GET_MESSAGE_INTERVAL, M.MAV_CMD_REQUEST_MESSAGE,
+                             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_GET_HOME_POSITION}
     assert all(isinstance(r, Route) for r in (*ep._routes.values(), *ep._commands.values()))
 
 
@@ -275,6 +274,27 @@ def _authority_commands() -> list[tuple]:
         (M.MAV_CMD_DO_REPOSITION, (-1, 0, 0, NAN, lat0 + 1e-5, CFG.mavlink.home_lon_deg, 1.0)),
         (M.MAV_CMD_MISSION_START, (0, 0)),
         (M.MAV_CMD_DO_FLIGHTTERMINATION, (1,)),
+        (M.MAV_CMD_SET_MESSAGE_INTERVAL, (M.MAVLINK_MSG_ID_ATTITUDE, -1)),  # the GCS's attitude stream off
+    ]
+
+
+def _read_only_messages() -> list:
+    """One frame of every read-only message type, and COMMAND_LONGs of every read-only command."""
+    cmd = M.MAVLink_command_long_message
+    return [
+        M.MAVLink_param_request_list_message(1, 1),
+        M.MAVLink_param_request_read_message(1, 1, b"POS_Z_KP2", -1),
+        M.MAVLink_mission_request_list_message(1, 1, 0),
+        M.MAVLink_mission_request_int_message(1, 1, 0, 0),
+        M.MAVLink_mission_request_message(1, 1, 0, 0),
+        M.MAVLink_mission_ack_message(1, 1, 0, 0),
+        M.MAVLink_file_transfer_protocol_message(0, 1, 1, [0] * 3 + [4] + [0] * 247),
+        M.MAVLink_timesync_message(0, 123),
+        M.MAVLink_ping_message(1, 2, 0, 0),
+        cmd(1, 1, M.MAV_CMD_GET_MESSAGE_INTERVAL, 0, M.MAVLINK_MSG_ID_ATTITUDE, 0, 0, 0, 0, 0, 0),
+        cmd(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0),
+        cmd(1, 1, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 0, 1, 0, 0, 0, 0, 0, 0),
+        cmd(1, 1, M.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0),
     ]
 
 
@@ -282,14 +302,14 @@ def _state(rig: Rig) -> tuple:
     m, ep = rig.mission, rig.endpoint
     return (rig.vehicle.armed, m.mode, m.mode_changes, list(m.items), m.mission_current, m._ob_t, m._att_t,
             m._phase, ep._gcs_seen_s, rig.link.upload, rig.params.value(rig.params.index_of("ATT_R_KP1")),
-            rig.vehicle.safety.state, len(m.messages))
+            dict(rig.link.interval_s), rig.vehicle.safety.state, len(m.messages))
 
 
 def test_a_stranger_can_change_nothing(rig):
     """GIVEN the vehicle flying in hold for the real GCS WHEN system id 66 sends every authority message type and
     every authority COMMAND the endpoint handles THEN each is refused before its handler and counted
     (denied_sender), answered DENIED where the protocol has an answer, and the vehicle's state is unchanged;
-    a read (PARAM_REQUEST_READ, REQUEST_MESSAGE) from it is answered."""
+    every read-only type and command from it is answered and changes nothing."""
     rig.fly()
     before = _state(rig)
     rig.replies.clear()
@@ -312,13 +332,17 @@ def test_a_stranger_can_change_nothing(rig):
     echo = [m for m in rig.replies if m.get_type() == "PARAM_VALUE" and m.param_id == "ATT_R_KP1"]
     assert [m.param_value for m in echo] == [6.0]  # the unchanged value: the client sees the set failed
     assert any("system 66 is not in mavlink.gcs_system_ids" in text for text in rig.texts())
-    # reads stay open to anyone
-    rig.send(M.MAVLink_param_request_read_message(1, 1, b"POS_Z_KP2", -1), STRANGER)
-    rig.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, sysid=STRANGER)
+    # reads stay open to anyone, and change nothing either
+    for msg in _read_only_messages():
+        rig.send(msg, STRANGER)
+        rig.tick()
     rig.tick(2)
-    assert any(m.get_type() == "PARAM_VALUE" and m.param_id == "POS_Z_KP2" for m in rig.replies)
-    assert any(m.get_type() == "AUTOPILOT_VERSION" for m in rig.replies)
     assert rig.endpoint.counters.denied_sender - denied0 == len(frames) + len(_authority_commands())
+    assert _state(rig)[:-1] == before[:-1]
+    got = {m.get_type() for m in rig.replies}
+    assert {"PARAM_VALUE", "MISSION_COUNT", "FILE_TRANSFER_PROTOCOL", "TIMESYNC", "PING", "MESSAGE_INTERVAL",
+            "AUTOPILOT_VERSION", "HOME_POSITION"} <= got
+    assert any(m.get_type() == "PARAM_VALUE" and m.param_id == "POS_Z_KP2" for m in rig.replies)
 
 
 def test_only_an_allowed_senders_heartbeat_is_the_gcs_link(rig):

@@ -14,9 +14,10 @@ and pymavlink clients against a MAV_AUTOPILOT_GENERIC quadrotor:
   REPOSITION p1/p4-p7, MISSION_START p1, DO_SET_MODE p3), a required NaN, an inf or an out-of-range value is
   DENIED with the reason in a STATUSTEXT (counted: bad_command).
 - One sender gate for everything (`_handle`): every dispatch entry is a `Route` with an `Access` class, required
-  when the tables are built. READ_ONLY entries (parameter and mission reads, REQUEST_MESSAGE, message intervals,
+  when the tables are built. READ_ONLY entries (parameter and mission reads, REQUEST_MESSAGE, GET_MESSAGE_INTERVAL,
   PING, TIMESYNC, FTP's NAK) are answered to anyone; AUTHORITY entries (every command that acts, every setpoint,
-  mission uploads and edits, parameter sets, and HEARTBEAT, which proves the GCS link alive) from a system id
+  mission uploads and edits, parameter sets, SET_MESSAGE_INTERVAL, and HEARTBEAT, which proves the GCS link
+  alive) from a system id
   outside gcs_system_ids are refused before their handler runs, counted (denied_sender) and answered as their
   protocol expects (COMMAND_ACK / MISSION_ACK DENIED, the unchanged PARAM_VALUE) or not at all. So only an
   allowed sender's heartbeat keeps the link-loss failsafe away, and only its setpoints keep offboard alive.
@@ -182,11 +183,12 @@ INT32_MAX = 2147483647  # COMMAND_INT x/y: "unused" (MAVLink), read as NaN
 class Access(enum.Enum):
     """Who may send a message (or a COMMAND) that the endpoint handles. Every dispatch entry has one."""
 
-    #: Answered to anyone: it changes nothing on the vehicle but what this link receives (parameter and mission
-    #: reads, REQUEST_MESSAGE, message intervals, PING, TIMESYNC, FTP's NAK).
+    #: Answered to anyone: it changes nothing on the vehicle (parameter and mission reads, REQUEST_MESSAGE,
+    #: GET_MESSAGE_INTERVAL, PING, TIMESYNC, FTP's NAK).
     READ_ONLY = "read-only"
     #: Changes the vehicle's state, or proves the ground-station link or the offboard stream alive (commands,
-    #: setpoints of every kind, mission uploads, parameter sets, heartbeats): system ids in gcs_system_ids only.
+    #: setpoints of every kind, mission uploads, parameter sets, heartbeats; SET_MESSAGE_INTERVAL too, since the
+    #: link's telemetry is the real GCS's): system ids in gcs_system_ids only.
     AUTHORITY = "authority"
 
 
@@ -425,7 +427,8 @@ class MavlinkEndpoint:
             M.MAV_CMD_DO_REPOSITION: Route(self._cmd_reposition, auth, refuse_cmd),
             M.MAV_CMD_MISSION_START: Route(self._cmd_mission_start, auth, refuse_cmd),
             M.MAV_CMD_DO_FLIGHTTERMINATION: Route(self._cmd_terminate, auth, refuse_cmd),
-            M.MAV_CMD_SET_MESSAGE_INTERVAL: Route(self._cmd_set_interval, ro),  # this link's telemetry only
+            # a link is shared by whoever talks on it: a stranger must not switch the real GCS's telemetry off
+            M.MAV_CMD_SET_MESSAGE_INTERVAL: Route(self._cmd_set_interval, auth, refuse_cmd),
             M.MAV_CMD_GET_MESSAGE_INTERVAL: Route(self._cmd_get_interval, ro),
             M.MAV_CMD_REQUEST_MESSAGE: Route(self._cmd_request_message, ro),
             M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Route(self._cmd_request_version, ro),
