@@ -3,7 +3,35 @@
 The runtime shell registers `fileno()` in its `selectors` loop and calls `drain(now_s)` when the socket is
 readable (or once per tick). `drain` reads every datagram available without blocking, validates each pose,
 converts it to the stack frame (NWU, body FLU) and keeps the newest as `latest`. Velocity comes from the
-sender's timestamps, not from arrival times (reference/hardware.md §6: Wi-Fi adds jitter to arrivals).
+sender's timestamps, not from arrival times (Wi-Fi adds jitter to arrivals; the sender stamps the capture).
+
+Time base. Sender timestamps are the bridge's clock (camera time, its own epoch); the stack's clock (the
+`now_s` given to `drain`, "arrival time") is the only one the receiver trusts. A pose is accepted *on the current
+time base* when its sender time is after the last accepted one and has not run ahead of the arrival clock by
+more than `max_time_jump_s` since it: (t - t_last) - (a - a_last) <= max_time_jump_s. Anything else is dropped
+and counted (`time_backwards`, `time_jump`) and kept as a candidate for a new time base: candidates whose
+offsets (sender time - arrival time) agree within `resync_tolerance_s`, arriving without a pause longer than
+`resync_after_s`, form a track (a few tracks at most, so interleaved junk cannot break up a genuine one). When
+no pose has been accepted for `resync_after_s` and a track holds `resync_poses` poses, the receiver switches to
+that track's time base (`time_base_resyncs`): the velocity filter and rate restart, the track's newest pose
+becomes `latest`. A bridge restart (timestamps from 0 again), a clock step on the mocap host, backwards or
+forwards by any amount, therefore costs an outage of at most
+
+    resync_after_s + 1 / rate   (0.1 s + 8 ms at the defaults and 120 Hz; the ride-through is 0.5 s)
+
+after the last pose of the old time base, plus however long the bridge itself was silent. The position loop
+sees a pose gap no longer than that.
+
+What an allowlisted sender with a lying clock can and cannot do (a sender on the allowlist is trusted with the
+pose itself; bind the port to the lab network, set `source_system`, sign the frames):
+- it can replace the pose while it keeps sending: its poses are accepted when they are on the current time base,
+  and a pose up to `max_time_jump_s` ahead of the arrival clock moves the time base on, so while it sends, the
+  genuine stream may be dropped as going backwards;
+- it cannot lock the genuine stream out: once it stops, the genuine poses (a consistent track) take over again
+  within the bound above, however far it walked the timestamps (a walk of 0.9 s steps included);
+- it cannot make a far-future or far-past pose count while the current stream flows (dropped as a time jump or
+  as going backwards), and it cannot take over with a track of its own while the current stream flows: a switch
+  needs `resync_after_s` with no accepted pose.
 """
 
 from __future__ import annotations
@@ -24,6 +52,7 @@ _MAX_DATAGRAM_BYTES = 2048  # a MAVLink 2 frame is at most 280 bytes; a bridge m
 _RECV_BUFFER_BYTES = 65536  # > the largest UDP payload (65507 B), so the kernel never truncates a datagram
 _RATE_AVERAGE_WEIGHT = 0.05  # EMA weight of each new sender interval in rate_hz (~20-sample memory)
 _SETTLE_TIME_CONSTANTS = 5.0  # velocity_valid after 5 filter time constants (error < e^-5 of a step)
+_MAX_TRACKS = 4  # candidate time-base tracks kept at once (bounded memory and work per rejected pose)
 
 
 @dataclass(slots=True)
@@ -40,7 +69,8 @@ class MocapCounters(ParseCounters):
     velocity_resets: int = 0  # sender gaps > velocity_reset_gap_s (velocity filter restarted)
     oversized: int = 0  # datagram longer than a few MAVLink frames: dropped unparsed
     out_of_range: int = 0  # position beyond max_range_m (no lab is that large)
-    time_jump: int = 0  # sender timestamp jumped forward by more than max_time_jump_s while poses were flowing
+    time_jump: int = 0  # sender time ran ahead of the arrival clock by more than max_time_jump_s
+    time_base_resyncs: int = 0  # switched to a new sender time base (bridge restart, clock step)
 
 
 class MocapReceiver:
@@ -57,6 +87,13 @@ class MocapReceiver:
         max_datagrams_per_drain: datagrams read per `drain` call at most; the rest wait for the next call.
         max_quat_norm_error: reject a quaternion with | |q| - 1 | above this (dimensionless).
         velocity_reset_gap_s: a sender-time gap above this (s) restarts the velocity filter and rate average.
+        max_range_m: reject a position farther than this from the origin (m).
+        max_time_jump_s: the most (s) the sender time may run ahead of the arrival clock between two accepted
+            poses; more is a time jump (see "Time base" above).
+        resync_after_s: with no pose accepted for this long (s, arrival clock), a consistent track of rejected
+            poses becomes the new time base.
+        resync_poses: poses a track needs before it can become the time base.
+        resync_tolerance_s: offsets (sender time - arrival time, s) of one track agree within this.
         signing_key: the 32-byte MAVLink 2 signing secret (mavlink.signing_key_file); given, unsigned poses are
             dropped (`counters.unsigned`) and so are wrongly signed or replayed ones (`counters.bad_signature`).
     """
@@ -75,6 +112,9 @@ class MocapReceiver:
         max_range_m: float = 1000.0,
         max_time_jump_s: float = 1.0,
         signing_key: bytes | None = None,
+        resync_after_s: float = 0.1,
+        resync_poses: int = 3,
+        resync_tolerance_s: float = 0.05,
     ) -> None:
         if not 0 <= port <= 65535:
             raise ValueError(f"port {port} out of range")
@@ -82,6 +122,10 @@ class MocapReceiver:
             raise ValueError("velocity_cutoff_hz must be > 0")
         if max_datagrams_per_drain < 1:
             raise ValueError("max_datagrams_per_drain must be >= 1")
+        if not (resync_after_s > 0.0 and resync_tolerance_s > 0.0 and max_time_jump_s > 0.0):
+            raise ValueError("resync_after_s, resync_tolerance_s and max_time_jump_s must be > 0")
+        if resync_poses < 1:
+            raise ValueError("resync_poses must be >= 1")
         self._requested_port = port
         self._bind_address = bind_address
         self._allow: frozenset[str] | None = None if allowlist is None else frozenset(allowlist)
@@ -95,7 +139,9 @@ class MocapReceiver:
         self._gap_s = velocity_reset_gap_s
         self._max_range2 = max_range_m * max_range_m
         self._max_jump_s = max_time_jump_s
-        self._last_arrival_s = -math.inf
+        self._resync_after_s = resync_after_s
+        self._resync_poses = resync_poses
+        self._resync_tol_s = resync_tolerance_s
 
         self.counters = MocapCounters()
         self._parser = MocapParser(self.counters, signing_key=signing_key)
@@ -154,6 +200,9 @@ class MocapReceiver:
 
     def _reset_state(self) -> None:
         self._last_t_us: int | None = None  # sender time of the last accepted pose
+        self._last_arrival_s = -math.inf  # arrival (stack clock) of the last accepted pose
+        # Candidate time bases: [offset s (sender - arrival), last sender time us, last arrival s, poses].
+        self._tracks: list[list] = []
         self._prev_p: Vec3 = (0.0, 0.0, 0.0)
         self._vx = self._vy = self._vz = 0.0
         self._vel_start_t_us = 0  # first pose of the current continuous segment
@@ -161,8 +210,9 @@ class MocapReceiver:
         self._mean_dt_s = 0.0  # EMA of sender intervals, 0 = unknown
 
     def reset(self) -> None:
-        """Forget the pose, velocity, rate and the last sender timestamp, e.g. after the mocap bridge
-        restarted with a new time base (otherwise dropped as going backwards). Counters stay."""
+        """Forget the pose, velocity, rate, the last sender timestamp and the candidate time bases (the next
+        pose is accepted as the first of a new time base). Counters stay. A restarted bridge does not need this:
+        the receiver re-synchronises by itself (see "Time base")."""
         self.latest = None
         self._reset_state()
 
@@ -241,20 +291,22 @@ class MocapReceiver:
             c.out_of_range += 1
             return
         last = self._last_t_us
-        if last is not None and t_us <= last:
-            c.time_backwards += 1
-            return
-        # A timestamp far in the future would make every later genuine pose look "backwards" and lock the real
-        # stream out; while poses flow at their normal rate, refuse such a jump (a real bridge restart shows as a
-        # gap in arrival time, after which the new time base is accepted).
-        if (last is not None and (t_us - last) * 1e-6 > self._max_jump_s
-                and now_s - self._last_arrival_s < self._max_jump_s):
-            c.time_jump += 1
-            return
+        if last is not None:
+            if t_us <= last:
+                if not self._candidate(now_s, t_us):
+                    c.time_backwards += 1
+                    return
+            elif (t_us - last) * 1e-6 - (now_s - self._last_arrival_s) > self._max_jump_s:
+                # Ahead of the arrival clock: a far-future stamp would make every genuine pose after it look
+                # "backwards". Dropped, unless it completes a new time base.
+                if not self._candidate(now_s, t_us):
+                    c.time_jump += 1
+                    return
 
         inv_n = 1.0 / math.sqrt(n2)
         p_s, q_s = to_stack(self._axes, pos, (qw * inv_n, qx * inv_n, qy * inv_n, qz * inv_n))
 
+        last = self._last_t_us  # None again after a re-synchronisation
         if last is None:
             self._vel_start_t_us = t_us
         else:
@@ -282,6 +334,36 @@ class MocapReceiver:
                     self._mean_dt_s += _RATE_AVERAGE_WEIGHT * (dt - self._mean_dt_s)
         self._last_t_us = t_us
         self._last_arrival_s = now_s
+        if self._tracks:
+            self._tracks.clear()
         self._prev_p = p_s
         c.accepted += 1
         self.latest = Pose(t_s=now_s, sender_t_s=t_us * 1e-6, seq=c.accepted, position_m=p_s, q_wxyz=q_s)
+
+    def _candidate(self, now_s: float, t_us: int) -> bool:
+        """A pose off the current time base: add it to the track it agrees with (or start one). True if it
+        completes a re-synchronisation, which has then been done (the caller accepts the pose as the first of
+        the new time base)."""
+        off = t_us * 1e-6 - now_s
+        tracks = self._tracks
+        track = None
+        for tr in tracks:
+            if abs(off - tr[0]) <= self._resync_tol_s and t_us > tr[1] and now_s - tr[2] <= self._resync_after_s:
+                track = tr
+                break
+        if track is None:
+            if len(tracks) >= _MAX_TRACKS:
+                tracks.remove(min(tracks, key=_track_arrival))  # the least recently fed track goes
+            track = [off, t_us, now_s, 0]
+            tracks.append(track)
+        track[0], track[1], track[2] = off, t_us, now_s  # the offset follows the track (clock drift)
+        track[3] += 1
+        if track[3] < self._resync_poses or now_s - self._last_arrival_s < self._resync_after_s:
+            return False
+        self.counters.time_base_resyncs += 1
+        self._reset_state()  # velocity, rate and last sender time belong to the old time base
+        return True
+
+
+def _track_arrival(track: list) -> float:
+    return track[2]

@@ -8,6 +8,7 @@ the start of the flight loops.
 |---|---|---|
 | mocap-loss | the mocap emitter stops sending for DURATION (default: for good) | |
 | mocap-axes | the bridge sends another axis convention for DURATION | convention (default yup) |
+| mocap-restart | the mocap bridge restarts at T: silent for DURATION (default 0), then its timestamps count from ARG s (a new time base) | seconds (default 0) |
 | i2c-nack | the MPU-9250 NACKs (errno 121) for DURATION | |
 | imu-stuck | the MPU-9250 returns the same bytes for DURATION | |
 | motor-efficiency | motor 0 gives ARG of its thrust from T on (a damaged prop) | fraction (default 0.5) |
@@ -26,8 +27,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-KINDS = ("mocap-loss", "mocap-axes", "i2c-nack", "imu-stuck", "motor-efficiency", "wind-gust", "loop-stall",
-         "torque", "gcs-loss", "gyro-bias")
+KINDS = ("mocap-loss", "mocap-axes", "mocap-restart", "i2c-nack", "imu-stuck", "motor-efficiency", "wind-gust",
+         "loop-stall", "torque", "gcs-loss", "gyro-bias")
 
 
 class FaultSpecError(ValueError):
@@ -61,11 +62,14 @@ def parse_fault(spec: str) -> Fault:
     if t < 0 or (duration is not None and duration <= 0):
         raise FaultSpecError(f"--fault {spec!r}: expected T >= 0 and DURATION > 0")
     arg = parts[2] if len(parts) > 2 and parts[2] != "" else None
-    if kind in ("motor-efficiency", "wind-gust", "loop-stall", "torque", "gyro-bias") and arg is not None:
+    if kind in ("motor-efficiency", "wind-gust", "loop-stall", "torque", "gyro-bias", "mocap-restart") \
+            and arg is not None:
         try:
-            float(arg)
+            value = float(arg)
         except ValueError:
             raise FaultSpecError(f"--fault {spec!r}: ARG must be a number") from None
+        if kind == "mocap-restart" and not value >= 0.0:
+            raise FaultSpecError(f"--fault {spec!r}: ARG is the new time base in seconds, >= 0")
     if kind == "mocap-axes" and arg is not None and arg not in ("ned", "nwu", "zup", "yup"):
         raise FaultSpecError(f"--fault {spec!r}: ARG is an axis convention: ned, nwu, zup or yup")
     return Fault(kind, t, duration, arg)
@@ -103,6 +107,12 @@ class FaultInjector:
         elif f.kind == "mocap-axes":
             self._axes_before = world.emitter.axes.name
             world.emitter.set_axes(f.arg or "yup")
+        elif f.kind == "mocap-restart":
+            now = world.t_ns * 1e-9
+            gap = f.duration_s or 0.0
+            if gap > 0.0:
+                world.emitter.pause(now + gap)
+            world.emitter.restart_time_base(now + gap, float(f.arg or 0.0))  # counts from ARG once it is back
         elif f.kind == "i2c-nack":
             # transactions to refuse: reads and retries at 200 Hz (~10 min when no duration is given)
             reads = 250_000 if f.duration_s is None else int(f.duration_s * 400) + 1

@@ -115,6 +115,7 @@ class MocapEmitter:
         self._k = 0  # index of the next capture
         self._queue: deque[tuple[float, bytes]] = deque()  # (send time s, datagram); FIFO: constant latency
         self._paused_until_s = -math.inf
+        self._stamp_offset_s = 0.0  # sender timestamp = capture time + this (a restarted bridge's new epoch)
 
         self.captures = 0  # capture instants reached
         self.dropped = 0  # lost to dropout_prob
@@ -161,6 +162,14 @@ class MocapEmitter:
     def pause(self, until_s: float) -> None:
         """Fault hook: lose tracking; captures before until_s (s) are not sent (poses in flight still are)."""
         self._paused_until_s = until_s
+
+    def restart_time_base(self, at_s: float, base_s: float = 0.0) -> None:
+        """Fault hook: the bridge restarted with a new epoch: the capture at at_s (s) is stamped base_s (s), later
+        ones count on from there (timestamps are unsigned: base_s >= 0). Poses already captured keep their
+        stamps."""
+        if base_s < 0.0:
+            raise ValueError("base_s must be >= 0 (timestamps are unsigned)")
+        self._stamp_offset_s = base_s - at_s
 
     # ---------------------------------------------------------------------------------------------- schedule
 
@@ -226,5 +235,5 @@ class MocapEmitter:
             )
         )
         p_m, q_m = from_stack(self._axes, p_noisy, q_noisy)
-        datagram = self._encode(self._mav, round(t_capture_s * 1e6), p_m, q_m)
+        datagram = self._encode(self._mav, max(0, round((t_capture_s + self._stamp_offset_s) * 1e6)), p_m, q_m)
         self._queue.append((t_capture_s + self._latency_s, datagram))
