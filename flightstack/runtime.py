@@ -612,13 +612,13 @@ class FlightStack:
         pose = self.mocap.latest
         age = self.mocap.age_s(now)
         mocap_tilt = tilt_of(pose.q_wxyz) if pose is not None and age < self.cfg.mocap.timeout_s else None
-        lat = self.attitude_task.stats.lateness
+        recent = self.attitude_task.stats.recent  # the last 0.5-1 s: a start-up hiccup does not refuse for good
         return prearm_failures(
             self.prearm_limits, imu_ok=self.imu.consecutive_failures == 0 and self.imu.samples > 0,
             gyro_calibrated=self.gyro_calibrated, accel=self.last_accel, gyro=self.estimator.rates_rads,
             est_tilt_rad=tilt_of(self.estimator.q), mocap_age_s=age, mocap_rate_hz=self.mocap.rate_hz,
-            mocap_tilt_rad=mocap_tilt, mocap_yaw_rate_rads=None, lateness_p99_us=lat.quantile(0.99),
-            overruns_recent=self.attitude_task.stats.overruns - self._overruns_at_start,
+            mocap_tilt_rad=mocap_tilt, mocap_yaw_rate_rads=None, lateness_p99_us=recent.quantile(0.99),
+            overruns_recent=recent.overruns,
             failsafe=self.safety.state,
             inside_geofence=pose is None or _inside(pose.position_m, self.cfg.safety))
 

@@ -4,7 +4,13 @@ Each task has a period in integer nanoseconds computed from its rate as a fracti
 start + k * 1e9 / rate exactly (no drift, no accumulated rounding). The scheduler always runs the task with the
 earliest deadline; between deadlines it waits on the injected clock, which calls back into `poll()` so that sockets
 are drained as data arrives. Per task it records the lateness of each start and the compute time of each tick
-(histogram + max) and counts overruns (a tick that ends after the task's next deadline).
+(histogram + max) and counts overruns (a tick that ends after the task's next deadline), both since the start and
+over the last second (`TaskStats.recent`, what the pre-arm timing check reads: one hiccup at start-up must not
+refuse arming for good).
+
+Lateness and overruns are measured on the injected clock: the wall clock on the Pi and in real-time SITL (the
+simulated clock then reports wall-derived time, sim/lockstep.py), simulated time in lockstep SITL (where they are 0
+except under a simulated stall).
 """
 
 from __future__ import annotations
@@ -54,15 +60,15 @@ class Histogram:
 
     def quantile(self, q: float) -> float:
         """Upper edge of the bin that holds quantile q (a conservative estimate), µs."""
-        if self.n == 0:
-            return 0.0
-        target = q * self.n
-        acc = 0
-        for i, c in enumerate(self.counts):
-            acc += c
-            if acc >= target and c:
-                return _EDGES_US[i] if i < len(_EDGES_US) else self.max_us
-        return self.max_us
+        return _quantile(self.counts, self.n, self.max_us, q)
+
+    def clear(self) -> None:
+        counts = self.counts
+        for i in range(len(counts)):
+            counts[i] = 0
+        self.n = 0
+        self.max_us = 0.0
+        self.total_us = 0.0
 
     def summary(self) -> dict[str, float]:
         return {
@@ -75,6 +81,65 @@ class Histogram:
         }
 
 
+def _quantile(counts: list[int], n: int, max_us: float, q: float) -> float:
+    if n == 0:
+        return 0.0
+    target = q * n
+    acc = 0
+    for i, c in enumerate(counts):
+        acc += c
+        if acc >= target and c:
+            return _EDGES_US[i] if i < len(_EDGES_US) else max_us
+    return max_us
+
+
+class RecentWindow:
+    """Lateness (µs) and overruns of roughly the last window_s to 2 * window_s seconds (task clock): two
+    histograms take turns, the older one cleared when the newer one is window_s old. For checks that must see the
+    present, not remember a start-up hiccup for ever (the pre-arm timing check)."""
+
+    __slots__ = ("window_ns", "hists", "overrun_counts", "turn_ns", "cur")
+
+    def __init__(self, window_s: float = 0.5) -> None:
+        self.window_ns = int(window_s * 1e9)
+        self.hists = (Histogram(), Histogram())
+        self.overrun_counts = [0, 0]
+        self.turn_ns: int | None = None  # when the current histogram started
+        self.cur = 0
+
+    def _turn(self, now_ns: int) -> None:
+        if self.turn_ns is None:
+            self.turn_ns = now_ns
+            return
+        elapsed = now_ns - self.turn_ns
+        if elapsed < self.window_ns:
+            return
+        if elapsed >= 2 * self.window_ns:  # a long silence: both windows are stale
+            self.hists[1 - self.cur].clear()
+            self.overrun_counts[1 - self.cur] = 0
+        self.cur = 1 - self.cur
+        self.hists[self.cur].clear()
+        self.overrun_counts[self.cur] = 0
+        self.turn_ns = now_ns
+
+    def add_lateness(self, now_ns: int, value_us: float) -> None:
+        self._turn(now_ns)
+        self.hists[self.cur].add(value_us)
+
+    def add_overrun(self, now_ns: int) -> None:
+        self._turn(now_ns)
+        self.overrun_counts[self.cur] += 1
+
+    @property
+    def overruns(self) -> int:
+        return self.overrun_counts[0] + self.overrun_counts[1]
+
+    def quantile(self, q: float) -> float:
+        """Lateness quantile q over the window (upper bin edge, µs)."""
+        a, b = self.hists
+        return _quantile([x + y for x, y in zip(a.counts, b.counts)], a.n + b.n, max(a.max_us, b.max_us), q)
+
+
 @dataclass
 class TaskStats:
     name: str
@@ -85,6 +150,7 @@ class TaskStats:
     def __post_init__(self) -> None:
         self.lateness = Histogram()
         self.compute = Histogram()
+        self.recent = RecentWindow()  # lateness and overruns of the last 0.5-1 s
 
     def summary(self) -> dict[str, object]:
         return {"ticks": self.ticks, "overruns": self.overruns, "skipped_deadlines": self.skipped,
@@ -163,12 +229,14 @@ class Scheduler:
         task.last_lateness_us = (start - deadline) * 1e-3
         task.last_compute_us = compute_ns * 1e-3
         st.lateness.add(task.last_lateness_us)
+        st.recent.add_lateness(start, task.last_lateness_us)
         st.compute.add(task.last_compute_us)
         task.k += 1
         task.next_ns = task.deadline(task.k)
         end = self.clock.now_ns()
         if end > task.next_ns:
             st.overruns += 1
+            st.recent.add_overrun(end)
             # Skip the deadlines already missed rather than running a burst of late ticks.
             while task.next_ns < end:
                 task.k += 1

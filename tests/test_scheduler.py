@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from flightstack.runtime import DtClamp, Mailbox
-from flightstack.scheduler import Histogram, Scheduler, Task
+from flightstack.scheduler import Histogram, RecentWindow, Scheduler, Task
 
 
 class FakeClock:
@@ -87,3 +87,16 @@ def test_mailbox_keeps_the_latest_value():
     for v in (1, 2, 3):
         m.put(v)
     assert m.value == 3 and m.writes == 3
+
+
+def test_recent_window_forgets_a_start_up_hiccup():
+    # the pre-arm timing check reads this window (the stack's is 0.5 s; the logic is the same at 2 s)
+    w = RecentWindow(window_s=2.0)
+    w.add_lateness(0, 50_000.0)
+    w.add_overrun(0)
+    for k in range(1, 400):  # 2 s of clean 200 Hz ticks
+        w.add_lateness(k * 5_000_000, 10.0)
+    assert w.overruns == 1 and w.quantile(0.999) >= 50_000.0
+    for k in range(400, 1000):  # 3 s more: the hiccup has left both halves of the window
+        w.add_lateness(k * 5_000_000, 10.0)
+    assert w.overruns == 0 and w.quantile(1.0) <= 11.0
