@@ -176,7 +176,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("sitl", help="fly the unmodified stack against the simulated world")
     _add_config(p)
     p.add_argument("--lockstep", action="store_true", help="simulated clock: as fast as possible, deterministic")
-    p.add_argument("--duration", type=float, default=None, help="stop after S simulated seconds")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop S simulated seconds after the loops start (a flying vehicle is landed first)")
     p.add_argument("--mission", default="demo",
                    help="demo | hover | step | circle | roll-step | roll-sine | gcs (fly from a ground station) | "
                         "a mission YAML file")
@@ -192,7 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="FILE", default=None, help="write the run summary as JSON")
     p.add_argument("--fault", action="append", metavar="KIND@T[:DURATION[:ARG]]",
                    help="inject a fault at T s after the loops start (repeatable); kinds: mocap-loss, mocap-axes, "
-                        "i2c-nack, imu-stuck, motor-efficiency, wind-gust, loop-stall, torque")
+                        "mocap-restart, i2c-nack, imu-stuck, gyro-bias, motor-efficiency, wind-gust, loop-stall, "
+                        "torque, gcs-loss (sim/faults.py)")
     p.add_argument("--plot", metavar="FILE.png", default=None, help="plot the flight at the end (needs --log)")
     p.set_defaults(func=cmd_sitl)
 

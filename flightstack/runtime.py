@@ -302,6 +302,19 @@ class FlightStack:
     def request_stop(self) -> None:
         self._stop = True
 
+    def request_landing(self, reason: str) -> bool:
+        """Land now on the position loop and disarm on touchdown, through the setpoint source a failsafe landing
+        uses (the mission in progress is set aside, as for a failsafe). For a supervisor that must end a flight
+        without disarming in the air, e.g. the SITL's time-out. Returns False (and does nothing) when disarmed or
+        already landing."""
+        if not self.armed or self._landing:
+            return False
+        self.event(f"landing: {reason}")
+        self._landing = True
+        self._mission_before_failsafe = self.mission
+        self.mission = Mission("land", [Land(self.cfg.safety.blind_descent_mps)], preflight=False)
+        return True
+
     def shutdown(self) -> None:
         """SAFETY-CRITICAL: every exit path ends here and writes the disarmed pulse to every motor."""
         self.armed = False

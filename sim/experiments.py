@@ -145,7 +145,7 @@ class ExperimentRecorder(Recorder):
     def __init__(
         self, armed_gyro_noise_rads: float | None = None, swap: tuple[AttitudeStep, Any] | None = None
     ) -> None:
-        super().__init__()
+        super().__init__(max_rows=None)  # short flights, measured on whole arrays
         self.extra_att: list[tuple[float, float, float, float]] = []
         self.extra_pos: list[float] = []
         self.armed_gyro_noise_rads = armed_gyro_noise_rads
@@ -408,7 +408,9 @@ def run_case(base: Config, case: Case, seed: int, timeout_s: float = 120.0) -> C
             case, seed, {}, note=f"error: {type(exc).__name__}: {exc}", wall_s=time.perf_counter() - wall0
         )
     arr = sitl.recorder.arrays()
-    crashed = bool(summary["crashed"])
+    # A case's mission ends in the air by design (nothing is measured on the way down), so the SITL's run-on shows
+    # the drop after it; only a crash while the case was flying counts.
+    crashed = bool(summary["crashed"]) and summary["stop"]["reason"] == "crash"
     res = CaseResult(case, seed, {}, crashed=crashed)
     if crashed:
         res.note = f"crashed: {summary['crash_reason']}"

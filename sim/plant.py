@@ -50,6 +50,7 @@ _IXX = _ARM_M / 5.07
 _IZZ = 2.0 * _IXX
 PLUS_XY_M: tuple[tuple[float, float], ...] = ((_ARM_M, 0.0), (0.0, _ARM_M), (-_ARM_M, 0.0), (0.0, -_ARM_M))
 PLUS_SPIN: tuple[int, ...] = (1, -1, 1, -1)
+_MAX_TOUCHDOWNS = 1000  # ground contacts kept in `touchdowns` (the newest)
 
 
 @dataclass(frozen=True, slots=True)
@@ -184,8 +185,9 @@ class Plant:
     Ground (z = 0, the body origin stands on it): while resting, the vehicle stays put (zero velocity and
     rates, level, yaw kept; horizontal forces and torques are taken by the ground) until the net vertical
     force (thrust + disturbances - weight) is positive, checked every step. When the body origin crosses
-    z = 0 in flight, a `Touchdown` (time, speed norm, tilt) is appended to `touchdowns`; faster than
-    crash_speed_mps or tilted more than crash_tilt_rad is a crash (`crashed`, `crash_reason`, `crash_t_s`).
+    z = 0 in flight, a `Touchdown` (time, speed norm, tilt) is appended to `touchdowns` (the last 1000 are
+    kept); faster than crash_speed_mps or tilted more than crash_tilt_rad is a crash (`crashed`, `crash_reason`,
+    `crash_t_s`).
     A landed vehicle is levelled and rests; a crashed one lies where it hit and never lifts off again.
     """
 
@@ -590,6 +592,8 @@ class Plant:
         r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
         tilt = math.acos(max(-1.0, min(1.0, r33)))
         self.touchdowns.append(Touchdown(self._t, speed, tilt))
+        if len(self.touchdowns) > _MAX_TOUCHDOWNS:  # bounded over an endless session (the crash is kept apart)
+            del self.touchdowns[0]
         p = self.params
         if speed > p.crash_speed_mps:
             self._crash(f"touchdown at {speed:.2f} m/s > {p.crash_speed_mps:.2f} m/s")

@@ -8,11 +8,12 @@ summarises the flight. `run_sitl(args)` is the command.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -33,14 +34,74 @@ POS_COLUMNS = ("t", "phase", "x", "y", "z", "vx", "vy", "vz", "sp_x", "sp_y", "s
                "mocap_z")
 
 
-@dataclass
-class Recorder:
-    """Per-tick rows of truth and stack state, kept as lists of tuples and turned into arrays at the end."""
+#: Raw rows the default recorder keeps per loop: the last 60 s of the 200 Hz attitude loop (100 s of the 120 Hz
+#: position loop); about 15 MB. The summary does not need them (it streams into accumulators).
+DEFAULT_MAX_ROWS = 12_000
+_SWITCH_INTERVAL_S = 0.0002  # GIL switch interval in real time (see Sitl.__init__)
 
-    att_rows: list[tuple] = field(default_factory=list)
-    pos_rows: list[tuple] = field(default_factory=list)
-    pulse_rows: list[tuple] = field(default_factory=list)
-    phases: dict[str, int] = field(default_factory=dict)
+
+class ExactSum:
+    """A running float sum without rounding error (Shewchuk's partials, as math.fsum): a mean over a 45-minute
+    flight is the same number as the mean of the whole array would be, with a handful of floats of state."""
+
+    __slots__ = ("partials", "n")
+
+    def __init__(self) -> None:
+        self.partials: list[float] = []
+        self.n = 0
+
+    def add(self, x: float) -> None:
+        self.n += 1
+        partials = self.partials
+        i = 0
+        for y in partials:
+            if abs(x) < abs(y):
+                x, y = y, x
+            hi = x + y
+            lo = y - (hi - x)
+            if lo:
+                partials[i] = lo
+                i += 1
+            x = hi
+        partials[i:] = [x]
+
+    def mean(self) -> float:
+        return math.fsum(self.partials) / self.n if self.n else math.nan
+
+
+class _Track:
+    """Tracking error |p - p_sp| (m) during one phase: exact sum, max, count."""
+
+    __slots__ = ("sum", "max")
+
+    def __init__(self) -> None:
+        self.sum = ExactSum()
+        self.max = 0.0
+
+
+class Recorder:
+    """Truth beside the stack's view after every tick, in bounded memory.
+
+    What the summary needs is streamed into running accumulators: the tracking error per phase (exact sum, max),
+    the airborne estimator error (exact sums of squares) and the largest airborne tilt. The raw rows (ATT_COLUMNS,
+    POS_COLUMNS, pulses) are kept for `arrays()` in rings of the last `max_rows` ticks of each loop; `max_rows=None`
+    keeps every row (short runs that want whole arrays: the experiments). The full record of a long flight goes to
+    the flight log (`--log`).
+    """
+
+    def __init__(self, max_rows: int | None = DEFAULT_MAX_ROWS):
+        self.max_rows = max_rows
+        self.att_rows: deque[tuple] = deque(maxlen=max_rows)
+        self.pos_rows: deque[tuple] = deque(maxlen=max_rows)
+        self.pulse_rows: deque[tuple] = deque(maxlen=max_rows)
+        self.phases: dict[str, int] = {}
+        self.phase_changes: deque[tuple[str, float]] = deque(maxlen=1000)  # (phase, t_s) at each change
+        self.ticks = {"attitude": 0, "position": 0}
+        self.tracking: dict[str, _Track] = {}  # by phase name, in the order the phases were first seen
+        self.est_sq = (ExactSum(), ExactSum())  # airborne (est - true)² of roll and pitch, deg²
+        self.max_tilt: tuple[float, float] | None = None  # (roll, pitch) of the largest airborne tilt, rad
+        self._max_tilt_h = -1.0
+        self._phase = ""
 
     def phase_id(self, name: str) -> int:
         return self.phases.setdefault(name, len(self.phases))
@@ -49,23 +110,66 @@ class Recorder:
         plant = world.plant
         t = world.t_ns * 1e-9
         if task is stack.attitude_task:
+            self.ticks["attitude"] += 1
             roll, pitch, yaw = quat_to_euler(plant.q_wxyz)
             er, ep, ey = stack.euler
             sp = stack.mailbox.value
             u = stack.u
             x, y, z = plant.position_m
-            self.att_rows.append((t, float(stack.armed), x, y, z, roll, pitch, yaw, er, ep, ey, sp.roll_rad,
+            armed = stack.armed
+            self.att_rows.append((t, float(armed), x, y, z, roll, pitch, yaw, er, ep, ey, sp.roll_rad,
                                   sp.pitch_rad, sp.yaw_rad, u[0], u[1], u[2], u[3], float(stack.saturated)))
             self.pulse_rows.append(stack.pulses_us)
+            # Airborne samples only: on touchdown the plant levels the vehicle at once, which no estimator follows.
+            if armed and z > 0.05:
+                e_roll = math.degrees(wrap_pi(er - roll))
+                e_pitch = math.degrees(ep - pitch)
+                self.est_sq[0].add(e_roll * e_roll)
+                self.est_sq[1].add(e_pitch * e_pitch)
+                h = math.hypot(roll, pitch)
+                if h > self._max_tilt_h:
+                    self._max_tilt_h = h
+                    self.max_tilt = (roll, pitch)
         else:
+            self.ticks["position"] += 1
             x, y, z = plant.position_m
             vx, vy, vz = plant.velocity_mps
             sp = stack.position_sp.position_m
             m = stack.position_m
-            self.pos_rows.append((t, float(self.phase_id(stack.mission.phase)), x, y, z, vx, vy, vz, sp[0], sp[1],
+            phase = stack.mission.phase
+            if phase != self._phase:
+                self._phase = phase
+                self.phase_changes.append((phase, t))
+            self.pos_rows.append((t, float(self.phase_id(phase)), x, y, z, vx, vy, vz, sp[0], sp[1],
                                   sp[2], m[0], m[1], m[2]))
+            dx, dy, dz = x - sp[0], y - sp[1], z - sp[2]
+            err = math.sqrt(dx * dx + dy * dy + dz * dz)
+            track = self.tracking.get(phase)
+            if track is None:
+                track = self.tracking[phase] = _Track()
+            track.sum.add(err)
+            if err > track.max:
+                track.max = err
+
+    def tracking_error(self, phases: tuple[str, ...] = ("circle", "hold", "goto", "step")) -> dict[str, dict]:
+        """Mean and max tracking error (m) during each of these phases that was flown."""
+        return {name: {"mean_m": round(tr.sum.mean(), 4), "max_m": round(tr.max, 4)}
+                for name, tr in self.tracking.items() if name in phases and tr.sum.n}
+
+    def estimator_rms_deg(self) -> dict[str, float] | None:
+        """RMS of the estimator's roll and pitch error (deg) over the airborne attitude ticks; None if none."""
+        r, p = self.est_sq
+        if not r.n:
+            return None
+        return {"roll": round(math.sqrt(r.mean()), 3), "pitch": round(math.sqrt(p.mean()), 3)}
+
+    def max_tilt_deg(self) -> float | None:
+        if self.max_tilt is None:
+            return None
+        return round(float(np.degrees(np.hypot(*self.max_tilt))), 2)
 
     def arrays(self) -> dict[str, np.ndarray]:
+        """The rows held (all of them with max_rows=None, else the last max_rows per loop) as arrays."""
         att = np.array(self.att_rows, dtype=float).reshape(-1, len(ATT_COLUMNS))
         pos = np.array(self.pos_rows, dtype=float).reshape(-1, len(POS_COLUMNS))
         out = {f"att_{c}": att[:, i] for i, c in enumerate(ATT_COLUMNS)}
@@ -86,11 +190,23 @@ class Sitl:
             initial = InitialState(euler_rad=(0.0, 0.0, cfg.sim.initial_yaw_rad))
         self.world = World(cfg, self.seed, initial)
         self.clock = SimClock(self.world, realtime=not lockstep)
+        if not lockstep:
+            # Real time measures lateness on the wall clock. A test or demo may run a ground station in another
+            # thread of this process; with the default 5 ms GIL switch interval a busy thread holds the loops off
+            # for a whole attitude period (an overrun the Pi's single-threaded loop would not see). 0.2 ms makes
+            # the GIL a small share of the lateness. Process-wide, left set (it only makes threads switch sooner).
+            sys.setswitchinterval(min(sys.getswitchinterval(), _SWITCH_INTERVAL_S))
         self.quiet = quiet
         self.tty = sys.stderr.isatty()
-        self.messages: list[str] = []
+        self.messages: deque[str] = deque(maxlen=1000)  # the stack's event lines (the newest)
         self.stack = FlightStack(cfg, self.world.bus, self.clock, mission, mocap_port=mocap_port, log=self._log)
+        self.mission = mission  # the flight's own mission (the stack swaps in a landing source when it lands)
         self.recorder = Recorder()
+        self.disarms: deque[dict[str, Any]] = deque(maxlen=100)  # every disarm: when, how, airborne, height
+        self.end_landing_t_s: float | None = None  # when the time-out / --duration asked for a landing
+        self.stop_state: dict[str, Any] = {}
+        self.run_on_s = 0.0
+        self._was_armed = False
         self.hooks: list = []  # called with each task after every tick (e.g. the MAVLink endpoint)
         self.faults = FaultInjector(list(faults or ()), imu_address=cfg.imu.address, realtime=not lockstep)
         self.log_dir = log_dir
@@ -102,9 +218,29 @@ class Sitl:
         if not self.quiet:
             print(f"\r\033[K{text}" if self.tty else text, file=sys.stderr)
 
-    def run(self, duration_s: float | None = None, timeout_s: float = 300.0) -> dict[str, Any]:
+    def run(self, duration_s: float | None = None, timeout_s: float = 300.0,
+            landing_timeout_s: float = 60.0) -> dict[str, Any]:
+        """Fly until the mission ends (or a failsafe ends it, a signal stops it, the vehicle crashes), then let the
+        world run on until the vehicle rests on the ground, and summarise.
+
+        duration_s / timeout_s (s of simulated time from the start of the loops): at that time a vehicle still
+        armed is landed through `FlightStack.request_landing` (the failsafe landing's setpoint source) and the run
+        ends once it is down and disarmed; landing_timeout_s later the run ends regardless (the run-on then shows
+        the fall). No time-out disarms a flying vehicle.
+        """
         stack, world, rec = self.stack, self.world, self.recorder
+        # Real time mirrors `flightstack run`'s process set-up where it matters for timing: no collector pauses in
+        # the loops (a full collection takes ~25 ms here: an overrun). The collection runs before the loops are
+        # armed, the freeze right after (it costs nothing); nothing in the loops or the world creates reference
+        # cycles, so memory stays bounded. Undone when the run ends.
+        gc_frozen = self.clock.realtime
+        gc_was_enabled = gc.isenabled()
+        if gc_frozen:
+            gc.collect()
         stack.start()
+        if gc_frozen:
+            gc.freeze()
+            gc.disable()
         world.connect_mocap(stack.mocap.port, signing_key=stack.signing_key)
         self.clock.attach(world.datagrams_sent, lambda: stack.mocap.counters.datagrams_read)
         t0 = world.t_ns * 1e-9
@@ -116,8 +252,10 @@ class Sitl:
         notifier = SdNotifier.from_env()  # the same READY/WATCHDOG protocol as `flightstack run` under systemd
         notifier.ready()
         wall_ns = time.monotonic_ns
-
         hooks = self.hooks
+        disarms = self.disarms
+        plant = world.plant
+        self._was_armed = stack.armed
 
         def on_tick(task: Task) -> None:
             notifier.watchdog_if_due(wall_ns())
@@ -125,34 +263,88 @@ class Sitl:
                 hook(task)
             rec.on_tick(task, stack, world)
             if log is not None:
-                plant = world.plant
                 if task is stack.attitude_task:
                     log.attitude_row(stack, task, (*plant.position_m, *quat_to_euler(plant.q_wxyz)))
                 else:
                     log.position_row(stack, task, (*plant.position_m, *plant.velocity_mps))
             if faults.pending or faults.active:
                 faults.step(world, t0)
+            armed = stack.armed
+            if armed != self._was_armed:
+                self._was_armed = armed
+                if not armed:
+                    disarms.append(self._disarm_record("in flight"))
             if not self.quiet and self.tty and task is stack.position_task and world.t_ns * 1e-9 >= self._status_next:
                 self._status_next = world.t_ns * 1e-9 + 0.25
                 self._status()
 
         def should_stop() -> bool:
-            return world.plant.crashed or world.t_ns * 1e-9 >= t_end
+            if plant.crashed:
+                return True
+            t = world.t_ns * 1e-9
+            if t < t_end:
+                return False
+            if not stack.armed:
+                return True
+            if self.end_landing_t_s is None:  # time is up in the air: land first, the run ends on the ground
+                self.end_landing_t_s = t
+                stack.request_landing("--duration reached" if duration_s is not None else "SITL time-out")
+            return t >= self.end_landing_t_s + landing_timeout_s
 
+        error: BaseException | None = None
         try:
             stack.run(should_stop, on_tick)
+        except BaseException as exc:  # the stack's shutdown has run (disarmed pulses); recorded, then re-raised
+            error = exc
+            raise
         finally:
+            if gc_frozen:
+                gc.unfreeze()
+                if gc_was_enabled:
+                    gc.enable()
             notifier.stopping()
             notifier.close()
             world.close()
             if log is not None:
                 log.close()
+            self._record_stop(error, duration_s, t_end)
+        # The world runs on without the flight code, motors at what the PCA9685 outputs (the disarmed pulse),
+        # until the vehicle rests on the ground: a disarm in the air shows as the fall and impact it causes.
+        self.run_on_s = world.run_on_until_rest()
         if not self.quiet and self.tty:
             print("\r\033[K", end="", file=sys.stderr)
-        summary = self.summary(timed_out=duration_s is None and not stack.mission.finished and not stack.aborted
-                               and not stack._stop)
-        summary["stopped_at_duration"] = duration_s is not None and not stack.mission.finished
+        summary = self.summary(timed_out=self.stop_state["reason"] == "time-out")
+        summary["stopped_at_duration"] = duration_s is not None and not self.mission.finished
         return summary
+
+    def _record_stop(self, error: BaseException | None, duration_s: float | None, t_end: float) -> None:
+        """How the run ended: the disarm by the stop (if it ended armed) and the reason, before the run-on."""
+        stack, world, plant = self.stack, self.world, self.world.plant
+        armed_at_stop = self._was_armed
+        if armed_at_stop:  # the run ended armed: the stack's shutdown has just disarmed the motors
+            self.disarms.append(self._disarm_record("by the stop" if error is None else "by an error"))
+        t_stop = world.t_ns * 1e-9
+        if error is not None:
+            reason = f"error: {type(error).__name__}"
+        elif plant.crashed:
+            reason = "crash"
+        elif stack._stop:
+            reason = "signal"
+        elif self.mission.finished:
+            reason = "mission finished"
+        elif self.end_landing_t_s is not None or t_stop >= t_end:
+            reason = "--duration" if duration_s is not None else "time-out"
+        elif stack.aborted:
+            reason = "failsafe" if stack.safety.history else "mission abandoned: arming refused"
+        else:
+            reason = "failsafe landing"
+        self.stop_state = {"t_s": round(t_stop, 3), "reason": reason, "armed": armed_at_stop,
+                           "airborne": not plant.on_ground, "height_m": round(plant.position_m[2], 3)}
+
+    def _disarm_record(self, how: str) -> dict[str, Any]:
+        plant = self.world.plant
+        return {"t_s": round(self.world.t_ns * 1e-9, 3), "how": how, "airborne": not plant.on_ground,
+                "height_m": round(plant.position_m[2], 3)}
 
     def attach_mavlink(self, links: list[str], **kw: Any):
         """The MAVLink endpoint on the stack, its `udpout:` links through world-side relays (so a `gcs-loss`
@@ -194,39 +386,49 @@ class Sitl:
               f"att p99 {a.compute.quantile(0.99):.0f} µs overruns {a.overruns}", end="", file=sys.stderr)
 
     def summary(self, timed_out: bool = False) -> dict[str, Any]:
+        """The flight in numbers, measured on the true state of the simulated world (see the README for each key).
+        Call after `run` (the world has run on until the vehicle rests on the ground)."""
         stack, world = self.stack, self.world
         plant = world.plant
-        arr = self.recorder.arrays()
-        mission = stack.mission
-        phase_names = {v: k for k, v in self.recorder.phases.items()}
-        pos_phase = arr["pos_phase"]
-        pos_err = np.sqrt((arr["pos_x"] - arr["pos_sp_x"]) ** 2 + (arr["pos_y"] - arr["pos_sp_y"]) ** 2
-                          + (arr["pos_z"] - arr["pos_sp_z"]) ** 2)
+        rec = self.recorder
+        mission = self.mission
+        disarms = list(self.disarms)
+        in_air = [dict(d) for d in disarms if d["airborne"]]
+        for d in in_air:  # what each disarm in the air led to: the next ground contact
+            td = next((td for td in plant.touchdowns if td.t_s >= d["t_s"]), None)
+            if td is not None:
+                d["impact_speed_mps"] = round(td.speed_mps, 3)
+                d["impact_tilt_deg"] = round(math.degrees(td.tilt_rad), 2)
+                d["crash"] = plant.crash_t_s is not None and abs(plant.crash_t_s - td.t_s) < 1e-9
         out: dict[str, Any] = {"mission": mission.name, "seed": self.seed,
                                "sim_time_s": round(world.t_ns * 1e-9, 3),
                                "finished": mission.finished, "timed_out": timed_out,
                                "crashed": plant.crashed, "crash_reason": plant.crash_reason,
-                               "landed": plant.on_ground, "armed_at_end": stack.armed}
-        tracking = {}
-        for pid, name in phase_names.items():
-            mask = pos_phase == pid
-            if name in ("circle", "hold", "goto", "step") and mask.any():
-                tracking[name] = {"mean_m": round(float(pos_err[mask].mean()), 4),
-                                  "max_m": round(float(pos_err[mask].max()), 4)}
-        out["tracking_error"] = tracking
-        # Airborne samples only: on touchdown the plant levels the vehicle at once, which no estimator follows.
-        armed = (arr["att_armed"] > 0.5) & (arr["att_z"] > 0.05)
-        if armed.any():
-            e_roll = np.degrees(np.array([wrap_pi(v) for v in (arr["att_est_roll"] - arr["att_roll"])[armed]]))
-            e_pitch = np.degrees((arr["att_est_pitch"] - arr["att_pitch"])[armed])
-            out["estimator_rms_deg"] = {"roll": round(float(np.sqrt(np.mean(e_roll ** 2))), 3),
-                                        "pitch": round(float(np.sqrt(np.mean(e_pitch ** 2))), 3)}
-            out["max_tilt_deg"] = round(float(np.degrees(np.max(np.hypot(arr["att_roll"][armed],
-                                                                          arr["att_pitch"][armed])))), 2)
+                               "landed": plant.on_ground and not plant.crashed and not in_air,
+                               "armed_at_end": self.stop_state.get("armed", stack.armed)}
+        out["stop"] = dict(self.stop_state)
+        out["run_on_s"] = round(self.run_on_s, 3)
+        if self.end_landing_t_s is not None:
+            out["landing_at_end_t_s"] = round(self.end_landing_t_s, 3)
+        out["disarms"] = disarms
+        out["disarmed_in_air"] = in_air
+        out["tracking_error"] = rec.tracking_error()
+        est = rec.estimator_rms_deg()
+        if est is not None:
+            out["estimator_rms_deg"] = est
+            out["max_tilt_deg"] = rec.max_tilt_deg()
         out["touchdowns"] = [{"t_s": round(td.t_s, 3), "speed_mps": round(td.speed_mps, 3),
                               "tilt_deg": round(math.degrees(td.tilt_rad), 2)} for td in plant.touchdowns]
-        out["phases"] = [(name, round(t, 3)) for name, t in mission.phase_log]
+        phase_log = getattr(mission, "phase_log", None)  # a ground-station session has modes, not a phase list
+        phases = list(phase_log if phase_log is not None else rec.phase_changes)
+        if stack.mission is not mission and phase_log is not None:  # then a failsafe / end-of-time landing
+            phases += getattr(stack.mission, "phase_log", [])
+        out["phases"] = [(name, round(t, 3)) for name, t in phases]
+        out["timing"] = self.clock.timing  # what lateness and overruns measure: the wall clock, or nothing
         out["loops"] = {t.name: t.stats.summary() for t in (stack.attitude_task, stack.position_task)}
+        if not self.clock.realtime:  # lateness is 0 by construction in lockstep: no fake figure
+            for st in out["loops"].values():
+                st["lateness"] = self.clock.timing
         out["mocap"] = dataclasses.asdict(stack.mocap.counters)
         out["imu"] = {"failures": stack.imu_failures, "consecutive_failures": stack.imu.consecutive_failures}
         out["dt_clamps"] = {"attitude": stack.att_dt.clamps, "position": stack.pos_dt.clamps}
@@ -238,7 +440,7 @@ class Sitl:
                             for t, kind, action in stack.safety.history]
         out["faults"] = [{"t_s": round(t, 3), "event": text} for t, text in self.faults.log]
         out["prearm_refusals"] = [text for _, text in stack.events if text.startswith("arming refused")]
-        landed_safely = not plant.crashed and not stack.armed and plant.on_ground
+        landed_safely = out["landed"] and not out["armed_at_end"]
         ended_by_failsafe = any(action in ("LAND", "BLIND_DESCENT", "DISARM") for _, _, action in
                                 stack.safety.history)
         out["ok"] = bool(mission.finished and landed_safely and not ended_by_failsafe)
@@ -254,8 +456,21 @@ class Sitl:
         return path
 
 
+_LIST_MAX = 20  # lines per list (failsafes, faults, touchdowns) in the printed summary; the JSON has them all
+
+
+def _tail(items: list, label: str, lines: list[str]) -> list:
+    if len(items) > _LIST_MAX:
+        lines.append(f"  ... {len(items) - _LIST_MAX} earlier {label} not shown (--json has them)")
+        return items[-_LIST_MAX:]
+    return items
+
+
 def format_summary(s: dict[str, Any]) -> str:
-    if s.get("stopped_by_signal") and not s["crashed"]:
+    """The summary as the text `flightstack sitl` prints: a verdict line, then one line per fact."""
+    if s.get("error"):
+        verdict = "FAILED (error in the flight code)"
+    elif s.get("stopped_by_signal"):
         verdict = "STOPPED (signal)"
     elif s["ok"]:
         verdict = "OK"
@@ -265,29 +480,53 @@ def format_summary(s: dict[str, Any]) -> str:
         verdict = "STOPPED (--duration)"
     else:
         verdict = "FAILED"
+    if s["crashed"] and not verdict.startswith("FAILED"):
+        verdict += ", CRASHED"
 
     lines = [f"mission {s['mission']} (seed {s['seed']}): {verdict} after {s['sim_time_s']:.2f} s simulated"]
+    stop = s.get("stop") or {}
+    if stop:
+        lines.append(f"  run ended at {stop['t_s']:.2f} s ({stop['reason']})"
+                     + (f"; the world ran on {s['run_on_s']:.2f} s until the vehicle was at rest"
+                        if s.get("run_on_s") else ""))
+    if s.get("error"):
+        lines.append(f"  ERROR: {s['error']}")
     if s["crashed"]:
         lines.append(f"  CRASHED: {s['crash_reason']}")
+    if "landing_at_end_t_s" in s:
+        lines.append(f"  still flying when the time was up ({s['landing_at_end_t_s']:.2f} s): landed first")
     if s.get("timed_out"):
         lines.append("  mission did not finish before the time-out")
+    for d in s.get("disarmed_in_air", []):
+        line = f"  disarmed in the air at {d['t_s']:.2f} s ({d['how']}), {d['height_m']:.2f} m up"
+        if "impact_speed_mps" in d:
+            line += (f": fell, impact {d['impact_speed_mps']:.2f} m/s, tilt {d['impact_tilt_deg']:.1f} deg"
+                     + (" (crash)" if d["crash"] else ""))
+        lines.append(line)
     for name, e in s["tracking_error"].items():
         lines.append(f"  tracking error during {name:<6}: mean {e['mean_m']:.3f} m, max {e['max_m']:.3f} m")
     if "estimator_rms_deg" in s:
         e = s["estimator_rms_deg"]
         lines.append(f"  estimator RMS error: roll {e['roll']:.3f} deg, pitch {e['pitch']:.3f} deg")
-    for f in s.get("failsafes", []):
+    for f in _tail(s.get("failsafes", []), "failsafes", lines):
         lines.append(f"  failsafe at {f['t_s']:.2f} s: {f['failsafe'].lower()} -> {f['action'].lower()}")
-    for f in s.get("faults", []):
+    for f in _tail(s.get("faults", []), "fault events", lines):
         lines.append(f"  fault at {f['t_s']:.2f} s: {f['event']}")
-    for td in s["touchdowns"]:
+    for td in _tail(s["touchdowns"], "touchdowns", lines):
         lines.append(f"  touchdown at {td['t_s']:.2f} s: {td['speed_mps']:.2f} m/s, tilt {td['tilt_deg']:.1f} deg")
     for name, st in s["loops"].items():
         lat, comp = st["lateness"], st["compute"]
-        lines.append(f"  {name} loop: {st['ticks']} ticks, overruns {st['overruns']}, lateness p99 "
-                     f"{lat['p99_us']:.0f} µs, compute p50 {comp['p50_us']:.0f} µs / p99 {comp['p99_us']:.0f} µs")
+        if isinstance(lat, dict):
+            timing = (f"overruns {st['overruns']}, lateness p99 {lat['p99_us']:.0f} µs / max "
+                      f"{lat['max_us'] / 1000:.1f} ms (wall clock)")
+        else:
+            timing = f"overruns {st['overruns']} (simulated stalls only), lateness {lat}"
+        lines.append(f"  {name} loop: {st['ticks']} ticks, {timing}, compute p50 {comp['p50_us']:.0f} µs / p99 "
+                     f"{comp['p99_us']:.0f} µs")
     m = s["mocap"]
-    lines.append(f"  mocap: {m.get('accepted', 0)} poses accepted, {m.get('datagrams_read', 0)} datagrams read")
+    lines.append(f"  mocap: {m.get('accepted', 0)} poses accepted, {m.get('datagrams_read', 0)} datagrams read"
+                 + (f", {m['time_base_resyncs']} time-base re-synchronisations" if m.get("time_base_resyncs")
+                    else ""))
     lines.append(f"  landed: {s['landed']}, armed at end: {s['armed_at_end']}; motor outputs at exit "
                  f"{s['outputs_at_exit_us']} µs")
     return "\n".join(lines)
@@ -302,7 +541,29 @@ def _mission(cfg: Config, name: str) -> Mission:
     return load_mission(name)
 
 
+#: `flightstack sitl` exit codes (README, "Commands").
+EXIT_OK = 0  # the mission flown and landed; or stopped by a signal or --duration without a crash
+EXIT_FAILED = 1  # crashed, the mission did not complete (time-out, arming abandoned), or the flight code raised
+EXIT_USAGE = 2  # a bad configuration, mission file or --fault spec (nothing flew)
+EXIT_FAILSAFE = 3  # a failsafe ended the flight and the vehicle landed under control
+
+
+def exit_code(summary: dict[str, Any]) -> int:
+    """The exit code of a flight from its summary (EXIT_* above, checked in this order)."""
+    if summary["crashed"] or summary.get("error"):
+        return EXIT_FAILED
+    if summary["stopped_by_signal"]:
+        return EXIT_OK
+    if summary["failsafe_landed"]:
+        return EXIT_FAILSAFE
+    if summary.get("stopped_at_duration"):
+        return EXIT_OK
+    return EXIT_OK if summary["ok"] else EXIT_FAILED
+
+
 def run_sitl(args: Any) -> int:
+    """`flightstack sitl`: fly, print the summary on every exit path (end of mission, failsafe, crash, time-out,
+    --duration, SIGINT, SIGTERM, an exception in the flight code) and return exit_code(summary)."""
     from flightstack.cli import _load
 
     from flightstack.missions import MissionError
@@ -314,13 +575,16 @@ def run_sitl(args: Any) -> int:
         faults = [parse_fault(f) for f in (args.fault or ())]
     except (MissionError, FaultSpecError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    if getattr(args, "plot", None) and not args.log:
+        print("error: --plot needs --log DIR", file=sys.stderr)
+        return EXIT_USAGE
     port = cfg.mocap.port if getattr(args, "mocap_port", None) is None else args.mocap_port
     sitl = Sitl(cfg, mission, seed=args.seed, lockstep=args.lockstep, mocap_port=port, quiet=args.quiet,
                 faults=faults, log_dir=args.log)
     import signal
 
-    def on_signal(signum: int, frame: Any) -> None:  # SIGTERM / SIGINT: disarmed pulses, clean exit
+    def on_signal(signum: int, frame: Any) -> None:  # SIGTERM / SIGINT: disarmed pulses, summary, exit 0
         sitl.stack.request_stop()
 
     signal.signal(signal.SIGTERM, on_signal)
@@ -328,13 +592,23 @@ def run_sitl(args: Any) -> int:
     endpoint = None
     if args.mission == "gcs" or args.mavlink or not args.lockstep:
         # MAVLink links: the YAML's (QGroundControl/MAVProxy on 14550, MAVSDK on 14540) or --mavlink URL ...
-        from flightstack.mavlink.endpoint import attach_endpoint
-
         tlog = args.tlog or (str(Path(args.log) / "mavlink.tlog") if args.log else None)
         endpoint = sitl.attach_mavlink(args.mavlink or list(cfg.mavlink.links), tlog_path=tlog)
+    error: str | None = None
     try:
         summary = sitl.run(duration_s=args.duration,
                            timeout_s=math.inf if args.mission == "gcs" else 300.0)
+    except Exception as exc:  # noqa: BLE001 -- a bug in the flight code: said in one line, the summary follows
+        tb = exc.__traceback__
+        while tb is not None and tb.tb_next is not None:
+            tb = tb.tb_next
+        where = f" at {Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno}" if tb is not None else ""
+        error = f"{type(exc).__name__}: {exc}{where}"
+        print(f"error: the flight stopped on an exception in the flight code ({error}); motors disarmed",
+              file=sys.stderr)
+        sitl.run_on_s = sitl.world.run_on_until_rest()
+        summary = sitl.summary()
+        summary["error"] = error
     finally:
         if endpoint is not None:
             endpoint.close()
@@ -342,26 +616,16 @@ def run_sitl(args: Any) -> int:
             relay.close()
     print(format_summary(summary))
     if args.log:
+        held = "" if sitl.recorder.max_rows is None else f" (the last {sitl.recorder.max_rows} ticks of each loop)"
         print(f"flight log: {sitl.flight_log.base}.json (+ .attitude.bin, .position.bin); "
-              f"truth: {sitl.save_recording(args.log)}")
-    if getattr(args, "plot", None):
+              f"truth{held}: {sitl.save_recording(args.log)}")
+    if getattr(args, "plot", None) and error is None:
         from flightstack.flightlog import load_log
         from flightstack.plot import plot_log, reach_times
 
-        if sitl.flight_log is None:
-            print("error: --plot needs --log DIR", file=sys.stderr)
-            return 2
         log = load_log(sitl.flight_log.base)
         att_c, pos_c = reach_times(cfg, log)
         print(f"plot: {plot_log(log, Path(args.plot), reach_time_s=att_c, reach_time_position_s=pos_c)}")
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=2))
-    if summary["crashed"]:
-        return 1
-    if summary["stopped_by_signal"]:
-        return 0
-    if summary["failsafe_landed"]:
-        return 3
-    if args.duration is not None:
-        return 0
-    return 0 if summary["ok"] else 1
+    return exit_code(summary)

@@ -178,6 +178,18 @@ class World:
             return
         self._pwm_next_ns = _to_ns(nxt) if self._motor_pulses(nxt) != self._pulses else _NEVER
 
+    def run_on_until_rest(self, max_s: float = 120.0) -> float:
+        """After the flight code has stopped: the plant alone, the motors at what the PCA9685 outputs (the
+        disarmed pulse after the stack's shutdown, latched at the chip's period boundary), until the vehicle rests
+        on the ground (at most max_s of simulated time). The mocap stream stops (nobody listens). Returns the
+        simulated seconds it ran (0 if the vehicle was already down)."""
+        self._set_mocap_next(math.inf)
+        t0 = self.t_ns
+        end = t0 + int(max_s * NS)
+        while not self.plant.on_ground and self.t_ns < end:
+            self.advance_to(min(self.t_ns + 10_000_000, end))  # 10 ms steps: the plant splits them finer
+        return (self.t_ns - t0) * 1e-9
+
     def close(self) -> None:
         if self.emitter is not None:
             self.emitter.close()

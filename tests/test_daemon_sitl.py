@@ -1,6 +1,7 @@
 """The daemon's systemd protocol and signals, exercised on `flightstack sitl` in real time (as a subprocess):
 READY=1 once the loops run, WATCHDOG=1 from the control loop at half WATCHDOG_USEC, pings stop while the loop
-is stalled, and SIGTERM / SIGINT end the flight with the disarmed pulse on every motor and exit code 0."""
+is stalled, and SIGTERM / SIGINT end the flight with the disarmed pulse on every motor (in the air: the summary
+shows the fall)."""
 
 from __future__ import annotations
 
@@ -55,7 +56,10 @@ def test_ready_then_watchdog_pings_that_stop_during_a_stall(tmp_path):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_signal_in_flight_disarms_and_exits_0(tmp_path, sig):
+def test_signal_in_flight_disarms_and_the_summary_shows_the_fall(tmp_path, sig):
+    # A signal stops the flight code at once with the disarmed pulse on every motor, as `flightstack run` does
+    # on the Pi; in the air that drops the vehicle, and the summary says so (the world runs on to the impact):
+    # a crash, exit code 1. (On the ground the same signal exits 0: tests/test_sitl_cli_exit.py.)
     proc = start(tmp_path)
     t0 = time.monotonic()
     armed = False
@@ -63,11 +67,11 @@ def test_signal_in_flight_disarms_and_exits_0(tmp_path, sig):
         line = proc.stderr.readline()
         armed = "armed" in line and "disarmed" not in line
     assert armed
-    time.sleep(1.5)  # in the air
+    time.sleep(3.0)  # the take-off ramp (1 m at 0.5 m/s) is over: hovering at 1 m
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, (out, err)
-    assert "STOPPED (signal)" in out
+    assert proc.returncode == 1, (out, err)
+    assert "STOPPED (signal), CRASHED" in out and "disarmed in the air" in out and "Traceback" not in err
     outputs = out.split("motor outputs at exit [")[1].split("]")[0]
     # every motor at the disarmed 1000 µs (within one PCA9685 count, 0.6 µs at 407 Hz), seen on the chip
     assert [float(v) == pytest.approx(1000.0, abs=0.7) for v in outputs.split(",")] == [True] * 4
