@@ -84,7 +84,9 @@ class MocapReceiver:
         velocity_cutoff_hz: cutoff (Hz) of the first-order low-pass on the finite-difference velocity.
         source_system: accept only this MAVLink srcSystem (None: any). Set it when several senders share the
             port: their timestamps would otherwise interleave and be dropped as going backwards.
-        max_datagrams_per_drain: datagrams read per `drain` call at most; the rest wait for the next call.
+        max_datagrams_per_drain: datagrams read per `drain` call at most; the rest wait for the next call. 32
+            is about 1 ms of parsing (~30 µs a datagram here), so a flood cannot hold the loops past a
+            deadline: the clock checks the time between calls (256 took ~8 ms, more than an attitude period).
         max_quat_norm_error: reject a quaternion with | |q| - 1 | above this (dimensionless).
         velocity_reset_gap_s: a sender-time gap above this (s) restarts the velocity filter and rate average.
         max_range_m: reject a position farther than this from the origin (m).
@@ -106,7 +108,7 @@ class MocapReceiver:
         axes: str | AxisMap = "ned",
         velocity_cutoff_hz: float = 20.0,
         source_system: int | None = None,
-        max_datagrams_per_drain: int = 256,
+        max_datagrams_per_drain: int = 32,
         max_quat_norm_error: float = 0.01,
         velocity_reset_gap_s: float = 0.5,
         max_range_m: float = 1000.0,

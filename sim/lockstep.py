@@ -2,9 +2,10 @@
 sleeping it advances the world to the next event and serves the stack's sockets there.
 
 Lockstep over real sockets (DESIGN.md): a datagram sent on loopback is usually readable at once, but not always.
-Before the clock moves past an instant, it waits on the sockets until every datagram the world has sent has been
-read by the stack's receivers (the world counts what it sent, the receivers count what they read), with a generous
-real-time timeout that fails the run loudly.
+In lockstep, before the clock moves past an instant, it waits on the sockets until every datagram the world has
+sent has been read by the stack's receivers (the world counts what it sent, the receivers count what they read),
+with a generous real-time timeout that fails the run loudly. In real time it does not wait: a datagram is read
+when the stack gets to it, as on the Pi (behind a flood, late).
 
 Two time bases, chosen by `realtime`; the flight code cannot tell them apart (it only calls these methods):
 
@@ -65,7 +66,8 @@ class SimClock:
         return self.now_ns() * 1e-9
 
     def attach(self, sent: Callable[[], int], read: Callable[[], int]) -> None:
-        """Keep the clock from passing an instant until read() has caught up with sent() (counted from now)."""
+        """Lockstep: keep the clock from passing an instant until read() has caught up with sent() (counted from
+        now). Real time ignores it (the wall clock does not wait for the stack)."""
         self._senders.append(sent)
         self._receivers.append(read)
         self._baseline = sum(s() for s in self._senders) - sum(r() for r in self._receivers)
@@ -94,11 +96,8 @@ class SimClock:
             # The world catches up with the wall clock: every event due by now, each at its own time. After a
             # stall of this process that is the stretch the world flew without the flight code.
             world.advance_to(max(now, world.t_ns))
-            if self._senders:
-                self._sync(poll)
             if now >= deadline_ns:
-                if self._senders:
-                    poll(0.0)  # serve whatever else has arrived (other senders), as the real clock's select would
+                poll(0.0)  # serve what has arrived, as the real clock's select would
                 return
             self._wait_wall(min(world.next_event_ns(), deadline_ns), poll)
 

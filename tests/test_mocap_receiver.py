@@ -305,3 +305,29 @@ def test_age_and_rate(rx, tx):
         t_us += 20_000
         send_and_drain(rx, tx, [apm(t_us, mav=mav)], now_s=4.0)
     assert rx.rate_hz == pytest.approx(50.0, rel=0.01)
+
+
+def test_one_drain_call_under_a_flood_costs_well_under_an_attitude_period(tx):
+    """GIVEN a socket full of NaN poses (a flood) THEN one drain call with the default cap reads a bounded batch and
+    takes well under the 5 ms attitude period (best of 5, so a preempted call does not count): the clock checks
+    its deadlines between calls, and the loops keep time. (A cap of 256 took ~8 ms here.)"""
+    r = MocapReceiver(0)
+    r.open()
+    try:
+        flood = apm(1, p=(math.nan, 0.0, 0.0))
+        costs = []
+        for _ in range(5):
+            for _ in range(200):
+                tx.sendto(flood, ("127.0.0.1", r.port))
+            with selectors.DefaultSelector() as sel:
+                sel.register(r.fileno(), selectors.EVENT_READ)
+                assert sel.select(timeout=POLL_TIMEOUT_S)
+            t0 = time.perf_counter()
+            n = r.drain(0.0)
+            costs.append(time.perf_counter() - t0)
+            assert 0 < n <= 32
+            while r.drain(0.0):  # empty it for the next round
+                pass
+        assert min(costs) < 2.5e-3, costs
+    finally:
+        r.close()
