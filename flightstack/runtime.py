@@ -625,7 +625,7 @@ class FlightStack:
         pose = self.mocap.latest
         age = self.mocap.age_s(now)
         mocap_tilt = tilt_of(pose.q_wxyz) if pose is not None and age < self.cfg.mocap.timeout_s else None
-        recent = self.attitude_task.stats.recent  # the last 0.5-1 s: a start-up hiccup does not refuse for good
+        recent = self.attitude_task.stats.recent.at(self.clock.now_ns())  # the last 0.5-1 s, not since start
         return prearm_failures(
             self.prearm_limits, imu_ok=self.imu.consecutive_failures == 0 and self.imu.samples > 0,
             gyro_calibrated=self.gyro_calibrated, accel=self.last_accel, gyro=self.estimator.rates_rads,

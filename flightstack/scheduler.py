@@ -114,9 +114,9 @@ class RecentWindow:
         elapsed = now_ns - self.turn_ns
         if elapsed < self.window_ns:
             return
-        if elapsed >= 2 * self.window_ns:  # a long silence: both windows are stale
-            self.hists[1 - self.cur].clear()
-            self.overrun_counts[1 - self.cur] = 0
+        if elapsed >= 2 * self.window_ns:  # a long silence: the current half is stale too
+            self.hists[self.cur].clear()
+            self.overrun_counts[self.cur] = 0
         self.cur = 1 - self.cur
         self.hists[self.cur].clear()
         self.overrun_counts[self.cur] = 0
@@ -129,6 +129,13 @@ class RecentWindow:
     def add_overrun(self, now_ns: int) -> None:
         self._turn(now_ns)
         self.overrun_counts[self.cur] += 1
+
+    def at(self, now_ns: int) -> RecentWindow:
+        """The window as of now_ns (task clock): what has aged out since the last tick is dropped. Read through
+        this (the ticks only move the window when they add to it)."""
+        if self.turn_ns is not None:
+            self._turn(now_ns)
+        return self
 
     @property
     def overruns(self) -> int:

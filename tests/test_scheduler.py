@@ -100,3 +100,6 @@ def test_recent_window_forgets_a_start_up_hiccup():
     for k in range(400, 1000):  # 3 s more: the hiccup has left both halves of the window
         w.add_lateness(k * 5_000_000, 10.0)
     assert w.overruns == 0 and w.quantile(1.0) <= 11.0
+    # read at a later time without new samples (a check between ticks): what aged out is gone
+    w.add_overrun(5_000_000_000)
+    assert w.at(5_100_000_000).overruns == 1 and w.at(9_000_000_000).overruns == 0
