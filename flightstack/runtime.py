@@ -317,6 +317,19 @@ class FlightStack:
     def request_stop(self) -> None:
         self._stop = True
 
+    def request_landing(self, reason: str) -> bool:
+        """Land now on the position loop and disarm on touchdown, through the setpoint source a failsafe landing
+        uses (the mission in progress is set aside, as for a failsafe). For a supervisor that must end a flight
+        without disarming in the air, e.g. the SITL's time-out. Returns False (and does nothing) when disarmed or
+        already landing."""
+        if not self.armed or self._landing:
+            return False
+        self.event(f"landing: {reason}")
+        self._landing = True
+        self._mission_before_failsafe = self.mission
+        self.mission = Mission("land", [Land(self.cfg.safety.blind_descent_mps)], preflight=False)
+        return True
+
     def shutdown(self) -> None:
         """SAFETY-CRITICAL: every exit path ends here and writes the disarmed pulse to every motor."""
         self.armed = False
@@ -662,13 +675,13 @@ class FlightStack:
         pose = self.mocap.latest
         age = self.mocap.age_s(now)
         mocap_tilt = tilt_of(pose.q_wxyz) if pose is not None and age < self.cfg.mocap.timeout_s else None
-        lat = self.attitude_task.stats.lateness
+        recent = self.attitude_task.stats.recent.at(self.clock.now_ns())  # the last 0.5-1 s, not since start
         return prearm_failures(
             self.prearm_limits, imu_ok=self.imu.consecutive_failures == 0 and self.imu.samples > 0,
             gyro_calibrated=self.gyro_calibrated, accel=self.last_accel, gyro=self.estimator.rates_rads,
             est_tilt_rad=tilt_of(self.estimator.q), mocap_age_s=age, mocap_rate_hz=self.mocap.rate_hz,
-            mocap_tilt_rad=mocap_tilt, mocap_yaw_rate_rads=None, lateness_p99_us=lat.quantile(0.99),
-            overruns_recent=self.attitude_task.stats.overruns - self._overruns_at_start,
+            mocap_tilt_rad=mocap_tilt, mocap_yaw_rate_rads=None, lateness_p99_us=recent.quantile(0.99),
+            overruns_recent=recent.overruns,
             failsafe=self.safety.state,
             inside_geofence=pose is None or _inside(pose.position_m, self.cfg.safety))
 
