@@ -59,6 +59,12 @@ class MocapAttitude:
         if seq == self._seq:
             return
         e = quat_to_euler(q_wxyz)
+        if self._q is not None and sender_t_s <= self._t:
+            # a new time base (a bridge restart): start the differences afresh from this pose, rates held
+            self._gsum = [0.0, 0.0, 0.0]
+            self._gn = 0
+            self._q, self._t, self._seq, self.euler = q_wxyz, sender_t_s, seq, e
+            return
         if self._q is not None and self.euler is not None and sender_t_s > self._t:
             h = sender_t_s - self._t
             last = self.euler

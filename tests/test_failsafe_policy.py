@@ -204,3 +204,15 @@ def test_mocap_attitude_learns_the_gyro_bias_and_flies_on_the_corrected_gyro():
     assert ma.bias[0] == pytest.approx(1.0, abs=0.02)
     assert ma.rates(imu_ok=True)[0] == pytest.approx(0.3, abs=0.02)
     assert ma.rates(imu_ok=False)[0] == pytest.approx(0.3, abs=0.05)  # differenced poses without the IMU
+
+
+def test_mocap_attitude_rates_continue_after_a_new_time_base():
+    # GIVEN poses of a vehicle rolling at 0.3 rad/s WHEN the bridge restarts and its timestamps start again at 0
+    # THEN the differenced rates pick up again from the new time base (they froze before)
+    ma = MocapAttitude()
+    for k in range(60):
+        ma.pose(k, euler_to_quat(0.3 * k / 120, 0.0, 0.0), 100.0 + k / 120)
+    for k in range(60, 120):
+        ma.pose(k, euler_to_quat(0.3 * k / 120, 0.0, 0.0), (k - 60) / 120)
+    assert ma.rates(imu_ok=False)[0] == pytest.approx(0.3, abs=0.02)
+    assert ma.euler[0] == pytest.approx(0.3 * 119 / 120)
