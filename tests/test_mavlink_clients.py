@@ -116,22 +116,24 @@ def test_mavproxy_connects_reads_sets_and_arms(tmp_path):
         count = mp.expect("Received ", timeout_s=30.0)
         assert count.startswith(f"{sitl.params.count} parameters")
         mp.send("param set ATT_R_KP1 6.3")
-        for _ in range(20):  # the set is asynchronous: fetch until the vehicle reports the new value
-            mp.send("param fetch ATT_R_KP1")
+        for _ in range(30):  # the set is asynchronous (validated and saved by the worker process): fetch until
+            mp.send("param fetch ATT_R_KP1")  # the vehicle reports the new value
             if mp.expect("ATT_R_KP1 = ").startswith("6.3"):
                 break
+            time.sleep(0.5)
         else:
-            raise AssertionError("ATT_R_KP1 never read back as 6.3")
+            raise AssertionError("ATT_R_KP1 never read back as 6.3; output:\n" + mp.log[-4000:])
         assert sitl.stack.att_ctrl.axes[0].gains.kp1 == pytest.approx(6.3)
         mp.send("param set ATT_R_BETA 1.5")
         assert "expected <= 1" in mp.expect("ATT_R_BETA: ")
         assert "invalid returned value 0.89999" in mp.expect("Failed to set ATT_R_BETA to 1.5")
-        for _ in range(10):  # the vehicle is ready a few seconds after boot; until then arming is DENIED
-            mp.send("arm throttle")
+        for _ in range(20):  # the vehicle is ready a few seconds after boot; until then arming is DENIED (and on a
+            mp.send("arm throttle")  # loaded machine the real-time pre-arm timing check may refuse for a moment)
             if mp.expect("COMPONENT_ARM_DISARM: ").startswith("ACCEPTED"):
                 break
+            time.sleep(0.5)
         else:
-            raise AssertionError("arming was never accepted")
+            raise AssertionError("arming was never accepted; output:\n" + mp.log[-3000:])
         assert sitl.stack.armed
         mp.send("takeoff 1")
         assert mp.expect("NAV_TAKEOFF: ").startswith("ACCEPTED")

@@ -1948,7 +1948,7 @@ class MavlinkEndpoint:
             health |= S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
         if motors_ok:
             health |= S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        if st.ready:
+        if st.ready and (st.armed or not st.prearm_reasons()):  # what arming would check now, not only readiness
             health |= S.MAV_SYS_STATUS_PREARM_CHECK
         if self.tlog is not None:
             health |= S.MAV_SYS_STATUS_LOGGING
