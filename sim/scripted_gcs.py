@@ -83,7 +83,10 @@ class ScriptedGcs:
         self._vehicle_sent = lambda: endpoint.counters.sent
         self._now_s = sitl.clock.now_s
         self._position_task = sitl.stack.position_task
-        sitl.clock.attach(lambda: self.sent, lambda: endpoint.counters.received)
+        c = endpoint.counters
+        # every frame the station sent is accounted for once the endpoint decoded it or dropped it unparsed (the
+        # header pre-filter's budget for other system ids, the allowed senders' backlog)
+        sitl.clock.attach(lambda: self.sent, lambda: c.received + c.prefiltered + c.backlog_dropped)
         sitl.hooks.append(self.hook)
 
     def identity(self, sysid: int, compid: int = 190) -> Any:

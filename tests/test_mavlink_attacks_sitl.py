@@ -328,3 +328,60 @@ def test_a_1_km_waypoint_and_a_reposition_outside_the_fence_are_refused():
     assert all(abs(r[1] - 1.0) < 0.1 and abs(r[2]) < 0.1 for r in near)  # 1 m north (the NWU x axis)
     assert "GEOFENCE" not in f.failsafes()
     _assert_soft_landing(f)
+
+
+# ------------------------------------------------------------------------------------- everything at once
+
+def test_a_hostile_session_mixing_strangers_bad_fields_and_mode_floods_still_flies_and_lands():
+    # GIVEN the real GCS (255) holding at 1 m (take-off at 4 s), and at the same time, from 7 s to 14 s:
+    #   - a stranger (66) streaming attitude targets, position targets outside the fence, heartbeats typed as a GCS,
+    #     mode changes, force-disarm (21196) and a mission upload;
+    #   - the real GCS itself sending non-finite and out-of-range fields: offboard targets with NaN/inf, a NaN-x and
+    #     an inf-yaw mission, a take-off to inf, a reposition 100 m away;
+    #   - and flooding mode changes (HOLD <-> RTL every tick, then HOLD)
+    # WHEN the real GCS commands LAND at 15 s
+    # THEN nothing of it moved the vehicle off its hold by more than the fence margin, no failsafe fired, every
+    # hostile message was refused and counted, and the vehicle lands softly and disarms.
+    f = Flight()
+    st = f.stranger
+    inf = math.inf
+
+    def stranger(g: ScriptedGcs) -> None:
+        g.attitude_target(0.35, 0.0, 0.62, mav=st)
+        g.position_target_ned(100.0, 0.0, -1.0, mav=st)
+        g.send(st.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, M.MAV_STATE_ACTIVE), mav=st)
+        g.set_mode(OFFBOARD, mav=st)
+        g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196, mav=st)
+
+    def bad_fields(g: ScriptedGcs) -> None:
+        g.position_target_ned(NAN, 0.0, -1.0)
+        g.position_target_ned(0.0, inf, -1.0)
+        g.command(M.MAV_CMD_NAV_TAKEOFF, *([NAN] * 6), inf)
+        g.command(M.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, 100.0, 0.0, -1.0)
+
+    flip = {"n": 0}
+
+    def mode_flood(g: ScriptedGcs) -> None:
+        flip["n"] += 1
+        g.set_mode(RTL if flip["n"] % 2 else HOLD)
+
+    f.gcs.every_tick(_stream(0.02, 7.0, 14.0, stranger))
+    f.gcs.every_tick(_stream(0.1, 7.0, 14.0, bad_fields))
+    f.gcs.every_tick(_stream(0.0, 8.0, 11.0, mode_flood))
+    nan_x = [_local(M.MAV_CMD_NAV_WAYPOINT, NAN, 0.0, -1.0, as_float=True)]
+    inf_yaw = [_local(M.MAV_CMD_NAV_WAYPOINT, 0.5, 0.0, -1.0, p4=inf)]
+    f.gcs.at(7.2, lambda g, t: g.upload_mission(nan_x, as_float=True))
+    f.gcs.at(7.4, lambda g, t: g.upload_mission(inf_yaw))
+    f.gcs.at(7.6, lambda g, t: g.upload_mission([_local(M.MAV_CMD_NAV_TAKEOFF, z=-1.0)], mav=st))
+    f.gcs.at(11.05, lambda g, t: g.set_mode(HOLD))
+    f.gcs.at(15.0, lambda g, t: g.command(M.MAV_CMD_NAV_LAND, *([NAN] * 7)))
+    s = f.run(until_s=22.0)
+    hold = f.rows(7.0, 14.0)
+    drift = max(math.dist(r[1:4], hold[0][4:7]) for r in hold)  # true position against the hold setpoint at 7 s
+    assert drift < 0.3, drift  # the fence margin
+    assert f.failsafes() == [], f.failsafes()
+    c = f.endpoint.counters
+    assert c.denied_sender > 100 and c.bad_setpoint > 50 and c.bad_command > 50 and c.bad_mission_item >= 2, c
+    assert f.mission.mode != OFFBOARD
+    _assert_soft_landing(f)
+    assert s["touchdowns"] and s["touchdowns"][-1]["speed_mps"] < 0.8
