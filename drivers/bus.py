@@ -1,7 +1,7 @@
 """The I2C bus as the drivers see it: the few `smbus2.SMBus` methods they call.
 
 A real bus comes from `open_smbus()`, the only place that imports smbus2 (lazily, so tests and SITL run
-without it). The simulator passes `sim.i2c.EmulatedBus`, which implements the same methods. Errors arrive as
+without it). The simulator passes `sim.world.i2c.EmulatedBus`, which implements the same methods. Errors arrive as
 `OSError` with `.errno` (hardware.md §3): 121 EREMOTEIO = NACK on i2c-bcm2835, 110 ETIMEDOUT = bus stuck,
 5 EIO = other controller errors. Those three are transient enough to retry; anything else is a bug or a
 configuration problem and is raised by the drivers.

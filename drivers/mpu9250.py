@@ -1,6 +1,6 @@
 """MPU-9250 accelerometer/gyroscope driver: one 15-byte burst per sample, SI units, body frame (FLU).
 
-Bus: anything with the `drivers.bus.I2CBus` methods (smbus2.SMBus on the Pi, sim.i2c.EmulatedBus in SITL).
+Bus: anything with the `drivers.bus.I2CBus` methods (smbus2.SMBus on the Pi, sim.world.i2c.EmulatedBus in SITL).
 The constructor does not touch the bus; `open()` (= `configure()`) identifies the chip, resets it and writes
 the configuration table of hardware.md §1.2, reading every register back.
 

@@ -1,5 +1,5 @@
 import sys
 
-from flightstack.cli import main
+from flightstack.tools.cli import main
 
 sys.exit(main())

@@ -5,7 +5,7 @@ flight of the unmodified stack with one controller in one world (nominal or high
 wind). A case is a small frozen dataclass, so a case shared by several scenarios (the nominal roll steps of
 `roll-nominal` and `roll-com`) flies once. Cases run in parallel over the cores (ProcessPoolExecutor; every
 Sitl binds its mocap receiver to port 0, so concurrent runs do not collide), `--seeds` times each. A case
-returns a few metrics (flightstack/metrics.py) and a short, down-sampled trace for the plots; a scenario turns
+returns a few metrics (flightstack/tools/metrics.py) and a short, down-sampled trace for the plots; a scenario turns
 the metrics of its cases into rows {scenario, metric, controller, value, paper_value, seeds, mean, std, unit,
 values}.
 
@@ -77,8 +77,8 @@ import numpy as np
 
 from flightstack.config import Config, GustConfig
 from flightstack.control.gains import PidGains, reach_time_bound
-from flightstack.metrics import mean_tracking_error, overshoot_pct, phase_delay_rad, rms, settling_time
-from flightstack.missions import AttitudeSine, AttitudeStep, Circle, GoTo, Hold, Mission, Phase, Step, Takeoff
+from flightstack.tools.metrics import mean_tracking_error, overshoot_pct, phase_delay_rad, rms, settling_time
+from flightstack.setpoints.missions import AttitudeSine, AttitudeStep, Circle, GoTo, Hold, Mission, Phase, Step, Takeoff
 from sim.sitl import Recorder, Sitl
 
 # ---------------------------------------------------------------------------------------------- constants
@@ -387,7 +387,7 @@ def run_case(base: Config, case: Case, seed: int, timeout_s: float = 120.0) -> C
         # HOLD_PID fixture (its angle integral holds -30 deg against the centre-of-mass torque) and the case's
         # controller takes over, reset, at the level command: the paper's initial-condition response
         # (Figs. 5a / 7a: -30 deg at rest, controller memory empty).
-        from flightstack.runtime import build_attitude_controller
+        from flightstack.runtime.vehicle import build_attitude_controller
 
         swap = (_phase(mission, AttitudeStep, "attitude"), build_attitude_controller(cfg))
         att = cfg.control.attitude

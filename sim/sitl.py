@@ -20,13 +20,13 @@ from typing import Any
 import numpy as np
 
 from flightstack.config import Config
-from flightstack.missions import Mission, load_mission
+from flightstack.setpoints.missions import Mission, load_mission
 from flightstack.rotation import quat_to_euler, wrap_pi
-from flightstack.runtime import FlightStack, tilt_of
-from flightstack.scheduler import Task
-from sim.faults import Fault, FaultInjector
-from sim.lockstep import SimClock
-from sim.world import InitialState, World
+from flightstack.runtime.vehicle import FlightStack, tilt_of
+from flightstack.runtime.scheduler import Task
+from sim.world.faults import Fault, FaultInjector
+from sim.world.lockstep import SimClock
+from sim.world.world import InitialState, World
 
 ATT_COLUMNS = ("t", "armed", "x", "y", "z", "roll", "pitch", "yaw", "est_roll", "est_pitch", "est_yaw",
                "sp_roll", "sp_pitch", "sp_yaw", "u1", "u2", "u3", "u4", "saturated")
@@ -247,7 +247,7 @@ class Sitl:
         t_end = (t0 + duration_s) if duration_s is not None else t0 + timeout_s
         faults = self.faults
         log = self._open_log()
-        from flightstack.sdnotify import SdNotifier
+        from flightstack.runtime.sdnotify import SdNotifier
 
         notifier = SdNotifier.from_env()  # the same READY/WATCHDOG protocol as `flightstack run` under systemd
         notifier.ready()
@@ -350,7 +350,7 @@ class Sitl:
         """The MAVLink endpoint on the stack, its `udpout:` links through world-side relays (so a `gcs-loss`
         fault can cut them)."""
         from flightstack.mavlink.endpoint import attach_endpoint
-        from sim.link_relay import relay_links
+        from sim.world.link_relay import relay_links
 
         relayed, relays = relay_links(links)
         self.world.link_relays = relays
@@ -363,7 +363,7 @@ class Sitl:
     def _open_log(self):
         if self.log_dir is None:
             return None
-        from flightstack.flightlog import FlightLogWriter, run_metadata
+        from flightstack.io.flightlog import FlightLogWriter, run_metadata
 
         d = Path(self.log_dir)
         d.mkdir(parents=True, exist_ok=True)
@@ -535,7 +535,7 @@ def format_summary(s: dict[str, Any]) -> str:
 def _mission(cfg: Config, name: str) -> Mission:
     """`gcs`: the vehicle waits for a ground station (MAVLink); otherwise a built-in mission or a YAML file."""
     if name == "gcs":
-        from flightstack.mavlink.gcs_mission import GcsMission
+        from flightstack.setpoints.ground_station import GcsMission
 
         return GcsMission.from_config(cfg)
     return load_mission(name)
@@ -566,11 +566,11 @@ def run_sitl(args: Any) -> int:
     --duration, SIGINT, SIGTERM, an exception in the flight code) and return exit_code(summary)."""
     from drivers.mpu9250 import ImuError
     from drivers.pca9685 import PwmError
-    from flightstack.cli import _load, startup_failure
+    from flightstack.tools.cli import _load, startup_failure
     from flightstack.config import BindError, link_url_problem
-    from flightstack.missions import MissionError
+    from flightstack.setpoints.missions import MissionError
     from flightstack.mavlink.signing import KeyFileError
-    from sim.faults import FaultSpecError, parse_fault
+    from sim.world.faults import FaultSpecError, parse_fault
 
     cfg = _load(args)
     try:
@@ -653,8 +653,8 @@ def run_sitl(args: Any) -> int:
         print(f"flight log: {sitl.flight_log.base}.json (+ .attitude.bin, .position.bin); "
               f"truth{held}: {sitl.save_recording(args.log)}")
     if getattr(args, "plot", None) and error is None:
-        from flightstack.flightlog import load_log
-        from flightstack.plot import plot_log, reach_times
+        from flightstack.io.flightlog import load_log
+        from flightstack.tools.plot import plot_log, reach_times
 
         log = load_log(sitl.flight_log.base)
         att_c, pos_c = reach_times(cfg, log)

@@ -20,7 +20,7 @@ candidate finite-time gains on the roll and pitch axes (attitude) or on x and y 
                       (the -30 deg roll step with the high centre of mass, sim/experiments.py's roll-com)
             position: W_WIND x mean error in the 5 m/s gust (sim/experiments.py's gust)
 
-with t_s the 2 % settling time [s] and OS the overshoot [%] (flightstack/metrics.py, as in the experiments). A
+with t_s the 2 % settling time [s] and OS the overshoot [%] (flightstack/tools/metrics.py, as in the experiments). A
 run that does not settle in its window counts as settling at the window's end plus NEVER_PENALTY_S; a crash
 costs CRASH_PENALTY. The result is a YAML overlay (`flightstack check-config config/quad.yaml overlay.yaml`
 accepts it: exponents stay in (0, 1], and a band B > 0 is written where alpha < 1 needs one (4a)).
@@ -288,7 +288,7 @@ def run_tune(args: Any) -> int:
     """The `flightstack tune` command: search, print the before/after table, write (and check) the overlay."""
     import tempfile
 
-    from flightstack.cli import _config_paths
+    from flightstack.tools.cli import _config_paths
     from flightstack.config import load_config
 
     paths = _config_paths(args)

@@ -40,9 +40,9 @@ def fly(name: str, seed: int, log_dir: Path) -> dict[str, str]:
     import yaml
 
     from flightstack.config import load_config
-    from flightstack.flightlog import load_log
-    from flightstack.missions import builtin_mission
-    from sim.faults import parse_fault
+    from flightstack.io.flightlog import load_log
+    from flightstack.setpoints.missions import builtin_mission
+    from sim.world.faults import parse_fault
     from sim.sitl import Sitl
 
     mission, faults, overlay = FLIGHTS[name]

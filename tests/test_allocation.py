@@ -13,7 +13,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from flightstack.allocation import (
+from flightstack.actuate.allocation import (
     Allocator,
     MotorGeometry,
     effectiveness_matrix,

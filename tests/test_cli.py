@@ -9,7 +9,7 @@ from pathlib import Path
 
 import yaml
 
-from flightstack.cli import main
+from flightstack.tools.cli import main
 from flightstack.config import load_config
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from flightstack.cli import main
+from flightstack.tools.cli import main
 from flightstack.config import ConfigError, config_to_dict, load_config
 
 ROOT = Path(__file__).resolve().parents[1]

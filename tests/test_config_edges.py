@@ -20,7 +20,7 @@ import yaml
 
 from drivers.mpu9250 import ImuNotStillError
 from flightstack import config as C
-from flightstack.missions import load_mission
+from flightstack.setpoints.missions import load_mission
 from sim.sitl import Sitl
 
 ROOT = Path(__file__).resolve().parents[1]

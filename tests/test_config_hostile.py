@@ -24,7 +24,7 @@ import pytest
 import yaml
 
 from flightstack import config as C
-from flightstack.cli import main
+from flightstack.tools.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 QUAD = ROOT / "config" / "quad.yaml"
@@ -570,7 +570,7 @@ def test_every_command_layers_the_same_way(tmp_path):
     the parameter store writes."""
     import argparse
 
-    from flightstack.cli import _load
+    from flightstack.tools.cli import _load
     from flightstack.mavlink.params import load_config_with_overlay, overlay_path_for
 
     base = _vehicle_dir(tmp_path)
@@ -708,16 +708,16 @@ def test_run_bind_failure_is_one_line_and_leaves_the_outputs_disarmed(tmp_path, 
     """`flightstack run` on an emulated bus and the world's clock (injected where smbus2 and the real clock would
     be): the mocap bind fails after the PWM opened -> exit 2, one line, PCA9685 at the disarmed pulse."""
     import drivers.bus
-    import flightstack.clock
-    from sim.lockstep import SimClock
-    from sim.world import World
+    import flightstack.runtime.clock
+    from sim.world.lockstep import SimClock
+    from sim.world.world import World
 
     base = tmp_path / "quad.yaml"
     base.write_text(QUAD_TEXT.replace("bind_address: 127.0.0.1", "bind_address: 192.0.2.1")
                     .replace('links: ["udpout:127.0.0.1:14550", "udpout:127.0.0.1:14540"]', "links: []"))
     world = World(C.load_config(base), 1)
     monkeypatch.setattr(drivers.bus, "open_smbus", lambda bus: world.bus)
-    monkeypatch.setattr(flightstack.clock, "RealClock", lambda spin_us=0.0: SimClock(world, realtime=False))
+    monkeypatch.setattr(flightstack.runtime.clock, "RealClock", lambda spin_us=0.0: SimClock(world, realtime=False))
     with deadline(20.0):
         rc = main(["run", "--config", str(base)])
     err = capsys.readouterr().err

@@ -16,11 +16,11 @@ import yaml
 
 from drivers.pca9685 import DISARMED_PULSE_MAX_US, Pca9685
 from flightstack import config as C
-from flightstack.cli import main
+from flightstack.tools.cli import main
 from flightstack.mavlink.params import ParamStore, Rejection, ValidatedSet
-from flightstack.safe_stop import FALLBACK_PULSE_US, safe_stop
-from sim.i2c import EmulatedBus
-from sim.pca9685_sim import Pca9685Sim
+from flightstack.tools.safe_stop import FALLBACK_PULSE_US, safe_stop
+from sim.world.i2c import EmulatedBus
+from sim.world.pca9685_sim import Pca9685Sim
 
 ROOT = Path(__file__).resolve().parents[1]
 QUAD = ROOT / "config" / "quad.yaml"
@@ -127,7 +127,7 @@ def test_driver_default_and_highest_disarmed_pulse():
 def test_flight_stack_cannot_be_built_with_a_hand_made_unsafe_pulse(cfg):
     """A Config built by hand (dataclasses.replace, not the loader) with 1899 µs: the stack's driver refuses it
     before anything is written to the chip."""
-    from flightstack.missions import load_mission
+    from flightstack.setpoints.missions import load_mission
     from sim.sitl import Sitl
 
     bad = dataclasses.replace(cfg, output=dataclasses.replace(cfg.output, disarmed_pulse_us=1899.0))

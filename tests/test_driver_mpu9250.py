@@ -15,8 +15,8 @@ from drivers.mpu9250 import (
     ImuNotStillError,
     Mpu9250,
 )
-from sim.i2c import EmulatedBus
-from sim.mpu9250_sim import Mpu9250Sim
+from sim.world.i2c import EmulatedBus
+from sim.world.mpu9250_sim import Mpu9250Sim
 
 G = 9.80665
 ADDR = 0x68

@@ -8,8 +8,8 @@ import math
 import pytest
 
 from drivers.pca9685 import Pca9685, PwmError
-from sim.i2c import EmulatedBus
-from sim.pca9685_sim import Pca9685Sim
+from sim.world.i2c import EmulatedBus
+from sim.world.pca9685_sim import Pca9685Sim
 
 ADDR = 0x40
 

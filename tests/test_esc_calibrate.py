@@ -9,10 +9,10 @@ import pytest
 
 from drivers import pca9685_registers as P
 from drivers.pca9685 import WAKE_WAIT_S, Pca9685
-from flightstack.deploy_cli import EXIT_FAIL, EXIT_OK, cmd_esc_calibrate
-from flightstack.esc_calibrate import PROMPT_POWER, PROMPT_PROPS, PROMPT_UNPOWERED, calibrate, console_confirm
-from sim.i2c import EmulatedBus
-from sim.pca9685_sim import Pca9685Sim
+from flightstack.tools.deploy_cli import EXIT_FAIL, EXIT_OK, cmd_esc_calibrate
+from flightstack.tools.esc_calibrate import PROMPT_POWER, PROMPT_PROPS, PROMPT_UNPOWERED, calibrate, console_confirm
+from sim.world.i2c import EmulatedBus
+from sim.world.pca9685_sim import Pca9685Sim
 
 QUAD = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"
 CHANNELS = (0, 1, 2, 3)

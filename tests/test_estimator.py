@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from flightstack.estimator import MahonyEstimator
+from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.messages import AttitudeEstimate
 from flightstack.rotation import (
     euler_to_quat,

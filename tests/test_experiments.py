@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flightstack import experiment_cli
+from flightstack.tools import experiment_cli
 from flightstack.config import load_config
 from sim import experiments as ex
 

@@ -21,8 +21,8 @@ from pathlib import Path
 import pytest
 
 from flightstack.config import load_config
-from flightstack.missions import builtin_mission
-from sim.faults import parse_fault
+from flightstack.setpoints.missions import builtin_mission
+from sim.world.faults import parse_fault
 from sim.sitl import Sitl
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,5 +1,5 @@
 """The failsafe policy on plain numbers: composition of simultaneous failsafes by the trust table
-(flightstack.safety), the loss-of-authority detector, the blind descent and the mocap-attitude fallback."""
+(flightstack.supervise.failsafe), the loss-of-authority detector, the blind descent and the mocap-attitude fallback."""
 
 from __future__ import annotations
 
@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from flightstack.descent import BlindDescent, DescentParams
-from flightstack.mocap_attitude import MocapAttitude
+from flightstack.supervise.descent import BlindDescent, DescentParams
+from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.rotation import euler_to_quat
-from flightstack.safety import (POLICY, Action, AuthorityMonitor, AuthorityParams, Failsafe, FailsafeMonitor,
+from flightstack.supervise.failsafe import (POLICY, Action, AuthorityMonitor, AuthorityParams, Failsafe, FailsafeMonitor,
                                 SafetyParams, Source)
 
 

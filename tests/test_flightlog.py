@@ -15,7 +15,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from flightstack.flightlog import (
+from flightstack.io.flightlog import (
     FlightLogWriter,
     attitude_columns,
     base_path,
@@ -276,7 +276,7 @@ def test_logs_a_real_flightstack_in_sitl(tmp_path: Path) -> None:
     THEN the attitude stream has one row per 5 ms tick and the position stream one per 1/120 s, the logged
     mocap z follows the truth, the pulses stay within the configured range, and the header's config rebuilds."""
     from flightstack.config import default_config_path, from_dict, load_config
-    from flightstack.missions import builtin_mission
+    from flightstack.setpoints.missions import builtin_mission
     from flightstack.rotation import quat_to_euler
     from sim.sitl import Sitl
 

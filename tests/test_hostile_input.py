@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from flightstack.config import load_config
-from flightstack.missions import builtin_mission
-from flightstack.mocap_format import encode_att_pos_mocap, make_mav
-from sim.faults import FaultInjector
+from flightstack.setpoints.missions import builtin_mission
+from flightstack.io.mocap_format import encode_att_pos_mocap, make_mav
+from sim.world.faults import FaultInjector
 from sim.sitl import Sitl
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import common as M
 
 from flightstack.config import load_config
 from flightstack.mavlink.endpoint import attach_endpoint
-from flightstack.missions import builtin_mission
+from flightstack.setpoints.missions import builtin_mission
 from sim.sitl import Sitl
 
 ROOT = Path(__file__).resolve().parents[1]

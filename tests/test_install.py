@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from flightstack.config import default_config_path
-from flightstack.deploy_cli import cmd_install, cmd_uninstall, register
-from flightstack.install import UNIT_NAME, install, next_steps, uninstall, installed_config_text
+from flightstack.tools.deploy_cli import cmd_install, cmd_uninstall, register
+from flightstack.tools.install import UNIT_NAME, install, next_steps, uninstall, installed_config_text
 
 FS_EXE = "/opt/flightstack/venv/bin/flightstack"
 PY_EXE = "/opt/flightstack/venv/bin/python"
@@ -37,7 +37,7 @@ def test_fresh_install_writes_unit_config_and_state(tmp_path):
     text = unit.read_text()
     # the installation's absolute executables replace /usr/bin/env (a venv is not on systemd's PATH)
     assert f"ExecStart={FS_EXE} run --config /etc/flightstack/quad.yaml" in text
-    assert f"ExecStopPost={PY_EXE} -m flightstack.safe_stop" in text
+    assert f"ExecStopPost={PY_EXE} -m flightstack.tools.safe_stop" in text
     assert "/usr/bin/env" not in text and "User=flightstack" in text
     # a staging prefix has its own /etc/passwd: no useradd here, and it says so
     assert any(a.startswith("user: skipped") for a in actions)
@@ -130,7 +130,7 @@ def test_register_adds_the_deploy_subcommands():
 
 
 def test_register_fits_the_real_parser():
-    from flightstack.cli import build_parser
+    from flightstack.tools.cli import build_parser
 
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))

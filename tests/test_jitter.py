@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from flightstack.config import load_config
-from flightstack.jitter import bench_jitter, percentiles_us
-from flightstack.realtime import RealtimeOps
+from flightstack.tools.jitter import bench_jitter, percentiles_us
+from flightstack.runtime.realtime import RealtimeOps
 
 QUAD = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"
 

@@ -1,5 +1,5 @@
 """The ground-station attacks of issue 11, each flown in lockstep SITL against a scripted pymavlink ground station
-(sim/scripted_gcs.py) over real loopback UDP, on the default unsigned link. Every assertion is on the simulated
+(sim/world/scripted_gcs.py) over real loopback UDP, on the default unsigned link. Every assertion is on the simulated
 truth (plant position, attitude, touchdowns) or on what the vehicle answered on the wire.
 
 1. a stranger's SET_ATTITUDE_TARGET while the real GCS holds in offboard;
@@ -20,8 +20,8 @@ import pytest
 from flightstack.config import load_config
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.endpoint import attach_endpoint
-from flightstack.mavlink.gcs_mission import HOLD, LAND, MISSION, OFFBOARD, RTL, GcsMission
-from sim.scripted_gcs import ScriptedGcs
+from flightstack.setpoints.ground_station import HOLD, LAND, MISSION, OFFBOARD, RTL, GcsMission
+from sim.world.scripted_gcs import ScriptedGcs
 from sim.sitl import Sitl
 
 QUAD = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from flightstack.config import load_config
-from flightstack.mavlink.sitl_glue import SitlMavlink
+from sim.sitl_mavlink import SitlMavlink
 
 QUAD = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"
 

@@ -37,7 +37,7 @@ from flightstack.mavlink.signing import (
     setup_signing,
     to_timestamp,
 )
-from flightstack.mavlink.sitl_glue import GcsClient, SitlMavlink
+from sim.sitl_mavlink import GcsClient, SitlMavlink
 
 ROOT = Path(__file__).resolve().parents[1]
 QUAD = ROOT / "config" / "quad.yaml"
@@ -51,7 +51,7 @@ def _vehicle_process(d: Path, gcs_port: int) -> subprocess.Popen:
     file), in its own session so that the whole group (the parameter worker too) can be killed at once."""
     fast = d / "fast.yaml"
     fast.write_text("imu:\n  calibration_samples: 20\n")  # the start-up gyro calibration is not under test here
-    cmd = [sys.executable, "-m", "flightstack.cli", "sitl", "--mission", "gcs", "--config", str(d / "quad.yaml"),
+    cmd = [sys.executable, "-m", "flightstack.tools.cli", "sitl", "--mission", "gcs", "--config", str(d / "quad.yaml"),
            "--config", str(fast), "--mavlink", f"udpout:127.0.0.1:{gcs_port}", "--mocap-port", "0", "--quiet"]
     return subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT)] + sys.path)})

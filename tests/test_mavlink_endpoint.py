@@ -23,10 +23,10 @@ import pytest
 import flightstack.mavlink  # noqa: F401  (sets MAVLINK20 before pymavlink.mavutil is used)
 from flightstack.config import load_config
 from flightstack.mavlink import mavlink as M
-from flightstack.mavlink.gcs_mission import custom_mode
+from flightstack.setpoints.ground_station import custom_mode
 from flightstack.mavlink.params import load_config_with_overlay, overlay_path_for
-from flightstack.mavlink.sitl_glue import GcsClient as Gcs
-from flightstack.mavlink.sitl_glue import SitlMavlink, wait_ready
+from sim.sitl_mavlink import GcsClient as Gcs
+from sim.sitl_mavlink import SitlMavlink, wait_ready
 
 QUAD = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"
 

@@ -21,9 +21,9 @@ from hypothesis import strategies as st
 from flightstack.config import load_config
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.endpoint import DEFAULT_STREAMS_HZ, Access, MavlinkEndpoint, Route, build_routes
-from flightstack.mavlink.gcs_mission import HOLD, MODES, OFFBOARD, Fence, GcsMission, MissionItem, OffboardTarget
+from flightstack.setpoints.ground_station import HOLD, MODES, OFFBOARD, Fence, GcsMission, MissionItem, OffboardTarget
 from flightstack.mavlink.params import ParamStore
-from flightstack.safety import Action, Failsafe
+from flightstack.supervise.failsafe import Action, Failsafe
 
 QUAD = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"
 CFG = load_config(QUAD)

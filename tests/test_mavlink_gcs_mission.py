@@ -1,4 +1,4 @@
-"""The GCS-driven setpoint source (flightstack/mavlink/gcs_mission.py) against a kinematic stand-in vehicle.
+"""The GCS-driven setpoint source (flightstack/setpoints/ground_station.py) against a kinematic stand-in vehicle.
 
 The stand-in follows each setpoint at up to 3 m/s and cannot go below the ground; it is armed/disarmed the way the
 runtime does it (want_armed False -> disarm). No MAVLink here: that is tested through real sockets elsewhere.
@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from flightstack.mavlink.gcs_mission import (
+from flightstack.setpoints.ground_station import (
     HOLD,
     LAND,
     MISSION,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from flightstack.metrics import (
+from flightstack.tools.metrics import (
     mean_tracking_error,
     overshoot_pct,
     phase_delay_rad,

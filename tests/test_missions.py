@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import pytest
 import yaml
 
-from flightstack.missions import BUILTIN, Circle, MissionError, builtin_mission, load_mission
+from flightstack.setpoints.missions import BUILTIN, Circle, MissionError, builtin_mission, load_mission
 
 
 @dataclass

@@ -10,10 +10,10 @@ import time
 import numpy as np
 import pytest
 
-from flightstack import mocap_format as mf
-from flightstack.mocap import MocapReceiver
+from flightstack.io import mocap_format as mf
+from flightstack.io.mocap import MocapReceiver
 from flightstack.rotation import euler_to_quat, quat_conj, quat_mul, quat_to_euler
-from sim.mocap_emitter import MocapEmitter
+from sim.world.mocap_emitter import MocapEmitter
 
 POLL_TIMEOUT_S = 2.0
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flightstack import mocap_format as mf
+from flightstack.io import mocap_format as mf
 from flightstack.rotation import (
     euler_to_quat,
     quat_conj,

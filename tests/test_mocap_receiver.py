@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from flightstack import mocap_format as mf
-from flightstack.mocap import MocapReceiver
+from flightstack.io import mocap_format as mf
+from flightstack.io.mocap import MocapReceiver
 from flightstack.rotation import euler_to_quat, quat_to_euler
 
 POLL_TIMEOUT_S = 2.0  # real-time budget for loopback delivery; a failure here is loud, not a hang

@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from flightstack import mocap_format as mf
-from flightstack.mocap import MocapReceiver
+from flightstack.io import mocap_format as mf
+from flightstack.io.mocap import MocapReceiver
 
 RATE_HZ = 120.0
 LATENCY_S = 0.004
@@ -171,8 +171,8 @@ def test_a_lockstep_flight_rides_through_a_mocap_bridge_restart_mid_hover(base_s
     from pathlib import Path
 
     from flightstack.config import load_config
-    from flightstack.missions import builtin_mission
-    from sim.faults import parse_fault
+    from flightstack.setpoints.missions import builtin_mission
+    from sim.world.faults import parse_fault
     from sim.sitl import Sitl
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "quad.yaml")

@@ -1,4 +1,4 @@
-"""Tests of the nonlinear plant (sim/plant.py) and its disturbances (sim/disturbances.py).
+"""Tests of the nonlinear plant (sim/world/plant.py) and its disturbances (sim/world/disturbances.py).
 
 Frames: world NWU z-up, body FLU, quaternions (w, x, y, z) body -> world (DESIGN.md).
 """
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from flightstack.rotation import euler_to_quat, quat_rotate
-from sim.bench_plant import bench_plant
-from sim.disturbances import DisturbanceParams, Gust
-from sim.plant import Plant, PlantParams, pulse_for_thrust, thrust_from_pulse
+from sim.world.bench_plant import bench_plant
+from sim.world.disturbances import DisturbanceParams, Gust
+from sim.world.plant import Plant, PlantParams, pulse_for_thrust, thrust_from_pulse
 
 G = 9.81
 NO_DRAG = PlantParams(drag_per_s=(0.0, 0.0, 0.0))

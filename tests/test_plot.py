@@ -11,8 +11,8 @@ import pytest
 
 from flightstack.config import default_config_path, load_config
 from flightstack.control.gains import reach_time_bound
-from flightstack.flightlog import FlightLogWriter, load_log, run_metadata
-from flightstack.plot import build_figure, plot_log, reach_times, register, step_index
+from flightstack.io.flightlog import FlightLogWriter, load_log, run_metadata
+from flightstack.tools.plot import build_figure, plot_log, reach_times, register, step_index
 
 pytest.importorskip("matplotlib")
 

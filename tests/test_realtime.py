@@ -10,7 +10,7 @@ import os
 
 import pytest
 
-from flightstack.realtime import (
+from flightstack.runtime.realtime import (
     LOCKED_THREAD_STACK_BYTES,
     MCL_CURRENT,
     MCL_FUTURE,

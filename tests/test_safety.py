@@ -7,7 +7,7 @@ import math
 import pytest
 
 from flightstack.control.gains import FtsmcGains, reach_time_bound
-from flightstack.safety import (Action, Failsafe, FailsafeMonitor, PreArmLimits, SafetyParams, SlidingHealth,
+from flightstack.supervise.failsafe import (Action, Failsafe, FailsafeMonitor, PreArmLimits, SafetyParams, SlidingHealth,
                                 prearm_failures)
 
 TABLE2_ATT = FtsmcGains(kp1=6.0, alpha=1.0, kp2=10.0, ki=0.5, kd=0.2, beta=0.9)

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from flightstack.runtime import DtClamp, Mailbox
-from flightstack.scheduler import Histogram, RecentWindow, Scheduler, Task
+from flightstack.runtime.vehicle import DtClamp, Mailbox
+from flightstack.runtime.scheduler import Histogram, RecentWindow, Scheduler, Task
 
 
 class FakeClock:

@@ -8,7 +8,7 @@ import uuid
 
 import pytest
 
-from flightstack.sdnotify import SdNotifier
+from flightstack.runtime.sdnotify import SdNotifier
 
 
 @pytest.fixture

@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from drivers import mpu9250_registers as R
-from flightstack.clock import RealClock
+from flightstack.runtime.clock import RealClock
 from flightstack.config import load_config
-from flightstack.deploy_cli import EXIT_FAIL, cmd_selftest
-from flightstack.selftest import FAIL, PASS, WARN, DeviceCheck, SelftestReport, judge, selftest
-from sim.i2c import EmulatedBus
-from sim.mpu9250_sim import Mpu9250Sim
-from sim.pca9685_sim import Pca9685Sim
+from flightstack.tools.deploy_cli import EXIT_FAIL, cmd_selftest
+from flightstack.tools.selftest import FAIL, PASS, WARN, DeviceCheck, SelftestReport, judge, selftest
+from sim.world.i2c import EmulatedBus
+from sim.world.mpu9250_sim import Mpu9250Sim
+from sim.world.pca9685_sim import Pca9685Sim
 
 QUAD = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"
 

@@ -19,8 +19,8 @@ from pathlib import Path
 import pytest
 
 import flightstack.mavlink  # noqa: F401  (sets MAVLINK20 before pymavlink.mavutil is used)
-from flightstack import mocap_format as mf
-from flightstack.cli import main as cli_main
+from flightstack.io import mocap_format as mf
+from flightstack.tools.cli import main as cli_main
 from flightstack.config import load_config
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.signing import (
@@ -32,8 +32,8 @@ from flightstack.mavlink.signing import (
     setup_signing,
     wall_timestamp,
 )
-from flightstack.mavlink.sitl_glue import GcsClient, SitlMavlink, wait_ready
-from flightstack.mocap import MocapReceiver
+from sim.sitl_mavlink import GcsClient, SitlMavlink, wait_ready
+from flightstack.io.mocap import MocapReceiver
 
 QUAD = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"
 KEY = bytes(range(32))
@@ -329,7 +329,7 @@ def test_mocap_emitter_with_the_key_is_accepted_without_it_refused():
     stream is dropped as unsigned (so SITL with signing must give both the key)."""
     import numpy as np
 
-    from sim.mocap_emitter import MocapEmitter
+    from sim.world.mocap_emitter import MocapEmitter
 
     def truth():
         return (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0)

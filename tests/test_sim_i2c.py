@@ -8,7 +8,7 @@ import pytest
 import smbus2
 
 from drivers.bus import I2CBus
-from sim.i2c import EmulatedBus, PlainRegisters
+from sim.world.i2c import EmulatedBus, PlainRegisters
 
 
 class Clock:

@@ -9,8 +9,8 @@ import struct
 import numpy as np
 import pytest
 
-from sim.i2c import EmulatedBus
-from sim.mpu9250_sim import Mpu9250Sim
+from sim.world.i2c import EmulatedBus
+from sim.world.mpu9250_sim import Mpu9250Sim
 
 G = 9.80665
 ADDR = 0x68

@@ -6,8 +6,8 @@ import errno
 
 import pytest
 
-from sim.i2c import EmulatedBus
-from sim.pca9685_sim import Pca9685Sim
+from sim.world.i2c import EmulatedBus
+from sim.world.pca9685_sim import Pca9685Sim
 
 ADDR = 0x40
 

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from flightstack.config import load_config
-from flightstack.missions import builtin_mission, load_mission
+from flightstack.setpoints.missions import builtin_mission, load_mission
 from sim.sitl import Sitl
 
 ROOT = Path(__file__).resolve().parents[1]

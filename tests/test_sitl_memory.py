@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from flightstack.config import load_config
-from flightstack.missions import Hold, Land, Mission, Takeoff
+from flightstack.setpoints.missions import Hold, Land, Mission, Takeoff
 from sim.sitl import DEFAULT_MAX_ROWS, Recorder, Sitl
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -84,7 +84,7 @@ def test_ten_minutes_of_hover_and_of_an_idle_ground_station_session_stay_bounded
     assert probe.growth_mb < 5.0, f"RSS grew {probe.growth_mb:.1f} MB after the warm-up"
     # GIVEN a ground-station session (the MAVLink endpoint streaming telemetry to a silent ground station) WHEN
     # it idles on the ground for 600 s THEN the same bound holds.
-    from flightstack.mavlink.gcs_mission import GcsMission
+    from flightstack.setpoints.ground_station import GcsMission
 
     cfg = load_config(QUAD)
     gcs = Sitl(cfg, GcsMission.from_config(cfg), seed=3)

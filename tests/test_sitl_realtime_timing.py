@@ -18,11 +18,11 @@ from pathlib import Path
 import pytest
 
 from flightstack.config import load_config
-from flightstack.missions import builtin_mission
-from sim.faults import parse_fault
-from sim.lockstep import SimClock
+from flightstack.setpoints.missions import builtin_mission
+from sim.world.faults import parse_fault
+from sim.world.lockstep import SimClock
 from sim.sitl import Sitl
-from sim.world import World
+from sim.world.world import World
 
 ROOT = Path(__file__).resolve().parents[1]
 QUAD = ROOT / "config" / "quad.yaml"

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from flightstack.config import load_config
-from flightstack.missions import builtin_mission
+from flightstack.setpoints.missions import builtin_mission
 from sim.sitl import EXIT_FAILED, EXIT_OK, Sitl, exit_code, format_summary
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -1,4 +1,4 @@
-"""systemd/flightstack.service (hardware.md §5) and its ExecStopPost, `python -m flightstack.safe_stop`."""
+"""systemd/flightstack.service (hardware.md §5) and its ExecStopPost, `python -m flightstack.tools.safe_stop`."""
 
 from __future__ import annotations
 
@@ -12,12 +12,12 @@ import pytest
 from drivers import pca9685_registers as P
 from drivers.pca9685 import Pca9685
 from flightstack.config import load_config
-from flightstack.install import render_unit
-from flightstack.realtime import DEFAULT_FIFO_PRIORITY
-from flightstack.safe_stop import load_config_for_stop, safe_stop
-from flightstack.sdnotify import SdNotifier
-from sim.i2c import EmulatedBus
-from sim.pca9685_sim import Pca9685Sim
+from flightstack.tools.install import render_unit
+from flightstack.runtime.realtime import DEFAULT_FIFO_PRIORITY
+from flightstack.tools.safe_stop import load_config_for_stop, safe_stop
+from flightstack.runtime.sdnotify import SdNotifier
+from sim.world.i2c import EmulatedBus
+from sim.world.pca9685_sim import Pca9685Sim
 
 ROOT = Path(__file__).resolve().parents[1]
 UNIT = ROOT / "systemd" / "flightstack.service"
@@ -106,7 +106,7 @@ def test_required_settings():
     # the tuned overlay may not exist yet: `run` takes it as --optional-config; safe_stop skips missing files
     assert one("ExecStart") == ("/usr/bin/env flightstack run --config /etc/flightstack/quad.yaml "
                                 "--optional-config /var/lib/flightstack/params.yaml")
-    assert one("ExecStopPost").endswith(f"-m flightstack.safe_stop {configs}")  # the same configuration
+    assert one("ExecStopPost").endswith(f"-m flightstack.tools.safe_stop {configs}")  # the same configuration
     assert "modprobe@i2c_dev.service" in u["Unit"]["After"][0] and "modprobe@i2c_dev.service" in u["Unit"]["Wants"][0]
     assert u["Install"]["WantedBy"] == ["multi-user.target"]
 
@@ -221,6 +221,6 @@ def test_safe_stop_config_tolerates_a_missing_overlay_and_a_broken_file(tmp_path
 
 @pytest.mark.skipif(Path("/dev/i2c-1").exists(), reason="this machine has an I2C bus: would write to it")
 def test_module_runs_as_execstoppost_does_and_fails_loudly_without_a_bus():
-    p = subprocess.run([sys.executable, "-m", "flightstack.safe_stop", "--config", str(QUAD), "--config",
+    p = subprocess.run([sys.executable, "-m", "flightstack.tools.safe_stop", "--config", str(QUAD), "--config",
                         "/nonexistent/params.yaml"], check=False, capture_output=True, text=True, timeout=60)
     assert p.returncode == 1 and "safe_stop:" in p.stderr and "skipped" in p.stderr

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from flightstack.thrust_curve import ThrustCurve
+from flightstack.actuate.thrust_curve import ThrustCurve
 
 # Table 1 of the paper: F_i in [0, 5.4] N. Pulses: BLHeli_S 1000-2000 us range (hardware.md 2.3) with a
 # minimum spinning pulse above the disarmed one.

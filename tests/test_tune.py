@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from flightstack import experiment_cli
+from flightstack.tools import experiment_cli
 from flightstack.config import load_config
 from flightstack.control.gains import FtsmcGains
 from sim import experiments as ex

@@ -93,7 +93,7 @@ estimator:
   # are fresh, the linear acceleration (derivative of the mocap velocity, low-passed here) is removed from the
   # accelerometer before the tilt correction.
   mocap_accel_cutoff_hz: 4.0
-  # Velocity for the position loop: mocap position fused with the accelerometer (flightstack/velocity.py);
+  # Velocity for the position loop: mocap position fused with the accelerometer (flightstack/estimate/velocity.py);
   # below this bandwidth the velocity follows mocap, above it the accelerometer. ASSUMPTION
   velocity_bandwidth_hz: 3.0
   mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
@@ -122,7 +122,7 @@ mocap:                             # poses as MAVLink ATT_POS_MOCAP / VISION_POS
   velocity_cutoff_hz: 20.0
   timeout_s: 0.25                  # pose older than this: not fresh
 
-safety:                            # pre-arm checks and failsafes (flightstack/safety.py states the actions)
+safety:                            # pre-arm checks and failsafes (flightstack/supervise/failsafe.py states the actions)
   prearm:
     max_tilt_deg: 10.0             # vehicle level before take-off
     max_gyro_rads: 0.1             # and still
@@ -153,7 +153,7 @@ safety:                            # pre-arm checks and failsafes (flightstack/s
   mocap_innovation_m: 0.3          # mocap 0.3 m from the inertial prediction for 0.3 s: mocap not trusted
   mocap_max_rate_rads: 20.0        # mocap attitude turning faster than this between poses: not trusted
   degraded_max_tilt_deg: 15.0      # tilt limit of a failsafe landing on the mocap attitude or a weak motor
-  authority:                       # loss of control authority (flightstack.safety.AuthorityMonitor) -> land
+  authority:                       # loss of control authority (flightstack.supervise.failsafe.AuthorityMonitor) -> land
     residual_rads2: 9.0            # |commanded - measured| roll/pitch angular acceleration, while saturated
     time_s: 0.1                    # ... accumulated this long (50 % motor: caught 0.25 s after onset)
     filter_hz: 5.0                 # second-order low-pass on both sides
@@ -161,7 +161,7 @@ safety:                            # pre-arm checks and failsafes (flightstack/s
     noise_factor: 3.0              # the threshold rises to 3 x the residual's RMS (a vibrating vehicle)
     noise_window_s: 2.0
     ground_band_m: 0.15            # not checked below this height (the ground pushes)
-  descent:                         # the blind descent (flightstack.descent), at blind_descent_mps
+  descent:                         # the blind descent (flightstack.supervise.descent), at blind_descent_mps
     vz_gain_per_s: 2.0
     velocity_gain_per_s: 2.0       # damps the inertial horizontal velocity (sweep in the README)
     max_tilt_deg: 15.0

@@ -53,7 +53,7 @@ Parameter validation (the loader's `from_dict`, milliseconds of Python) and the 
 process (`worker.py`: a thread would hold the GIL the loop needs); results are applied on the control thread at the
 next tick. Telemetry is queued when due and sent a few messages per tick.
 
-Safety integration (flightstack/safety.py): a GCS whose heartbeat stops while armed feeds the link-loss failsafe
+Safety integration (flightstack/supervise/failsafe.py): a GCS whose heartbeat stops while armed feeds the link-loss failsafe
 (hold, then the monitor's own landing); force-disarm and flight termination go through the monitor's kill;
 while a failsafe lands the vehicle, the heartbeat reports AUTO.LAND / EMERGENCY and mode commands are refused.
 """
@@ -73,10 +73,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flightstack.mavlink import frames, mavutil, sockfilter
+from flightstack.mavlink import frames
+
+from flightstack.mavlink import mavutil
+
+from flightstack.mavlink import sockfilter
 from flightstack.rotation import euler_to_quat, quat_to_euler
 from flightstack.mavlink import mavlink as M
-from flightstack.mavlink.gcs_mission import (
+from flightstack.setpoints.ground_station import (
     HOLD,
     LAND,
     MAX_HOLD_S,
@@ -111,7 +115,7 @@ from flightstack.mavlink.signing import (
 from flightstack.mavlink.tlog import TlogWriter
 from flightstack.mavlink.worker import ProcessWorker
 from flightstack.rotation import quat_rotate_inv
-from flightstack.safety import Action
+from flightstack.supervise.failsafe import Action
 
 VERSION = (0, 1, 0)  # flightstack version reported in AUTOPILOT_VERSION.flight_sw_version
 

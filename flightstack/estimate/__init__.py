@@ -1,0 +1,1 @@
+"""Estimate: attitude (the Mahony filter), velocity (mocap + accelerometer), the mocap-attitude fallback."""

@@ -1,0 +1,308 @@
+"""The mocap wire format: MAVLink 2 ATT_POS_MOCAP / VISION_POSITION_ESTIMATE, and mocap axis conventions.
+
+One module owns the format; the stack's receiver (`flightstack.io.mocap`) and the SITL emitter
+(`sim.world.mocap_emitter`) both use it, so existing MAVLink mocap bridges (MAVProxy's optitrack module, PX4-style
+vision bridges) work unchanged.
+
+Messages (MAVLink common.xml):
+- ATT_POS_MOCAP (id 138): time_usec, q (w, x, y, z), x, y, z in metres, NED world / FRD body per the spec,
+  covariance[21] (extension; NaN in the first element means "unknown").
+- VISION_POSITION_ESTIMATE (id 102): usec, x, y, z (m), roll, pitch, yaw (rad, ZYX Euler), covariance[21],
+  reset_counter.
+
+Axis conventions. The stack's world frame is NWU (z up) and its body frame FLU (DESIGN.md). A mocap system
+expresses both its world frame and the rigid body's own axes in one convention; a convention is a proper
+rotation C (3x3, det +1) with
+
+    p_stack = C p_mocap,      R_stack = C R_mocap C^T,      i.e. q_stack = q_C (x) q_mocap (x) q_C^-1.
+
+The vector part of a quaternion transforms like a vector under that similarity and w is unchanged, so the
+code applies C to (x, y, z) of the quaternion directly. All built-in C are signed permutations, so the
+conversion is exact in floating point and `from_stack` inverts `to_stack` bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+# The v20 dialect module always frames MAVLink 2 (WIRE_PROTOCOL_VERSION "2.0"); the MAVLINK20 environment
+# variable (reference/mavlink.md §8.1) only matters to pymavlink.mavutil, which this module does not use.
+from pymavlink.dialects.v20 import common as mavlink2
+
+from flightstack.rotation import euler_to_quat, matrix_to_quat, quat_to_euler
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]
+Mat3 = tuple[Vec3, Vec3, Vec3]
+
+ATT_POS_MOCAP = "ATT_POS_MOCAP"
+VISION_POSITION_ESTIMATE = "VISION_POSITION_ESTIMATE"
+MOCAP_MESSAGES = (ATT_POS_MOCAP, VISION_POSITION_ESTIMATE)
+
+#: MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY: the component id an external pose source usually sends from.
+DEFAULT_SOURCE_COMPONENT = mavlink2.MAV_COMP_ID_VISUAL_INERTIAL_ODOMETRY
+
+# Covariance "unknown" per common.xml: NaN in the first element. MAVLink 2 truncates trailing zero bytes, so
+# this costs 4 bytes on the wire (48 -> 52 bytes for ATT_POS_MOCAP).
+_COVARIANCE_UNKNOWN = [math.nan] + [0.0] * 20
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Axis conventions
+# ------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class AxisMap:
+    """A mocap axis convention: p_stack = matrix . p_mocap (rows), q_stack = q_c (x) q_mocap (x) q_c^-1."""
+
+    name: str
+    matrix: Mat3  # C, rows; proper rotation
+    q_c: Quat  # the same rotation as a unit quaternion (w >= 0)
+
+
+def make_axis_map(name: str, matrix: Sequence[Sequence[float]]) -> AxisMap:
+    """Build an AxisMap from a 3x3 matrix (rows, p_stack = C p_mocap); raises ValueError unless C is a
+    proper rotation (orthonormal to 1e-9, det +1)."""
+    rows = tuple(tuple(float(v) for v in row) for row in matrix)
+    if len(rows) != 3 or any(len(r) != 3 for r in rows):
+        raise ValueError(f"axis map {name!r}: matrix must be 3x3")
+    for i in range(3):
+        for j in range(3):
+            dot = sum(rows[i][k] * rows[j][k] for k in range(3))
+            if abs(dot - (1.0 if i == j else 0.0)) > 1e-9:
+                raise ValueError(f"axis map {name!r}: matrix is not orthonormal")
+    (a, b, c), (d, e, f), (g, h, i) = rows
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if abs(det - 1.0) > 1e-9:
+        raise ValueError(f"axis map {name!r}: det = {det:g}, a mirror is not a rotation")
+    m: Mat3 = (rows[0], rows[1], rows[2])  # type: ignore[assignment]
+    return AxisMap(name=name, matrix=m, q_c=matrix_to_quat(m))
+
+
+# ned: the MAVLink spec (x north/forward, y east/right, z down; body FRD). The same frame as NWU/FLU rotated
+# by 180 deg about x: x stays, y and z flip, pitch and yaw flip sign (DESIGN.md, Frames).
+_NED = make_axis_map("ned", ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0)))
+# nwu / zup: Vicon-style z-up, x forward, y left: already the stack's frame.
+_NWU = make_axis_map("nwu", ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)))
+# yup: OptiTrack Motive default (x forward, y up, z right). PX4 maps Motive to NED as x=x, y=z, z=-y
+# (reference/hardware.md §6); composed with NED -> NWU (y, z flip): NWU = (x, -z, y), a +90 deg turn about x.
+_YUP = make_axis_map("yup", ((1.0, 0.0, 0.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0)))
+
+#: The named conventions accepted by the YAML key `mocap.axes`.
+AXES: dict[str, AxisMap] = {
+    "ned": _NED,
+    "nwu": _NWU,
+    "zup": AxisMap(name="zup", matrix=_NWU.matrix, q_c=_NWU.q_c),
+    "yup": _YUP,
+}
+
+
+def axis_map(axes: str | AxisMap) -> AxisMap:
+    """Resolve a convention name (`ned`, `nwu`, `zup`, `yup`) or pass an AxisMap through."""
+    if isinstance(axes, AxisMap):
+        return axes
+    try:
+        return AXES[axes]
+    except KeyError:
+        raise ValueError(f"unknown mocap axis convention {axes!r}; expected one of {sorted(AXES)}") from None
+
+
+def to_stack(axes: str | AxisMap, position: Sequence[float], q_wxyz: Sequence[float]) -> tuple[Vec3, Quat]:
+    """Mocap-convention pose -> stack pose: position (m) in NWU and q (w, x, y, z) body FLU -> world NWU."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = axis_map(axes).matrix
+    px, py, pz = position
+    w, x, y, z = q_wxyz
+    return (
+        (a00 * px + a01 * py + a02 * pz, a10 * px + a11 * py + a12 * pz, a20 * px + a21 * py + a22 * pz),
+        (w, a00 * x + a01 * y + a02 * z, a10 * x + a11 * y + a12 * z, a20 * x + a21 * y + a22 * z),
+    )
+
+
+def from_stack(axes: str | AxisMap, position: Sequence[float], q_wxyz: Sequence[float]) -> tuple[Vec3, Quat]:
+    """Stack pose (NWU, q body FLU -> NWU) -> mocap convention: the exact inverse of `to_stack` (C^T)."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = axis_map(axes).matrix
+    px, py, pz = position
+    w, x, y, z = q_wxyz
+    return (
+        (a00 * px + a10 * py + a20 * pz, a01 * px + a11 * py + a21 * pz, a02 * px + a12 * py + a22 * pz),
+        (w, a00 * x + a10 * y + a20 * z, a01 * x + a11 * y + a21 * z, a02 * x + a12 * y + a22 * z),
+    )
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Encoding
+# ------------------------------------------------------------------------------------------------------------
+
+
+def make_mav(source_system: int, source_component: int = DEFAULT_SOURCE_COMPONENT) -> mavlink2.MAVLink:
+    """A pymavlink MAVLink 2 (common dialect) object for encoding, with the sender's ids."""
+    return mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+
+
+def _pack(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message) -> bytes:
+    buf = bytes(msg.pack(mav))
+    mav.seq = (mav.seq + 1) % 256  # what MAVLink.send() does; pack() alone does not advance the sequence
+    mav.total_packets_sent += 1
+    mav.total_bytes_sent += len(buf)
+    return buf
+
+
+def encode_att_pos_mocap(
+    mav: mavlink2.MAVLink,
+    time_usec: int,
+    position_mocap: Sequence[float],
+    q_mocap: Sequence[float],
+    covariance: Sequence[float] | None = None,
+) -> bytes:
+    """One ATT_POS_MOCAP frame (bytes). time_usec: sender timestamp (µs); position (m) and q (w, x, y, z) in
+    the mocap convention (NED/FRD per the spec); covariance: 21 floats, None = unknown (NaN first element)."""
+    cov = _COVARIANCE_UNKNOWN if covariance is None else list(covariance)
+    msg = mav.att_pos_mocap_encode(
+        int(time_usec),
+        [float(v) for v in q_mocap],
+        float(position_mocap[0]),
+        float(position_mocap[1]),
+        float(position_mocap[2]),
+        cov,
+    )
+    return _pack(mav, msg)
+
+
+def encode_vision_position_estimate(
+    mav: mavlink2.MAVLink,
+    time_usec: int,
+    position_mocap: Sequence[float],
+    q_mocap: Sequence[float],
+    covariance: Sequence[float] | None = None,
+    reset_counter: int = 0,
+) -> bytes:
+    """One VISION_POSITION_ESTIMATE frame (bytes). The attitude goes out as ZYX Euler angles (rad) of q_mocap
+    (for `ned` these are the usual NED/FRD roll, pitch, yaw). reset_counter: bump when the origin jumps."""
+    roll, pitch, yaw = quat_to_euler(
+        (float(q_mocap[0]), float(q_mocap[1]), float(q_mocap[2]), float(q_mocap[3]))
+    )
+    cov = _COVARIANCE_UNKNOWN if covariance is None else list(covariance)
+    msg = mav.vision_position_estimate_encode(
+        int(time_usec),
+        float(position_mocap[0]),
+        float(position_mocap[1]),
+        float(position_mocap[2]),
+        roll,
+        pitch,
+        yaw,
+        cov,
+        int(reset_counter),
+    )
+    return _pack(mav, msg)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# Parsing
+# ------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class ParseCounters:
+    """Frames rejected by the parser, by kind (counts since start)."""
+
+    bad_crc: int = 0  # a complete frame whose checksum (with CRC-extra) did not match
+    garbage: int = 0  # bytes that do not start a MAVLink frame (counted once per run of junk)
+    truncated: int = 0  # a datagram that ended inside a frame
+    unknown_msg: int = 0  # a well-formed frame with a message id the common dialect does not have
+    malformed: int = 0  # other decoder errors (bad incompat flags, unpack errors)
+    ignored_msg: int = 0  # valid MAVLink messages that are not mocap poses (e.g. HEARTBEAT)
+    unsigned: int = 0  # signing on: an unsigned frame (dropped: anyone on the network could have sent it)
+    bad_signature: int = 0  # signing on: wrong key, altered frame, or replay (timestamp not newer)
+
+
+#: One decoded pose: (msg_name, srcSystem, time_usec, position (m), q (w, x, y, z)), in the mocap convention.
+RawPose = tuple[str, int, int, Vec3, Quat]
+
+_NAN_Q: Quat = (math.nan, math.nan, math.nan, math.nan)
+_HEADER_LEN_V1 = 6  # pymavlink's HEADER_LEN_V1; its parser's idle expected_length is this + 2
+
+
+class MocapParser:
+    """Turns one UDP datagram into the mocap poses it carries, counting what it rejects.
+
+    Wraps a pymavlink MAVLink 2 parser with robust_parsing=True, which returns MAVLink_bad_data objects
+    for junk bytes ("Bad prefix") and bad checksums ("invalid MAVLink CRC ...") and MAVLink_unknown objects
+    for ids outside the dialect, instead of raising (checked in tests/test_mocap_format.py). A datagram is
+    self-contained: a partial frame left at its end is counted as truncated and discarded, so it cannot be
+    spliced with the next datagram (pymavlink would otherwise keep it buffered).
+
+    Non-finite values are returned as they are (the receiver rejects them). For VISION_POSITION_ESTIMATE the
+    Euler angles are converted to a quaternion (ZYX); a non-finite angle gives an all-NaN quaternion.
+
+    signing_key: the 32-byte MAVLink 2 signing secret; given, only frames validly signed with it and newer than
+    the last of their stream are decoded (flightstack.mavlink.signing); unsigned ones count as `unsigned`, the
+    rest as `bad_signature`. None: no signing check.
+    """
+
+    def __init__(self, counters: ParseCounters | None = None, signing_key: bytes | None = None) -> None:
+        self.counters = counters if counters is not None else ParseCounters()
+        self._mav = mavlink2.MAVLink(None)
+        self._mav.robust_parsing = True
+        if signing_key is not None:
+            from flightstack.mavlink.signing import setup_signing
+
+            setup_signing(self._mav, signing_key, sign_outgoing=False, allow_unsigned=False)
+        self._out: list[RawPose] = []
+
+    def parse(self, datagram: bytes | bytearray | memoryview) -> list[RawPose]:
+        """Poses in `datagram`, in order. The returned list is reused by the next call: copy it to keep it."""
+        out = self._out
+        out.clear()
+        mav = self._mav
+        msgs = mav.parse_buffer(datagram)
+        if mav.buf_len() > 0:
+            # The datagram ended inside a frame; a UDP datagram is never continued by the next one.
+            self.counters.truncated += 1
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = _HEADER_LEN_V1 + 2
+        if msgs is None:
+            return out
+        c = self.counters
+        for m in msgs:
+            mid = m.get_msgId()
+            if mid == mavlink2.MAVLINK_MSG_ID_ATT_POS_MOCAP:
+                q = m.q
+                out.append(
+                    (
+                        ATT_POS_MOCAP,
+                        m.get_srcSystem(),
+                        m.time_usec,
+                        (m.x, m.y, m.z),
+                        (q[0], q[1], q[2], q[3]),
+                    )
+                )
+            elif mid == mavlink2.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
+                r, p, y = m.roll, m.pitch, m.yaw
+                if math.isfinite(r) and math.isfinite(p) and math.isfinite(y):
+                    qv = euler_to_quat(r, p, y)
+                else:
+                    qv = _NAN_Q
+                out.append((VISION_POSITION_ESTIMATE, m.get_srcSystem(), m.usec, (m.x, m.y, m.z), qv))
+            elif mid == mavlink2.MAVLINK_MSG_ID_BAD_DATA:
+                reason = m.reason
+                if reason == "Bad prefix":
+                    c.garbage += 1
+                elif reason.startswith("invalid MAVLink CRC"):
+                    c.bad_crc += 1
+                elif reason == "Invalid signature":
+                    data = m.data
+                    if len(data) > 2 and data[0] == 0xFD and data[2] & 0x01:
+                        c.bad_signature += 1
+                    else:
+                        c.unsigned += 1
+                else:
+                    c.malformed += 1
+            elif mid == mavlink2.MAVLINK_MSG_ID_UNKNOWN:
+                c.unknown_msg += 1
+            else:
+                c.ignored_msg += 1
+        return out

@@ -1,0 +1,1 @@
+"""Supervise: pre-arm checks, the failsafe state machine and the actions it takes."""

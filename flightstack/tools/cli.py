@@ -1,0 +1,276 @@
+"""The `flightstack` command line. Each subcommand imports what it needs lazily: nothing on the flight path
+imports `sim`, and `flightstack run` on the Pi never loads the simulator."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from typing import Sequence
+
+EXIT_CONFIG = 2
+
+
+def _config_paths(args: argparse.Namespace) -> list[str]:
+    """The --config files (default config/quad.yaml) and the --optional-config files that exist, in order."""
+    from pathlib import Path
+
+    from flightstack.config import default_config_path
+
+    paths = list(args.config) if args.config else [str(default_config_path())]
+    # Optional overlays (e.g. the tuned parameters a ground station wrote) apply only if they exist.
+    paths += [p for p in (getattr(args, "optional_config", None) or ()) if Path(p).exists()]
+    return paths
+
+
+def _load(args: argparse.Namespace):
+    """The configuration every command flies with: `flightstack.config.load_layered` of the --config files (default
+    config/quad.yaml), the --optional-config files that exist and the parameter overlay a ground station saved
+    (mavlink.params_overlay) if it exists."""
+    from flightstack.config import default_config_path, load_layered
+
+    paths = list(args.config) if getattr(args, "config", None) else [str(default_config_path())]
+    return load_layered(paths, optional=getattr(args, "optional_config", None) or ())
+
+
+def startup_failure(exc: BaseException, hint: str = "") -> int:
+    """One line for a vehicle that could not start (a socket the configuration names, a device that does not
+    answer, a vehicle that is not still); the exit code: the exception's `exit_code` (BindError: 2 if the
+    configuration cannot work on this host, 1 if the port is in use), else 1 (the environment)."""
+    text = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+    print(f"error: {' '.join((text + hint).split())}", file=sys.stderr)
+    return int(getattr(exc, "exit_code", 1))
+
+
+def _add_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", action="append", metavar="FILE",
+                   help="YAML file; repeat to overlay (later files override keys). Default: config/quad.yaml")
+    p.add_argument("--optional-config", action="append", metavar="FILE",
+                   help="an overlay applied after the --config files only if it exists (tuned parameters)")
+
+
+# ------------------------------------------------------------------------------------------------ check-config
+
+
+def cmd_check_config(args: argparse.Namespace) -> int:
+    """Load exactly what the runtime would (`load_layered`) and say which files that was."""
+    import os
+
+    from flightstack.config import load_layered, params_overlay_path, summary
+
+    cfg = load_layered(list(args.files), optional=args.optional_config or ())
+    loaded = [os.path.realpath(s) for s in cfg.sources]
+    print(f"OK {' + '.join(cfg.sources)}")
+    for p in args.optional_config or ():
+        print(f"optional overlay {p}: {'loaded' if os.path.realpath(p) in loaded else 'absent, not applied'}")
+    overlay = params_overlay_path(cfg)
+    if os.path.realpath(overlay) in loaded:
+        print(f"parameter overlay (mavlink.params_overlay): {overlay} (loaded)")
+    else:
+        print(f"parameter overlay (mavlink.params_overlay): none yet at {overlay}")
+    print(summary(cfg))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------------- gains
+
+
+def cmd_gains_reach_time(args: argparse.Namespace) -> int:
+    from flightstack.control.gains import initial_sliding_variable, reach_time_bound
+
+    cfg = _load(args)
+    section = getattr(cfg.control, args.loop)
+    axes = ("roll", "pitch", "yaw") if args.loop == "attitude" else ("x", "y", "z")
+    if args.axis not in axes:
+        print(f"error: --axis for the {args.loop} loop is one of {', '.join(axes)}", file=sys.stderr)
+        return EXIT_CONFIG
+    gains = getattr(section, args.axis)
+    if args.loop == "attitude":
+        if args.error_deg is None:
+            print("error: --error-deg is required for the attitude loop", file=sys.stderr)
+            return EXIT_CONFIG
+        eps0, unit = math.radians(args.error_deg), f"{args.error_deg:g} deg"
+    else:
+        if args.error_m is None:
+            print("error: --error-m is required for the position loop", file=sys.stderr)
+            return EXIT_CONFIG
+        eps0, unit = args.error_m, f"{args.error_m:g} m"
+    s0 = initial_sliding_variable(gains, eps0, 0.0)
+    t = reach_time_bound(gains, s0, args.delta)
+    if args.json:
+        print(json.dumps({"loop": args.loop, "axis": args.axis, "initial_error": eps0, "s0": s0,
+                          "delta": args.delta, "reach_time_s": t if math.isfinite(t) else None}))
+    else:
+        shown = f"{t:.2f} s" if math.isfinite(t) else "unbounded (beta >= 1: no finite-time guarantee)"
+        print(f"reach-time bound (15) for {args.loop}.{args.axis}, initial error {unit}: {shown}")
+        print(f"  s0 = {s0:.4g}, delta = {args.delta:g}, beta = {gains.beta:g}, K_D = {gains.kd:g}, "
+              f"K_P2 (d) = {gains.kp2:g}")
+    return 0
+
+
+def cmd_gains_from_pid(args: argparse.Namespace) -> int:
+    import yaml
+
+    from flightstack.control.gains import PidGains, ftsmc_from_pid, linear_coefficients_ftsmc
+
+    pid = PidGains(kp1=args.kp1, kp2=args.kp2, ki=args.ki, kd=args.kd)
+    g = ftsmc_from_pid(pid, alpha=args.alpha, beta=args.beta, band=args.band)
+    axes = ("roll", "pitch", "yaw") if args.loop == "attitude" else ("x", "y", "z")
+    gains = {"kp1": g.kp1, "alpha": g.alpha, "kp2": g.kp2, "ki": g.ki, "kd": g.kd, "beta": g.beta, "band": g.band}
+    doc = {"control": {args.loop: {axis: dict(gains) for axis in axes}}}
+    coeffs = linear_coefficients_ftsmc(g)
+    print("# finite-time gains renamed from the PID gains by (25); use as an overlay: --config this.yaml")
+    print("# with alpha = beta = 1 these give U = %.4g eps + %.4g eps' + %.4g eps'' + %.4g int(eps)" % tuple(coeffs))
+    print(yaml.safe_dump(doc, sort_keys=False).rstrip())
+    return 0
+
+
+# ------------------------------------------------------------------------------------------------------- bench
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from flightstack.tools import bench
+
+    result = bench.run(args.what, args)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        for key, value in result.items():
+            print(f"{key}: {value}")
+    return 0
+
+
+# -------------------------------------------------------------------------------------------------- sitl / run
+
+
+def cmd_sitl(args: argparse.Namespace) -> int:
+    from sim.sitl import run_sitl
+
+    return run_sitl(args)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from flightstack.runtime.vehicle import run_on_hardware
+
+    return run_on_hardware(args)
+
+
+# ---------------------------------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="flightstack",
+        description="Finite-time sliding-mode flight stack (MPU-9250 + PCA9685 on a Raspberry Pi, or SITL).")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("check-config", help="validate YAML files (base + overlays) and summarise them; reads what "
+                                            "`run`/`sitl` read: also the parameter overlay (mavlink.params_overlay)")
+    p.add_argument("files", nargs="+", metavar="FILE")
+    p.add_argument("--optional-config", action="append", metavar="FILE",
+                   help="an overlay applied after the files only if it exists (as for `run`)")
+    p.set_defaults(func=cmd_check_config)
+
+    p = sub.add_parser("gains", help="gain tools: reach-time bound (15), PID -> finite-time renaming (25)")
+    gsub = p.add_subparsers(dest="gains_command", metavar="TOOL", required=True)
+    g = gsub.add_parser("reach-time", help="the bound (14)/(15) on the time for s to reach 0")
+    _add_config(g)
+    g.add_argument("--loop", choices=("attitude", "position"), required=True)
+    g.add_argument("--axis", required=True, help="roll|pitch|yaw or x|y|z")
+    g.add_argument("--error-deg", type=float, help="initial attitude error (deg)")
+    g.add_argument("--error-m", type=float, help="initial position error (m)")
+    g.add_argument("--delta", type=float, default=0.0, help="bound delta on |int s + sigma/c| (default 0)")
+    g.add_argument("--json", action="store_true")
+    g.set_defaults(func=cmd_gains_reach_time)
+    g = gsub.add_parser("from-pid", help="print finite-time gains (YAML overlay) renamed from PID gains by (25)")
+    for name in ("kp1", "kp2", "ki", "kd"):
+        g.add_argument(f"--{name}", type=float, required=True)
+    g.add_argument("--alpha", type=float, default=1.0)
+    g.add_argument("--beta", type=float, default=1.0)
+    g.add_argument("--band", type=float, default=0.0)
+    g.add_argument("--loop", choices=("attitude", "position"), default="attitude")
+    g.set_defaults(func=cmd_gains_from_pid)
+
+    p = sub.add_parser("bench", help="benchmarks: control, plant, or the whole stack (default)")
+    p.add_argument("what", nargs="?", default="stack", choices=("stack", "control", "plant", "jitter"))
+    _add_config(p)
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument("--seconds", type=float, default=None, help="simulated seconds / run length")
+    p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("sitl", help="fly the unmodified stack against the simulated world")
+    _add_config(p)
+    p.add_argument("--lockstep", action="store_true", help="simulated clock: as fast as possible, deterministic")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop S simulated seconds after the loops start (a flying vehicle is landed first)")
+    p.add_argument("--mission", default="demo",
+                   help="demo | hover | step | circle | roll-step | roll-sine | gcs (fly from a ground station) | "
+                        "a mission YAML file")
+    p.add_argument("--mavlink", "--gcs", action="append", metavar="URL", dest="mavlink",
+                   help="MAVLink link as a pymavlink connection string (repeatable; replaces mavlink.links). "
+                        "Real-time runs and --mission gcs open the YAML's links by default")
+    p.add_argument("--tlog", metavar="FILE", default=None, help="write every MAVLink message to this .tlog")
+    p.add_argument("--seed", type=int, default=None, help="random seed of the world (default: sim.seed)")
+    p.add_argument("--log", metavar="DIR", default=None, help="write the flight log to DIR")
+    p.add_argument("--mocap-port", type=int, default=None,
+                   help="UDP port of the stack's mocap receiver (default: mocap.port; 0 = any free port)")
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    p.add_argument("--json", metavar="FILE", default=None, help="write the run summary as JSON")
+    p.add_argument("--fault", action="append", metavar="KIND@T[:DURATION[:ARG]]",
+                   help="inject a fault at T s after the loops start (repeatable); kinds: mocap-loss, mocap-axes, "
+                        "mocap-restart, i2c-nack, imu-stuck, gyro-bias, motor-efficiency, wind-gust, loop-stall, "
+                        "torque, gcs-loss (sim/world/faults.py)")
+    p.add_argument("--plot", metavar="FILE.png", default=None, help="plot the flight at the end (needs --log)")
+    p.set_defaults(func=cmd_sitl)
+
+    p = sub.add_parser("run", help="fly on the Raspberry Pi: smbus2 and the real clock")
+    _add_config(p)
+    p.add_argument("--mission", default="gcs", help="gcs (a ground station flies it; default), a mission name or file")
+    p.add_argument("--mavlink", "--gcs", action="append", metavar="URL", dest="mavlink",
+                   help="MAVLink link (repeatable; default mavlink.links)")
+    p.add_argument("--tlog", metavar="FILE", default=None, help="write every MAVLink message to this .tlog")
+    p.add_argument("--auto-arm", action="store_true",
+                   help="let the mission arm the vehicle at take-off (off by default: the stack stays disarmed)")
+    p.add_argument("--log", metavar="DIR", default=None)
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key file (0600) and print how to use it")
+    p.add_argument("file", metavar="FILE", help="the key file to create (refused if it exists)")
+    p.set_defaults(func=lambda a: __import__("flightstack.mavlink.signing", fromlist=["x"]).keygen_command(a.file))
+
+    from flightstack.tools import deploy_cli
+
+    from flightstack.tools import experiment_cli
+    from flightstack.tools import plot as plot_cmd
+
+    plot_cmd.register(sub)
+    deploy_cli.register(sub)
+    experiment_cli.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from flightstack.config import BindError, ConfigError
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except ConfigError as exc:
+        print(f"configuration error ({len(exc.problems)} problem{'s' if len(exc.problems) != 1 else ''}):",
+              file=sys.stderr)
+        for line in exc.problems:
+            print(f"  {line}", file=sys.stderr)
+        return EXIT_CONFIG
+    except BindError as exc:  # a socket the configuration names, at start-up (outputs are already disarmed)
+        return startup_failure(exc)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

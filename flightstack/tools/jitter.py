@@ -1,0 +1,211 @@
+"""`flightstack bench jitter`: wake-up lateness of a bare absolute-deadline loop vs. the stack's attitude loop,
+in real time, on this machine (run it on the Pi; hardware.md §4 has nothing measured on a Pi 3).
+
+1. Bare loop, `seconds/2`: deadlines start + k·period (period = 1/attitude_hz, 5 ms at 200 Hz), each waited for
+   with `RealClock.wait_until` and the same poll the scheduler uses when no socket is registered (time.sleep),
+   then nothing. Lateness = wake time - deadline.
+2. Stack loop, `seconds/2`: the unmodified `FlightStack.attitude_tick` (IMU burst read -> estimator -> attitude
+   control -> allocation -> thrust curve -> PCA9685 block write) on the emulated bus of a `sim.world.world.World`,
+   scheduled by a `Scheduler` on a `RealClock` with the attitude task only. Nobody advances the world, so the
+   emulated chips answer from their registers and the IMU data do not change; every bus transaction, every
+   line of the tick and the scheduler's own bookkeeping still run. Wire time of a real I2C bus is not included
+   (`flightstack selftest` measures that on the Pi).
+
+Before both, `apply_realtime` tries SCHED_FIFO (and mlockall), the stack is warmed up and the GC frozen, as the
+runtime does; all of it is undone at the end (`restore_realtime`), so a test process does not stay SCHED_FIFO.
+Percentiles are exact (nearest rank over every sample), not histogram bins. Target: stack p99 <= 1.2 x bare p99.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+from flightstack.runtime.clock import RealClock
+from flightstack.runtime.realtime import (
+    DEFAULT_FIFO_PRIORITY,
+    RealtimeOps,
+    apply_realtime,
+    freeze_gc_after_warmup,
+    restore_realtime,
+)
+from flightstack.runtime.scheduler import Scheduler, Task
+
+TARGET_RATIO_P99 = 1.2
+RATIO_FLOOR_US = 1.0  # denominators below 1 µs (sleep-then-spin) make a ratio meaningless: floor them
+WARMUP_TICKS = 50
+
+
+def _sleep_poll(timeout_s: float) -> None:
+    """What `Scheduler.poll` does with no socket registered."""
+    if timeout_s > 0.0:
+        time.sleep(timeout_s)
+
+
+def _noop(now_ns: int) -> None:
+    return None
+
+
+def percentiles_us(samples_ns: list[int]) -> dict[str, float]:
+    """Exact nearest-rank p50/p99/p99.9, max and mean of durations in ns, reported in µs."""
+    n = len(samples_ns)
+    if n == 0:
+        return {"n": 0, "p50_us": 0.0, "p99_us": 0.0, "p999_us": 0.0, "max_us": 0.0, "mean_us": 0.0}
+    s = sorted(samples_ns)
+
+    def rank(q: float) -> float:
+        return s[min(n - 1, max(0, math.ceil(q * n) - 1))] * 1e-3
+
+    return {"n": n, "p50_us": round(rank(0.50), 1), "p99_us": round(rank(0.99), 1),
+            "p999_us": round(rank(0.999), 1), "max_us": round(s[-1] * 1e-3, 1),
+            "mean_us": round(sum(s) / n * 1e-3, 2)}
+
+
+def deadline_loop(clock: RealClock, rate_hz: float, seconds: float,
+                  work: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Absolute-deadline loop for `seconds`: wait for deadline k (RealClock.wait_until), then run work(now_ns)
+    (nothing for the bare loop). Records every wake-up's lateness and the time work took; skips deadlines that
+    are already past when a tick ends, as the scheduler does."""
+    task = Task("loop", rate_hz, _noop)  # only for its exact deadline arithmetic (Fraction period)
+    task.arm(clock.now_ns() + task.period_ns)
+    end = task.start_ns + int(seconds * 1e9)
+    n_max = int(seconds * rate_hz) + 2
+    lateness = [0] * n_max  # preallocated: no allocation in the loop
+    busy = [0] * n_max
+    i = k = skipped = overruns = 0
+    now_ns = clock.now_ns
+    wait_until = clock.wait_until
+    deadline = task.deadline
+    while True:
+        d = deadline(k)
+        if d >= end or i >= n_max:
+            break
+        wait_until(d, _sleep_poll)
+        t = now_ns()
+        lateness[i] = t - d
+        if work is not None:
+            work(t)
+        after = now_ns()
+        busy[i] = after - t
+        i += 1
+        k += 1
+        if deadline(k) < after:
+            overruns += 1
+            while deadline(k) < after:
+                k += 1
+                skipped += 1
+    out: dict[str, Any] = {"ticks": i, "skipped_deadlines": skipped, "deadlines": i + skipped,
+                           "overruns": overruns, "lateness_us": percentiles_us(lateness[:i])}
+    if work is not None:
+        out["work_us"] = percentiles_us(busy[:i])
+    return out
+
+
+def bare_loop(clock: RealClock, rate_hz: float, seconds: float) -> dict[str, Any]:
+    """The bare absolute-deadline loop: wake up, do nothing."""
+    return deadline_loop(clock, rate_hz, seconds)
+
+
+def _build_stack(cfg: Any, clock: RealClock) -> tuple[Any, Any]:
+    from flightstack.setpoints.missions import builtin_mission
+    from flightstack.runtime.vehicle import FlightStack
+    from sim.world.world import World
+
+    world = World(cfg, cfg.sim.seed)
+    # World time stays at 0 (nobody advances it), so the chip's post-H_RESET NACK window would never end.
+    world.mpu.reset_nack_s = 0.0
+    messages: list[str] = []
+    stack = FlightStack(cfg, world.bus, clock, builtin_mission("hover"), mocap_port=0, log=messages.append,
+                        auto_arm=False)
+    stack.pwm.open()
+    stack.imu.open()  # ~0.3 s of real waits in the driver (reset, PLL)
+    world.advance_to(20_000_000)  # 20 ms of world time: the chip holds a level, at-rest sample
+    sample = stack.imu.read(stack.now_s())
+    if sample is None:
+        raise RuntimeError("bench jitter: no IMU sample from the emulated bus")
+    stack.estimator.initialize(sample.accel_mps2, 0.0)
+    return stack, world
+
+
+def stack_loop(stack: Any, clock: RealClock, rate_hz: float, seconds: float) -> dict[str, Any]:
+    """The attitude tick on its own Task/Scheduler; exact lateness and compute time per tick."""
+    n_max = int(seconds * rate_hz) + 2
+    lateness = [0] * n_max
+    compute = [0] * n_max
+    count = [0]
+    tick = stack.attitude_tick
+    perf = time.perf_counter_ns
+
+    def measured(now_ns: int) -> None:
+        i = count[0]
+        c0 = perf()
+        tick(now_ns)
+        c1 = perf()
+        if i < n_max:
+            lateness[i] = now_ns - task.next_ns  # next_ns is still this tick's deadline (Scheduler.step)
+            compute[i] = c1 - c0
+            count[0] = i + 1
+
+    task = Task("attitude", rate_hz, measured)
+    sched = Scheduler(clock, [task])
+    try:
+        sched.start()
+        end = task.start_ns + int(seconds * 1e9)
+        while task.next_ns < end:
+            sched.step()
+    finally:
+        sched.close()
+    n = count[0]
+    st = task.stats
+    return {"ticks": st.ticks, "skipped_deadlines": st.skipped, "deadlines": st.ticks + st.skipped,
+            "overruns": st.overruns, "lateness_us": percentiles_us(lateness[:n]),
+            "compute_us": percentiles_us(compute[:n])}
+
+
+def bench_jitter(cfg: Any, seconds: float = 20.0, spin_us: float = 0.0, *,
+                 sched_fifo_priority: int | None = DEFAULT_FIFO_PRIORITY, cpu_affinity: list[int] | None = None,
+                 lock_memory: bool = True, freeze_gc: bool = True,
+                 ops: RealtimeOps | None = None) -> dict[str, Any]:
+    """Bare loop for seconds/2, then the stack's attitude loop for seconds/2, in real time (see module doc).
+
+    cfg: a Config (loops.attitude_hz sets the rate). seconds: total real time (s). spin_us: RealClock's
+    sleep-then-spin margin (µs). The real-time keywords go to `apply_realtime` (ops: injected OS calls).
+    Returns a JSON-ready dict; prints nothing.
+    """
+    if not seconds > 0.0:
+        raise ValueError("seconds must be > 0")
+    rate = float(cfg.loops.attitude_hz)
+    clock = RealClock(spin_us=spin_us)
+    stack, world = _build_stack(cfg, clock)
+    rt = apply_realtime(sched_fifo_priority, cpu_affinity, lock_memory, freeze_gc, ops=ops)
+    try:
+        for _ in range(WARMUP_TICKS):
+            stack.attitude_tick(clock.now_ns())
+        if freeze_gc:
+            freeze_gc_after_warmup(rt, ops=ops)
+        bare = bare_loop(clock, rate, seconds / 2.0)
+        loop = stack_loop(stack, clock, rate, seconds / 2.0)
+        summary, policy, priority = rt.summary(), rt.policy, rt.priority  # before restore_realtime
+    finally:
+        restore_failures = restore_realtime(rt, ops=ops)
+        stack.pwm.safe()
+        world.close()
+    b99 = bare["lateness_us"]["p99_us"]
+    s99 = loop["lateness_us"]["p99_us"]
+    ratio = round(max(s99, RATIO_FLOOR_US) / max(b99, RATIO_FLOOR_US), 3)
+    return {
+        "rate_hz": rate, "seconds": seconds, "spin_us": spin_us,
+        "policy": policy, "priority": priority, "fifo_requested": sched_fifo_priority,
+        "realtime": summary, "realtime_warnings": list(rt.warnings), "restore_failures": restore_failures,
+        "bare": bare, "stack": loop,
+        "ratio_p99": ratio, "target_ratio_p99": TARGET_RATIO_P99, "meets_target": ratio <= TARGET_RATIO_P99,
+        "python": sys.version.split()[0],
+        "method": (f"real time; {rate:g} Hz absolute deadlines waited with RealClock.wait_until "
+                   f"(spin_us={spin_us:g}); exact nearest-rank percentiles of (wake - deadline); ratio = stack p99 "
+                   f"/ bare p99 with both floored at {RATIO_FLOOR_US:g} us"),
+        "note": "emulated bus: no I2C wire time; run on the Pi, ideally 10 min under `stress` (hardware.md §4)",
+    }
+

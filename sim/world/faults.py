@@ -1,0 +1,167 @@
+"""Fault injection for SITL: `flightstack sitl --fault KIND@T[:DURATION[:ARG]]` (repeatable).
+
+Faults act on the world only (the emulated bus, the plant, the mocap emitter, the simulated clock), never on the
+flight code, so the stack meets them as it would on the Pi. T and DURATION are seconds of simulated time from
+the start of the flight loops.
+
+| kind | effect | ARG |
+|---|---|---|
+| mocap-loss | the mocap emitter stops sending for DURATION (default: for good) | |
+| mocap-axes | the bridge sends another axis convention for DURATION | convention (default yup) |
+| mocap-jump | the poses jump ARG metres along +x for DURATION (a reflection, a swapped marker) | metres (default 5) |
+| mocap-restart | the mocap bridge restarts at T: silent for DURATION (default 0), then its timestamps count from ARG s (a new time base) | seconds (default 0) |
+| i2c-nack | the MPU-9250 NACKs (errno 121) for DURATION | |
+| imu-stuck | the MPU-9250 returns the same bytes for DURATION | |
+| motor-efficiency | motor 0 gives ARG of its thrust from T on (a damaged prop) | fraction (default 0.5) |
+| wind-gust | a gust of ARG m/s along +x for DURATION (force through the plant's drag) | speed (default 5) |
+| loop-stall | the flight process is paused ARG ms at T (the world runs on) | ms (default 200) |
+| torque | a roll torque disturbance of ARG N·m for DURATION | N·m (default 0.5) |
+| gyro-bias | the MPU-9250's gyro gains a bias of ARG rad/s on x for DURATION (a drifting, failing sensor) | rad/s (default 1.0) |
+| gcs-loss | the MAVLink links to the ground stations drop every datagram for DURATION (sim/world/link_relay.py) | |
+
+`imu-nan` cannot happen at register level (the chip's data are 16-bit integers), so it is not offered; the stack
+still checks its samples for non-finite values.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-restart", "i2c-nack", "imu-stuck", "motor-efficiency",
+         "wind-gust", "loop-stall", "torque", "gcs-loss", "gyro-bias")
+
+
+class FaultSpecError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str
+    t_s: float
+    duration_s: float | None = None
+    arg: str | None = None
+
+    @property
+    def end_s(self) -> float:
+        return float("inf") if self.duration_s is None else self.t_s + self.duration_s
+
+
+def parse_fault(spec: str) -> Fault:
+    """KIND@T[:DURATION[:ARG]], e.g. `mocap-loss@12:3`, `motor-efficiency@10::0.6`."""
+    kind, sep, rest = spec.partition("@")
+    if not sep or kind not in KINDS:
+        raise FaultSpecError(f"--fault {spec!r}: expected KIND@T[:DURATION[:ARG]] with KIND one of "
+                             f"{', '.join(KINDS)}")
+    parts = rest.split(":")
+    try:
+        t = float(parts[0])
+        duration = float(parts[1]) if len(parts) > 1 and parts[1] != "" else None
+    except ValueError:
+        raise FaultSpecError(f"--fault {spec!r}: T and DURATION must be numbers (seconds)") from None
+    if t < 0 or (duration is not None and duration <= 0):
+        raise FaultSpecError(f"--fault {spec!r}: expected T >= 0 and DURATION > 0")
+    arg = parts[2] if len(parts) > 2 and parts[2] != "" else None
+    if kind in ("motor-efficiency", "wind-gust", "loop-stall", "torque", "gyro-bias", "mocap-restart",
+                "mocap-jump") and arg is not None:
+        try:
+            value = float(arg)
+        except ValueError:
+            raise FaultSpecError(f"--fault {spec!r}: ARG must be a number") from None
+        if kind == "mocap-restart" and not value >= 0.0:
+            raise FaultSpecError(f"--fault {spec!r}: ARG is the new time base in seconds, >= 0")
+    if kind == "mocap-axes" and arg is not None and arg not in ("ned", "nwu", "zup", "yup"):
+        raise FaultSpecError(f"--fault {spec!r}: ARG is an axis convention: ned, nwu, zup or yup")
+    return Fault(kind, t, duration, arg)
+
+
+class FaultInjector:
+    """Applies faults to the world at their times; `step(world, t0_s)` runs after every tick of the stack."""
+
+    def __init__(self, faults: list[Fault], imu_address: int = 0x68, realtime: bool = False):
+        self.realtime = realtime
+        self.pending = sorted(faults, key=lambda f: f.t_s)
+        self.active: list[Fault] = []
+        self.log: list[tuple[float, str]] = []
+        self.imu_address = imu_address
+        self._axes_before: str | None = None
+        self._bias_before = (0.0, 0.0, 0.0)
+
+    def step(self, world, t0_s: float) -> None:
+        t = world.t_ns * 1e-9 - t0_s
+        while self.pending and self.pending[0].t_s <= t:
+            fault = self.pending.pop(0)
+            self._start(world, fault, t0_s)
+            self.active.append(fault)
+            self.log.append((world.t_ns * 1e-9, f"{fault.kind} started"))
+        for fault in list(self.active):
+            if t >= fault.end_s:
+                self._stop(world, fault)
+                self.active.remove(fault)
+                self.log.append((world.t_ns * 1e-9, f"{fault.kind} ended"))
+
+    def _start(self, world, f: Fault, t0_s: float) -> None:
+        plant, bus = world.plant, world.bus
+        if f.kind == "mocap-loss":
+            world.emitter.pause(t0_s + f.end_s)
+        elif f.kind == "mocap-axes":
+            self._axes_before = world.emitter.axes.name
+            world.emitter.set_axes(f.arg or "yup")
+        elif f.kind == "mocap-jump":
+            world.emitter.offset_m = (float(f.arg or 5.0), 0.0, 0.0)
+        elif f.kind == "mocap-restart":
+            now = world.t_ns * 1e-9
+            gap = f.duration_s or 0.0
+            if gap > 0.0:
+                world.emitter.pause(now + gap)
+            world.emitter.restart_time_base(now + gap, float(f.arg or 0.0))  # counts from ARG once it is back
+        elif f.kind == "i2c-nack":
+            # transactions to refuse: reads and retries at 200 Hz (~10 min when no duration is given)
+            reads = 250_000 if f.duration_s is None else int(f.duration_s * 400) + 1
+            bus.inject_nack(self.imu_address, reads)
+        elif f.kind == "imu-stuck":
+            bus.set_stuck(self.imu_address, True)
+        elif f.kind == "motor-efficiency":
+            plant.set_motor_efficiency(0, float(f.arg or 0.5))
+        elif f.kind == "wind-gust":
+            speed = float(f.arg or 5.0)
+            k = plant.params.drag_per_s[0] * plant.params.mass_kg
+            plant.set_external_force((k * speed, 0.0, 0.0))
+        elif f.kind == "torque":
+            plant.set_external_force((0.0, 0.0, 0.0), (float(f.arg or 0.5), 0.0, 0.0))
+        elif f.kind == "gcs-loss":
+            for relay in getattr(world, "link_relays", ()):
+                relay.blocked = True
+        elif f.kind == "gyro-bias":
+            self._bias_before = world.mpu.gyro_bias_rads
+            bx, by, bz = self._bias_before
+            world.mpu.gyro_bias_rads = (bx + float(f.arg or 1.0), by, bz)
+        elif f.kind == "loop-stall":
+            # The flight process is paused: the world runs on without it. In real time the process really
+            # sleeps (the systemd watchdog sees the missing pings); the paced clock then catches up.
+            ms = float(f.arg or 200.0)
+            if self.realtime:
+                time.sleep(ms * 1e-3)
+            else:
+                world.advance_to(world.t_ns + int(ms * 1e6))
+
+    def _stop(self, world, f: Fault) -> None:
+        plant, bus = world.plant, world.bus
+        if f.kind == "mocap-axes" and self._axes_before is not None:
+            world.emitter.set_axes(self._axes_before)
+        elif f.kind == "mocap-jump":
+            world.emitter.offset_m = (0.0, 0.0, 0.0)
+        elif f.kind == "i2c-nack":
+            bus.clear_faults(self.imu_address)
+        elif f.kind == "imu-stuck":
+            bus.set_stuck(self.imu_address, False)
+        elif f.kind == "motor-efficiency":
+            plant.set_motor_efficiency(0, 1.0)
+        elif f.kind in ("wind-gust", "torque"):
+            plant.set_external_force((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        elif f.kind == "gcs-loss":
+            for relay in getattr(world, "link_relays", ()):
+                relay.blocked = False
+        elif f.kind == "gyro-bias":
+            world.mpu.gyro_bias_rads = self._bias_before
