@@ -80,3 +80,73 @@ class PositionSetpoint:
     velocity_mps: Vec3 = (0.0, 0.0, 0.0)
     accel_mps2: Vec3 = (0.0, 0.0, 0.0)
     yaw_rad: float = 0.0
+
+
+# ------------------------------------------------------------------------------------------------ the snapshot
+# The per-tick records below are NamedTuples, not frozen dataclasses: one is built every tick, and a frozen
+# dataclass's __init__ (object.__setattr__ per field) costs ~5x a tuple's (measured here: 2.2 µs against 0.43 µs for
+# eight floats) — a cost the Pi pays ten times over in a 5 ms tick. They are as immutable and as typed.
+
+from typing import NamedTuple  # noqa: E402
+
+
+class AxisTrace(NamedTuple):
+    """One axis controller's internals after its update: the error of (4), the sliding variable s, its integral
+    and filtered derivative (5) (the rate error of (24) for the PID), and the output u."""
+
+    eps: float
+    s: float
+    s_int: float
+    s_dot: float
+    u: float
+
+
+class AttitudeTick(NamedTuple):
+    """What one attitude tick (200 Hz) sensed, flew on and commanded."""
+
+    t_s: float  # the tick's time: the IMU sample's, or the tick's own without one
+    euler_rad: Vec3  # ZYX angles the loop flew on (the estimate, or the mocap attitude in a failsafe)
+    body_rates_rads: Vec3  # the estimator's bias-corrected body rates (FLU)
+    q_wxyz: Quat  # the estimator's attitude
+    setpoint: AttitudeSetpoint  # the setpoint this tick used
+    axes: tuple[AxisTrace, AxisTrace, AxisTrace]  # roll, pitch, yaw
+    u: tuple[float, float, float, float]  # U1..U4 achieved by the allocation (3b) [m/s², rad/s²]
+    thrust_n: tuple[float, ...]  # per motor
+    pulses_us: tuple[float, ...]  # per motor, as written (the disarmed pulse unless armed)
+    saturated: bool  # the allocation could not meet U
+    accel_mps2: Vec3  # newest specific force read (body FLU)
+    gyro_rads: Vec3  # newest gyro read (body FLU), before bias correction
+    imu_consecutive_failures: int
+    imu_failures: int  # failed reads since start
+    attitude_source: int  # flightstack.supervise.failsafe.Source the loop flew on
+
+
+class PositionTick(NamedTuple):
+    """What one position tick (120 Hz) saw and asked for."""
+
+    t_s: float
+    pose_position_m: Vec3  # the newest mocap pose as received (NaN before the first)
+    pose_age_s: float  # its age at this tick (NaN before the first)
+    position_m: Vec3  # the trusted position the loop flew on (a rejected pose or a gap: the observer's)
+    velocity_mps: Vec3  # the velocity observer
+    setpoint: PositionSetpoint  # from the setpoint source (mission, ground station, failsafe landing)
+    axes: tuple[AxisTrace, AxisTrace, AxisTrace]  # x, y, z
+    virtual_u_mps2: Vec3  # (6)
+    u1_mps2: float  # U1 sent to the attitude loop
+    tilt_limited: bool
+    thrust_limited: bool
+    phase: str  # the setpoint source's phase or mode
+
+
+class Snapshot(NamedTuple):
+    """The vehicle after a tick: what telemetry, the flight log, the SITL recorder, the experiments and the run
+    summary read, and nothing else of the runtime. `loop` says which tick made it; the other loop's record is its
+    latest (so an attitude tick carries the newest position record, and the other way round)."""
+
+    loop: str  # "attitude" | "position"
+    t_s: float
+    armed: bool
+    failsafe: int  # flightstack.supervise.failsafe.Failsafe value (0 = none)
+    action: int  # flightstack.supervise.failsafe.Action value
+    attitude: AttitudeTick
+    position: PositionTick
