@@ -129,3 +129,30 @@ def euler_rates_from_body(roll: float, pitch: float, omega: Vec3) -> Vec3:
 def wrap_pi(a: float) -> float:
     """Wrap an angle to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def mounting_matrix(rpy_rad: Vec3) -> tuple[Vec3, Vec3, Vec3]:
+    """Sensor = M · body, with the sensor axes rotated by (roll, pitch, yaw) relative to the body axes."""
+    r = quat_to_matrix(euler_to_quat(*rpy_rad))  # body components of the sensor axes: columns of r
+    return tuple(tuple(r[j][i] for j in range(3)) for i in range(3))  # type: ignore[return-value]  # rows of rᵀ
+
+
+def tilt_of(q: Quat) -> float:
+    """Angle between body z and world z (rad)."""
+    w, x, y, z = q
+    c = 1.0 - 2.0 * (x * x + y * y)
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+def tilt_between(a: Quat, b: Quat) -> float:
+    """Angle (rad) between the body z axes of two attitudes: how far apart they say "up" is (yaw left out)."""
+    ax = 2.0 * (a[1] * a[3] + a[0] * a[2]), 2.0 * (a[2] * a[3] - a[0] * a[1]), 1.0 - 2.0 * (a[1] ** 2 + a[2] ** 2)
+    bx = 2.0 * (b[1] * b[3] + b[0] * b[2]), 2.0 * (b[2] * b[3] - b[0] * b[1]), 1.0 - 2.0 * (b[1] ** 2 + b[2] ** 2)
+    c = ax[0] * bx[0] + ax[1] * bx[1] + ax[2] * bx[2]
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+def angle_between(a: Quat, b: Quat) -> float:
+    """The rotation angle (rad) from one attitude to the other."""
+    d = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
+    return 2.0 * math.acos(min(1.0, d))

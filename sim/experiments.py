@@ -175,10 +175,9 @@ class ExperimentRecorder(Recorder):
                 if stack.mission.phase == phase.name and t >= phase.step_time_s:
                     # This position tick has just posted the level command; from the next attitude tick on,
                     # the case's controller flies, fresh (integrals 0, filters empty, ASMC k_hat = k0).
-                    controller.reset()
-                    stack.att_ctrl = controller
-                    if hasattr(stack, "sliding_axes"):
-                        stack.sliding_axes = controller.axes[:2] if controller.kind == "ftsmc" else ()
+                    # the public hook: the controller is reset, and the sliding-variable failsafe follows its gains
+                    gains = [ax.gains for ax in controller.axes[:2]] if controller.kind == "ftsmc" else []
+                    stack.swap_attitude_controller(controller, gains)
                     self.swap = None
                     self.swap_t_s = t
 
@@ -387,7 +386,7 @@ def run_case(base: Config, case: Case, seed: int, timeout_s: float = 120.0) -> C
         # HOLD_PID fixture (its angle integral holds -30 deg against the centre-of-mass torque) and the case's
         # controller takes over, reset, at the level command: the paper's initial-condition response
         # (Figs. 5a / 7a: -30 deg at rest, controller memory empty).
-        from flightstack.runtime.vehicle import build_attitude_controller
+        from flightstack.runtime.build import build_attitude_controller
 
         swap = (_phase(mission, AttitudeStep, "attitude"), build_attitude_controller(cfg))
         att = cfg.control.attitude

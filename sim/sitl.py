@@ -22,7 +22,9 @@ import numpy as np
 from flightstack.config import Config
 from flightstack.setpoints.missions import Mission, load_mission
 from flightstack.rotation import quat_to_euler, wrap_pi
-from flightstack.runtime.vehicle import FlightStack, tilt_of
+from flightstack.rotation import tilt_of
+from flightstack.runtime.build import build_vehicle
+from flightstack.runtime.vehicle import Vehicle
 from flightstack.runtime.scheduler import Task
 from sim.world.faults import Fault, FaultInjector
 from sim.world.lockstep import SimClock
@@ -106,7 +108,7 @@ class Recorder:
     def phase_id(self, name: str) -> int:
         return self.phases.setdefault(name, len(self.phases))
 
-    def on_tick(self, task: Task, stack: FlightStack, world: World) -> None:
+    def on_tick(self, task: Task, stack: Vehicle, world: World) -> None:
         plant = world.plant
         t = world.t_ns * 1e-9
         if task is stack.attitude_task:
@@ -199,7 +201,7 @@ class Sitl:
         self.quiet = quiet
         self.tty = sys.stderr.isatty()
         self.messages: deque[str] = deque(maxlen=1000)  # the stack's event lines (the newest)
-        self.stack = FlightStack(cfg, self.world.bus, self.clock, mission, mocap_port=mocap_port, log=self._log)
+        self.stack = build_vehicle(cfg, self.world.bus, self.clock, mission, mocap_port=mocap_port, log=self._log)
         self.mission = mission  # the flight's own mission (the stack swaps in a landing source when it lands)
         self.recorder = Recorder()
         self.disarms: deque[dict[str, Any]] = deque(maxlen=100)  # every disarm: when, how, airborne, height

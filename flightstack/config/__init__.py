@@ -1361,7 +1361,7 @@ def _check_runtime_objects(cfg: Config, b: _Builder) -> None:
     becomes a problem that names the section, instead of an exception when the vehicle starts."""
     from drivers.mpu9250 import Mpu9250
     from drivers.pca9685 import Pca9685
-    from flightstack.runtime import vehicle as rt
+    from flightstack.runtime import build as rt
     from flightstack.control.filters import FilteredDerivative
     from flightstack.estimate.attitude import MahonyEstimator
     from flightstack.io.mocap import MocapReceiver

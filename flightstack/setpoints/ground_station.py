@@ -243,6 +243,7 @@ class GcsMission:
     """
 
     finished = False  # a ground-station session never ends by itself (the runtime stops on a signal)
+    resumes_after_failsafe = True  # a failsafe landing gives the vehicle back to the ground station once down
 
     def __init__(self, *, takeoff_altitude_m: float = 1.0, takeoff_speed_mps: float = 0.5,
                  land_speed_mps: float = 0.4, cruise_speed_mps: float = 0.5, offboard_max_speed_mps: float = 1.0,

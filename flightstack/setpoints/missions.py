@@ -277,7 +277,10 @@ class AttitudeSine(AttitudeStep):
 
 
 class Mission:
-    """Runs phases in order; WaitReady is prepended. `want_armed` is true from take-off until touchdown."""
+    """Runs phases in order; WaitReady is prepended. `want_armed` is true from take-off until touchdown.
+    A setpoint source (setpoints/source.py); a scripted mission ends with a failsafe landing."""
+
+    resumes_after_failsafe = False
 
     def __init__(self, name: str, phases: list[Phase], preflight: bool = True):
         self.name = name

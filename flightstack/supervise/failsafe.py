@@ -30,6 +30,7 @@ is disarmed on the ground (`reset`), and no action is ever flown on a bad source
 | GEOFENCE, LOOP_OVERRUN, SLIDING_FAULT | LAND | — |
 | LINK_LOST | HOLD, LAND after `link_hold_s` (HOLD clears when the link returns) | — |
 | TIPOVER, KILL | DISARM | — |
+| OUTPUT_FAILED (PWM writes failing in a row) | DISARM (the disarmed pulse is written on every tick it can be) | ACTUATORS |
 
 What each action needs: HOLD and LAND need a position (MOCAP trusted) and an attitude (ESTIMATE trusted, or MOCAP
 trusted with a fresh pose); BLIND_DESCENT needs the IMU and the ESTIMATE; DISARM needs nothing. When the action
@@ -46,6 +47,7 @@ Every transition is reported through `on_event(text)` (log + STATUSTEXT) and rec
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
@@ -79,6 +81,7 @@ class Failsafe(IntEnum):
     MOCAP_INCONSISTENT = 11
     AUTHORITY_LOST = 12
     NO_ATTITUDE = 13  # the action asked for cannot run on the trusted sources: disarm (see the module docstring)
+    OUTPUT_FAILED = 14  # the PWM writes keep failing: the outputs are not what the loop commands
 
 
 class Source(IntFlag):
@@ -109,7 +112,11 @@ POLICY: dict[Failsafe, tuple[Action, Source]] = {
     Failsafe.TIPOVER: (Action.DISARM, Source.NONE),
     Failsafe.KILL: (Action.DISARM, Source.NONE),
     Failsafe.NO_ATTITUDE: (Action.DISARM, Source.NONE),
+    Failsafe.OUTPUT_FAILED: (Action.DISARM, Source.ACTUATORS),
 }
+
+#: failsafe transitions kept in `FailsafeMonitor.history` (the oldest go first; a flight has a handful)
+HISTORY_MAX = 1000
 
 #: failsafes that end by themselves when their condition clears (all others latch until disarmed on the ground)
 CLEARS_BY_ITSELF = frozenset({Failsafe.MOCAP_GAP, Failsafe.LINK_LOST})
@@ -317,12 +324,12 @@ class FailsafeMonitor:
         self.action = Action.NONE
         self.active: dict[Failsafe, Action] = {}  # kind -> the action it asks for now
         self.distrusted = Source.NONE
-        self.history: list[tuple[float, str, str]] = []  # (t, failsafe, action)
+        self.history: deque[tuple[float, str, str]] = deque(maxlen=HISTORY_MAX)  # (t, failsafe, action)
         self._mocap_fresh = True
         self._tip = Detector(params.tipover_time_s)
         self._diverged = Detector(params.estimator_divergence_time_s)
         self._innovation = Detector(params.mocap_innovation_time_s)
-        self._overrun_times: list[float] = []
+        self._overrun_times: deque[float] = deque()
         self._link_lost_since: float | None = None
 
     # ------------------------------------------------------------------------------------------------ trust
@@ -508,7 +515,7 @@ class FailsafeMonitor:
             times.append(t_s)
         w = self.p.overrun_window_s
         while times and times[0] < t_s - w:
-            times.pop(0)
+            times.popleft()
         if len(times) > self.p.overrun_max_per_window:
             self._enter(Failsafe.LOOP_OVERRUN, t_s, f"{len(times)} overruns in {w:g} s")
 
@@ -519,6 +526,17 @@ class FailsafeMonitor:
                             f"|s| = {abs(s):.2f} not in band {t_s - det.deadline_s + det.bound_s + det.slack_s:.2f} s"
                             f" after onset; bound (15) {det.bound_s:.2f} s")
                 det.reset()
+
+    def check_output(self, t_s: float, consecutive_failures: int) -> None:
+        """The PWM writes failed `consecutive_failures` times in a row: the motors hold whatever the PCA9685 last
+        latched, which the loops no longer control."""
+        self._enter(Failsafe.OUTPUT_FAILED, t_s, f"{consecutive_failures} PWM writes failed in a row")
+
+    def set_sliding_gains(self, gains: Sequence[FtsmcGains]) -> None:
+        """The reach-time bound (15) of the finite-time gains that fly now (roll, pitch); [] when the attitude
+        controller flying is not the finite-time one."""
+        p = self.p
+        self.sliding = [SlidingHealth(g, p.sliding_trigger, p.sliding_band, p.sliding_slack_s) for g in gains]
 
     def check_link(self, t_s: float, lost: bool) -> None:
         if not lost:

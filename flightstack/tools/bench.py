@@ -23,7 +23,7 @@ def _median_us(fn: Callable[[], Any], n: int = 20000, batches: int = 7) -> float
 
 def bench_control(cfg) -> dict[str, Any]:
     from flightstack.messages import AttitudeSetpoint, PositionSetpoint
-    from flightstack.runtime.vehicle import (build_allocator, build_attitude_controller, build_position_controller,
+    from flightstack.runtime.build import (build_allocator, build_attitude_controller, build_position_controller,
                                      build_thrust_curve)
 
     att = build_attitude_controller(cfg)

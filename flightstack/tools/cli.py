@@ -151,7 +151,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from flightstack.runtime.vehicle import run_on_hardware
+    from flightstack.tools.run import run_on_hardware
 
     return run_on_hardware(args)
 

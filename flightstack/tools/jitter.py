@@ -111,14 +111,14 @@ def bare_loop(clock: RealClock, rate_hz: float, seconds: float) -> dict[str, Any
 
 def _build_stack(cfg: Any, clock: RealClock) -> tuple[Any, Any]:
     from flightstack.setpoints.missions import builtin_mission
-    from flightstack.runtime.vehicle import FlightStack
+    from flightstack.runtime.build import build_vehicle
     from sim.world.world import World
 
     world = World(cfg, cfg.sim.seed)
     # World time stays at 0 (nobody advances it), so the chip's post-H_RESET NACK window would never end.
     world.mpu.reset_nack_s = 0.0
     messages: list[str] = []
-    stack = FlightStack(cfg, world.bus, clock, builtin_mission("hover"), mocap_port=0, log=messages.append,
+    stack = build_vehicle(cfg, world.bus, clock, builtin_mission("hover"), mocap_port=0, log=messages.append,
                         auto_arm=False)
     stack.pwm.open()
     stack.imu.open()  # ~0.3 s of real waits in the driver (reset, PLL)

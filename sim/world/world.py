@@ -70,7 +70,7 @@ class World:
                            q_wxyz=euler_to_quat(*initial.euler_rad), motor_thrust_n=initial.motor_thrust_n,
                            disturbances=disturbances_from_config(cfg))
         si = cfg.sim.imu
-        from flightstack.runtime.vehicle import mounting_matrix  # the same definition the stack's driver uses
+        from flightstack.rotation import mounting_matrix  # the same definition the stack's driver uses
 
         self.mpu = Mpu9250Sim(now_s=self.now_s, rng=rng_imu, accel_noise_mps2=si.accel_noise_mps2,
                               gyro_noise_rads=si.gyro_noise_rads, accel_bias_mps2=si.accel_bias_mps2,

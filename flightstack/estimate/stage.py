@@ -1,0 +1,173 @@
+"""The estimate stage: attitude, velocity and position from the IMU and the mocap poses; the mocap-attitude fallback.
+
+Per attitude tick (`imu`, `heading`, `attitude`):
+
+- the Mahony filter (estimate/attitude.py) integrates the gyro and corrects its tilt with the accelerometer less the
+  linear acceleration mocap sees (a multirotor's accelerometer reads thrust, not gravity: in a turn it points away
+  from "down"; the derivative of the mocap velocity, low-passed at `estimator.mocap_accel_cutoff_hz`, is removed
+  first), and its yaw towards the mocap heading; the velocity observer (estimate/velocity.py) is propagated with
+  the accelerometer, or coasts when the IMU or the estimate is not trusted;
+- the attitude the attitude loop flies on comes from the source the supervisor trusts: the estimate (ZYX angles,
+  Euler rates from the body rates), or the mocap attitude (estimate/mocap_attitude.py).
+
+Per position tick (`position`): a new fresh pose corrects the observer (or restarts it after a gap or a new time
+base); the mocap linear acceleration for the next attitude ticks is updated. `trusted_position` is the position every
+consumer of "where the vehicle is" reads: the newest pose while fresh and inside the observer's gate, else the
+observer's prediction.
+
+Before arming (`mocap_yaw_rate`): the yaw rate that consecutive poses show, low-passed, for the pre-arm check that
+compares it with the gyro (a mocap axis mapping that turns the vehicle's yaw into another axis shows up when the
+vehicle is turned on the ground).
+
+Pure: poses and samples in, estimates out; the runtime reads the sockets and the bus.
+"""
+
+from __future__ import annotations
+
+from flightstack.control.filters import FilteredDerivative
+from flightstack.estimate.attitude import MahonyEstimator
+from flightstack.estimate.mocap_attitude import MocapAttitude
+from flightstack.estimate.velocity import VelocityObserver
+from flightstack.messages import ImuSample, Pose, Quat, Vec3
+from flightstack.rotation import euler_rates_from_body, quat_rotate_inv, quat_to_euler, wrap_pi
+
+_YAW_RATE_BASELINE_S = 0.25  # the pre-arm yaw rate: heading change over this much sender time (noise / 0.25 s)
+
+
+class StateEstimator:
+    """See the module docstring. Build with `from_config`-style arguments; call its methods from the ticks."""
+
+    __slots__ = ("ahrs", "observer", "fallback", "timeout_s", "euler", "last_accel", "yaw_initialized",
+                 "_accel_filters", "_accel_world", "_last_seq", "_last_sender_t", "_yaw", "mocap_yaw_rate_rads")
+
+    def __init__(self, ahrs: MahonyEstimator, observer: VelocityObserver, fallback: MocapAttitude,
+                 mocap_accel_cutoff_hz: float, mocap_timeout_s: float, gravity_mps2: float):
+        self.ahrs = ahrs
+        self.observer = observer
+        self.fallback = fallback
+        self.timeout_s = mocap_timeout_s
+        self.euler: Vec3 = (0.0, 0.0, 0.0)  # the attitude the loop flies on (rad)
+        self.last_accel: Vec3 = (0.0, 0.0, gravity_mps2)  # newest trusted specific force (body)
+        self.yaw_initialized = False
+        self._accel_filters = tuple(FilteredDerivative(mocap_accel_cutoff_hz) for _ in range(3))
+        self._accel_world: Vec3 = (0.0, 0.0, 0.0)  # linear acceleration from mocap (world NWU)
+        self._last_seq = -1
+        self._last_sender_t = 0.0
+        self._yaw: tuple[int, float, float] | None = None  # (seq, yaw, sender t) of the last pose, for the yaw rate
+        self.mocap_yaw_rate_rads = 0.0
+
+    def initialize(self, sample: ImuSample) -> None:
+        """Level from the accelerometer at start-up (yaw 0 until the first pose)."""
+        self.ahrs.initialize(sample.accel_mps2, 0.0)
+        self.last_accel = sample.accel_mps2
+
+    # ------------------------------------------------------------------------------------------ attitude tick
+
+    def imu(self, sample: ImuSample | None, finite: bool, trust_imu: bool, trust_estimate: bool, dt: float) -> None:
+        """The IMU part of an attitude tick: the filter and the observer on a trusted, finite sample."""
+        both = trust_imu and trust_estimate
+        if sample is not None:
+            ax, ay, az = sample.accel_mps2
+            if finite and both:
+                ahrs = self.ahrs
+                # remove the linear acceleration seen by mocap, so the tilt correction sees gravity alone
+                lx, ly, lz = quat_rotate_inv(ahrs.q, self._accel_world)
+                ahrs.update(sample.gyro_rads, (ax - lx, ay - ly, az - lz), dt)
+                self.observer.predict(sample.accel_mps2, ahrs.q, dt)
+            if finite and trust_imu:
+                self.last_accel = sample.accel_mps2
+        if sample is None or not both:
+            self.observer.coast(dt)
+
+    def heading(self, pose: Pose | None, fresh: bool, trust_mocap: bool, dt: float) -> Quat | None:
+        """The mocap attitude usable this tick (fresh, inside the observer's gate, mocap trusted) or None; it
+        initialises the estimate's yaw once and then pulls the yaw towards it."""
+        # a pose the accelerometer cannot explain (outside the observer's gate) is not used for yaw either, and
+        # nothing of mocap is used once it is declared bad
+        if not (fresh and trust_mocap) or self.observer.last_rejected:
+            return None
+        q = pose.q_wxyz  # type: ignore[union-attr]
+        yaw_mocap = quat_to_euler(q)[2]
+        if not self.yaw_initialized:
+            self.ahrs.initialize(self.last_accel, yaw_mocap)
+            self.yaw_initialized = True
+        else:
+            self.ahrs.correct_yaw(yaw_mocap, dt)
+        return q
+
+    def attitude(self, from_mocap: bool, sample: ImuSample | None, imu_ok: bool, mocap_q: Quat | None,
+                 pose: Pose | None) -> Vec3:
+        """The attitude the loop flies on (self.euler) and its Euler rates, from the estimate or, when the
+        supervisor no longer trusts it, the mocap attitude (the gyro less a bias learned against mocap while the
+        IMU answers, imu_ok)."""
+        if from_mocap:
+            fb = self.fallback
+            if imu_ok:
+                fb.gyro(sample.gyro_rads)  # type: ignore[union-attr]
+            if mocap_q is not None:
+                fb.pose(pose.seq, mocap_q, pose.sender_t_s)  # type: ignore[union-attr]
+            if fb.euler is not None:
+                self.euler = fb.euler
+            return fb.rates(imu_ok)
+        roll, pitch, yaw = self.ahrs.euler()
+        self.euler = (roll, pitch, yaw)
+        return euler_rates_from_body(roll, pitch, self.ahrs.rates_rads)
+
+    # ------------------------------------------------------------------------------------------ position tick
+
+    def position(self, pose: Pose | None, fresh: bool, armed: bool, mocap_velocity_mps: Vec3,
+                 mocap_velocity_valid: bool, dt: float) -> bool:
+        """A new fresh pose corrects the observer (True: corrected, the supervisor may judge the innovation) or
+        restarts it (the first pose, a gap, a new time base); then the mocap linear acceleration is updated."""
+        corrected = False
+        obs = self.observer
+        if fresh and pose.seq != self._last_seq:  # type: ignore[union-attr]
+            interval = pose.sender_t_s - self._last_sender_t  # type: ignore[union-attr]
+            if self._last_seq < 0 or not 0.0 < interval < self.timeout_s:
+                obs.reset(pose.position_m, obs.velocity_mps if armed else mocap_velocity_mps)  # type: ignore
+            else:
+                obs.correct(pose.position_m, interval)  # type: ignore[union-attr]
+                corrected = True
+            self._last_seq = pose.seq  # type: ignore[union-attr]
+            self._last_sender_t = pose.sender_t_s  # type: ignore[union-attr]
+        elif not fresh:
+            self._last_seq = -1
+        if fresh and mocap_velocity_valid:
+            vx, vy, vz = mocap_velocity_mps
+            fx, fy, fz = self._accel_filters
+            self._accel_world = (fx.update(vx, dt), fy.update(vy, dt), fz.update(vz, dt))
+        else:
+            self._accel_world = (0.0, 0.0, 0.0)
+            for f in self._accel_filters:
+                f.reset()
+        if pose is not None and fresh:
+            self._track_yaw(pose)
+        return corrected
+
+    def trusted_position(self, pose: Pose | None, now_s: float) -> Vec3:
+        """World NWU (m): the newest pose while fresh and inside the observer's gate, else the observer's
+        prediction (a short gap, a rejected glitch). The fence, the landings and the setpoint sources read this."""
+        if pose is None:
+            return (0.0, 0.0, 0.0)
+        if now_s - pose.t_s < self.timeout_s and not self.observer.last_rejected:
+            return pose.position_m
+        p = self.observer.p
+        return (p[0], p[1], p[2])
+
+    def _track_yaw(self, pose: Pose) -> None:
+        """The yaw rate the poses show (rad/s): the heading change over >= _YAW_RATE_BASELINE_S of sender time (a
+        longer baseline than one pose period: 2 mrad of attitude noise over 8 ms would be 0.3 rad/s of rate noise,
+        over 0.25 s it is 0.01 rad/s). A gap or a new time base restarts the window."""
+        yaw = quat_to_euler(pose.q_wxyz)[2]
+        start = self._yaw
+        if start is None or not 0.0 < pose.sender_t_s - start[2] < self.timeout_s + _YAW_RATE_BASELINE_S:
+            self._yaw = (pose.seq, yaw, pose.sender_t_s)
+            return
+        h = pose.sender_t_s - start[2]
+        if h >= _YAW_RATE_BASELINE_S:
+            self.mocap_yaw_rate_rads = wrap_pi(yaw - start[1]) / h
+            self._yaw = (pose.seq, yaw, pose.sender_t_s)
+
+    def restart_fallback(self) -> None:
+        """The supervisor switched the loop onto the mocap attitude: its rate history starts afresh."""
+        self.fallback.reset()

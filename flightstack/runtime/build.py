@@ -1,0 +1,175 @@
+"""The composition root: one function builds a vehicle from a `Config`, a bus and a clock.
+
+`build_vehicle` is what every command that flies calls — `flightstack run` on the Pi (smbus2 bus, real clock),
+`flightstack sitl` and the experiments (the emulated bus and the simulated clock), the benchmarks. It builds the
+drivers (constructors touch no bus), the mocap receiver (no socket until `start`), the stages of a tick in their
+order — sense (sense/imu.py), estimate (estimate/stage.py), supervise (supervise/supervisor.py), control
+(control/stage.py), actuate (actuate/stage.py) — and the loops, and hands them to the `Vehicle` shell
+(runtime/vehicle.py). Nothing here opens a device: `Vehicle.start` does.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any, Callable
+
+from drivers.mpu9250 import Mpu9250
+from drivers.pca9685 import Pca9685
+from flightstack.actuate.allocation import Allocator, MotorGeometry
+from flightstack.actuate.stage import Actuator
+from flightstack.actuate.thrust_curve import ThrustCurve
+from flightstack.config import Config
+from flightstack.control.attitude import AttitudeController
+from flightstack.control.position import PositionController
+from flightstack.control.stage import Control
+from flightstack.estimate.attitude import MahonyEstimator
+from flightstack.estimate.mocap_attitude import MocapAttitude
+from flightstack.estimate.stage import StateEstimator
+from flightstack.estimate.velocity import VelocityObserver
+from flightstack.io.mocap import MocapReceiver
+from flightstack.rotation import mounting_matrix
+from flightstack.runtime.scheduler import Clock
+from flightstack.runtime.vehicle import EventLog, Hardware, Vehicle
+from flightstack.sense.imu import ImuSense
+from flightstack.setpoints.selector import SetpointSelector
+from flightstack.setpoints.source import SetpointSource
+from flightstack.supervise.descent import BlindDescent, DescentParams
+from flightstack.supervise.failsafe import (AuthorityMonitor, AuthorityParams, FailsafeMonitor, PreArmLimits,
+                                            SafetyParams, SlidingHealth)
+from flightstack.supervise.supervisor import Supervisor
+
+
+def build_attitude_controller(cfg: Config) -> AttitudeController:
+    att, v = cfg.control.attitude, cfg.vehicle
+    ixx, iyy, izz = v.inertia_kgm2
+    gains = {"ftsmc": (att.roll, att.pitch, att.yaw), "pid": (att.pid.roll, att.pid.pitch, att.pid.yaw),
+             "asmc": (att.asmc.roll, att.asmc.pitch, att.asmc.yaw)}[att.controller]
+    limits = (att.torque_limit_nm / ixx, att.torque_limit_nm / iyy, att.yaw_torque_limit_nm / izz)
+    return AttitudeController(att.controller, *gains, inertia_kgm2=v.inertia_kgm2, drag=v.drag_per_s[3:],
+                              out_limit_rads2=limits, derivative_cutoff_hz=att.derivative_cutoff_hz)
+
+
+def build_position_controller(cfg: Config) -> PositionController:
+    pos, v = cfg.control.position, cfg.vehicle
+    gains = {"ftsmc": (pos.x, pos.y, pos.z), "pid": (pos.pid.x, pos.pid.y, pos.pid.z),
+             "asmc": (pos.asmc.x, pos.asmc.y, pos.asmc.z)}[pos.controller]
+    a = pos.accel_limit_mps2
+    return PositionController(pos.controller, *gains, gravity_mps2=v.gravity_mps2, drag=v.drag_per_s[:3],
+                              max_tilt_rad=pos.max_tilt_rad, u1_min_mps2=pos.u1_min_mps2,
+                              u1_max_mps2=pos.u1_max_mps2, accel_limit_mps2=(a, a, a),
+                              derivative_cutoff_hz=pos.derivative_cutoff_hz)
+
+
+def build_allocator(cfg: Config) -> Allocator:
+    v = cfg.vehicle
+    motors = [MotorGeometry(position_m=m.position_m, spin=m.spin_sign) for m in v.motors]
+    return Allocator(motors, mass_kg=v.mass_kg, inertia_kgm2=v.inertia_kgm2, yaw_moment_m=v.yaw_moment_m,
+                     thrust_max_n=v.thrust_max_n)
+
+
+def build_thrust_curve(cfg: Config) -> ThrustCurve:
+    o = cfg.output
+    return ThrustCurve(thrust_max_n=cfg.vehicle.thrust_max_n, pulse_min_us=o.pulse_min_us,
+                       pulse_max_us=o.pulse_max_us, disarmed_pulse_us=o.disarmed_pulse_us, expo=o.thrust_expo)
+
+
+def sliding_gains(cfg: Config) -> list:
+    """The finite-time roll and pitch gains the sliding-variable check bounds by (15); [] for the other kinds."""
+    att = cfg.control.attitude
+    return [att.roll, att.pitch] if att.controller == "ftsmc" else []
+
+
+def build_estimator(cfg: Config) -> StateEstimator:
+    e, g = cfg.estimator, cfg.vehicle.gravity_mps2
+    ahrs = MahonyEstimator(kp=e.kp, ki=e.ki, accel_gate_frac=e.accel_gate_frac, mocap_yaw_gain=e.mocap_yaw_gain,
+                           gravity_mps2=g)
+    observer = VelocityObserver(e.velocity_bandwidth_hz, g, gate_m=cfg.safety.mocap_innovation_m)
+    return StateEstimator(ahrs, observer, MocapAttitude(e.mocap_rate_cutoff_hz, e.mocap_gyro_bias_tau_s),
+                          e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g)
+
+
+def build_supervisor(cfg: Config, allocator: Allocator, say: Callable[[str], None]) -> Supervisor:
+    sf, g = cfg.safety, cfg.vehicle.gravity_mps2
+    monitor = FailsafeMonitor(
+        SafetyParams(mocap_fresh_s=cfg.mocap.timeout_s, mocap_ride_through_s=sf.mocap_ride_through_s,
+                     blind_descent_mps=sf.blind_descent_mps,
+                     imu_max_consecutive_failures=sf.imu_max_consecutive_failures,
+                     imu_stuck_samples=sf.imu_stuck_samples, tipover_tilt_rad=sf.tipover_tilt_rad,
+                     tipover_time_s=sf.tipover_time_s, geofence_min_m=sf.geofence_min_m,
+                     geofence_max_m=sf.geofence_max_m, overrun_window_s=sf.overrun_window_s,
+                     overrun_max_per_window=sf.overrun_max_per_window,
+                     estimator_divergence_rad=sf.estimator_divergence_rad,
+                     estimator_divergence_time_s=sf.estimator_divergence_time_s,
+                     sliding_trigger=sf.sliding_trigger, sliding_band=sf.sliding_band,
+                     sliding_slack_s=sf.sliding_slack_s, link_hold_s=sf.link_hold_s,
+                     mocap_innovation_m=sf.mocap_innovation_m, mocap_max_rate_rads=sf.mocap_max_rate_rads),
+        sliding=[SlidingHealth(g_, sf.sliding_trigger, sf.sliding_band, sf.sliding_slack_s)
+                 for g_ in sliding_gains(cfg)],
+        on_event=say)
+    au = sf.authority
+    lam = allocator.effectiveness
+    authority = AuthorityMonitor(
+        AuthorityParams(residual_rads2=au.residual_rads2, time_s=au.time_s, filter_hz=au.filter_hz,
+                        motor_time_constant_s=au.motor_time_constant_s, noise_factor=au.noise_factor,
+                        noise_window_s=au.noise_window_s),
+        motor_columns=[(lam[1][i], lam[2][i]) for i in range(len(cfg.vehicle.motors))])
+    de = sf.descent
+    descent = BlindDescent(DescentParams(
+        rate_mps=sf.blind_descent_mps, vz_gain_per_s=de.vz_gain_per_s, velocity_gain_per_s=de.velocity_gain_per_s,
+        max_tilt_rad=de.max_tilt_rad, u1_min_frac=de.u1_min_frac, u1_max_frac=de.u1_max_frac,
+        probe_frac=de.probe_frac, still_frac=de.still_frac, airborne_frac=de.airborne_frac, quiet_s=de.quiet_s,
+        probe_retry_s=de.probe_retry_s, eta_margin_s=de.eta_margin_s), g)
+    pa = sf.prearm
+    prearm = PreArmLimits(
+        max_tilt_rad=pa.max_tilt_rad, max_gyro_rads=pa.max_gyro_rads,
+        max_estimator_error_rad=pa.max_estimator_error_rad, max_mocap_age_s=pa.max_mocap_age_s,
+        min_mocap_rate_hz=pa.min_mocap_rate_hz, max_mocap_tilt_error_rad=pa.max_mocap_tilt_error_rad,
+        max_mocap_yaw_rate_error_rads=pa.max_mocap_yaw_rate_error_rads, max_lateness_p99_us=pa.max_lateness_p99_us)
+    att, ixx, iyy = cfg.control.attitude, cfg.vehicle.inertia_kgm2[0], cfg.vehicle.inertia_kgm2[1]
+    return Supervisor(monitor, authority, descent, prearm, normal_max_tilt_rad=cfg.control.position.max_tilt_rad,
+                      degraded_max_tilt_rad=sf.degraded_max_tilt_rad,
+                      u_limits_rads2=(att.torque_limit_nm / ixx, att.torque_limit_nm / iyy),
+                      ground_band_m=au.ground_band_m)
+
+
+def build_hardware(cfg: Config, bus: Any, clock: Clock, now_s: Callable[[], float]) -> Hardware:
+    """The chips behind the bus (constructors write nothing) and the mocap receiver (no socket yet)."""
+    imu = Mpu9250(bus, cfg.imu.address, sleep_s=clock.sleep, now_s=now_s, dlpf_cfg=cfg.imu.dlpf_cfg,
+                  gyro_fs_dps=cfg.imu.gyro_fs_dps, accel_fs_g=cfg.imu.accel_fs_g,
+                  sample_rate_hz=int(round(cfg.loops.attitude_hz)), mounting=mounting_matrix(cfg.imu.mounting_rpy_rad))
+    pwm = Pca9685(bus, cfg.pwm.address, sleep_s=clock.sleep, channels=[m.channel for m in cfg.vehicle.motors],
+                  pwm_rate_hz=cfg.output.pwm_rate_hz, oscillator_hz=cfg.pwm.oscillator_hz,
+                  disarmed_pulse_us=cfg.output.disarmed_pulse_us)
+    return Hardware(imu, pwm)
+
+
+def build_mocap(cfg: Config, port: int | None) -> tuple[MocapReceiver, bytes | None]:
+    """The mocap receiver, and the MAVLink 2 signing key it checks poses with (None: unsigned poses accepted)."""
+    from flightstack.mavlink.signing import key_path_for, load_key
+
+    m = cfg.mocap
+    key_path = key_path_for(cfg)
+    key = load_key(key_path) if key_path is not None else None
+    receiver = MocapReceiver(m.port if port is None else port, bind_address=m.bind_address, allowlist=m.allowlist,
+                             axes=m.axes, velocity_cutoff_hz=m.velocity_cutoff_hz, signing_key=key)
+    return receiver, key
+
+
+def build_vehicle(cfg: Config, bus: Any, clock: Clock, setpoints: SetpointSource, *, mocap_port: int | None = None,
+                  log: Callable[[str], None] | None = None, auto_arm: bool = True) -> Vehicle:
+    """A vehicle ready to `start()`: the stack that flies on the Pi and in SITL (only `bus` and `clock` differ).
+
+    setpoints: the setpoint source (a mission, the ground station). mocap_port: None = cfg.mocap.port (0: any free
+    port, SITL). log: where events are said (default stderr). auto_arm: the setpoint source may arm the vehicle
+    (SITL, `flightstack run --auto-arm`); without it only a ground station arms."""
+    say = log or (lambda text: print(text, file=sys.stderr))
+    events = EventLog(clock, say)
+    allocator = build_allocator(cfg)
+    mocap, key = build_mocap(cfg, mocap_port)
+    return Vehicle(
+        cfg, clock, events, auto_arm,
+        hardware=build_hardware(cfg, bus, clock, lambda: clock.now_ns() * 1e-9), mocap=mocap, signing_key=key,
+        sense=ImuSense(), estimate=build_estimator(cfg), supervisor=build_supervisor(cfg, allocator, events),
+        control=Control(build_attitude_controller(cfg), build_position_controller(cfg), cfg.vehicle.gravity_mps2),
+        actuate=Actuator(allocator, build_thrust_curve(cfg), cfg.output.disarmed_pulse_us, cfg.vehicle.gravity_mps2),
+        setpoints=SetpointSelector(setpoints, cfg.safety.blind_descent_mps))

@@ -1,0 +1,190 @@
+"""The supervise stage: the failsafe monitor fed from each tick, the actions it imposes, the pre-arm checks.
+
+What it watches, tick by tick (the runtime calls these in this order; each reads only the message it is given):
+
+- `sensors` (attitude tick, after the estimate): the IMU's health (sense/imu.py). When the estimate stops being
+  trusted the attitude loop is switched onto the mocap attitude and restarted (its integrals were built on the
+  wrong angles): `sensors` says so, once, and the failsafe landing that follows flies gentler
+  (`safety.degraded_max_tilt_deg`).
+- `flight` (attitude tick): tip-over, the estimate against the mocap attitude, loop overruns, the sliding variables
+  against the reach-time bound (15). A DISARM comes back as the reason to disarm.
+- `output` and `authority_check` (attitude tick, after the outputs were computed and written): the PWM write's
+  health, and control authority (supervise/failsafe.py `AuthorityMonitor`: commanded vs measured angular
+  acceleration while saturated).
+- `pose` and `position` (position tick): mocap positions the accelerometer cannot explain, mocap attitude jumps,
+  the mocap age, the geofence on the trusted position.
+- `descend` (position tick, BLIND_DESCENT): the blind descent's setpoint and its touchdown (supervise/descent.py).
+- `ground_reset` (disarmed on the ground): every failsafe and detector cleared.
+
+The decisions themselves are the monitor's (supervise/failsafe.py: the trust table and the total order of actions).
+Pure: numbers and messages in, decisions out; no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+from flightstack.messages import AttitudeSetpoint, Pose, Quat, Vec3
+from flightstack.rotation import angle_between, tilt_between, tilt_of
+from flightstack.sense.imu import ImuHealth
+from flightstack.supervise.descent import BlindDescent
+from flightstack.supervise.failsafe import (Action, AuthorityMonitor, Failsafe, FailsafeMonitor, PreArmLimits, Source,
+                                            prearm_failures)
+
+#: consecutive failed PWM writes (one per attitude tick) that make the outputs untrustworthy: 50 ms at 200 Hz
+OUTPUT_MAX_CONSECUTIVE_FAILURES = 10
+
+
+class Supervisor:
+    """See the module docstring."""
+
+    __slots__ = ("monitor", "authority", "descent", "prearm_limits", "degraded_max_tilt_rad", "normal_max_tilt_rad",
+                 "u_limits", "ground_band_m", "degraded", "_on_mocap", "_overruns_seen", "_rate_prev",
+                 "_output_failures")
+
+    def __init__(self, monitor: FailsafeMonitor, authority: AuthorityMonitor, descent: BlindDescent,
+                 prearm_limits: PreArmLimits, *, normal_max_tilt_rad: float, degraded_max_tilt_rad: float,
+                 u_limits_rads2: tuple[float, float], ground_band_m: float):
+        self.monitor = monitor
+        self.authority = authority
+        self.descent = descent
+        self.prearm_limits = prearm_limits
+        self.normal_max_tilt_rad = normal_max_tilt_rad
+        self.degraded_max_tilt_rad = min(degraded_max_tilt_rad, normal_max_tilt_rad)
+        self.u_limits = u_limits_rads2  # the attitude controller's roll/pitch output limits (rad/s²)
+        self.ground_band_m = ground_band_m
+        self.degraded = False  # flying a failsafe landing on a degraded source: the gentler tilt limit
+        self._on_mocap = False
+        self._overruns_seen = 0
+        self._rate_prev: tuple[Quat, float] | None = None  # (q, sender t) of the previous pose
+        self._output_failures = 0
+
+    # ----------------------------------------------------------------------------------------- what to fly on
+
+    @property
+    def action(self) -> Action:
+        return self.monitor.action
+
+    @property
+    def attitude_from_mocap(self) -> bool:
+        return self.monitor.attitude_from_mocap
+
+    @property
+    def yaw_released(self) -> bool:
+        return self.monitor.yaw_released
+
+    @property
+    def max_tilt_rad(self) -> float:
+        return self.degraded_max_tilt_rad if self.degraded else self.normal_max_tilt_rad
+
+    def trusts(self, source: Source) -> bool:
+        return self.monitor.trusts(source)
+
+    # ------------------------------------------------------------------------------------------- attitude tick
+
+    def sensors(self, t_s: float, armed: bool, imu: ImuHealth, mocap_fresh: bool) -> bool:
+        """The IMU's health. True once, on the tick the attitude loop must restart on the mocap attitude."""
+        m = self.monitor
+        if armed and m.trusts(Source.IMU):
+            m.check_imu(t_s, imu.consecutive_failures, imu.same_samples, imu.finite, mocap_fresh)
+        if m.attitude_from_mocap and not self._on_mocap:
+            self._on_mocap = True
+            self.degraded = True
+            return True
+        return False
+
+    def flight(self, t_s: float, armed: bool, estimate_q: Quat, mocap_q: Quat | None, innovation_m: float,
+               overruns_total: int, sliding_s: tuple[float, ...]) -> str | None:
+        """Tip-over, estimate vs mocap, overruns, sliding variables. Returns the reason to disarm, or None."""
+        if not armed:
+            return None
+        m = self.monitor
+        # tilt from the attitude the loop flies on (the estimate may be the thing that failed)
+        tilt = tilt_of(mocap_q) if m.attitude_from_mocap and mocap_q is not None else tilt_of(estimate_q)
+        if m.attitude_source == Source.NONE:
+            tilt = 0.0  # nothing to measure it with; the monitor is disarming anyway
+        m.check_attitude(t_s, tilt, tilt_between(estimate_q, mocap_q) if mocap_q is not None else None, innovation_m)
+        m.check_overruns(t_s, overruns_total - self._overruns_seen)
+        self._overruns_seen = overruns_total
+        if sliding_s:
+            m.check_sliding(t_s, sliding_s)
+        if m.action == Action.DISARM:
+            return f"failsafe {m.state.name.lower()}"
+        return None
+
+    def output(self, t_s: float, armed: bool, write_ok: bool) -> None:
+        """The PWM write's health: OUTPUT_FAILED after OUTPUT_MAX_CONSECUTIVE_FAILURES failed writes in a row."""
+        self._output_failures = 0 if write_ok else self._output_failures + 1
+        if armed and self._output_failures >= OUTPUT_MAX_CONSECUTIVE_FAILURES:
+            self.monitor.check_output(t_s, self._output_failures)
+
+    def authority_check(self, t_s: float, achieved: Sequence[float], u2: float, u3: float, saturated: bool,
+                        body_rates_rads: Vec3, height_m: float, dt: float) -> None:
+        """Control authority (armed, with a finite sample; airborne only: the ground pushes back)."""
+        if height_m < self.ground_band_m:
+            self.authority.reset()
+            return
+        lim_r, lim_p = self.u_limits
+        limited = saturated or abs(u2) >= 0.999 * lim_r or abs(u3) >= 0.999 * lim_p
+        auth = self.authority
+        if auth.update(achieved[1], achieved[2], body_rates_rads[0], body_rates_rads[1], limited, dt):
+            k = auth.suspect_motor()
+            rx, ry = auth.residual
+            self.degraded = True
+            self.monitor.check_authority(
+                t_s, True, f"angular acceleration {math.hypot(rx, ry):.1f} rad/s^2 short of the command while "
+                "saturated" + (f"; motor {k + 1} weakest" if k is not None else "") + ": landing with yaw released")
+
+    # ------------------------------------------------------------------------------------------- position tick
+
+    def pose(self, t_s: float, armed: bool, pose: Pose, innovation_m: float) -> None:
+        """A pose that corrected the observer: positions the accelerometer cannot explain, attitude jumps."""
+        m = self.monitor
+        if not (armed and m.trusts(Source.MOCAP)):
+            return
+        m.check_mocap_consistency(t_s, innovation_m)
+        q = pose.q_wxyz
+        prev = self._rate_prev
+        if prev is not None and pose.sender_t_s > prev[1]:
+            m.check_mocap_rate(t_s, angle_between(prev[0], q) / (pose.sender_t_s - prev[1]))
+        self._rate_prev = (q, pose.sender_t_s)
+
+    def position(self, t_s: float, armed: bool, mocap_age_s: float, have_pose: bool, position_m: Vec3) -> None:
+        """The mocap age and the geofence, on the trusted (filtered) position, never the raw pose."""
+        m = self.monitor
+        if armed and m.trusts(Source.MOCAP):
+            m.check_mocap(t_s, mocap_age_s)
+            if have_pose and m.trusts(Source.MOCAP):
+                m.check_geofence(t_s, position_m)
+
+    def descend(self, t_s: float, height_m: float, velocity_mps: Vec3, accel_mps2: Vec3,
+                yaw_rad: float) -> tuple[AttitudeSetpoint, bool]:
+        """The blind descent's attitude setpoint, and whether it saw the touchdown."""
+        d = self.descent
+        if not d.started:
+            d.start(t_s, height_m)
+        cmd = d.update(t_s, velocity_mps, accel_mps2, yaw_rad)
+        return AttitudeSetpoint(t_s, cmd.roll_rad, cmd.pitch_rad, yaw_rad, cmd.u1_mps2), cmd.touchdown
+
+    def ground_reset(self) -> None:
+        """Disarmed on the ground: every failsafe and detector cleared (the record stays)."""
+        self.monitor.reset()
+        self.descent.reset()
+        self.authority.reset()
+        self._on_mocap = False
+        self.degraded = False
+
+    # ------------------------------------------------------------------------------------------------ pre-arm
+
+    def prearm_reasons(self, **inputs) -> list[str]:
+        """Every reason the vehicle must not arm now (supervise/failsafe.py `prearm_failures`), in words."""
+        return prearm_failures(self.prearm_limits, failsafe=self.monitor.state, **inputs)
+
+    def set_sliding_gains(self, gains: Sequence) -> None:
+        """The sliding-variable health check follows the finite-time gains that fly (an experiment's swap)."""
+        self.monitor.set_sliding_gains(gains)
+
+    @property
+    def failsafe(self) -> Failsafe:
+        return self.monitor.state

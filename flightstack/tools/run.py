@@ -1,0 +1,110 @@
+"""`flightstack run`: the vehicle on the Pi — smbus2 on /dev/i2c-<imu.bus>, the real clock, the MAVLink endpoint, the
+flight log, SCHED_FIFO and sd_notify — wired through the composition root (flightstack/runtime/build.py).
+SIGINT/SIGTERM -> disarmed pulses, exit 0."""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from flightstack.runtime.scheduler import Task
+
+
+def run_on_hardware(args: Any) -> int:
+    """`flightstack run`: the runtime on the Pi with smbus2 and the real clock. SIGINT/SIGTERM -> disarmed, exit 0."""
+    from drivers.bus import BusUnavailableError, open_smbus
+    from drivers.mpu9250 import ImuError
+    from drivers.pca9685 import PwmError
+    from flightstack.tools.cli import _load, startup_failure
+    from flightstack.runtime.clock import RealClock
+    from flightstack.config import BindError
+    from flightstack.runtime.build import build_vehicle
+    from flightstack.setpoints.missions import MissionError, load_mission
+
+    cfg = _load(args)
+    try:
+        if args.mission == "gcs":
+            from flightstack.setpoints.ground_station import GcsMission
+
+            mission = GcsMission.from_config(cfg)
+        else:
+            mission = load_mission(args.mission)
+    except MissionError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        bus = open_smbus(cfg.imu.bus)
+    except BusUnavailableError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    clock = RealClock(spin_us=0.0)
+    from flightstack.mavlink.endpoint import attach_endpoint
+    from flightstack.mavlink.signing import KeyFileError
+
+    tlog = args.tlog or (str(Path(args.log) / time.strftime("mavlink-%Y%m%d-%H%M%S.tlog")) if args.log else None)
+    try:  # nothing is written to the chips before stack.start(): only the bus needs closing on a failure here
+        stack = build_vehicle(cfg, bus, clock, mission, auto_arm=args.auto_arm)
+        endpoint = attach_endpoint(stack, cfg, links=args.mavlink or None, tlog_path=tlog)
+    except KeyFileError as exc:  # the key file changed since the configuration was checked
+        bus.close()
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except BindError as exc:
+        bus.close()
+        return startup_failure(exc)
+    except BaseException:
+        bus.close()
+        raise
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stack.request_stop()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    from flightstack.runtime.realtime import DEFAULT_FIFO_PRIORITY, apply_realtime, freeze_gc_after_warmup
+    from flightstack.runtime.sdnotify import SdNotifier
+
+    notifier = SdNotifier.from_env()
+    warmup_ticks = int(cfg.loops.attitude_hz)  # 1 s of attitude ticks, then freeze the garbage collector
+    log = None
+    try:
+        try:
+            stack.start()  # PWM disarmed, IMU configured and checked, gyro calibrated at rest
+        except (BindError, ImuError, PwmError) as exc:  # the finally below leaves the outputs disarmed
+            return startup_failure(exc)
+        rt = apply_realtime(DEFAULT_FIFO_PRIORITY, None, True, True)
+        stack.event(rt.summary())
+        for w in rt.warnings:
+            stack.event("warning: " + w)
+        if args.log:
+            from flightstack.io.flightlog import FlightLogWriter, run_metadata
+
+            log = FlightLogWriter(Path(args.log) / time.strftime("run-%Y%m%d-%H%M%S"), cfg.n_motors,
+                                  metadata=run_metadata(cfg, mission=args.mission)).open()
+        notifier.ready()  # READY=1 once the self-tests passed and the loops run; the watchdog starts now
+        notifier.status(rt.short_summary())
+
+
+        def on_tick(task: Task) -> None:
+            notifier.watchdog_if_due(clock.now_ns())  # WATCHDOG=1 from the control loop itself
+            endpoint.on_tick(task)
+            if log is not None:
+                log.on_tick(stack, task)
+            if rt.gc_pending and task.name == "attitude" and task.stats.ticks >= warmup_ticks:
+                freeze_gc_after_warmup(rt)
+                stack.event(rt.summary())
+
+        stack.run(on_tick=on_tick)
+    finally:
+        notifier.stopping()
+        stack.shutdown()  # the disarmed pulse (if the PCA9685 never opened, nothing can be written to it)
+        endpoint.close()
+        if log is not None:
+            log.close()
+        bus.close()
+    return 0
+
+
