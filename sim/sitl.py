@@ -109,20 +109,23 @@ class Recorder:
         return self.phases.setdefault(name, len(self.phases))
 
     def on_tick(self, task: Task, stack: Vehicle, world: World) -> None:
+        """After each tick: the truth from the world beside the vehicle's snapshot (nothing else of the stack)."""
         plant = world.plant
         t = world.t_ns * 1e-9
-        if task is stack.attitude_task:
+        snap = stack.snapshot
+        if snap.loop == "attitude":
             self.ticks["attitude"] += 1
+            a = snap.attitude
             roll, pitch, yaw = quat_to_euler(plant.q_wxyz)
-            er, ep, ey = stack.euler
-            sp = stack.mailbox.value
-            u = stack.u
+            er, ep, ey = a.euler_rad
+            sp = a.setpoint
+            u = a.u
             x, y, z = plant.position_m
-            armed = stack.armed
+            armed = snap.armed
             self.att_rows.append((t, float(armed), x, y, z, roll, pitch, yaw, er, ep, ey, sp.roll_rad,
-                                  sp.pitch_rad, sp.yaw_rad, u[0], u[1], u[2], u[3], float(stack.saturated)))
-            self.pulse_rows.append(stack.pulses_us)
-            # Airborne samples only: on touchdown the plant levels the vehicle at once, which no estimator follows.
+                                  sp.pitch_rad, sp.yaw_rad, u[0], u[1], u[2], u[3], float(a.saturated)))
+            self.pulse_rows.append(a.pulses_us)
+            # Airborne samples only: at touchdown the ground, not the controller, moves the vehicle.
             if armed and z > 0.05:
                 e_roll = math.degrees(wrap_pi(er - roll))
                 e_pitch = math.degrees(ep - pitch)
@@ -134,11 +137,12 @@ class Recorder:
                     self.max_tilt = (roll, pitch)
         else:
             self.ticks["position"] += 1
+            ps = snap.position
             x, y, z = plant.position_m
             vx, vy, vz = plant.velocity_mps
-            sp = stack.position_sp.position_m
-            m = stack.position_m
-            phase = stack.mission.phase
+            sp = ps.setpoint.position_m
+            m = ps.position_m
+            phase = ps.phase
             if phase != self._phase:
                 self._phase = phase
                 self.phase_changes.append((phase, t))
@@ -265,10 +269,11 @@ class Sitl:
                 hook(task)
             rec.on_tick(task, stack, world)
             if log is not None:
-                if task is stack.attitude_task:
-                    log.attitude_row(stack, task, (*plant.position_m, *quat_to_euler(plant.q_wxyz)))
+                snap = stack.snapshot
+                if snap.loop == "attitude":
+                    log.attitude_row(snap, task, (*plant.position_m, *quat_to_euler(plant.q_wxyz)))
                 else:
-                    log.position_row(stack, task, (*plant.position_m, *plant.velocity_mps))
+                    log.position_row(snap, task, (*plant.position_m, *plant.velocity_mps))
             if faults.pending or faults.active:
                 faults.step(world, t0)
             armed = stack.armed
@@ -276,7 +281,8 @@ class Sitl:
                 self._was_armed = armed
                 if not armed:
                     disarms.append(self._disarm_record("in flight"))
-            if not self.quiet and self.tty and task is stack.position_task and world.t_ns * 1e-9 >= self._status_next:
+            if (not self.quiet and self.tty and stack.snapshot.loop == "position"
+                    and world.t_ns * 1e-9 >= self._status_next):
                 self._status_next = world.t_ns * 1e-9 + 0.25
                 self._status()
 
@@ -321,7 +327,8 @@ class Sitl:
 
     def _record_stop(self, error: BaseException | None, duration_s: float | None, t_end: float) -> None:
         """How the run ended: the disarm by the stop (if it ended armed) and the reason, before the run-on."""
-        stack, world, plant = self.stack, self.world, self.world.plant
+        world, plant = self.world, self.world.plant
+        report = self.stack.report()
         armed_at_stop = self._was_armed
         if armed_at_stop:  # the run ended armed: the stack's shutdown has just disarmed the motors
             self.disarms.append(self._disarm_record("by the stop" if error is None else "by an error"))
@@ -330,14 +337,14 @@ class Sitl:
             reason = f"error: {type(error).__name__}"
         elif plant.crashed:
             reason = "crash"
-        elif stack._stop:
+        elif report.stop_requested:
             reason = "signal"
         elif self.mission.finished:
             reason = "mission finished"
         elif self.end_landing_t_s is not None or t_stop >= t_end:
             reason = "--duration" if duration_s is not None else "time-out"
-        elif stack.aborted:
-            reason = "failsafe" if stack.safety.history else "mission abandoned: arming refused"
+        elif report.aborted:
+            reason = "failsafe" if report.failsafes else "mission abandoned: arming refused"
         else:
             reason = "failsafe landing"
         self.stop_state = {"t_s": round(t_stop, 3), "reason": reason, "armed": armed_at_stop,
@@ -369,7 +376,7 @@ class Sitl:
 
         d = Path(self.log_dir)
         d.mkdir(parents=True, exist_ok=True)
-        mission = self.stack.mission.name
+        mission = self.mission.name
         self.flight_log = FlightLogWriter(
             d / f"sitl-{mission}-seed{self.seed}", self.cfg.n_motors,
             extra_attitude_columns=("true_x", "true_y", "true_z", "true_roll", "true_pitch", "true_yaw"),
@@ -379,10 +386,10 @@ class Sitl:
 
     def _status(self) -> None:
         stack, plant = self.stack, self.world.plant
-        sp = stack.position_sp.position_m
-        err = math.dist(plant.position_m, sp)
-        a = stack.attitude_task.stats
-        print(f"\r\033[K t={self.world.t_ns * 1e-9:6.2f} s  {stack.mission.phase:<9} "
+        snap = stack.snapshot
+        err = math.dist(plant.position_m, snap.position.setpoint.position_m)
+        a = stack.report().loops["attitude"]
+        print(f"\r\033[K t={self.world.t_ns * 1e-9:6.2f} s  {snap.position.phase:<9} "
               f"{'ARMED' if stack.armed else 'disarmed':<8} pos=({plant.position_m[0]:+.2f},"
               f"{plant.position_m[1]:+.2f},{plant.position_m[2]:+.2f}) err={err:.3f} m  "
               f"att p99 {a.compute.quantile(0.99):.0f} µs overruns {a.overruns}", end="", file=sys.stderr)
@@ -421,30 +428,26 @@ class Sitl:
             out["max_tilt_deg"] = rec.max_tilt_deg()
         out["touchdowns"] = [{"t_s": round(td.t_s, 3), "speed_mps": round(td.speed_mps, 3),
                               "tilt_deg": round(math.degrees(td.tilt_rad), 2)} for td in plant.touchdowns]
-        phase_log = getattr(mission, "phase_log", None)  # a ground-station session has modes, not a phase list
-        phases = list(phase_log if phase_log is not None else rec.phase_changes)
-        if stack.mission is not mission and phase_log is not None:  # then a failsafe / end-of-time landing
-            phases += getattr(stack.mission, "phase_log", [])
-        out["phases"] = [(name, round(t, 3)) for name, t in phases]
+        out["phases"] = [(name, round(t, 3)) for name, t in rec.phase_changes]  # as the snapshots showed them
         out["timing"] = self.clock.timing  # what lateness and overruns measure: the wall clock, or nothing
-        out["loops"] = {t.name: t.stats.summary() for t in (stack.attitude_task, stack.position_task)}
+        report = stack.report()
+        out["loops"] = {name: st.summary() for name, st in report.loops.items()}
         if not self.clock.realtime:  # lateness is 0 by construction in lockstep: no fake figure
             for st in out["loops"].values():
                 st["lateness"] = self.clock.timing
-        out["mocap"] = dataclasses.asdict(stack.mocap.counters)
-        out["imu"] = {"failures": stack.imu_failures, "consecutive_failures": stack.imu.consecutive_failures}
-        out["dt_clamps"] = {"attitude": stack.att_dt.clamps, "position": stack.pos_dt.clamps}
+        out["mocap"] = dataclasses.asdict(report.mocap_counters)
+        out["imu"] = {"failures": report.imu_failures, "consecutive_failures": report.imu_consecutive_failures}
+        out["dt_clamps"] = dict(report.dt_clamps)
         out["final_tilt_deg"] = round(math.degrees(tilt_of(plant.q_wxyz)), 2)
         pwm = world.pca.pulses_us(world.t_ns * 1e-9 + 0.01)  # what the emulated PCA9685 outputs after the exit
         out["outputs_at_exit_us"] = [round(pwm[c], 1) for c in world.channels]
-        out["stopped_by_signal"] = stack._stop
+        out["stopped_by_signal"] = report.stop_requested
         out["failsafes"] = [{"t_s": round(t, 3), "failsafe": kind, "action": action}
-                            for t, kind, action in stack.safety.history]
+                            for t, kind, action in report.failsafes]
         out["faults"] = [{"t_s": round(t, 3), "event": text} for t, text in self.faults.log]
-        out["prearm_refusals"] = [text for _, text in stack.events if text.startswith("arming refused")]
+        out["prearm_refusals"] = [text for _, text in report.events if text.startswith("arming refused")]
         landed_safely = out["landed"] and not out["armed_at_end"]
-        ended_by_failsafe = any(action in ("LAND", "BLIND_DESCENT", "DISARM") for _, _, action in
-                                stack.safety.history)
+        ended_by_failsafe = any(action in ("LAND", "BLIND_DESCENT", "DISARM") for _, _, action in report.failsafes)
         out["ok"] = bool(mission.finished and landed_safely and not ended_by_failsafe)
         out["failsafe_landed"] = bool(landed_safely and ended_by_failsafe)
         return out
@@ -453,7 +456,7 @@ class Sitl:
         """The SITL recorder's arrays (truth beside the stack's view) as .npz, next to the flight log."""
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        path = d / f"sitl-{self.stack.mission.name}-seed{self.seed}.truth.npz"
+        path = d / f"sitl-{self.mission.name}-seed{self.seed}.truth.npz"
         np.savez_compressed(path, **self.recorder.arrays())
         return path
 

@@ -25,76 +25,76 @@ from flightstack.io.flightlog import (
     run_metadata,
     stream_dtype,
 )
-from flightstack.messages import AttitudeSetpoint, Pose, PositionSetpoint
+from flightstack.messages import AttitudeSetpoint, AttitudeTick, AxisTrace, Pose, PositionSetpoint, PositionTick, Snapshot
 
 ATT_DT, POS_DT = 1.0 / 200.0, 1.0 / 120.0  # section IV: attitude loop 200 Hz, position loop 120 Hz
 
 
-def _axis(base: float) -> SimpleNamespace:
-    return SimpleNamespace(eps=base + 0.1, s=base + 0.2, s_int=base + 0.3, s_dot=base + 0.4, u=base + 0.5)
+def _axis(base: float) -> AxisTrace:
+    return AxisTrace(eps=base + 0.1, s=base + 0.2, s_int=base + 0.3, s_dot=base + 0.4, u=base + 0.5)
 
 
-def fake_stack(k: int, n_motors: int = 4) -> tuple[SimpleNamespace, SimpleNamespace, SimpleNamespace]:
-    """A stand-in with the FlightStack attributes the writer reads; every value is distinct and a function of k
-    (tick number), so a column read back identifies the attribute it came from."""
+def fake_stack(k: int, n_motors: int = 4) -> tuple[Snapshot, SimpleNamespace, SimpleNamespace]:
+    """A snapshot whose every value is distinct and a function of k (tick number), so a column read back
+    identifies the field it came from; and the two loops' tasks (lateness, compute)."""
     t_att, t_pos = k * ATT_DT, k * POS_DT
     f = float(k)
-    stack = SimpleNamespace(
-        att_dt=SimpleNamespace(last_t_s=t_att), pos_dt=SimpleNamespace(last_t_s=t_pos),
-        armed=k % 2 == 1, failsafe_code=3,
-        euler=(f + 0.01, f + 0.02, f + 0.03),
-        estimator=SimpleNamespace(rates_rads=(f + 0.04, f + 0.05, f + 0.06)),
-        mailbox=SimpleNamespace(value=AttitudeSetpoint(t_pos, f + 0.07, f + 0.08, f + 0.09, f + 9.81)),
-        att_ctrl=SimpleNamespace(axes=(_axis(f + 10), _axis(f + 20), _axis(f + 30))),
-        u=(f + 0.11, f + 0.12, f + 0.13, f + 0.14),
-        thrust_n=tuple(f + 1.0 + i for i in range(n_motors)),
-        pulses_us=tuple(1000.0 + f + i for i in range(n_motors)),
-        saturated=k % 3 == 0,
-        mocap=SimpleNamespace(latest=None if k == 0 else Pose(t_pos - 0.004, t_pos, k, (f + 0.15, f + 0.16,
-                                                                                        f + 0.17), (1, 0, 0, 0))),
-        observer=SimpleNamespace(velocity_mps=(f + 0.18, f + 0.19, f + 0.21)),
-        position_sp=PositionSetpoint((f + 0.22, f + 0.23, f + 0.24), (f + 0.25, f + 0.26, f + 0.27), yaw_rad=0.5),
-        pos_ctrl=SimpleNamespace(axes=(_axis(f + 40), _axis(f + 50), _axis(f + 60)),
-                                 u_virtual=(f + 0.28, f + 0.29, f + 0.31), tilt_limited=True, thrust_limited=False),
-    )
+    sp_att = AttitudeSetpoint(t_pos, f + 0.07, f + 0.08, f + 0.09, f + 9.81)
+    pose = None if k == 0 else Pose(t_pos - 0.004, t_pos, k, (f + 0.15, f + 0.16, f + 0.17), (1, 0, 0, 0))
+    att = AttitudeTick(
+        t_s=t_att, euler_rad=(f + 0.01, f + 0.02, f + 0.03), body_rates_rads=(f + 0.04, f + 0.05, f + 0.06),
+        q_wxyz=(1.0, 0.0, 0.0, 0.0), setpoint=sp_att, axes=(_axis(f + 10), _axis(f + 20), _axis(f + 30)),
+        u=(f + 0.11, f + 0.12, f + 0.13, f + 0.14), thrust_n=tuple(f + 1.0 + i for i in range(n_motors)),
+        pulses_us=tuple(1000.0 + f + i for i in range(n_motors)), saturated=k % 3 == 0,
+        accel_mps2=(0.0, 0.0, 9.81), gyro_rads=(0.0, 0.0, 0.0), imu_consecutive_failures=0, imu_failures=0,
+        attitude_source=2)
+    pos = PositionTick(
+        t_s=t_pos, pose_position_m=(math.nan,) * 3 if pose is None else pose.position_m,
+        pose_age_s=math.nan if pose is None else t_pos - pose.t_s, position_m=(0.0, 0.0, 0.0),
+        velocity_mps=(f + 0.18, f + 0.19, f + 0.21),
+        setpoint=PositionSetpoint((f + 0.22, f + 0.23, f + 0.24), (f + 0.25, f + 0.26, f + 0.27), yaw_rad=0.5),
+        axes=(_axis(f + 40), _axis(f + 50), _axis(f + 60)), virtual_u_mps2=(f + 0.28, f + 0.29, f + 0.31),
+        u1_mps2=sp_att.u1_mps2, tilt_limited=True, thrust_limited=False, phase="hold")
+    snap = Snapshot("attitude", t_att, k % 2 == 1, 3, 2, att, pos)
     att_task = SimpleNamespace(last_lateness_us=f + 0.5, last_compute_us=f + 0.6)
     pos_task = SimpleNamespace(last_lateness_us=f + 0.7, last_compute_us=f + 0.8)
-    stack.attitude_task, stack.position_task = att_task, pos_task
-    return stack, att_task, pos_task
+    return snap, att_task, pos_task
 
 
 def expected_attitude(k: int, n_motors: int = 4) -> dict[str, float]:
     s, task, _ = fake_stack(k, n_motors)
-    out = {"t": s.att_dt.last_t_s, "armed": float(s.armed), "failsafe": 3.0, "roll": s.euler[0],
-           "pitch": s.euler[1], "yaw": s.euler[2], "p": s.estimator.rates_rads[0], "q": s.estimator.rates_rads[1],
-           "r": s.estimator.rates_rads[2], "sp_roll": s.mailbox.value.roll_rad, "sp_pitch": s.mailbox.value.pitch_rad,
-           "sp_yaw": s.mailbox.value.yaw_rad, "sp_u1": s.mailbox.value.u1_mps2, "u1": s.u[0], "u2": s.u[1],
-           "u3": s.u[2], "u4": s.u[3], "saturated": float(s.saturated), "lateness_us": task.last_lateness_us,
+    a = s.attitude
+    sp = a.setpoint
+    out = {"t": a.t_s, "armed": float(s.armed), "failsafe": 3.0, "roll": a.euler_rad[0],
+           "pitch": a.euler_rad[1], "yaw": a.euler_rad[2], "p": a.body_rates_rads[0], "q": a.body_rates_rads[1],
+           "r": a.body_rates_rads[2], "sp_roll": sp.roll_rad, "sp_pitch": sp.pitch_rad,
+           "sp_yaw": sp.yaw_rad, "sp_u1": sp.u1_mps2, "u1": a.u[0], "u2": a.u[1],
+           "u3": a.u[2], "u4": a.u[3], "saturated": float(a.saturated), "lateness_us": task.last_lateness_us,
            "compute_us": task.last_compute_us}
-    for name, ax in zip(("roll", "pitch", "yaw"), s.att_ctrl.axes):
+    for name, ax in zip(("roll", "pitch", "yaw"), a.axes):
         out.update({f"eps_{name}": ax.eps, f"s_{name}": ax.s, f"s_int_{name}": ax.s_int, f"s_dot_{name}": ax.s_dot})
-    out.update({"u2_cmd": s.att_ctrl.axes[0].u, "u3_cmd": s.att_ctrl.axes[1].u, "u4_cmd": s.att_ctrl.axes[2].u})
+    out.update({"u2_cmd": a.axes[0].u, "u3_cmd": a.axes[1].u, "u4_cmd": a.axes[2].u})
     for i in range(n_motors):
-        out[f"thrust{i}"] = s.thrust_n[i]
-        out[f"pulse{i}_us"] = s.pulses_us[i]
+        out[f"thrust{i}"] = a.thrust_n[i]
+        out[f"pulse{i}_us"] = a.pulses_us[i]
     return out
 
 
 def expected_position(k: int) -> dict[str, float]:
     s, _, task = fake_stack(k)
-    pose = s.mocap.latest
-    sp = s.position_sp
-    out = {"t": s.pos_dt.last_t_s, "armed": float(s.armed),
-           "vx": s.observer.velocity_mps[0], "vy": s.observer.velocity_mps[1], "vz": s.observer.velocity_mps[2],
+    ps = s.position
+    sp = ps.setpoint
+    out = {"t": ps.t_s, "armed": float(s.armed),
+           "vx": ps.velocity_mps[0], "vy": ps.velocity_mps[1], "vz": ps.velocity_mps[2],
            "sp_x": sp.position_m[0], "sp_y": sp.position_m[1], "sp_z": sp.position_m[2],
            "sp_vx": sp.velocity_mps[0], "sp_vy": sp.velocity_mps[1], "sp_vz": sp.velocity_mps[2], "sp_yaw": 0.5,
-           "ux": s.pos_ctrl.u_virtual[0], "uy": s.pos_ctrl.u_virtual[1], "uz": s.pos_ctrl.u_virtual[2],
-           "u1": s.mailbox.value.u1_mps2, "tilt_limited": 1.0, "thrust_limited": 0.0,
+           "ux": ps.virtual_u_mps2[0], "uy": ps.virtual_u_mps2[1], "uz": ps.virtual_u_mps2[2],
+           "u1": ps.u1_mps2, "tilt_limited": 1.0, "thrust_limited": 0.0,
            "lateness_us": task.last_lateness_us, "compute_us": task.last_compute_us}
-    if pose is not None:
-        out.update({"x": pose.position_m[0], "y": pose.position_m[1], "z": pose.position_m[2],
-                    "pose_age": s.pos_dt.last_t_s - pose.t_s})
-    for name, ax in zip(("x", "y", "z"), s.pos_ctrl.axes):
+    if k != 0:
+        out.update({"x": ps.pose_position_m[0], "y": ps.pose_position_m[1], "z": ps.pose_position_m[2],
+                    "pose_age": ps.pose_age_s})
+    for name, ax in zip(("x", "y", "z"), ps.axes):
         out.update({f"eps_{name}": ax.eps, f"s_{name}": ax.s, f"s_int_{name}": ax.s_int, f"s_dot_{name}": ax.s_dot})
     return out
 
@@ -293,9 +293,9 @@ def test_logs_a_real_flightstack_in_sitl(tmp_path: Path) -> None:
 
     def on_tick(task) -> None:
         if task is stack.attitude_task:
-            w.attitude_row(stack, task, (quat_to_euler(world.plant.q_wxyz)[0],))
+            w.attitude_row(stack.snapshot, task, (quat_to_euler(world.plant.q_wxyz)[0],))
         else:
-            w.position_row(stack, task, (world.plant.position_m[2],))
+            w.position_row(stack.snapshot, task, (world.plant.position_m[2],))
 
     try:
         stack.run(lambda: world.t_ns * 1e-9 >= t_end, on_tick)

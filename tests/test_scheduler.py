@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from flightstack.runtime.vehicle import DtClamp, Mailbox
+from flightstack.control.stage import Mailbox
+from flightstack.runtime.vehicle import DtClamp
 from flightstack.runtime.scheduler import Histogram, RecentWindow, Scheduler, Task
 
 

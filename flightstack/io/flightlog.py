@@ -51,9 +51,8 @@ the rows after the last flush: at most ``flush_period_s`` plus one tick (< 1 s w
 most one torn record at the end of a stream, which the loader ignores. Surviving a power cut needs ``fsync=True`` (an ``os.fsync`` per flush; on an SD card this may
 stall the loop for milliseconds, hence off by default).
 
-Time base: the ``t`` column is the stack-clock time of the tick's start [s] (simulated time in SITL), read from
-the loop's own dt bookkeeping (`FlightStack.att_dt.last_t_s`, `.pos_dt.last_t_s`), which is the ``now_ns`` the
-scheduler passed to the tick.
+Time base: the ``t`` column is the stack-clock time of the tick [s] (simulated time in SITL): the snapshot's
+``t_s`` of that loop (the IMU sample's time, or the tick's when the read failed).
 """
 
 from __future__ import annotations
@@ -67,6 +66,7 @@ from pathlib import Path
 from typing import Any, Self
 
 import numpy as np
+from flightstack.messages import Snapshot
 
 FORMAT = "flightstack-log"
 VERSION = 1
@@ -234,64 +234,53 @@ class FlightLogWriter:
 
     # ----------------------------------------------------------------------------------------------- rows
 
-    def attitude_row(self, stack: Any, task: Any, extra: Sequence[float] = ()) -> None:
-        """Append one attitude record from the stack's state after an attitude tick (call from on_tick).
-
-        Reads: att_dt.last_t_s, armed, failsafe_code (0 if absent), euler, estimator.rates_rads, mailbox.value,
-        att_ctrl.axes[i].(eps, s, s_int, s_dot, u), u, thrust_n, pulses_us, saturated, and
-        task.last_lateness_us / last_compute_us."""
+    def attitude_row(self, snap: Snapshot, task: Any, extra: Sequence[float] = ()) -> None:
+        """Append one attitude record from the vehicle's snapshot after an attitude tick (call from on_tick), with
+        the tick's lateness and compute time from its task (task.last_lateness_us / last_compute_us)."""
         off = self._att_off
-        t = stack.att_dt.last_t_s
-        roll, pitch, yaw = stack.euler
-        p, q, r = stack.estimator.rates_rads
-        sp = stack.mailbox.value
-        a, b, c = stack.att_ctrl.axes
-        u = stack.u
-        self._att_pack(self._att_buf, off, t, stack.armed, getattr(stack, "failsafe_code", 0),
+        a = snap.attitude
+        t = a.t_s
+        roll, pitch, yaw = a.euler_rad
+        p, q, r = a.body_rates_rads
+        sp = a.setpoint
+        ta, tb, tc = a.axes
+        u = a.u
+        self._att_pack(self._att_buf, off, t, snap.armed, snap.failsafe,
                        roll, pitch, yaw, p, q, r, sp.roll_rad, sp.pitch_rad, sp.yaw_rad, sp.u1_mps2,
-                       a.eps, a.s, a.s_int, a.s_dot, b.eps, b.s, b.s_int, b.s_dot, c.eps, c.s, c.s_int, c.s_dot,
-                       a.u, b.u, c.u, u[0], u[1], u[2], u[3], *stack.thrust_n, *stack.pulses_us,
-                       stack.saturated, task.last_lateness_us, task.last_compute_us, *extra)
+                       ta.eps, ta.s, ta.s_int, ta.s_dot, tb.eps, tb.s, tb.s_int, tb.s_dot, tc.eps, tc.s, tc.s_int,
+                       tc.s_dot, ta.u, tb.u, tc.u, u[0], u[1], u[2], u[3], *a.thrust_n, *a.pulses_us,
+                       a.saturated, task.last_lateness_us, task.last_compute_us, *extra)
         self._att_off = off = off + self._att_size
         if t >= self._next_flush_t or off >= self._att_cap:
             self.flush(t)
 
-    def position_row(self, stack: Any, task: Any, extra: Sequence[float] = ()) -> None:
-        """Append one position record from the stack's state after a position tick (call from on_tick).
-
-        Reads: pos_dt.last_t_s, armed, mocap.latest, observer.velocity_mps, position_sp, pos_ctrl.axes[i].(eps,
-        s, s_int, s_dot), pos_ctrl.u_virtual / tilt_limited / thrust_limited, mailbox.value.u1_mps2, and
-        task.last_lateness_us / last_compute_us."""
+    def position_row(self, snap: Snapshot, task: Any, extra: Sequence[float] = ()) -> None:
+        """Append one position record from the vehicle's snapshot after a position tick (call from on_tick)."""
         off = self._pos_off
-        t = stack.pos_dt.last_t_s
-        pose = stack.mocap.latest
-        if pose is None:
-            x = y = z = age = math.nan
-        else:
-            x, y, z = pose.position_m
-            age = t - pose.t_s
-        vx, vy, vz = stack.observer.velocity_mps
-        sp = stack.position_sp
+        ps = snap.position
+        t = ps.t_s
+        x, y, z = ps.pose_position_m
+        vx, vy, vz = ps.velocity_mps
+        sp = ps.setpoint
         spx, spy, spz = sp.position_m
         svx, svy, svz = sp.velocity_mps
-        pc = stack.pos_ctrl
-        a, b, c = pc.axes
-        ux, uy, uz = pc.u_virtual
-        self._pos_pack(self._pos_buf, off, t, stack.armed, x, y, z, age, vx, vy, vz, spx, spy, spz, svx, svy, svz,
-                       sp.yaw_rad, a.eps, a.s, a.s_int, a.s_dot, b.eps, b.s, b.s_int, b.s_dot,
-                       c.eps, c.s, c.s_int, c.s_dot, ux, uy, uz, stack.mailbox.value.u1_mps2, pc.tilt_limited,
-                       pc.thrust_limited, task.last_lateness_us, task.last_compute_us, *extra)
+        ta, tb, tc = ps.axes
+        ux, uy, uz = ps.virtual_u_mps2
+        self._pos_pack(self._pos_buf, off, t, snap.armed, x, y, z, ps.pose_age_s, vx, vy, vz, spx, spy, spz, svx,
+                       svy, svz, sp.yaw_rad, ta.eps, ta.s, ta.s_int, ta.s_dot, tb.eps, tb.s, tb.s_int, tb.s_dot,
+                       tc.eps, tc.s, tc.s_int, tc.s_dot, ux, uy, uz, ps.u1_mps2, ps.tilt_limited,
+                       ps.thrust_limited, task.last_lateness_us, task.last_compute_us, *extra)
         self._pos_off = off = off + self._pos_size
         if t >= self._next_flush_t or off >= self._pos_cap:
             self.flush(t)
 
-    def on_tick(self, stack: Any, task: Any, extra_attitude: Sequence[float] = (),
+    def on_tick(self, snap: Snapshot, task: Any, extra_attitude: Sequence[float] = (),
                 extra_position: Sequence[float] = ()) -> None:
-        """Dispatch on the task that just ticked (for FlightStack.run's on_tick)."""
-        if task is stack.attitude_task:
-            self.attitude_row(stack, task, extra_attitude)
-        elif task is stack.position_task:
-            self.position_row(stack, task, extra_position)
+        """After any tick (for Vehicle.run's on_tick): the record of the loop that made the snapshot."""
+        if snap.loop == "attitude":
+            self.attitude_row(snap, task, extra_attitude)
+        else:
+            self.position_row(snap, task, extra_position)
 
     def write(self, stream: str, values: Iterable[float]) -> None:
         """Append one record of generic values (column order of the header; values[0] is t [s])."""

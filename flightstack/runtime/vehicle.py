@@ -110,6 +110,9 @@ class EventLog:
     def __len__(self) -> int:
         return len(self.items)
 
+    def __bool__(self) -> bool:  # an event log is there even before its first event
+        return True
+
 
 @dataclass
 class FlightState:

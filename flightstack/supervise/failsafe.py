@@ -319,7 +319,7 @@ class FailsafeMonitor:
                  on_event: Callable[[str], None] | None = None):
         self.p = params
         self.sliding = sliding or []
-        self.say = on_event or (lambda text: None)
+        self.say = on_event if on_event is not None else (lambda text: None)
         self.state = Failsafe.NONE  # the kind that decides the action flown now
         self.action = Action.NONE
         self.active: dict[Failsafe, Action] = {}  # kind -> the action it asks for now

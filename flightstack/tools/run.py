@@ -92,7 +92,7 @@ def run_on_hardware(args: Any) -> int:
             notifier.watchdog_if_due(clock.now_ns())  # WATCHDOG=1 from the control loop itself
             endpoint.on_tick(task)
             if log is not None:
-                log.on_tick(stack, task)
+                log.on_tick(stack.snapshot, task)
             if rt.gc_pending and task.name == "attitude" and task.stats.ticks >= warmup_ticks:
                 freeze_gc_after_warmup(rt)
                 stack.event(rt.summary())
