@@ -252,3 +252,14 @@ def test_no_false_alarm_at_tilted_touchdowns_in_random_wind_over_40_seeds(tmp_pa
             crashes.append((seed, s["touchdowns"]))
     assert alarms == []
     assert len(crashes) <= 1, crashes
+
+
+def test_a_mocap_yaw_rate_the_gyro_does_not_see_refuses_arming_with_the_reason():
+    # GIVEN poses whose heading turns at 0.5 rad/s while the vehicle sits still (a wrong rigid body, a mapping that
+    # turns another axis into yaw) WHEN the mission tries to arm THEN the pre-arm check compares the poses' yaw
+    # rate with the gyro and refuses, naming both rates; the mission is abandoned on the ground
+    sitl, s = fly(["mocap-spin@0::0.5"])
+    refusal = s["prearm_refusals"][0]
+    assert "mocap yaw rate +0.5" in refusal and "gyro" in refusal
+    assert not s["crashed"] and s["failsafes"] == [] and all(not d["airborne"] for d in s["disarms"])
+    assert not any(text == "armed" for _, text in sitl.stack.report().events)

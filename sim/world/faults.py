@@ -9,6 +9,7 @@ the start of the flight loops.
 | mocap-loss | the mocap emitter stops sending for DURATION (default: for good) | |
 | mocap-axes | the bridge sends another axis convention for DURATION | convention (default yup) |
 | mocap-jump | the poses jump ARG metres along +x for DURATION (a reflection, a swapped marker) | metres (default 5) |
+| mocap-spin | the poses' heading turns at ARG rad/s for DURATION while the vehicle does not (a wrong rigid body) | rad/s (default 0.5) |
 | mocap-restart | the mocap bridge restarts at T: silent for DURATION (default 0), then its timestamps count from ARG s (a new time base) | seconds (default 0) |
 | i2c-nack | the MPU-9250 NACKs (errno 121) for DURATION | |
 | imu-stuck | the MPU-9250 returns the same bytes for DURATION | |
@@ -28,7 +29,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-restart", "i2c-nack", "imu-stuck", "motor-efficiency",
+KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-restart", "i2c-nack", "imu-stuck", "motor-efficiency",
          "wind-gust", "loop-stall", "torque", "gcs-loss", "gyro-bias")
 
 
@@ -64,7 +65,7 @@ def parse_fault(spec: str) -> Fault:
         raise FaultSpecError(f"--fault {spec!r}: expected T >= 0 and DURATION > 0")
     arg = parts[2] if len(parts) > 2 and parts[2] != "" else None
     if kind in ("motor-efficiency", "wind-gust", "loop-stall", "torque", "gyro-bias", "mocap-restart",
-                "mocap-jump") and arg is not None:
+                "mocap-jump", "mocap-spin") and arg is not None:
         try:
             value = float(arg)
         except ValueError:
@@ -110,6 +111,8 @@ class FaultInjector:
             world.emitter.set_axes(f.arg or "yup")
         elif f.kind == "mocap-jump":
             world.emitter.offset_m = (float(f.arg or 5.0), 0.0, 0.0)
+        elif f.kind == "mocap-spin":
+            world.emitter.spin = (float(f.arg or 0.5), world.t_ns * 1e-9)
         elif f.kind == "mocap-restart":
             now = world.t_ns * 1e-9
             gap = f.duration_s or 0.0
@@ -152,6 +155,8 @@ class FaultInjector:
             world.emitter.set_axes(self._axes_before)
         elif f.kind == "mocap-jump":
             world.emitter.offset_m = (0.0, 0.0, 0.0)
+        elif f.kind == "mocap-spin":
+            world.emitter.spin = None
         elif f.kind == "i2c-nack":
             bus.clear_faults(self.imu_address)
         elif f.kind == "imu-stuck":

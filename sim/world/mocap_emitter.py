@@ -118,6 +118,7 @@ class MocapEmitter:
         self._stamp_offset_s = 0.0  # sender timestamp = capture time + this (a restarted bridge's new epoch)
 
         self.offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # a glitch added to the position (faults)
+        self.spin: tuple[float, float] | None = None  # (rad/s, since s): the reported heading turns (faults)
         self.captures = 0  # capture instants reached
         self.dropped = 0  # lost to dropout_prob
         self.paused = 0  # skipped by pause()
@@ -236,6 +237,10 @@ class MocapEmitter:
                 _rotvec_to_quat(qs * float(n[3]), qs * float(n[4]), qs * float(n[5])),
             )
         )
+        if self.spin is not None:  # a rigid body that turns in the mocap while the vehicle does not
+            rate, t0 = self.spin
+            half = 0.5 * rate * (t_capture_s - t0)
+            q_noisy = quat_mul((math.cos(half), 0.0, 0.0, math.sin(half)), q_noisy)
         p_m, q_m = from_stack(self._axes, p_noisy, q_noisy)
         datagram = self._encode(self._mav, max(0, round((t_capture_s + self._stamp_offset_s) * 1e6)), p_m, q_m)
         self._queue.append((t_capture_s + self._latency_s, datagram))
