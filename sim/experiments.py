@@ -79,11 +79,12 @@ from flightstack.config import Config, GustConfig
 from flightstack.control.gains import PidGains, reach_time_bound
 from flightstack.tools.metrics import mean_tracking_error, overshoot_pct, phase_delay_rad, rms, settling_time
 from flightstack.setpoints.missions import AttitudeSine, AttitudeStep, Circle, GoTo, Hold, Mission, Phase, Step, Takeoff
+from flightstack.control.kinds import CONTROLLER_KINDS
 from sim.sitl import Recorder, Sitl
 
 # ---------------------------------------------------------------------------------------------- constants
 
-CONTROLLERS = ("ftsmc", "pid", "asmc")
+CONTROLLERS = CONTROLLER_KINDS  # the experiments fly every kind the stack has
 ALTITUDE_M = 1.0
 TAKEOFF_MPS = 1.0
 ROLL_STEP_DEG = -30.0  # Fig. 7: initial attitude [-30 0 0] deg, desired [0 0 0]

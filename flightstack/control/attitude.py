@@ -10,6 +10,7 @@ from __future__ import annotations
 from flightstack.control.asmc import AsmcAxis
 from flightstack.control.ftsmc import FtsmcAxis
 from flightstack.control.gains import AsmcGains, FtsmcGains, PidGains
+from flightstack.control.kinds import CONTROLLER_KINDS
 from flightstack.control.pid import PidAxis
 from flightstack.messages import AttitudeSetpoint, Vec3
 from flightstack.rotation import wrap_pi
@@ -17,14 +18,13 @@ from flightstack.rotation import wrap_pi
 AxisController = FtsmcAxis | PidAxis | AsmcAxis
 AxisGains = FtsmcGains | PidGains | AsmcGains
 
-KINDS = ("ftsmc", "pid", "asmc")
 _GAIN_TYPES = {"ftsmc": FtsmcGains, "pid": PidGains, "asmc": AsmcGains}
 
 
 def check_gains(kind: str, gains: AxisGains) -> None:
-    """Raise unless `kind` is one of KINDS and `gains` is its gain type."""
+    """Raise unless `kind` is one of CONTROLLER_KINDS and `gains` is its gain type."""
     if kind not in _GAIN_TYPES:
-        raise ValueError(f"controller kind {kind!r}: expected one of {KINDS}")
+        raise ValueError(f"controller kind {kind!r}: expected one of {CONTROLLER_KINDS}")
     if not isinstance(gains, _GAIN_TYPES[kind]):
         raise TypeError(f"kind {kind!r} needs {_GAIN_TYPES[kind].__name__}, got {type(gains).__name__}")
 
