@@ -20,6 +20,7 @@ import yaml
 
 from drivers.mpu9250 import ImuNotStillError
 from flightstack import config as C
+from flightstack.config.schema import field_spec, schema_fields
 from flightstack.setpoints.missions import load_mission
 from sim.sitl import Sitl
 
@@ -34,8 +35,8 @@ def numeric_leaves(cls: type = C.Config, path: Path_ = ()) -> list[tuple[Path_, 
     """(YAML key path, int or float, the spec) of every number in the schema; lists of mappings at index 0."""
     out = []
     hints = typing.get_type_hints(cls)
-    for f in C._fields(cls):
-        md = f.metadata if f.metadata else C._external_spec(cls, f.name)
+    for f in schema_fields(cls):
+        md = field_spec(cls, f)
         tp, p = hints[f.name], path + (md.get("yaml_key") or f.name,)
         if dataclasses.is_dataclass(tp):
             out += numeric_leaves(tp, p)

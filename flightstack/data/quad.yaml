@@ -5,7 +5,7 @@
 # "ASSUMPTION" marks every constant the paper does not give; each is kept consistent with the ratios of Table 1.
 # Check a file with:  flightstack check-config config/quad.yaml [overlay.yaml ...]  (it also loads the parameter
 # overlay mavlink.params_overlay if a ground station saved one, as `run` and `sitl` do). Every number has a range:
-# see the class docstrings in flightstack/config.py.
+# see the class docstrings in flightstack/config/schema.py.
 
 vehicle:
   name: paper-quad

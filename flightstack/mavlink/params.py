@@ -1,13 +1,8 @@
-"""The YAML configuration seen as MAVLink parameters, and their persistence to the overlay YAML.
+"""The configuration's parameters over MAVLink: the store, the PARAM_VALUE encoding, persistence to the overlay.
 
-Every tunable value of the configuration gets a stable, upper-case name of at most 15 characters (pymavlink's
-`mavparm` and MAVProxy upper-case names). `param_id` is char[16], NUL-terminated only when shorter: pymavlink
-silently cuts a 17-character name to 16, so a vehicle with 16-character names could not tell a truncated name from
-an exact one. With every name at most 15 characters, an id that fills all 16 bytes is always a truncation and is
-refused ("name too long: truncated?"). All parameters travel as
-MAV_PARAM_TYPE_REAL32: under MAV_AUTOPILOT_GENERIC the clients disagree on the integer encodings
-(reference/mavlink.md §3), so integers and enumerations are sent as floats (an enumeration as its index).
-Values are in YAML units (degrees where the YAML key says `_deg`), i.e. what `config_to_dict` returns.
+The table itself (names, YAML key paths, live/restart/locked/readonly, units, the overlay rule) describes the
+configuration and lives in `flightstack.config.params_table`; its names are re-exported here for callers. Every
+parameter travels as MAV_PARAM_TYPE_REAL32 (see that module for why integers and enumerations are floats).
 
 The table is fixed when the store is built (the count and the index -> name mapping must not change after a
 client has synchronised). A set is checked cheaply first (name, type, finite, integer, armed lock), then validated
@@ -15,22 +10,15 @@ by `flightstack.config.from_dict` on a modified copy of the whole configuration,
 loader applies and a refusal names the key. Accepted values are persisted to the overlay YAML (only the keys that
 were set, merged into whatever the file held), written atomically: temp file, fsync, rename, fsync of the folder.
 
-How a value takes effect (`ParamSpec.apply`):
-- "live": now. The gains of the running controller kind go through the controllers' bumpless `set_gains`; the
-  MAVLink timeouts and budget are read by the endpoint. Gains of a controller kind that is not running are saved
-  and used when that kind is selected.
-- "restart": saved now, used at the next start (the runtime builds those objects once).
-- "locked": like "restart", and refused while armed (loop rates, motor geometry and outputs, sensor set-up, the
-  geofence: a fence widened in the air would remove the containment the flight was armed with).
-- "readonly": reported, never settable over MAVLink (the output pulses PWM_MIN_US, PWM_MAX_US, PWM_DISARM_US: the
-  disarmed pulse is what every exit path and ExecStopPost write, from the first PWM open of the next start, so a
-  ground station must not be able to make it a throttle value). Change them in the YAML.
+How a value takes effect (`ParamSpec.apply`): "live" now (the gains of the running controller kind go through the
+controllers' bumpless `set_gains`; gains of a kind that is not running are saved and used when that kind is
+selected), "restart" at the next start, "locked" at the next start and refused while armed, "readonly" never
+settable over MAVLink (the output pulses: change them in the YAML).
 
 The overlay holds only keys MAVLink may set. An overlay that holds any other key (an old overlay from before a
 parameter became read-only, a hand edit) is refused when the configuration is loaded (`check_overlay`), naming
 the file and the key, instead of being applied or silently re-persisted.
 """
-
 from __future__ import annotations
 
 import copy
@@ -44,65 +32,15 @@ from typing import Any
 
 import yaml
 
-from flightstack.config import Config, ConfigError, config_to_dict, from_dict, load_config, read_yaml
+from flightstack.config import (Config, ConfigError, config_to_dict, from_dict, load_layered, params_overlay_path,
+                                read_yaml)
+# The table describes the configuration; its names stay importable from here for existing callers.
+from flightstack.config.params_table import (APPLY_KINDS, MAX_NAME_LEN, OPTIONAL, REAL32, KeyPath,  # noqa: F401
+                                             ParamSpec, build_table, check_overlay, cut_at_list, get_path,
+                                             loader_key, set_path)
 
-#: MAV_PARAM_TYPE_REAL32, the only parameter type this vehicle uses.
-REAL32 = 9
-#: param_id is char[16] on the wire; our names are one shorter so that a 16-byte id is always a truncation.
-MAX_NAME_LEN = 15
+#: param_id is char[16] on the wire (MAX_NAME_LEN is one shorter, so that a 16-byte id is always a truncation).
 PARAM_ID_BYTES = 16
-#: ParamSpec.apply values (see the module docstring).
-APPLY_KINDS = ("live", "restart", "locked", "readonly")
-
-Path_ = tuple[Any, ...]  # a key path into config_to_dict(cfg): str keys and int list indices
-
-_ATT_AXES = (("roll", "R"), ("pitch", "P"), ("yaw", "Y"))
-_POS_AXES = (("x", "X"), ("y", "Y"), ("z", "Z"))
-_FTSMC = (("kp1", "KP1"), ("alpha", "ALPHA"), ("kp2", "KP2"), ("ki", "KI"), ("kd", "KD"), ("beta", "BETA"),
-          ("band", "BAND"))
-_PID = (("kp1", "KP1"), ("kp2", "KP2"), ("ki", "KI"), ("kd", "KD"))
-_ASMC = (("lam", "LAM"), ("eta", "ETA"), ("k0", "K0"), ("gamma", "GAM"), ("phi", "PHI"))
-_KINDS = ("ftsmc", "pid", "asmc")
-_AXES_ENUM = ("ned", "nwu", "zup", "yup")
-_SPIN = {1.0: "ccw", -1.0: "cw"}
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One parameter: its MAVLink name, where it lives in the YAML, how it is encoded and applied.
-
-    kind: "float", "int" (the float must be integral) or "enum" (choices: param value -> YAML value).
-    apply: "live", "restart", "locked" or "readonly" (see the module docstring)."""
-
-    name: str
-    path: Path_
-    kind: str = "float"
-    apply: str = "restart"
-    choices: tuple[tuple[float, Any], ...] = ()
-    unit: str = ""
-
-    def encode(self, yaml_value: Any) -> float:
-        """YAML value -> the float sent in PARAM_VALUE."""
-        if self.kind == "enum":
-            for number, choice in self.choices:
-                if choice == yaml_value:
-                    return number
-            return math.nan
-        return float(yaml_value)
-
-    def decode(self, number: float) -> Any:
-        """Wire float (already rounded to float32's shortest decimal) -> YAML value; ValueError names the rule."""
-        if self.kind == "enum":
-            for n, choice in self.choices:
-                if n == number:
-                    return choice
-            allowed = ", ".join(f"{n:g}={c}" for n, c in self.choices)
-            raise ValueError(f"expected one of {allowed}, found {number:g}")
-        if self.kind == "int":
-            if number != int(number):
-                raise ValueError(f"expected an integer, found {number:g}")
-            return int(number)
-        return float(number)
 
 
 @dataclass(frozen=True)
@@ -153,200 +91,17 @@ def float32_shortest(value: float) -> float:
     return f32
 
 
-def _get(data: Any, path: Path_) -> Any:
-    for key in path:
-        data = data[key]
-    return data
-
-
-def _set(data: Any, path: Path_, value: Any) -> None:
-    for key in path[:-1]:
-        data = data[key]
-    data[path[-1]] = value
-
-
-def _has(data: Any, path: Path_) -> bool:
-    try:
-        _get(data, path)
-    except (KeyError, IndexError, TypeError):
-        return False
-    return True
-
-
-def build_table(data: dict[str, Any]) -> tuple[ParamSpec, ...]:
-    """The parameter table for a configuration (as `config_to_dict` returns it). Its order is the index order.
-
-    Entries whose key is absent from `data` are skipped, so a key the loader adds later (see OPTIONAL) appears
-    without a code change; the table for one configuration never changes while the vehicle runs."""
-    t: list[ParamSpec] = []
-    add = t.append
-    kinds = tuple((float(i), k) for i, k in enumerate(_KINDS))
-    for loop, short, axes in (("attitude", "ATT", _ATT_AXES), ("position", "POS", _POS_AXES)):
-        base = ("control", loop)
-        add(ParamSpec(f"{short}_CTRL", base + ("controller",), "enum", "restart", kinds))
-        for axis, a in axes:
-            for key, k in _FTSMC:
-                add(ParamSpec(f"{short}_{a}_{k}", base + (axis, key), apply="live"))
-        for axis, a in axes:
-            for key, k in _PID:
-                add(ParamSpec(f"{short}_PID_{a}_{k}", base + ("pid", axis, key), apply="live"))
-        for axis, a in axes:
-            for key, k in _ASMC:
-                add(ParamSpec(f"{short}_ASMC_{a}_{k}", base + ("asmc", axis, key), apply="live"))
-        add(ParamSpec(f"{short}_DCUT_HZ", base + ("derivative_cutoff_hz",), unit="Hz"))
-    c = ("control", "attitude")
-    add(ParamSpec("ATT_TRQ_MAX_NM", c + ("torque_limit_nm",), unit="N m"))
-    add(ParamSpec("ATT_YTRQ_MAX_NM", c + ("yaw_torque_limit_nm",), unit="N m"))
-    c = ("control", "position")
-    add(ParamSpec("POS_TILTMAX_DEG", c + ("max_tilt_deg",), unit="deg"))
-    add(ParamSpec("POS_ACC_MAX", c + ("accel_limit_mps2",), unit="m/s^2"))
-    add(ParamSpec("POS_U1_MIN", c + ("u1_min_mps2",), unit="m/s^2"))
-    add(ParamSpec("POS_U1_MAX", c + ("u1_max_mps2",), unit="m/s^2"))
-    for key, name in (("kp", "EST_KP"), ("ki", "EST_KI"), ("accel_gate_frac", "EST_ACC_GATE"),
-                      ("mocap_yaw_gain", "EST_YAW_GAIN"), ("mocap_accel_cutoff_hz", "EST_ACC_CUT_HZ"),
-                      ("velocity_bandwidth_hz", "EST_VEL_BW_HZ")):
-        add(ParamSpec(name, ("estimator", key)))
-    add(ParamSpec("LOOP_ATT_HZ", ("loops", "attitude_hz"), apply="locked", unit="Hz"))
-    add(ParamSpec("LOOP_POS_HZ", ("loops", "position_hz"), apply="locked", unit="Hz"))
-    for key, name, unit in (("pulse_min_us", "PWM_MIN_US", "us"), ("pulse_max_us", "PWM_MAX_US", "us"),
-                            ("disarmed_pulse_us", "PWM_DISARM_US", "us")):
-        add(ParamSpec(name, ("output", key), apply="readonly", unit=unit))  # YAML only (module docstring)
-    add(ParamSpec("MOT_THST_EXPO", ("output", "thrust_expo"), apply="locked"))
-    add(ParamSpec("PWM_RATE_HZ", ("output", "pwm_rate_hz"), apply="locked", unit="Hz"))
-    add(ParamSpec("PWM_OSC_HZ", ("pwm", "oscillator_hz"), apply="locked", unit="Hz"))
-    v = ("vehicle",)
-    add(ParamSpec("VEH_MASS_KG", v + ("mass_kg",), unit="kg"))
-    add(ParamSpec("VEH_GRAVITY", v + ("gravity_mps2",), unit="m/s^2"))
-    for i, axis in enumerate("XYZ"):
-        add(ParamSpec(f"VEH_I{axis}{axis}", v + ("inertia_kgm2", i), unit="kg m^2"))
-    add(ParamSpec("VEH_YAW_MOM_M", v + ("yaw_moment_m",), apply="locked", unit="m"))
-    add(ParamSpec("MOT_THR_MAX_N", v + ("thrust_max_n",), apply="locked", unit="N"))
-    for i, axis in enumerate(("X", "Y", "Z", "R", "P", "YAW")):
-        add(ParamSpec(f"VEH_DRAG_{axis}", v + ("drag_per_s", i), unit="1/s"))
-    for i in range(len(data.get("vehicle", {}).get("motors", ()))):
-        m = v + ("motors", i)
-        add(ParamSpec(f"MOT{i + 1}_X", m + ("position_m", 0), apply="locked", unit="m"))
-        add(ParamSpec(f"MOT{i + 1}_Y", m + ("position_m", 1), apply="locked", unit="m"))
-        add(ParamSpec(f"MOT{i + 1}_SPIN", m + ("spin",), "enum", "locked", tuple(_SPIN.items())))
-        add(ParamSpec(f"MOT{i + 1}_CH", m + ("channel",), "int", "locked"))
-    i_ = ("imu",)
-    add(ParamSpec("IMU_DLPF", i_ + ("dlpf_cfg",), "int", "locked"))
-    add(ParamSpec("IMU_GYRO_FS_DPS", i_ + ("gyro_fs_dps",), "int", "locked", unit="deg/s"))
-    add(ParamSpec("IMU_ACC_FS_G", i_ + ("accel_fs_g",), "int", "locked", unit="g"))
-    for i, axis in enumerate("RPY"):
-        add(ParamSpec(f"IMU_ROT_{axis}_DEG", i_ + ("mounting_rpy_deg", i), apply="locked", unit="deg"))
-    add(ParamSpec("IMU_RECHECK_S", i_ + ("recheck_period_s",), unit="s"))
-    add(ParamSpec("IMU_CAL_N", i_ + ("calibration_samples",), "int", "locked"))
-    add(ParamSpec("MOC_AXES", ("mocap", "axes"), "enum", "locked", tuple((float(i), a) for i, a in
-                                                                       enumerate(_AXES_ENUM))))
-    add(ParamSpec("MOC_VEL_CUT_HZ", ("mocap", "velocity_cutoff_hz"), unit="Hz"))
-    add(ParamSpec("MOC_TIMEOUT_S", ("mocap", "timeout_s"), unit="s"))
-    sa = ("safety",)
-    pa = sa + ("prearm",)
-    for key, name, unit in (("max_tilt_deg", "SAF_PA_TILT_DEG", "deg"), ("max_gyro_rads", "SAF_PA_GYRO", "rad/s"),
-                            ("max_estimator_error_deg", "SAF_PA_EST_DEG", "deg"),
-                            ("max_mocap_age_s", "SAF_PA_MOCAGE_S", "s"), ("min_mocap_rate_hz", "SAF_PA_MOC_HZ", "Hz"),
-                            ("max_mocap_tilt_error_deg", "SAF_PA_MTLT_DEG", "deg"),
-                            ("max_mocap_yaw_rate_error_rads", "SAF_PA_MYAWRATE", "rad/s"),
-                            ("max_lateness_p99_us", "SAF_PA_LATE_US", "us")):
-        add(ParamSpec(name, pa + (key,), unit=unit))
-    for key, name, kind, unit in (("mocap_ride_through_s", "SAF_MOC_RIDE_S", "float", "s"),
-                                  ("blind_descent_mps", "SAF_BLIND_MPS", "float", "m/s"),
-                                  ("imu_max_consecutive_failures", "SAF_IMU_FAILS", "int", ""),
-                                  ("imu_stuck_samples", "SAF_IMU_STUCK", "int", ""),
-                                  ("tipover_tilt_deg", "SAF_TIP_DEG", "float", "deg"),
-                                  ("tipover_time_s", "SAF_TIP_S", "float", "s"),
-                                  ("overrun_window_s", "SAF_OVR_WIN_S", "float", "s"),
-                                  ("overrun_max_per_window", "SAF_OVR_MAX", "int", ""),
-                                  ("estimator_divergence_deg", "SAF_DIV_DEG", "float", "deg"),
-                                  ("estimator_divergence_time_s", "SAF_DIV_S", "float", "s"),
-                                  ("sliding_trigger", "SAF_SMC_TRIG", "float", "rad/s"),
-                                  ("sliding_band", "SAF_SMC_BAND", "float", "rad/s"),
-                                  ("sliding_slack_s", "SAF_SMC_SLACK_S", "float", "s"),
-                                  ("link_hold_s", "SAF_LINK_HOLD_S", "float", "s"),
-                                  ("mocap_innovation_m", "SAF_MOC_INNOV_M", "float", "m")):
-        add(ParamSpec(name, sa + (key,), kind, unit=unit))
-    for bound in ("min", "max"):
-        for i, axis in enumerate("XYZ"):
-            add(ParamSpec(f"SAF_GF_{bound.upper()}_{axis}", sa + (f"geofence_{bound}_m", i), apply="locked", unit="m"))
-    add(ParamSpec("MAV_SYS_ID", ("mavlink", "system_id"), "int", "restart"))
-    add(ParamSpec("MAV_HB_TMOUT_S", ("mavlink", "heartbeat_timeout_s"), apply="live", unit="s"))
-    add(ParamSpec("MAV_OB_TMOUT_S", ("mavlink", "offboard_timeout_s"), apply="live", unit="s"))
-    add(ParamSpec("MAV_MAX_MSGS", ("mavlink", "max_messages_per_tick"), "int", "live"))
-    t.extend(OPTIONAL)
-    table = tuple(p for p in t if _has(data, p.path))
-    names = [p.name for p in table]
-    assert len(set(names)) == len(names), "duplicate parameter names"
-    assert all(len(n) <= MAX_NAME_LEN and n == n.upper() for n in names), "parameter name too long or lower-case"
-    assert all(p.apply in APPLY_KINDS for p in table), "unknown apply kind"
-    return table
-
-
-#: Keys the GCS setpoint source uses if the configuration has them (proposed `mavlink:` keys; skipped otherwise).
-OPTIONAL: tuple[ParamSpec, ...] = (
-    ParamSpec("MIS_TKO_ALT_M", ("mavlink", "takeoff_altitude_m"), apply="live", unit="m"),
-    ParamSpec("MIS_TKO_SPD_MPS", ("mavlink", "takeoff_speed_mps"), apply="live", unit="m/s"),
-    ParamSpec("MIS_LND_SPD_MPS", ("mavlink", "land_speed_mps"), apply="live", unit="m/s"),
-    ParamSpec("MIS_SPEED_MPS", ("mavlink", "cruise_speed_mps"), apply="live", unit="m/s"),
-    ParamSpec("MIS_OB_LAND_S", ("mavlink", "offboard_loss_land_s"), apply="live", unit="s"),
-)
-
-
 def overlay_path_for(cfg: Config) -> Path:
-    """mavlink.params_overlay resolved against the folder of the first configuration file (config/quad.yaml)."""
-    p = Path(cfg.mavlink.params_overlay)
-    if p.is_absolute() or not cfg.sources:
-        return p
-    return Path(cfg.sources[0]).resolve().parent / p
+    """mavlink.params_overlay resolved against the folder of the first configuration file (config/quad.yaml):
+    `flightstack.config.params_overlay_path`."""
+    return params_overlay_path(cfg)
 
 
 def load_config_with_overlay(paths: Sequence[str | Path]) -> Config:
     """The configuration files with the parameter overlay appended if that file exists: the layering of every
     command, `flightstack.config.load_layered` (kept here for existing callers; the overlay's keys are checked
     there with `check_overlay`)."""
-    from flightstack.config import load_layered
-
     return load_layered(paths)
-
-
-def _cut(path: Path_) -> Path_:
-    """A key path cut at its first list index: lists replace as a whole in an overlay merge, so an override of
-    one element is stored (and checked) as the whole list."""
-    for n, key in enumerate(path):
-        if isinstance(key, int):
-            return path[:n]
-    return path
-
-
-def check_overlay(source: str | Path, overrides: Any, table: Sequence[ParamSpec]) -> list[str]:
-    """The problems of a parameter overlay: every key in it must be one that MAVLink may set (a parameter of
-    `table` that is not read-only). One problem per offending key, in the loader's format
-    "<file>: <key>: expected ..., found ..."; [] if the overlay is acceptable (an empty file is)."""
-    if overrides is None:
-        return []
-    if not isinstance(overrides, dict):
-        return [f"{source}: expected a mapping of parameter keys at the top level, found {type(overrides).__name__}"]
-    roots = {_cut(p.path) for p in table if p.apply != "readonly"}
-    readonly = {_cut(p.path): p.name for p in table if p.apply == "readonly"}
-    problems: list[str] = []
-
-    def walk(node: dict[Any, Any], prefix: Path_) -> None:
-        for key, value in node.items():
-            path = prefix + (key,)
-            if path in roots:
-                continue
-            if isinstance(value, dict) and any(r[:len(path)] == path for r in roots):
-                walk(value, path)
-                continue
-            if path in readonly:
-                why = f"{readonly[path]} is read-only over MAVLink: set it in the base configuration"
-            else:
-                why = "not a MAVLink parameter: set it in the base configuration"
-            problems.append(f"{source}: {loader_key(path)}: expected only keys that MAVLink may set ({why}, "
-                            f"and delete it here), found {value!r}")
-
-    walk(overrides, ())
-    return problems
 
 
 def write_atomic(path: Path, text: str) -> None:
@@ -419,7 +174,7 @@ class ParamStore:
     def value(self, index: int) -> float:
         """The current value of parameter `index` as the float sent on the wire."""
         spec = self.table[index]
-        return spec.encode(_get(self._data, spec.path))
+        return spec.encode(get_path(self._data, spec.path))
 
     def value_by_name(self, name: str) -> float:
         i = self._index[name]
@@ -449,7 +204,7 @@ class ParamStore:
         except ValueError as exc:
             return Rejection(name, index, f"{name}: {exc}")
         data = copy.deepcopy(self._data)
-        _set(data, spec.path, yaml_value)
+        set_path(data, spec.path, yaml_value)
         return PendingSet(index, spec, yaml_value, data)
 
     def validate(self, pending: PendingSet) -> ValidatedSet | Rejection:
@@ -468,14 +223,14 @@ class ParamStore:
         old = self.cfg
         self._data = p.data
         self.cfg = validated.cfg
-        cut = _cut(p.spec.path)  # lists replace as a whole in an overlay merge
+        cut = cut_at_list(p.spec.path)  # lists replace as a whole in an overlay merge
         node = self._overrides
         for key in cut[:-1]:
             nxt = node.get(key)
             if not isinstance(nxt, dict):
                 nxt = node[key] = {}
             node = nxt
-        node[cut[-1]] = copy.deepcopy(_get(p.data, cut))
+        node[cut[-1]] = copy.deepcopy(get_path(p.data, cut))
         self.revision += 1
         return old
 
@@ -531,11 +286,3 @@ def overlay_text(overrides: dict[str, Any]) -> str:
 def save_overlay(path: str | Path, overrides: dict[str, Any]) -> None:
     """Serialise and write the overlay atomically (a plain function: may run in a worker process)."""
     write_atomic(Path(path), overlay_text(overrides))
-
-
-def loader_key(path: Path_) -> str:
-    """A key path as the loader names it in its problems: vehicle.motors[0].position_m[1]."""
-    out = ""
-    for key in path:
-        out += f"[{key}]" if isinstance(key, int) else (f".{key}" if out else str(key))
-    return out

@@ -1,7 +1,8 @@
 """MAVLink 2 message signing: the key file, and signing set up on pymavlink MAVLink objects.
 
 Key file: one line of 64 hexadecimal characters, the 32-byte secret key itself (not a passphrase), mode 0600.
-`load_key` refuses a file that group or others may read or write (`st_mode & 0o077`).
+`load_key` (`flightstack.config.keyfile.read_key`, which the configuration check uses too) refuses a file that
+group or others may read or write (`st_mode & 0o077`).
 
 Policy (`setup_signing`): outgoing frames are signed; an incoming frame is accepted only if its signature is
 valid and its timestamp newer than the last one of its stream (link id, system, component) or, for a stream not
@@ -49,7 +50,6 @@ import hashlib
 import json
 import math
 import os
-import stat
 import sys
 import time
 import types
@@ -57,9 +57,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from flightstack.config import ConfigError
+from flightstack.config.errors import ConfigError
+# The key file is read by the configuration check too; its names stay importable from here for existing callers.
+from flightstack.config.keyfile import KEY_BYTES, KeyFileError, key_path_for, read_key  # noqa: F401
 
-KEY_BYTES = 32
 _EPOCH_2015_S = 1420070400  # 2015-01-01T00:00:00Z, the MAVLink signing epoch
 _NEW_STREAM_WINDOW = 6000 * 1000  # 60 s in 10 µs units: pymavlink's acceptance window for a new stream
 _MSG_ID_RADIO_STATUS = 109
@@ -76,45 +77,10 @@ _TICKS_PER_S = 100_000  # signing timestamp units (10 µs) per second
 _MAX_TIMESTAMP = (1 << 48) - 1
 
 
-class KeyFileError(ConfigError, ValueError):
-    """The key file is missing, malformed or readable by others (a configuration error: one line, no traceback)."""
-
-    def __init__(self, message: str):
-        super().__init__([message])
-
-
 def load_key(path: str | Path) -> bytes:
-    """The 32-byte secret key from `path` (64 hex characters, whitespace around them ignored).
-
-    Raises KeyFileError if the file is missing, not a regular file (a FIFO would block the read), not 64 hex
-    characters, or accessible by group/others."""
-    p = Path(path)
-    try:
-        st = p.stat()
-    except (OSError, ValueError) as exc:
-        raise KeyFileError(f"signing key file {p}: {getattr(exc, 'strerror', None) or exc}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise KeyFileError(f"signing key file {p} is not a regular file")
-    if st.st_mode & 0o077:
-        raise KeyFileError(f"signing key file {p} is accessible by group or others (mode "
-                           f"{stat.S_IMODE(st.st_mode):04o}); run: chmod 600 {p}")
-    try:
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
-        try:
-            if not stat.S_ISREG(os.fstat(fd).st_mode):  # replaced since the stat above
-                raise KeyFileError(f"signing key file {p} is not a regular file")
-            raw = os.read(fd, 4 * KEY_BYTES + 64)  # a key line and some whitespace; more is not a key file
-        finally:
-            os.close(fd)
-    except OSError as exc:
-        raise KeyFileError(f"signing key file {p}: {exc.strerror or exc}") from None
-    text = raw.decode("ascii", errors="replace").strip()
-    if len(text) != 2 * KEY_BYTES:
-        raise KeyFileError(f"signing key file {p}: expected {2 * KEY_BYTES} hex characters, got {len(text)}")
-    try:
-        return bytes.fromhex(text)
-    except ValueError:
-        raise KeyFileError(f"signing key file {p}: not hexadecimal") from None
+    """The 32-byte secret key from `path` (`flightstack.config.keyfile.read_key`: 64 hex characters, a regular
+    file readable by its owner only). Raises KeyFileError."""
+    return read_key(path)
 
 
 def generate_key(path: str | Path) -> bytes:
@@ -159,17 +125,6 @@ def keygen_command(path: str | Path) -> int:
         return 1
     print(usage_text(path, key), end="")
     return 0
-
-
-def key_path_for(cfg: Any) -> Path | None:
-    """mavlink.signing_key_file resolved against the first configuration file's folder; None = signing off."""
-    name = cfg.mavlink.signing_key_file
-    if not name:
-        return None
-    p = Path(name)
-    if p.is_absolute() or not cfg.sources:
-        return p
-    return Path(cfg.sources[0]).resolve().parent / p
 
 
 def to_timestamp(unix_s: float) -> int:
