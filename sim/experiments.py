@@ -244,10 +244,14 @@ def case_config(base: Config, case: Case) -> Config:
     else:
         pos = dataclasses.replace(pos, controller=case.controller)
     if case.beta is not None:
+        ftsmc = att.ftsmc
         att = dataclasses.replace(
             att,
-            roll=dataclasses.replace(att.roll, beta=case.beta),
-            pitch=dataclasses.replace(att.pitch, beta=case.beta),
+            ftsmc=dataclasses.replace(
+                ftsmc,
+                roll=dataclasses.replace(ftsmc.roll, beta=case.beta),
+                pitch=dataclasses.replace(ftsmc.pitch, beta=case.beta),
+            ),
         )
     sim = base.sim
     plant = sim.plant
@@ -449,7 +453,7 @@ def _measure_roll_step(
     m["u2_rms_tail_nm"] = ixx * rms(arr["att_u2"][tail] - arr["att_u2"][tail].mean())
     m["roll_std_tail_deg"] = math.degrees(float(np.std(arr["att_roll"][tail])))
     if cfg.control.attitude.controller == "ftsmc":
-        g = cfg.control.attitude.roll
+        g = cfg.control.attitude.ftsmc.roll
         s = arr["att_s_roll"][w]
         s0 = float(s[0])
         m["reach_time_bound_s"] = reach_time_bound(g, s0)  # (15), delta = 0 as in the paper (IV-B)
@@ -530,7 +534,7 @@ def _measure_pos_step(
     m["settling_s"] = settling_time(tt, x, target, SETTLE_BAND)
     m["overshoot_pct"] = overshoot_pct(tt, x, target)
     if cfg.control.position.controller == "ftsmc":
-        g = cfg.control.position.x
+        g = cfg.control.position.ftsmc.x
         s = arr["pos_s_x"][w]
         m["reach_time_bound_s"] = reach_time_bound(g, float(s[0]))
         m["reach_time_s"] = _reach_time(tt, s, float(s[0]))

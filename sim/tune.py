@@ -86,9 +86,9 @@ class TuneResult:
 def starting_gains(cfg: Config, loop: str) -> FtsmcGains:
     """The PID gains of the loop's first axis renamed by (25), alpha = beta = 1, the configuration's band."""
     if loop == "attitude":
-        pid, band = cfg.control.attitude.pid.roll, cfg.control.attitude.roll.band
+        pid, band = cfg.control.attitude.pid.roll, cfg.control.attitude.ftsmc.roll.band
     else:
-        pid, band = cfg.control.position.pid.x, cfg.control.position.x.band
+        pid, band = cfg.control.position.pid.x, cfg.control.position.ftsmc.x.band
     return ftsmc_from_pid(pid, alpha=1.0, beta=1.0, band=band)
 
 
@@ -96,7 +96,7 @@ def with_gains(cfg: Config, loop: str, g: FtsmcGains) -> Config:
     """cfg with the finite-time gains g on the tuned axes (roll and pitch, or x and y)."""
     a, b = AXES[loop]
     section = getattr(cfg.control, loop)
-    section = dataclasses.replace(section, **{a: g, b: g})
+    section = dataclasses.replace(section, ftsmc=dataclasses.replace(section.ftsmc, **{a: g, b: g}))
     return dataclasses.replace(cfg, control=dataclasses.replace(cfg.control, **{loop: section}))
 
 
@@ -252,7 +252,7 @@ def overlay_yaml(result: TuneResult, command: str = "flightstack tune") -> str:
         "beta": g.beta,
         "band": g.band,
     }
-    doc = {"control": {result.loop: {axis: dict(gains) for axis in AXES[result.loop]}}}
+    doc = {"control": {result.loop: {"ftsmc": {axis: dict(gains) for axis in AXES[result.loop]}}}}
     start, best = result.start.objective, result.best.objective
     head = [
         f"# Finite-time gains of the {result.loop} loop tuned in SITL by `{command}` (sim/tune.py).",

@@ -50,11 +50,11 @@ def test_from_pid_prints_an_overlay_that_check_config_accepts(tmp_path, capsys):
     overlay = tmp_path / "ft.yaml"
     overlay.write_text(text)
     doc = yaml.safe_load(text)
-    roll = doc["control"]["attitude"]["roll"]
+    roll = doc["control"]["attitude"]["ftsmc"]["roll"]
     # (25): K_P1 = a, K_P2 = d, K_I = c, K_D = K_D
     assert (roll["kp1"], roll["kp2"], roll["ki"], roll["kd"], roll["beta"]) == (3.0, 9.5, 3.7, 0.1, 0.9)
     cfg = load_config([QUAD, str(overlay)])
-    assert cfg.control.attitude.yaw.kp2 == 9.5
+    assert cfg.control.attitude.ftsmc.yaw.kp2 == 9.5
 
 
 def test_optional_config_applies_only_when_present(tmp_path, capsys):
@@ -63,7 +63,7 @@ def test_optional_config_applies_only_when_present(tmp_path, capsys):
             "--axis", "roll", "--error-deg", "30", "--json"]
     assert main(args) == 0  # missing: ignored
     base = json.loads(capsys.readouterr().out)["reach_time_s"]
-    over.write_text("control:\n  attitude:\n    roll: {kp2: 20.0}\n")
+    over.write_text("control:\n  attitude:\n    ftsmc:\n      roll: {kp2: 20.0}\n")
     assert main(args) == 0  # present: a stronger reaching gain shortens the bound (15)
     assert json.loads(capsys.readouterr().out)["reach_time_s"] < base
 

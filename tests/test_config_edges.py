@@ -115,11 +115,11 @@ def fly_edge(name: str, value: float) -> str:
 
 # Edges that crashed or hung the stack before they were bounded, flown in the default run.
 ONCE_BROKEN = [
-    "control.attitude.roll.kp2",               # 5e-324: ZeroDivisionError in the reach-time bound (15), in flight
+    "control.attitude.ftsmc.roll.kp2",               # 5e-324: ZeroDivisionError in the reach-time bound (15), in flight
     "estimator.kp",                            # 1e308 overflowed in the attitude tick: now <= 10
     "output.pwm_rate_hz",                      # 24 Hz hung the lockstep world (PWM latch rounded to the ns)
     "control.attitude.asmc.roll.phi",          # 5e-324: s / phi infinite
-    "control.position.x.band",                 # B^(b-3) of (4a) overflows for a vanishing band
+    "control.position.ftsmc.x.band",                 # B^(b-3) of (4a) overflows for a vanishing band
     "sim.disturbance.random_force_period_s",   # 1e-9 s: an event per ns
     "sim.step_s",
 ]

@@ -235,7 +235,7 @@ CASES: list[tuple[str, Builder, tuple[str, ...]]] = [
     ("unknown top-level key", sub("vehicle:", "vehicel:"), ("vehicel", "unknown key")),
     ("integer key", text(QUAD_TEXT + "\n1: one\n"), ("1", "unknown key")),
     ("unknown vehicle key", sub("  mass_kg: 1.2", "  mas_kg: 1.2"), ("vehicle.mas_kg",)),
-    ("unknown gain", sub("roll:  {kp1: 6.0,", "roll:  {kp3: 6.0,"), ("control.attitude.roll.kp3",)),
+    ("unknown gain", sub("roll:  {kp1: 6.0,", "roll:  {kp3: 6.0,"), ("control.attitude.ftsmc.roll.kp3",)),
     ("unknown motor key", sub("spin: ccw, channel: 0}", "spin: ccw, chanel: 0}"), ("vehicle.motors[0]",)),
     ("unknown prearm key", sub("    max_gyro_rads: 0.1", "    max_gyro_rad: 0.1"), ("safety.prearm.max_gyro_rad",)),
     ("unknown gust key", setting("sim.disturbance.gusts", [{"start_s": 1, "duration_s": 1, "wind_mps": [1, 0, 0],
@@ -287,7 +287,7 @@ CASES: list[tuple[str, Builder, tuple[str, ...]]] = [
     (".inf", sub("mass_kg: 1.2", "mass_kg: .inf"), ("vehicle.mass_kg", "finite")),
     ("-.inf", sub("com_roll_z: 12.28", "com_roll_z: -.inf"), ("sim.plant.com_roll_z", "finite")),
     (".Inf in a list", sub("inertia_kgm2: [0.054241,", "inertia_kgm2: [.Inf,"), ("vehicle.inertia_kgm2[0]",)),
-    ("1e999", sub("roll:  {kp1: 6.0,", "roll:  {kp1: 1e999,"), ("control.attitude.roll.kp1", "finite")),
+    ("1e999", sub("roll:  {kp1: 6.0,", "roll:  {kp1: 1e999,"), ("control.attitude.ftsmc.roll.kp1", "finite")),
     ("-1e999", sub("home_alt_m: 488.0", "home_alt_m: -1e999"), ("mavlink.home_alt_m", "finite")),
     ("nan inside a gust", sub("gusts: []", "gusts: [{start_s: 1, duration_s: 1, wind_mps: [.nan, 0, 0]}]"),
      ("sim.disturbance.gusts[0].wind_mps[0]",)),
@@ -307,10 +307,10 @@ CASES: list[tuple[str, Builder, tuple[str, ...]]] = [
     ("estimator kp 1e308", setting("estimator.kp", 1e308), ("estimator.kp", "<= 10")),
     ("estimator kp 0", setting("estimator.kp", 0.0), ("estimator.kp", ">= 0.01")),
     ("estimator ki 1e300", setting("estimator.ki", 1e300), ("estimator.ki",)),
-    ("gain above 1000", setting("control.position.x.kp2", 5000.0), ("control.position.x.kp2", "<= 1000")),
-    ("vanishing band", setting("control.position.x.band", 1e-300), ("control.position.x.band",)),
+    ("gain above 1000", setting("control.position.ftsmc.x.kp2", 5000.0), ("control.position.ftsmc.x.kp2", "<= 1000")),
+    ("vanishing band", setting("control.position.ftsmc.x.band", 1e-300), ("control.position.ftsmc.x.band",)),
     ("ASMC phi 1e-9", setting("control.attitude.asmc.roll.phi", 1e-9), ("control.attitude.asmc.roll.phi",)),
-    ("exponent above 1", setting("control.attitude.roll.beta", 1.5), ("control.attitude.roll.beta", "<= 1")),
+    ("exponent above 1", setting("control.attitude.ftsmc.roll.beta", 1.5), ("control.attitude.ftsmc.roll.beta", "<= 1")),
     ("cutoff above Nyquist", setting("control.attitude.derivative_cutoff_hz", 150.0),
      ("control.attitude.derivative_cutoff_hz", "half")),
     ("u1_max beyond the motors", setting("control.position.u1_max_mps2", 19.0), ("control.position.u1_max_mps2",)),
@@ -383,8 +383,8 @@ CASES: list[tuple[str, Builder, tuple[str, ...]]] = [
     ("negative seed", setting("sim.seed", -1), ("sim.seed",)),
     ("gyro bias 1 rad/s", setting("sim.imu.gyro_bias_rads", [1.0, 0.0, 0.0]), ("sim.imu.gyro_bias_rads[0]",)),
     # --- overlays: the message names the file that set the value
-    ("bad value in an overlay", overlay("control:\n  attitude:\n    pitch: {kd: x}\n"),
-     ("control.attitude.pitch.kd",)),
+    ("bad value in an overlay", overlay("control:\n  attitude:\n    ftsmc:\n      pitch: {kd: x}\n"),
+     ("control.attitude.ftsmc.pitch.kd",)),
     ("overlay breaks a cross-key rule", overlay("output: {disarmed_pulse_us: 1050.0, pulse_min_us: 1000.0}\n"),
      ("output.disarmed_pulse_us",)),
     ("overlay of garbage", overlay(GARBAGE.decode("latin-1")), ("line",)),
@@ -469,8 +469,8 @@ def test_anchors_and_merge_keys_in_moderation_are_fine(tmp_path):
     p = tmp_path / "anchors.yaml"
     p.write_text(doc)
     cfg = C.load_config(p)
-    assert cfg.control.attitude.pitch == cfg.control.attitude.roll
-    assert cfg.control.attitude.yaw.kp2 == 8.0 and cfg.control.attitude.yaw.kp1 == 6.0
+    assert cfg.control.attitude.ftsmc.pitch == cfg.control.attitude.ftsmc.roll
+    assert cfg.control.attitude.ftsmc.yaw.kp2 == 8.0 and cfg.control.attitude.ftsmc.yaw.kp1 == 6.0
 
 
 def test_alias_bomb_is_refused_at_the_first_alias_past_the_cap():
@@ -557,12 +557,12 @@ def test_check_config_reads_the_parameter_overlay_and_says_so(tmp_path, capsys):
     base = _vehicle_dir(tmp_path)
     assert main(["check-config", str(base)]) == 0
     assert "none yet at" in capsys.readouterr().out
-    (tmp_path / "params.yaml").write_text("control:\n  attitude:\n    roll: {kp2: 12.0}\n")
+    (tmp_path / "params.yaml").write_text("control:\n  attitude:\n    ftsmc:\n      roll: {kp2: 12.0}\n")
     assert main(["check-config", str(base)]) == 0
     out = capsys.readouterr().out
     assert f"{tmp_path / 'params.yaml'} (loaded)" in out and str(tmp_path / "params.yaml") in out.splitlines()[0]
     cfg = C.load_layered([base])
-    assert cfg.control.attitude.roll.kp2 == 12.0 and cfg.sources[-1] == str(tmp_path / "params.yaml")
+    assert cfg.control.attitude.ftsmc.roll.kp2 == 12.0 and cfg.sources[-1] == str(tmp_path / "params.yaml")
 
 
 def test_every_command_layers_the_same_way(tmp_path):

@@ -141,7 +141,7 @@ def test_case_config_builds_the_worlds(cfg):
     # WHEN the beta sweep asks for beta = 1.5 (which the loader refuses, 0 < beta <= 1) THEN the case config
     # has it
     c = ex.case_config(cfg, ex.Case("roll-step", "ftsmc", com=True, beta=1.5))
-    assert c.control.attitude.roll.beta == 1.5 and c.control.attitude.pitch.beta == 1.5
+    assert c.control.attitude.ftsmc.roll.beta == 1.5 and c.control.attitude.ftsmc.pitch.beta == 1.5
     assert c.control.attitude.controller == "ftsmc" and c.sim.plant.com_roll_z == pytest.approx(12.28)
     # a nominal case has h = 0 (as config/nominal.yaml); the position cases vary the position loop only
     n = ex.case_config(cfg, ex.Case("pos-step", "pid"))

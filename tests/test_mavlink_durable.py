@@ -95,7 +95,7 @@ def _kill_during_a_set_loop(d: Path, rng: random.Random) -> tuple[float, float |
         gcs.close()
     assert confirmed is not None
     overlay = d / "params.yaml"
-    on_disk = yaml.safe_load(overlay.read_text())["control"]["attitude"]["roll"]["kp1"] if overlay.exists() else None
+    on_disk = yaml.safe_load(overlay.read_text())["control"]["attitude"]["ftsmc"]["roll"]["kp1"] if overlay.exists() else None
     return confirmed, on_disk
 
 
@@ -180,7 +180,7 @@ def test_a_signed_param_set_captured_before_a_restart_is_refused_after_it(tmp_pa
     if stop == "crash":
         state.write_bytes(left_by_a_crash)  # SIGKILL: close() never ran, the running checkpoint is what is left
     overlay = tmp_path / "params.yaml"
-    assert yaml.safe_load(overlay.read_text())["control"]["attitude"]["roll"]["kp1"] == 6.5
+    assert yaml.safe_load(overlay.read_text())["control"]["attitude"]["ftsmc"]["roll"]["kp1"] == 6.5
 
     clock.t += 4.0  # the replay comes 5 s after the capture
     gcs2 = _signed_gcs(key, clock)  # a genuine ground station started after the restart
@@ -193,7 +193,7 @@ def test_a_signed_param_set_captured_before_a_restart_is_refused_after_it(tmp_pa
         gcs2.wait(lambda m: c.replayed >= 1, 5.0, "the replay counted")
         assert (c.replayed, c.bad_signature, c.param_sets) == (1, 1, 0)
         assert sitl2.stack.att_ctrl.axes[0].gains.kp1 == 6.5
-        assert yaml.safe_load(overlay.read_text())["control"]["attitude"]["roll"]["kp1"] == 6.5
+        assert yaml.safe_load(overlay.read_text())["control"]["attitude"]["ftsmc"]["roll"]["kp1"] == 6.5
         assert gcs2.param_set("ATT_R_KP1", 6.25).param_value == 6.25  # the genuine station still works
         assert sitl2.stack.att_ctrl.axes[0].gains.kp1 == 6.25 and c.replayed == 1
     finally:

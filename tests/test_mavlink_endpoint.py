@@ -124,8 +124,8 @@ def test_a_gain_set_is_live_bumpless_and_persisted(rig):
         assert time.monotonic() < deadline, "the overlay was not written"
         g.wait_type("HEARTBEAT")
     restarted = load_config_with_overlay([rig.base])
-    assert restarted.control.attitude.roll.kp1 == 6.5
-    assert restarted.control.attitude.pitch.kp1 == 6.0
+    assert restarted.control.attitude.ftsmc.roll.kp1 == 6.5
+    assert restarted.control.attitude.ftsmc.pitch.kp1 == 6.0
 
 
 def test_a_bad_value_is_refused_with_the_unchanged_value_and_a_reason(rig):

@@ -50,7 +50,7 @@ def test_table_names_are_mavlink_safe_unique_and_cover_every_gain(cfg):
     for loop, axes in (("attitude", ("roll", "pitch", "yaw")), ("position", ("x", "y", "z"))):
         for axis in axes:
             for key in ("kp1", "alpha", "kp2", "ki", "kd", "beta", "band"):
-                assert ("control", loop, axis, key) in paths
+                assert ("control", loop, "ftsmc", axis, key) in paths
             for key in ("kp1", "kp2", "ki", "kd"):
                 assert ("control", loop, "pid", axis, key) in paths
             for key in ("lam", "eta", "k0", "gamma", "phi"):
@@ -83,17 +83,17 @@ def test_a_gain_change_validates_commits_and_persists_so_a_restart_sees_it(cfg, 
     store = ParamStore(cfg, overlay)
     result = store.set("ATT_R_KP1", 6.5)
     assert isinstance(result, ValidatedSet)
-    assert result.cfg.control.attitude.roll.kp1 == 6.5
-    assert store.cfg.control.attitude.pitch.kp1 == 6.0  # only that axis
+    assert result.cfg.control.attitude.ftsmc.roll.kp1 == 6.5
+    assert store.cfg.control.attitude.ftsmc.pitch.kp1 == 6.0  # only that axis
     store.save(store.snapshot()[1])
     restarted = load_config_with_overlay([base])
-    assert restarted.control.attitude.roll.kp1 == 6.5
-    assert restarted.control.attitude.pitch.kp1 == 6.0
+    assert restarted.control.attitude.ftsmc.roll.kp1 == 6.5
+    assert restarted.control.attitude.ftsmc.pitch.kp1 == 6.0
     # a second set keeps the first one in the file
     assert isinstance(store.set("POS_Z_KI", 0.2), ValidatedSet)
     store.save(store.snapshot()[1])
     restarted = load_config_with_overlay([base])
-    assert (restarted.control.attitude.roll.kp1, restarted.control.position.z.ki) == (6.5, 0.2)
+    assert (restarted.control.attitude.ftsmc.roll.kp1, restarted.control.position.ftsmc.z.ki) == (6.5, 0.2)
 
 
 def test_the_overlay_keeps_keys_it_already_had(cfg, tmp_path):
@@ -105,7 +105,7 @@ def test_the_overlay_keeps_keys_it_already_had(cfg, tmp_path):
     store.set("POS_X_KP1", 0.9)
     store.save(store.snapshot()[1])
     again = load_config([QUAD, overlay])
-    assert again.estimator.kp == 1.5 and again.control.position.x.kp1 == 0.9
+    assert again.estimator.kp == 1.5 and again.control.position.ftsmc.x.kp1 == 0.9
 
 
 @pytest.mark.parametrize("name, value, fragment", [
@@ -183,7 +183,7 @@ def test_an_overlay_with_keys_mavlink_may_not_set_is_refused_at_load(tmp_path, t
     base = tmp_path / "quad.yaml"
     shutil.copy(QUAD, base)
     overlay = tmp_path / "params.yaml"
-    overlay.write_text("control:\n  attitude:\n    roll: {kp1: 6.5}\n" + text)
+    overlay.write_text("control:\n  attitude:\n    ftsmc:\n      roll: {kp1: 6.5}\n" + text)
     with pytest.raises(ConfigError) as err:
         load_config_with_overlay([base])
     assert any(p.startswith(f"{overlay}: {key}: expected only keys that MAVLink may set") for p in err.value.problems)
@@ -192,8 +192,8 @@ def test_an_overlay_with_keys_mavlink_may_not_set_is_refused_at_load(tmp_path, t
         load_config_with_overlay([base, overlay])  # the systemd unit passes it with --optional-config
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         ParamStore(load_config(base), overlay)
-    overlay.write_text("control:\n  attitude:\n    roll: {kp1: 6.5}\nvehicle:\n  inertia_kgm2: [0.01, 0.01, 0.02]\n")
-    assert load_config_with_overlay([base]).control.attitude.roll.kp1 == 6.5
+    overlay.write_text("control:\n  attitude:\n    ftsmc:\n      roll: {kp1: 6.5}\nvehicle:\n  inertia_kgm2: [0.01, 0.01, 0.02]\n")
+    assert load_config_with_overlay([base]).control.attitude.ftsmc.roll.kp1 == 6.5
 
 
 def test_a_name_that_fills_all_16_bytes_is_refused_as_a_truncation(store):
@@ -210,7 +210,7 @@ def test_float32_values_are_stored_as_their_shortest_decimal(store):
     f32 = struct.unpack("<f", struct.pack("<f", 0.7))[0]
     assert f32 != 0.7 and float32_shortest(f32) == 0.7
     store.set("POS_X_BETA", f32)
-    assert store.cfg.control.position.x.beta == 0.7
+    assert store.cfg.control.position.ftsmc.x.beta == 0.7
     assert "beta: 0.7\n" in store.overlay_text()
 
 

@@ -33,9 +33,9 @@ def test_worker_validates_and_refuses_like_the_loader(worker):
     data = config_to_dict(load_config(QUAD))
     ok = worker.submit(validate_data, data, ()).result(timeout=30)
     assert isinstance(ok, Config) and ok == load_config(QUAD)
-    data["control"]["attitude"]["roll"]["beta"] = 1.5
+    data["control"]["attitude"]["ftsmc"]["roll"]["beta"] = 1.5
     bad = worker.submit(validate_data, data, ()).result(timeout=30)
-    assert bad == validate_data(data) and any("control.attitude.roll.beta" in p for p in bad)
+    assert bad == validate_data(data) and any("control.attitude.ftsmc.roll.beta" in p for p in bad)
 
 
 def test_worker_writes_the_overlay_and_reports_errors(worker, tmp_path):

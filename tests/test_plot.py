@@ -99,7 +99,7 @@ def test_c_time_line_is_the_reach_time_bound_after_the_step(tmp_path: Path, cfg)
     s0 = float(att["s_roll"][i])
     assert s0 == pytest.approx(6.0 * math.radians(30.0), rel=0.02)
     t_att, t_pos = reach_times(cfg, log)
-    assert t_att == pytest.approx(reach_time_bound(cfg.control.attitude.roll, s0, 0.0))
+    assert t_att == pytest.approx(reach_time_bound(cfg.control.attitude.ftsmc.roll, s0, 0.0))
     assert t_att == pytest.approx(1.3, abs=0.1)  # section IV-B: 1.3 s for the attitude loop
     assert t_pos is not None and t_pos > 0.0
     fig = build_figure(log, reach_time_s=t_att, reach_time_position_s=t_pos)

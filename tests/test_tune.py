@@ -27,7 +27,7 @@ def cfg():
 def fake_run(cfg, case, seed):
     """A stand-in for a SITL flight: settling time and overshoot as smooth functions of the roll gains, with
     the best settling (0.8 s) at kp1 = 6, kp2 = 10 and the overshoot growing as beta falls."""
-    g = cfg.control.attitude.roll
+    g = cfg.control.attitude.ftsmc.roll
     ts = 0.8 + abs(math.log(g.kp1 / 6.0)) + abs(math.log(g.kp2 / 10.0))
     if case.com:
         ts += 0.5 * g.beta  # the high-CoM case settles later the more linear the reaching law
@@ -76,7 +76,7 @@ def test_tune_in_sitl_improves_on_the_renamed_pid_gains(cfg, tmp_path):
     path = tmp_path / "tuned.yaml"
     path.write_text(tune.overlay_yaml(r))
     tuned = load_config([QUAD, path])
-    assert tuned.control.attitude.roll == r.best.gains and tuned.control.attitude.pitch == r.best.gains
+    assert tuned.control.attitude.ftsmc.roll == r.best.gains and tuned.control.attitude.ftsmc.pitch == r.best.gains
     text = tune.format_result(r)
     assert "start (25)" in text and "objective" in text
 
@@ -102,6 +102,6 @@ def test_tune_command_writes_a_valid_overlay(tmp_path, capsys):
     )
     assert args.func(args) == 0
     doc = yaml.safe_load(out.read_text())
-    assert set(doc["control"]["position"]) == {"x", "y"}
+    assert set(doc["control"]["position"]["ftsmc"]) == {"x", "y"}
     load_config([QUAD, out])
     assert "objective" in capsys.readouterr().out

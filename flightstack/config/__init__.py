@@ -27,27 +27,26 @@ from flightstack.config.layers import default_config_path, load_layered, params_
 from flightstack.config.loader import config_to_dict, from_dict, load_config, merge_documents
 from flightstack.config.reading import (MAX_DEPTH, MAX_FILE_BYTES, MAX_INT_CHARS, MAX_LIST_ITEMS, MAX_NODES,
                                         MAX_STR_CHARS, parse_yaml, read_regular_file, read_yaml)
-from flightstack.config.schema import (DEG, GEOFENCE_XY_LIMIT_M, GEOFENCE_Z_RANGE_M, IMU_RATES_HZ, LINK_SCHEMES,
-                                       MAX_LINKS, MAX_MOTORS, MIN_ARM_M, MIN_BAND, PULSE_MAX_RANGE_US,
-                                       PULSE_MIN_RANGE_US, PULSE_SPAN_MIN_US, TAKEOFF_BOX_MAX_M, TAKEOFF_BOX_MIN_M,
-                                       AttitudeAsmc, AttitudeConfig, AttitudePid, AuthorityConfig, Config,
-                                       ControlConfig, DescentConfig, EstimatorConfig, GustConfig, ImuConfig,
-                                       LoopsConfig, MavlinkConfig, MocapConfig, MotorConfig, OutputConfig,
-                                       PositionAsmc, PositionConfig, PositionPid, PreArmConfig, PwmConfig,
-                                       SafetyConfig, SimConfig, SimDisturbanceConfig, SimGroundConfig, SimImuConfig,
-                                       SimMocapConfig, SimPlantConfig, SimPwmConfig, VehicleConfig, spec)
+from flightstack.config.schema import (
+    DEG, GEOFENCE_XY_LIMIT_M, GEOFENCE_Z_RANGE_M, IMU_RATES_HZ, LINK_SCHEMES, MAX_LINKS, MAX_MOTORS, MIN_ARM_M, MIN_BAND,
+    MOVED_KEYS, PULSE_MAX_RANGE_US, PULSE_MIN_RANGE_US, PULSE_SPAN_MIN_US, TAKEOFF_BOX_MAX_M, TAKEOFF_BOX_MIN_M,
+    AttitudeAsmc, AttitudeConfig, AttitudeFtsmc, AttitudePid, AuthorityConfig, Config, ControlConfig, DescentConfig,
+    EstimatorConfig, GustConfig, ImuConfig, LoopsConfig, MavlinkConfig, MocapConfig, MotorConfig, OutputConfig,
+    PositionAsmc, PositionConfig, PositionFtsmc, PositionPid, PreArmConfig, PwmConfig, SafetyConfig, SimConfig,
+    SimDisturbanceConfig, SimGroundConfig, SimImuConfig, SimMocapConfig, SimPlantConfig, SimPwmConfig, VehicleConfig,
+    spec)
 from flightstack.config.summary import summary
 
 __all__ = [
     "DEG", "GEOFENCE_XY_LIMIT_M", "GEOFENCE_Z_RANGE_M", "IMU_RATES_HZ", "LINK_SCHEMES", "MAX_DEPTH", "MAX_FILE_BYTES",
     "MAX_INT_CHARS", "MAX_LINKS", "MAX_LIST_ITEMS", "MAX_MOTORS", "MAX_NODES", "MAX_STR_CHARS", "MIN_ARM_M",
-    "MIN_BAND", "PULSE_MAX_RANGE_US", "PULSE_MIN_RANGE_US", "PULSE_SPAN_MIN_US", "TAKEOFF_BOX_MAX_M",
+    "MIN_BAND", "MOVED_KEYS", "PULSE_MAX_RANGE_US", "PULSE_MIN_RANGE_US", "PULSE_SPAN_MIN_US", "TAKEOFF_BOX_MAX_M",
     "TAKEOFF_BOX_MIN_M",
-    "AttitudeAsmc", "AttitudeConfig", "AttitudePid", "AuthorityConfig", "BindError", "Config", "ConfigError",
-    "ControlConfig", "DescentConfig", "EstimatorConfig", "GustConfig", "ImuConfig", "LoopsConfig", "MavlinkConfig",
-    "MocapConfig", "MotorConfig", "OutputConfig", "PositionAsmc", "PositionConfig", "PositionPid", "PreArmConfig",
-    "PwmConfig", "SafetyConfig", "SimConfig", "SimDisturbanceConfig", "SimGroundConfig", "SimImuConfig",
-    "SimMocapConfig", "SimPlantConfig", "SimPwmConfig", "VehicleConfig",
+    "AttitudeAsmc", "AttitudeConfig", "AttitudeFtsmc", "AttitudePid", "AuthorityConfig", "BindError", "Config",
+    "ConfigError", "ControlConfig", "DescentConfig", "EstimatorConfig", "GustConfig", "ImuConfig", "LoopsConfig",
+    "MavlinkConfig", "MocapConfig", "MotorConfig", "OutputConfig", "PositionAsmc", "PositionConfig", "PositionFtsmc",
+    "PositionPid", "PreArmConfig", "PwmConfig", "SafetyConfig", "SimConfig", "SimDisturbanceConfig",
+    "SimGroundConfig", "SimImuConfig", "SimMocapConfig", "SimPlantConfig", "SimPwmConfig", "VehicleConfig",
     "config_to_dict", "default_config_path", "from_dict", "ipv4_problem", "link_url_problem", "load_config",
     "load_layered", "merge_documents", "params_overlay_path", "parse_yaml", "read_regular_file", "read_yaml",
     "spec", "summary",

@@ -132,11 +132,9 @@ def _check_loops(cfg: Config, report: Report) -> None:
 
 def _check_bands(cfg: Config, report: Report) -> None:
     """The finite-time band B of every axis: > 0 when alpha < 1, and 0 or at least MIN_BAND."""
-    att, pos = cfg.control.attitude, cfg.control.position
-    for loop, section, axes in (("control.attitude", att, ("roll", "pitch", "yaw")),
-                                ("control.position", pos, ("x", "y", "z"))):
-        for axis in axes:
-            g = getattr(section, axis)
+    for loop, gains, axes in (("control.attitude.ftsmc", cfg.control.attitude.ftsmc, ("roll", "pitch", "yaw")),
+                              ("control.position.ftsmc", cfg.control.position.ftsmc, ("x", "y", "z"))):
+        for axis, g in zip(axes, gains.axes):
             if g.alpha < 1.0 and g.band <= 0.0:
                 report(f"{loop}.{axis}.band", "band > 0 when alpha < 1 (p' of (4b) is singular at 0)",
                        f"{g.band:g} with alpha {g.alpha:g}", involves=(f"{loop}.{axis}.alpha",))

@@ -24,7 +24,7 @@ from typing import Any, Literal, Union, get_args, get_origin
 from flightstack.config.checks import check_runtime_objects, check_semantics
 from flightstack.config.errors import CONTROL_CHARS, ConfigError, describe, key_text
 from flightstack.config.reading import MAX_LIST_ITEMS, MAX_STR_CHARS, read_yaml
-from flightstack.config.schema import Config, field_spec, schema_fields, yaml_key
+from flightstack.config.schema import MOVED_KEYS, MOVED_WHY, Config, field_spec, schema_fields, yaml_key
 
 
 class _Builder:
@@ -72,8 +72,8 @@ class _Builder:
                 values[f.name] = self.value(hints[f.name], data[key], sub, md)
             elif f.default is not dataclasses.MISSING:
                 values[f.name] = f.default
-            else:
-                self.problem(sub, "this key (it is required)", "nothing")
+            elif not any(new.startswith(sub + ".") for old, new in MOVED_KEYS.items() if _has_key(data, old, path)):
+                self.problem(sub, "this key (it is required)", "nothing")  # (unless an old key said where it went)
         if any(v is None for v in values.values()) or len(values) < len(known):
             return None
         try:
@@ -83,7 +83,12 @@ class _Builder:
             return None
 
     def _unknown_key(self, path: str, key: Any, known: list[str]) -> None:
-        self.problem(join(path, key_text(key)), f"one of the keys {known}", "an unknown key")
+        sub = join(path, key_text(key))
+        moved = MOVED_KEYS.get(sub)
+        if moved is not None:
+            self.problem(sub, f"{moved} ({MOVED_WHY})", "the key of an earlier layout here")
+        else:
+            self.problem(sub, f"one of the keys {known}", "an unknown key")
 
     # -------------------------------------------------------------------------------------------- values
 
@@ -182,6 +187,11 @@ class _Builder:
                 self.problem(path, f"{'<' if md.get('hi_open') else '<='} {hi_y:.6g}", describe(value))
                 return None
         return value
+
+
+def _has_key(data: dict[Any, Any], full: str, path: str) -> bool:
+    """Whether mapping `data`, at key path `path`, holds the key whose full path is `full`."""
+    return full.startswith(path + ".") and full[len(path) + 1:] in data if path else full in data
 
 
 def join(path: str, key: str) -> str:

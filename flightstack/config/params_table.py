@@ -139,14 +139,17 @@ def build_table(data: dict[str, Any]) -> tuple[ParamSpec, ...]:
 
 
 def _control_params() -> list[ParamSpec]:
-    """Per loop: the controller kind, the gains of every kind (live), the derivative cut-off; then the limits."""
+    """Per loop: the controller kind, the gains of every kind (live), the derivative cut-off; then the limits.
+
+    The finite-time gains keep their names of before they moved under ``ftsmc`` (ATT_R_KP1 is
+    control.attitude.ftsmc.roll.kp1): a ground station's saved parameter files still apply."""
     t: list[ParamSpec] = []
     kinds = tuple((float(i), k) for i, k in enumerate(CONTROLLER_KINDS))
     for loop, short, axes in (("attitude", "ATT", _ATT_AXES), ("position", "POS", _POS_AXES)):
         base = ("control", loop)
         t.append(ParamSpec(f"{short}_CTRL", base + ("controller",), "enum", "restart", kinds))
         for axis, a in axes:
-            t += [ParamSpec(f"{short}_{a}_{k}", base + (axis, key), apply="live") for key, k in _FTSMC]
+            t += [ParamSpec(f"{short}_{a}_{k}", base + ("ftsmc", axis, key), apply="live") for key, k in _FTSMC]
         for axis, a in axes:
             t += [ParamSpec(f"{short}_PID_{a}_{k}", base + ("pid", axis, key), apply="live") for key, k in _PID]
         for axis, a in axes:

@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any, Literal
 
 from drivers.pca9685 import DISARMED_PULSE_MAX_US
@@ -198,54 +200,104 @@ class LoopsConfig:
 
 
 @dataclass(frozen=True)
+class AttitudeFtsmc:
+    """The finite-time gains (the paper's Table 2) of the three attitude axes (rad)."""
+
+    roll: FtsmcGains = spec()
+    pitch: FtsmcGains = spec()
+    yaw: FtsmcGains = spec()
+
+    @property
+    def axes(self) -> tuple[FtsmcGains, FtsmcGains, FtsmcGains]:
+        return self.roll, self.pitch, self.yaw
+
+
+@dataclass(frozen=True)
+class AttitudePid:
+    """The P-PID gains (Fig. 3 / (24)) of the three attitude axes (rad)."""
+
+    roll: PidGains = spec()
+    pitch: PidGains = spec()
+    yaw: PidGains = spec()
+
+    @property
+    def axes(self) -> tuple[PidGains, PidGains, PidGains]:
+        return self.roll, self.pitch, self.yaw
+
+
+@dataclass(frozen=True)
+class AttitudeAsmc:
+    """The adaptive sliding-mode gains of the three attitude axes (rad)."""
+
+    roll: AsmcGains = spec()
+    pitch: AsmcGains = spec()
+    yaw: AsmcGains = spec()
+
+    @property
+    def axes(self) -> tuple[AsmcGains, AsmcGains, AsmcGains]:
+        return self.roll, self.pitch, self.yaw
+
+
+@dataclass(frozen=True)
 class AttitudeConfig:
     """derivative_cutoff_hz: 0.1 Hz up to half the attitude rate (Nyquist). torque_limit_nm,
-    yaw_torque_limit_nm: 0.001–100 N·m (a 50 g quad makes ~0.02 N·m, a 20 kg octocopter a few tens)."""
+    yaw_torque_limit_nm: 0.001–100 N·m (a 50 g quad makes ~0.02 N·m, a 20 kg octocopter a few tens).
+    Each controller kind has its gains under its own key (ftsmc, pid, asmc); `controller` selects the one flown."""
 
     controller: ControllerKind = spec()
     derivative_cutoff_hz: float = spec(lo=0.1, hi=500.0)
     torque_limit_nm: float = spec(lo=1e-3, hi=100.0)
     yaw_torque_limit_nm: float = spec(lo=1e-3, hi=100.0)
-    roll: FtsmcGains = spec()
-    pitch: FtsmcGains = spec()
-    yaw: FtsmcGains = spec()
-    pid: "AttitudePid" = spec()
-    asmc: "AttitudeAsmc" = spec()
+    ftsmc: AttitudeFtsmc = spec()
+    pid: AttitudePid = spec()
+    asmc: AttitudeAsmc = spec()
 
 
 @dataclass(frozen=True)
-class AttitudePid:
-    roll: PidGains = spec()
-    pitch: PidGains = spec()
-    yaw: PidGains = spec()
+class PositionFtsmc:
+    """The finite-time gains (the paper's Table 2) of the three position axes (m)."""
 
+    x: FtsmcGains = spec()
+    y: FtsmcGains = spec()
+    z: FtsmcGains = spec()
 
-@dataclass(frozen=True)
-class AttitudeAsmc:
-    roll: AsmcGains = spec()
-    pitch: AsmcGains = spec()
-    yaw: AsmcGains = spec()
+    @property
+    def axes(self) -> tuple[FtsmcGains, FtsmcGains, FtsmcGains]:
+        return self.x, self.y, self.z
 
 
 @dataclass(frozen=True)
 class PositionPid:
+    """The P-PID gains (Fig. 3 / (24)) of the three position axes (m)."""
+
     x: PidGains = spec()
     y: PidGains = spec()
     z: PidGains = spec()
 
+    @property
+    def axes(self) -> tuple[PidGains, PidGains, PidGains]:
+        return self.x, self.y, self.z
+
 
 @dataclass(frozen=True)
 class PositionAsmc:
+    """The adaptive sliding-mode gains of the three position axes (m)."""
+
     x: AsmcGains = spec()
     y: AsmcGains = spec()
     z: AsmcGains = spec()
+
+    @property
+    def axes(self) -> tuple[AsmcGains, AsmcGains, AsmcGains]:
+        return self.x, self.y, self.z
 
 
 @dataclass(frozen=True)
 class PositionConfig:
     """derivative_cutoff_hz: 0.1 Hz up to half the position rate. max_tilt_deg: 1–80. accel_limit_mps2:
     0.1–50 m/s² (5 g). u1_min_mps2 / u1_max_mps2: collective thrust per unit mass, 0–100 m/s², min < max, max above
-    g and at most what the motors give (n·thrust_max/m)."""
+    g and at most what the motors give (n·thrust_max/m). Each controller kind has its gains under its own key
+    (ftsmc, pid, asmc); `controller` selects the one flown."""
 
     controller: ControllerKind = spec()
     derivative_cutoff_hz: float = spec(lo=0.1, hi=250.0)
@@ -253,11 +305,18 @@ class PositionConfig:
     accel_limit_mps2: float = spec(lo=0.1, hi=50.0)
     u1_min_mps2: float = spec(lo=0.0, hi=100.0)
     u1_max_mps2: float = spec(lo=0.0, hi=100.0, lo_open=True)
-    x: FtsmcGains = spec()
-    y: FtsmcGains = spec()
-    z: FtsmcGains = spec()
+    ftsmc: PositionFtsmc = spec()
     pid: PositionPid = spec()
     asmc: PositionAsmc = spec()
+
+
+#: Keys of an earlier layout -> where they are now (the loader names the new key instead of "an unknown key").
+MOVED_KEYS: Mapping[str, str] = MappingProxyType({
+    **{f"control.attitude.{a}": f"control.attitude.ftsmc.{a}" for a in ("roll", "pitch", "yaw")},
+    **{f"control.position.{a}": f"control.position.ftsmc.{a}" for a in ("x", "y", "z")},
+})
+#: Why they moved, said with the new key.
+MOVED_WHY = "each controller's gains sit under its own key, control.<loop>.{ftsmc,pid,asmc}.<axis>"
 
 
 @dataclass(frozen=True)

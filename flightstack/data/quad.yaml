@@ -49,10 +49,12 @@ control:
     derivative_cutoff_hz: 30.0     # filtered s_dot for the K_D term of (18) ASSUMPTION
     torque_limit_nm: 1.2           # Table 1 / section IV-B: control-torque limit (roll, pitch)
     yaw_torque_limit_nm: 0.6       # ASSUMPTION
-    # Table 2, F-time: K_P1 (a), alpha (b), K_P2 (d), K_I (c), K_D, beta (e); band B of (4a) in rad.
-    roll:  {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
-    pitch: {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
-    yaw:   {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
+    # Each controller's gains under its own key; `controller` selects the one flown.
+    ftsmc:                         # Table 2, F-time: K_P1 (a), alpha (b), K_P2 (d), K_I (c), K_D, beta (e);
+      # band B of (4a) in rad
+      roll:  {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
+      pitch: {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
+      yaw:   {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
     pid:                           # Table 2, PID
       roll:  {kp1: 3.0, kp2: 9.5, ki: 3.7, kd: 0.0}
       pitch: {kp1: 3.0, kp2: 9.5, ki: 3.7, kd: 0.0}
@@ -69,11 +71,12 @@ control:
     accel_limit_mps2: 6.0          # per-axis limit on the virtual controls u_x, u_y, u_z ASSUMPTION
     u1_min_mps2: 2.0               # collective thrust per unit mass, ASSUMPTION
     u1_max_mps2: 16.0              # < 4 * 5.4 N / 1.2 kg = 18 m/s², keeps attitude headroom
-    # Table 2, F-time; band B of (4a) in m (not in the paper, ASSUMPTION; a wider band slows the approach:
-    # on the decoupled model B = 0.05 m settles a 0.5 m step in 3.25 s, B = 0.2 m in 3.6 s as in Table 3).
-    x: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
-    y: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
-    z: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
+    ftsmc:                         # Table 2, F-time
+      # band B of (4a) in m (not in the paper, ASSUMPTION; a wider band slows the approach: on the decoupled
+      # model B = 0.05 m settles a 0.5 m step in 3.25 s, B = 0.2 m in 3.6 s as in Table 3).
+      x: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
+      y: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
+      z: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
     pid:                           # Table 2, PID
       x: {kp1: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4}
       y: {kp1: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4}

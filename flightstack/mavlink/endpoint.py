@@ -1227,10 +1227,8 @@ class MavlinkEndpoint:
             loop = path[1]
             ctrl = self.stack.att_ctrl if loop == "attitude" else self.stack.pos_ctrl
             section = getattr(cfg.control, loop)
-            if path[2] in ("pid", "asmc"):
-                kind, axis, gains = path[2], path[3], getattr(getattr(section, path[2]), path[3])
-            else:
-                kind, axis, gains = "ftsmc", path[2], getattr(section, path[2])
+            kind, axis = path[2], path[3]  # control.<loop>.<kind>.<axis>.<gain>
+            gains = getattr(getattr(section, kind), axis)
             if kind != ctrl.kind:
                 return f"{spec.name} saved ({loop} runs {ctrl.kind}, not {kind})"
             ctrl.set_gains(axis, gains)  # bumpless: the integral output stays continuous

@@ -260,7 +260,7 @@ class ParamStore:
 
     def _reason(self, spec: ParamSpec, problems: list[str]) -> str:
         """The loader's problem about this key (or the first one), with the parameter name in front:
-        "<config>: control.attitude.roll.beta: expected <= 1, found 1.5" -> "ATT_R_BETA: expected <= 1, ..."."""
+        "<config>: control.attitude.ftsmc.roll.beta: expected <= 1, found 1.5" -> "ATT_R_BETA: expected <= 1, ..."."""
         key = loader_key(spec.path)
         mine = [p for p in problems if f": {key}: " in p] or list(problems)
         parts = mine[0].split(": ", 2)

@@ -82,7 +82,7 @@ class DtClamp:
 def build_attitude_controller(cfg: Config) -> AttitudeController:
     att, v = cfg.control.attitude, cfg.vehicle
     ixx, iyy, izz = v.inertia_kgm2
-    gains = {"ftsmc": (att.roll, att.pitch, att.yaw), "pid": (att.pid.roll, att.pid.pitch, att.pid.yaw),
+    gains = {"ftsmc": (att.ftsmc.roll, att.ftsmc.pitch, att.ftsmc.yaw), "pid": (att.pid.roll, att.pid.pitch, att.pid.yaw),
              "asmc": (att.asmc.roll, att.asmc.pitch, att.asmc.yaw)}[att.controller]
     limits = (att.torque_limit_nm / ixx, att.torque_limit_nm / iyy, att.yaw_torque_limit_nm / izz)
     return AttitudeController(att.controller, *gains, inertia_kgm2=v.inertia_kgm2, drag=v.drag_per_s[3:],
@@ -91,7 +91,7 @@ def build_attitude_controller(cfg: Config) -> AttitudeController:
 
 def build_position_controller(cfg: Config) -> PositionController:
     pos, v = cfg.control.position, cfg.vehicle
-    gains = {"ftsmc": (pos.x, pos.y, pos.z), "pid": (pos.pid.x, pos.pid.y, pos.pid.z),
+    gains = {"ftsmc": (pos.ftsmc.x, pos.ftsmc.y, pos.ftsmc.z), "pid": (pos.pid.x, pos.pid.y, pos.pid.z),
              "asmc": (pos.asmc.x, pos.asmc.y, pos.asmc.z)}[pos.controller]
     a = pos.accel_limit_mps2
     return PositionController(pos.controller, *gains, gravity_mps2=v.gravity_mps2, drag=v.drag_per_s[:3],
@@ -206,7 +206,7 @@ class FlightStack:
                          mocap_innovation_m=sf.mocap_innovation_m,
                          mocap_max_rate_rads=sf.mocap_max_rate_rads),
             sliding=[SlidingHealth(g_, sf.sliding_trigger, sf.sliding_band, sf.sliding_slack_s)
-                     for g_ in (cfg.control.attitude.roll, cfg.control.attitude.pitch)]
+                     for g_ in (cfg.control.attitude.ftsmc.roll, cfg.control.attitude.ftsmc.pitch)]
             if cfg.control.attitude.controller == "ftsmc" else [],
             on_event=self.event)
         self.sliding_axes = self.att_ctrl.axes[:2] if cfg.control.attitude.controller == "ftsmc" else ()

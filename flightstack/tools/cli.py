@@ -85,7 +85,7 @@ def cmd_gains_reach_time(args: argparse.Namespace) -> int:
     if args.axis not in axes:
         print(f"error: --axis for the {args.loop} loop is one of {', '.join(axes)}", file=sys.stderr)
         return EXIT_CONFIG
-    gains = getattr(section, args.axis)
+    gains = getattr(section.ftsmc, args.axis)
     if args.loop == "attitude":
         if args.error_deg is None:
             print("error: --error-deg is required for the attitude loop", file=sys.stderr)
@@ -118,7 +118,7 @@ def cmd_gains_from_pid(args: argparse.Namespace) -> int:
     g = ftsmc_from_pid(pid, alpha=args.alpha, beta=args.beta, band=args.band)
     axes = ("roll", "pitch", "yaw") if args.loop == "attitude" else ("x", "y", "z")
     gains = {"kp1": g.kp1, "alpha": g.alpha, "kp2": g.kp2, "ki": g.ki, "kd": g.kd, "beta": g.beta, "band": g.band}
-    doc = {"control": {args.loop: {axis: dict(gains) for axis in axes}}}
+    doc = {"control": {args.loop: {"ftsmc": {axis: dict(gains) for axis in axes}}}}
     coeffs = linear_coefficients_ftsmc(g)
     print("# finite-time gains renamed from the PID gains by (25); use as an overlay: --config this.yaml")
     print("# with alpha = beta = 1 these give U = %.4g eps + %.4g eps' + %.4g eps'' + %.4g int(eps)" % tuple(coeffs))

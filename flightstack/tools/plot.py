@@ -44,7 +44,7 @@ def reach_times(cfg: Any, log: Mapping[str, np.ndarray], step_time_s: float | No
     """Reach-time bounds (14)/(15) [s] of the roll and x sliding variables for this flight, or None where the
     controller is not 'ftsmc' (the bound is the finite-time controller's) or there is no armed data.
 
-    s0 is the logged s at the step (see `step_index`); gains are cfg.control.attitude.roll / position.x."""
+    s0 is the logged s at the step (see `step_index`); gains are cfg.control.attitude.ftsmc.roll / position.ftsmc.x."""
     from flightstack.control.gains import reach_time_bound
 
     out: list[float | None] = []
@@ -57,7 +57,7 @@ def reach_times(cfg: Any, log: Mapping[str, np.ndarray], step_time_s: float | No
         if i is None:
             out.append(None)
             continue
-        out.append(reach_time_bound(getattr(section, axis), float(rec[f"s_{axis}"][i]), delta))
+        out.append(reach_time_bound(getattr(section.ftsmc, axis), float(rec[f"s_{axis}"][i]), delta))
     return out[0], out[1]
 
 
