@@ -2,7 +2,7 @@
 
 `Sitl` builds the world and the `FlightStack` on the emulated bus with the simulated clock, records the truth
 beside what the stack saw (the recorder reads both after each tick; the stack never sees the truth), and
-summarises the flight. `run_sitl(args)` is the command.
+summarises the flight. `run_sitl(args, cfg)` is the command (the command line loads `cfg`).
 """
 
 from __future__ import annotations
@@ -561,18 +561,17 @@ def exit_code(summary: dict[str, Any]) -> int:
     return EXIT_OK if summary["ok"] else EXIT_FAILED
 
 
-def run_sitl(args: Any) -> int:
+def run_sitl(args: Any, cfg: Config) -> int:
     """`flightstack sitl`: fly, print the summary on every exit path (end of mission, failsafe, crash, time-out,
     --duration, SIGINT, SIGTERM, an exception in the flight code) and return exit_code(summary)."""
     from drivers.mpu9250 import ImuError
     from drivers.pca9685 import PwmError
-    from flightstack.tools.cli import _load, startup_failure
+    from flightstack.tools.cli_common import startup_failure
     from flightstack.config import BindError, link_url_problem
     from flightstack.setpoints.missions import MissionError
     from flightstack.mavlink.signing import KeyFileError
     from sim.world.faults import FaultSpecError, parse_fault
 
-    cfg = _load(args)
     try:
         mission = _mission(cfg, args.mission)
         faults = [parse_fault(f) for f in (args.fault or ())]

@@ -284,15 +284,14 @@ def _num(v: float | None) -> str:
     return "-" if v is None else f"{v:.4g}"
 
 
-def run_tune(args: Any) -> int:
-    """The `flightstack tune` command: search, print the before/after table, write (and check) the overlay."""
+def run_tune(args: Any, base: Config) -> int:
+    """The `flightstack tune` command: search from `base` (the configuration the command line loaded), print the
+    before/after table, write (and check) the overlay on top of the files `base` was loaded from."""
     import tempfile
 
-    from flightstack.tools.cli import _config_paths
     from flightstack.config import load_config
 
-    paths = _config_paths(args)
-    base = load_config(paths)
+    paths = list(base.sources)
     tty = sys.stderr.isatty()
 
     def progress(n: int, total: int, e: Evaluation, best: Evaluation) -> None:

@@ -75,3 +75,13 @@ def test_run_without_i2c_hardware_says_what_to_do(capsys):
         pytest.skip("this machine has an I2C bus")
     assert main(["run", "--config", QUAD]) == 1
     assert "i2c" in capsys.readouterr().err.lower()
+
+
+def test_a_reader_that_goes_away_is_no_traceback():
+    """GIVEN `flightstack check-config ... | head -0` (stdout closed before the command writes) THEN exit 141 as a
+    shell reports for SIGPIPE, and nothing but that on stderr (it was a BrokenPipeError traceback)."""
+    proc = subprocess.Popen([sys.executable, "-m", "flightstack", "check-config", QUAD], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # before the interpreter has even started: every write of the command fails
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=30) == 141 and "Traceback" not in err, err

@@ -566,11 +566,11 @@ def test_check_config_reads_the_parameter_overlay_and_says_so(tmp_path, capsys):
 
 
 def test_every_command_layers_the_same_way(tmp_path):
-    """cli._load (sitl, run, gains, bench, selftest, experiment, ...) is load_layered; the overlay path is the one
-    the parameter store writes."""
+    """The command line loads the configuration of every subcommand with load_layered (config_from_args) and hands
+    it down; the overlay path is the one the parameter store writes."""
     import argparse
 
-    from flightstack.tools.cli import _load
+    from flightstack.tools.cli_common import config_from_args
     from flightstack.mavlink.params import load_config_with_overlay, overlay_path_for
 
     base = _vehicle_dir(tmp_path)
@@ -578,11 +578,53 @@ def test_every_command_layers_the_same_way(tmp_path):
     opt.write_text("estimator: {kp: 0.5}\n")
     (tmp_path / "params.yaml").write_text("estimator: {ki: 0.07}\n")
     args = argparse.Namespace(config=[str(base)], optional_config=[str(opt), str(tmp_path / "absent.yaml")])
-    cfg = _load(args)
+    cfg = config_from_args(args)
     assert (cfg.estimator.kp, cfg.estimator.ki) == (0.5, 0.07)
     assert cfg.sources == (str(base), str(opt), str(tmp_path / "params.yaml"))
     assert load_config_with_overlay([base]).estimator.ki == 0.07
     assert overlay_path_for(cfg) == C.params_overlay_path(cfg)
+
+
+def _subcommands(parser):
+    """(name, subparser) of every subcommand of the `flightstack` parser, nested ones (gains reach-time) too."""
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield name, sub
+                yield from ((f"{name} {n}", s) for n, s in _subcommands(sub))
+
+
+def test_every_subcommand_with_a_config_option_is_handed_the_layered_config(tmp_path, monkeypatch):
+    """GIVEN every subcommand that has --config WHEN run through the command line with a base, an optional
+    overlay and a saved parameter overlay THEN its function receives the one Config load_layered builds (it never
+    loads the configuration itself), and it has --optional-config too."""
+    import argparse
+
+    from flightstack.tools.cli import build_parser
+    from flightstack.tools.cli_common import run_command
+
+    base = _vehicle_dir(tmp_path)
+    opt = tmp_path / "tuned.yaml"
+    opt.write_text("estimator: {kp: 0.5}\n")
+    (tmp_path / "params.yaml").write_text("estimator: {ki: 0.07}\n")
+    expected = C.load_layered([base], optional=[str(opt)])
+    with_config = []
+    for name, sub in _subcommands(build_parser()):
+        dests = {o: a.dest for a in sub._actions for o in a.option_strings}
+        if "--config" not in dests or name == "plot":  # plot's default is the configuration stored in the log
+            continue
+        with_config.append(name)
+        assert (dests["--config"], dests.get("--optional-config")) == ("config", "optional_config"), name
+        assert sub.get_default("with_config") is True, name
+        seen = []
+        args = argparse.Namespace(config=[str(base)], optional_config=[str(opt)], with_config=True,
+                                  func=lambda a, cfg: seen.append(cfg) or 0)
+        assert run_command(args) == 0 and seen == [expected], name
+        assert seen[0].sources == expected.sources, name
+    assert {"sitl", "run", "bench", "gains reach-time", "experiment", "tune", "selftest",
+            "esc-calibrate"} <= set(with_config)
 
 
 def test_an_overlay_given_twice_is_loaded_once(tmp_path):

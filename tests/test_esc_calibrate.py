@@ -9,6 +9,7 @@ import pytest
 
 from drivers import pca9685_registers as P
 from drivers.pca9685 import WAKE_WAIT_S, Pca9685
+from flightstack.tools.cli_common import config_from_args
 from flightstack.tools.deploy_cli import EXIT_FAIL, EXIT_OK, cmd_esc_calibrate
 from flightstack.tools.esc_calibrate import PROMPT_POWER, PROMPT_PROPS, PROMPT_UNPOWERED, calibrate, console_confirm
 from sim.world.i2c import EmulatedBus
@@ -144,23 +145,25 @@ def test_console_confirm_needs_the_exact_words():
     assert not console_confirm(eof)(PROMPT_UNPOWERED)
 
 
-def _args(**kw):
+def _call(**kw):
+    """(args, cfg) as the command line hands them to the subcommand (it loads the configuration once)."""
     base = {"config": [str(QUAD)], "dry_run": False, "yes_props_off": False, "min_us": None, "max_us": None}
     base.update(kw)
-    return argparse.Namespace(**base)
+    args = argparse.Namespace(**base)
+    return args, config_from_args(args)
 
 
 def test_cli_dry_run_needs_no_bus(capsys):
     # --yes-props-off skips the typed confirmation; the dry run never opens /dev/i2c-1
-    assert cmd_esc_calibrate(_args(dry_run=True, yes_props_off=True), confirm=lambda p: True) == EXIT_OK
+    assert cmd_esc_calibrate(*_call(dry_run=True, yes_props_off=True), confirm=lambda p: True) == EXIT_OK
     out = capsys.readouterr().out
     assert "[dry-run] max pulse: 1900 us" in out and "[dry-run] min pulse: 1100 us" in out  # config/quad.yaml
 
 
 def test_cli_on_the_emulated_bus_and_refusal():
     rig = Rig()
-    assert cmd_esc_calibrate(_args(), bus=rig.bus, confirm=lambda p: True, sleep_s=rig.sleep) == EXIT_OK
+    assert cmd_esc_calibrate(*_call(), bus=rig.bus, confirm=lambda p: True, sleep_s=rig.sleep) == EXIT_OK
     assert rig.outputs() == (q(DISARMED),) * 4
     rig2 = Rig()
-    assert cmd_esc_calibrate(_args(), bus=rig2.bus, confirm=lambda p: False, sleep_s=rig2.sleep) == EXIT_FAIL
+    assert cmd_esc_calibrate(*_call(), bus=rig2.bus, confirm=lambda p: False, sleep_s=rig2.sleep) == EXIT_FAIL
     assert rig2.bus.transactions == 0

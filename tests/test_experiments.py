@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from flightstack.tools import experiment_cli
+from flightstack.tools.cli_common import run_command
 from flightstack.config import load_config
 from sim import experiments as ex
 
@@ -34,8 +35,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _cli(argv: list[str]) -> int:
-    args = _parser().parse_args(argv)
-    return args.func(args)
+    return run_command(_parser().parse_args(argv))
 
 
 @pytest.fixture(scope="module")

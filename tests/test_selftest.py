@@ -143,6 +143,6 @@ def test_cli_handler_json_and_exit_code(cfg, capsys):
     # GIVEN the handler with an injected bus without a PCA9685 WHEN run THEN exit 1 and a JSON report
     bus, _, _ = make_bus(cfg, pca=False)
     args = argparse.Namespace(config=[str(QUAD)], seconds=0.1, fifo_priority=0, json=True)
-    assert cmd_selftest(args, bus=bus, clock=RealClock()) == EXIT_FAIL
+    assert cmd_selftest(args, cfg, bus=bus, clock=RealClock()) == EXIT_FAIL
     out = json.loads(capsys.readouterr().out)
     assert out["verdict"] == FAIL and out["realtime"] == "not attempted"

@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from flightstack.tools import experiment_cli
+from flightstack.tools.cli_common import run_command
 from flightstack.config import load_config
 from flightstack.control.gains import FtsmcGains
 from sim import experiments as ex
@@ -100,7 +101,7 @@ def test_tune_command_writes_a_valid_overlay(tmp_path, capsys):
             str(QUAD),
         ]
     )
-    assert args.func(args) == 0
+    assert run_command(args) == 0
     doc = yaml.safe_load(out.read_text())
     assert set(doc["control"]["position"]["ftsmc"]) == {"x", "y"}
     load_config([QUAD, out])

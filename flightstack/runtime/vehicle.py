@@ -706,17 +706,16 @@ def _angle_between(a: tuple[float, float, float, float], b: tuple[float, float, 
 
 
 
-def run_on_hardware(args: Any) -> int:
+def run_on_hardware(args: Any, cfg: Config) -> int:
     """`flightstack run`: the runtime on the Pi with smbus2 and the real clock. SIGINT/SIGTERM -> disarmed, exit 0."""
     from drivers.bus import BusUnavailableError, open_smbus
     from drivers.mpu9250 import ImuError
     from drivers.pca9685 import PwmError
-    from flightstack.tools.cli import _load, startup_failure
+    from flightstack.tools.cli_common import startup_failure
     from flightstack.runtime.clock import RealClock
     from flightstack.config import BindError
     from flightstack.setpoints.missions import MissionError, load_mission
 
-    cfg = _load(args)
     try:
         if args.mission == "gcs":
             from flightstack.setpoints.ground_station import GcsMission

@@ -8,6 +8,8 @@ import statistics
 import time
 from typing import Any, Callable
 
+from flightstack.config import Config
+
 
 def _median_us(fn: Callable[[], Any], n: int = 20000, batches: int = 7) -> float:
     """Median over `batches` of the mean cost of one call within a batch of n // batches calls (µs)."""
@@ -81,10 +83,8 @@ def bench_stack(cfg, seconds: float | None) -> dict[str, Any]:
     }
 
 
-def run(what: str, args) -> dict[str, Any]:
-    from flightstack.tools.cli import _load
-
-    cfg = _load(args)
+def run(what: str, args, cfg: Config) -> dict[str, Any]:
+    """`flightstack bench WHAT` with the configuration the command line loaded."""
     if what == "control":
         return bench_control(cfg)
     if what == "plant":

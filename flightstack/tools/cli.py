@@ -1,5 +1,8 @@
 """The `flightstack` command line. Each subcommand imports what it needs lazily: nothing on the flight path
-imports `sim`, and `flightstack run` on the Pi never loads the simulator."""
+imports `sim`, and `flightstack run` on the Pi never loads the simulator.
+
+The command line loads the configuration once (`flightstack.config.load_layered`, see
+`flightstack.tools.cli_common`) and hands it to the subcommand: ``func(args, cfg)``."""
 
 from __future__ import annotations
 
@@ -9,45 +12,9 @@ import math
 import sys
 from typing import Sequence
 
-EXIT_CONFIG = 2
-
-
-def _config_paths(args: argparse.Namespace) -> list[str]:
-    """The --config files (default config/quad.yaml) and the --optional-config files that exist, in order."""
-    from pathlib import Path
-
-    from flightstack.config import default_config_path
-
-    paths = list(args.config) if args.config else [str(default_config_path())]
-    # Optional overlays (e.g. the tuned parameters a ground station wrote) apply only if they exist.
-    paths += [p for p in (getattr(args, "optional_config", None) or ()) if Path(p).exists()]
-    return paths
-
-
-def _load(args: argparse.Namespace):
-    """The configuration every command flies with: `flightstack.config.load_layered` of the --config files (default
-    config/quad.yaml), the --optional-config files that exist and the parameter overlay a ground station saved
-    (mavlink.params_overlay) if it exists."""
-    from flightstack.config import default_config_path, load_layered
-
-    paths = list(args.config) if getattr(args, "config", None) else [str(default_config_path())]
-    return load_layered(paths, optional=getattr(args, "optional_config", None) or ())
-
-
-def startup_failure(exc: BaseException, hint: str = "") -> int:
-    """One line for a vehicle that could not start (a socket the configuration names, a device that does not
-    answer, a vehicle that is not still); the exit code: the exception's `exit_code` (BindError: 2 if the
-    configuration cannot work on this host, 1 if the port is in use), else 1 (the environment)."""
-    text = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
-    print(f"error: {' '.join((text + hint).split())}", file=sys.stderr)
-    return int(getattr(exc, "exit_code", 1))
-
-
-def _add_config(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", action="append", metavar="FILE",
-                   help="YAML file; repeat to overlay (later files override keys). Default: config/quad.yaml")
-    p.add_argument("--optional-config", action="append", metavar="FILE",
-                   help="an overlay applied after the --config files only if it exists (tuned parameters)")
+from flightstack.config import Config
+# startup_failure and EXIT_CONFIG are importable from here too (the command line's names).
+from flightstack.tools.cli_common import EXIT_CONFIG, add_config_options, run_command, startup_failure  # noqa: F401
 
 
 # ------------------------------------------------------------------------------------------------ check-config
@@ -76,10 +43,9 @@ def cmd_check_config(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------------------------------------- gains
 
 
-def cmd_gains_reach_time(args: argparse.Namespace) -> int:
+def cmd_gains_reach_time(args: argparse.Namespace, cfg: Config) -> int:
     from flightstack.control.gains import initial_sliding_variable, reach_time_bound
 
-    cfg = _load(args)
     section = getattr(cfg.control, args.loop)
     axes = ("roll", "pitch", "yaw") if args.loop == "attitude" else ("x", "y", "z")
     if args.axis not in axes:
@@ -129,10 +95,10 @@ def cmd_gains_from_pid(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------------------------------------- bench
 
 
-def cmd_bench(args: argparse.Namespace) -> int:
+def cmd_bench(args: argparse.Namespace, cfg: Config) -> int:
     from flightstack.tools import bench
 
-    result = bench.run(args.what, args)
+    result = bench.run(args.what, args, cfg)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -144,16 +110,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
 # -------------------------------------------------------------------------------------------------- sitl / run
 
 
-def cmd_sitl(args: argparse.Namespace) -> int:
+def cmd_sitl(args: argparse.Namespace, cfg: Config) -> int:
     from sim.sitl import run_sitl
 
-    return run_sitl(args)
+    return run_sitl(args, cfg)
 
 
-def cmd_run(args: argparse.Namespace) -> int:
+def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
     from flightstack.runtime.vehicle import run_on_hardware
 
-    return run_on_hardware(args)
+    return run_on_hardware(args, cfg)
 
 
 # ---------------------------------------------------------------------------------------------------- parser
@@ -164,7 +130,18 @@ def build_parser() -> argparse.ArgumentParser:
         prog="flightstack",
         description="Finite-time sliding-mode flight stack (MPU-9250 + PCA9685 on a Raspberry Pi, or SITL).")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for add in (_add_check_config, _add_gains, _add_bench, _add_sitl, _add_run, _add_keygen):
+        add(sub)
+    from flightstack.tools import deploy_cli, experiment_cli
+    from flightstack.tools import plot as plot_cmd
 
+    plot_cmd.register(sub)
+    deploy_cli.register(sub)
+    experiment_cli.register(sub)
+    return parser
+
+
+def _add_check_config(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("check-config", help="validate YAML files (base + overlays) and summarise them; reads what "
                                             "`run`/`sitl` read: also the parameter overlay (mavlink.params_overlay)")
     p.add_argument("files", nargs="+", metavar="FILE")
@@ -172,10 +149,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="an overlay applied after the files only if it exists (as for `run`)")
     p.set_defaults(func=cmd_check_config)
 
+
+def _add_gains(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("gains", help="gain tools: reach-time bound (15), PID -> finite-time renaming (25)")
     gsub = p.add_subparsers(dest="gains_command", metavar="TOOL", required=True)
     g = gsub.add_parser("reach-time", help="the bound (14)/(15) on the time for s to reach 0")
-    _add_config(g)
+    add_config_options(g)
     g.add_argument("--loop", choices=("attitude", "position"), required=True)
     g.add_argument("--axis", required=True, help="roll|pitch|yaw or x|y|z")
     g.add_argument("--error-deg", type=float, help="initial attitude error (deg)")
@@ -192,15 +171,19 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--loop", choices=("attitude", "position"), default="attitude")
     g.set_defaults(func=cmd_gains_from_pid)
 
+
+def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks: control, plant, or the whole stack (default)")
     p.add_argument("what", nargs="?", default="stack", choices=("stack", "control", "plant", "jitter"))
-    _add_config(p)
+    add_config_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--seconds", type=float, default=None, help="simulated seconds / run length")
     p.set_defaults(func=cmd_bench)
 
+
+def _add_sitl(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sitl", help="fly the unmodified stack against the simulated world")
-    _add_config(p)
+    add_config_options(p)
     p.add_argument("--lockstep", action="store_true", help="simulated clock: as fast as possible, deterministic")
     p.add_argument("--duration", type=float, default=None,
                    help="stop S simulated seconds after the loops start (a flying vehicle is landed first)")
@@ -224,8 +207,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plot", metavar="FILE.png", default=None, help="plot the flight at the end (needs --log)")
     p.set_defaults(func=cmd_sitl)
 
+
+def _add_run(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="fly on the Raspberry Pi: smbus2 and the real clock")
-    _add_config(p)
+    add_config_options(p)
     p.add_argument("--mission", default="gcs", help="gcs (a ground station flies it; default), a mission name or file")
     p.add_argument("--mavlink", "--gcs", action="append", metavar="URL", dest="mavlink",
                    help="MAVLink link (repeatable; default mavlink.links)")
@@ -235,19 +220,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", metavar="DIR", default=None)
     p.set_defaults(func=cmd_run)
 
+
+def cmd_keygen(args: argparse.Namespace) -> int:
+    from flightstack.mavlink.signing import keygen_command
+
+    return keygen_command(args.file)
+
+
+def _add_keygen(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("keygen", help="write a new MAVLink 2 signing key file (0600) and print how to use it")
     p.add_argument("file", metavar="FILE", help="the key file to create (refused if it exists)")
-    p.set_defaults(func=lambda a: __import__("flightstack.mavlink.signing", fromlist=["x"]).keygen_command(a.file))
-
-    from flightstack.tools import deploy_cli
-
-    from flightstack.tools import experiment_cli
-    from flightstack.tools import plot as plot_cmd
-
-    plot_cmd.register(sub)
-    deploy_cli.register(sub)
-    experiment_cli.register(sub)
-    return parser
+    p.set_defaults(func=cmd_keygen)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -259,7 +242,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 0
     try:
-        return int(args.func(args) or 0)
+        return run_command(args)
     except ConfigError as exc:
         print(f"configuration error ({len(exc.problems)} problem{'s' if len(exc.problems) != 1 else ''}):",
               file=sys.stderr)
@@ -270,6 +253,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return startup_failure(exc)
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # the reader of stdout went away (`... | head`): no traceback, nothing more to say
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the interpreter's final flush fails too
+        return 141  # 128 + SIGPIPE, what a shell reports for a process killed by a broken pipe
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Deployment subcommands of `flightstack`: install, uninstall, esc-calibrate, selftest.
 
 `register(sub)` adds them to the parser's subparsers (flightstack/tools/cli.py `build_parser()` calls it). Each handler
-takes the argparse Namespace and returns the exit code. Hardware is opened only inside the handlers, lazily.
+takes the argparse Namespace (and, for esc-calibrate and selftest, the `Config` the command line loaded) and
+returns the exit code. Hardware is opened only inside the handlers, lazily.
 """
 
 from __future__ import annotations
@@ -11,6 +12,9 @@ import json
 import sys
 from pathlib import Path
 from typing import Any
+
+from flightstack.config import Config
+from flightstack.tools.cli_common import add_config_options
 
 EXIT_OK = 0
 EXIT_FAIL = 1
@@ -64,17 +68,15 @@ class _NoBus:
         raise RuntimeError(f"dry-run touched the I2C bus ({name})")
 
 
-def cmd_esc_calibrate(args: argparse.Namespace, *, bus: Any = None, confirm: Any = None,
+def cmd_esc_calibrate(args: argparse.Namespace, cfg: Config, *, bus: Any = None, confirm: Any = None,
                       sleep_s: Any = None) -> int:
     """bus/confirm/sleep_s: injected by tests; by default smbus2, the terminal and time.sleep."""
     import time
 
     from drivers.bus import BusUnavailableError, open_smbus
     from drivers.pca9685 import Pca9685, PwmError
-    from flightstack.tools.cli import _load
     from flightstack.tools.esc_calibrate import calibrate, console_confirm
 
-    cfg = _load(args)
     lo = args.min_us if args.min_us is not None else cfg.output.pulse_min_us
     hi = args.max_us if args.max_us is not None else cfg.output.pulse_max_us
     own_bus = False
@@ -107,15 +109,13 @@ def cmd_esc_calibrate(args: argparse.Namespace, *, bus: Any = None, confirm: Any
 # --------------------------------------------------------------------------------------------------- selftest
 
 
-def cmd_selftest(args: argparse.Namespace, *, bus: Any = None, clock: Any = None) -> int:
+def cmd_selftest(args: argparse.Namespace, cfg: Config, *, bus: Any = None, clock: Any = None) -> int:
     """bus/clock: injected by tests; by default smbus2 on cfg.imu.bus and the real clock (SCHED_FIFO tried)."""
     from drivers.bus import BusUnavailableError, open_smbus
-    from flightstack.tools.cli import _load
     from flightstack.runtime.clock import RealClock
     from flightstack.runtime.realtime import apply_realtime, restore_realtime
     from flightstack.tools.selftest import FAIL, PASS, selftest
 
-    cfg = _load(args)
     own_bus = False
     if bus is None:
         try:
@@ -151,7 +151,6 @@ def cmd_selftest(args: argparse.Namespace, *, bus: Any = None, clock: Any = None
 
 def register(sub: Any) -> None:
     """Add install, uninstall, esc-calibrate and selftest to `sub` (argparse subparsers of `flightstack`)."""
-    from flightstack.tools.cli import _add_config
     from flightstack.tools.install import DEFAULT_USER
     from flightstack.runtime.realtime import DEFAULT_FIFO_PRIORITY
 
@@ -168,7 +167,7 @@ def register(sub: Any) -> None:
     p.set_defaults(func=cmd_uninstall)
 
     p = sub.add_parser("esc-calibrate", help="teach the ESCs the pulse range through the PCA9685 (PROPS OFF)")
-    _add_config(p)
+    add_config_options(p)
     p.add_argument("--dry-run", action="store_true", help="print each step and pulse width; touch no hardware")
     p.add_argument("--yes-props-off", action="store_true",
                    help='assert that every propeller is removed (skips typing "props off")')
@@ -177,7 +176,7 @@ def register(sub: Any) -> None:
     p.set_defaults(func=cmd_esc_calibrate)
 
     p = sub.add_parser("selftest", help="check the I2C devices, transfer times and loop timing (service stopped)")
-    _add_config(p)
+    add_config_options(p)
     p.add_argument("--seconds", type=float, default=10.0, help="length of the 200 Hz loop test (s)")
     p.add_argument("--fifo-priority", type=int, default=DEFAULT_FIFO_PRIORITY,
                    help=f"try SCHED_FIFO at this priority during the test, as the service does (0 = don't; "

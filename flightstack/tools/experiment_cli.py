@@ -12,16 +12,10 @@ import os
 import sys
 from typing import Any
 
+from flightstack.config import Config
+from flightstack.tools.cli_common import add_config_options
+
 EXIT_TARGETS = 3  # `experiment --check`: a reproduction target was missed
-
-
-def _add_config(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--config",
-        action="append",
-        metavar="FILE",
-        help="YAML file; repeat to overlay (later files override keys). Default: config/quad.yaml",
-    )
 
 
 def register(subparsers: Any) -> None:
@@ -33,7 +27,7 @@ def register(subparsers: Any) -> None:
         "each metric beside the paper's figure. Scenarios: see --list.",
     )
     p.add_argument("names", nargs="*", metavar="NAME", help="scenario name(s), or 'all'")
-    _add_config(p)
+    add_config_options(p)
     p.add_argument("--list", action="store_true", help="list the scenarios and exit")
     p.add_argument(
         "--json",
@@ -66,7 +60,7 @@ def register(subparsers: Any) -> None:
         description="Start from the Table 2 PID gains renamed by (25) and run a seeded compass search on "
         "|settling - target| + overshoot, high-CoM and wind penalties (sim/tune.py).",
     )
-    _add_config(p)
+    add_config_options(p)
     _tune_arguments(p)
     p.set_defaults(func=cmd_tune)
 
@@ -100,8 +94,7 @@ def _tune_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=1, help="seed of the search and of the simulated world")
 
 
-def cmd_experiment(args: argparse.Namespace) -> int:
-    from flightstack.tools.cli import _load
+def cmd_experiment(args: argparse.Namespace, base: Config) -> int:
     from sim import experiments as ex
 
     if args.list or not args.names:
@@ -119,7 +112,6 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     if args.seeds < 1:
         print("error: --seeds must be >= 1", file=sys.stderr)
         return 2
-    base = _load(args)
     p = base.sim.plant
     if not any((p.com_roll_z, p.com_roll_y, p.com_pitch_z, p.com_pitch_x)):
         print(
@@ -155,10 +147,10 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_tune(args: argparse.Namespace) -> int:
+def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
     from sim.tune import run_tune
 
     if args.budget < 1:
         print("error: --budget must be >= 1", file=sys.stderr)
         return 2
-    return run_tune(args)
+    return run_tune(args, cfg)

@@ -198,7 +198,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from flightstack.config import ConfigError, from_dict, load_config
+    from flightstack.config import ConfigError, from_dict, load_config, load_layered
     from flightstack.io.flightlog import base_path, load_log, read_header
 
     try:
@@ -211,8 +211,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
     log = load_log(base)
     cfg = None
     meta = header.get("meta", {})
-    if args.config:
-        cfg = load_config(list(args.config))
+    if args.config:  # layered as every command layers (the log's own configuration is the default)
+        cfg = load_layered(list(args.config))
     else:
         # The config stored in the log, else its source files; a log older than the current schema may fit
         # neither, and is then drawn without the reach-time line.
