@@ -287,7 +287,8 @@ def _zero_time() -> float:
 
 
 def check_runtime_objects(cfg: Config, report: Report) -> None:
-    """Build, once, what the runtime builds from the configuration at start-up (`FlightStack.__init__`), without a
+    """Build, once, what the runtime builds from the configuration at start-up (`FlightStack.__init__`, with the
+    builders of `flightstack.config.build` where there is one), without a
     bus or a socket: a constructor that refuses a value the ranges let through becomes a problem that names the
     section, instead of an exception when the vehicle starts."""
     import numpy as np
@@ -306,8 +307,8 @@ def _runtime_builds(cfg: Config) -> tuple[tuple[str, str, Any], ...]:
     from flightstack.control.filters import FilteredDerivative
     from flightstack.estimate.attitude import MahonyEstimator
     from flightstack.estimate.velocity import VelocityObserver
+    from flightstack.config import build as rt
     from flightstack.io.mocap import MocapReceiver
-    from flightstack.runtime import vehicle as rt
 
     e, m, g = cfg.estimator, cfg.mocap, cfg.vehicle.gravity_mps2
     return (

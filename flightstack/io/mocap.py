@@ -173,7 +173,7 @@ class MocapReceiver:
             sock.bind((self._bind_address, self._requested_port))
         except (OSError, ValueError) as exc:
             sock.close()
-            from flightstack.config import BindError
+            from flightstack.config.errors import BindError
 
             code = getattr(exc, "errno", None) or errno.EINVAL
             reason = getattr(exc, "strerror", None) or str(exc)

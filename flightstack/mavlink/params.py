@@ -19,11 +19,11 @@ The overlay holds only keys MAVLink may set. An overlay that holds any other key
 parameter became read-only, a hand edit) is refused when the configuration is loaded (`check_overlay`), naming
 the file and the key, instead of being applied or silently re-persisted.
 """
+
 from __future__ import annotations
 
 import copy
 import math
-import os
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -38,6 +38,7 @@ from flightstack.config import (Config, ConfigError, config_to_dict, from_dict, 
 from flightstack.config.params_table import (APPLY_KINDS, MAX_NAME_LEN, OPTIONAL, REAL32, KeyPath,  # noqa: F401
                                              ParamSpec, build_table, check_overlay, cut_at_list, get_path,
                                              loader_key, set_path)
+from flightstack.io.atomic import write_atomic  # the overlay's writer (also importable from here)
 
 #: param_id is char[16] on the wire (MAX_NAME_LEN is one shorter, so that a 16-byte id is always a truncation).
 PARAM_ID_BYTES = 16
@@ -102,33 +103,6 @@ def load_config_with_overlay(paths: Sequence[str | Path]) -> Config:
     command, `flightstack.config.load_layered` (kept here for existing callers; the overlay's keys are checked
     there with `check_overlay`)."""
     return load_layered(paths)
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """Replace `path` by `text` so that a reader (or a power cut) sees the old file or the new one, never a mix:
-    write a temp file in the same folder, fsync it, rename it over the target, fsync the folder."""
-    path = Path(path)
-    folder = path.parent if str(path.parent) else Path(".")
-    tmp = folder / f".{path.name}.tmp-{os.getpid()}"
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-    try:
-        data = text.encode("utf-8")
-        view = memoryview(data)
-        while view:
-            n = os.write(fd, view)
-            view = view[n:]
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-    os.replace(tmp, path)
-    try:
-        dfd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(dfd)
-    finally:
-        os.close(dfd)
 
 
 _HEADER = ("# Parameter overlay written by flightstack (MAVLink PARAM_SET). Loaded after the base configuration;\n"

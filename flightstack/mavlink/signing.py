@@ -29,7 +29,7 @@ which refuses every frame accepted before the restart (the spec's and ArduPilot'
 spec "timestamp handling"; ArduPilot saves every 30 s and boots at stored + 60 s, which leaves ~30 s replayable).
 A checkpoint is written whenever the timestamp has grown by half a save period since the last one on disk (so
 with the wall-clock refresh, about every 5 s; and at once after a jump), always atomically: temp file, fsync,
-rename, fsync of the folder (`params.write_atomic`). The boot value itself is written before any frame is read,
+rename, fsync of the folder (`flightstack.io.atomic.write_atomic`). The boot value itself is written before any frame is read,
 so a crash right after a start cannot fall back to an older value. The stream table is shared by all links of
 the vehicle, so a frame captured on one link cannot be replayed on another.
 
@@ -58,6 +58,7 @@ from pathlib import Path
 from typing import Any
 
 from flightstack.config.errors import ConfigError
+from flightstack.io.atomic import write_atomic
 # The key file is read by the configuration check too; its names stay importable from here for existing callers.
 from flightstack.config.keyfile import KEY_BYTES, KeyFileError, key_path_for, read_key  # noqa: F401
 
@@ -167,8 +168,6 @@ def read_state(path: str | Path) -> tuple[int, bool] | None:
 
 def save_state(path: str | Path, timestamp: int, clean: bool) -> None:
     """Write the signing state atomically (a plain function: may run in the parameter worker process)."""
-    from flightstack.mavlink.params import write_atomic
-
     doc = {"timestamp": int(timestamp), "clean": bool(clean),
            "note": "MAVLink signing: the newest timestamp (10 us since 2015); the next start refuses older frames"}
     write_atomic(Path(path), json.dumps(doc) + "\n")

@@ -23,11 +23,11 @@ from typing import Any, Callable
 
 from drivers.mpu9250 import Mpu9250
 from drivers.pca9685 import Pca9685
-from flightstack.actuate.allocation import Allocator, MotorGeometry
 from flightstack.config import Config
-from flightstack.control.attitude import AttitudeController
+# The stages built from the configuration (the loader builds them too, to check a configuration); re-exported.
+from flightstack.config.build import (build_allocator, build_attitude_controller,  # noqa: F401
+                                      build_position_controller, build_thrust_curve, mounting_matrix)
 from flightstack.control.filters import FilteredDerivative
-from flightstack.control.position import PositionController
 from flightstack.supervise.descent import BlindDescent, DescentParams
 from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.messages import AttitudeSetpoint, PositionSetpoint, Vec3
@@ -36,10 +36,8 @@ from flightstack.io.mocap import MocapReceiver
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.supervise.failsafe import (Action, AuthorityMonitor, AuthorityParams, Failsafe, FailsafeMonitor, PreArmLimits,
                                 SafetyParams, SlidingHealth, Source, prearm_failures)
-from flightstack.rotation import (euler_rates_from_body, euler_to_quat, quat_rotate_inv, quat_to_euler,
-                                 quat_to_matrix, wrap_pi)
+from flightstack.rotation import euler_rates_from_body, quat_rotate_inv, quat_to_euler, wrap_pi
 from flightstack.runtime.scheduler import Clock, Scheduler, Task
-from flightstack.actuate.thrust_curve import ThrustCurve
 from flightstack.estimate.velocity import VelocityObserver
 
 
@@ -77,46 +75,6 @@ class DtClamp:
             self.clamps += 1
             return lo if dt < lo else hi
         return dt
-
-
-def build_attitude_controller(cfg: Config) -> AttitudeController:
-    att, v = cfg.control.attitude, cfg.vehicle
-    ixx, iyy, izz = v.inertia_kgm2
-    gains = {"ftsmc": (att.ftsmc.roll, att.ftsmc.pitch, att.ftsmc.yaw), "pid": (att.pid.roll, att.pid.pitch, att.pid.yaw),
-             "asmc": (att.asmc.roll, att.asmc.pitch, att.asmc.yaw)}[att.controller]
-    limits = (att.torque_limit_nm / ixx, att.torque_limit_nm / iyy, att.yaw_torque_limit_nm / izz)
-    return AttitudeController(att.controller, *gains, inertia_kgm2=v.inertia_kgm2, drag=v.drag_per_s[3:],
-                              out_limit_rads2=limits, derivative_cutoff_hz=att.derivative_cutoff_hz)
-
-
-def build_position_controller(cfg: Config) -> PositionController:
-    pos, v = cfg.control.position, cfg.vehicle
-    gains = {"ftsmc": (pos.ftsmc.x, pos.ftsmc.y, pos.ftsmc.z), "pid": (pos.pid.x, pos.pid.y, pos.pid.z),
-             "asmc": (pos.asmc.x, pos.asmc.y, pos.asmc.z)}[pos.controller]
-    a = pos.accel_limit_mps2
-    return PositionController(pos.controller, *gains, gravity_mps2=v.gravity_mps2, drag=v.drag_per_s[:3],
-                              max_tilt_rad=pos.max_tilt_rad, u1_min_mps2=pos.u1_min_mps2,
-                              u1_max_mps2=pos.u1_max_mps2, accel_limit_mps2=(a, a, a),
-                              derivative_cutoff_hz=pos.derivative_cutoff_hz)
-
-
-def build_allocator(cfg: Config) -> Allocator:
-    v = cfg.vehicle
-    motors = [MotorGeometry(position_m=m.position_m, spin=m.spin_sign) for m in v.motors]
-    return Allocator(motors, mass_kg=v.mass_kg, inertia_kgm2=v.inertia_kgm2, yaw_moment_m=v.yaw_moment_m,
-                     thrust_max_n=v.thrust_max_n)
-
-
-def build_thrust_curve(cfg: Config) -> ThrustCurve:
-    o = cfg.output
-    return ThrustCurve(thrust_max_n=cfg.vehicle.thrust_max_n, pulse_min_us=o.pulse_min_us,
-                       pulse_max_us=o.pulse_max_us, disarmed_pulse_us=o.disarmed_pulse_us, expo=o.thrust_expo)
-
-
-def mounting_matrix(rpy_rad: Vec3) -> tuple[Vec3, Vec3, Vec3]:
-    """Sensor = M · body, with the sensor axes rotated by (roll, pitch, yaw) relative to the body axes."""
-    r = quat_to_matrix(euler_to_quat(*rpy_rad))  # body components of the sensor axes: columns of r
-    return tuple(tuple(r[j][i] for j in range(3)) for i in range(3))  # rows of rᵀ
 
 
 class FlightStack:

@@ -1,0 +1,60 @@
+"""The stage objects a configuration describes, built from it: the allocation, the thrust curve, the two
+controllers, and the IMU mounting matrix. The runtime builds its stages with these, and the loader builds them
+once when it checks a configuration (`checks.check_runtime_objects`), so whatever a constructor refuses is a
+problem naming the key before the vehicle starts.
+
+Only the schema and the stages are imported here (nothing of the runtime, the I/O or MAVLink).
+"""
+
+from __future__ import annotations
+
+from flightstack.actuate.allocation import Allocator, MotorGeometry
+from flightstack.actuate.thrust_curve import ThrustCurve
+from flightstack.config.schema import Config
+from flightstack.control.attitude import AttitudeController
+from flightstack.control.position import PositionController
+from flightstack.messages import Vec3
+from flightstack.rotation import euler_to_quat, quat_to_matrix
+
+
+def build_attitude_controller(cfg: Config) -> AttitudeController:
+    """The attitude loop of `control.attitude` with the gains of the selected kind; the output limits are the
+    torque limits over the inertias (rad/s²), the drag K4..K6 of (2)."""
+    att, v = cfg.control.attitude, cfg.vehicle
+    ixx, iyy, izz = v.inertia_kgm2
+    gains = getattr(att, att.controller).axes
+    limits = (att.torque_limit_nm / ixx, att.torque_limit_nm / iyy, att.yaw_torque_limit_nm / izz)
+    return AttitudeController(att.controller, *gains, inertia_kgm2=v.inertia_kgm2, drag=v.drag_per_s[3:],
+                              out_limit_rads2=limits, derivative_cutoff_hz=att.derivative_cutoff_hz)
+
+
+def build_position_controller(cfg: Config) -> PositionController:
+    """The position loop of `control.position` with the gains of the selected kind and the drag K1..K3 of (2)."""
+    pos, v = cfg.control.position, cfg.vehicle
+    gains = getattr(pos, pos.controller).axes
+    a = pos.accel_limit_mps2
+    return PositionController(pos.controller, *gains, gravity_mps2=v.gravity_mps2, drag=v.drag_per_s[:3],
+                              max_tilt_rad=pos.max_tilt_rad, u1_min_mps2=pos.u1_min_mps2,
+                              u1_max_mps2=pos.u1_max_mps2, accel_limit_mps2=(a, a, a),
+                              derivative_cutoff_hz=pos.derivative_cutoff_hz)
+
+
+def build_allocator(cfg: Config) -> Allocator:
+    """The allocation (3a)/(3b) of the vehicle's motor geometry."""
+    v = cfg.vehicle
+    motors = [MotorGeometry(position_m=m.position_m, spin=m.spin_sign) for m in v.motors]
+    return Allocator(motors, mass_kg=v.mass_kg, inertia_kgm2=v.inertia_kgm2, yaw_moment_m=v.yaw_moment_m,
+                     thrust_max_n=v.thrust_max_n)
+
+
+def build_thrust_curve(cfg: Config) -> ThrustCurve:
+    """Thrust (N) <-> pulse (µs) of `output`."""
+    o = cfg.output
+    return ThrustCurve(thrust_max_n=cfg.vehicle.thrust_max_n, pulse_min_us=o.pulse_min_us,
+                       pulse_max_us=o.pulse_max_us, disarmed_pulse_us=o.disarmed_pulse_us, expo=o.thrust_expo)
+
+
+def mounting_matrix(rpy_rad: Vec3) -> tuple[Vec3, Vec3, Vec3]:
+    """Sensor = M · body, with the sensor axes rotated by (roll, pitch, yaw) relative to the body axes."""
+    r = quat_to_matrix(euler_to_quat(*rpy_rad))  # body components of the sensor axes: columns of r
+    return tuple(tuple(r[j][i] for j in range(3)) for i in range(3))  # rows of rᵀ
