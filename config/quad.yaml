@@ -102,7 +102,7 @@ estimator:
   mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
   mocap_gyro_bias_tau_s: 0.3       # ... with the IMU: the gyro less a bias learned against mocap (this tau)
 
-imu:                               # MPU-9250 on I2C (hardware.md §1)
+imu:                               # MPU-9250 on I2C (0x68 with AD0 low, 0x69 high)
   bus: 1
   address: 0x68
   dlpf_cfg: 2                      # 92 Hz gyro / 99 Hz accel, the lowest-delay setting that anti-aliases 200 Hz
@@ -112,7 +112,7 @@ imu:                               # MPU-9250 on I2C (hardware.md §1)
   recheck_period_s: 5.0            # re-read the configuration registers this often
   calibration_samples: 400         # gyro-bias calibration at rest (2 s at 200 Hz)
 
-pwm:                               # PCA9685 (hardware.md §2.1)
+pwm:                               # PCA9685 (0x40 with A5..A0 low); internal oscillator 25 MHz nominal
   bus: 1
   address: 0x40
   oscillator_hz: 25000000.0        # calibrate: the internal oscillator is off by a few per cent

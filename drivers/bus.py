@@ -2,8 +2,9 @@
 
 A real bus comes from `open_smbus()`, the only place that imports smbus2 (lazily, so tests and SITL run
 without it). The simulator passes `sim.world.i2c.EmulatedBus`, which implements the same methods. Errors arrive as
-`OSError` with `.errno` (hardware.md §3): 121 EREMOTEIO = NACK on i2c-bcm2835, 110 ETIMEDOUT = bus stuck,
-5 EIO = other controller errors. Those three are transient enough to retry; anything else is a bug or a
+`OSError` with `.errno` (raised by the ioctl; Linux i2c-bcm2835.c and Documentation/i2c/fault-codes.rst):
+121 EREMOTEIO = any NACK on i2c-bcm2835 (device missing, wrong address, a glitch), 110 ETIMEDOUT = the transfer
+did not complete in time (bus stuck), 5 EIO = other controller errors (e.g. a clock-stretch timeout). Those three are transient enough to retry; anything else is a bug or a
 configuration problem and is raised by the drivers.
 """
 
@@ -13,7 +14,7 @@ import errno
 from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
-# i2c-bcm2835 errors that a retry can cure (hardware.md §3 table). Other errnos propagate.
+# i2c-bcm2835 errors that a retry can cure (see the module docstring). Other errnos propagate.
 RETRYABLE_ERRNOS: frozenset[int] = frozenset({errno.EREMOTEIO, errno.ETIMEDOUT, errno.EIO})
 
 # smbus2 / Linux I2C_SMBUS_BLOCK_MAX: read_i2c_block_data / write_i2c_block_data move at most 32 bytes.
@@ -44,7 +45,8 @@ class BusUnavailableError(RuntimeError):
 def open_smbus(bus_number: int, *, force: bool = False) -> I2CBus:
     """Open `/dev/i2c-<bus_number>` with smbus2 (imported here, lazily).
 
-    force=True uses I2C_SLAVE_FORCE (needed only if a kernel driver has claimed an address; hardware.md §3).
+    force=True uses I2C_SLAVE_FORCE: the plain I2C_SLAVE ioctl fails with EBUSY if a kernel driver (e.g. an
+    inv-mpu6050 overlay) has claimed the address.
     Raises BusUnavailableError with the fix in the message.
     """
     try:

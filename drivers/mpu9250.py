@@ -2,9 +2,11 @@
 
 Bus: anything with the `drivers.bus.I2CBus` methods (smbus2.SMBus on the Pi, sim.world.i2c.EmulatedBus in SITL).
 The constructor does not touch the bus; `open()` (= `configure()`) identifies the chip, resets it and writes
-the configuration table of hardware.md §1.2, reading every register back.
+the configuration table (`config_table`: PLL clock, all axes on, DLPF, SMPLRT_DIV, full scales with FCHOICE_B = 00
+so the DLPF acts, I2C master off and bypass on), reading every register back (the init sequence of PX4's and
+kriswiner's MPU-9250 drivers: H_RESET, wait 100 ms, CLKSEL = 1, wait, then the table).
 
-Identity (WHO_AM_I, hardware.md §1.1), decided here:
+Identity (WHO_AM_I at 0x75; the values are ArduPilot's MPU_WHOAMI_*), decided here:
 - 0x71 MPU-9250 and 0x73 MPU-9255: accepted, `has_magnetometer = True`.
 - 0x70 MPU-6500 (the same accel/gyro die without the AK8963, often sold as "MPU-9250"): accepted, because
   this driver reads only accel/gyro/temperature, with `has_magnetometer = False` so a magnetometer user can
@@ -45,7 +47,7 @@ KNOWN_PARTS: dict[int, tuple[str, bool]] = {
     R.WHO_AM_I_MPU6500: ("MPU-6500", False),
 }
 
-_BURST = struct.Struct(">B7h")  # INT_STATUS, AX AY AZ TEMP GX GY GZ (big-endian, §1.5)
+_BURST = struct.Struct(">B7h")  # INT_STATUS, AX AY AZ TEMP GX GY GZ (each a big-endian int16)
 
 
 class ImuError(RuntimeError):
@@ -127,10 +129,12 @@ class Mpu9250:
     sleep_s: blocking wait (s) used during open() and calibration (time.sleep on the Pi, the simulated
         clock in SITL).
     now_s: clock (s) used to timestamp calibration samples.
-    dlpf_cfg: gyro DLPF_CFG 1..6 (§1.3 table; 2 = 92 Hz). 0 and 7 run at 8 kHz, where SMPLRT_DIV does not act.
-    accel_dlpf_cfg: A_DLPF_CFG 0..7 (§1.3; 2 = 99 Hz); None = same as dlpf_cfg.
-    gyro_fs_dps: gyro full scale, 250/500/1000/2000 deg/s (§1.4).
-    accel_fs_g: accelerometer full scale, 2/4/8/16 g (§1.4).
+    dlpf_cfg: gyro DLPF_CFG 1..6 (bandwidths in `mpu9250_registers.GYRO_DLPF_BW_HZ`; 2 = 92 Hz, 3.9 ms delay,
+        the lowest-delay setting that still anti-aliases a 200 Hz rate). 0 and 7 run at 8 kHz, where SMPLRT_DIV
+        does not act.
+    accel_dlpf_cfg: A_DLPF_CFG 0..7 (2 = 99 Hz); None = same as dlpf_cfg.
+    gyro_fs_dps: gyro full scale, 250/500/1000/2000 deg/s (131 ... 16.4 LSB per deg/s).
+    accel_fs_g: accelerometer full scale, 2/4/8/16 g (16384 ... 2048 LSB per g).
     sample_rate_hz: output data rate (Hz); must be 1000/(1 + SMPLRT_DIV) for an integer divider 0..255.
     mounting: rows of M with sensor = M . body.
     retries: extra attempts per transfer on errno 121/110/5.
@@ -188,7 +192,7 @@ class Mpu9250:
 
         gyro_sel = R.GYRO_FS_SEL_BY_DPS[gyro_fs_dps]
         accel_sel = R.ACCEL_FS_SEL_BY_G[accel_fs_g]
-        # The configuration table (hardware.md §1.2), in the order open() writes it.
+        # The configuration table, in the order open() writes it (PX4's and kriswiner's init sequence).
         self.config_table: tuple[ConfigEntry, ...] = (
             ConfigEntry("PWR_MGMT_1", R.PWR_MGMT_1, R.PWR_MGMT_1_CLKSEL_PLL),
             ConfigEntry("PWR_MGMT_2", R.PWR_MGMT_2, 0x00),
@@ -239,7 +243,7 @@ class Mpu9250:
 
     # --- start-up --------------------------------------------------------------------------------------
     def open(self) -> None:
-        """Identify, reset and configure the chip (hardware.md §1.2). Blocks ~0.3 s through sleep_s.
+        """Identify, reset and configure the chip (`config_table`). Blocks ~0.3 s through sleep_s.
 
         Raises ImuIdentityError, ImuConfigError or ImuBusError.
         """
@@ -350,7 +354,8 @@ class Mpu9250:
         *,
         max_gyro_bias_rads: float = math.radians(5.0),
     ) -> Vec3:
-        """Estimate the gyro bias at rest (hardware.md §1.7) and subtract it in read() from then on.
+        """Estimate the gyro bias at rest and subtract it in software in read() from then on (the chip's offset
+        registers are not used: the bias is applied where it is measured, at the flight full scale and DLPF).
 
         Reads n_samples new samples (waiting one sample period with sleep_s between reads; 400 at 200 Hz
         = 2 s). Rejects the run with ImuNotStillError if any axis' gyro standard deviation exceeds

@@ -1,18 +1,20 @@
 """MPU-9250 register addresses, bits and datasheet tables (RM-MPU-9250A-00 rev 1.4/1.6, PS-MPU-9250A-01).
 
-Names follow the register map. Facts and sources: /work/shared/reference/hardware.md §1.
+Names follow the register map. Where a value comes from elsewhere, the comment beside it says from where: PX4's
+MPU-9250 driver (InvenSense_MPU9250_registers.hpp), ArduPilot's Invensense driver (the WHO_AM_I values), the
+register-map DLPF table as quoted by the copterust/mpu9250 crate.
 """
 
 from __future__ import annotations
 
-# --- identity (hardware.md §1.1) -------------------------------------------------------------------------
+# --- identity: 7-bit address by the AD0 pin; WHO_AM_I (0x75) by part (ArduPilot MPU_WHOAMI_*) -----------
 ADDRESS_AD0_LOW = 0x68
 ADDRESS_AD0_HIGH = 0x69
 WHO_AM_I_MPU9250 = 0x71
 WHO_AM_I_MPU9255 = 0x73
 WHO_AM_I_MPU6500 = 0x70  # same accel/gyro die, no AK8963 magnetometer
 
-# --- registers (hardware.md §1.2) ------------------------------------------------------------------------
+# --- registers ---------------------------------------------------------------------------------------------
 SELF_TEST_X_GYRO = 0x00
 XG_OFFSET_H = 0x13
 SMPLRT_DIV = 0x19
@@ -28,7 +30,7 @@ I2C_MST_STATUS = 0x36
 INT_PIN_CFG = 0x37
 INT_ENABLE = 0x38
 INT_STATUS = 0x3A
-ACCEL_XOUT_H = 0x3B  # 0x3B..0x48: AX AY AZ TEMP GX GY GZ, big-endian int16 (§1.5)
+ACCEL_XOUT_H = 0x3B  # 0x3B..0x48: AX AY AZ TEMP GX GY GZ, each a big-endian int16 (not SMBus word order)
 TEMP_OUT_H = 0x41
 GYRO_XOUT_H = 0x43
 GYRO_ZOUT_L = 0x48
@@ -83,7 +85,7 @@ PWR_MGMT_1_RESET_VALUE = 0x01
 STARTUP_TYPICAL_S = 0.011
 STARTUP_MAX_S = 0.100
 
-# --- full scale and sensitivity (hardware.md §1.4; datasheet sensitivity scale factors) ------------------
+# --- full scale and sensitivity: 32768 / full scale, the datasheet sensitivity scale factors ----------------
 GYRO_FS_SEL_BY_DPS: dict[int, int] = {250: 0, 500: 1, 1000: 2, 2000: 3}
 GYRO_LSB_PER_DPS: tuple[float, float, float, float] = (131.0, 65.5, 32.8, 16.4)  # by GYRO_FS_SEL
 ACCEL_FS_SEL_BY_G: dict[int, int] = {2: 0, 4: 1, 8: 2, 16: 3}
@@ -95,7 +97,7 @@ STANDARD_GRAVITY_MPS2 = 9.80665  # 1 g of the accelerometer scale
 TEMP_SENSITIVITY_LSB_PER_C = 333.87
 TEMP_OFFSET_C = 21.0  # TEMP_OUT = 0 at 21 degC
 
-# --- DLPF (hardware.md §1.3, FCHOICE = 11) ---------------------------------------------------------------
+# --- DLPF with FCHOICE = 11 (register map p. 13; the MPU-6050 table, 260/256 Hz, is not this chip's) -------
 GYRO_DLPF_BW_HZ: tuple[float, ...] = (250.0, 184.0, 92.0, 41.0, 20.0, 10.0, 5.0, 3600.0)  # by DLPF_CFG
 GYRO_DLPF_RATE_HZ: tuple[float, ...] = (8000.0, 1000.0, 1000.0, 1000.0, 1000.0, 1000.0, 1000.0, 8000.0)
 ACCEL_DLPF_BW_HZ: tuple[float, ...] = (218.1, 218.1, 99.0, 44.8, 21.2, 10.2, 5.05, 420.0)  # by A_DLPF_CFG
@@ -107,4 +109,4 @@ ACCEL_FCHOICE_B_BW_HZ = 1046.0
 
 INTERNAL_RATE_HZ = 1000.0  # SMPLRT_DIV divides this (only when FCHOICE=11 and 0 < DLPF_CFG < 7)
 
-BURST_LENGTH = 15  # INT_STATUS + 14 data bytes, read from 0x3A in one transaction (§1.5)
+BURST_LENGTH = 15  # INT_STATUS + 14 data bytes from 0x3A in one transaction (<= 32 B: one SMBus block read)

@@ -1,9 +1,10 @@
-"""PCA9685 PWM driver for ESCs: one auto-increment block write per update (hardware.md §2.1).
+"""PCA9685 PWM driver for ESCs: one auto-increment block write per update (NXP PCA9685 datasheet).
 
 The constructor does not touch the bus. `open()` programs the PWM frequency (sleep -> PRE_SCALE -> wake with
 auto-increment -> wait >= 500 us -> RESTART|AI -> MODE2 totem pole, OCH = 0) and immediately writes the
-disarmed pulse to every motor channel, because ESCs arm only on a continuous valid minimum pulse
-(hardware.md §2.3). Motor channels must be contiguous so that one block write updates them together: with
+disarmed pulse to every motor channel, because ESCs arm only on a continuous valid minimum pulse (a BLHeli_S
+ESC arms once it sees a signal at zero throttle; without a signal it stops the motor and beeps), and a valid
+minimum pulse is the stop command they expect, rather than "full off". Motor channels must be contiguous so that one block write updates them together: with
 OCH = 0 all of them latch at the same STOP, at the next PWM period boundary.
 
 SAFETY: `safe()` writes the disarmed pulse to every motor channel; `close()` calls it. Non-finite pulses
@@ -45,7 +46,8 @@ class Pca9685:
     channels: the motor outputs, contiguous and ascending (e.g. (0, 1, 2, 3)); at most 8 (32-byte block).
     pwm_rate_hz: requested PWM frame rate (Hz); the achieved rate is `frequency_hz` (400 -> 406.9 Hz).
     oscillator_hz: the oscillator frequency assumed for the PRE_SCALE and count maths (Hz); 25 MHz nominal,
-        calibrate it with a scope (hardware.md §2.1).
+        calibrate it with a scope, or calibrate the ESCs through this PCA9685 so they learn its error (the
+        internal oscillator is off by a few per cent: ArduPilot assumes 1.04 x 25 MHz, Adafruit's examples 27 MHz).
     disarmed_pulse_us: the pulse that keeps ESCs disarmed / motors stopped (us); in (0, DISARMED_PULSE_MAX_US).
     retries: extra attempts per transfer on errno 121/110/5.
     """

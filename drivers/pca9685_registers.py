@@ -1,4 +1,4 @@
-"""PCA9685 register addresses, bits and constants (NXP PCA9685 datasheet rev 3/4; hardware.md §2.1)."""
+"""PCA9685 register addresses, bits and constants (NXP PCA9685 datasheet rev 3/4)."""
 
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ PRE_SCALE_MAX = 255
 COUNTS_PER_PERIOD = 4096
 MAX_COUNT = 4095
 
-INTERNAL_OSCILLATOR_HZ = 25e6  # nominal; real parts are off by a few % (hardware.md §2.1)
+INTERNAL_OSCILLATOR_HZ = 25e6  # nominal; real parts are off by a few % (ArduPilot assumes 1.04 x 25 MHz)
 OSCILLATOR_STARTUP_S = 500e-6  # wait after clearing SLEEP before RESTART (datasheet §7.3.1.1)
 
 
@@ -69,7 +69,8 @@ def led_on_l(channel: int) -> int:
 
 
 def prescale_for(rate_hz: float, oscillator_hz: float = INTERNAL_OSCILLATOR_HZ) -> int:
-    """PRE_SCALE = round(osc / (4096 f)) - 1 (datasheet eq. 1; hardware.md §2.1)."""
+    """PRE_SCALE = round(osc / (4096 f)) - 1 (datasheet eq. 1; both the -1 and the rounding were bugs fixed
+    in Adafruit's PCA9685 libraries)."""
     return int(round(oscillator_hz / (COUNTS_PER_PERIOD * rate_hz))) - 1
 
 

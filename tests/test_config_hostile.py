@@ -345,7 +345,7 @@ CASES: list[tuple[str, Builder, tuple[str, ...]]] = [
     ("DLPF 0", sub("dlpf_cfg: 2", "dlpf_cfg: 0"), ("imu.dlpf_cfg", ">= 1")),
     ("IMU address 0x40", sub("address: 0x68", "address: 0x40"), ("imu.address",)),
     ("PCA9685 on the IMU's address", sub("address: 0x40", "address: 0x68"), ("pwm.address", "IMU")),
-    ("chips on two buses", sub("pwm:                               # PCA9685 (hardware.md §2.1)\n  bus: 1",
+    ("chips on two buses", sub("pwm:                               # PCA9685 (0x40 with A5..A0 low); internal oscillator 25 MHz nominal\n  bus: 1",
                                "pwm:\n  bus: 2"), ("pwm.bus",)),
     ("mocap port 70000", setting("mocap.port", 70000), ("mocap.port", "<= 65535")),
     ("mocap timeout 1e300", setting("mocap.timeout_s", 1e300), ("mocap.timeout_s", "<= 1")),

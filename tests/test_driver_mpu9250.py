@@ -1,4 +1,4 @@
-"""MPU-9250 driver against the emulated chip on the emulated bus (hardware.md §1)."""
+"""MPU-9250 driver against the emulated chip on the emulated bus (register map RM-MPU-9250A-00)."""
 
 from __future__ import annotations
 
@@ -75,7 +75,7 @@ def test_configure_sequence_leaves_the_registers_as_intended():
     writes = w.bus.writes(ADDR)
     assert writes[0] == (0x6B, (0x80,))
     assert writes[1] == (0x6B, (0x01,))
-    # AND the registers hold the hardware.md §1.2 values
+    # AND the registers hold the configuration table's values
     regs = w.sim.regs
     expected = {
         0x6B: 0x01,  # PWR_MGMT_1: CLKSEL = 1 (PLL)
@@ -244,7 +244,7 @@ def test_wrong_who_am_i_raises_identity_error_naming_the_value():
 
 @pytest.mark.parametrize("who,part,mag", [(0x70, "MPU-6500", False), (0x73, "MPU-9255", True)])
 def test_related_parts_are_accepted_with_the_magnetometer_flag(who, part, mag):
-    # hardware.md §1.1: 0x70 MPU-6500 has no AK8963; 0x73 MPU-9255
+    # WHO_AM_I 0x70: an MPU-6500 (no AK8963 magnetometer); 0x73: an MPU-9255
     w = World({"who_am_i": who})
     drv = w.driver()
     drv.open()

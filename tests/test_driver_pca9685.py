@@ -1,4 +1,5 @@
-"""PCA9685 driver against the emulated chip on the emulated bus (hardware.md §2.1, §2.3)."""
+"""PCA9685 driver against the emulated chip on the emulated bus (NXP datasheet set-up and block writes; ESCs that
+arm only on a continuous valid minimum pulse)."""
 
 from __future__ import annotations
 
@@ -50,7 +51,7 @@ def test_open_programs_400_hz_and_writes_the_disarmed_pulse():
     rig = Rig()
     drv = rig.driver(pwm_rate_hz=400, disarmed_pulse_us=1000.0)
     drv.open()
-    # THEN PRE_SCALE = round(25e6 / (4096 * 400)) - 1 = 14 and the real rate is 406.9 Hz (§2.1 table)
+    # THEN PRE_SCALE = round(25e6 / (4096 * 400)) - 1 = 14 and the real rate is 25e6 / (4096 * 15) = 406.9 Hz
     assert drv.prescale == 14
     assert drv.frequency_hz == pytest.approx(406.9, abs=0.05)
     assert rig.pca.prescale == 14
@@ -148,7 +149,7 @@ def test_nack_is_retried_once_then_counted_as_a_failure():
 
 
 def test_oscillator_error_scales_the_output_pulses():
-    # GIVEN a part whose oscillator runs at 26 MHz while the driver assumes 25 MHz (hardware.md §2.1)
+    # GIVEN a part whose oscillator runs at 26 MHz while the driver assumes 25 MHz (real parts are off by a few per cent)
     rig = Rig(osc_true_hz=26e6)
     drv = rig.driver()
     drv.open()

@@ -1,4 +1,5 @@
-"""ESC calibration on the emulated PCA9685: the pulses the ESCs see, in order (hardware.md §2.3)."""
+"""ESC calibration on the emulated PCA9685: the pulses the ESCs see, in order (BLHeli_S: max with the ESCs
+unpowered, power, beeps, min, beeps)."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from sim.world.pca9685_sim import Pca9685Sim
 QUAD = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"
 CHANNELS = (0, 1, 2, 3)
 DISARMED, LO, HI = 1000.0, 1100.0, 1900.0
-US_PER_COUNT = 1e6 / (406.9 * 4096)  # 400 Hz -> 406.9 Hz actual (hardware.md §2.1 table): 0.6 µs per count
+US_PER_COUNT = 1e6 / (406.9 * 4096)  # 400 Hz -> PRE_SCALE 14 -> 406.9 Hz actual at 25 MHz: 0.6 µs per count
 
 
 class Rig:
@@ -71,7 +72,7 @@ def test_sequence_max_then_power_then_min_then_disarmed():
     res = calibrate(rig.pwm, LO, HI, rig.confirm, rig.sleep, rig.said.append)
     assert res.ok and not res.refused
     off = (0.0,) * 4
-    # BLHeli_S calibration (hardware.md §2.3): nothing before the operator confirmed props off and ESCs unpowered;
+    # BLHeli_S calibration: nothing before the operator confirmed props off and ESCs unpowered;
     # max is on the outputs before power is applied; min after the calibration beeps; disarmed at the end.
     # (the driver's own oscillator wait inside open() is left out)
     assert [(label, out) for label, out in rig.seen if label != f"wait {WAKE_WAIT_S:g}"] == [
@@ -127,7 +128,7 @@ def test_dry_run_touches_no_hardware_and_prints_each_pulse():
 
 @pytest.mark.parametrize("lo, hi", [(1100.0, 1200.0), (1500.0, 1400.0), (1000.0, 2500.0)])
 def test_impossible_range_is_refused_before_any_write(lo, hi):
-    # BLHeli_S needs max - min >= 140 µs (hardware.md §2.3); max must fit the 2458 µs period at 406.9 Hz (§2.1)
+    # BLHeli_S needs max - min >= 140 µs; max must fit the 2458 µs period at 406.9 Hz
     rig = Rig()
     with pytest.raises(ValueError):
         calibrate(rig.pwm, lo, hi, rig.confirm, rig.sleep, rig.said.append)

@@ -1,8 +1,8 @@
 """Attitude estimator (Mahony-style complementary filter) against a synthetic rotating body.
 
 The truth is integrated in the test from known body rates; the IMU model adds a constant gyro bias and
-white noise drawn from a seeded numpy Generator. Noise levels are of the MPU-9250's order (hardware.md
-section 1: gyro noise ~0.01 dps/sqrt(Hz), accel ~300 ug/sqrt(Hz), at ~100 Hz bandwidth) rounded up.
+white noise drawn from a seeded numpy Generator. Noise levels are of the MPU-9250's order (its datasheet
+gives gyro noise ~0.01 dps/sqrt(Hz), accel ~300 ug/sqrt(Hz); at ~100 Hz bandwidth) rounded up.
 """
 
 from __future__ import annotations

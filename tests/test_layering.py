@@ -26,6 +26,7 @@ A violation that has to stay for a while (code being rewritten) is marked on its
 from __future__ import annotations
 
 import ast
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -368,3 +369,41 @@ def test_a_cycle_is_its_edges_only() -> None:
     assert components == [{"a", "b", "c"}]
     assert strongly_connected([Import("a", "a", "a.py", 1)]) == [{"a"}]
     assert strongly_connected(edges[1:]) == []
+
+
+# ---------------------------------------------------------------------------------------- the repository alone
+
+#: A citation of a document that is not in the repository (the shared design notes and hardware references).
+OUTSIDE_DOCUMENT = re.compile(r"\b(?:hardware|DESIGN|STYLE|mavlink|natnet|failsafe-authority|gcs-modes[\w-]*)\.md\b"
+                              r"|\breference/|/work/" r"shared")  # split: this line must not match itself
+#: The parts of the repository; each states the facts it relies on itself.
+AREAS = ("flightstack/config", "flightstack/control", "flightstack/estimate", "flightstack/supervise",
+         "flightstack/setpoints", "flightstack/io", "drivers", "config", "systemd", "flightstack/data", "tests",
+         "README.md", "pyproject.toml")
+#: Areas whose owners are still replacing citations by the facts (the lead's rewrite and the other branches).
+CITING = ("flightstack/actuate", "flightstack/mavlink", "flightstack/runtime", "flightstack/messages.py",
+          "flightstack/rotation.py", "flightstack/tools/jitter.py", "sim")
+
+
+def citations(area: str) -> list[str]:
+    """file:line of every citation of a document outside the repository in `area` (a folder or a file)."""
+    path = ROOT / area
+    files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file() and
+                                                  p.suffix in (".py", ".md", ".yaml", ".service", ".toml"))
+    return [f"{f.relative_to(ROOT)}:{n}: {line.strip()}" for f in files
+            for n, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1) if OUTSIDE_DOCUMENT.search(line)]
+
+
+@pytest.mark.parametrize("area", [
+    *AREAS,
+    "flightstack/tools",
+    *(pytest.param(a, marks=pytest.mark.xfail(strict=True, reason=f"{a} still cites documents outside the repository"))
+      for a in CITING),
+])
+def test_the_code_states_the_facts_it_relies_on(area: str) -> None:
+    """GIVEN an area of the repository THEN no comment or docstring sends the reader to a document outside it (a
+    hardware or design note that is not shipped): the fact is written where it is used, or in the README."""
+    found = citations(area)
+    if area == "flightstack/tools":  # jitter.py has its own case (another branch owns it)
+        found = [c for c in found if not c.startswith("flightstack/tools/jitter.py:")]
+    assert not found, "\n".join(found)

@@ -1,5 +1,7 @@
-"""Real ground-station software against the SITL vehicle over loopback: MAVProxy and MAVSDK (reference/mavlink.md
-§0.4-0.6). Each test skips when its package is missing (pip names: MAVProxy, "mavsdk<4").
+"""Real ground-station software against the SITL vehicle over loopback: MAVProxy and MAVSDK (MAVSDK drives a GENERIC
+vehicle whose custom_mode uses PX4's encoding and sends NaN in unused command parameters; mavsdk < 4 ships the
+mavsdk_server binary, mavsdk >= 4 does not; MAVProxy runs headless but its --cmd runs before the first heartbeat, so
+commands go through piped stdin). Each test skips when its package is missing (pip names: MAVProxy, "mavsdk<4").
 
 MAVProxy reads commands from a piped stdin only in its interactive mode (`--non-interactive` ignores stdin and
 `--cmd` runs before the first heartbeat), so the test drives it like a user: write a command, read its output

@@ -53,7 +53,8 @@ def rig(tmp_path_factory):
 
 
 def test_heartbeat_identifies_a_generic_px4_moded_quadrotor_in_mavlink2(rig):
-    """reference/mavlink.md §1: sysid 1, compid 1 (QGC ignores others), QUADROTOR, autopilot GENERIC,
+    """What a ground station needs to see a vehicle: sysid 1, compid 1 (QGC ignores heartbeats of other components),
+    QUADROTOR, autopilot GENERIC,
     CUSTOM_MODE_ENABLED with PX4's AUTO.LOITER encoding, not armed, framed as MAVLink 2 (0xFD)."""
     hb = rig.gcs.wait_type("HEARTBEAT", lambda m: m.get_srcSystem() == 1)
     assert hb.get_srcComponent() == 1
@@ -217,7 +218,7 @@ def test_default_streams_health_and_message_intervals(rig):
 
 def test_ftp_is_nakked_so_clients_fall_back_to_the_parameter_protocol(rig):
     """MAVProxy tries an FTP parameter download first: a NAK (opcode 129, error 7 UnknownCommand) with the request's
-    opcode and seq + 1 makes it fall back at once (reference/mavlink.md §1)."""
+    opcode and seq + 1 makes it fall back at once (about 1 s, instead of ~11 s of FTP time-outs)."""
     g = rig.gcs
     payload = bytearray(251)
     payload[0:2] = (41).to_bytes(2, "little")

@@ -16,7 +16,7 @@ vec = st.tuples(finite, finite, finite)
 
 
 def test_known_directions():
-    """GIVEN 1 m north, 1 m west, 1 m up in the stack's NWU frame (DESIGN.md)
+    """GIVEN 1 m north, 1 m west, 1 m up in the stack's NWU frame (x north, y west, z up)
     THEN MAVLink's NED says north +1, east -1, down -1."""
     assert frames.ned_from_nwu((1.0, 0.0, 0.0)) == (1.0, 0.0, 0.0)
     assert frames.ned_from_nwu((0.0, 1.0, 0.0)) == (0.0, -1.0, 0.0)

@@ -105,7 +105,7 @@ def test_to_stack_is_the_similarity_transform(name, p, q):
 
 def test_ned_flips_y_z_and_the_sign_of_pitch_and_yaw():
     """GIVEN a NED/FRD pose (MAVLink spec) THEN in NWU/FLU y and z flip, roll stays, pitch and yaw flip
-    (DESIGN.md: the same frame rotated 180 deg about x)."""
+    (the same frame rotated 180 deg about x)."""
     p, q = mf.to_stack("ned", (1.0, 2.0, 3.0), euler_to_quat(0.1, 0.2, 0.3))
     assert p == (1.0, -2.0, -3.0)
     roll, pitch, yaw = quat_to_euler(q)
@@ -122,7 +122,8 @@ def test_ned_nose_east_points_to_stack_minus_y():
 
 def test_yup_matches_the_px4_motive_mapping():
     """GIVEN a Motive (y-up) pose THEN converting it to NED gives PX4's documented mapping
-    position (x, z, -y), quaternion (w, x, z, -y) (reference/hardware.md §6, mavlink.md §5)."""
+    position (x, z, -y), quaternion (w, x, z, -y) (PX4 docs, external position estimation: Motive streams
+    x forward, y up, z right unless its Up axis is set to Z)."""
     p_motive = (1.0, 2.0, 3.0)
     q_motive = quat_normalize((0.9, 0.1, -0.2, 0.3))
     p_stack, q_stack = mf.to_stack("yup", p_motive, q_motive)

@@ -1,6 +1,6 @@
 """Tests of the nonlinear plant (sim/world/plant.py) and its disturbances (sim/world/disturbances.py).
 
-Frames: world NWU z-up, body FLU, quaternions (w, x, y, z) body -> world (DESIGN.md).
+Frames: world NWU z-up, body FLU, quaternions (w, x, y, z) body -> world (the stack's frames, as in the paper's (2)).
 """
 
 from __future__ import annotations
@@ -246,7 +246,7 @@ def test_gyroscopic_torque_matches_eq2():
 
 
 def test_thrust_curve_is_ardupilot_expo():
-    # GIVEN the curve e = 0.65 over 1000..2000 µs, 5.4 N (hardware.md §2.4, AP_MotorsMulticopter)
+    # GIVEN the curve e = 0.65 (ArduPilot's MOT_THST_EXPO default) over 1000..2000 µs, 5.4 N (AP_MotorsMulticopter)
     p = PlantParams(pulse_min_us=1000.0, pulse_max_us=2000.0)
     # THEN T(1500) = 5.4 ((1 - e) 0.5 + e 0.25) = 1.8225 N; ends and out-of-range clamp; inverse round-trips
     assert thrust_from_pulse(p, 0, 1500.0) == pytest.approx(5.4 * (0.35 * 0.5 + 0.65 * 0.25), rel=1e-12)

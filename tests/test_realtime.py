@@ -1,4 +1,4 @@
-"""apply_realtime: each step tried separately; refusals become warnings with the errno and the fix (hardware.md §4).
+"""apply_realtime: each step tried separately; refusals become warnings with the errno and the fix.
 
 The OS calls are injected (a fake kernel), so both the granted and the refused paths run in any process."""
 
@@ -107,7 +107,7 @@ def test_granted_every_step_is_reported_as_achieved():
     # THEN it is achieved and read back from the kernel, with no warnings
     assert (rep.policy, rep.priority, rep.affinity, rep.memory_locked) == ("SCHED_FIFO", 80, (3,), True)
     assert rep.warnings == [] and rep.ok
-    # hardware.md §4: the thread stack size is reduced BEFORE mlockall(MCL_FUTURE) locks new stacks
+    # MCL_FUTURE also locks each new thread's stack (8 MiB by default): the stack size is reduced BEFORE mlockall
     assert k.calls.index(f"stack_size({LOCKED_THREAD_STACK_BYTES})") < k.calls.index("mlockall")
     # the GC is only requested: it is frozen after the warm-up, by a separate call
     assert rep.gc_pending and "gc.freeze" not in k.calls
@@ -126,7 +126,7 @@ def test_refusals_are_independent_warnings_naming_errno_and_fix():
     # ... and each warning names the step, the errno and the fix
     fifo, aff, mlock = rep.warnings
     assert fifo.startswith("SCHED_FIFO 80 refused") and "EPERM" in fifo and "LimitRTPRIO=" in fifo
-    assert "CAP_SYS_NICE" in fifo and "RT_GROUP" in fifo  # the systemd/cgroup pitfall of hardware.md §4
+    assert "CAP_SYS_NICE" in fifo and "RT_GROUP" in fifo  # with CONFIG_RT_GROUP_SCHED, sched_setscheduler fails with EPERM inside systemd services
     assert "affinity {7}" in aff and "EINVAL" in aff
     assert "mlockall" in mlock and "ENOMEM" in mlock and "LimitMEMLOCK=infinity" in mlock
     assert "refused" in rep.summary() and "NOT locked" in rep.summary()
@@ -151,7 +151,7 @@ def test_nothing_requested_calls_nothing():
 
 @pytest.mark.parametrize("prio", [0, 100, -1])
 def test_priority_outside_1_99_is_a_caller_error(prio):
-    # Linux SCHED_FIFO priorities are 1..99 (hardware.md §4)
+    # Linux SCHED_FIFO priorities are 1..99
     k = FakeKernel()
     with pytest.raises(ValueError):
         apply_realtime(prio, None, False, False, ops=k.ops())
@@ -164,7 +164,7 @@ def test_freeze_gc_after_warmup_order_and_restore():
     rep = apply_realtime(80, [3], True, True, ops=k.ops())
     k.calls.clear()
     frozen = freeze_gc_after_warmup(rep, ops=k.ops())
-    # THEN collect -> freeze -> disable (hardware.md §4 pattern), recorded in the report
+    # THEN collect -> freeze -> disable (gc.freeze moves what exists to a permanent generation), recorded in the report
     assert k.calls == ["gc.collect", "gc.freeze", "gc.disable"]
     assert frozen == 1234 and rep.gc_frozen and not rep.gc_pending and "GC frozen" in rep.summary()
     # WHEN restored THEN the thread is back to SCHED_OTHER on all CPUs, memory unlocked, GC on, stack size back

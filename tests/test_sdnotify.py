@@ -1,4 +1,4 @@
-"""sd_notify over a real AF_UNIX datagram socket, path and abstract (hardware.md §5)."""
+"""sd_notify over a real AF_UNIX datagram socket, a path and an abstract (@name) one."""
 
 from __future__ import annotations
 

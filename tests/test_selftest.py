@@ -73,7 +73,7 @@ def test_healthy_emulated_bus_passes_device_checks_and_measures_the_loop(cfg):
     assert lp["ticks"] + lp["skipped_deadlines"] == lp["deadlines"]
     assert lp["read_failures"] == 0 and lp["write_failures"] == 0 and lp["data_ready_frac"] == 1.0
     # THEN the PCA9685 runs at the configured rate and every motor output ends at the disarmed pulse
-    assert chip.prescale == 14  # hardware.md §2.1: 400 Hz -> prescale 14
+    assert chip.prescale == 14  # 400 Hz at 25 MHz -> PRE_SCALE round(25e6 / (4096 * 400)) - 1 = 14
     out = chip.pulses_us(chip.next_period_start_s(time.monotonic()) + 1e-6)
     for m in cfg.vehicle.motors:
         assert out[m.channel] == pytest.approx(cfg.output.disarmed_pulse_us, abs=chip.period_s * 1e6 / 4096)
@@ -113,18 +113,18 @@ def _report(read_us=400.0, write_us=400.0, p99=200.0, mx=900.0, overruns=0, read
 
 
 def test_judge_pass_on_400khz_numbers():
-    # 15 B read 0.41 ms + 16 B write 0.41 ms at 400 kHz (hardware.md §1.8) with a quiet loop: PASS
+    # 15 B read 0.41 ms + 16 B write 0.41 ms at 400 kHz (30 + 9 N bits a read, 20 + 9 N a write) with a quiet loop: PASS
     assert judge(_report(read_us=450.0, write_us=450.0)) == (PASS, [])
 
 
 def test_judge_slow_read_warns_about_100khz_and_the_pi3_core_clock():
-    verdict, reasons = judge(_report(read_us=1700.0, write_us=400.0))  # 1.65 ms = 100 kHz wire time (§1.8)
+    verdict, reasons = judge(_report(read_us=1700.0, write_us=400.0))  # 1.65 ms = 100 kHz wire time of the 165-bit read
     assert verdict == WARN
     assert any("100 kHz" in r and "core" in r and "i2c_arm_baudrate=400000" in r for r in reasons)
 
 
 def test_judge_io_that_fills_the_period_fails():
-    # 62.5 kHz (a Pi 3 asked for 100 kHz): read + write 5.26 ms > the 5 ms period (hardware.md §1.8)
+    # 62.5 kHz (a Pi 3 asked for 100 kHz): read + write 5.26 ms of wire time > the 5 ms period
     verdict, reasons = judge(_report(read_us=2640.0, write_us=2620.0))
     assert verdict == FAIL and any("period" in r for r in reasons)
 

@@ -1,4 +1,5 @@
-"""Emulated I2C bus: the smbus2 behaviours the drivers rely on (hardware.md §3) and fault injection."""
+"""Emulated I2C bus: the smbus2 behaviours the drivers rely on (block transfers of at most 32 bytes, errors as
+OSError with the errno i2c-bcm2835 reports, one read message last in i2c_rdwr) and fault injection."""
 
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ def test_emulated_bus_satisfies_the_driver_protocol():
 
 def test_absent_address_nacks_with_eremoteio_on_every_call():
     # GIVEN nothing at 0x40  WHEN any transfer is addressed to it
-    # THEN OSError errno 121 (EREMOTEIO), as i2c-bcm2835 reports a NACK (hardware.md §3 errno table)
+    # THEN OSError errno 121 (EREMOTEIO), as i2c-bcm2835 reports any NACK
     bus, _ = make_bus()
     calls = [
         lambda: bus.read_byte_data(0x40, 0),
@@ -103,7 +104,7 @@ def test_injected_nacks_hit_the_next_transactions_only_at_that_address():
 
 
 def test_injected_timeout_reports_etimedout():
-    # GIVEN a timeout injected  THEN errno 110 ETIMEDOUT (i2c-bcm2835 bus-stuck case, hardware.md §3)
+    # GIVEN a timeout injected  THEN errno 110 ETIMEDOUT (i2c-bcm2835: the transfer did not complete in time, bus stuck)
     bus, _ = make_bus()
     bus.inject_timeout(0x68, 1)
     with pytest.raises(OSError) as info:
@@ -163,7 +164,7 @@ def test_i2c_rdwr_with_smbus2_messages():
 
 
 def test_i2c_rdwr_refuses_two_reads_like_bcm2835():
-    # GIVEN i2c-bcm2835 accepts only one read message, last (hardware.md §3)  THEN EOPNOTSUPP (95)
+    # GIVEN i2c-bcm2835 accepts only one read message, and it must be last  THEN EOPNOTSUPP (95)
     bus, _ = make_bus()
     with pytest.raises(OSError) as info:
         bus.i2c_rdwr(smbus2.i2c_msg.read(0x68, 1), smbus2.i2c_msg.read(0x68, 1))

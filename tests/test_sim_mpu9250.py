@@ -1,4 +1,4 @@
-"""MPU-9250 register model: numbers from RM-MPU-9250A-00 / PS-MPU-9250A-01 as collected in hardware.md §1."""
+"""MPU-9250 register model: numbers from the register map RM-MPU-9250A-00 and the datasheet PS-MPU-9250A-01."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def make(**kw):
 
 
 def data(bus) -> tuple[int, ...]:
-    """AX AY AZ TEMP GX GY GZ as int16 from the 14-byte burst at 0x3B (big-endian, §1.5)."""
+    """AX AY AZ TEMP GX GY GZ as int16 from the 14-byte burst at 0x3B (each big-endian)."""
     return struct.unpack(">7h", bytes(bus.read_i2c_block_data(ADDR, 0x3B, 14)))
 
 
@@ -93,7 +93,7 @@ def test_read_only_registers_ignore_writes():
 
 @pytest.mark.parametrize(
     "fs_sel,lsb_per_dps,lsb_per_g",
-    [(0, 131.0, 16384), (1, 65.5, 8192), (2, 32.8, 4096), (3, 16.4, 2048)],  # hardware.md §1.4 table
+    [(0, 131.0, 16384), (1, 65.5, 8192), (2, 32.8, 4096), (3, 16.4, 2048)],  # 32768 / full scale, the datasheet sensitivities
 )
 def test_full_scale_selects_the_sensitivity(fs_sel, lsb_per_dps, lsb_per_g):
     # GIVEN GYRO_FS_SEL = ACCEL_FS_SEL = fs_sel  WHEN the truth is 100 deg/s about x and 1 g on z
@@ -101,7 +101,7 @@ def test_full_scale_selects_the_sensitivity(fs_sel, lsb_per_dps, lsb_per_g):
     configure(bus, gyro_fs_sel=fs_sel, accel_fs_sel=fs_sel)
     sim.sample(0.0, (0.0, 0.0, G), (math.radians(100.0), 0.0, 0.0))
     ax, ay, az, _, gx, gy, gz = data(bus)
-    # THEN counts = value x sensitivity of the §1.4 table
+    # THEN counts = value x sensitivity (32768 / full scale)
     assert gx == round(100.0 * lsb_per_dps)
     assert az == lsb_per_g
     assert (ax, ay, gy, gz) == (0, 0, 0, 0)
@@ -129,7 +129,7 @@ def test_temperature_formula():
 
 
 def test_int_status_set_by_a_sample_and_cleared_by_reading_it():
-    # INT_STATUS (0x3A) bit 0 RAW_DATA_RDY_INT, cleared by reading it (hardware.md §1.2)
+    # INT_STATUS (0x3A) bit 0 RAW_DATA_RDY_INT, cleared by reading it
     _, sim, bus = make()
     assert bus.read_byte_data(ADDR, 0x3A) == 0
     sim.sample(0.0, (0.0, 0.0, G), (0.0, 0.0, 0.0))
@@ -176,7 +176,7 @@ def test_sleep_freezes_data_and_data_ready():
 
 
 def test_sample_rate_follows_dlpf_fchoice_and_divider():
-    # hardware.md §1.2/§1.3: 1 kHz/(1+SMPLRT_DIV) only when FCHOICE_B = 00 and 0 < DLPF_CFG < 7
+    # register map: 1 kHz/(1+SMPLRT_DIV) only when FCHOICE_B = 00 and 0 < DLPF_CFG < 7
     _, sim, bus = make()
     configure(bus, dlpf=2, div=4)
     assert sim.sample_period_s == pytest.approx(0.005)
@@ -190,7 +190,7 @@ def test_sample_rate_follows_dlpf_fchoice_and_divider():
 
 
 def test_dlpf_step_reaches_63_percent_after_one_time_constant():
-    # GIVEN DLPF_CFG = A_DLPF_CFG = 5 (gyro 10 Hz, accel 10.2 Hz; §1.3 table) at 1 kHz, settled at zero
+    # GIVEN DLPF_CFG = A_DLPF_CFG = 5 (gyro 10 Hz, accel 10.2 Hz in the register map's DLPF table) at 1 kHz, settled at zero
     _, sim, bus = make()
     configure(bus, dlpf=5, div=0, gyro_fs_sel=0)
     bus.write_byte_data(ADDR, 0x1D, 5)

@@ -1,4 +1,4 @@
-"""PCA9685 register model: numbers from the NXP datasheet as collected in hardware.md §2.1."""
+"""PCA9685 register model: numbers from the NXP PCA9685 datasheet (rev 4)."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ def make(osc: float = 25e6):
 
 
 def wake(bus, prescale: int = 14) -> None:
-    """Datasheet / hardware.md §2.1 setup: sleep -> PRE_SCALE -> wake with AI (-> RESTART|AI)."""
+    """The datasheet's set-up: sleep -> PRE_SCALE (writable only while asleep) -> wake with AI (-> RESTART|AI)."""
     bus.write_byte_data(ADDR, 0x00, 0x10)
     bus.write_byte_data(ADDR, 0xFE, prescale)
     bus.write_byte_data(ADDR, 0x00, 0x20)
@@ -53,7 +53,7 @@ def test_power_on_registers():
 
 
 @pytest.mark.parametrize(
-    "prescale,hz", [(14, 406.9), (121, 50.03), (30, 196.9), (60, 100.06), (19, 305.2)]  # §2.1 PRE_SCALE table
+    "prescale,hz", [(14, 406.9), (121, 50.03), (30, 196.9), (60, 100.06), (19, 305.2)]  # f = 25e6 / (4096 (PRE_SCALE + 1))
 )
 def test_prescale_to_frequency(prescale, hz):
     # f = osc / (4096 (prescale + 1)) at 25 MHz
@@ -63,7 +63,7 @@ def test_prescale_to_frequency(prescale, hz):
 
 
 def test_oscillator_error_shifts_the_frequency():
-    # GIVEN a part whose oscillator runs 4 % fast (ArduPilot uses 1.04 x 25 MHz, hardware.md §2.1)
+    # GIVEN a part whose oscillator runs 4 % fast (ArduPilot assumes 1.04 x 25 MHz)
     _, pca, bus = make(26e6)
     wake(bus, 14)
     assert pca.frequency_hz == pytest.approx(406.9 * 1.04, rel=1e-3)
@@ -88,7 +88,7 @@ def test_auto_increment_block_write_sets_four_channels():
     # GIVEN AI = 1  WHEN 16 bytes are written from LED0_ON_L (0x06)
     clock, pca, bus = make()
     wake(bus)
-    offs = (1667, 2000, 2500, 3333)  # 1000..2000 us at 406.9 Hz (§2.1 table: 1667 -> 3333 counts)
+    offs = (1667, 2000, 2500, 3333)  # 1000..2000 us at 406.9 Hz: 1667 -> 3333 counts (0.6 us per count)
     bus.write_i2c_block_data(ADDR, 0x06, channel_block(*offs))
     # THEN LED0..LED3 hold them
     raw = bus.read_i2c_block_data(ADDR, 0x06, 16)

@@ -1,4 +1,4 @@
-"""systemd/flightstack.service (hardware.md §5) and its ExecStopPost, `python -m flightstack.tools.safe_stop`."""
+"""systemd/flightstack.service and its ExecStopPost, `python -m flightstack.tools.safe_stop`."""
 
 from __future__ import annotations
 
@@ -65,7 +65,8 @@ def with_existing_binaries(text: str) -> str:
 
 @needs_analyze
 def test_systemd_analyze_verify_is_silent(tmp_path):
-    # hardware.md §5: verify exits 0 for unknown keys and bad values, so ANY output on stderr is a failure
+    # systemd-analyze verify exits 0 for unknown keys and bad values (it only warns), so ANY output on stderr is a
+    # failure
     p = verify(tmp_path, with_existing_binaries(UNIT.read_text()))
     assert p.returncode == 0 and p.stderr == "", p.stderr
 
@@ -80,7 +81,7 @@ def test_the_unit_install_writes_verifies_too(tmp_path):
 
 @needs_analyze
 def test_the_verify_check_would_catch_a_misplaced_key(tmp_path):
-    # StartLimitIntervalSec= belongs in [Unit]: in [Service] systemd ignores it and only warns (hardware.md §5)
+    # StartLimitIntervalSec= belongs in [Unit]: in [Service] systemd ignores it and only warns
     text = with_existing_binaries(UNIT.read_text()).replace("[Service]\n", "[Service]\nStartLimitIntervalSec=10\n")
     p = verify(tmp_path, text)
     assert p.returncode == 0 and "StartLimitIntervalSec" in p.stderr
@@ -101,7 +102,7 @@ def test_required_settings():
     assert (one("ProtectSystem"), one("StateDirectory"), one("LogsDirectory")) == ("strict", "flightstack",
                                                                                   "flightstack")
     assert one("LimitMEMLOCK") == "infinity"
-    assert int(one("LimitRTPRIO")) >= DEFAULT_FIFO_PRIORITY  # else SCHED_FIFO 80 is refused with EPERM (§4)
+    assert int(one("LimitRTPRIO")) >= DEFAULT_FIFO_PRIORITY  # else SCHED_FIFO 80 is refused with EPERM (RLIMIT_RTPRIO)
     configs = "--config /etc/flightstack/quad.yaml --config /var/lib/flightstack/params.yaml"
     # the tuned overlay may not exist yet: `run` takes it as --optional-config; safe_stop skips missing files
     assert one("ExecStart") == ("/usr/bin/env flightstack run --config /etc/flightstack/quad.yaml "
@@ -112,7 +113,7 @@ def test_required_settings():
 
 
 def test_none_of_the_options_that_break_i2c_or_realtime():
-    # hardware.md §5: these refuse SCHED_FIFO, hide /dev/i2c-1, make /sys read-only, drop sched_* syscalls,
+    # Hardening that breaks the daemon: these refuse SCHED_FIFO, hide /dev/i2c-1, make /sys read-only, drop sched_* syscalls,
     # or forbid the W+X memory ctypes may need
     s = parse_unit(UNIT.read_text())["Service"]
     for key in ("RestrictRealtime", "PrivateDevices", "ProtectKernelTunables", "MemoryDenyWriteExecute"):
@@ -189,7 +190,7 @@ def test_safe_stop_reinitialises_a_chip_that_was_power_cycled(cfg):
     chip.sim.power_on()
     res = safe_stop(chip.bus, cfg, sleep_s=chip.sleep)
     assert res.ok and res.method == "reopen"
-    assert chip.sim.prescale == 14  # 400 Hz (hardware.md §2.1): the counts are right again
+    assert chip.sim.prescale == 14  # 400 Hz at 25 MHz: the counts are right again
     _assert_disarmed(chip, cfg)
 
 

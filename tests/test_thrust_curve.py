@@ -1,4 +1,4 @@
-"""Thrust curve: the ArduPilot thrust-expo model of hardware.md section 2.4.
+"""Thrust curve: ArduPilot's thrust-expo model (AP_MotorsMulticopter: T = (1 - e) a + e a^2, e = MOT_THST_EXPO).
 
 T = thrust_max ((1 - e) a + e a^2), pulse = pulse_min + a (pulse_max - pulse_min).
 """
@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from flightstack.actuate.thrust_curve import ThrustCurve
 
-# Table 1 of the paper: F_i in [0, 5.4] N. Pulses: BLHeli_S 1000-2000 us range (hardware.md 2.3) with a
+# Table 1 of the paper: F_i in [0, 5.4] N. Pulses: BLHeli_S 1000-2000 us calibration range with a
 # minimum spinning pulse above the disarmed one.
 TMAX = 5.4
 PMIN, PMAX, PDIS = 1100.0, 1900.0, 1000.0
@@ -46,7 +46,7 @@ def test_thrust_pulse_thrust_round_trip(expo: float, frac: float) -> None:
 
 @pytest.mark.parametrize("expo", [0.0, 0.65, 1.0])
 def test_forward_model_matches_hardware_md_formula(expo: float) -> None:
-    """GIVEN command a WHEN the pulse for a is applied THEN T = Tmax((1-e)a + e a^2) (hardware.md 2.4)."""
+    """GIVEN command a WHEN the pulse for a is applied THEN T = Tmax((1-e)a + e a^2) (ArduPilot's thrust expo)."""
     c = curve(expo)
     for a in (0.0, 0.1, 0.25, 0.5, 0.8, 1.0):
         pulse = PMIN + a * (PMAX - PMIN)
@@ -56,7 +56,7 @@ def test_forward_model_matches_hardware_md_formula(expo: float) -> None:
 def test_inverse_matches_ardupilot_closed_form() -> None:
     """GIVEN e = 0.65 (MOT_THST_EXPO default) WHEN inverting THEN a = ((e-1) + sqrt((1-e)^2 + 4 e T)) / (2e).
 
-    This is ArduPilot's form with lift_max = 1 (no battery compensation), hardware.md 2.4.
+    This is ArduPilot's form with lift_max = 1 (no battery compensation).
     """
     e = 0.65
     c = curve(e)

@@ -53,7 +53,8 @@ class AttitudeController:
     out_limit_rads2: (U2, U3, U4) limits [rad/s^2] (e.g. torque limit / inertia).
     derivative_cutoff_hz: cutoff of the filtered s_dot (or de_r/dt) [Hz].
 
-    For 'ftsmc' the feedforward is -zeta of (3d) with the typo corrected (DESIGN.md), from the measured Euler
+    For 'ftsmc' the feedforward is -zeta of (3d) with the paper's typo corrected (the printed zeta4 uses
+    x10 x12; Euler's equations give x11 x12, theta' psi'), from the measured Euler
     rates: zeta4 = (Iyy - Izz) x11 x12 / Ixx, zeta5 = (Izz - Ixx) x10 x12 / Iyy,
     zeta6 = (Ixx - Iyy) x10 x11 / Izz.
     The PID and ASMC baselines get no model feedforward. The yaw error is wrapped to [-pi, pi).

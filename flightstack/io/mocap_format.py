@@ -10,7 +10,8 @@ Messages (MAVLink common.xml):
 - VISION_POSITION_ESTIMATE (id 102): usec, x, y, z (m), roll, pitch, yaw (rad, ZYX Euler), covariance[21],
   reset_counter.
 
-Axis conventions. The stack's world frame is NWU (z up) and its body frame FLU (DESIGN.md). A mocap system
+Axis conventions. The stack's world frame is NWU (x north/forward, y west/left, z up, as in the paper's (2)) and its body
+frame FLU (x forward, y left, z up). A mocap system
 expresses both its world frame and the rigid body's own axes in one convention; a convention is a proper
 rotation C (3x3, det +1) with
 
@@ -28,7 +29,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 # The v20 dialect module always frames MAVLink 2 (WIRE_PROTOCOL_VERSION "2.0"); the MAVLINK20 environment
-# variable (reference/mavlink.md §8.1) only matters to pymavlink.mavutil, which this module does not use.
+# variable (which pymavlink reads at import to choose MAVLink 2 over its default, MAVLink 1) only matters to
+# pymavlink.mavutil, which this module does not use.
 from pymavlink.dialects.v20 import common as mavlink2
 
 from flightstack.rotation import euler_to_quat, matrix_to_quat, quat_to_euler
@@ -83,12 +85,12 @@ def make_axis_map(name: str, matrix: Sequence[Sequence[float]]) -> AxisMap:
 
 
 # ned: the MAVLink spec (x north/forward, y east/right, z down; body FRD). The same frame as NWU/FLU rotated
-# by 180 deg about x: x stays, y and z flip, pitch and yaw flip sign (DESIGN.md, Frames).
+# by 180 deg about x: x stays, y and z flip, pitch and yaw flip sign.
 _NED = make_axis_map("ned", ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0)))
 # nwu / zup: Vicon-style z-up, x forward, y left: already the stack's frame.
 _NWU = make_axis_map("nwu", ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)))
-# yup: OptiTrack Motive default (x forward, y up, z right). PX4 maps Motive to NED as x=x, y=z, z=-y
-# (reference/hardware.md §6); composed with NED -> NWU (y, z flip): NWU = (x, -z, y), a +90 deg turn about x.
+# yup: OptiTrack Motive default (x forward, y up, z right; Motive streams Y-up unless its Up axis is set to Z).
+# PX4's external-vision docs map Motive to NED as x=x, y=z, z=-y; composed with NED -> NWU (y, z flip): NWU = (x, -z, y), a +90 deg turn about x.
 _YUP = make_axis_map("yup", ((1.0, 0.0, 0.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0)))
 
 #: The named conventions accepted by the YAML key `mocap.axes`.

@@ -1,8 +1,9 @@
 """`flightstack esc-calibrate`: teach the ESCs the pulse range through the same PCA9685 the stack flies with.
 
-Procedure (hardware.md §2.3, BLHeli_S): props off, ESCs unpowered -> command the maximum pulse -> power the
+Procedure (BLHeli_S, as ESC manuals and ArduPilot's ESC calibration describe it): props off, ESCs unpowered -> command the maximum pulse -> power the
 ESCs -> calibration beeps (the ESC saw 100 % throttle while arming) -> command the minimum pulse -> confirmation
-beeps -> done. Doing it through the flight PCA9685 also teaches the ESCs its oscillator error (hardware.md §2.1).
+beeps -> done. Doing it through the flight PCA9685 also teaches the ESCs its oscillator error (the PCA9685's
+internal oscillator is off by a few per cent, so its pulse widths are too; ESCs calibrated through it learn them).
 
 Which range: the thrust curve (flightstack/actuate/thrust_curve.py) puts zero thrust at `output.pulse_min_us` and full
 thrust at `output.pulse_max_us`, so those are the two end points taught by default; the disarmed pulse
@@ -22,7 +23,7 @@ from dataclasses import dataclass, field
 
 from drivers.pca9685 import Pca9685
 
-BLHELI_MIN_RANGE_US = 140.0  # hardware.md §2.3: calibration range max - min >= 140 µs
+BLHELI_MIN_RANGE_US = 140.0  # BLHeli_S: the calibration range max - min must be at least 140 µs
 MAX_HOLD_S = 0.5  # hold the max pulse this long before asking for power: several PWM frames are out (s)
 MIN_HOLD_S = 4.0  # after switching to the min pulse: the ESC's confirmation beeps (s)
 

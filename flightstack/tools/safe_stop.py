@@ -3,10 +3,11 @@
 The systemd unit runs this as ExecStopPost=, which systemd runs after *every* end of the service: a clean stop,
 a crash, a watchdog kill (SIGABRT) or a SIGKILL after TimeoutStopSec=. The flight process may have died between
 two PWM writes with the motors at flight thrust; the PCA9685 keeps generating whatever it was last told, so
-something outside the dead process has to tell it to stop (hardware.md §5).
+something outside the dead process has to tell it to stop (systemd runs ExecStopPost= even after a crash).
 
-What is written: the disarmed pulse (`output.disarmed_pulse_us`, a valid minimum pulse, which the reference
-prefers over "full off", hardware.md §2.3) on the configured motor channels, as one auto-increment block, the
+What is written: the disarmed pulse (`output.disarmed_pulse_us`, a valid minimum pulse: ESCs take it as the stop
+command and stay armed-but-stopped on it, while "full off" is no signal at all: the motor stops and the ESC
+then beeps as a lost-model beacon) on the configured motor channels, as one auto-increment block, the
 same write the runtime makes. Only the motor block, not ALL_LED: other channels may drive other things. SAFETY: the
 driver refuses a disarmed pulse at or above its hard limit (1100 µs, `DISARMED_PULSE_MAX_US`); handed one (only a
 Config built by hand can hold it), this writes `FALLBACK_PULSE_US` = 1000 µs instead and says so.

@@ -2,7 +2,7 @@
 
 Steps (each recorded, none aborts the others unless it must):
 1. bus scan of the configured addresses: the MPU-9250 (reads WHO_AM_I) and the PCA9685 (reads MODE1);
-2. WHO_AM_I is a supported part (0x71 MPU-9250, 0x73 MPU-9255, 0x70 MPU-6500; hardware.md §1.1);
+2. WHO_AM_I is a supported part (0x71 MPU-9250, 0x73 MPU-9255, 0x70 MPU-6500, see drivers/mpu9250.py);
 3. PCA9685 present (MODE1 readable; 0x11 = power-on, asleep);
 4. I2C time of one IMU sample (the runtime's 15-byte burst) and of one PCA9685 4-channel block write: median and
    p99 over N back-to-back transfers, µs;
@@ -13,7 +13,8 @@ Writes: the IMU is reset and configured by its driver; the PCA9685 is programmed
 
 Verdict: FAIL if a device is missing or wrong, or the loop cannot keep its rate; WARN for slow transfers or high
 jitter (e.g. an IMU read over 1 ms: the burst is 0.41 ms of wire time at 400 kHz but 1.65 ms at 100 kHz, and a
-Pi 3 running at the VPU's idle clock turns 400 kHz into 250 kHz, hardware.md §1.8); PASS otherwise.
+Pi 3 running at the VPU's idle clock turns 400 kHz into 250 kHz: its I2C clock is divided from the core clock,
+250 MHz idle and 400 MHz under load; pin the core clock, e.g. core_freq = core_freq_min); PASS otherwise.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ from flightstack.tools.jitter import deadline_loop, percentiles_us
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 
-# Wire times at 400 kHz from hardware.md §1.8 (µs), for the messages.
+# Wire time of the 15-byte burst (µs), for the messages: a register read is 30 + 9 N bits on the wire (start,
+# address/W, register, repeated start, address/R, N bytes, stop), 165 bits for N = 15: 0.41 ms at 400 kHz.
 IMU_BURST_WIRE_US_400K = 410.0
 IMU_BURST_WIRE_US_100K = 1650.0
 
