@@ -13,6 +13,8 @@ The package, in the order a file travels through it:
   `load_config`), and the inverse (`config_to_dict`).
 - `checks`: the rules between keys, and the objects the runtime builds from the configuration built once
   (anything they refuse is a problem naming the key, never an exception at start-up).
+- `build`: the allocation, thrust curve and controllers built from a configuration (the runtime's and the
+  check's one definition).
 - `layers`: `load_layered`, the one way every command layers its files (base, overlays, the optional files, the
   persisted parameter overlay) and checks the files the configuration names.
 - `params_table`: the MAVLink parameter names, YAML paths, apply kinds and units of the configuration.
