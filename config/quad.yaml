@@ -5,7 +5,7 @@
 # "ASSUMPTION" marks every constant the paper does not give; each is kept consistent with the ratios of Table 1.
 # Check a file with:  flightstack check-config config/quad.yaml [overlay.yaml ...]  (it also loads the parameter
 # overlay mavlink.params_overlay if a ground station saved one, as `run` and `sitl` do). Every number has a range:
-# see the class docstrings in flightstack/config.py.
+# see the class docstrings in flightstack/config/schema.py.
 
 vehicle:
   name: paper-quad
@@ -49,10 +49,12 @@ control:
     derivative_cutoff_hz: 30.0     # filtered s_dot for the K_D term of (18) ASSUMPTION
     torque_limit_nm: 1.2           # Table 1 / section IV-B: control-torque limit (roll, pitch)
     yaw_torque_limit_nm: 0.6       # ASSUMPTION
-    # Table 2, F-time: K_P1 (a), alpha (b), K_P2 (d), K_I (c), K_D, beta (e); band B of (4a) in rad.
-    roll:  {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
-    pitch: {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
-    yaw:   {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
+    # Each controller's gains under its own key; `controller` selects the one flown.
+    ftsmc:                         # Table 2, F-time: K_P1 (a), alpha (b), K_P2 (d), K_I (c), K_D, beta (e);
+      # band B of (4a) in rad
+      roll:  {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
+      pitch: {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
+      yaw:   {kp1: 6.0, alpha: 1.0, kp2: 10.0, ki: 0.5, kd: 0.2, beta: 0.9, band: 0.0}
     pid:                           # Table 2, PID
       roll:  {kp1: 3.0, kp2: 9.5, ki: 3.7, kd: 0.0}
       pitch: {kp1: 3.0, kp2: 9.5, ki: 3.7, kd: 0.0}
@@ -69,11 +71,12 @@ control:
     accel_limit_mps2: 6.0          # per-axis limit on the virtual controls u_x, u_y, u_z ASSUMPTION
     u1_min_mps2: 2.0               # collective thrust per unit mass, ASSUMPTION
     u1_max_mps2: 16.0              # < 4 * 5.4 N / 1.2 kg = 18 m/s², keeps attitude headroom
-    # Table 2, F-time; band B of (4a) in m (not in the paper, ASSUMPTION; a wider band slows the approach:
-    # on the decoupled model B = 0.05 m settles a 0.5 m step in 3.25 s, B = 0.2 m in 3.6 s as in Table 3).
-    x: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
-    y: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
-    z: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
+    ftsmc:                         # Table 2, F-time
+      # band B of (4a) in m (not in the paper, ASSUMPTION; a wider band slows the approach: on the decoupled
+      # model B = 0.05 m settles a 0.5 m step in 3.25 s, B = 0.2 m in 3.6 s as in Table 3).
+      x: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
+      y: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
+      z: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
     pid:                           # Table 2, PID
       x: {kp1: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4}
       y: {kp1: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4}
@@ -99,7 +102,7 @@ estimator:
   mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
   mocap_gyro_bias_tau_s: 0.3       # ... with the IMU: the gyro less a bias learned against mocap (this tau)
 
-imu:                               # MPU-9250 on I2C (hardware.md §1)
+imu:                               # MPU-9250 on I2C (0x68 with AD0 low, 0x69 high)
   bus: 1
   address: 0x68
   dlpf_cfg: 2                      # 92 Hz gyro / 99 Hz accel, the lowest-delay setting that anti-aliases 200 Hz
@@ -109,7 +112,7 @@ imu:                               # MPU-9250 on I2C (hardware.md §1)
   recheck_period_s: 5.0            # re-read the configuration registers this often
   calibration_samples: 400         # gyro-bias calibration at rest (2 s at 200 Hz)
 
-pwm:                               # PCA9685 (hardware.md §2.1)
+pwm:                               # PCA9685 (0x40 with A5..A0 low); internal oscillator 25 MHz nominal
   bus: 1
   address: 0x40
   oscillator_hz: 25000000.0        # calibrate: the internal oscillator is off by a few per cent

@@ -79,11 +79,12 @@ from flightstack.config import Config, GustConfig
 from flightstack.control.gains import PidGains, reach_time_bound
 from flightstack.tools.metrics import mean_tracking_error, overshoot_pct, phase_delay_rad, rms, settling_time
 from flightstack.setpoints.missions import AttitudeSine, AttitudeStep, Circle, GoTo, Hold, Mission, Phase, Step, Takeoff
+from flightstack.control.kinds import CONTROLLER_KINDS
 from sim.sitl import Recorder, Sitl
 
 # ---------------------------------------------------------------------------------------------- constants
 
-CONTROLLERS = ("ftsmc", "pid", "asmc")
+CONTROLLERS = CONTROLLER_KINDS  # the experiments fly every kind the stack has
 ALTITUDE_M = 1.0
 TAKEOFF_MPS = 1.0
 ROLL_STEP_DEG = -30.0  # Fig. 7: initial attitude [-30 0 0] deg, desired [0 0 0]
@@ -242,10 +243,14 @@ def case_config(base: Config, case: Case) -> Config:
     else:
         pos = dataclasses.replace(pos, controller=case.controller)
     if case.beta is not None:
+        ftsmc = att.ftsmc
         att = dataclasses.replace(
             att,
-            roll=dataclasses.replace(att.roll, beta=case.beta),
-            pitch=dataclasses.replace(att.pitch, beta=case.beta),
+            ftsmc=dataclasses.replace(
+                ftsmc,
+                roll=dataclasses.replace(ftsmc.roll, beta=case.beta),
+                pitch=dataclasses.replace(ftsmc.pitch, beta=case.beta),
+            ),
         )
     sim = base.sim
     plant = sim.plant
@@ -447,7 +452,7 @@ def _measure_roll_step(
     m["u2_rms_tail_nm"] = ixx * rms(arr["att_u2"][tail] - arr["att_u2"][tail].mean())
     m["roll_std_tail_deg"] = math.degrees(float(np.std(arr["att_roll"][tail])))
     if cfg.control.attitude.controller == "ftsmc":
-        g = cfg.control.attitude.roll
+        g = cfg.control.attitude.ftsmc.roll
         s = arr["att_s_roll"][w]
         s0 = float(s[0])
         m["reach_time_bound_s"] = reach_time_bound(g, s0)  # (15), delta = 0 as in the paper (IV-B)
@@ -528,7 +533,7 @@ def _measure_pos_step(
     m["settling_s"] = settling_time(tt, x, target, SETTLE_BAND)
     m["overshoot_pct"] = overshoot_pct(tt, x, target)
     if cfg.control.position.controller == "ftsmc":
-        g = cfg.control.position.x
+        g = cfg.control.position.ftsmc.x
         s = arr["pos_s_x"][w]
         m["reach_time_bound_s"] = reach_time_bound(g, float(s[0]))
         m["reach_time_s"] = _reach_time(tt, s, float(s[0]))

@@ -20,6 +20,7 @@ import yaml
 
 from drivers.mpu9250 import ImuNotStillError
 from flightstack import config as C
+from flightstack.config.schema import field_spec, schema_fields
 from flightstack.setpoints.missions import load_mission
 from sim.sitl import Sitl
 
@@ -34,8 +35,8 @@ def numeric_leaves(cls: type = C.Config, path: Path_ = ()) -> list[tuple[Path_, 
     """(YAML key path, int or float, the spec) of every number in the schema; lists of mappings at index 0."""
     out = []
     hints = typing.get_type_hints(cls)
-    for f in C._fields(cls):
-        md = f.metadata if f.metadata else C._external_spec(cls, f.name)
+    for f in schema_fields(cls):
+        md = field_spec(cls, f)
         tp, p = hints[f.name], path + (md.get("yaml_key") or f.name,)
         if dataclasses.is_dataclass(tp):
             out += numeric_leaves(tp, p)
@@ -114,11 +115,11 @@ def fly_edge(name: str, value: float) -> str:
 
 # Edges that crashed or hung the stack before they were bounded, flown in the default run.
 ONCE_BROKEN = [
-    "control.attitude.roll.kp2",               # 5e-324: ZeroDivisionError in the reach-time bound (15), in flight
+    "control.attitude.ftsmc.roll.kp2",               # 5e-324: ZeroDivisionError in the reach-time bound (15), in flight
     "estimator.kp",                            # 1e308 overflowed in the attitude tick: now <= 10
     "output.pwm_rate_hz",                      # 24 Hz hung the lockstep world (PWM latch rounded to the ns)
     "control.attitude.asmc.roll.phi",          # 5e-324: s / phi infinite
-    "control.position.x.band",                 # B^(b-3) of (4a) overflows for a vanishing band
+    "control.position.ftsmc.x.band",                 # B^(b-3) of (4a) overflows for a vanishing band
     "sim.disturbance.random_force_period_s",   # 1e-9 s: an event per ns
     "sim.step_s",
 ]

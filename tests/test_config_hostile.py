@@ -235,7 +235,7 @@ CASES: list[tuple[str, Builder, tuple[str, ...]]] = [
     ("unknown top-level key", sub("vehicle:", "vehicel:"), ("vehicel", "unknown key")),
     ("integer key", text(QUAD_TEXT + "\n1: one\n"), ("1", "unknown key")),
     ("unknown vehicle key", sub("  mass_kg: 1.2", "  mas_kg: 1.2"), ("vehicle.mas_kg",)),
-    ("unknown gain", sub("roll:  {kp1: 6.0,", "roll:  {kp3: 6.0,"), ("control.attitude.roll.kp3",)),
+    ("unknown gain", sub("roll:  {kp1: 6.0,", "roll:  {kp3: 6.0,"), ("control.attitude.ftsmc.roll.kp3",)),
     ("unknown motor key", sub("spin: ccw, channel: 0}", "spin: ccw, chanel: 0}"), ("vehicle.motors[0]",)),
     ("unknown prearm key", sub("    max_gyro_rads: 0.1", "    max_gyro_rad: 0.1"), ("safety.prearm.max_gyro_rad",)),
     ("unknown gust key", setting("sim.disturbance.gusts", [{"start_s": 1, "duration_s": 1, "wind_mps": [1, 0, 0],
@@ -287,7 +287,7 @@ CASES: list[tuple[str, Builder, tuple[str, ...]]] = [
     (".inf", sub("mass_kg: 1.2", "mass_kg: .inf"), ("vehicle.mass_kg", "finite")),
     ("-.inf", sub("com_roll_z: 12.28", "com_roll_z: -.inf"), ("sim.plant.com_roll_z", "finite")),
     (".Inf in a list", sub("inertia_kgm2: [0.054241,", "inertia_kgm2: [.Inf,"), ("vehicle.inertia_kgm2[0]",)),
-    ("1e999", sub("roll:  {kp1: 6.0,", "roll:  {kp1: 1e999,"), ("control.attitude.roll.kp1", "finite")),
+    ("1e999", sub("roll:  {kp1: 6.0,", "roll:  {kp1: 1e999,"), ("control.attitude.ftsmc.roll.kp1", "finite")),
     ("-1e999", sub("home_alt_m: 488.0", "home_alt_m: -1e999"), ("mavlink.home_alt_m", "finite")),
     ("nan inside a gust", sub("gusts: []", "gusts: [{start_s: 1, duration_s: 1, wind_mps: [.nan, 0, 0]}]"),
      ("sim.disturbance.gusts[0].wind_mps[0]",)),
@@ -307,10 +307,10 @@ CASES: list[tuple[str, Builder, tuple[str, ...]]] = [
     ("estimator kp 1e308", setting("estimator.kp", 1e308), ("estimator.kp", "<= 10")),
     ("estimator kp 0", setting("estimator.kp", 0.0), ("estimator.kp", ">= 0.01")),
     ("estimator ki 1e300", setting("estimator.ki", 1e300), ("estimator.ki",)),
-    ("gain above 1000", setting("control.position.x.kp2", 5000.0), ("control.position.x.kp2", "<= 1000")),
-    ("vanishing band", setting("control.position.x.band", 1e-300), ("control.position.x.band",)),
+    ("gain above 1000", setting("control.position.ftsmc.x.kp2", 5000.0), ("control.position.ftsmc.x.kp2", "<= 1000")),
+    ("vanishing band", setting("control.position.ftsmc.x.band", 1e-300), ("control.position.ftsmc.x.band",)),
     ("ASMC phi 1e-9", setting("control.attitude.asmc.roll.phi", 1e-9), ("control.attitude.asmc.roll.phi",)),
-    ("exponent above 1", setting("control.attitude.roll.beta", 1.5), ("control.attitude.roll.beta", "<= 1")),
+    ("exponent above 1", setting("control.attitude.ftsmc.roll.beta", 1.5), ("control.attitude.ftsmc.roll.beta", "<= 1")),
     ("cutoff above Nyquist", setting("control.attitude.derivative_cutoff_hz", 150.0),
      ("control.attitude.derivative_cutoff_hz", "half")),
     ("u1_max beyond the motors", setting("control.position.u1_max_mps2", 19.0), ("control.position.u1_max_mps2",)),
@@ -345,7 +345,7 @@ CASES: list[tuple[str, Builder, tuple[str, ...]]] = [
     ("DLPF 0", sub("dlpf_cfg: 2", "dlpf_cfg: 0"), ("imu.dlpf_cfg", ">= 1")),
     ("IMU address 0x40", sub("address: 0x68", "address: 0x40"), ("imu.address",)),
     ("PCA9685 on the IMU's address", sub("address: 0x40", "address: 0x68"), ("pwm.address", "IMU")),
-    ("chips on two buses", sub("pwm:                               # PCA9685 (hardware.md §2.1)\n  bus: 1",
+    ("chips on two buses", sub("pwm:                               # PCA9685 (0x40 with A5..A0 low); internal oscillator 25 MHz nominal\n  bus: 1",
                                "pwm:\n  bus: 2"), ("pwm.bus",)),
     ("mocap port 70000", setting("mocap.port", 70000), ("mocap.port", "<= 65535")),
     ("mocap timeout 1e300", setting("mocap.timeout_s", 1e300), ("mocap.timeout_s", "<= 1")),
@@ -383,8 +383,8 @@ CASES: list[tuple[str, Builder, tuple[str, ...]]] = [
     ("negative seed", setting("sim.seed", -1), ("sim.seed",)),
     ("gyro bias 1 rad/s", setting("sim.imu.gyro_bias_rads", [1.0, 0.0, 0.0]), ("sim.imu.gyro_bias_rads[0]",)),
     # --- overlays: the message names the file that set the value
-    ("bad value in an overlay", overlay("control:\n  attitude:\n    pitch: {kd: x}\n"),
-     ("control.attitude.pitch.kd",)),
+    ("bad value in an overlay", overlay("control:\n  attitude:\n    ftsmc:\n      pitch: {kd: x}\n"),
+     ("control.attitude.ftsmc.pitch.kd",)),
     ("overlay breaks a cross-key rule", overlay("output: {disarmed_pulse_us: 1050.0, pulse_min_us: 1000.0}\n"),
      ("output.disarmed_pulse_us",)),
     ("overlay of garbage", overlay(GARBAGE.decode("latin-1")), ("line",)),
@@ -469,8 +469,8 @@ def test_anchors_and_merge_keys_in_moderation_are_fine(tmp_path):
     p = tmp_path / "anchors.yaml"
     p.write_text(doc)
     cfg = C.load_config(p)
-    assert cfg.control.attitude.pitch == cfg.control.attitude.roll
-    assert cfg.control.attitude.yaw.kp2 == 8.0 and cfg.control.attitude.yaw.kp1 == 6.0
+    assert cfg.control.attitude.ftsmc.pitch == cfg.control.attitude.ftsmc.roll
+    assert cfg.control.attitude.ftsmc.yaw.kp2 == 8.0 and cfg.control.attitude.ftsmc.yaw.kp1 == 6.0
 
 
 def test_alias_bomb_is_refused_at_the_first_alias_past_the_cap():
@@ -557,20 +557,20 @@ def test_check_config_reads_the_parameter_overlay_and_says_so(tmp_path, capsys):
     base = _vehicle_dir(tmp_path)
     assert main(["check-config", str(base)]) == 0
     assert "none yet at" in capsys.readouterr().out
-    (tmp_path / "params.yaml").write_text("control:\n  attitude:\n    roll: {kp2: 12.0}\n")
+    (tmp_path / "params.yaml").write_text("control:\n  attitude:\n    ftsmc:\n      roll: {kp2: 12.0}\n")
     assert main(["check-config", str(base)]) == 0
     out = capsys.readouterr().out
     assert f"{tmp_path / 'params.yaml'} (loaded)" in out and str(tmp_path / "params.yaml") in out.splitlines()[0]
     cfg = C.load_layered([base])
-    assert cfg.control.attitude.roll.kp2 == 12.0 and cfg.sources[-1] == str(tmp_path / "params.yaml")
+    assert cfg.control.attitude.ftsmc.roll.kp2 == 12.0 and cfg.sources[-1] == str(tmp_path / "params.yaml")
 
 
 def test_every_command_layers_the_same_way(tmp_path):
-    """cli._load (sitl, run, gains, bench, selftest, experiment, ...) is load_layered; the overlay path is the one
-    the parameter store writes."""
+    """The command line loads the configuration of every subcommand with load_layered (config_from_args) and hands
+    it down; the overlay path is the one the parameter store writes."""
     import argparse
 
-    from flightstack.tools.cli import _load
+    from flightstack.tools.cli_common import config_from_args
     from flightstack.mavlink.params import load_config_with_overlay, overlay_path_for
 
     base = _vehicle_dir(tmp_path)
@@ -578,11 +578,53 @@ def test_every_command_layers_the_same_way(tmp_path):
     opt.write_text("estimator: {kp: 0.5}\n")
     (tmp_path / "params.yaml").write_text("estimator: {ki: 0.07}\n")
     args = argparse.Namespace(config=[str(base)], optional_config=[str(opt), str(tmp_path / "absent.yaml")])
-    cfg = _load(args)
+    cfg = config_from_args(args)
     assert (cfg.estimator.kp, cfg.estimator.ki) == (0.5, 0.07)
     assert cfg.sources == (str(base), str(opt), str(tmp_path / "params.yaml"))
     assert load_config_with_overlay([base]).estimator.ki == 0.07
     assert overlay_path_for(cfg) == C.params_overlay_path(cfg)
+
+
+def _subcommands(parser):
+    """(name, subparser) of every subcommand of the `flightstack` parser, nested ones (gains reach-time) too."""
+    import argparse
+
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield name, sub
+                yield from ((f"{name} {n}", s) for n, s in _subcommands(sub))
+
+
+def test_every_subcommand_with_a_config_option_is_handed_the_layered_config(tmp_path, monkeypatch):
+    """GIVEN every subcommand that has --config WHEN run through the command line with a base, an optional
+    overlay and a saved parameter overlay THEN its function receives the one Config load_layered builds (it never
+    loads the configuration itself), and it has --optional-config too."""
+    import argparse
+
+    from flightstack.tools.cli import build_parser
+    from flightstack.tools.cli_common import run_command
+
+    base = _vehicle_dir(tmp_path)
+    opt = tmp_path / "tuned.yaml"
+    opt.write_text("estimator: {kp: 0.5}\n")
+    (tmp_path / "params.yaml").write_text("estimator: {ki: 0.07}\n")
+    expected = C.load_layered([base], optional=[str(opt)])
+    with_config = []
+    for name, sub in _subcommands(build_parser()):
+        dests = {o: a.dest for a in sub._actions for o in a.option_strings}
+        if "--config" not in dests or name == "plot":  # plot's default is the configuration stored in the log
+            continue
+        with_config.append(name)
+        assert (dests["--config"], dests.get("--optional-config")) == ("config", "optional_config"), name
+        assert sub.get_default("with_config") is True, name
+        seen = []
+        args = argparse.Namespace(config=[str(base)], optional_config=[str(opt)], with_config=True,
+                                  func=lambda a, cfg: seen.append(cfg) or 0)
+        assert run_command(args) == 0 and seen == [expected], name
+        assert seen[0].sources == expected.sources, name
+    assert {"sitl", "run", "bench", "gains reach-time", "experiment", "tune", "selftest",
+            "esc-calibrate"} <= set(with_config)
 
 
 def test_an_overlay_given_twice_is_loaded_once(tmp_path):

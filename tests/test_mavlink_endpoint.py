@@ -53,7 +53,8 @@ def rig(tmp_path_factory):
 
 
 def test_heartbeat_identifies_a_generic_px4_moded_quadrotor_in_mavlink2(rig):
-    """reference/mavlink.md §1: sysid 1, compid 1 (QGC ignores others), QUADROTOR, autopilot GENERIC,
+    """What a ground station needs to see a vehicle: sysid 1, compid 1 (QGC ignores heartbeats of other components),
+    QUADROTOR, autopilot GENERIC,
     CUSTOM_MODE_ENABLED with PX4's AUTO.LOITER encoding, not armed, framed as MAVLink 2 (0xFD)."""
     hb = rig.gcs.wait_type("HEARTBEAT", lambda m: m.get_srcSystem() == 1)
     assert hb.get_srcComponent() == 1
@@ -124,8 +125,8 @@ def test_a_gain_set_is_live_bumpless_and_persisted(rig):
         assert time.monotonic() < deadline, "the overlay was not written"
         g.wait_type("HEARTBEAT")
     restarted = load_config_with_overlay([rig.base])
-    assert restarted.control.attitude.roll.kp1 == 6.5
-    assert restarted.control.attitude.pitch.kp1 == 6.0
+    assert restarted.control.attitude.ftsmc.roll.kp1 == 6.5
+    assert restarted.control.attitude.ftsmc.pitch.kp1 == 6.0
 
 
 def test_a_bad_value_is_refused_with_the_unchanged_value_and_a_reason(rig):
@@ -217,7 +218,7 @@ def test_default_streams_health_and_message_intervals(rig):
 
 def test_ftp_is_nakked_so_clients_fall_back_to_the_parameter_protocol(rig):
     """MAVProxy tries an FTP parameter download first: a NAK (opcode 129, error 7 UnknownCommand) with the request's
-    opcode and seq + 1 makes it fall back at once (reference/mavlink.md §1)."""
+    opcode and seq + 1 makes it fall back at once (about 1 s, instead of ~11 s of FTP time-outs)."""
     g = rig.gcs
     payload = bytearray(251)
     payload[0:2] = (41).to_bytes(2, "little")

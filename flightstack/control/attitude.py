@@ -10,6 +10,7 @@ from __future__ import annotations
 from flightstack.control.asmc import AsmcAxis
 from flightstack.control.ftsmc import FtsmcAxis
 from flightstack.control.gains import AsmcGains, FtsmcGains, PidGains
+from flightstack.control.kinds import CONTROLLER_KINDS
 from flightstack.control.pid import PidAxis
 from flightstack.messages import AttitudeSetpoint, Vec3
 from flightstack.rotation import wrap_pi
@@ -17,14 +18,13 @@ from flightstack.rotation import wrap_pi
 AxisController = FtsmcAxis | PidAxis | AsmcAxis
 AxisGains = FtsmcGains | PidGains | AsmcGains
 
-KINDS = ("ftsmc", "pid", "asmc")
 _GAIN_TYPES = {"ftsmc": FtsmcGains, "pid": PidGains, "asmc": AsmcGains}
 
 
 def check_gains(kind: str, gains: AxisGains) -> None:
-    """Raise unless `kind` is one of KINDS and `gains` is its gain type."""
+    """Raise unless `kind` is one of CONTROLLER_KINDS and `gains` is its gain type."""
     if kind not in _GAIN_TYPES:
-        raise ValueError(f"controller kind {kind!r}: expected one of {KINDS}")
+        raise ValueError(f"controller kind {kind!r}: expected one of {CONTROLLER_KINDS}")
     if not isinstance(gains, _GAIN_TYPES[kind]):
         raise TypeError(f"kind {kind!r} needs {_GAIN_TYPES[kind].__name__}, got {type(gains).__name__}")
 
@@ -53,7 +53,8 @@ class AttitudeController:
     out_limit_rads2: (U2, U3, U4) limits [rad/s^2] (e.g. torque limit / inertia).
     derivative_cutoff_hz: cutoff of the filtered s_dot (or de_r/dt) [Hz].
 
-    For 'ftsmc' the feedforward is -zeta of (3d) with the typo corrected (DESIGN.md), from the measured Euler
+    For 'ftsmc' the feedforward is -zeta of (3d) with the paper's typo corrected (the printed zeta4 uses
+    x10 x12; Euler's equations give x11 x12, theta' psi'), from the measured Euler
     rates: zeta4 = (Iyy - Izz) x11 x12 / Ixx, zeta5 = (Izz - Ixx) x10 x12 / Iyy,
     zeta6 = (Ixx - Iyy) x10 x11 / Izz.
     The PID and ASMC baselines get no model feedforward. The yaw error is wrapped to [-pi, pi).

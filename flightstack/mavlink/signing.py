@@ -1,7 +1,8 @@
 """MAVLink 2 message signing: the key file, and signing set up on pymavlink MAVLink objects.
 
 Key file: one line of 64 hexadecimal characters, the 32-byte secret key itself (not a passphrase), mode 0600.
-`load_key` refuses a file that group or others may read or write (`st_mode & 0o077`).
+`load_key` (`flightstack.config.keyfile.read_key`, which the configuration check uses too) refuses a file that
+group or others may read or write (`st_mode & 0o077`).
 
 Policy (`setup_signing`): outgoing frames are signed; an incoming frame is accepted only if its signature is
 valid and its timestamp newer than the last one of its stream (link id, system, component) or, for a stream not
@@ -28,7 +29,7 @@ which refuses every frame accepted before the restart (the spec's and ArduPilot'
 spec "timestamp handling"; ArduPilot saves every 30 s and boots at stored + 60 s, which leaves ~30 s replayable).
 A checkpoint is written whenever the timestamp has grown by half a save period since the last one on disk (so
 with the wall-clock refresh, about every 5 s; and at once after a jump), always atomically: temp file, fsync,
-rename, fsync of the folder (`params.write_atomic`). The boot value itself is written before any frame is read,
+rename, fsync of the folder (`flightstack.io.atomic.write_atomic`). The boot value itself is written before any frame is read,
 so a crash right after a start cannot fall back to an older value. The stream table is shared by all links of
 the vehicle, so a frame captured on one link cannot be replayed on another.
 
@@ -49,7 +50,6 @@ import hashlib
 import json
 import math
 import os
-import stat
 import sys
 import time
 import types
@@ -57,9 +57,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from flightstack.config import ConfigError
+from flightstack.config.errors import ConfigError
+from flightstack.io.atomic import write_atomic
+# The key file is read by the configuration check too; its names stay importable from here for existing callers.
+from flightstack.config.keyfile import KEY_BYTES, KeyFileError, key_path_for, read_key  # noqa: F401
 
-KEY_BYTES = 32
 _EPOCH_2015_S = 1420070400  # 2015-01-01T00:00:00Z, the MAVLink signing epoch
 _NEW_STREAM_WINDOW = 6000 * 1000  # 60 s in 10 µs units: pymavlink's acceptance window for a new stream
 _MSG_ID_RADIO_STATUS = 109
@@ -76,45 +78,10 @@ _TICKS_PER_S = 100_000  # signing timestamp units (10 µs) per second
 _MAX_TIMESTAMP = (1 << 48) - 1
 
 
-class KeyFileError(ConfigError, ValueError):
-    """The key file is missing, malformed or readable by others (a configuration error: one line, no traceback)."""
-
-    def __init__(self, message: str):
-        super().__init__([message])
-
-
 def load_key(path: str | Path) -> bytes:
-    """The 32-byte secret key from `path` (64 hex characters, whitespace around them ignored).
-
-    Raises KeyFileError if the file is missing, not a regular file (a FIFO would block the read), not 64 hex
-    characters, or accessible by group/others."""
-    p = Path(path)
-    try:
-        st = p.stat()
-    except (OSError, ValueError) as exc:
-        raise KeyFileError(f"signing key file {p}: {getattr(exc, 'strerror', None) or exc}") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise KeyFileError(f"signing key file {p} is not a regular file")
-    if st.st_mode & 0o077:
-        raise KeyFileError(f"signing key file {p} is accessible by group or others (mode "
-                           f"{stat.S_IMODE(st.st_mode):04o}); run: chmod 600 {p}")
-    try:
-        fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
-        try:
-            if not stat.S_ISREG(os.fstat(fd).st_mode):  # replaced since the stat above
-                raise KeyFileError(f"signing key file {p} is not a regular file")
-            raw = os.read(fd, 4 * KEY_BYTES + 64)  # a key line and some whitespace; more is not a key file
-        finally:
-            os.close(fd)
-    except OSError as exc:
-        raise KeyFileError(f"signing key file {p}: {exc.strerror or exc}") from None
-    text = raw.decode("ascii", errors="replace").strip()
-    if len(text) != 2 * KEY_BYTES:
-        raise KeyFileError(f"signing key file {p}: expected {2 * KEY_BYTES} hex characters, got {len(text)}")
-    try:
-        return bytes.fromhex(text)
-    except ValueError:
-        raise KeyFileError(f"signing key file {p}: not hexadecimal") from None
+    """The 32-byte secret key from `path` (`flightstack.config.keyfile.read_key`: 64 hex characters, a regular
+    file readable by its owner only). Raises KeyFileError."""
+    return read_key(path)
 
 
 def generate_key(path: str | Path) -> bytes:
@@ -161,17 +128,6 @@ def keygen_command(path: str | Path) -> int:
     return 0
 
 
-def key_path_for(cfg: Any) -> Path | None:
-    """mavlink.signing_key_file resolved against the first configuration file's folder; None = signing off."""
-    name = cfg.mavlink.signing_key_file
-    if not name:
-        return None
-    p = Path(name)
-    if p.is_absolute() or not cfg.sources:
-        return p
-    return Path(cfg.sources[0]).resolve().parent / p
-
-
 def to_timestamp(unix_s: float) -> int:
     """Unix time (s) as a signing timestamp (10 µs units since 2015-01-01 UTC; a clock before 2015 gives 0)."""
     return int((max(unix_s, _EPOCH_2015_S) - _EPOCH_2015_S) * _TICKS_PER_S)
@@ -212,8 +168,6 @@ def read_state(path: str | Path) -> tuple[int, bool] | None:
 
 def save_state(path: str | Path, timestamp: int, clean: bool) -> None:
     """Write the signing state atomically (a plain function: may run in the parameter worker process)."""
-    from flightstack.mavlink.params import write_atomic
-
     doc = {"timestamp": int(timestamp), "clean": bool(clean),
            "note": "MAVLink signing: the newest timestamp (10 us since 2015); the next start refuses older frames"}
     write_atomic(Path(path), json.dumps(doc) + "\n")

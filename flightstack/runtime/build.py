@@ -19,6 +19,8 @@ from flightstack.actuate.allocation import Allocator, MotorGeometry
 from flightstack.actuate.stage import Actuator
 from flightstack.actuate.thrust_curve import ThrustCurve
 from flightstack.config import Config
+from flightstack.config.build import (build_allocator, build_attitude_controller,  # noqa: F401 (re-exported)
+                                      build_position_controller, build_thrust_curve)
 from flightstack.control.attitude import AttitudeController
 from flightstack.control.position import PositionController
 from flightstack.control.stage import Control
@@ -39,44 +41,10 @@ from flightstack.supervise.failsafe import (AuthorityMonitor, AuthorityParams, F
 from flightstack.supervise.supervisor import Supervisor
 
 
-def build_attitude_controller(cfg: Config) -> AttitudeController:
-    att, v = cfg.control.attitude, cfg.vehicle
-    ixx, iyy, izz = v.inertia_kgm2
-    gains = {"ftsmc": (att.roll, att.pitch, att.yaw), "pid": (att.pid.roll, att.pid.pitch, att.pid.yaw),
-             "asmc": (att.asmc.roll, att.asmc.pitch, att.asmc.yaw)}[att.controller]
-    limits = (att.torque_limit_nm / ixx, att.torque_limit_nm / iyy, att.yaw_torque_limit_nm / izz)
-    return AttitudeController(att.controller, *gains, inertia_kgm2=v.inertia_kgm2, drag=v.drag_per_s[3:],
-                              out_limit_rads2=limits, derivative_cutoff_hz=att.derivative_cutoff_hz)
-
-
-def build_position_controller(cfg: Config) -> PositionController:
-    pos, v = cfg.control.position, cfg.vehicle
-    gains = {"ftsmc": (pos.x, pos.y, pos.z), "pid": (pos.pid.x, pos.pid.y, pos.pid.z),
-             "asmc": (pos.asmc.x, pos.asmc.y, pos.asmc.z)}[pos.controller]
-    a = pos.accel_limit_mps2
-    return PositionController(pos.controller, *gains, gravity_mps2=v.gravity_mps2, drag=v.drag_per_s[:3],
-                              max_tilt_rad=pos.max_tilt_rad, u1_min_mps2=pos.u1_min_mps2,
-                              u1_max_mps2=pos.u1_max_mps2, accel_limit_mps2=(a, a, a),
-                              derivative_cutoff_hz=pos.derivative_cutoff_hz)
-
-
-def build_allocator(cfg: Config) -> Allocator:
-    v = cfg.vehicle
-    motors = [MotorGeometry(position_m=m.position_m, spin=m.spin_sign) for m in v.motors]
-    return Allocator(motors, mass_kg=v.mass_kg, inertia_kgm2=v.inertia_kgm2, yaw_moment_m=v.yaw_moment_m,
-                     thrust_max_n=v.thrust_max_n)
-
-
-def build_thrust_curve(cfg: Config) -> ThrustCurve:
-    o = cfg.output
-    return ThrustCurve(thrust_max_n=cfg.vehicle.thrust_max_n, pulse_min_us=o.pulse_min_us,
-                       pulse_max_us=o.pulse_max_us, disarmed_pulse_us=o.disarmed_pulse_us, expo=o.thrust_expo)
-
-
 def sliding_gains(cfg: Config) -> list:
     """The finite-time roll and pitch gains the sliding-variable check bounds by (15); [] for the other kinds."""
     att = cfg.control.attitude
-    return [att.roll, att.pitch] if att.controller == "ftsmc" else []
+    return [att.ftsmc.roll, att.ftsmc.pitch] if att.controller == "ftsmc" else []
 
 
 def build_estimator(cfg: Config) -> StateEstimator:
