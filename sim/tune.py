@@ -17,13 +17,14 @@ candidate finite-time gains on the roll and pitch axes (attitude) or on x and y 
     J = |t_s - target| + W_OVERSHOOT max(0, OS - max_overshoot)                         nominal step (h = 0)
         + robustness penalty:
             attitude: W_COM_TS max(0, t_s,com - t_s) + W_OVERSHOOT max(0, OS_com - max_overshoot)
-                      (the -30 deg roll step with the high centre of mass, sim/experiments.py's roll-com)
-            position: W_WIND x mean error in the 5 m/s gust (sim/experiments.py's gust)
+                      (the -30 deg roll step with the high centre of mass: sim/experiments' roll-com)
+            position: W_WIND x mean error in the 5 m/s gust (sim/experiments' gust)
 
-with t_s the 2 % settling time [s] and OS the overshoot [%] (flightstack/tools/metrics.py, as in the experiments). A
-run that does not settle in its window counts as settling at the window's end plus NEVER_PENALTY_S; a crash
-costs CRASH_PENALTY. The result is a YAML overlay (`flightstack check-config config/quad.yaml overlay.yaml`
-accepts it: exponents stay in (0, 1], and a band B > 0 is written where alpha < 1 needs one (4a)).
+with t_s the 2 % settling time [s] and OS the overshoot [%] (flightstack/tools/metrics.py, measured as in
+sim/experiments/measures.py). A run that does not settle in its window counts as settling at the window's end
+plus NEVER_PENALTY_S; a crash costs CRASH_PENALTY. The result is a YAML overlay (`flightstack check-config
+config/quad.yaml overlay.yaml` accepts it: exponents stay in (0, 1], and a band B > 0 is written where
+alpha < 1 needs one (4a)).
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ import numpy as np
 
 from flightstack.config import Config
 from flightstack.control.gains import FtsmcGains, ftsmc_from_pid
-from sim import experiments as ex
+from sim.experiments.cases import POS_AFTER_S, ROLL_AFTER_S, Case, CaseResult
+from sim.experiments.runner import run_case
 
 EXP_MIN = 0.3  # lower bound of alpha and beta in the search (the loader allows (0, 1])
 GAIN_FLOOR = 0.02  # a PID gain of 0 (K_D) starts the log-scale search here
@@ -112,23 +114,23 @@ def evaluate(
     target_s: float,
     max_os: float,
     seed: int,
-    run: Callable[[Config, ex.Case, int], ex.CaseResult] = ex.run_case,
+    run: Callable[[Config, Case, int], CaseResult] = run_case,
 ) -> Evaluation:
     """The objective J of the module docstring for gains g (2 SITL flights)."""
     cfg = with_gains(base, loop, g)
     m: dict[str, float] = {}
     if loop == "attitude":
         cases = (
-            ("nominal", ex.Case("roll-step", "ftsmc", com=False)),
-            ("com", ex.Case("roll-step", "ftsmc", com=True)),
+            ("nominal", Case("roll-step", "ftsmc", com=False)),
+            ("com", Case("roll-step", "ftsmc", com=True)),
         )
-        window = ex.ROLL_AFTER_S
+        window = ROLL_AFTER_S
     else:
         cases = (
-            ("nominal", ex.Case("pos-step", "ftsmc")),
-            ("gust", ex.Case("hold", "ftsmc", com=True, wind="gust")),
+            ("nominal", Case("pos-step", "ftsmc")),
+            ("gust", Case("hold", "ftsmc", com=True, wind="gust")),
         )
-        window = ex.POS_AFTER_S
+        window = POS_AFTER_S
     results = {}
     for name, case in cases:
         r = run(cfg, case, seed)
@@ -180,6 +182,52 @@ def _decode(x: np.ndarray, template: FtsmcGains, loop: str) -> FtsmcGains:
     )
 
 
+class _Search:
+    """The compass search's state: every evaluation (cached by gains, in the order made), the best so far."""
+
+    def __init__(self, objective: Callable[[FtsmcGains], Evaluation], budget: int, start: FtsmcGains,
+                 progress: Callable[[int, int, Evaluation, Evaluation], None] | None) -> None:
+        self.objective, self.budget, self.progress = objective, budget, progress
+        self.cache: dict[FtsmcGains, Evaluation] = {}
+        self.history: list[Evaluation] = []
+        self.best = Evaluation(start, math.inf)
+
+    @property
+    def spent(self) -> bool:
+        return len(self.history) >= self.budget
+
+    def f(self, g: FtsmcGains) -> Evaluation:
+        """The objective at g, evaluated once (then cached); progress sees the best before this one."""
+        if g not in self.cache:
+            e = self.cache[g] = self.objective(g)
+            self.history.append(e)
+            if self.progress is not None:
+                self.progress(len(self.history), self.budget, e, self.best)
+        return self.cache[g]
+
+    def sweep(self, x: np.ndarray, steps: np.ndarray, order: np.ndarray, template: FtsmcGains,
+              loop: str) -> tuple[np.ndarray, bool]:
+        """One pass over the coordinates in `order`: for each, try x + step, then x - step, and keep the first
+        that lowers the objective. Returns the new x and whether any coordinate improved."""
+        improved = False
+        for i in order:
+            for sign in (1.0, -1.0):
+                if self.spent:
+                    break
+                y = x.copy()
+                y[i] += sign * steps[i]
+                if i >= 4:
+                    y[i] = min(1.0, max(EXP_MIN, y[i]))
+                g = _decode(y, template, loop)
+                if g in self.cache:  # seen (or clamped back onto a point seen): costs no evaluation
+                    continue
+                e = self.f(g)
+                if e.objective < self.best.objective:
+                    self.best, x, improved = e, y, True
+                    break
+        return x, improved
+
+
 def tune(
     base: Config,
     loop: str,
@@ -189,7 +237,7 @@ def tune(
     seed: int = 1,
     start: FtsmcGains | None = None,
     progress: Callable[[int, int, Evaluation, Evaluation], None] | None = None,
-    run: Callable[[Config, ex.Case, int], ex.CaseResult] = ex.run_case,
+    run: Callable[[Config, Case, int], CaseResult] = run_case,
 ) -> TuneResult:
     """Compass search of the module docstring; `budget` counts objective evaluations (the start included)."""
     if loop not in AXES:
@@ -200,42 +248,15 @@ def tune(
     max_os = DEFAULTS[loop]["max_overshoot_pct"] if max_overshoot_pct is None else float(max_overshoot_pct)
     rng = np.random.default_rng(seed)
     g0 = start or starting_gains(base, loop)
-    cache: dict[FtsmcGains, Evaluation] = {}
-    history: list[Evaluation] = []
-
-    def f(g: FtsmcGains) -> Evaluation:
-        if g not in cache:
-            cache[g] = evaluate(base, loop, g, target, max_os, seed, run)
-            history.append(cache[g])
-            if progress is not None:
-                progress(len(history), budget, cache[g], best)
-        return cache[g]
-
-    best = Evaluation(g0, math.inf)
-    best = f(g0)
-    start_eval = best
+    search = _Search(lambda g: evaluate(base, loop, g, target, max_os, seed, run), budget, g0, progress)
+    search.best = start_eval = search.f(g0)
     x = _encode(g0)
     steps = np.array([INITIAL_LOG_STEP] * 4 + [INITIAL_EXP_STEP] * 2)
-    while len(history) < budget and steps[:4].max() > MIN_LOG_STEP:
-        improved = False
-        for i in rng.permutation(len(PARAMS)):
-            for sign in (1.0, -1.0):
-                if len(history) >= budget:
-                    break
-                y = x.copy()
-                y[i] += sign * steps[i]
-                if i >= 4:
-                    y[i] = min(1.0, max(EXP_MIN, y[i]))
-                g = _decode(y, g0, loop)
-                if g in cache:  # seen (or clamped back onto a point seen): costs no evaluation
-                    continue
-                e = f(g)
-                if e.objective < best.objective:
-                    best, x, improved = e, y, True
-                    break
+    while not search.spent and steps[:4].max() > MIN_LOG_STEP:
+        x, improved = search.sweep(x, steps, rng.permutation(len(PARAMS)), g0, loop)
         if not improved:
             steps *= 0.5
-    return TuneResult(loop, start_eval, best, history, target, max_os)
+    return TuneResult(loop, start_eval, search.best, search.history, target, max_os)
 
 
 def overlay_yaml(result: TuneResult, command: str = "flightstack tune") -> str:
@@ -288,10 +309,10 @@ def run_tune(args: Any) -> int:
     """The `flightstack tune` command: search, print the before/after table, write (and check) the overlay."""
     import tempfile
 
-    from flightstack.tools.cli import _config_paths
+    from flightstack.tools.cli import config_paths
     from flightstack.config import load_config
 
-    paths = _config_paths(args)
+    paths = config_paths(args)
     base = load_config(paths)
     tty = sys.stderr.isatty()
 

@@ -1,4 +1,4 @@
-"""`flightstack experiment`: the paper's scenarios in SITL (sim/experiments.py, experiment_cli.py).
+"""`flightstack experiment`: the paper's scenarios in SITL (sim/experiments/, experiment_cli.py).
 
 The default tests fly a handful of short lockstep SITL flights (well under a second of wall time each); the
 whole reproduction (`experiment all`) is marked slow."""
@@ -98,7 +98,7 @@ def test_plots_are_written_when_matplotlib_is_present(gust_run):
 
 def test_table_shows_ours_beside_the_papers():
     # GIVEN rows of two seeds WHEN formatted THEN each line carries our mean +- std and the paper's figure
-    rows = [ex._row("roll-com", "settling_s", "pid", [1.5, 2.5], [1, 2])]
+    rows = [ex.make_row("roll-com", "settling_s", "pid", [1.5, 2.5], [1, 2])]
     table = ex.format_table(rows)
     line = next(li for li in table.splitlines() if li.startswith("roll-com"))
     assert "2.000 ± 0.707" in line  # mean 2, sample std sqrt(0.5)

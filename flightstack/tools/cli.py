@@ -34,6 +34,11 @@ def _load(args: argparse.Namespace):
     return load_layered(paths, optional=getattr(args, "optional_config", None) or ())
 
 
+# The two helpers above under public names, for the commands whose code lives outside this package (sim/).
+config_paths = _config_paths
+load_from_args = _load
+
+
 def startup_failure(exc: BaseException, hint: str = "") -> int:
     """One line for a vehicle that could not start (a socket the configuration names, a device that does not
     answer, a vehicle that is not still); the exit code: the exception's `exit_code` (BindError: 2 if the

@@ -1,0 +1,96 @@
+"""What the experiments read from the flight stack beyond the SITL recorder, and the one thing they do to it.
+
+This is the only place of sim/experiments/ that touches the stack's internals (the rest works on the
+recorder's arrays):
+
+- it reads, per tick, the roll axis's sliding variable s and adaptive gain k_hat, the estimator's body rates,
+  and the x axis's sliding variable of the position loop (the SITL recorder does not log them);
+- for the roll step, it replaces the stack's attitude controller from outside (`stack.att_ctrl`, and
+  `stack.sliding_axes` that follows it) at the level command: the -30 deg hold is flown by a fixture PID, and
+  the controller under test takes over, reset, so every controller starts from the same state with an empty
+  memory (the paper's initial-condition response, Figs. 5a / 7a).
+
+When the stack gains a public hook for the takeover and a per-tick snapshot, only this file changes.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from flightstack.config import Config
+from flightstack.setpoints.missions import AttitudeStep, Mission
+from sim.experiments.cases import phase_of
+from sim.sitl import Recorder
+
+
+class ControllerSwap(NamedTuple):
+    """The attitude controller that takes over at the level command of `phase` (an AttitudeStep)."""
+
+    phase: AttitudeStep
+    controller: Any
+
+
+def takeover(cfg: Config, mission: Mission) -> ControllerSwap:
+    """The roll step's swap: cfg's attitude controller (the case's) takes over at mission's level command."""
+    from flightstack.runtime.vehicle import build_attitude_controller
+
+    return ControllerSwap(phase_of(mission, AttitudeStep, "attitude"), build_attitude_controller(cfg))
+
+
+class ExperimentRecorder(Recorder):
+    """The SITL recorder plus what the experiments need and sim.sitl does not log: per attitude tick the roll
+    axis's sliding variable s and adaptive gain k_hat (ASMC; NaN otherwise), the estimator's body roll rate
+    and the true one; per position tick the x axis's sliding variable.
+
+    armed_gyro_noise_rads: if given, the emulated gyro's white noise [rad/s, 1 sigma per sample] is set to it
+    once the stack arms. The Fig. 6b level (0.47 rad/s) is the vibration of a flying vehicle; at rest on the
+    ground the gyro-bias calibration would (rightly) refuse such a sensor as "not still".
+    swap: that controller, reset, replaces the stack's at the first position tick of the level command; the
+    simulated time [s] it did is `swap_t_s` (NaN until then)."""
+
+    def __init__(
+        self, armed_gyro_noise_rads: float | None = None, swap: ControllerSwap | None = None
+    ) -> None:
+        super().__init__(max_rows=None)  # short flights, measured on whole arrays
+        self.extra_att: list[tuple[float, float, float, float]] = []
+        self.extra_pos: list[float] = []
+        self.armed_gyro_noise_rads = armed_gyro_noise_rads
+        self.swap = swap
+        self.swap_t_s = math.nan
+
+    def on_tick(self, task: Any, stack: Any, world: Any) -> None:
+        super().on_tick(task, stack, world)
+        if task is stack.attitude_task:
+            ax = stack.att_ctrl.axes[0]
+            k_hat = getattr(ax, "k_hat", math.nan)  # ASMC only
+            self.extra_att.append((ax.s, k_hat, stack.estimator.rates_rads[0], world.plant.omega_rads[0]))
+            if self.armed_gyro_noise_rads is not None and stack.armed:
+                world.mpu.gyro_noise_rads = self.armed_gyro_noise_rads
+                self.armed_gyro_noise_rads = None
+        else:
+            self.extra_pos.append(stack.pos_ctrl.axes[0].s)
+            if self.swap is not None:
+                self._maybe_swap(stack, world.t_ns * 1e-9)
+
+    def _maybe_swap(self, stack: Any, t: float) -> None:
+        phase, controller = self.swap
+        if stack.mission.phase == phase.name and t >= phase.step_time_s:
+            # This position tick has just posted the level command; from the next attitude tick on, the case's
+            # controller flies, fresh (integrals 0, filters empty, ASMC k_hat = k0).
+            controller.reset()
+            stack.att_ctrl = controller
+            if hasattr(stack, "sliding_axes"):
+                stack.sliding_axes = controller.axes[:2] if controller.kind == "ftsmc" else ()
+            self.swap = None
+            self.swap_t_s = t
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = super().arrays()
+        extra = np.array(self.extra_att, dtype=float).reshape(-1, 4)
+        for i, name in enumerate(("s_roll", "k_hat_roll", "est_p", "true_p")):
+            out[f"att_{name}"] = extra[:, i]
+        out["pos_s_x"] = np.array(self.extra_pos, dtype=float)
+        return out
