@@ -1,8 +1,11 @@
 """`flightstack sitl`: the unmodified runtime against the simulated world.
 
-`Sitl` builds the world and the `FlightStack` on the emulated bus with the simulated clock, records the truth
-beside what the stack saw (the recorder reads both after each tick; the stack never sees the truth), and
-summarises the flight. `run_sitl(args)` is the command.
+`emulated_vehicle` is the one place the simulator wires a vehicle: the world and the `FlightStack` on its emulated
+bus. `Sitl` adds the simulated clock and flies it: `Sitl.run` is the one place a SITL flight starts and ends (the
+command, the experiments, the benchmarks and the MAVLink test harness `sim/sitl_mavlink.py` all fly through it).
+It records the truth beside what the stack saw (the recorder reads both after each tick; the stack never sees the
+truth), lets the world run on after the flight code stops, and summarises the flight. `run_sitl(args)` is the
+command; it hands the flight log's path back, and the command line plots it (--plot).
 """
 
 from __future__ import annotations
@@ -14,16 +17,17 @@ import math
 import sys
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from flightstack.config import Config
 from flightstack.setpoints.missions import Mission, load_mission
 from flightstack.rotation import quat_to_euler, wrap_pi
+from flightstack.runtime.scheduler import Clock, Task
 from flightstack.runtime.vehicle import FlightStack, tilt_of
-from flightstack.runtime.scheduler import Task
 from sim.world.faults import Fault, FaultInjector
 from sim.world.lockstep import SimClock
 from sim.world.world import InitialState, World
@@ -178,18 +182,41 @@ class Recorder:
         return out
 
 
+class EmulatedVehicle(NamedTuple):
+    """The unmodified FlightStack on the emulated bus of a simulated world, with the clock it runs on."""
+
+    world: World
+    clock: Clock
+    stack: FlightStack
+
+
+def emulated_vehicle(cfg: Config, mission: Mission, seed: int, *, initial: InitialState | None = None,
+                     clock: Clock | None = None, realtime: bool = False, mocap_port: int = 0,
+                     log: Callable[[str], None] | None = None, auto_arm: bool = True) -> EmulatedVehicle:
+    """The one place the simulator wires a vehicle: a new World (seeded; at rest on the ground at `initial`,
+    default the origin at sim.initial_yaw_rad) and the FlightStack on its emulated I2C bus, not started.
+
+    clock: the stack's clock; None = the world's SimClock, in lockstep or (realtime) paced to the wall clock.
+    `flightstack bench jitter` passes a RealClock and never advances the world. mocap_port: the stack's mocap
+    receiver (0 = any free port, so concurrent SITLs do not collide). log: the stack's event lines."""
+    if initial is None:
+        initial = InitialState(euler_rad=(0.0, 0.0, cfg.sim.initial_yaw_rad))
+    world = World(cfg, seed, initial)
+    if clock is None:
+        clock = SimClock(world, realtime=realtime)
+    stack = FlightStack(cfg, world.bus, clock, mission, mocap_port=mocap_port, log=log, auto_arm=auto_arm)
+    return EmulatedVehicle(world, clock, stack)
+
+
 class Sitl:
-    """One SITL flight: world + clock + the unmodified FlightStack."""
+    """One SITL flight: world + clock + the unmodified FlightStack. `run()` is the one place a SITL flight is
+    started and ended (`flightstack sitl`, the experiments, the benchmarks and the MAVLink harness all use it)."""
 
     def __init__(self, cfg: Config, mission: Mission, seed: int | None = None, lockstep: bool = True,
                  initial: InitialState | None = None, mocap_port: int = 0, quiet: bool = True,
                  faults: list[Fault] | None = None, log_dir: str | Path | None = None):
         self.cfg = cfg
         self.seed = cfg.sim.seed if seed is None else seed
-        if initial is None:
-            initial = InitialState(euler_rad=(0.0, 0.0, cfg.sim.initial_yaw_rad))
-        self.world = World(cfg, self.seed, initial)
-        self.clock = SimClock(self.world, realtime=not lockstep)
         if not lockstep:
             # Real time measures lateness on the wall clock. A test or demo may run a ground station in another
             # thread of this process; with the default 5 ms GIL switch interval a busy thread holds the loops off
@@ -199,15 +226,18 @@ class Sitl:
         self.quiet = quiet
         self.tty = sys.stderr.isatty()
         self.messages: deque[str] = deque(maxlen=1000)  # the stack's event lines (the newest)
-        self.stack = FlightStack(cfg, self.world.bus, self.clock, mission, mocap_port=mocap_port, log=self._log)
+        self.world, self.clock, self.stack = emulated_vehicle(
+            cfg, mission, self.seed, initial=initial, realtime=not lockstep, mocap_port=mocap_port, log=self._log)
         self.mission = mission  # the flight's own mission (the stack swaps in a landing source when it lands)
         self.recorder = Recorder()
         self.disarms: deque[dict[str, Any]] = deque(maxlen=100)  # every disarm: when, how, airborne, height
         self.end_landing_t_s: float | None = None  # when the time-out / --duration asked for a landing
         self.stop_state: dict[str, Any] = {}
+        self.stop_reason: str | None = None  # set by request_stop
         self.run_on_s = 0.0
         self._was_armed = False
-        self.hooks: list = []  # called with each task after every tick (e.g. the MAVLink endpoint)
+        self.hooks: list[Callable[[Task], None]] = []  # called with each task after every tick (MAVLink, tests)
+        self.endpoint: Any = None  # the MAVLink endpoint attach_mavlink opened, if any
         self.faults = FaultInjector(list(faults or ()), imu_address=cfg.imu.address, realtime=not lockstep)
         self.log_dir = log_dir
         self.flight_log = None
@@ -218,43 +248,105 @@ class Sitl:
         if not self.quiet:
             print(f"\r\033[K{text}" if self.tty else text, file=sys.stderr)
 
-    def run(self, duration_s: float | None = None, timeout_s: float = 300.0,
-            landing_timeout_s: float = 60.0) -> dict[str, Any]:
-        """Fly until the mission ends (or a failsafe ends it, a signal stops it, the vehicle crashes), then let the
-        world run on until the vehicle rests on the ground, and summarise.
+    def request_stop(self, reason: str = "signal") -> None:
+        """End the flight at the next tick: disarmed pulses, the run-on, the summary (stop reason `reason`).
+        Only sets flags, so a signal handler or another thread (a test harness) may call it."""
+        self.stop_reason = reason
+        self.stack.request_stop()
+
+    def run(self, duration_s: float | None = None, timeout_s: float = 300.0, landing_timeout_s: float = 60.0,
+            on_start: Callable[[], None] | None = None) -> dict[str, Any]:
+        """Fly until the mission ends (or a failsafe ends it, `request_stop` or a signal stops it, the vehicle
+        crashes), then let the world run on until the vehicle rests on the ground, and summarise.
 
         duration_s / timeout_s (s of simulated time from the start of the loops): at that time a vehicle still
         armed is landed through `FlightStack.request_landing` (the failsafe landing's setpoint source) and the run
         ends once it is down and disarmed; landing_timeout_s later the run ends regardless (the run-on then shows
-        the fall). No time-out disarms a flying vehicle.
+        the fall). No time-out disarms a flying vehicle; timeout_s = inf flies until something else ends it.
+        on_start: called once the loops are about to run (after the start-up and the gyro calibration).
+        A start-up failure (a socket, the IMU calibration at rest) is raised with the outputs disarmed.
         """
-        stack, world, rec = self.stack, self.world, self.recorder
         # Real time mirrors `flightstack run`'s process set-up where it matters for timing: no collector pauses in
         # the loops (a full collection takes ~25 ms here: an overrun). The collection runs before the loops are
         # armed, the freeze right after (it costs nothing); nothing in the loops or the world creates reference
         # cycles, so memory stays bounded. Undone when the run ends.
-        gc_frozen = self.clock.realtime
+        freeze_gc = self.clock.realtime
         gc_was_enabled = gc.isenabled()
-        if gc_frozen:
+        self._start(freeze_gc)
+        t0 = self.world.t_ns * 1e-9
+        t_end = (t0 + duration_s) if duration_s is not None else t0 + timeout_s
+        error: BaseException | None = None
+        log = notifier = None
+        flew = False
+        try:
+            log = self._open_log()
+            from flightstack.runtime.sdnotify import SdNotifier
+
+            notifier = SdNotifier.from_env()  # the same READY/WATCHDOG protocol as `flightstack run` under systemd
+            notifier.ready()
+            if on_start is not None:
+                on_start()
+            flew = True  # from here on the stack's run() ends in its shutdown (disarmed pulses), however it ends
+            self.stack.run(self._stop_condition(t_end, duration_s, landing_timeout_s),
+                           self._tick_handler(t0, log, notifier))
+        except BaseException as exc:  # the outputs are disarmed (below if the loops never ran); re-raised
+            error = exc
+            raise
+        finally:
+            self._end_loops(flew, freeze_gc, gc_was_enabled, notifier, log)
+            self._record_stop(error, duration_s, t_end)
+        # The world runs on without the flight code, motors at what the PCA9685 outputs (the disarmed pulse),
+        # until the vehicle rests on the ground: a disarm in the air shows as the fall and impact it causes.
+        self.run_on_s = self.world.run_on_until_rest()
+        if not self.quiet and self.tty:
+            print("\r\033[K", end="", file=sys.stderr)
+        summary = self.summary(timed_out=self.stop_state["reason"] == "time-out")
+        summary["stopped_at_duration"] = duration_s is not None and not self.mission.finished
+        return summary
+
+    def _end_loops(self, flew: bool, froze_gc: bool, gc_was_enabled: bool, notifier: Any, log: Any) -> None:
+        """After the loops (or a failure between the start-up and the loops: the log directory, say): outputs
+        disarmed, the collector as it was, the systemd notifier, the world's sockets and the log closed."""
+        if not flew:
+            self.stack.shutdown()
+        if froze_gc:
+            gc.unfreeze()
+            if gc_was_enabled:
+                gc.enable()
+        if notifier is not None:
+            notifier.stopping()
+            notifier.close()
+        self.world.close()
+        if log is not None:
+            log.close()
+
+    def _start(self, freeze_gc: bool) -> None:
+        """Start the stack (PWM at the disarmed pulse, IMU configured and its gyro calibrated at rest, the loops
+        armed), switch the mocap system on and tie the lockstep clock to its stream. A start-up that fails
+        leaves the outputs disarmed and the world closed, then raises."""
+        stack, world = self.stack, self.world
+        if freeze_gc:
             gc.collect()
-        stack.start()
-        if gc_frozen:
+        try:
+            stack.start()
+        except BaseException:
+            if stack.pwm.is_open:  # opened first, so the chip holds the disarmed pulse: written again, closed
+                stack.shutdown()
+            world.close()
+            raise
+        if freeze_gc:
             gc.freeze()
             gc.disable()
         world.connect_mocap(stack.mocap.port, signing_key=stack.signing_key)
         self.clock.attach(world.datagrams_sent, lambda: stack.mocap.counters.datagrams_read)
-        t0 = world.t_ns * 1e-9
-        t_end = (t0 + duration_s) if duration_s is not None else t0 + timeout_s
-        faults = self.faults
-        log = self._open_log()
-        from flightstack.runtime.sdnotify import SdNotifier
 
-        notifier = SdNotifier.from_env()  # the same READY/WATCHDOG protocol as `flightstack run` under systemd
-        notifier.ready()
+    def _tick_handler(self, t0: float, log: Any, notifier: Any) -> Callable[[Task], None]:
+        """What runs after every tick, in this order: the systemd watchdog, the hooks (MAVLink), the recorder,
+        the flight log, the faults, the disarm bookkeeping, the status line. Locals for speed (the hot path of a
+        lockstep run)."""
+        stack, world, rec = self.stack, self.world, self.recorder
+        faults, hooks, disarms, plant = self.faults, self.hooks, self.disarms, world.plant
         wall_ns = time.monotonic_ns
-        hooks = self.hooks
-        disarms = self.disarms
-        plant = world.plant
         self._was_armed = stack.armed
 
         def on_tick(task: Task) -> None:
@@ -278,6 +370,14 @@ class Sitl:
                 self._status_next = world.t_ns * 1e-9 + 0.25
                 self._status()
 
+        return on_tick
+
+    def _stop_condition(self, t_end: float, duration_s: float | None,
+                        landing_timeout_s: float) -> Callable[[], bool]:
+        """The run's own end (the stack ends it too: mission finished, failsafe, request_stop): a crash, or the
+        time being up on the ground; time up in the air lands first and waits landing_timeout_s at most."""
+        stack, world, plant = self.stack, self.world, self.world.plant
+
         def should_stop() -> bool:
             if plant.crashed:
                 return True
@@ -291,31 +391,7 @@ class Sitl:
                 stack.request_landing("--duration reached" if duration_s is not None else "SITL time-out")
             return t >= self.end_landing_t_s + landing_timeout_s
 
-        error: BaseException | None = None
-        try:
-            stack.run(should_stop, on_tick)
-        except BaseException as exc:  # the stack's shutdown has run (disarmed pulses); recorded, then re-raised
-            error = exc
-            raise
-        finally:
-            if gc_frozen:
-                gc.unfreeze()
-                if gc_was_enabled:
-                    gc.enable()
-            notifier.stopping()
-            notifier.close()
-            world.close()
-            if log is not None:
-                log.close()
-            self._record_stop(error, duration_s, t_end)
-        # The world runs on without the flight code, motors at what the PCA9685 outputs (the disarmed pulse),
-        # until the vehicle rests on the ground: a disarm in the air shows as the fall and impact it causes.
-        self.run_on_s = world.run_on_until_rest()
-        if not self.quiet and self.tty:
-            print("\r\033[K", end="", file=sys.stderr)
-        summary = self.summary(timed_out=self.stop_state["reason"] == "time-out")
-        summary["stopped_at_duration"] = duration_s is not None and not self.mission.finished
-        return summary
+        return should_stop
 
     def _record_stop(self, error: BaseException | None, duration_s: float | None, t_end: float) -> None:
         """How the run ended: the disarm by the stop (if it ended armed) and the reason, before the run-on."""
@@ -328,8 +404,8 @@ class Sitl:
             reason = f"error: {type(error).__name__}"
         elif plant.crashed:
             reason = "crash"
-        elif stack._stop:
-            reason = "signal"
+        elif self.stop_reason is not None:  # request_stop: a signal (`flightstack sitl`) or a harness
+            reason = self.stop_reason
         elif self.mission.finished:
             reason = "mission finished"
         elif self.end_landing_t_s is not None or t_stop >= t_end:
@@ -346,19 +422,32 @@ class Sitl:
         return {"t_s": round(self.world.t_ns * 1e-9, 3), "how": how, "airborne": not plant.on_ground,
                 "height_m": round(plant.position_m[2], 3)}
 
-    def attach_mavlink(self, links: list[str], **kw: Any):
-        """The MAVLink endpoint on the stack, its `udpout:` links through world-side relays (so a `gcs-loss`
-        fault can cut them)."""
+    def attach_mavlink(self, links: list[str], **kw: Any) -> Any:
+        """The MAVLink endpoint on the stack (`attach_endpoint`, as `flightstack run` does; kw: its keyword
+        arguments), its `udpout:` links through world-side relays (so a `gcs-loss` fault can cut them), served
+        after every tick. Returns the endpoint; `close_mavlink` closes it and the relays."""
         from flightstack.mavlink.endpoint import attach_endpoint
         from sim.world.link_relay import relay_links
 
         relayed, relays = relay_links(links)
         self.world.link_relays = relays
-        endpoint = attach_endpoint(self.stack, self.cfg, links=relayed, **kw)
+        try:
+            endpoint = attach_endpoint(self.stack, self.cfg, links=relayed, **kw)
+        except BaseException:  # a link that cannot open (port in use): nothing of it stays open
+            self.close_mavlink()
+            raise
         for relay in relays:
             self.hooks.append(lambda task, r=relay: r.service())
         self.hooks.append(endpoint.on_tick)
+        self.endpoint = endpoint
         return endpoint
+
+    def close_mavlink(self) -> None:
+        """Close the endpoint attach_mavlink opened (it flushes the parameter overlay) and the link relays."""
+        if self.endpoint is not None:
+            self.endpoint.close()
+        for relay in self.world.link_relays:
+            relay.close()
 
     def _open_log(self):
         if self.log_dir is None:
@@ -393,13 +482,7 @@ class Sitl:
         rec = self.recorder
         mission = self.mission
         disarms = list(self.disarms)
-        in_air = [dict(d) for d in disarms if d["airborne"]]
-        for d in in_air:  # what each disarm in the air led to: the next ground contact
-            td = next((td for td in plant.touchdowns if td.t_s >= d["t_s"]), None)
-            if td is not None:
-                d["impact_speed_mps"] = round(td.speed_mps, 3)
-                d["impact_tilt_deg"] = round(math.degrees(td.tilt_rad), 2)
-                d["crash"] = plant.crash_t_s is not None and abs(plant.crash_t_s - td.t_s) < 1e-9
+        in_air = self._disarms_in_air(disarms)
         out: dict[str, Any] = {"mission": mission.name, "seed": self.seed,
                                "sim_time_s": round(world.t_ns * 1e-9, 3),
                                "finished": mission.finished, "timed_out": timed_out,
@@ -419,11 +502,7 @@ class Sitl:
             out["max_tilt_deg"] = rec.max_tilt_deg()
         out["touchdowns"] = [{"t_s": round(td.t_s, 3), "speed_mps": round(td.speed_mps, 3),
                               "tilt_deg": round(math.degrees(td.tilt_rad), 2)} for td in plant.touchdowns]
-        phase_log = getattr(mission, "phase_log", None)  # a ground-station session has modes, not a phase list
-        phases = list(phase_log if phase_log is not None else rec.phase_changes)
-        if stack.mission is not mission and phase_log is not None:  # then a failsafe / end-of-time landing
-            phases += getattr(stack.mission, "phase_log", [])
-        out["phases"] = [(name, round(t, 3)) for name, t in phases]
+        out["phases"] = self._phases()
         out["timing"] = self.clock.timing  # what lateness and overruns measure: the wall clock, or nothing
         out["loops"] = {t.name: t.stats.summary() for t in (stack.attitude_task, stack.position_task)}
         if not self.clock.realtime:  # lateness is 0 by construction in lockstep: no fake figure
@@ -435,7 +514,7 @@ class Sitl:
         out["final_tilt_deg"] = round(math.degrees(tilt_of(plant.q_wxyz)), 2)
         pwm = world.pca.pulses_us(world.t_ns * 1e-9 + 0.01)  # what the emulated PCA9685 outputs after the exit
         out["outputs_at_exit_us"] = [round(pwm[c], 1) for c in world.channels]
-        out["stopped_by_signal"] = stack._stop
+        out["stopped_by_signal"] = self.stop_reason == "signal"
         out["failsafes"] = [{"t_s": round(t, 3), "failsafe": kind, "action": action}
                             for t, kind, action in stack.safety.history]
         out["faults"] = [{"t_s": round(t, 3), "event": text} for t, text in self.faults.log]
@@ -446,6 +525,27 @@ class Sitl:
         out["ok"] = bool(mission.finished and landed_safely and not ended_by_failsafe)
         out["failsafe_landed"] = bool(landed_safely and ended_by_failsafe)
         return out
+
+    def _disarms_in_air(self, disarms: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """Every disarm in the air with what it led to: the impact speed and tilt of the next ground contact."""
+        plant = self.world.plant
+        in_air = [dict(d) for d in disarms if d["airborne"]]
+        for d in in_air:
+            td = next((td for td in plant.touchdowns if td.t_s >= d["t_s"]), None)
+            if td is not None:
+                d["impact_speed_mps"] = round(td.speed_mps, 3)
+                d["impact_tilt_deg"] = round(math.degrees(td.tilt_rad), 2)
+                d["crash"] = plant.crash_t_s is not None and abs(plant.crash_t_s - td.t_s) < 1e-9
+        return in_air
+
+    def _phases(self) -> list[tuple[str, float]]:
+        """(phase or mode, start time [s]) of the flight, then of a failsafe / end-of-time landing if one ran."""
+        mission, stack = self.mission, self.stack
+        phase_log = getattr(mission, "phase_log", None)  # a ground-station session has modes, not a phase list
+        phases = list(phase_log if phase_log is not None else self.recorder.phase_changes)
+        if stack.mission is not mission and phase_log is not None:  # then a failsafe / end-of-time landing
+            phases += getattr(stack.mission, "phase_log", [])
+        return [(name, round(t, 3)) for name, t in phases]
 
     def save_recording(self, directory: str | Path) -> Path:
         """The SITL recorder's arrays (truth beside the stack's view) as .npz, next to the flight log."""
@@ -466,8 +566,8 @@ def _tail(items: list, label: str, lines: list[str]) -> list:
     return items
 
 
-def format_summary(s: dict[str, Any]) -> str:
-    """The summary as the text `flightstack sitl` prints: a verdict line, then one line per fact."""
+def _verdict(s: dict[str, Any]) -> str:
+    """The first words of the summary: how the flight ended, checked in this order."""
     if s.get("error"):
         verdict = "FAILED (error in the flight code)"
     elif s.get("stopped_by_signal"):
@@ -482,7 +582,12 @@ def format_summary(s: dict[str, Any]) -> str:
         verdict = "FAILED"
     if s["crashed"] and not verdict.startswith("FAILED"):
         verdict += ", CRASHED"
+    return verdict
 
+
+def format_summary(s: dict[str, Any]) -> str:
+    """The summary as the text `flightstack sitl` prints: a verdict line, then one line per fact."""
+    verdict = _verdict(s)
     lines = [f"mission {s['mission']} (seed {s['seed']}): {verdict} after {s['sim_time_s']:.2f} s simulated"]
     stop = s.get("stop") or {}
     if stop:
@@ -561,28 +666,75 @@ def exit_code(summary: dict[str, Any]) -> int:
     return EXIT_OK if summary["ok"] else EXIT_FAILED
 
 
-def run_sitl(args: Any) -> int:
+class SitlOutcome(NamedTuple):
+    """What `flightstack sitl` hands back to the command line: the exit code, the flight log's base path (None
+    without --log, or when nothing flew), the configuration flown, and the flight code's error (one line) if it
+    raised."""
+
+    code: int
+    log_path: Path | None = None
+    cfg: Config | None = None
+    error: str | None = None
+
+
+def run_sitl(args: Any) -> SitlOutcome:
     """`flightstack sitl`: fly, print the summary on every exit path (end of mission, failsafe, crash, time-out,
-    --duration, SIGINT, SIGTERM, an exception in the flight code) and return exit_code(summary)."""
-    from drivers.mpu9250 import ImuError
-    from drivers.pca9685 import PwmError
-    from flightstack.tools.cli import _load, startup_failure
-    from flightstack.config import BindError, link_url_problem
-    from flightstack.setpoints.missions import MissionError
+    --duration, SIGINT, SIGTERM, an exception in the flight code); the outcome's code is exit_code(summary).
+    Plotting the log (--plot) is the command's, after this returns (flightstack/tools/cli.py)."""
     from flightstack.mavlink.signing import KeyFileError
+    from flightstack.setpoints.missions import MissionError
+    from flightstack.tools.cli import load_from_args
     from sim.world.faults import FaultSpecError, parse_fault
 
-    cfg = _load(args)
+    cfg = load_from_args(args)
     try:
         mission = _mission(cfg, args.mission)
         faults = [parse_fault(f) for f in (args.fault or ())]
     except (MissionError, FaultSpecError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return SitlOutcome(EXIT_USAGE)
     if getattr(args, "plot", None) and not args.log:
         print("error: --plot needs --log DIR", file=sys.stderr)
-        return EXIT_USAGE
-    # command-line values that reach the world and the stack: refused here with the option, not deep inside
+        return SitlOutcome(EXIT_USAGE)
+    port, problems = _command_line_problems(args, cfg)
+    if problems:
+        for line in problems:
+            print(f"error: {line}", file=sys.stderr)
+        return SitlOutcome(EXIT_USAGE)
+    try:
+        sitl = Sitl(cfg, mission, seed=args.seed, lockstep=args.lockstep, mocap_port=port, quiet=args.quiet,
+                    faults=faults, log_dir=args.log)
+    except (KeyFileError, ValueError) as exc:  # the key file changed since the check, or the world refused a value
+        print(f"error: {exc}", file=sys.stderr)
+        return SitlOutcome(EXIT_USAGE)
+    import signal
+
+    def on_signal(signum: int, frame: Any) -> None:  # SIGTERM / SIGINT: disarmed pulses, summary, exit 0
+        sitl.request_stop("signal")
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    flown = _fly(sitl, args, cfg)
+    if isinstance(flown, int):  # the start-up failed: said in one line, nothing flew
+        return SitlOutcome(flown, cfg=cfg)
+    summary, error = flown
+    print(format_summary(summary))
+    log_path = None
+    if args.log:
+        held = "" if sitl.recorder.max_rows is None else f" (the last {sitl.recorder.max_rows} ticks of each loop)"
+        log_path = sitl.flight_log.base
+        print(f"flight log: {log_path}.json (+ .attitude.bin, .position.bin); "
+              f"truth{held}: {sitl.save_recording(args.log)}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(summary, indent=2))
+    return SitlOutcome(exit_code(summary), log_path, cfg, error)
+
+
+def _command_line_problems(args: Any, cfg: Config) -> tuple[int, list[str]]:
+    """The mocap port the command flies with, and what is wrong with the command-line values that reach the world
+    and the stack: refused here with the option, not deep inside."""
+    from flightstack.config import link_url_problem
+
     port = cfg.mocap.port if getattr(args, "mocap_port", None) is None else args.mocap_port
     problems = []
     if not 0 <= port <= 65535:
@@ -595,38 +747,29 @@ def run_sitl(args: Any) -> int:
         reason = link_url_problem(url)
         if reason:
             problems.append(f"--mavlink: expected {reason}, found {url!r}")
-    if problems:
-        for line in problems:
-            print(f"error: {line}", file=sys.stderr)
-        return EXIT_USAGE
-    try:
-        sitl = Sitl(cfg, mission, seed=args.seed, lockstep=args.lockstep, mocap_port=port, quiet=args.quiet,
-                    faults=faults, log_dir=args.log)
-    except (KeyFileError, ValueError) as exc:  # the key file changed since the check, or the world refused a value
-        print(f"error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    import signal
+    if args.log and Path(args.log).exists() and not Path(args.log).is_dir():
+        problems.append(f"--log: expected a directory, found a file: {args.log}")
+    return port, problems
 
-    def on_signal(signum: int, frame: Any) -> None:  # SIGTERM / SIGINT: disarmed pulses, summary, exit 0
-        sitl.stack.request_stop()
 
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    endpoint = None
-    error: str | None = None
+def _fly(sitl: Sitl, args: Any, cfg: Config) -> tuple[dict[str, Any], str | None] | int:
+    """The flight of `flightstack sitl`, with the MAVLink links it opens: (summary, the flight code's error or
+    None), or the exit code of a start-up that failed (outputs disarmed, everything closed)."""
+    from drivers.mpu9250 import ImuError
+    from drivers.pca9685 import PwmError
+    from flightstack.config import BindError
+    from flightstack.tools.cli import startup_failure
+
     try:
         if args.mission == "gcs" or args.mavlink or not args.lockstep:
             # MAVLink links: the YAML's (QGroundControl/MAVProxy on 14550, MAVSDK on 14540) or --mavlink URL ...
             tlog = args.tlog or (str(Path(args.log) / "mavlink.tlog") if args.log else None)
-            endpoint = sitl.attach_mavlink(args.mavlink or list(cfg.mavlink.links), tlog_path=tlog)
-        summary = sitl.run(duration_s=args.duration,
-                           timeout_s=math.inf if args.mission == "gcs" else 300.0)
+            sitl.attach_mavlink(args.mavlink or list(cfg.mavlink.links), tlog_path=tlog)
+        summary = sitl.run(duration_s=args.duration, timeout_s=math.inf if args.mission == "gcs" else 300.0)
+        return summary, None
     except (BindError, ImuError, PwmError) as exc:
-        # Start-up failed (a socket the configuration names; the IMU calibration at rest refused): outputs to the
-        # disarmed pulse if the PWM was opened, everything closed. In SITL the world is configuration too.
-        if sitl.stack.pwm.is_open:
-            sitl.stack.shutdown()
-        sitl.world.close()
+        # Start-up failed (a socket the configuration names; the IMU calibration at rest refused): Sitl.run has
+        # left the outputs at the disarmed pulse and closed the world. In SITL the world is configuration too.
         hint = ("" if isinstance(exc, BindError) else
                 " (in SITL, sim.imu noise and biases and sim.disturbance decide how still the vehicle is at rest)")
         code = startup_failure(exc, hint)
@@ -642,23 +785,6 @@ def run_sitl(args: Any) -> int:
         sitl.run_on_s = sitl.world.run_on_until_rest()
         summary = sitl.summary()
         summary["error"] = error
+        return summary, error
     finally:
-        if endpoint is not None:
-            endpoint.close()
-        for relay in sitl.world.link_relays:
-            relay.close()
-    print(format_summary(summary))
-    if args.log:
-        held = "" if sitl.recorder.max_rows is None else f" (the last {sitl.recorder.max_rows} ticks of each loop)"
-        print(f"flight log: {sitl.flight_log.base}.json (+ .attitude.bin, .position.bin); "
-              f"truth{held}: {sitl.save_recording(args.log)}")
-    if getattr(args, "plot", None) and error is None:
-        from flightstack.io.flightlog import load_log
-        from flightstack.tools.plot import plot_log, reach_times
-
-        log = load_log(sitl.flight_log.base)
-        att_c, pos_c = reach_times(cfg, log)
-        print(f"plot: {plot_log(log, Path(args.plot), reach_time_s=att_c, reach_time_position_s=pos_c)}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(summary, indent=2))
-    return exit_code(summary)
+        sitl.close_mavlink()

@@ -1,15 +1,16 @@
 """A SITL flight with the MAVLink endpoint attached, run in a background thread (tests, demos).
 
-This is what `flightstack sitl --mavlink` should do once the lead wires the endpoint into `sim/sitl.py`; until
-then it repeats the few lines of `Sitl.run` that start the stack and the mocap stream, with the endpoint's reader
-callbacks and tick hook added. The ground station (a pymavlink script, MAVProxy, MAVSDK) runs in the caller's
-thread or process and talks to the vehicle over real loopback UDP.
+`SitlMavlink` is `Sitl` with `Sitl.attach_mavlink` (the endpoint as `flightstack run` builds it, its `udpout:`
+links through the world's relays) and `Sitl.run` in a thread: the same start-up, run-on after the last disarm,
+real-time GC freeze and summary as `flightstack sitl --mavlink`. The ground station (a pymavlink script,
+MAVProxy, MAVSDK) runs in the caller's thread or process and talks to the vehicle over real loopback UDP.
 
 Only the test helpers may read the simulated truth (`truth_position_ned`): the stack never sees it.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from pathlib import Path
@@ -19,9 +20,12 @@ from flightstack.config import Config
 from flightstack.mavlink import frames
 from flightstack.mavlink import mavutil
 from flightstack.mavlink import mavlink as M
-from flightstack.mavlink.endpoint import MavlinkEndpoint, attach_endpoint
+from flightstack.mavlink.endpoint import MavlinkEndpoint
 from flightstack.setpoints.ground_station import GcsMission
 from flightstack.mavlink.params import ParamStore
+from sim.sitl import Sitl
+
+HARNESS_STOP = "stopped by the harness"  # the summary's stop reason after SitlMavlink.stop()
 
 
 class SitlMavlink:
@@ -36,12 +40,13 @@ class SitlMavlink:
     realtime: pace the simulated clock to the wall clock (a real client needs it); False = lockstep.
     seed: world seed (default cfg.sim.seed).
     endpoint_kw: more MavlinkEndpoint keyword arguments (param_stream_hz, tlog_path, stream_rates_hz, ...).
+
+    The flight runs until `stop()` (or until the mission, a failsafe or a crash ends it); then `summary` holds
+    `Sitl.run`'s summary, or `error` what the flight code raised (re-raised by `stop()`).
     """
 
     def __init__(self, cfg: Config, links: list[str], *, overlay_path: str | Path | None = None,
                  mission: Any = None, realtime: bool = True, seed: int | None = None, **endpoint_kw: Any):
-        from sim.sitl import Sitl  # the world is only needed here, never on the flight path
-
         self.cfg = cfg
         self.mission = mission if mission is not None else GcsMission.from_config(cfg)
         self.sitl = Sitl(cfg, self.mission, seed=seed, lockstep=not realtime, mocap_port=0)
@@ -51,38 +56,32 @@ class SitlMavlink:
         self._endpoint_kw = endpoint_kw
         self.endpoint: MavlinkEndpoint | None = None
         self.params: ParamStore | None = None
-        self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
-        self.started = threading.Event()  # set once the loops run (after the gyro calibration)
+        self.summary: dict[str, Any] | None = None
+        self.started = threading.Event()  # set once the loops run (after the gyro calibration) or the run failed
 
     def start(self) -> None:
-        # exactly what the CLI wiring does: build, open, register the readers
-        self.endpoint = attach_endpoint(self.stack, self.cfg, links=self._links,
-                                        overlay_path=self._overlay_path, **self._endpoint_kw)
+        """Open the endpoint (exactly as the `sitl` command does) and fly in a background thread."""
+        kw = self._endpoint_kw
+        self.endpoint = self.sitl.attach_mavlink(self._links, overlay_path=self._overlay_path, **kw)
         self.params = self.endpoint.params
         self._thread = threading.Thread(target=self._run, name="sitl", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
-        stack, world, endpoint = self.stack, self.sitl.world, self.endpoint
         try:
-            stack.start()
-            world.connect_mocap(stack.mocap.port, signing_key=stack.signing_key)
-            self.sitl.clock.attach(world.datagrams_sent, lambda: stack.mocap.counters.datagrams_read)
-            self.started.set()
-            on_tick = endpoint.on_tick
-            stack.run(lambda: self._stop.is_set() or world.plant.crashed, on_tick)
+            self.summary = self.sitl.run(timeout_s=math.inf, on_start=self.started.set)
         except BaseException as exc:  # noqa: BLE001  kept and re-raised in the caller's thread by stop()
             self.error = exc
         finally:
             self.started.set()
-            world.close()
-            endpoint.close()
+            self.sitl.close_mavlink()
 
     def stop(self, timeout_s: float = 20.0) -> None:
-        """Stop the loops (disarmed pulses), close the endpoint (flushes the overlay); re-raise a loop error."""
-        self._stop.set()
+        """Stop the loops (disarmed pulses, the run-on, the summary), close the endpoint (it flushes the
+        overlay); re-raise a loop error."""
+        self.sitl.request_stop(HARNESS_STOP)
         if self._thread is not None:
             self._thread.join(timeout_s)
             if self._thread.is_alive():

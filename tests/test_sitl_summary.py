@@ -28,7 +28,7 @@ def test_a_stop_in_the_air_is_followed_to_the_ground_and_reported_as_the_crash_i
 
     def stop_at_1m(task) -> None:
         if stack.armed and stack.mission.phase == "hold" and plant.position_m[2] > 0.9:
-            stack.request_stop()
+            sitl.request_stop()  # what the SIGTERM handler of `flightstack sitl` calls
 
     sitl.hooks.append(stop_at_1m)
     s = sitl.run(timeout_s=60.0)

@@ -150,9 +150,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_sitl(args: argparse.Namespace) -> int:
+    """Fly in SITL (sim/sitl.py), then, with --plot, draw the flight log it wrote (the simulator never imports
+    the plotter). A flight that ended on an error in the flight code is not plotted."""
+    from pathlib import Path
+
     from sim.sitl import run_sitl
 
-    return run_sitl(args)
+    outcome = run_sitl(args)
+    if getattr(args, "plot", None) and outcome.log_path is not None and outcome.error is None:
+        from flightstack.io.flightlog import load_log
+        from flightstack.tools.plot import plot_log, reach_times
+
+        log = load_log(outcome.log_path)
+        att_c, pos_c = reach_times(outcome.cfg, log)
+        print(f"plot: {plot_log(log, Path(args.plot), reach_time_s=att_c, reach_time_position_s=pos_c)}")
+    return outcome.code
 
 
 def cmd_run(args: argparse.Namespace) -> int:

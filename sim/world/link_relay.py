@@ -3,16 +3,25 @@ fault can cut the radio link (`--fault gcs-loss@T:D`) without touching the fligh
 
 The vehicle's link `udpout:HOST:PORT` is rewritten to `udpout:127.0.0.1:<relay port>`; the relay forwards what the
 vehicle sends to HOST:PORT and what comes back to the vehicle. While blocked, both directions are dropped.
+
+The relay is served from the SITL's loop thread after every tick, so it is a link of bounded capacity: at most
+`max_per_service` datagrams per direction per call (MAX_PER_SERVICE = 64: ~20 000 datagrams/s at the SITL's ~320
+ticks/s, far above any ground station's traffic). Beyond that, datagrams wait in the socket's buffer and the kernel
+drops what overflows it, as a saturated radio link would; a flood at the ground-station side then costs the loops a
+bounded time per tick instead of all of it.
 """
 
 from __future__ import annotations
 
 import socket
 
+MAX_PER_SERVICE = 64  # datagrams per direction per service() call (see the module docstring)
+
 
 class UdpRelay:
-    def __init__(self, target: tuple[str, int]):
+    def __init__(self, target: tuple[str, int], max_per_service: int = MAX_PER_SERVICE):
         self.target = target
+        self.max_per_service = max_per_service
         self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.vehicle_side.bind(("127.0.0.1", 0))
         self.vehicle_side.setblocking(False)
@@ -29,15 +38,15 @@ class UdpRelay:
         return self.vehicle_side.getsockname()[1]
 
     def service(self) -> None:
-        """Forward everything waiting, both ways (or drop it while blocked)."""
-        while True:
+        """Forward what is waiting, both ways, at most max_per_service datagrams each (dropped while blocked)."""
+        for _ in range(self.max_per_service):
             try:
                 data, addr = self.vehicle_side.recvfrom(65536)
             except BlockingIOError:
                 break
             self.vehicle_addr = addr
             self._pass(self.gcs_side, data, self.target)
-        while True:
+        for _ in range(self.max_per_service):
             try:
                 data, _ = self.gcs_side.recvfrom(65536)
             except BlockingIOError:
