@@ -61,7 +61,8 @@ def bench_plant(cfg, seconds: float | None) -> dict[str, Any]:
 
 
 def bench_stack(cfg, seconds: float | None) -> dict[str, Any]:
-    """Whole-tick costs (emulated bus I/O included) and the lockstep real-time factor of `--mission demo`."""
+    """Whole-tick costs (emulated bus I/O included) and the lockstep real-time factor of `--mission demo`,
+    flown by `Sitl.run` exactly as `flightstack sitl --lockstep` flies it (seconds: simulated; None = the mission)."""
     from flightstack.setpoints.missions import builtin_mission
     from sim.sitl import Sitl
 
@@ -82,9 +83,9 @@ def bench_stack(cfg, seconds: float | None) -> dict[str, Any]:
 
 
 def run(what: str, args) -> dict[str, Any]:
-    from flightstack.tools.cli import _load
+    from flightstack.tools.cli import load_from_args
 
-    cfg = _load(args)
+    cfg = load_from_args(args)
     if what == "control":
         return bench_control(cfg)
     if what == "plant":

@@ -1,15 +1,17 @@
 """`flightstack bench jitter`: wake-up lateness of a bare absolute-deadline loop vs. the stack's attitude loop,
-in real time, on this machine (run it on the Pi; hardware.md §4 has nothing measured on a Pi 3).
+in real time, on this machine. Run it on the Pi: no published jitter figure is a Python loop on a Pi 3 (the
+reports found are C loops, PREEMPT_RT comparisons and x86 Python loops), so the Pi's own must be measured,
+ideally for 10 minutes under `stress` load.
 
 1. Bare loop, `seconds/2`: deadlines start + k·period (period = 1/attitude_hz, 5 ms at 200 Hz), each waited for
    with `RealClock.wait_until` and the same poll the scheduler uses when no socket is registered (time.sleep),
    then nothing. Lateness = wake time - deadline.
 2. Stack loop, `seconds/2`: the unmodified `FlightStack.attitude_tick` (IMU burst read -> estimator -> attitude
-   control -> allocation -> thrust curve -> PCA9685 block write) on the emulated bus of a `sim.world.world.World`,
-   scheduled by a `Scheduler` on a `RealClock` with the attitude task only. Nobody advances the world, so the
-   emulated chips answer from their registers and the IMU data do not change; every bus transaction, every
-   line of the tick and the scheduler's own bookkeeping still run. Wire time of a real I2C bus is not included
-   (`flightstack selftest` measures that on the Pi).
+   control -> allocation -> thrust curve -> PCA9685 block write) on the emulated bus of the world the SITL
+   builds (`sim.sitl.emulated_vehicle`), scheduled by a `Scheduler` on a `RealClock` with the attitude task
+   only. Nobody advances the world, so the emulated chips answer from their registers and the IMU data do not
+   change; every bus transaction, every line of the tick and the scheduler's own bookkeeping still run. Wire
+   time of a real I2C bus is not included (`flightstack selftest` measures that on the Pi).
 
 Before both, `apply_realtime` tries SCHED_FIFO (and mlockall), the stack is warmed up and the GC frozen, as the
 runtime does; all of it is undone at the end (`restore_realtime`), so a test process does not stay SCHED_FIFO.
@@ -110,16 +112,16 @@ def bare_loop(clock: RealClock, rate_hz: float, seconds: float) -> dict[str, Any
 
 
 def _build_stack(cfg: Any, clock: RealClock) -> tuple[Any, Any]:
+    """The stack on the emulated world the SITL builds (sim.sitl.emulated_vehicle), on the real clock, with its
+    outputs and IMU open and the estimator initialised: ready for bare attitude ticks, no loops started."""
     from flightstack.setpoints.missions import builtin_mission
-    from flightstack.runtime.vehicle import FlightStack
-    from sim.world.world import World
+    from sim.sitl import emulated_vehicle
 
-    world = World(cfg, cfg.sim.seed)
+    messages: list[str] = []
+    world, _, stack = emulated_vehicle(cfg, builtin_mission("hover"), cfg.sim.seed, clock=clock,
+                                       log=messages.append, auto_arm=False)
     # World time stays at 0 (nobody advances it), so the chip's post-H_RESET NACK window would never end.
     world.mpu.reset_nack_s = 0.0
-    messages: list[str] = []
-    stack = FlightStack(cfg, world.bus, clock, builtin_mission("hover"), mocap_port=0, log=messages.append,
-                        auto_arm=False)
     stack.pwm.open()
     stack.imu.open()  # ~0.3 s of real waits in the driver (reset, PLL)
     world.advance_to(20_000_000)  # 20 ms of world time: the chip holds a level, at-rest sample
@@ -206,6 +208,6 @@ def bench_jitter(cfg: Any, seconds: float = 20.0, spin_us: float = 0.0, *,
         "method": (f"real time; {rate:g} Hz absolute deadlines waited with RealClock.wait_until "
                    f"(spin_us={spin_us:g}); exact nearest-rank percentiles of (wake - deadline); ratio = stack p99 "
                    f"/ bare p99 with both floored at {RATIO_FLOOR_US:g} us"),
-        "note": "emulated bus: no I2C wire time; run on the Pi, ideally 10 min under `stress` (hardware.md §4)",
+        "note": "emulated bus: no I2C wire time; run on the Pi, ideally 10 min under `stress` load",
     }
 
