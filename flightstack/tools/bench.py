@@ -63,7 +63,8 @@ def bench_plant(cfg, seconds: float | None) -> dict[str, Any]:
 
 
 def bench_stack(cfg, seconds: float | None) -> dict[str, Any]:
-    """Whole-tick costs (emulated bus I/O included) and the lockstep real-time factor of `--mission demo`."""
+    """Whole-tick costs (emulated bus I/O included) and the lockstep real-time factor of `--mission demo`,
+    flown by `Sitl.run` exactly as `flightstack sitl --lockstep` flies it (seconds: simulated; None = the mission)."""
     from flightstack.setpoints.missions import builtin_mission
     from sim.sitl import Sitl
 
