@@ -23,7 +23,7 @@ import pytest
 import flightstack.mavlink  # noqa: F401  (sets MAVLINK20 before pymavlink.mavutil is used)
 from flightstack.config import load_config
 from flightstack.mavlink import mavlink as M
-from flightstack.setpoints.ground_station import custom_mode
+from flightstack.mavlink.common import custom_mode
 from flightstack.mavlink.params import load_config_with_overlay, overlay_path_for
 from sim.sitl_mavlink import GcsClient as Gcs
 from sim.sitl_mavlink import SitlMavlink, wait_ready

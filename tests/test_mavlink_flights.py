@@ -12,7 +12,7 @@ import pytest
 
 from flightstack.config import load_config
 from flightstack.mavlink import mavlink as M
-from flightstack.setpoints.ground_station import custom_mode
+from flightstack.mavlink.common import custom_mode
 from sim.sitl_mavlink import GcsClient, SitlMavlink, wait_ready
 
 QUAD = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"

@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 from flightstack.config import load_config
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.endpoint import DEFAULT_STREAMS_HZ, Access, MavlinkEndpoint, Route, build_routes
+from flightstack.mavlink.common import PX4_MODES
 from flightstack.setpoints.ground_station import HOLD, MODES, OFFBOARD, Fence, GcsMission, MissionItem, OffboardTarget
 from flightstack.mavlink.params import ParamStore
 from flightstack.supervise.failsafe import Action, Failsafe
@@ -475,7 +476,7 @@ _BIASED = {
     "seq": st.integers(0, 3),
     "count": st.integers(0, 4),
     "base_mode": st.sampled_from([0, 1, 129, 255]),
-    "custom_mode": st.sampled_from([mode[0] << 16 | mode[1] << 24 for mode in MODES.values()] + [0, 2 ** 32 - 1]),
+    "custom_mode": st.sampled_from([mode[0] << 16 | mode[1] << 24 for mode in PX4_MODES.values()] + [0, 2 ** 32 - 1]),
     "param_id": st.sampled_from([b"ATT_R_KP1", b"POS_X_KP1", b"NOPE", b""]),
 }
 
@@ -514,7 +515,7 @@ _SENDER = st.sampled_from([GCS, GCS, GCS, STRANGER])
 
 
 def _set_mode(mode: str):
-    main, sub = MODES[mode]
+    main, sub = PX4_MODES[mode]
     return M.MAVLink_command_long_message(1, 1, M.MAV_CMD_DO_SET_MODE, 0, 1, main, sub, 0, 0, 0, 0)
 
 

@@ -10,6 +10,7 @@ import math
 
 import pytest
 
+from flightstack.mavlink.common import custom_mode, mode_from_custom_mode, mode_from_px4
 from flightstack.setpoints.ground_station import (
     HOLD,
     LAND,
@@ -19,9 +20,6 @@ from flightstack.setpoints.ground_station import (
     GcsMission,
     MissionItem,
     OffboardTarget,
-    custom_mode,
-    mode_from_custom_mode,
-    mode_from_px4,
 )
 
 DT = 1.0 / 120.0  # the position loop's period (paper, section IV)

@@ -61,13 +61,12 @@ while a failsafe lands the vehicle, the heartbeat reports AUTO.LAND / EMERGENCY 
 from __future__ import annotations
 
 import collections
-import enum
 import math
 import socket
 import struct
 import time
 import zlib
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import BrokenExecutor, Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -80,6 +79,30 @@ from flightstack.mavlink import mavutil
 from flightstack.mavlink import sockfilter
 from flightstack.rotation import euler_to_quat, quat_to_euler
 from flightstack.mavlink import mavlink as M
+from flightstack.mavlink.common import (
+    COMMAND_TYPES as _COMMAND_TYPES,
+    GLOBAL_FRAMES as _GLOBAL_FRAMES,
+    INT32_MAX,
+    SEV_INFO as _SEV_INFO,
+    SEV_NOTICE as _SEV_NOTICE,
+    SEV_WARNING as _SEV_WARNING,
+    Access,
+    CommandRefused,
+    EndpointCounters,
+    Route,
+    build_routes,
+    clamp_int as _clamp_int,
+    command_name as _command_name,
+    custom_mode,
+    i16 as _i16,
+    i32 as _i32,
+    mode_from_custom_mode,
+    mode_from_px4,
+    param_int as _int,
+    param_opt as _opt,
+    param_req as _req,
+    used as _used,
+)
 from flightstack.setpoints.ground_station import (
     HOLD,
     LAND,
@@ -89,9 +112,6 @@ from flightstack.setpoints.ground_station import (
     GcsMission,
     MissionItem,
     OffboardTarget,
-    custom_mode,
-    mode_from_custom_mode,
-    mode_from_px4,
 )
 from flightstack.mavlink.params import (
     PARAM_ID_BYTES,
@@ -163,10 +183,6 @@ _ECHOES_MAX = 256  # confirmations waiting for their save (only grows while savi
 FORCE_MAGIC = 21196.0  # ARM_DISARM p2: force (MAVLink spec); QGC's force-arm sends 2989
 QGC_FORCE_ARM = 2989.0
 
-_SEV_WARNING = M.MAV_SEVERITY_WARNING
-_SEV_NOTICE = M.MAV_SEVERITY_NOTICE
-_SEV_INFO = M.MAV_SEVERITY_INFO
-
 _LANDED = {"on_ground": M.MAV_LANDED_STATE_ON_GROUND, "takeoff": M.MAV_LANDED_STATE_TAKEOFF,
            "in_air": M.MAV_LANDED_STATE_IN_AIR, "landing": M.MAV_LANDED_STATE_LANDING}
 
@@ -177,152 +193,10 @@ _COV_UNKNOWN = [math.nan] + [0.0] * 20
 _FTP_NAK = 129
 _FTP_ERR_UNKNOWN_COMMAND = 7
 
-_COMMAND_TYPES = ("COMMAND_LONG", "COMMAND_INT")
 _WAYPOINT_COMMANDS = (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME)
 _MISSION_COMMANDS = _WAYPOINT_COMMANDS + (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 #: MISSION_ACK result for a refused target, by the axis GcsMission.check_item names (x, y, z).
 _AXIS_RESULT = {0: M.MAV_MISSION_INVALID_PARAM5_X, 1: M.MAV_MISSION_INVALID_PARAM6_Y, 2: M.MAV_MISSION_INVALID_PARAM7}
-
-_GLOBAL_FRAMES = {M.MAV_FRAME_GLOBAL: "amsl", M.MAV_FRAME_GLOBAL_INT: "amsl",
-                  M.MAV_FRAME_GLOBAL_RELATIVE_ALT: "rel", M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: "rel"}
-
-
-def _used(v: tuple[float, float, float], mask: int, bit: int) -> tuple[float, float, float]:
-    """The components of a SET_POSITION_TARGET vector the type_mask uses (bit, bit << 1, bit << 2 = ignore x, y,
-    z); ignored ones read as 0.0."""
-    return tuple(0.0 if mask & (bit << i) else float(v[i]) for i in range(3))  # type: ignore[return-value]
-
-
-def _command_name(cmd: int) -> str:
-    entry = M.enums["MAV_CMD"].get(cmd)
-    return entry.name[len("MAV_CMD_"):] if entry is not None else f"command {cmd}"
-
-
-def _clamp_int(value: float, lo: int, hi: int) -> int:
-    if math.isnan(value):
-        return 0
-    v = round(value)
-    return lo if v < lo else (min(v, hi))
-
-
-def _i16(v: float) -> int:
-    return _clamp_int(v, -32768, 32767)
-
-
-def _i32(v: float) -> int:
-    return _clamp_int(v, -2147483648, 2147483647)
-
-
-INT32_MAX = 2147483647  # COMMAND_INT x/y: "unused" (MAVLink), read as NaN
-
-
-class Access(enum.Enum):
-    """Who may send a message (or a COMMAND) that the endpoint handles. Every dispatch entry has one."""
-
-    #: Answered to anyone: it changes nothing on the vehicle (parameter and mission reads, REQUEST_MESSAGE,
-    #: GET_MESSAGE_INTERVAL, PING, TIMESYNC, FTP's NAK).
-    READ_ONLY = "read-only"
-    #: Changes the vehicle's state, or proves the ground-station link or the offboard stream alive (commands,
-    #: setpoints of every kind, mission uploads, parameter sets, heartbeats; SET_MESSAGE_INTERVAL too, since the
-    #: link's telemetry is the real GCS's): system ids in gcs_system_ids only.
-    AUTHORITY = "authority"
-
-
-@dataclass(frozen=True)
-class Route:
-    """One entry of a dispatch table: the handler, its access class (required: an entry cannot be unclassified),
-    the answer a refused sender gets (None: the frame is only counted), and whether a refusal is said in a
-    STATUSTEXT (not for heartbeats: other vehicles and companions on the network send them all the time)."""
-
-    handler: Callable[..., Any]
-    access: Access
-    refuse: Callable[[Any, Any], None] | None = None
-    say: bool = True
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.access, Access):
-            raise TypeError(f"route {getattr(self.handler, '__name__', self.handler)!r}: access must be "
-                            f"Access.READ_ONLY or Access.AUTHORITY, found {self.access!r}")
-
-
-def build_routes(entries: Mapping[Any, Route]) -> dict[Any, Route]:
-    """A dispatch table (message name or command id -> Route). Every entry must be a classified Route: a bare
-    handler raises TypeError, so a new handler cannot skip the sender check by being forgotten."""
-    table: dict[Any, Route] = {}
-    for key, route in entries.items():
-        if not isinstance(route, Route):
-            raise TypeError(f"dispatch entry {key!r}: expected Route(handler, Access.READ_ONLY | Access.AUTHORITY), "
-                            f"found {route!r}")
-        table[key] = route
-    return table
-
-
-class CommandRefused(Exception):
-    """A command parameter cannot be used: COMMAND_ACK DENIED, the reason in a STATUSTEXT."""
-
-
-def _opt(p: Sequence[float], i: int, what: str) -> float | None:
-    """Command parameter i: NaN -> None ("unset", MAVLink); +-inf refused; else the value."""
-    v = p[i]
-    if math.isnan(v):
-        return None
-    if not math.isfinite(v):
-        raise CommandRefused(f"{what} (param{i + 1}) is {v}")
-    return float(v)
-
-
-def _req(p: Sequence[float], i: int, what: str) -> float:
-    """Command parameter i, required finite."""
-    v = _opt(p, i, what)
-    if v is None:
-        raise CommandRefused(f"{what} (param{i + 1}) is NaN")
-    return v
-
-
-def _int(p: Sequence[float], i: int, what: str, lo: int, hi: int, unset: int | None = None) -> int:
-    """Command parameter i as an integer in [lo, hi]; NaN -> `unset` (refused if None)."""
-    v = _req(p, i, what) if unset is None else _opt(p, i, what)
-    if v is None:
-        return unset  # type: ignore[return-value]
-    if v != int(v) or not lo <= v <= hi:
-        raise CommandRefused(f"{what} (param{i + 1}) = {v:g}: an integer in [{lo}, {hi}] expected")
-    return int(v)
-
-
-@dataclass
-class EndpointCounters:
-    """What the endpoint did, counted since open (tests, logs and the hostile-input checks read these)."""
-
-    received: int = 0  # decoded messages (including unknown ids)
-    sent: int = 0
-    bad_crc: int = 0
-    garbage: int = 0  # bytes that do not start a frame
-    malformed: int = 0  # other decoder errors (bad length, bad incompat flags, ...)
-    truncated: int = 0  # UDP datagrams that ended inside a frame
-    oversize: int = 0  # UDP datagrams longer than MAX_DATAGRAM_BYTES (dropped unparsed)
-    unknown_msg: int = 0  # message ids the common dialect does not have
-    not_for_us: int = 0  # addressed to another system/component
-    ignored: int = 0  # valid messages this vehicle does not handle
-    denied_sender: int = 0  # authority messages from a system id not in gcs_system_ids (refused by the gate)
-    bad_setpoint: int = 0  # offboard setpoints dropped: non-finite, out of range, outside the fence, bad frame
-    bad_command: int = 0  # commands refused for a parameter (non-finite, out of range, outside the fence)
-    bad_mission_item: int = 0  # mission uploads refused at an item that cannot be flown
-    prefiltered: int = 0  # datagrams from other system ids (or not MAVLink) dropped unparsed: over their budget
-    kernel_dropped: int = 0  # datagrams the kernel dropped on a link's socket: the flood filter's, buffer overflows
-    floods: int = 0  # times a flood from other system ids attached the kernel filter
-    backlog_dropped: int = 0  # datagrams from allowed system ids dropped unparsed: INBOX_MAX waiting already
-    unsigned: int = 0  # signing on: unsigned frames ignored (all but RADIO_STATUS)
-    bad_signature: int = 0  # signing on: wrong key, altered frame, or replay (timestamp not newer)
-    replayed: int = 0  # of bad_signature: the right key but a stale timestamp (a replay, also across a restart)
-    handler_errors: int = 0  # a handler raised (logged, the loop goes on)
-    send_errors: int = 0
-    io_errors: int = 0
-    commands: int = 0
-    param_sets: int = 0
-    param_rejected: int = 0
-    budget_exhausted: int = 0  # ticks that stopped reading because the budget was used up
-    max_per_tick: int = 0  # most messages handled in one tick
-
 
 @dataclass
 class _Upload:
@@ -1887,7 +1761,7 @@ class MavlinkEndpoint:
             mode = custom_mode(LAND)
             base |= M.MAV_MODE_FLAG_AUTO_ENABLED
         elif self._gcs_flying():
-            mode = self.gcs.custom_mode  # type: ignore[union-attr]
+            mode = custom_mode(self.gcs.mode)  # type: ignore[union-attr]
             if self.gcs.mode != "offboard":  # type: ignore[union-attr]
                 base |= M.MAV_MODE_FLAG_AUTO_ENABLED
         else:

@@ -1,22 +1,21 @@
 """A setpoint source driven by a ground station: the Mission interface (`update`, `want_armed`, `finished`, `phase`)
 with flight modes that MAVLink commands switch between.
 
-Modes, with PX4's custom_mode encoding (main mode in byte 2, sub mode in byte 3) so that MAVSDK and QGC decode
-them:
+Modes (on the wire they are PX4's, `flightstack.mavlink.common.PX4_MODES`, so that MAVSDK and QGC name them):
 
-| mode     | PX4 (main, sub)     | what the vehicle does                                                           |
-|----------|---------------------|---------------------------------------------------------------------------------|
-| hold     | AUTO.LOITER (4, 3)  | brings the setpoint to rest and holds there; armed on the ground it idles        |
-|          |                     | (setpoint just below the ground); DO_REPOSITION flies to a point, then holds      |
-| offboard | OFFBOARD (6, 0)     | follows SET_POSITION_TARGET_* setpoints (per axis: position, velocity or hold)  |
-|          |                     | or SET_ATTITUDE_TARGET (attitude + collective thrust)                           |
-| takeoff  | AUTO.TAKEOFF (4, 2) | climbs to the take-off altitude above home, then hold                            |
-| land     | AUTO.LAND (4, 6)    | descends until touchdown, then asks to disarm                                   |
-| mission  | AUTO.MISSION (4, 4) | flies the uploaded items (take-off, waypoints, land, return)                    |
-| rtl      | AUTO.RTL (4, 5)     | goes to above home at the current height, then lands                            |
+| mode     | PX4 mode     | what the vehicle does                                                                  |
+|----------|--------------|----------------------------------------------------------------------------------------|
+| hold     | AUTO.LOITER  | brings the setpoint to rest and holds there; armed on the ground it idles              |
+|          |              | (setpoint just below the ground); DO_REPOSITION flies to a point, then holds            |
+| offboard | OFFBOARD     | follows SET_POSITION_TARGET_* setpoints (per axis: position, velocity or hold)        |
+|          |              | or SET_ATTITUDE_TARGET (attitude + collective thrust)                                 |
+| takeoff  | AUTO.TAKEOFF | climbs to the take-off altitude above home, then hold                                  |
+| land     | AUTO.LAND    | descends until touchdown, then asks to disarm                                         |
+| mission  | AUTO.MISSION | flies the uploaded items (take-off, waypoints, land, return)                          |
+| rtl      | AUTO.RTL     | goes to above home at the current height, then lands                                  |
 
-POSCTL (3) is accepted as hold (there are no sticks). Everything here is in the stack's frames (world NWU, yaw
-about z up); the endpoint converts MAVLink's NED before calling in (`frames`).
+Everything here is in the stack's frames (world NWU, yaw about z up); the endpoint converts MAVLink's NED before
+calling in (`flightstack.mavlink.frames`).
 
 Arming is the ground station's decision: `want_armed` is None (no opinion) except after a touchdown in land or
 an idle timeout on the ground, when it is False for one tick so that the runtime disarms.
@@ -64,26 +63,10 @@ from flightstack.messages import PositionSetpoint, Vec3
 from flightstack.setpoints.missions import GoTo, Hold, Land, Phase, Takeoff, VehicleView
 from flightstack.rotation import wrap_pi
 
-# PX4 main modes (px4_custom_mode.h) and AUTO sub modes.
-PX4_MAIN_POSCTL = 3
-PX4_MAIN_AUTO = 4
-PX4_MAIN_OFFBOARD = 6
-PX4_AUTO_TAKEOFF = 2
-PX4_AUTO_LOITER = 3
-PX4_AUTO_MISSION = 4
-PX4_AUTO_RTL = 5
-PX4_AUTO_LAND = 6
-
 HOLD, OFFBOARD, TAKEOFF, LAND, MISSION, RTL = "hold", "offboard", "takeoff", "land", "mission", "rtl"
 
-MODES: dict[str, tuple[int, int]] = {
-    HOLD: (PX4_MAIN_AUTO, PX4_AUTO_LOITER),
-    OFFBOARD: (PX4_MAIN_OFFBOARD, 0),
-    TAKEOFF: (PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF),
-    LAND: (PX4_MAIN_AUTO, PX4_AUTO_LAND),
-    MISSION: (PX4_MAIN_AUTO, PX4_AUTO_MISSION),
-    RTL: (PX4_MAIN_AUTO, PX4_AUTO_RTL),
-}
+#: The flight modes, by name.
+MODES: tuple[str, ...] = (HOLD, OFFBOARD, TAKEOFF, LAND, MISSION, RTL)
 
 #: Position error of the mocap system plus the estimator's lag at the speeds flown here (m). Motion-capture
 #: systems resolve a marker body to about a millimetre; the stack adds its latency at <= 1 m/s (a few ms).
@@ -94,27 +77,6 @@ TAKEOFF_ALTITUDE_RANGE_M = (0.1, 20.0)
 MAX_HOLD_S = 3600.0
 #: Setpoints may lie this far below the ground (m): landing and idle press the vehicle down (Land goes to -0.5 m).
 BELOW_GROUND_M = 0.5
-
-
-def custom_mode(mode: str) -> int:
-    """HEARTBEAT.custom_mode of a mode in PX4's encoding: main << 16 | sub << 24."""
-    main, sub = MODES[mode]
-    return (main << 16) | (sub << 24)
-
-
-def mode_from_px4(main: int, sub: int) -> str | None:
-    """The mode for DO_SET_MODE(p2 = main, p3 = sub) or SET_MODE's custom_mode; None if not supported."""
-    if main == PX4_MAIN_POSCTL:
-        return HOLD
-    for name, (m, s) in MODES.items():
-        if m == main and s == sub:
-            return name
-    return None
-
-
-def mode_from_custom_mode(value: int) -> str | None:
-    """Decode a PX4-encoded custom_mode (SET_MODE)."""
-    return mode_from_px4((value >> 16) & 0xFF, (value >> 24) & 0xFF)
 
 
 @dataclass(frozen=True)
@@ -328,10 +290,6 @@ class GcsMission:
                 setattr(self, key, getattr(cfg.mavlink, key))
 
     # ---------------------------------------------------------------------------------------- reporting
-
-    @property
-    def custom_mode(self) -> int:
-        return custom_mode(self.mode)
 
     @property
     def phase(self) -> str:

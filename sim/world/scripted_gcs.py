@@ -28,7 +28,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from flightstack.mavlink import mavlink as M
-from flightstack.setpoints.ground_station import MODES
+from flightstack.mavlink.common import PX4_MODES
 
 Script = Callable[["ScriptedGcs", float], None]
 
@@ -139,7 +139,7 @@ class ScriptedGcs:
 
     def set_mode(self, mode: str, mav: Any = None) -> None:
         """DO_SET_MODE in PX4's encoding, as MAVSDK and QGC send it (p1 CUSTOM_MODE_ENABLED, p2 main, p3 sub)."""
-        main, sub = MODES[mode]
+        main, sub = PX4_MODES[mode]
         self.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub, mav=mav)
 
     def position_target_ned(self, x: float, y: float, z: float, *, yaw: float | None = None,
