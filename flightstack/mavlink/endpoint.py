@@ -62,21 +62,15 @@ from __future__ import annotations
 
 import collections
 import math
-import socket
 import struct
-import time
 import zlib
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import BrokenExecutor, Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from concurrent.futures import Future
 from pathlib import Path
 from typing import Any
 
 from flightstack.mavlink import frames
 
-from flightstack.mavlink import mavutil
-
-from flightstack.mavlink import sockfilter
 from flightstack.rotation import euler_to_quat, quat_to_euler
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.common import (
@@ -124,16 +118,9 @@ from flightstack.mavlink.params import (
     save_overlay,
     validate_data,
 )
-from flightstack.mavlink.signing import (
-    SigningState,
-    is_signed_frame,
-    key_path_for,
-    load_key,
-    save_state,
-    state_path_for,
-)
-from flightstack.mavlink.tlog import TlogWriter
-from flightstack.mavlink.worker import ProcessWorker
+from flightstack.mavlink.background import Offload, SigningCheckpoint
+from flightstack.mavlink.links import Link, Links, Upload
+from flightstack.mavlink.signing import SigningState, key_path_for, load_key, state_path_for
 from flightstack.rotation import quat_rotate_inv
 from flightstack.supervise.failsafe import Action
 
@@ -159,23 +146,6 @@ DEFAULT_STREAMS_HZ: dict[int, tuple[str, float]] = {
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: ("POSITION_TARGET_LOCAL_NED", 10.0),
 }
 
-#: A MAVLink 2 frame is at most 280 bytes; routers may pack a few per datagram. Longer datagrams are junk.
-MAX_DATAGRAM_BYTES = 2048
-#: Datagrams read from a socket per read call at most (the cheap part: a recv and a look at the header, ~2 µs
-#: each here); the reader runs again while time is left before the next deadline, so a flood is drained at up to
-#: ~1e5 datagrams/s of idle time without one call taking more than ~0.2 ms.
-READ_BATCH = 96
-#: Allowed senders' datagrams waiting to be parsed, per link at most (beyond: dropped, `backlog_dropped`).
-INBOX_MAX = 512
-_RCVBUF_BYTES = 4 * 1024 * 1024
-#: Strangers' datagrams per position tick (~7.7 kHz at 120 Hz) that attach the kernel filter; it is released when
-#: the flood, as far as the filter's 1-in-64 sample shows, has fallen below a quarter of that for 2 s.
-FLOOD_PER_TICK = 64
-_FLOOD_RELEASE_S = 2.0
-_FLOOD_SAMPLE_LOG2 = 6  # the attached filter still passes 1 in 64 strangers' datagrams (to see the flood go on)
-_KERNEL_DROPS_PERIOD_S = 1.0
-_MAGIC_V2, _MAGIC_V1 = 0xFD, 0xFE
-
 _ACTION_LAND = int(Action.LAND)  # a failsafe at least this strong flies the vehicle itself (land, blind descent)
 _OUTQ_MAX = 64  # queued telemetry per link; beyond it due streams are skipped (rates asked beyond capacity)
 _ECHOES_MAX = 256  # confirmations waiting for their save (only grows while saving fails)
@@ -197,60 +167,6 @@ _WAYPOINT_COMMANDS = (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME)
 _MISSION_COMMANDS = _WAYPOINT_COMMANDS + (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 #: MISSION_ACK result for a refused target, by the axis GcsMission.check_item names (x, y, z).
 _AXIS_RESULT = {0: M.MAV_MISSION_INVALID_PARAM5_X, 1: M.MAV_MISSION_INVALID_PARAM6_Y, 2: M.MAV_MISSION_INVALID_PARAM7}
-
-@dataclass
-class _Upload:
-    partner: tuple[int, int]
-    count: int
-    next_seq: int = 0
-    raw: list[tuple] = field(default_factory=list)
-    items: list[MissionItem] = field(default_factory=list)
-    t_request: float = 0.0
-    retries: int = 0
-
-
-class Link:
-    """One MAVLink connection (a pymavlink mavfile) and its per-link state: stream schedule, parameter list
-    position, mission transfer."""
-
-    def __init__(self, url: str, conn: Any, datagram: bool):
-        self.url = url
-        self.conn = conn
-        self.mav = conn.mav
-        self.datagram = datagram
-        self.interval_s: dict[int, float | None] = {}
-        self.next_t: dict[int, float] = {}
-        self.param_next: int | None = None
-        self.param_credit = 0.0
-        self.upload: _Upload | None = None
-        self.outq: collections.deque = collections.deque()  # stream messages due, sent a few per tick
-        self.warned: set[str] = set()
-        self.next_warning_s = -math.inf  # rate limit of refusal STATUSTEXTs on this link
-        self.last_gcs_s = -math.inf
-        # datagrams read and sorted by the header pre-filter, waiting to be parsed: (bytes, sender address)
-        self.inbox: collections.deque[tuple[bytes, Any]] = collections.deque()  # from allowed system ids
-        self.strangers: collections.deque[tuple[bytes, Any]] = collections.deque()  # the others, within budget
-        port_out = getattr(conn, "port_out", None)  # mavmcast sends from its own socket and hears itself on it
-        self.own_port = port_out.getsockname()[1] if port_out is not None else -1
-        # the flood guard (`MavlinkEndpoint._flood_guard`)
-        self.strangers_seen = 0  # datagrams from other system ids read from the socket
-        self.strangers_mark = 0  # strangers_seen at the last position tick
-        self.kernel_filter = False  # the kernel socket filter is attached
-        self.kernel_filter_failed = False  # this system refused it: do not try again
-        self.flood_window = 0  # strangers seen since the filter's last release check
-        self.release_check_s = 0.0
-        self.kernel_drops_seen: int | None = None  # the socket's drop counter when last read
-        self.next_drops_s = 0.0
-
-    def fileno(self) -> int:
-        return self.conn.fd
-
-    def close(self) -> None:
-        try:
-            self.conn.close()
-        except OSError:
-            pass
-
 
 class MavlinkEndpoint:
     """MAVLink 2 endpoint of one vehicle. Build it, `open()` it, register `readers()` with the scheduler, call
@@ -301,18 +217,12 @@ class MavlinkEndpoint:
         self.signing_key = None if signing_key is None else bytes(signing_key)
         self._signing_state_path = signing_state_path
         self._signing_clock = signing_clock
-        self.signing: SigningState | None = None
-        self._signing_saving: tuple[int, Future] | None = None
-        self.urls = tuple(links)
         self.params = params
         self.gcs = gcs
         self.system_id = int(system_id)
         self.component_id = int(component_id)
         self.gcs_system_ids = frozenset(int(s) for s in gcs_system_ids)
         self.heartbeat_timeout_s = float(heartbeat_timeout_s)
-        self.max_messages_per_tick = int(max_messages_per_tick)
-        self.stranger_messages_per_tick = int(stranger_messages_per_tick)
-        self._stranger_left = self.stranger_messages_per_tick
         self.home = (float(home_lat_deg), float(home_lon_deg), float(home_alt_m))
         self.param_stream_hz = float(param_stream_hz)
         self.min_stream_interval_s = float(min_stream_interval_s)
@@ -326,10 +236,14 @@ class MavlinkEndpoint:
             mid: (1.0 / rates[name] if rates[name] > 0.0 else None) for mid, (name, _) in DEFAULT_STREAMS_HZ.items()}
         if gcs is None:
             self._default_interval[M.MAVLINK_MSG_ID_MISSION_CURRENT] = None
-        self.tlog = TlogWriter(tlog_path) if tlog_path is not None else None
-        self._param_worker = param_worker
         self.counters = EndpointCounters()
-        self.links: list[Link] = []
+        self._links = Links(links, self.counters, ids=(self.system_id, self.component_id),
+                            gcs_system_ids=self.gcs_system_ids, max_messages_per_tick=max_messages_per_tick,
+                            stranger_messages_per_tick=stranger_messages_per_tick,
+                            tick_hz=float(stack.cfg.loops.position_hz), tlog_path=tlog_path, event=self._event)
+        self._links.connect(self._handle)
+        self._offload = Offload(param_worker, self._event)
+        self._signing = SigningCheckpoint(self._offload, self._links.statustext)
         self.gcs_lost = False
         self._gcs_seen_s = -math.inf
         self._t_boot_s = 0.0
@@ -337,8 +251,6 @@ class MavlinkEndpoint:
         self._hb_att_ticks = -1
         self.heartbeats_sent = 0
         self._events_seen = 0
-        self._statustext_id = 0
-        self._executor: Any = None  # ProcessWorker | ThreadPoolExecutor | None (inline)
         self._set_queue: collections.deque = collections.deque()
         self._validating: tuple[Link, PendingSet, Future] | None = None
         self._saving: tuple[int, Future] | None = None
@@ -348,7 +260,6 @@ class MavlinkEndpoint:
         # (revision, index, value, note for the sender, sender's link, to every link (an accepted set))
         self._echoes: collections.deque[tuple[int, int, float, str, Link, bool]] = collections.deque()
         self.saves = 0  # overlay writes completed
-        self._next_flush_s = 0.0
         self._mission_raw: list[tuple] = []
         self._mission_current_sent = -1
         self._health_prev: tuple[int, int, int, int] | None = None
@@ -424,7 +335,6 @@ class MavlinkEndpoint:
         }
         self._debug_round = 0
         self._built: dict[int, Any] = {}
-        self._rr = 0
 
     # ---------------------------------------------------------------------------------------- lifecycle
 
@@ -445,71 +355,40 @@ class MavlinkEndpoint:
         """Create the sockets (non-blocking) and the log; start the parameter worker."""
         now = self.stack.now_s()
         self._t_boot_s = now
+        signing = None
         if self.signing_key is not None:  # before any socket: a bad state file is a start-up error
             kw = {} if self._signing_clock is None else {"clock": self._signing_clock}
-            self.signing = SigningState(self.signing_key, self._signing_state_path, **kw)
-            self.signing.open()
-        for url in self.urls:
-            try:
-                conn = mavutil.mavlink_connection(url, source_system=self.system_id,
-                                                  source_component=self.component_id, dialect="common")
-            except (OSError, ValueError) as exc:  # address not on this host, port in use, a form pymavlink refuses
-                import errno
-
-                from flightstack.config import BindError
-
-                for link in self.links:
-                    link.close()
-                self.links = []
-                code = getattr(exc, "errno", None) or errno.EINVAL
-                raise BindError(code, f"MAVLink link {url!r} (mavlink.links or --mavlink): cannot open it: "
-                                      f"{getattr(exc, 'strerror', None) or exc}") from None
-            conn.mav.robust_parsing = True
-            if self.signing is not None:
-                self.signing.attach(conn.mav, len(self.links))
-            datagram = isinstance(conn, (mavutil.mavudp, mavutil.mavmcast))
-            if datagram:
-                # room for bursts between drains (best effort: the kernel caps it at net.core.rmem_max)
-                try:
-                    conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
-                except OSError:
-                    pass  # the default buffer still works; it only absorbs shorter bursts
-            link = Link(url, conn, datagram)
+            signing = self._signing.state = SigningState(self.signing_key, self._signing_state_path, **kw)
+            signing.open()
+        self._links.open(signing)
+        for link in self._links.links:
             for i, (mid, interval) in enumerate(self._default_interval.items()):
                 link.interval_s[mid] = interval
-                link.next_t[mid] = now + 0.007 * i  # spread the first sends over ticks
-            self.links.append(link)
-        if self.tlog is not None:
-            self.tlog.open()
+                link.streams.next_t[mid] = now + 0.007 * i  # spread the first sends over ticks
         if self.params is not None:
             self._saved_revision = self.params.revision
-        if self.params is not None or (self.signing is not None and self.signing.path is not None):
-            self._executor = _make_executor(self._param_worker)
+        if self.params is not None or (signing is not None and signing.path is not None):
+            self._offload.start()
 
     def readers(self) -> list[tuple[Any, Callable[[], None]]]:
         """(file object, handler) pairs for `scheduler.add_reader`: low-latency reads between deadlines."""
-        return [(link, self._reader(link)) for link in self.links]
+        return [(link, self._reader(link)) for link in self._links.links]
 
     def _reader(self, link: Link) -> Callable[[], None]:
+        links, stack = self._links, self.stack
+
         def handler() -> None:
-            self._read(link, self.max_messages_per_tick, self.stack.now_s())
+            links.read(link, links.max_messages_per_tick, stack.now_s())
         return handler
 
     def close(self) -> None:
         """Finish pending parameter work (the overlay is written before this returns), close links and log."""
-        if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
-            self._executor = None
+        if self._offload.shutdown():
             fut = self._saving[1] if self._saving is not None else None
             if fut is not None and fut.done() and not fut.cancelled() and fut.exception() is None:
                 self._saved_revision = self._saving[0]  # type: ignore[index]
             self._saving = None
-            self._signing_saving = None
-        if self.signing is not None:
-            try:
-                self.signing.close()  # the exact final timestamp, marked clean (module doc of signing.py)
-            except OSError as exc:
-                self._event(f"signing state save failed at exit: {exc}")
+        self._signing.close(self._event)
         p = self.params
         if p is not None and p.overlay_path is not None and self._saved_revision < p.revision:
             try:
@@ -520,11 +399,15 @@ class MavlinkEndpoint:
                 self._saved_revision = p.revision
                 self.saves += 1
         self._send_echoes()  # what is on disk now is confirmed; the rest never was
-        for link in self.links:
-            link.close()
-        self.links = []
-        if self.tlog is not None:
-            self.tlog.close()
+        self._links.close()
+
+    @property
+    def links(self) -> list[Link]:
+        return self._links.links
+
+    @property
+    def max_messages_per_tick(self) -> int:
+        return self._links.max_messages_per_tick
 
     # --------------------------------------------------------------------------------------------- tick
 
@@ -533,25 +416,8 @@ class MavlinkEndpoint:
         if task is not self.stack.position_task:
             return
         now = self.stack.now_s()
-        budget = self.max_messages_per_tick
-        used = 0
-        links = self.links
-        self._stranger_left = self.stranger_messages_per_tick  # a new tick's budget for other system ids
-        for link in links:
-            if link.strangers:  # admitted last tick but never reached (allowed traffic came first): dropped
-                self.counters.prefiltered += len(link.strangers)
-                link.strangers.clear()
-            if link.datagram:
-                self._flood_guard(link, now)
-        n = len(links)
-        self._rr = (self._rr + 1) % n if n else 0  # a different link goes first each tick: none can starve another
-        for i in range(n):
-            used += self._read(links[(self._rr + i) % n], budget - used, now)
-            if used >= budget:
-                self.counters.budget_exhausted += 1
-                break
-        self.counters.max_per_tick = max(self.counters.max_per_tick, used)
-        self._signing_checkpoint(now)
+        self._links.read_tick(now)
+        self._signing.tick(now)
         self._poll_params(now)
         self._gcs_outputs(now)
         self._forward_events()
@@ -562,209 +428,13 @@ class MavlinkEndpoint:
         for link in self.links:
             self._stream_params(link)
             self._streams(link, now)
-        if self.tlog is not None and now >= self._next_flush_s:
-            self._next_flush_s = now + 1.0
-            self.tlog.flush()
+        self._links.flush_tlog(now)
 
     # ------------------------------------------------------------------------------------------ reading
-
-    def _read(self, link: Link, budget: int, now: float) -> int:
-        """Handle up to `budget` units of input from one link (a decoded message or a rejected frame is one unit);
-        returns the units used.
-
-        Datagram links (UDP) first drain up to READ_BATCH datagrams from the socket and sort them by a look at the
-        raw header, before pymavlink parses anything (`_prefilter`): frames from `gcs_system_ids` wait in the
-        link's inbox and are parsed first; anything else (other system ids, our own echoes, a radio's
-        RADIO_STATUS, bytes that are not MAVLink) gets `stranger_messages_per_tick` parses per position tick in
-        all, the rest is dropped unread and counted (`prefiltered`). So a flood from a system id that may not
-        command costs a recv per datagram instead of a parse; past FLOOD_PER_TICK datagrams a tick the kernel
-        drops them before they take space in the socket's buffer (`_flood_guard`), so the ground station's
-        datagrams are never pushed out. The pre-filter only schedules: what a sender may do is still decided per
-        message (`_handle`), and with signing a forged header still has to carry a valid signature."""
-        mav = link.mav
-        datagram = link.datagram
-        c = self.counters
-        handled = 0
-        if datagram:
-            self._prefilter(link)
-        while handled < budget:
-            msg = mav.parse_char(b"") if mav.buf_len() > 0 else None
-            if msg is None:
-                if datagram:
-                    if mav.buf_len() > 0:
-                        # the datagram ended inside a frame: drop the fragment so the next one parses cleanly
-                        c.truncated += 1
-                        _reset_parser(mav)
-                    box = link.inbox or link.strangers
-                    if not box:
-                        break
-                    data, addr = box.popleft()
-                    self._learn_address(link, addr)
-                else:
-                    try:
-                        data = link.conn.recv(4096)
-                    except OSError:
-                        c.io_errors += 1
-                        break
-                    if isinstance(data, str) or not data:  # pymavlink returns "" when nothing is waiting
-                        break
-                msg = mav.parse_char(data)
-                if msg is None:
-                    handled += 1
-                    continue
-            handled += 1
-            if msg.get_type() == "BAD_DATA":
-                self._count_bad(msg, mav)
-                if datagram:
-                    # legitimate senders put whole frames in a datagram: drop the rest of a corrupt one at once
-                    # (scanning junk byte by byte would cost the loop far more than the junk is worth)
-                    _reset_parser(mav)
-                continue
-            self._handle(link, msg, now)
-        return handled
-
-    def _prefilter(self, link: Link) -> None:
-        """Read up to READ_BATCH datagrams and sort them by the sender's system id in the raw header (MAVLink 2:
-        magic 0xFD, sysid at byte 5; MAVLink 1: magic 0xFE, sysid at byte 3) into the link's inbox (allowed ids)
-        or, within the stranger budget, its strangers queue; drop the rest, counted."""
-        sock = link.conn.port
-        allowed = self.gcs_system_ids
-        inbox, strangers = link.inbox, link.strangers
-        c = self.counters
-        own_port = link.own_port
-        for _ in range(READ_BATCH):
-            try:
-                data, addr = sock.recvfrom(MAX_DATAGRAM_BYTES + 1)  # longer ones are cut, then dropped
-            except (BlockingIOError, InterruptedError):
-                return
-            except ConnectionRefusedError:  # an ICMP error for something we sent: nothing to read
-                return
-            except OSError:
-                c.io_errors += 1
-                return
-            n = len(data)
-            if n == 0 or addr[1] == own_port:  # nothing, or a multicast link hearing its own frames
-                continue
-            if n > MAX_DATAGRAM_BYTES:
-                c.oversize += 1
-                continue
-            b0 = data[0]
-            if b0 == _MAGIC_V2:
-                sysid = data[5] if n > 5 else -1
-            elif b0 == _MAGIC_V1:
-                sysid = data[3] if n > 3 else -1
-            else:
-                sysid = -1
-            if sysid in allowed:
-                if len(inbox) < INBOX_MAX:
-                    inbox.append((data, addr))
-                else:
-                    c.backlog_dropped += 1
-                continue
-            link.strangers_seen += 1
-            if self._stranger_left > 0:
-                self._stranger_left -= 1
-                strangers.append((data, addr))
-            else:
-                c.prefiltered += 1
-
-    def _flood_guard(self, link: Link, now: float) -> None:
-        """Once per position tick: attach the kernel filter (`sockfilter`) to a datagram link's socket when more
-        than FLOOD_PER_TICK strangers' datagrams arrived since the last tick, release it when the flood is over;
-        add the socket's kernel drops to `kernel_dropped` once a second."""
-        seen = link.strangers_seen - link.strangers_mark
-        link.strangers_mark = link.strangers_seen
-        sock = link.conn.port
-        if not link.kernel_filter:
-            if seen >= FLOOD_PER_TICK and not link.kernel_filter_failed:
-                if sockfilter.attach(sock, sockfilter.sysid_filter(self.gcs_system_ids, _FLOOD_SAMPLE_LOG2)):
-                    link.kernel_filter = True
-                    link.flood_window = 0
-                    link.release_check_s = now + _FLOOD_RELEASE_S
-                    self.counters.floods += 1
-                    self._event(f"MAVLink flood from other system ids on {link.url}: dropping them in the kernel")
-                else:
-                    link.kernel_filter_failed = True
-        else:
-            link.flood_window += seen
-            if now >= link.release_check_s:
-                rate_hz = link.flood_window * (1 << _FLOOD_SAMPLE_LOG2) / _FLOOD_RELEASE_S
-                if rate_hz < FLOOD_PER_TICK * self._tick_hz / 4:
-                    sockfilter.detach(sock)
-                    link.kernel_filter = False
-                    self._event(f"MAVLink flood on {link.url} over: kernel filter released")
-                link.flood_window = 0
-                link.release_check_s = now + _FLOOD_RELEASE_S
-        drops = sockfilter.kernel_drops(sock) if now >= link.next_drops_s else None
-        if drops is not None:
-            link.next_drops_s = now + _KERNEL_DROPS_PERIOD_S
-            if link.kernel_drops_seen is not None:
-                self.counters.kernel_dropped += (drops - link.kernel_drops_seen) & 0xFFFFFFFF
-            link.kernel_drops_seen = drops
-
-    def _learn_address(self, link: Link, addr: Any) -> None:
-        """What pymavlink's mavudp.recv does with a sender's address, for the datagrams that are parsed: a udpin
-        link answers every client it has heard, a broadcast link locks on to the first."""
-        conn = link.conn
-        if getattr(conn, "udp_server", False):
-            conn.clients.add(addr)
-            conn.clients_last_alive[addr] = time.time()
-        elif getattr(conn, "broadcast", False):
-            conn.last_address = addr
-
-    def _signing_checkpoint(self, now: float) -> None:
-        """Keep the persisted signing timestamp within half a save period of the newest one (one save in flight,
-        off the control thread)."""
-        sg = self.signing
-        if sg is None:
-            return
-        if self._signing_saving is not None:
-            ts, fut = self._signing_saving
-            if not fut.done():
-                sg.due(now)  # the wall-clock refresh goes on
-                return
-            self._signing_saving = None
-            exc = fut.exception()
-            if exc is None:
-                sg.saved(ts)
-            else:
-                self._statustext(_SEV_WARNING, f"signing state save failed ({type(exc).__name__}: {exc})")
-                self._worker_failed(exc)
-        ts = sg.due(now)
-        if ts is None or sg.path is None:
-            return
-        if self._executor is None:
-            try:
-                save_state(sg.path, ts, False)
-            except OSError as exc:
-                self._statustext(_SEV_WARNING, f"signing state save failed ({exc})")
-                return
-            sg.saved(ts)
-            return
-        self._signing_saving = (ts, self._executor.submit(save_state, sg.path, ts, False))
-
-    def _count_bad(self, msg: Any, mav: Any) -> None:
-        reason = getattr(msg, "reason", "")
-        c = self.counters
-        if reason == "Invalid signature":
-            if is_signed_frame(msg.data):
-                c.bad_signature += 1
-                c.replayed += bool(getattr(mav.signing, "replay", False))
-            else:
-                c.unsigned += 1
-        elif "CRC" in reason:
-            c.bad_crc += 1
-        elif "prefix" in reason:
-            c.garbage += 1
-        else:
-            c.malformed += 1
 
     def _handle(self, link: Link, msg: Any, now: float) -> None:
         mtype = msg.get_type()
         c = self.counters
-        c.received += 1
-        if self.tlog is not None:
-            self.tlog.write(msg.get_msgbuf())
         if mtype.startswith("UNKNOWN_"):
             c.unknown_msg += 1
             return
@@ -793,7 +463,7 @@ class MavlinkEndpoint:
                 route.handler(link, msg, now)
         except Exception as exc:  # noqa: BLE001  a handler bug must not take the flight loop down: count it, say it
             c.handler_errors += 1
-            self._statustext(_SEV_WARNING, f"error handling {mtype}: {type(exc).__name__}: {exc}", link)
+            self._links.statustext(_SEV_WARNING, f"error handling {mtype}: {type(exc).__name__}: {exc}", link)
 
     def _refuse_sender(self, link: Link, msg: Any, route: Route, now: float) -> None:
         """An authority message from a system id outside gcs_system_ids: counted, answered as its protocol
@@ -803,14 +473,14 @@ class MavlinkEndpoint:
             route.refuse(link, msg)
         if route.say and now >= link.next_warning_s:  # checked first: a flood costs no string formatting
             what = msg.get_type() + (f" {msg.command}" if msg.get_type() in _COMMAND_TYPES else "")
-            self._warn_limited(link, f"{what} denied: system {msg.get_srcSystem()} is not in "
+            self._links.warn_limited(link, f"{what} denied: system {msg.get_srcSystem()} is not in "
                                      f"mavlink.gcs_system_ids", now)
 
     def _refuse_command(self, link: Link, msg: Any) -> None:
-        self._ack(link, msg, msg.command, M.MAV_RESULT_DENIED)
+        self._links.ack(link, msg, msg.command, M.MAV_RESULT_DENIED)
 
     def _refuse_set_mode(self, link: Link, msg: Any) -> None:
-        self._ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
+        self._links.ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
 
     def _refuse_mission(self, link: Link, msg: Any) -> None:
         self._mission_ack(link, (msg.get_srcSystem(), msg.get_srcComponent()), M.MAV_MISSION_DENIED,
@@ -821,46 +491,9 @@ class MavlinkEndpoint:
         p = self.params
         index = p.index_of(msg.param_id) if p is not None else None
         if index is not None:
-            self._send(link, self._param_value(link.mav, index))
+            self._links.send(link, self._param_value(link.mav, index))
 
     # ------------------------------------------------------------------------------------------ sending
-
-    def _send(self, link: Link, msg: Any) -> None:
-        try:
-            link.mav.send(msg)
-        except (OSError, struct.error, ValueError, TypeError):
-            self.counters.send_errors += 1
-            return
-        self.counters.sent += 1
-        if self.tlog is not None:
-            self.tlog.write(msg.get_msgbuf())
-
-    def _send_all(self, msg: Any) -> None:
-        for link in self.links:
-            self._send(link, msg)
-
-    def _statustext(self, severity: int, text: str, link: Link | None = None) -> None:
-        """STATUSTEXT, chunked (id, chunk_seq) when longer than 50 bytes; to one link or to all."""
-        data = text.encode("utf-8", "replace")[:50 * 8]
-        if len(data) <= 50:
-            chunks, sid = [data], 0
-        else:
-            self._statustext_id = self._statustext_id % 65535 + 1
-            sid = self._statustext_id
-            chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
-        mav = self.links[0].mav if self.links else None
-        if mav is None:
-            return
-        for seq, chunk in enumerate(chunks):
-            msg = mav.statustext_encode(severity, chunk, sid, seq)
-            if link is None:
-                self._send_all(msg)
-            else:
-                self._send(link, msg)
-
-    def _ack(self, link: Link, msg: Any, command: int, result: int) -> None:
-        self._send(link, link.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),
-                                                     msg.get_srcComponent()))
 
     def _event(self, text: str) -> None:
         """An event for the flight log; forwarded as STATUSTEXT at the end of the tick."""
@@ -871,7 +504,7 @@ class MavlinkEndpoint:
         while self._events_seen < len(events):
             _, text = events[self._events_seen]
             self._events_seen += 1
-            self._statustext(_SEV_NOTICE, text)
+            self._links.statustext(_SEV_NOTICE, text)
 
     # -------------------------------------------------------------------------------------- supervision
 
@@ -882,7 +515,7 @@ class MavlinkEndpoint:
         if ticks == self._hb_att_ticks:
             return
         self._hb_att_ticks = ticks
-        self._send_all(self._msg_heartbeat(now))
+        self._links.send_all(self._msg_heartbeat(now))
         self.heartbeats_sent += 1
 
     def _supervise(self, now: float) -> None:
@@ -902,7 +535,7 @@ class MavlinkEndpoint:
                 up.retries += 1
                 if up.retries > 5:
                     link.upload = None
-                    self._statustext(_SEV_WARNING, "mission upload timed out", link)
+                    self._links.statustext(_SEV_WARNING, "mission upload timed out", link)
                 else:
                     self._request_item(link, up, now)
 
@@ -915,9 +548,9 @@ class MavlinkEndpoint:
         if not self.links:
             return
         while gcs.reached:
-            self._send_all(self._mav.mission_item_reached_encode(gcs.reached.pop(0)))
+            self._links.send_all(self._links.mav.mission_item_reached_encode(gcs.reached.pop(0)))
         if gcs.mission_current != self._mission_current_sent:
-            self._send_all(self._msg_mission_current(now))
+            self._links.send_all(self._msg_mission_current(now))
 
     # ------------------------------------------------------------------------------------- parameters
 
@@ -940,7 +573,7 @@ class MavlinkEndpoint:
         link.param_credit = min(link.param_credit + self.param_stream_hz / self._tick_hz, 10.0)  # <= 10 a tick
         while link.param_credit >= 1.0 and link.param_next is not None:
             link.param_credit -= 1.0
-            self._send(link, self._param_value(link.mav, link.param_next))
+            self._links.send(link, self._param_value(link.mav, link.param_next))
             link.param_next += 1
             if link.param_next >= self.params.count:
                 link.param_next = None
@@ -953,17 +586,17 @@ class MavlinkEndpoint:
         if index < 0:
             name = msg.param_id
             if len(name) >= PARAM_ID_BYTES:  # a 16-byte id is a truncated longer name: never answer another one
-                self._statustext(_SEV_WARNING, name_too_long(name), link)
+                self._links.statustext(_SEV_WARNING, name_too_long(name), link)
                 return
             found = p.index_of(name)
             if found is None:
-                self._statustext(_SEV_WARNING, f"unknown parameter {name}", link)
+                self._links.statustext(_SEV_WARNING, f"unknown parameter {name}", link)
                 return
             index = found
         if index >= p.count:
-            self._statustext(_SEV_WARNING, f"parameter index {index} out of range (0..{p.count - 1})", link)
+            self._links.statustext(_SEV_WARNING, f"parameter index {index} out of range (0..{p.count - 1})", link)
             return
-        self._send(link, self._param_value(link.mav, index))
+        self._links.send(link, self._param_value(link.mav, index))
 
     def _on_param_set(self, link: Link, msg: Any, now: float) -> None:
         p = self.params
@@ -983,7 +616,7 @@ class MavlinkEndpoint:
         earlier set of the vehicle is still being saved, the echo waits for that save like a confirmation would:
         the value it carries may be that earlier, not yet saved, one."""
         self.counters.param_rejected += 1
-        self._statustext(_SEV_WARNING, rejection.reason, link)
+        self._links.statustext(_SEV_WARNING, rejection.reason, link)
         p = self.params
         if rejection.index >= 0 and p is not None:
             self._echoes.append((p.revision, rejection.index, p.value(rejection.index), "", link, False))
@@ -1002,7 +635,7 @@ class MavlinkEndpoint:
             except Exception as exc:  # noqa: BLE001  the worker died or the loader raised: refuse, say why
                 result = Rejection(pending.spec.name, pending.index,
                                    f"{pending.spec.name}: validation failed ({type(exc).__name__})")
-                self._worker_failed(exc)
+                self._offload.failed(exc)
             self._finish_set(link, result)
         while self._set_queue and self._validating is None:
             link, name, value, ptype = self._set_queue.popleft()
@@ -1010,19 +643,19 @@ class MavlinkEndpoint:
             if isinstance(checked, Rejection):
                 self._reject_set(link, checked)
                 continue
-            if self._executor is None:
+            if self._offload.inline:
                 self._finish_set(link, p.validate(checked))
             else:
-                fut = self._executor.submit(validate_data, checked.data, tuple(p.cfg.sources))
+                fut = self._offload.submit(validate_data, checked.data, tuple(p.cfg.sources))
                 self._validating = (link, checked, fut)
         if self._saving is not None and self._saving[1].done():
             revision, fut = self._saving
             self._saving = None
             exc = fut.exception()
             if exc is not None:
-                self._statustext(_SEV_WARNING, f"parameter save failed ({type(exc).__name__}: {exc}): the value "
+                self._links.statustext(_SEV_WARNING, f"parameter save failed ({type(exc).__name__}: {exc}): the value "
                                  "is in use but not saved nor confirmed; retrying")
-                self._worker_failed(exc)
+                self._offload.failed(exc)
                 self._save_retry_s = now + 1.0
             else:
                 self._saved_revision = revision
@@ -1030,11 +663,6 @@ class MavlinkEndpoint:
                 self._send_echoes()
         if self._saved_revision < p.revision and now >= self._save_retry_s:
             self._save()
-
-    def _worker_failed(self, exc: BaseException) -> None:
-        if isinstance(exc, BrokenExecutor) and self._executor is not None:
-            self._executor = _make_executor("thread")
-            self._event("parameter worker process died: using a thread")
 
     def _finish_set(self, link: Link, result: ValidatedSet | Rejection) -> None:
         """An accepted set is committed and applied now; its PARAM_VALUE (the client's confirmation) goes out only
@@ -1066,11 +694,11 @@ class MavlinkEndpoint:
         while q and q[0][0] <= self._saved_revision:
             _, index, value, note, link, to_all = q.popleft()
             if to_all:
-                self._send_all(self._param_value(self._mav, index, value))
+                self._links.send_all(self._param_value(self._links.mav, index, value))
             elif link in self.links:
-                self._send(link, self._param_value(link.mav, index, value))
+                self._links.send(link, self._param_value(link.mav, index, value))
             if note and link in self.links:
-                self._statustext(_SEV_INFO, note, link)
+                self._links.statustext(_SEV_INFO, note, link)
 
     def _save(self) -> None:
         """Persist the newest revision (debounced: one write in flight; the next one takes all that came since)."""
@@ -1078,11 +706,11 @@ class MavlinkEndpoint:
         if p is None or p.overlay_path is None or self._saving is not None:
             return
         revision, overrides = p.snapshot()
-        if self._executor is None:
+        if self._offload.inline:
             try:
                 p.save(overrides)
             except OSError as exc:
-                self._statustext(_SEV_WARNING, f"parameter save failed ({exc}): the value is in use but not saved "
+                self._links.statustext(_SEV_WARNING, f"parameter save failed ({exc}): the value is in use but not saved "
                                  "nor confirmed; retrying")
                 self._save_retry_s = self.stack.now_s() + 1.0
                 return
@@ -1090,7 +718,7 @@ class MavlinkEndpoint:
             self.saves += 1
             self._send_echoes()
             return
-        self._saving = (revision, self._executor.submit(save_overlay, p.overlay_path, overrides))
+        self._saving = (revision, self._offload.submit(save_overlay, p.overlay_path, overrides))
 
     def _apply(self, result: ValidatedSet) -> str:
         """Make a committed value take effect where it can now; returns a note for the GCS ('' if live)."""
@@ -1111,7 +739,7 @@ class MavlinkEndpoint:
             return ""
         if path[0] == "mavlink" and spec.apply == "live":
             self.heartbeat_timeout_s = cfg.mavlink.heartbeat_timeout_s
-            self.max_messages_per_tick = cfg.mavlink.max_messages_per_tick
+            self._links.max_messages_per_tick = cfg.mavlink.max_messages_per_tick
             if self.gcs is not None:
                 self.gcs.apply_config(cfg)
             return ""
@@ -1139,11 +767,11 @@ class MavlinkEndpoint:
         except CommandRefused as exc:
             self.counters.bad_command += 1
             result, text, after = M.MAV_RESULT_DENIED, f"{_command_name(cmd)} refused: {exc}", None
-        self._ack(link, msg, cmd, result)
+        self._links.ack(link, msg, cmd, result)
         if after is not None:
             after()
         if text:
-            self._statustext(_SEV_WARNING if result != M.MAV_RESULT_ACCEPTED else _SEV_INFO, text, link)
+            self._links.statustext(_SEV_WARNING if result != M.MAV_RESULT_ACCEPTED else _SEV_INFO, text, link)
 
     def _cmd_unsupported(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
         return M.MAV_RESULT_UNSUPPORTED, "", None
@@ -1336,7 +964,7 @@ class MavlinkEndpoint:
             link.interval_s[mid] = max(interval_us * 1e-6, self.min_stream_interval_s)
         else:
             return M.MAV_RESULT_DENIED, "", None
-        link.next_t[mid] = now
+        link.streams.next_t[mid] = now
         return M.MAV_RESULT_ACCEPTED, "", None
 
     def _cmd_get_interval(self, link: Link, p: tuple, now: float) -> tuple[int, str, Callable[[], None]]:
@@ -1348,14 +976,14 @@ class MavlinkEndpoint:
             us = -1 if iv is None else round(iv * 1e6)
         else:
             us = 0  # not available
-        return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, link.mav.message_interval_encode(mid, us))
+        return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, link.mav.message_interval_encode(mid, us))
 
     def _cmd_request_message(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
         mid = _int(p, 0, "message id", 0, 0xFFFFFF)
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, self._msg_autopilot_version())
+            return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._msg_autopilot_version())
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, self._msg_heartbeat(now))
+            return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._msg_heartbeat(now))
         if mid == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
             return self._cmd_get_interval(link, (p[1],) + p[2:], now)
         if mid in self._stream_senders:
@@ -1364,24 +992,24 @@ class MavlinkEndpoint:
         return M.MAV_RESULT_UNSUPPORTED, "", None
 
     def _cmd_request_version(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
-        return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, self._msg_autopilot_version())
+        return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._msg_autopilot_version())
 
     def _cmd_get_home(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
-        return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, self._msg_home_position(now))
+        return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._msg_home_position(now))
 
     def _on_set_mode(self, link: Link, msg: Any, now: float) -> None:
         """Legacy SET_MODE: ACKed as COMMAND_ACK(command = SET_MODE's message id), as ArduPilot does."""
         if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self._ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
+            self._links.ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
             return
         mode = mode_from_custom_mode(msg.custom_mode)
         if mode is None:
             result, text = M.MAV_RESULT_DENIED, f"custom_mode 0x{msg.custom_mode:08x} not supported"
         else:
             result, text, _ = self._mode(mode, now)
-        self._ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, result)
+        self._links.ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, result)
         if text:
-            self._statustext(_SEV_WARNING, text, link)
+            self._links.statustext(_SEV_WARNING, text, link)
 
     # --------------------------------------------------------------------------------------- offboard
     # A setpoint stream has no acknowledgement: a setpoint that cannot be used is dropped, counted (bad_setpoint)
@@ -1390,11 +1018,11 @@ class MavlinkEndpoint:
 
     def _drop_setpoint(self, link: Link, reason: str, now: float) -> None:
         self.counters.bad_setpoint += 1
-        self._warn_limited(link, reason, now)
+        self._links.warn_limited(link, reason, now)
 
     def _on_position_target_local(self, link: Link, msg: Any, now: float) -> None:
         if self.gcs is None:
-            self._warn_once(link, "pos", "SET_POSITION_TARGET ignored: not flown from a ground station")
+            self._links.warn_once(link, "pos", "SET_POSITION_TARGET ignored: not flown from a ground station")
             return
         frame = msg.coordinate_frame
         mask = msg.type_mask
@@ -1429,7 +1057,7 @@ class MavlinkEndpoint:
 
     def _on_position_target_global(self, link: Link, msg: Any, now: float) -> None:
         if self.gcs is None:
-            self._warn_once(link, "pos", "SET_POSITION_TARGET ignored: not flown from a ground station")
+            self._links.warn_once(link, "pos", "SET_POSITION_TARGET ignored: not flown from a ground station")
             return
         frame = msg.coordinate_frame
         kind = _GLOBAL_FRAMES.get(frame)
@@ -1470,7 +1098,7 @@ class MavlinkEndpoint:
         thrust 0..1; body rates are not followed (type_mask must ignore them or they are ignored anyway: the
         attitude loop tracks angles)."""
         if self.gcs is None:
-            self._warn_once(link, "att", "SET_ATTITUDE_TARGET ignored: not flown from a ground station")
+            self._links.warn_once(link, "att", "SET_ATTITUDE_TARGET ignored: not flown from a ground station")
             return
         if msg.type_mask & 128:  # attitude ignored: nothing this vehicle can follow
             self._drop_setpoint(link, "attitude setpoint refused: attitude ignored by type_mask", now)
@@ -1487,17 +1115,6 @@ class MavlinkEndpoint:
         ok, reason = self.gcs.attitude_setpoint(now, roll, pitch, float(msg.thrust))
         if not ok:
             self._drop_setpoint(link, reason, now)
-
-    def _warn_once(self, link: Link, key: str, text: str) -> None:
-        if key not in link.warned:
-            link.warned.add(key)
-            self._statustext(_SEV_WARNING, text, link)
-
-    def _warn_limited(self, link: Link, text: str, now: float) -> None:
-        """A refusal said at most once a second per link (a flood of bad input must not become a flood of text)."""
-        if now >= link.next_warning_s:
-            link.next_warning_s = now + 1.0
-            self._statustext(_SEV_WARNING, text, link)
 
     # ---------------------------------------------------------------------------------------- missions
 
@@ -1519,17 +1136,17 @@ class MavlinkEndpoint:
         if msg.count > 512:
             self._mission_ack(link, partner, M.MAV_MISSION_NO_SPACE, mtype)
             return
-        up = _Upload(partner, msg.count)
+        up = Upload(partner, msg.count)
         link.upload = up
         self._request_item(link, up, now)
 
-    def _request_item(self, link: Link, up: _Upload, now: float) -> None:
+    def _request_item(self, link: Link, up: Upload, now: float) -> None:
         up.t_request = now
-        self._send(link, link.mav.mission_request_int_encode(up.partner[0], up.partner[1], up.next_seq,
+        self._links.send(link, link.mav.mission_request_int_encode(up.partner[0], up.partner[1], up.next_seq,
                                                              M.MAV_MISSION_TYPE_MISSION))
 
     def _mission_ack(self, link: Link, partner: tuple[int, int], result: int, mission_type: int) -> None:
-        self._send(link, link.mav.mission_ack_encode(partner[0], partner[1], result, mission_type))
+        self._links.send(link, link.mav.mission_ack_encode(partner[0], partner[1], result, mission_type))
 
     def _on_mission_item(self, link: Link, msg: Any, now: float) -> None:
         up = link.upload
@@ -1548,7 +1165,7 @@ class MavlinkEndpoint:
             link.upload = None
             self.counters.bad_mission_item += 1
             self._mission_ack(link, up.partner, error, M.MAV_MISSION_TYPE_MISSION)
-            self._statustext(_SEV_WARNING, f"mission refused: item {msg.seq} (command {raw[1]}, frame {raw[0]}): "
+            self._links.statustext(_SEV_WARNING, f"mission refused: item {msg.seq} (command {raw[1]}, frame {raw[0]}): "
                                            f"{reason}", link)
             return
         up.raw.append(_storable(raw))
@@ -1563,7 +1180,7 @@ class MavlinkEndpoint:
         if not ok:  # each item passed on its own above: this is a second line of defence
             self.counters.bad_mission_item += 1
             self._mission_ack(link, up.partner, M.MAV_MISSION_INVALID, M.MAV_MISSION_TYPE_MISSION)
-            self._statustext(_SEV_WARNING, reason, link)
+            self._links.statustext(_SEV_WARNING, reason, link)
             return
         self._mission_raw = up.raw
         self._mission_ack(link, up.partner, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION)
@@ -1637,7 +1254,7 @@ class MavlinkEndpoint:
     def _on_mission_request_list(self, link: Link, msg: Any, now: float) -> None:
         mtype = msg.mission_type
         count = len(self._mission_raw) if mtype == M.MAV_MISSION_TYPE_MISSION else 0  # no fence, no rally
-        self._send(link, link.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), count, mtype))
+        self._links.send(link, link.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), count, mtype))
 
     def _on_mission_request(self, link: Link, msg: Any, now: float) -> None:
         mtype = msg.mission_type
@@ -1654,7 +1271,7 @@ class MavlinkEndpoint:
             scale = 1e-7 if frame in _GLOBAL_FRAMES else 1e-4
             out = link.mav.mission_item_encode(partner[0], partner[1], msg.seq, frame, command, current,
                                                autocontinue, p1, p2, p3, p4, x * scale, y * scale, z, mtype)
-        self._send(link, out)
+        self._links.send(link, out)
 
     def _on_mission_clear_all(self, link: Link, msg: Any, now: float) -> None:
         partner = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -1669,7 +1286,7 @@ class MavlinkEndpoint:
         if self.gcs is None:
             return
         if self.gcs.set_current(msg.seq, now, self.stack):
-            self._send_all(self._msg_mission_current(now))
+            self._links.send_all(self._msg_mission_current(now))
 
     # ------------------------------------------------------------------------------------- small ones
 
@@ -1678,7 +1295,6 @@ class MavlinkEndpoint:
 
     def _on_heartbeat(self, link: Link, msg: Any, now: float) -> None:
         """A heartbeat that passed the gate (an allowed system id, whatever its MAV_TYPE) is the GCS link alive."""
-        link.last_gcs_s = now
         self._gcs_seen_s = now
         if self.gcs_lost:
             self.gcs_lost = False
@@ -1693,16 +1309,16 @@ class MavlinkEndpoint:
         payload = bytearray(251)
         struct.pack_into("<HBBBBBBI", payload, 0, (seq + 1) & 0xFFFF, session, _FTP_NAK, 1, opcode, 0, 0, 0)
         payload[12] = _FTP_ERR_UNKNOWN_COMMAND
-        self._send(link, link.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
+        self._links.send(link, link.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
                                                                 list(payload)))
 
     def _on_timesync(self, link: Link, msg: Any, now: float) -> None:
         if msg.tc1 == 0:
-            self._send(link, link.mav.timesync_encode(int(now * 1e9), msg.ts1))
+            self._links.send(link, link.mav.timesync_encode(int(now * 1e9), msg.ts1))
 
     def _on_ping(self, link: Link, msg: Any, now: float) -> None:
         if msg.target_system == 0:
-            self._send(link, link.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
+            self._links.send(link, link.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
                                                   msg.get_srcComponent()))
 
     # ----------------------------------------------------------------------------------------- streams
@@ -1710,16 +1326,16 @@ class MavlinkEndpoint:
     def _streams(self, link: Link, now: float) -> None:
         """Queue the streams that are due (absolute schedule), then send at most max_stream_sends_per_tick: a
         tick where many streams fall due spreads them over the next ticks instead of taking one long slot."""
-        q = link.outq
+        q = link.streams.outq
         for mid, interval in link.interval_s.items():
             if interval is None:
                 continue
-            due = link.next_t[mid]
+            due = link.streams.next_t[mid]
             if now < due:
                 continue
             # after a gap, restart from now rather than sending a burst
             nxt = due + interval
-            link.next_t[mid] = nxt if nxt > now else now + interval
+            link.streams.next_t[mid] = nxt if nxt > now else now + interval
             if len(q) < _OUTQ_MAX:
                 out = self._built.get(mid)
                 if out is None:
@@ -1730,7 +1346,7 @@ class MavlinkEndpoint:
                     q.append(out)
         n = self.max_stream_sends_per_tick
         while q and n > 0:
-            self._send(link, q.popleft())
+            self._links.send(link, q.popleft())
             n -= 1
 
     def _send_stream(self, link: Link, mid: int, now: float) -> None:
@@ -1738,16 +1354,12 @@ class MavlinkEndpoint:
         out = self._stream_senders[mid](now)
         if isinstance(out, list):
             for msg in out:
-                self._send(link, msg)
+                self._links.send(link, msg)
         elif out is not None:
-            self._send(link, out)
+            self._links.send(link, out)
 
     def _boot_ms(self, now: float) -> int:
         return int((now - self._t_boot_s) * 1000.0) & 0xFFFFFFFF
-
-    @property
-    def _mav(self) -> Any:
-        return self.links[0].mav
 
     def _msg_heartbeat(self, now: float) -> Any:
         st = self.stack
@@ -1779,7 +1391,7 @@ class MavlinkEndpoint:
             status = M.MAV_STATE_CRITICAL
         else:
             status = M.MAV_STATE_ACTIVE
-        return self._mav.heartbeat_encode(self.mav_type, M.MAV_AUTOPILOT_GENERIC, base, mode, status, 3)
+        return self._links.mav.heartbeat_encode(self.mav_type, M.MAV_AUTOPILOT_GENERIC, base, mode, status, 3)
 
     def _pose_fresh(self, now: float) -> bool:
         st = self.stack
@@ -1808,7 +1420,7 @@ class MavlinkEndpoint:
                    | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
         present = (sensors | S.MAV_SYS_STATUS_SENSOR_VISION_POSITION | control | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
                    | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_PREARM_CHECK)
-        if self.tlog is not None:
+        if self._links.tlog is not None:
             present |= S.MAV_SYS_STATUS_LOGGING
         enabled = present & ~(control | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
         if st.armed:
@@ -1828,7 +1440,7 @@ class MavlinkEndpoint:
             health |= S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
         if st.ready and (st.armed or not st.prearm_reasons()):  # what arming would check now, not only readiness
             health |= S.MAV_SYS_STATUS_PREARM_CHECK
-        if self.tlog is not None:
+        if self._links.tlog is not None:
             health |= S.MAV_SYS_STATUS_LOGGING
         return present, enabled, health
 
@@ -1844,7 +1456,7 @@ class MavlinkEndpoint:
         present, enabled, health = self.health(now)
         c = self.counters
         errors = c.bad_crc + c.garbage + c.malformed + c.truncated
-        return self._mav.sys_status_encode(present, enabled, health, load, 65535, -1, -1, 0, min(errors, 65535),
+        return self._links.mav.sys_status_encode(present, enabled, health, load, 65535, -1, -1, 0, min(errors, 65535),
                                            min(st.imu.total_failures, 65535), min(att.overruns, 65535),
                                            min(pos.overruns, 65535), min(st.mocap.counters.bad_crc, 65535))
 
@@ -1852,19 +1464,19 @@ class MavlinkEndpoint:
         st = self.stack
         roll, pitch, yaw = frames.euler_ned_from_nwu(st.euler)
         p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
-        return self._mav.attitude_encode(self._boot_ms(now), roll, pitch, yaw, p, q, r)
+        return self._links.mav.attitude_encode(self._boot_ms(now), roll, pitch, yaw, p, q, r)
 
     def _msg_attitude_quaternion(self, now: float) -> Any:
         st = self.stack
         w, x, y, z = frames.quat_ned_from_nwu(st.estimator.q)
         p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
-        return self._mav.attitude_quaternion_encode(self._boot_ms(now), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0])
+        return self._links.mav.attitude_quaternion_encode(self._boot_ms(now), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0])
 
     def _msg_local_position(self, now: float) -> Any:
         st = self.stack
         x, y, z = frames.ned_from_nwu(st.position_m)
         vx, vy, vz = frames.ned_from_nwu(st.velocity_mps)
-        return self._mav.local_position_ned_encode(self._boot_ms(now), x, y, z, vx, vy, vz)
+        return self._links.mav.local_position_ned_encode(self._boot_ms(now), x, y, z, vx, vy, vz)
 
     def _msg_global_position(self, now: float) -> Any:
         st = self.stack
@@ -1872,7 +1484,7 @@ class MavlinkEndpoint:
         pos = st.position_m
         lat, lon, alt = frames.global_from_local(pos, lat0, lon0, alt0)
         vx, vy, vz = frames.ned_from_nwu(st.velocity_mps)
-        return self._mav.global_position_int_encode(
+        return self._links.mav.global_position_int_encode(
             self._boot_ms(now), _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0), _i32(pos[2] * 1000.0),
             _i16(vx * 100.0), _i16(vy * 100.0), _i16(vz * 100.0), frames.heading_cdeg(st.yaw_rad))
 
@@ -1883,12 +1495,12 @@ class MavlinkEndpoint:
         thrust = st.thrust_n
         t_max = st.cfg.vehicle.thrust_max_n
         throttle = _clamp_int(100.0 * sum(thrust) / (len(thrust) * t_max), 0, 100) if st.armed else 0
-        return self._mav.vfr_hud_encode(ground, ground, frames.heading_deg(st.yaw_rad), throttle,
+        return self._links.mav.vfr_hud_encode(ground, ground, frames.heading_deg(st.yaw_rad), throttle,
                                         self.home[2] + st.position_m[2], vz)
 
     def _msg_battery(self, now: float) -> Any:
         # no battery monitor on this vehicle: every value "unknown" (cells UINT16_MAX, current -1)
-        return self._mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_UNKNOWN, 32767,
+        return self._links.mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_UNKNOWN, 32767,
                                                [65535] * 10, -1, -1, -1, -1)
 
     def _landed_state(self) -> int:
@@ -1905,11 +1517,11 @@ class MavlinkEndpoint:
         return M.MAV_LANDED_STATE_IN_AIR
 
     def _msg_extended_sys_state(self, now: float) -> Any:
-        return self._mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
+        return self._links.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
 
     def _msg_home_position(self, now: float) -> Any:
         lat0, lon0, alt0 = self.home
-        return self._mav.home_position_encode(_i32(lat0 * 1e7), _i32(lon0 * 1e7), _i32(alt0 * 1000.0), 0.0, 0.0, 0.0,
+        return self._links.mav.home_position_encode(_i32(lat0 * 1e7), _i32(lon0 * 1e7), _i32(alt0 * 1000.0), 0.0, 0.0, 0.0,
                                               [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(now * 1e6))
 
     def _msg_mission_current(self, now: float) -> Any:
@@ -1926,14 +1538,14 @@ class MavlinkEndpoint:
         else:
             state = M.MISSION_STATE_NOT_STARTED
         self._mission_current_sent = gcs.mission_current
-        return self._mav.mission_current_encode(gcs.mission_current, n, state, 1 if gcs.mode == MISSION else 0)
+        return self._links.mav.mission_current_encode(gcs.mission_current, n, state, 1 if gcs.mode == MISSION else 0)
 
     def _msgs_debug_vect(self, now: float) -> list[Any]:
         """The sliding variables (4) of both loops, in MAVLink axes (frames.*_axes_*): ATT_S and POS_S (s),
         ATT_EPS/POS_EPS (eps) every time; ATT_SINT, ATT_SDOT, ATT_U, ATT_SAT and the POS_ ones every 5th time."""
         st = self.stack
         t_us = int((now - self._t_boot_s) * 1e6)
-        mav = self._mav
+        mav = self._links.mav
         out = []
         groups = [("s", "S"), ("eps", "EPS")]
         self._debug_round = (self._debug_round + 1) % 5
@@ -1951,7 +1563,7 @@ class MavlinkEndpoint:
     def _msg_servo_output(self, now: float) -> Any:
         pulses = [_clamp_int(p, 0, 65535) for p in self.stack.pulses_us[:16]]
         pulses += [0] * (16 - len(pulses))
-        return self._mav.servo_output_raw_encode(int((now - self._t_boot_s) * 1e6) & 0xFFFFFFFF, 0, *pulses)
+        return self._links.mav.servo_output_raw_encode(int((now - self._t_boot_s) * 1e6) & 0xFFFFFFFF, 0, *pulses)
 
     def _msg_odometry(self, now: float) -> Any:
         st = self.stack
@@ -1959,7 +1571,7 @@ class MavlinkEndpoint:
         x, y, z = frames.ned_from_nwu(st.position_m)
         v_body = frames.frd_from_flu(quat_rotate_inv(q_nwu, st.velocity_mps))
         p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
-        return self._mav.odometry_encode(int((now - self._t_boot_s) * 1e6), M.MAV_FRAME_LOCAL_NED,
+        return self._links.mav.odometry_encode(int((now - self._t_boot_s) * 1e6), M.MAV_FRAME_LOCAL_NED,
                                          M.MAV_FRAME_BODY_FRD, x, y, z, list(frames.quat_ned_from_nwu(q_nwu)),
                                          v_body[0], v_body[1], v_body[2], p, q, r, _COV_UNKNOWN, _COV_UNKNOWN, 0,
                                          M.MAV_ESTIMATOR_TYPE_MOCAP, 100)
@@ -1970,7 +1582,7 @@ class MavlinkEndpoint:
         ax, ay, az = frames.frd_from_flu(st.last_accel)
         p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
         nan = math.nan
-        return self._mav.highres_imu_encode(int((now - self._t_boot_s) * 1e6), ax, ay, az, p, q, r, nan, nan, nan,
+        return self._links.mav.highres_imu_encode(int((now - self._t_boot_s) * 1e6), ax, ay, az, p, q, r, nan, nan, nan,
                                             nan, nan, nan, nan, 0b111111, 0)
 
     def _msg_attitude_target(self, now: float) -> Any:
@@ -1981,7 +1593,7 @@ class MavlinkEndpoint:
         p, qr, r = frames.frd_from_flu((sp.roll_rate_rads, sp.pitch_rate_rads, sp.yaw_rate_rads))
         u1_max = st.cfg.control.position.u1_max_mps2
         thrust = max(0.0, min(1.0, sp.u1_mps2 / u1_max))
-        return self._mav.attitude_target_encode(self._boot_ms(now), 0, list(q), p, qr, r, thrust)
+        return self._links.mav.attitude_target_encode(self._boot_ms(now), 0, list(q), p, qr, r, thrust)
 
     def _msg_position_target(self, now: float) -> Any:
         """What the position loop tracks (position, velocity, acceleration feed-forward, yaw), local NED."""
@@ -1990,7 +1602,7 @@ class MavlinkEndpoint:
         vx, vy, vz = frames.ned_from_nwu(sp.velocity_mps)
         ax, ay, az = frames.ned_from_nwu(sp.accel_mps2)
         ignore_yaw_rate = 2048
-        return self._mav.position_target_local_ned_encode(self._boot_ms(now), M.MAV_FRAME_LOCAL_NED,
+        return self._links.mav.position_target_local_ned_encode(self._boot_ms(now), M.MAV_FRAME_LOCAL_NED,
                                                           ignore_yaw_rate, x, y, z, vx, vy, vz, ax, ay, az,
                                                           frames.yaw_ned_from_nwu(sp.yaw_rad), 0.0)
 
@@ -2002,21 +1614,7 @@ class MavlinkEndpoint:
                 | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
         major, minor, patch = VERSION
         sw = (major << 24) | (minor << 16) | (patch << 8) | 255  # FIRMWARE_VERSION_TYPE_OFFICIAL
-        return self._mav.autopilot_version_encode(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.uid)
-
-
-def _make_executor(kind: str) -> Any:
-    """'process' (default: from_dict's milliseconds of Python hold no lock the flight loop needs, see worker.py),
-    'thread' (shares the GIL: the loop may wait up to the interpreter's switch interval) or 'inline' (None)."""
-    if kind == "inline":
-        return None
-    if kind == "thread":
-        return ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavlink-params")
-    if kind != "process":
-        raise ValueError(f"param_worker {kind!r}: expected 'process', 'thread' or 'inline'")
-    worker = ProcessWorker()
-    worker.start()
-    return worker
+        return self._links.mav.autopilot_version_encode(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.uid)
 
 
 def attach_endpoint(stack: Any, cfg: Any, *, links: Sequence[str] | None = None,
@@ -2047,13 +1645,6 @@ def attach_endpoint(stack: Any, cfg: Any, *, links: Sequence[str] | None = None,
     for fileobj, handler in endpoint.readers():
         stack.scheduler.add_reader(fileobj, handler)
     return endpoint
-
-
-def _reset_parser(mav: Any) -> None:
-    """Empty pymavlink's parser buffer (its idle state: expecting a header)."""
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = M.HEADER_LEN_V1 + 2
 
 
 def _raw_item(msg: Any, is_int: bool) -> tuple:

@@ -1,12 +1,13 @@
 """A kernel socket filter (classic BPF, Linux SO_ATTACH_FILTER) that drops MAVLink datagrams from system ids
 outside an allowed set before they are queued on the socket.
 
-Why: the endpoint's own header pre-filter (`endpoint._prefilter`) costs a recv per datagram (~2 µs in CPython
+Why: the endpoint's own header pre-filter (`links.Links._prefilter`) costs a recv per datagram (~2 µs in CPython
 here, several times that on a Raspberry Pi). A flood faster than that, or one that arrives while the flight
 process is not scheduled, fills the socket's receive buffer, and the kernel then drops whatever comes next: the
 ground station's heartbeats too (44 % of all datagrams were lost that way under a 20 kHz flood from system id 66).
 With this filter attached the stranger's datagrams never take buffer space, so the ground station's get through
-whatever the flood's rate. The endpoint attaches it only while a flood is going on (see `endpoint._flood_guard`).
+whatever the flood's rate. The endpoint attaches it only while a flood is going on (`FloodGuard`, one per UDP
+link).
 
 The program looks at the UDP payload (for a UDP socket the filter sees the UDP header first: payload at byte 8):
 MAVLink 2 (magic 0xFD) has the sender's system id at payload byte 5, MAVLink 1 (0xFE) at byte 3. A datagram
@@ -22,7 +23,8 @@ import ctypes
 import socket
 import struct
 import sys
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
+from typing import Any
 
 _SO_ATTACH_FILTER = 26
 _SO_DETACH_FILTER = 27
@@ -42,6 +44,13 @@ _ACCEPT_BYTES = 0x40000  # more than any datagram: keep it whole
 
 #: Allowed ids per program at most (jump offsets are 8 bits).
 MAX_IDS = 200
+
+#: Strangers' datagrams per position tick (~7.7 kHz at 120 Hz) that attach the kernel filter; it is released when
+#: the flood, as far as the filter's 1-in-64 sample shows, has fallen below a quarter of that for 2 s.
+FLOOD_PER_TICK = 64
+_FLOOD_RELEASE_S = 2.0
+_FLOOD_SAMPLE_LOG2 = 6  # the attached filter still passes 1 in 64 strangers' datagrams (to see the flood go on)
+_KERNEL_DROPS_PERIOD_S = 1.0
 
 
 def sysid_filter(allowed: Iterable[int], sample_log2: int = 6) -> list[tuple[int, int, int, int]]:
@@ -131,3 +140,60 @@ def kernel_drops(sock: socket.socket) -> int | None:
     if len(raw) < size:
         return None
     return struct.unpack_from("I", raw, 4 * _SK_MEMINFO_DROPS)[0]
+
+
+class FloodGuard:
+    """The flood guard of one UDP link's socket. The header pre-filter counts the strangers' datagrams it reads
+    (`seen`); once per position tick `once_per_tick` attaches the kernel filter when more than FLOOD_PER_TICK
+    arrived since the last tick, releases it when the flood is over, and adds the socket's kernel drops to the
+    endpoint's `kernel_dropped` once a second.
+
+    sock: the link's receive socket. url: the link's name (for the events). allowed_ids: the ground stations'
+    system ids (what the filter lets through). tick_hz: the position loop's rate (Hz)."""
+
+    def __init__(self, sock: socket.socket, url: str, allowed_ids: Iterable[int], tick_hz: float):
+        self._sock = sock
+        self._url = url
+        self._allowed = tuple(allowed_ids)
+        self._release_hz = FLOOD_PER_TICK * tick_hz / 4  # the flood is over below this rate (datagrams/s)
+        self.seen = 0  # datagrams from other system ids read from the socket
+        self._mark = 0  # `seen` at the last position tick
+        self.attached = False  # the kernel socket filter is attached
+        self._failed = False  # this system refused it: do not try again
+        self._window = 0  # strangers seen since the filter's last release check
+        self._release_check_s = 0.0
+        self._drops_seen: int | None = None  # the socket's drop counter when last read
+        self._next_drops_s = 0.0
+
+    def once_per_tick(self, now: float, counters: Any, event: Callable[[str], None]) -> None:
+        """Attach or release the filter as the flood starts or ends (said as an event; `counters.floods` counts
+        the starts); add new kernel drops to `counters.kernel_dropped`."""
+        seen = self.seen - self._mark
+        self._mark = self.seen
+        sock = self._sock
+        if not self.attached:
+            if seen >= FLOOD_PER_TICK and not self._failed:
+                if attach(sock, sysid_filter(self._allowed, _FLOOD_SAMPLE_LOG2)):
+                    self.attached = True
+                    self._window = 0
+                    self._release_check_s = now + _FLOOD_RELEASE_S
+                    counters.floods += 1
+                    event(f"MAVLink flood from other system ids on {self._url}: dropping them in the kernel")
+                else:
+                    self._failed = True
+        else:
+            self._window += seen
+            if now >= self._release_check_s:
+                rate_hz = self._window * (1 << _FLOOD_SAMPLE_LOG2) / _FLOOD_RELEASE_S
+                if rate_hz < self._release_hz:
+                    detach(sock)
+                    self.attached = False
+                    event(f"MAVLink flood on {self._url} over: kernel filter released")
+                self._window = 0
+                self._release_check_s = now + _FLOOD_RELEASE_S
+        drops = kernel_drops(sock) if now >= self._next_drops_s else None
+        if drops is not None:
+            self._next_drops_s = now + _KERNEL_DROPS_PERIOD_S
+            if self._drops_seen is not None:
+                counters.kernel_dropped += (drops - self._drops_seen) & 0xFFFFFFFF
+            self._drops_seen = drops
