@@ -63,7 +63,6 @@ from __future__ import annotations
 import collections
 import math
 import struct
-import zlib
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future
 from pathlib import Path
@@ -71,24 +70,20 @@ from typing import Any
 
 from flightstack.mavlink import frames
 
-from flightstack.rotation import euler_to_quat, quat_to_euler
+from flightstack.rotation import quat_to_euler
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.common import (
     COMMAND_TYPES as _COMMAND_TYPES,
     GLOBAL_FRAMES as _GLOBAL_FRAMES,
     INT32_MAX,
     SEV_INFO as _SEV_INFO,
-    SEV_NOTICE as _SEV_NOTICE,
     SEV_WARNING as _SEV_WARNING,
     Access,
     CommandRefused,
     EndpointCounters,
     Route,
     build_routes,
-    clamp_int as _clamp_int,
     command_name as _command_name,
-    custom_mode,
-    i16 as _i16,
     i32 as _i32,
     mode_from_custom_mode,
     mode_from_px4,
@@ -119,44 +114,18 @@ from flightstack.mavlink.params import (
     validate_data,
 )
 from flightstack.mavlink.background import Offload, SigningCheckpoint
+from flightstack.mavlink.builders import TelemetryBuilder
 from flightstack.mavlink.links import Link, Links, Upload
 from flightstack.mavlink.signing import SigningState, key_path_for, load_key, state_path_for
-from flightstack.rotation import quat_rotate_inv
+from flightstack.mavlink.telemetry import DEFAULT_STREAMS_HZ, Telemetry, default_intervals  # noqa: F401 (callers)
+from flightstack.mavlink.vehicle_view import VehicleView
 from flightstack.supervise.failsafe import Action
 
-VERSION = (0, 1, 0)  # flightstack version reported in AUTOPILOT_VERSION.flight_sw_version
-
-#: msg id -> (name, default rate in Hz; 0 = off until requested). The order spreads the first sends.
-DEFAULT_STREAMS_HZ: dict[int, tuple[str, float]] = {
-    M.MAVLINK_MSG_ID_SYS_STATUS: ("SYS_STATUS", 1.0),
-    M.MAVLINK_MSG_ID_ATTITUDE: ("ATTITUDE", 20.0),
-    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: ("ATTITUDE_QUATERNION", 10.0),
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: ("LOCAL_POSITION_NED", 20.0),
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: ("GLOBAL_POSITION_INT", 5.0),
-    M.MAVLINK_MSG_ID_VFR_HUD: ("VFR_HUD", 4.0),
-    M.MAVLINK_MSG_ID_BATTERY_STATUS: ("BATTERY_STATUS", 1.0),
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: ("EXTENDED_SYS_STATE", 1.0),
-    M.MAVLINK_MSG_ID_HOME_POSITION: ("HOME_POSITION", 0.2),
-    M.MAVLINK_MSG_ID_MISSION_CURRENT: ("MISSION_CURRENT", 1.0),
-    M.MAVLINK_MSG_ID_DEBUG_VECT: ("DEBUG_VECT", 5.0),
-    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: ("SERVO_OUTPUT_RAW", 0.0),
-    M.MAVLINK_MSG_ID_ODOMETRY: ("ODOMETRY", 0.0),
-    M.MAVLINK_MSG_ID_HIGHRES_IMU: ("HIGHRES_IMU", 10.0),
-    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: ("ATTITUDE_TARGET", 10.0),
-    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: ("POSITION_TARGET_LOCAL_NED", 10.0),
-}
-
 _ACTION_LAND = int(Action.LAND)  # a failsafe at least this strong flies the vehicle itself (land, blind descent)
-_OUTQ_MAX = 64  # queued telemetry per link; beyond it due streams are skipped (rates asked beyond capacity)
 _ECHOES_MAX = 256  # confirmations waiting for their save (only grows while saving fails)
 
 FORCE_MAGIC = 21196.0  # ARM_DISARM p2: force (MAVLink spec); QGC's force-arm sends 2989
 QGC_FORCE_ARM = 2989.0
-
-_LANDED = {"on_ground": M.MAV_LANDED_STATE_ON_GROUND, "takeoff": M.MAV_LANDED_STATE_TAKEOFF,
-           "in_air": M.MAV_LANDED_STATE_IN_AIR, "landing": M.MAV_LANDED_STATE_LANDING}
-
-_COV_UNKNOWN = [math.nan] + [0.0] * 20
 
 # FTP (MAVLink file transfer protocol) payload layout: seq u16, session u8, opcode u8, size u8, req_opcode u8,
 # burst_complete u8, padding u8, offset u32, data[239].
@@ -225,17 +194,6 @@ class MavlinkEndpoint:
         self.heartbeat_timeout_s = float(heartbeat_timeout_s)
         self.home = (float(home_lat_deg), float(home_lon_deg), float(home_alt_m))
         self.param_stream_hz = float(param_stream_hz)
-        self.min_stream_interval_s = float(min_stream_interval_s)
-        self.max_stream_sends_per_tick = int(max_stream_sends_per_tick)
-        rates = {name: hz for name, hz in DEFAULT_STREAMS_HZ.values()}
-        for name, hz in (stream_rates_hz or {}).items():
-            if name not in rates:
-                raise ValueError(f"stream_rates_hz: unknown stream {name!r}; expected one of {sorted(rates)}")
-            rates[name] = float(hz)
-        self._default_interval: dict[int, float | None] = {
-            mid: (1.0 / rates[name] if rates[name] > 0.0 else None) for mid, (name, _) in DEFAULT_STREAMS_HZ.items()}
-        if gcs is None:
-            self._default_interval[M.MAVLINK_MSG_ID_MISSION_CURRENT] = None
         self.counters = EndpointCounters()
         self._links = Links(links, self.counters, ids=(self.system_id, self.component_id),
                             gcs_system_ids=self.gcs_system_ids, max_messages_per_tick=max_messages_per_tick,
@@ -244,13 +202,15 @@ class MavlinkEndpoint:
         self._links.connect(self._handle)
         self._offload = Offload(param_worker, self._event)
         self._signing = SigningCheckpoint(self._offload, self._links.statustext)
+        self._view = VehicleView(stack)
+        self._builder = TelemetryBuilder(self._links, self._view, gcs, self.counters, system_id=self.system_id,
+                                         home=self.home, logging=tlog_path is not None)
+        intervals = default_intervals(stream_rates_hz, mission_current=gcs is not None)
+        self._telemetry = Telemetry(self._links, self._view, self._builder, default_interval=intervals,
+                                    min_stream_interval_s=min_stream_interval_s,
+                                    max_stream_sends_per_tick=max_stream_sends_per_tick)
         self.gcs_lost = False
         self._gcs_seen_s = -math.inf
-        self._t_boot_s = 0.0
-        self._next_hb_s = 0.0
-        self._hb_att_ticks = -1
-        self.heartbeats_sent = 0
-        self._events_seen = 0
         self._set_queue: collections.deque = collections.deque()
         self._validating: tuple[Link, PendingSet, Future] | None = None
         self._saving: tuple[int, Future] | None = None
@@ -261,16 +221,9 @@ class MavlinkEndpoint:
         self._echoes: collections.deque[tuple[int, int, float, str, Link, bool]] = collections.deque()
         self.saves = 0  # overlay writes completed
         self._mission_raw: list[tuple] = []
-        self._mission_current_sent = -1
-        self._health_prev: tuple[int, int, int, int] | None = None
-        self._load_prev: tuple[float, float] | None = None
         self._cmd_frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT
         cfg = stack.cfg
         self._tick_hz = float(cfg.loops.position_hz)
-        self.mav_type = {4: M.MAV_TYPE_QUADROTOR, 6: M.MAV_TYPE_HEXAROTOR, 8: M.MAV_TYPE_OCTOROTOR}.get(
-            len(cfg.vehicle.motors), M.MAV_TYPE_GENERIC_MULTIROTOR)
-        # AUTOPILOT_VERSION.uid must be nonzero and stable: a hash of the vehicle's name and system id
-        self.uid = zlib.crc32(f"{cfg.vehicle.name}/{self.system_id}".encode()) | (1 << 32)
         # The dispatch tables. Each entry is a Route with its access class; the gate in `_handle` refuses (and
         # counts) AUTHORITY entries from a system id outside gcs_system_ids before any handler runs.
         ro, auth = Access.READ_ONLY, Access.AUTHORITY
@@ -315,27 +268,6 @@ class MavlinkEndpoint:
             "TIMESYNC": Route(self._on_timesync, ro),
             "PING": Route(self._on_ping, ro),
         })
-        self._stream_senders: dict[int, Callable[[float], Any]] = {
-            M.MAVLINK_MSG_ID_SYS_STATUS: self._msg_sys_status,
-            M.MAVLINK_MSG_ID_ATTITUDE: self._msg_attitude,
-            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._msg_attitude_quaternion,
-            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._msg_local_position,
-            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._msg_global_position,
-            M.MAVLINK_MSG_ID_VFR_HUD: self._msg_vfr_hud,
-            M.MAVLINK_MSG_ID_BATTERY_STATUS: self._msg_battery,
-            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._msg_extended_sys_state,
-            M.MAVLINK_MSG_ID_HOME_POSITION: self._msg_home_position,
-            M.MAVLINK_MSG_ID_MISSION_CURRENT: self._msg_mission_current,
-            M.MAVLINK_MSG_ID_DEBUG_VECT: self._msgs_debug_vect,
-            M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self._msg_servo_output,
-            M.MAVLINK_MSG_ID_ODOMETRY: self._msg_odometry,
-            M.MAVLINK_MSG_ID_HIGHRES_IMU: self._msg_highres_imu,
-            M.MAVLINK_MSG_ID_ATTITUDE_TARGET: self._msg_attitude_target,
-            M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self._msg_position_target,
-        }
-        self._debug_round = 0
-        self._built: dict[int, Any] = {}
-
     # ---------------------------------------------------------------------------------------- lifecycle
 
     @classmethod
@@ -354,17 +286,13 @@ class MavlinkEndpoint:
     def open(self) -> None:
         """Create the sockets (non-blocking) and the log; start the parameter worker."""
         now = self.stack.now_s()
-        self._t_boot_s = now
         signing = None
         if self.signing_key is not None:  # before any socket: a bad state file is a start-up error
             kw = {} if self._signing_clock is None else {"clock": self._signing_clock}
             signing = self._signing.state = SigningState(self.signing_key, self._signing_state_path, **kw)
             signing.open()
         self._links.open(signing)
-        for link in self._links.links:
-            for i, (mid, interval) in enumerate(self._default_interval.items()):
-                link.interval_s[mid] = interval
-                link.streams.next_t[mid] = now + 0.007 * i  # spread the first sends over ticks
+        self._telemetry.start(now)
         if self.params is not None:
             self._saved_revision = self.params.revision
         if self.params is not None or (signing is not None and signing.path is not None):
@@ -409,6 +337,10 @@ class MavlinkEndpoint:
     def max_messages_per_tick(self) -> int:
         return self._links.max_messages_per_tick
 
+    @property
+    def heartbeats_sent(self) -> int:
+        return self._telemetry.heartbeats_sent
+
     # --------------------------------------------------------------------------------------------- tick
 
     def on_tick(self, task: Any) -> None:
@@ -420,14 +352,13 @@ class MavlinkEndpoint:
         self._signing.tick(now)
         self._poll_params(now)
         self._gcs_outputs(now)
-        self._forward_events()
+        self._telemetry.forward_events()
         self._supervise(now)
-        if now >= self._next_hb_s:
-            self._heartbeat(now)
-        self._built.clear()  # telemetry built this tick is shared by the links (pack() is per link)
+        self._telemetry.heartbeat(now)
+        self._telemetry.new_tick()
         for link in self.links:
             self._stream_params(link)
-            self._streams(link, now)
+            self._telemetry.streams(link, now)
         self._links.flush_tlog(now)
 
     # ------------------------------------------------------------------------------------------ reading
@@ -499,24 +430,7 @@ class MavlinkEndpoint:
         """An event for the flight log; forwarded as STATUSTEXT at the end of the tick."""
         self.stack.event(text)
 
-    def _forward_events(self) -> None:
-        events = self.stack.events
-        while self._events_seen < len(events):
-            _, text = events[self._events_seen]
-            self._events_seen += 1
-            self._links.statustext(_SEV_NOTICE, text)
-
     # -------------------------------------------------------------------------------------- supervision
-
-    def _heartbeat(self, now: float) -> None:
-        """1 Hz, and only while the attitude loop ticks (a stalled loop must look dead to the GCS)."""
-        self._next_hb_s = now + 1.0
-        ticks = self.stack.attitude_task.stats.ticks
-        if ticks == self._hb_att_ticks:
-            return
-        self._hb_att_ticks = ticks
-        self._links.send_all(self._msg_heartbeat(now))
-        self.heartbeats_sent += 1
 
     def _supervise(self, now: float) -> None:
         if not self.gcs_lost and self._gcs_seen_s > -math.inf and now - self._gcs_seen_s > self.heartbeat_timeout_s:
@@ -549,8 +463,8 @@ class MavlinkEndpoint:
             return
         while gcs.reached:
             self._links.send_all(self._links.mav.mission_item_reached_encode(gcs.reached.pop(0)))
-        if gcs.mission_current != self._mission_current_sent:
-            self._links.send_all(self._msg_mission_current(now))
+        if gcs.mission_current != self._builder.mission_current_sent:
+            self._links.send_all(self._builder.mission_current(now))
 
     # ------------------------------------------------------------------------------------- parameters
 
@@ -954,48 +868,31 @@ class MavlinkEndpoint:
         """SET_MESSAGE_INTERVAL: p1 message id, p2 interval (us; -1 off, 0 the default). This link only."""
         mid = _int(p, 0, "message id", 0, 0xFFFFFF)
         interval_us = _req(p, 1, "interval")
-        if mid not in self._stream_senders:
-            return M.MAV_RESULT_UNSUPPORTED, "", None
-        if interval_us == -1.0:
-            link.interval_s[mid] = None
-        elif interval_us == 0.0:
-            link.interval_s[mid] = self._default_interval[mid]
-        elif interval_us > 0.0:
-            link.interval_s[mid] = max(interval_us * 1e-6, self.min_stream_interval_s)
-        else:
-            return M.MAV_RESULT_DENIED, "", None
-        link.streams.next_t[mid] = now
-        return M.MAV_RESULT_ACCEPTED, "", None
+        return self._telemetry.set_interval(link, mid, interval_us, now), "", None
 
     def _cmd_get_interval(self, link: Link, p: tuple, now: float) -> tuple[int, str, Callable[[], None]]:
         mid = _int(p, 0, "message id", 0, 0xFFFFFF)
-        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            us = 1_000_000
-        elif mid in self._stream_senders:
-            iv = link.interval_s.get(mid)
-            us = -1 if iv is None else round(iv * 1e6)
-        else:
-            us = 0  # not available
+        us = self._telemetry.interval_us(link, mid)
         return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, link.mav.message_interval_encode(mid, us))
 
     def _cmd_request_message(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
         mid = _int(p, 0, "message id", 0, 0xFFFFFF)
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._msg_autopilot_version())
+            return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._builder.autopilot_version())
         if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._msg_heartbeat(now))
+            return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._builder.heartbeat(now))
         if mid == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
             return self._cmd_get_interval(link, (p[1],) + p[2:], now)
-        if mid in self._stream_senders:
-            return M.MAV_RESULT_ACCEPTED, "", lambda: self._send_stream(link, mid, now)
+        if self._telemetry.has_stream(mid):
+            return M.MAV_RESULT_ACCEPTED, "", lambda: self._telemetry.send_stream(link, mid, now)
         # PROTOCOL_VERSION (absent here), AVAILABLE_MODES, COMPONENT_METADATA/INFORMATION, ...: a fast "no"
         return M.MAV_RESULT_UNSUPPORTED, "", None
 
     def _cmd_request_version(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
-        return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._msg_autopilot_version())
+        return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._builder.autopilot_version())
 
     def _cmd_get_home(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
-        return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._msg_home_position(now))
+        return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._builder.home_position(now))
 
     def _on_set_mode(self, link: Link, msg: Any, now: float) -> None:
         """Legacy SET_MODE: ACKed as COMMAND_ACK(command = SET_MODE's message id), as ArduPilot does."""
@@ -1286,7 +1183,7 @@ class MavlinkEndpoint:
         if self.gcs is None:
             return
         if self.gcs.set_current(msg.seq, now, self.stack):
-            self._links.send_all(self._msg_mission_current(now))
+            self._links.send_all(self._builder.mission_current(now))
 
     # ------------------------------------------------------------------------------------- small ones
 
@@ -1320,301 +1217,6 @@ class MavlinkEndpoint:
         if msg.target_system == 0:
             self._links.send(link, link.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
                                                   msg.get_srcComponent()))
-
-    # ----------------------------------------------------------------------------------------- streams
-
-    def _streams(self, link: Link, now: float) -> None:
-        """Queue the streams that are due (absolute schedule), then send at most max_stream_sends_per_tick: a
-        tick where many streams fall due spreads them over the next ticks instead of taking one long slot."""
-        q = link.streams.outq
-        for mid, interval in link.interval_s.items():
-            if interval is None:
-                continue
-            due = link.streams.next_t[mid]
-            if now < due:
-                continue
-            # after a gap, restart from now rather than sending a burst
-            nxt = due + interval
-            link.streams.next_t[mid] = nxt if nxt > now else now + interval
-            if len(q) < _OUTQ_MAX:
-                out = self._built.get(mid)
-                if out is None:
-                    out = self._built[mid] = self._stream_senders[mid](now) or ()
-                if isinstance(out, (list, tuple)):
-                    q.extend(out)
-                else:
-                    q.append(out)
-        n = self.max_stream_sends_per_tick
-        while q and n > 0:
-            self._links.send(link, q.popleft())
-            n -= 1
-
-    def _send_stream(self, link: Link, mid: int, now: float) -> None:
-        """One message of a stream now (REQUEST_MESSAGE)."""
-        out = self._stream_senders[mid](now)
-        if isinstance(out, list):
-            for msg in out:
-                self._links.send(link, msg)
-        elif out is not None:
-            self._links.send(link, out)
-
-    def _boot_ms(self, now: float) -> int:
-        return int((now - self._t_boot_s) * 1000.0) & 0xFFFFFFFF
-
-    def _msg_heartbeat(self, now: float) -> Any:
-        st = self.stack
-        armed = bool(st.armed)
-        base = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-                | M.MAV_MODE_FLAG_GUIDED_ENABLED)
-        if armed:
-            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        action = self._safety_action()
-        if action >= _ACTION_LAND:  # a failsafe lands (or descends blind) on its own
-            mode = custom_mode(LAND)
-            base |= M.MAV_MODE_FLAG_AUTO_ENABLED
-        elif self._gcs_flying():
-            mode = custom_mode(self.gcs.mode)  # type: ignore[union-attr]
-            if self.gcs.mode != "offboard":  # type: ignore[union-attr]
-                base |= M.MAV_MODE_FLAG_AUTO_ENABLED
-        else:
-            mode = custom_mode(MISSION)
-            base |= M.MAV_MODE_FLAG_AUTO_ENABLED
-        safety = getattr(st, "safety", None)
-        if st.attitude_task.stats.ticks == 0:
-            status = M.MAV_STATE_BOOT
-        elif not armed:
-            status = M.MAV_STATE_STANDBY
-        elif action >= _ACTION_LAND:
-            status = M.MAV_STATE_EMERGENCY
-        elif (safety is not None and int(safety.state) != 0) or not self._pose_fresh(now) or \
-                st.imu.consecutive_failures:
-            status = M.MAV_STATE_CRITICAL
-        else:
-            status = M.MAV_STATE_ACTIVE
-        return self._links.mav.heartbeat_encode(self.mav_type, M.MAV_AUTOPILOT_GENERIC, base, mode, status, 3)
-
-    def _pose_fresh(self, now: float) -> bool:
-        st = self.stack
-        return st.mocap.latest is not None and st.mocap.age_s(now) < st.cfg.mocap.timeout_s
-
-    def health(self, now: float) -> tuple[int, int, int]:
-        """SYS_STATUS (present, enabled, health) bitmaps from the stack's real flags."""
-        st = self.stack
-        S = M
-        imu_ok = st.imu.consecutive_failures == 0
-        pose_ok = self._pose_fresh(now)
-        e = st.euler
-        ahrs_ok = bool(st.yaw_initialized) and all(math.isfinite(v) for v in e)
-        att, pos = st.attitude_task.stats, st.position_task.stats
-        prev = self._health_prev
-        self._health_prev = (att.ticks, att.overruns, pos.ticks, pos.overruns)
-        if prev is None:
-            att_ok = pos_loop_ok = att.ticks > 0
-        else:
-            d_att, d_pos = att.ticks - prev[0], pos.ticks - prev[2]
-            att_ok = d_att > 0 and (att.overruns - prev[1]) * 20 < max(d_att, 1)
-            pos_loop_ok = d_pos > 0 and (pos.overruns - prev[3]) * 20 < max(d_pos, 1)
-        motors_ok = st.pwm.consecutive_failures == 0
-        sensors = S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-        control = (S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-                   | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
-        present = (sensors | S.MAV_SYS_STATUS_SENSOR_VISION_POSITION | control | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-                   | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_PREARM_CHECK)
-        if self._links.tlog is not None:
-            present |= S.MAV_SYS_STATUS_LOGGING
-        enabled = present & ~(control | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-        if st.armed:
-            enabled |= control | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        health = S.MAV_SYS_STATUS_GEOFENCE  # no fence: healthy (MAVProxy reports a breach otherwise)
-        if imu_ok:
-            health |= sensors
-        if pose_ok:
-            health |= S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-        if ahrs_ok:
-            health |= S.MAV_SYS_STATUS_AHRS
-        if att_ok and ahrs_ok:
-            health |= S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-        if pos_loop_ok and pose_ok:
-            health |= S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-        if motors_ok:
-            health |= S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        if st.ready and (st.armed or not st.prearm_reasons()):  # what arming would check now, not only readiness
-            health |= S.MAV_SYS_STATUS_PREARM_CHECK
-        if self._links.tlog is not None:
-            health |= S.MAV_SYS_STATUS_LOGGING
-        return present, enabled, health
-
-    def _msg_sys_status(self, now: float) -> Any:
-        st = self.stack
-        att, pos = st.attitude_task.stats, st.position_task.stats
-        busy_us = att.compute.total_us + pos.compute.total_us  # loop compute time (µs), for the load in d%
-        prev = self._load_prev
-        self._load_prev = (now, busy_us)
-        load = 0
-        if prev is not None and now > prev[0]:
-            load = int(min(1000.0, max(0.0, (busy_us - prev[1]) * 1e-6 / (now - prev[0]) * 1000.0)))
-        present, enabled, health = self.health(now)
-        c = self.counters
-        errors = c.bad_crc + c.garbage + c.malformed + c.truncated
-        return self._links.mav.sys_status_encode(present, enabled, health, load, 65535, -1, -1, 0, min(errors, 65535),
-                                           min(st.imu.total_failures, 65535), min(att.overruns, 65535),
-                                           min(pos.overruns, 65535), min(st.mocap.counters.bad_crc, 65535))
-
-    def _msg_attitude(self, now: float) -> Any:
-        st = self.stack
-        roll, pitch, yaw = frames.euler_ned_from_nwu(st.euler)
-        p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
-        return self._links.mav.attitude_encode(self._boot_ms(now), roll, pitch, yaw, p, q, r)
-
-    def _msg_attitude_quaternion(self, now: float) -> Any:
-        st = self.stack
-        w, x, y, z = frames.quat_ned_from_nwu(st.estimator.q)
-        p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
-        return self._links.mav.attitude_quaternion_encode(self._boot_ms(now), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0])
-
-    def _msg_local_position(self, now: float) -> Any:
-        st = self.stack
-        x, y, z = frames.ned_from_nwu(st.position_m)
-        vx, vy, vz = frames.ned_from_nwu(st.velocity_mps)
-        return self._links.mav.local_position_ned_encode(self._boot_ms(now), x, y, z, vx, vy, vz)
-
-    def _msg_global_position(self, now: float) -> Any:
-        st = self.stack
-        lat0, lon0, alt0 = self.home
-        pos = st.position_m
-        lat, lon, alt = frames.global_from_local(pos, lat0, lon0, alt0)
-        vx, vy, vz = frames.ned_from_nwu(st.velocity_mps)
-        return self._links.mav.global_position_int_encode(
-            self._boot_ms(now), _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0), _i32(pos[2] * 1000.0),
-            _i16(vx * 100.0), _i16(vy * 100.0), _i16(vz * 100.0), frames.heading_cdeg(st.yaw_rad))
-
-    def _msg_vfr_hud(self, now: float) -> Any:
-        st = self.stack
-        vx, vy, vz = st.velocity_mps
-        ground = math.hypot(vx, vy)
-        thrust = st.thrust_n
-        t_max = st.cfg.vehicle.thrust_max_n
-        throttle = _clamp_int(100.0 * sum(thrust) / (len(thrust) * t_max), 0, 100) if st.armed else 0
-        return self._links.mav.vfr_hud_encode(ground, ground, frames.heading_deg(st.yaw_rad), throttle,
-                                        self.home[2] + st.position_m[2], vz)
-
-    def _msg_battery(self, now: float) -> Any:
-        # no battery monitor on this vehicle: every value "unknown" (cells UINT16_MAX, current -1)
-        return self._links.mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_UNKNOWN, 32767,
-                                               [65535] * 10, -1, -1, -1, -1)
-
-    def _landed_state(self) -> int:
-        if self._gcs_flying():
-            return _LANDED[self.gcs.landed_state]  # type: ignore[union-attr]
-        st = self.stack
-        if not st.armed:
-            return M.MAV_LANDED_STATE_ON_GROUND
-        phase = st.mission.phase
-        if phase == "takeoff":
-            return M.MAV_LANDED_STATE_TAKEOFF
-        if phase == "land":
-            return M.MAV_LANDED_STATE_LANDING
-        return M.MAV_LANDED_STATE_IN_AIR
-
-    def _msg_extended_sys_state(self, now: float) -> Any:
-        return self._links.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
-
-    def _msg_home_position(self, now: float) -> Any:
-        lat0, lon0, alt0 = self.home
-        return self._links.mav.home_position_encode(_i32(lat0 * 1e7), _i32(lon0 * 1e7), _i32(alt0 * 1000.0), 0.0, 0.0, 0.0,
-                                              [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(now * 1e6))
-
-    def _msg_mission_current(self, now: float) -> Any:
-        gcs = self.gcs
-        if gcs is None:
-            return None
-        n = len(gcs.items)
-        if n == 0:
-            state = M.MISSION_STATE_NO_MISSION
-        elif gcs.mode == MISSION:
-            state = M.MISSION_STATE_ACTIVE
-        elif gcs.reached and gcs.mission_current >= n - 1:
-            state = M.MISSION_STATE_COMPLETE
-        else:
-            state = M.MISSION_STATE_NOT_STARTED
-        self._mission_current_sent = gcs.mission_current
-        return self._links.mav.mission_current_encode(gcs.mission_current, n, state, 1 if gcs.mode == MISSION else 0)
-
-    def _msgs_debug_vect(self, now: float) -> list[Any]:
-        """The sliding variables (4) of both loops, in MAVLink axes (frames.*_axes_*): ATT_S and POS_S (s),
-        ATT_EPS/POS_EPS (eps) every time; ATT_SINT, ATT_SDOT, ATT_U, ATT_SAT and the POS_ ones every 5th time."""
-        st = self.stack
-        t_us = int((now - self._t_boot_s) * 1e6)
-        mav = self._links.mav
-        out = []
-        groups = [("s", "S"), ("eps", "EPS")]
-        self._debug_round = (self._debug_round + 1) % 5
-        if self._debug_round == 0:
-            groups += [("s_int", "SINT"), ("s_dot", "SDOT"), ("u", "U"), ("saturated", "SAT")]
-        for loop, axes, conv in (("ATT", st.att_ctrl.axes, frames.attitude_axes_frd),
-                                 ("POS", st.pos_ctrl.axes, frames.position_axes_ned)):
-            for attr, tag in groups:
-                v = tuple(float(getattr(ax, attr)) for ax in axes)
-                if attr != "saturated":
-                    v = conv(v)
-                out.append(mav.debug_vect_encode(f"{loop}_{tag}".encode(), t_us, v[0], v[1], v[2]))
-        return out
-
-    def _msg_servo_output(self, now: float) -> Any:
-        pulses = [_clamp_int(p, 0, 65535) for p in self.stack.pulses_us[:16]]
-        pulses += [0] * (16 - len(pulses))
-        return self._links.mav.servo_output_raw_encode(int((now - self._t_boot_s) * 1e6) & 0xFFFFFFFF, 0, *pulses)
-
-    def _msg_odometry(self, now: float) -> Any:
-        st = self.stack
-        q_nwu = st.estimator.q
-        x, y, z = frames.ned_from_nwu(st.position_m)
-        v_body = frames.frd_from_flu(quat_rotate_inv(q_nwu, st.velocity_mps))
-        p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
-        return self._links.mav.odometry_encode(int((now - self._t_boot_s) * 1e6), M.MAV_FRAME_LOCAL_NED,
-                                         M.MAV_FRAME_BODY_FRD, x, y, z, list(frames.quat_ned_from_nwu(q_nwu)),
-                                         v_body[0], v_body[1], v_body[2], p, q, r, _COV_UNKNOWN, _COV_UNKNOWN, 0,
-                                         M.MAV_ESTIMATOR_TYPE_MOCAP, 100)
-
-    def _msg_highres_imu(self, now: float) -> Any:
-        """The last IMU sample (specific force and bias-corrected rates), body FRD."""
-        st = self.stack
-        ax, ay, az = frames.frd_from_flu(st.last_accel)
-        p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
-        nan = math.nan
-        return self._links.mav.highres_imu_encode(int((now - self._t_boot_s) * 1e6), ax, ay, az, p, q, r, nan, nan, nan,
-                                            nan, nan, nan, nan, 0b111111, 0)
-
-    def _msg_attitude_target(self, now: float) -> Any:
-        """What the attitude loop tracks: the position loop's (or a phase's) attitude setpoint and U1."""
-        st = self.stack
-        sp = st.mailbox.value
-        q = frames.quat_ned_from_nwu(euler_to_quat(sp.roll_rad, sp.pitch_rad, sp.yaw_rad))
-        p, qr, r = frames.frd_from_flu((sp.roll_rate_rads, sp.pitch_rate_rads, sp.yaw_rate_rads))
-        u1_max = st.cfg.control.position.u1_max_mps2
-        thrust = max(0.0, min(1.0, sp.u1_mps2 / u1_max))
-        return self._links.mav.attitude_target_encode(self._boot_ms(now), 0, list(q), p, qr, r, thrust)
-
-    def _msg_position_target(self, now: float) -> Any:
-        """What the position loop tracks (position, velocity, acceleration feed-forward, yaw), local NED."""
-        sp = self.stack.position_sp
-        x, y, z = frames.ned_from_nwu(sp.position_m)
-        vx, vy, vz = frames.ned_from_nwu(sp.velocity_mps)
-        ax, ay, az = frames.ned_from_nwu(sp.accel_mps2)
-        ignore_yaw_rate = 2048
-        return self._links.mav.position_target_local_ned_encode(self._boot_ms(now), M.MAV_FRAME_LOCAL_NED,
-                                                          ignore_yaw_rate, x, y, z, vx, vy, vz, ax, ay, az,
-                                                          frames.yaw_ned_from_nwu(sp.yaw_rad), 0.0)
-
-    def _msg_autopilot_version(self) -> Any:
-        caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-                | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
-        major, minor, patch = VERSION
-        sw = (major << 24) | (minor << 16) | (patch << 8) | 255  # FIRMWARE_VERSION_TYPE_OFFICIAL
-        return self._links.mav.autopilot_version_encode(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.uid)
 
 
 def attach_endpoint(stack: Any, cfg: Any, *, links: Sequence[str] | None = None,

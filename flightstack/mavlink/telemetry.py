@@ -1,0 +1,183 @@
+"""Telemetry: the HEARTBEAT, the stream schedule of each link, and the stack's events as STATUSTEXT.
+
+HEARTBEAT goes out at 1 Hz from the control loop, and only while the attitude loop ticks: a stalled loop must look
+dead to the ground station (QGroundControl reports the link lost after 3.5 s without one). The streams are sent by
+default and unrequested (QGroundControl's generic-firmware plugin never asks for them), at the rates of
+DEFAULT_STREAMS_HZ, which SET_MESSAGE_INTERVAL changes per link (interval in µs: -1 off, 0 the default).
+
+Bounded: streams that fall due are queued (at most _OUTQ_MAX per link) and at most max_stream_sends_per_tick of
+them are sent per link and position tick, so a tick where many fall due spreads them over the next ticks instead of
+taking one long slot. A message built in a tick is shared by every link (pymavlink packs it per link).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from flightstack.mavlink import mavlink as M
+from flightstack.mavlink.builders import TelemetryBuilder
+from flightstack.mavlink.common import SEV_NOTICE
+from flightstack.mavlink.links import Link, Links
+from flightstack.mavlink.vehicle_view import VehicleView
+
+#: msg id -> (name, default rate in Hz; 0 = off until requested). The order spreads the first sends.
+DEFAULT_STREAMS_HZ: dict[int, tuple[str, float]] = {
+    M.MAVLINK_MSG_ID_SYS_STATUS: ("SYS_STATUS", 1.0),
+    M.MAVLINK_MSG_ID_ATTITUDE: ("ATTITUDE", 20.0),
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: ("ATTITUDE_QUATERNION", 10.0),
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: ("LOCAL_POSITION_NED", 20.0),
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: ("GLOBAL_POSITION_INT", 5.0),
+    M.MAVLINK_MSG_ID_VFR_HUD: ("VFR_HUD", 4.0),
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: ("BATTERY_STATUS", 1.0),
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: ("EXTENDED_SYS_STATE", 1.0),
+    M.MAVLINK_MSG_ID_HOME_POSITION: ("HOME_POSITION", 0.2),
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: ("MISSION_CURRENT", 1.0),
+    M.MAVLINK_MSG_ID_DEBUG_VECT: ("DEBUG_VECT", 5.0),
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: ("SERVO_OUTPUT_RAW", 0.0),
+    M.MAVLINK_MSG_ID_ODOMETRY: ("ODOMETRY", 0.0),
+    M.MAVLINK_MSG_ID_HIGHRES_IMU: ("HIGHRES_IMU", 10.0),
+    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: ("ATTITUDE_TARGET", 10.0),
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: ("POSITION_TARGET_LOCAL_NED", 10.0),
+}
+
+_OUTQ_MAX = 64  # queued telemetry per link; beyond it due streams are skipped (rates asked beyond capacity)
+_FIRST_SEND_SPREAD_S = 0.007  # the default streams' first sends, one after the other (s): spread over ticks
+
+
+def default_intervals(stream_rates_hz: Mapping[str, float] | None, mission_current: bool) -> dict[int, float | None]:
+    """Interval per stream (s; None = off): DEFAULT_STREAMS_HZ with `stream_rates_hz` (by name; Hz, 0 = off)
+    applied; MISSION_CURRENT off without a ground-station mission. An unknown name raises ValueError."""
+    rates = {name: hz for name, hz in DEFAULT_STREAMS_HZ.values()}
+    for name, hz in (stream_rates_hz or {}).items():
+        if name not in rates:
+            raise ValueError(f"stream_rates_hz: unknown stream {name!r}; expected one of {sorted(rates)}")
+        rates[name] = float(hz)
+    out: dict[int, float | None] = {
+        mid: (1.0 / rates[name] if rates[name] > 0.0 else None) for mid, (name, _) in DEFAULT_STREAMS_HZ.items()}
+    if not mission_current:
+        out[M.MAVLINK_MSG_ID_MISSION_CURRENT] = None
+    return out
+
+
+class Telemetry:
+    """The heartbeat, the streams and the event texts of every link.
+
+    default_interval: interval per stream (s; None = off; `default_intervals`). min_stream_interval_s: the fastest
+    a stream may be set to (s). max_stream_sends_per_tick: telemetry messages sent per link and tick at most."""
+
+    def __init__(self, links: Links, view: VehicleView, builder: TelemetryBuilder, *,
+                 default_interval: dict[int, float | None], min_stream_interval_s: float,
+                 max_stream_sends_per_tick: int):
+        self._links = links
+        self._view = view
+        self._builder = builder
+        self._default_interval = default_interval
+        self.min_stream_interval_s = float(min_stream_interval_s)
+        self.max_stream_sends_per_tick = int(max_stream_sends_per_tick)
+        self._built: dict[int, Any] = {}  # the messages built this tick (shared by the links)
+        self._next_hb_s = 0.0
+        self._hb_att_ticks = -1
+        self.heartbeats_sent = 0
+        self._events_seen = 0
+
+    def start(self, now: float) -> None:
+        """At open (s): time_boot_ms counts from `now`; every link gets the default streams, their first sends
+        spread over the next ticks."""
+        self._builder.t_boot_s = now
+        for link in self._links.links:
+            sched = link.streams
+            for i, (mid, interval) in enumerate(self._default_interval.items()):
+                sched.interval_s[mid] = interval
+                sched.next_t[mid] = now + _FIRST_SEND_SPREAD_S * i
+
+    def forward_events(self) -> None:
+        """Every stack event not said yet, as a STATUSTEXT to every link."""
+        events = self._view.events
+        while self._events_seen < len(events):
+            _, text = events[self._events_seen]
+            self._events_seen += 1
+            self._links.statustext(SEV_NOTICE, text)
+
+    def heartbeat(self, now: float) -> None:
+        """At 1 Hz, and only while the attitude loop ticks (a stalled loop must look dead to the GCS)."""
+        if now < self._next_hb_s:
+            return
+        self._next_hb_s = now + 1.0
+        ticks = self._view.attitude_ticks
+        if ticks == self._hb_att_ticks:
+            return
+        self._hb_att_ticks = ticks
+        self._links.send_all(self._builder.heartbeat(now))
+        self.heartbeats_sent += 1
+
+    def new_tick(self) -> None:
+        """Forget the messages built last tick."""
+        self._built.clear()
+
+    def streams(self, link: Link, now: float) -> None:
+        """Queue the streams that are due (absolute schedule), then send at most max_stream_sends_per_tick."""
+        sched = link.streams
+        q = sched.outq
+        senders = self._builder.streams
+        for mid, interval in sched.interval_s.items():
+            if interval is None:
+                continue
+            due = sched.next_t[mid]
+            if now < due:
+                continue
+            # after a gap, restart from now rather than sending a burst
+            nxt = due + interval
+            sched.next_t[mid] = nxt if nxt > now else now + interval
+            if len(q) < _OUTQ_MAX:
+                out = self._built.get(mid)
+                if out is None:
+                    out = self._built[mid] = senders[mid](now) or ()
+                if isinstance(out, (list, tuple)):
+                    q.extend(out)
+                else:
+                    q.append(out)
+        n = self.max_stream_sends_per_tick
+        while q and n > 0:
+            self._links.send(link, q.popleft())
+            n -= 1
+
+    # ----------------------------------------------------------------------- requests (commands.py)
+
+    def has_stream(self, mid: int) -> bool:
+        return mid in self._builder.streams
+
+    def send_stream(self, link: Link, mid: int, now: float) -> None:
+        """One message of a stream now (REQUEST_MESSAGE)."""
+        out = self._builder.streams[mid](now)
+        if isinstance(out, list):
+            for msg in out:
+                self._links.send(link, msg)
+        elif out is not None:
+            self._links.send(link, out)
+
+    def set_interval(self, link: Link, mid: int, interval_us: float, now: float) -> int:
+        """SET_MESSAGE_INTERVAL on this link (µs; -1 off, 0 the default, > 0 at least min_stream_interval_s);
+        the MAV_RESULT."""
+        if mid not in self._builder.streams:
+            return M.MAV_RESULT_UNSUPPORTED
+        sched = link.streams
+        if interval_us == -1.0:
+            sched.interval_s[mid] = None
+        elif interval_us == 0.0:
+            sched.interval_s[mid] = self._default_interval[mid]
+        elif interval_us > 0.0:
+            sched.interval_s[mid] = max(interval_us * 1e-6, self.min_stream_interval_s)
+        else:
+            return M.MAV_RESULT_DENIED
+        sched.next_t[mid] = now
+        return M.MAV_RESULT_ACCEPTED
+
+    def interval_us(self, link: Link, mid: int) -> int:
+        """MESSAGE_INTERVAL's answer: the interval on this link (µs), -1 off, 0 not available."""
+        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return 1_000_000
+        if mid in self._builder.streams:
+            iv = link.streams.interval_s.get(mid)
+            return -1 if iv is None else round(iv * 1e6)
+        return 0
