@@ -73,31 +73,21 @@ from flightstack.mavlink import frames
 from flightstack.rotation import quat_to_euler
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.common import (
-    COMMAND_TYPES as _COMMAND_TYPES,
     GLOBAL_FRAMES as _GLOBAL_FRAMES,
     INT32_MAX,
     SEV_INFO as _SEV_INFO,
     SEV_WARNING as _SEV_WARNING,
     Access,
-    CommandRefused,
     EndpointCounters,
     Route,
-    build_routes,
-    command_name as _command_name,
+    build_routes,  # noqa: F401 (callers import it from here)
     i32 as _i32,
-    mode_from_custom_mode,
-    mode_from_px4,
-    param_int as _int,
-    param_opt as _opt,
-    param_req as _req,
     used as _used,
 )
 from flightstack.setpoints.ground_station import (
     HOLD,
     LAND,
     MAX_HOLD_S,
-    MISSION,
-    RTL,
     GcsMission,
     MissionItem,
     OffboardTarget,
@@ -115,6 +105,8 @@ from flightstack.mavlink.params import (
 )
 from flightstack.mavlink.background import Offload, SigningCheckpoint
 from flightstack.mavlink.builders import TelemetryBuilder
+from flightstack.mavlink.commands import Commands
+from flightstack.mavlink.gate import Gate
 from flightstack.mavlink.links import Link, Links, Upload
 from flightstack.mavlink.signing import SigningState, key_path_for, load_key, state_path_for
 from flightstack.mavlink.telemetry import DEFAULT_STREAMS_HZ, Telemetry, default_intervals  # noqa: F401 (callers)
@@ -123,9 +115,6 @@ from flightstack.supervise.failsafe import Action
 
 _ACTION_LAND = int(Action.LAND)  # a failsafe at least this strong flies the vehicle itself (land, blind descent)
 _ECHOES_MAX = 256  # confirmations waiting for their save (only grows while saving fails)
-
-FORCE_MAGIC = 21196.0  # ARM_DISARM p2: force (MAVLink spec); QGC's force-arm sends 2989
-QGC_FORCE_ARM = 2989.0
 
 # FTP (MAVLink file transfer protocol) payload layout: seq u16, session u8, opcode u8, size u8, req_opcode u8,
 # burst_complete u8, padding u8, offset u32, data[239].
@@ -199,7 +188,6 @@ class MavlinkEndpoint:
                             gcs_system_ids=self.gcs_system_ids, max_messages_per_tick=max_messages_per_tick,
                             stranger_messages_per_tick=stranger_messages_per_tick,
                             tick_hz=float(stack.cfg.loops.position_hz), tlog_path=tlog_path, event=self._event)
-        self._links.connect(self._handle)
         self._offload = Offload(param_worker, self._event)
         self._signing = SigningCheckpoint(self._offload, self._links.statustext)
         self._view = VehicleView(stack)
@@ -221,37 +209,16 @@ class MavlinkEndpoint:
         self._echoes: collections.deque[tuple[int, int, float, str, Link, bool]] = collections.deque()
         self.saves = 0  # overlay writes completed
         self._mission_raw: list[tuple] = []
-        self._cmd_frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT
         cfg = stack.cfg
         self._tick_hz = float(cfg.loops.position_hz)
-        # The dispatch tables. Each entry is a Route with its access class; the gate in `_handle` refuses (and
-        # counts) AUTHORITY entries from a system id outside gcs_system_ids before any handler runs.
+        commands = Commands(self._links, self._view, gcs, self.counters, home=self.home, telemetry=self._telemetry,
+                            builder=self._builder)
         ro, auth = Access.READ_ONLY, Access.AUTHORITY
-        refuse_cmd = self._refuse_command
-        self._commands: dict[int, Route] = build_routes({
-            M.MAV_CMD_COMPONENT_ARM_DISARM: Route(self._cmd_arm, auth, refuse_cmd),
-            M.MAV_CMD_NAV_TAKEOFF: Route(self._cmd_takeoff, auth, refuse_cmd),
-            M.MAV_CMD_NAV_LAND: Route(self._cmd_land, auth, refuse_cmd),
-            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Route(self._cmd_rtl, auth, refuse_cmd),
-            M.MAV_CMD_DO_SET_MODE: Route(self._cmd_set_mode, auth, refuse_cmd),
-            M.MAV_CMD_DO_REPOSITION: Route(self._cmd_reposition, auth, refuse_cmd),
-            M.MAV_CMD_MISSION_START: Route(self._cmd_mission_start, auth, refuse_cmd),
-            M.MAV_CMD_DO_FLIGHTTERMINATION: Route(self._cmd_terminate, auth, refuse_cmd),
-            # a link is shared by whoever talks on it: a stranger must not switch the real GCS's telemetry off
-            M.MAV_CMD_SET_MESSAGE_INTERVAL: Route(self._cmd_set_interval, auth, refuse_cmd),
-            M.MAV_CMD_GET_MESSAGE_INTERVAL: Route(self._cmd_get_interval, ro),
-            M.MAV_CMD_REQUEST_MESSAGE: Route(self._cmd_request_message, ro),
-            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Route(self._cmd_request_version, ro),
-            M.MAV_CMD_GET_HOME_POSITION: Route(self._cmd_get_home, ro),
-        })
-        self._unknown_command = Route(self._cmd_unsupported, ro)  # UNSUPPORTED, to anyone: it changes nothing
-        # COMMAND_LONG / COMMAND_INT are routed by their command (self._commands), everything else by name
-        self._routes: dict[str, Route] = build_routes({
+        routes = {
             "HEARTBEAT": Route(self._on_heartbeat, auth, say=False),  # only an allowed sender's is the GCS link
             "PARAM_REQUEST_LIST": Route(self._on_param_request_list, ro),
             "PARAM_REQUEST_READ": Route(self._on_param_request_read, ro),
             "PARAM_SET": Route(self._on_param_set, auth, self._refuse_param_set),
-            "SET_MODE": Route(self._on_set_mode, auth, self._refuse_set_mode),
             "SET_POSITION_TARGET_LOCAL_NED": Route(self._on_position_target_local, auth),
             "SET_POSITION_TARGET_GLOBAL_INT": Route(self._on_position_target_global, auth),
             "SET_ATTITUDE_TARGET": Route(self._on_attitude_target, auth),
@@ -267,7 +234,14 @@ class MavlinkEndpoint:
             "FILE_TRANSFER_PROTOCOL": Route(self._on_ftp, ro),
             "TIMESYNC": Route(self._on_timesync, ro),
             "PING": Route(self._on_ping, ro),
-        })
+            **commands.routes(),
+        }
+        # COMMAND_LONG / COMMAND_INT are routed by their command (commands.table), everything else by name
+        self._gate = Gate(self._links, self.counters, ids=(self.system_id, self.component_id),
+                          gcs_system_ids=self.gcs_system_ids, routes=routes, commands=commands.table,
+                          unknown=commands.unknown, run_command=commands.run)
+        self._links.connect(self._gate.handle)
+
     # ---------------------------------------------------------------------------------------- lifecycle
 
     @classmethod
@@ -341,6 +315,14 @@ class MavlinkEndpoint:
     def heartbeats_sent(self) -> int:
         return self._telemetry.heartbeats_sent
 
+    @property
+    def _routes(self) -> dict[str, Route]:
+        return self._gate.routes
+
+    @property
+    def _commands(self) -> dict[int, Route]:
+        return self._gate.commands
+
     # --------------------------------------------------------------------------------------------- tick
 
     def on_tick(self, task: Any) -> None:
@@ -362,56 +344,6 @@ class MavlinkEndpoint:
         self._links.flush_tlog(now)
 
     # ------------------------------------------------------------------------------------------ reading
-
-    def _handle(self, link: Link, msg: Any, now: float) -> None:
-        mtype = msg.get_type()
-        c = self.counters
-        if mtype.startswith("UNKNOWN_"):
-            c.unknown_msg += 1
-            return
-        command = mtype in _COMMAND_TYPES
-        route = self._commands.get(msg.command, self._unknown_command) if command else self._routes.get(mtype)
-        if route is None:
-            c.ignored += 1
-            return
-        ts = getattr(msg, "target_system", None)
-        tc = getattr(msg, "target_component", None)
-        if (ts is not None and ts not in (0, self.system_id)) or (tc is not None and tc not in (0, self.component_id)):
-            c.not_for_us += 1
-            return
-        if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() == self.component_id:
-            c.ignored += 1  # our own frames echoed back (e.g. a broadcast link)
-            return
-        # SAFETY: the one sender check. Nothing that changes the vehicle or proves the link alive runs for a
-        # system id outside gcs_system_ids; the handlers below need no check of their own.
-        if route.access is Access.AUTHORITY and msg.get_srcSystem() not in self.gcs_system_ids:
-            self._refuse_sender(link, msg, route, now)
-            return
-        try:
-            if command:
-                self._on_command(link, msg, route, now)
-            else:
-                route.handler(link, msg, now)
-        except Exception as exc:  # noqa: BLE001  a handler bug must not take the flight loop down: count it, say it
-            c.handler_errors += 1
-            self._links.statustext(_SEV_WARNING, f"error handling {mtype}: {type(exc).__name__}: {exc}", link)
-
-    def _refuse_sender(self, link: Link, msg: Any, route: Route, now: float) -> None:
-        """An authority message from a system id outside gcs_system_ids: counted, answered as its protocol
-        expects (COMMAND_ACK / MISSION_ACK DENIED, PARAM_VALUE unchanged) or not at all, and said once a second."""
-        self.counters.denied_sender += 1
-        if route.refuse is not None:
-            route.refuse(link, msg)
-        if route.say and now >= link.next_warning_s:  # checked first: a flood costs no string formatting
-            what = msg.get_type() + (f" {msg.command}" if msg.get_type() in _COMMAND_TYPES else "")
-            self._links.warn_limited(link, f"{what} denied: system {msg.get_srcSystem()} is not in "
-                                     f"mavlink.gcs_system_ids", now)
-
-    def _refuse_command(self, link: Link, msg: Any) -> None:
-        self._links.ack(link, msg, msg.command, M.MAV_RESULT_DENIED)
-
-    def _refuse_set_mode(self, link: Link, msg: Any) -> None:
-        self._links.ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
 
     def _refuse_mission(self, link: Link, msg: Any) -> None:
         self._mission_ack(link, (msg.get_srcSystem(), msg.get_srcComponent()), M.MAV_MISSION_DENIED,
@@ -659,254 +591,9 @@ class MavlinkEndpoint:
             return ""
         return f"{spec.name} saved: applies after restart"
 
-    # --------------------------------------------------------------------------------------- commands
-
-    def _on_command(self, link: Link, msg: Any, route: Route, now: float) -> None:
-        """COMMAND_LONG / COMMAND_INT (already through the gate): decode the 7 parameters, run the command's
-        handler, ACK. A parameter the handler cannot use (CommandRefused) -> DENIED with the reason."""
-        self.counters.commands += 1
-        cmd = msg.command
-        if msg.get_type() == "COMMAND_INT":
-            frame = msg.frame
-            scale = 1e-7 if frame in _GLOBAL_FRAMES or frame == M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT else 1e-4
-            p5 = math.nan if msg.x == INT32_MAX else msg.x * scale  # INT32_MAX: unused (MAVLink)
-            p6 = math.nan if msg.y == INT32_MAX else msg.y * scale
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(p5), float(p6), msg.z)
-            self._cmd_frame = frame
-        else:
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-            self._cmd_frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT
-        try:
-            result, text, after = route.handler(link, params, now)
-        except CommandRefused as exc:
-            self.counters.bad_command += 1
-            result, text, after = M.MAV_RESULT_DENIED, f"{_command_name(cmd)} refused: {exc}", None
-        self._links.ack(link, msg, cmd, result)
-        if after is not None:
-            after()
-        if text:
-            self._links.statustext(_SEV_WARNING if result != M.MAV_RESULT_ACCEPTED else _SEV_INFO, text, link)
-
-    def _cmd_unsupported(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        return M.MAV_RESULT_UNSUPPORTED, "", None
-
-    def _no_gcs(self) -> tuple[int, str, None]:
-        if self.gcs is not None:
-            return M.MAV_RESULT_DENIED, f"{self._failsafe_text()}: no GCS control until disarmed", None
-        name = getattr(self.stack.mission, "name", "built-in")
-        return M.MAV_RESULT_DENIED, f"mission '{name}' is flying: no GCS control", None
-
-    def _safety_action(self) -> int:
-        safety = getattr(self.stack, "safety", None)
-        return int(safety.action) if safety is not None else 0
-
-    def _not_ready_reason(self) -> str:
-        st = self.stack
-        pre = getattr(st, "last_prearm_reasons", None)
-        if pre and st.ready:
-            return "arming denied: " + "; ".join(pre)
-        now = st.now_s()
-        reasons = []
-        pose = st.mocap.latest
-        if pose is None:
-            reasons.append("no mocap pose")
-        elif st.mocap.age_s(now) >= st.cfg.mocap.timeout_s:
-            reasons.append(f"mocap pose stale ({st.mocap.age_s(now):.2f} s)")
-        if not st.yaw_initialized:
-            reasons.append("yaw not initialised")
-        if st.imu.consecutive_failures:
-            reasons.append(f"IMU failing ({st.imu.consecutive_failures} reads)")
-        return "arming denied: " + (", ".join(reasons) if reasons else "not ready")
-
-    # Command parameters (MAVLink: NaN = "unset" where the command allows it; +-inf and out-of-range refused).
-    # Each handler states what it reads; parameters it does not name are not used, whatever they hold.
-
-    def _cmd_arm(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """ARM_DISARM: p1 1 arm / 0 disarm (required); p2 21196 force (disarm in the air: the kill switch), 2989
-        QGC's force-arm (no bypass here), NaN unset."""
-        arm = _int(p, 0, "arm", 0, 1) == 1
-        magic = _opt(p, 1, "force") or 0.0
-        force = magic in (FORCE_MAGIC, QGC_FORCE_ARM)
-        st = self.stack
-        if not arm:
-            if not st.armed:
-                return M.MAV_RESULT_ACCEPTED, "", None
-            if magic == FORCE_MAGIC:  # SAFETY-CRITICAL: the emergency stop always disarms
-                self._kill(now, "force-disarm (MAVLink)")
-                return M.MAV_RESULT_ACCEPTED, "", None
-            if self.gcs is not None and self._gcs_flying():
-                ok, reason = self.gcs.can_disarm()
-            else:
-                ok, reason = st.position_m[2] < 0.1, "in the air: land first (or force-disarm)"
-            if not ok:
-                return M.MAV_RESULT_DENIED, f"disarm denied: {reason}", None
-            st.disarm("MAVLink")
-            return M.MAV_RESULT_ACCEPTED, "", None
-        if st.armed:
-            return M.MAV_RESULT_ACCEPTED, "", None
-        if self.gcs is None or not self._gcs_flying():
-            return self._no_gcs()
-        ok, reason = self.gcs.can_arm(now)
-        if not ok:
-            return M.MAV_RESULT_DENIED, f"arming denied: {reason}", None
-        if not st.arm():  # the runtime's readiness and pre-arm checks decide; there is no force-arm
-            return M.MAV_RESULT_DENIED, self._not_ready_reason() + (" (force does not bypass)" if force else ""), None
-        return M.MAV_RESULT_ACCEPTED, "", None
-
-    def _cmd_takeoff(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """NAV_TAKEOFF: p7 altitude (m above home; COMMAND_INT in an AMSL frame: AMSL), NaN or <= 0 the default.
-        p1 (pitch), p4 (yaw) and p5/p6 (position) are not used: the vehicle climbs straight up at its heading."""
-        if self.gcs is None:
-            return self._no_gcs()
-        z = _opt(p, 6, "altitude")
-        if z is not None and _GLOBAL_FRAMES.get(self._cmd_frame) == "amsl":
-            z -= self.home[2]
-        alt = z if z is not None and z > 0.0 else None
-        ok, reason = self.gcs.takeoff(alt, now, self.stack)
-        return (M.MAV_RESULT_ACCEPTED, "", None) if ok else (M.MAV_RESULT_DENIED, reason, None)
-
-    def _mode(self, mode: str, now: float) -> tuple[int, str, None]:
-        if self.gcs is None:
-            return self._no_gcs()
-        if not self._gcs_flying() or self._safety_action() >= _ACTION_LAND:
-            return M.MAV_RESULT_DENIED, f"{self._failsafe_text()}: the vehicle is landing by itself", None
-        ok, reason = self.gcs.set_mode(mode, now, self.stack)
-        return (M.MAV_RESULT_ACCEPTED, "", None) if ok else (M.MAV_RESULT_DENIED, reason, None)
-
-    def _cmd_land(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """NAV_LAND: lands where the vehicle is (p4 yaw and p5-p7 position are not used)."""
-        return self._mode(LAND, now)
-
-    def _cmd_rtl(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        return self._mode(RTL, now)
-
-    def _cmd_set_mode(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """DO_SET_MODE: p1 base mode (needs CUSTOM_MODE_ENABLED; SAFETY_ARMED there is never an arm request: MAVSDK
-        sends 129), p2 PX4 main mode, p3 sub mode (NaN: 0); integers 0..255."""
-        base = _int(p, 0, "base mode", 0, 255)
-        if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return M.MAV_RESULT_DENIED, "DO_SET_MODE needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (PX4 modes)", None
-        main, sub = _int(p, 1, "main mode", 0, 255), _int(p, 2, "sub mode", 0, 255, unset=0)
-        mode = mode_from_px4(main, sub)
-        if mode is None:
-            return M.MAV_RESULT_DENIED, f"mode {main}/{sub} not supported", None
-        return self._mode(mode, now)
-
-    def _cmd_reposition(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """DO_REPOSITION: fly to a point and hold there (mode HOLD, as PX4's Loiter). p1 ground speed (m/s; -1,
-        0 or NaN: the cruise speed), p4 yaw (deg, NED; NaN: keep the heading), p5/p6 latitude/longitude (deg; both
-        NaN: stay over the current setpoint; one alone is refused), p7 altitude (m above home, or AMSL in an AMSL
-        COMMAND_INT frame; NaN: keep). COMMAND_INT in MAV_FRAME_LOCAL_NED: x/y in 1e-4 m, z in m, NED. The target
-        must lie inside the fence by its margin (GcsMission.check_target)."""
-        if self.gcs is None:
-            return self._no_gcs()
-        speed = _opt(p, 0, "ground speed")
-        speed = speed if speed is not None and speed > 0.0 else None
-        yaw_deg = _opt(p, 3, "yaw")
-        if yaw_deg is not None and abs(yaw_deg) > 360.0:
-            raise CommandRefused(f"yaw (param4) = {yaw_deg:g} deg outside [-360, 360]")
-        a, b, c = _opt(p, 4, "x/latitude"), _opt(p, 5, "y/longitude"), _opt(p, 6, "z/altitude")
-        if (a is None) != (b is None):
-            raise CommandRefused("the horizontal position (param5, param6) must be given whole or not at all")
-        frame = self._cmd_frame
-        kind = _GLOBAL_FRAMES.get(frame)
-        if kind is not None:
-            lat0, lon0, alt0 = self.home
-            x = y = None
-            if a is not None:
-                if not (-90.0 <= a <= 90.0 and -180.0 <= b <= 180.0):  # type: ignore[operator]
-                    raise CommandRefused(f"latitude/longitude {a:g}, {b:g} out of range")
-                x, y, _ = frames.local_from_global(a, b, alt0, lat0, lon0, alt0)  # type: ignore[arg-type]
-            up = None if c is None else (c if kind == "rel" else c - alt0)
-            target = (x, y, up)
-        elif frame == M.MAV_FRAME_LOCAL_NED:
-            target = (a, None if b is None else -b, None if c is None else -c)
-        else:
-            raise CommandRefused(f"frame {frame} not supported (global frames or MAV_FRAME_LOCAL_NED)")
-        if not self._gcs_flying() or self._safety_action() >= _ACTION_LAND:
-            return M.MAV_RESULT_DENIED, f"{self._failsafe_text()}: the vehicle is landing by itself", None
-        yaw = None if yaw_deg is None else frames.yaw_nwu_from_ned(math.radians(yaw_deg))
-        ok, reason = self.gcs.reposition(target, yaw, speed, now, self.stack)
-        if not ok:
-            self.counters.bad_command += 1
-            return M.MAV_RESULT_DENIED, reason, None
-        return M.MAV_RESULT_ACCEPTED, "", None
-
-    def _cmd_mission_start(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """MISSION_START: p1 first item (NaN or negative: the current one); p2 (last item) is not used."""
-        if self.gcs is None:
-            return self._no_gcs()
-        first = _int(p, 0, "first item", -1, 65535, unset=-1)
-        if first >= 0 and not self.gcs.set_current(first, now, self.stack):
-            return M.MAV_RESULT_DENIED, f"mission start: no item {first}", None
-        return self._mode(MISSION, now)
-
-    def _cmd_terminate(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """DO_FLIGHTTERMINATION: p1 > 0.5 terminates (motors off: the kill switch); p1 must be finite."""
-        if _req(p, 0, "terminate") > 0.5:
-            self._kill(now, "flight termination (MAVLink)")
-        return M.MAV_RESULT_ACCEPTED, "", None
-
-    def _kill(self, now: float, reason: str) -> None:
-        """SAFETY-CRITICAL: motors off now, and the safety monitor's kill state (latched until re-armed)."""
-        safety = getattr(self.stack, "safety", None)
-        if safety is not None and self.stack.armed:
-            safety.kill(now)
-        self.stack.disarm(reason)
-
     def _gcs_flying(self) -> bool:
         """The GCS setpoint source is the one flying (a failsafe may have replaced it with its own landing)."""
         return self.gcs is not None and self.stack.mission is self.gcs
-
-    def _failsafe_text(self) -> str:
-        safety = getattr(self.stack, "safety", None)
-        if safety is None:
-            return "failsafe"
-        return f"failsafe {safety.state.name.lower()} ({safety.action.name.lower()})"
-
-    def _cmd_set_interval(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """SET_MESSAGE_INTERVAL: p1 message id, p2 interval (us; -1 off, 0 the default). This link only."""
-        mid = _int(p, 0, "message id", 0, 0xFFFFFF)
-        interval_us = _req(p, 1, "interval")
-        return self._telemetry.set_interval(link, mid, interval_us, now), "", None
-
-    def _cmd_get_interval(self, link: Link, p: tuple, now: float) -> tuple[int, str, Callable[[], None]]:
-        mid = _int(p, 0, "message id", 0, 0xFFFFFF)
-        us = self._telemetry.interval_us(link, mid)
-        return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, link.mav.message_interval_encode(mid, us))
-
-    def _cmd_request_message(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
-        mid = _int(p, 0, "message id", 0, 0xFFFFFF)
-        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._builder.autopilot_version())
-        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._builder.heartbeat(now))
-        if mid == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
-            return self._cmd_get_interval(link, (p[1],) + p[2:], now)
-        if self._telemetry.has_stream(mid):
-            return M.MAV_RESULT_ACCEPTED, "", lambda: self._telemetry.send_stream(link, mid, now)
-        # PROTOCOL_VERSION (absent here), AVAILABLE_MODES, COMPONENT_METADATA/INFORMATION, ...: a fast "no"
-        return M.MAV_RESULT_UNSUPPORTED, "", None
-
-    def _cmd_request_version(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
-        return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._builder.autopilot_version())
-
-    def _cmd_get_home(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
-        return M.MAV_RESULT_ACCEPTED, "", lambda: self._links.send(link, self._builder.home_position(now))
-
-    def _on_set_mode(self, link: Link, msg: Any, now: float) -> None:
-        """Legacy SET_MODE: ACKed as COMMAND_ACK(command = SET_MODE's message id), as ArduPilot does."""
-        if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self._links.ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
-            return
-        mode = mode_from_custom_mode(msg.custom_mode)
-        if mode is None:
-            result, text = M.MAV_RESULT_DENIED, f"custom_mode 0x{msg.custom_mode:08x} not supported"
-        else:
-            result, text, _ = self._mode(mode, now)
-        self._links.ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, result)
-        if text:
-            self._links.statustext(_SEV_WARNING, text, link)
 
     # --------------------------------------------------------------------------------------- offboard
     # A setpoint stream has no acknowledgement: a setpoint that cannot be used is dropped, counted (bad_setpoint)
