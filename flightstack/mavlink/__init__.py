@@ -1,12 +1,18 @@
 """MAVLink 2 for the vehicle (pymavlink, common dialect): telemetry, commands, parameters, missions, offboard.
 
-pymavlink frames MAVLink 1 unless MAVLINK20 is set *before* `pymavlink.mavutil` is imported
-(reference/mavlink.md §8.1), and its default dialect is ardupilotmega; both are fixed here, first, for every
+pymavlink frames MAVLink 1 unless MAVLINK20 is set *before* `pymavlink.mavutil` is imported (without it: no
+extension fields, no signing), and its default dialect is ardupilotmega; both are fixed here, first, for every
 module of this package and for anything in the process that uses mavutil afterwards.
 
-Modules: `frames` (every NED/FRD <-> NWU/FLU conversion), `params` (YAML <-> parameters, persistence),
-`gcs_mission` (the GCS-driven setpoint source), `endpoint` (links, streams, protocols), `tlog` (.tlog writer),
-`sitl_glue` (a SITL with the endpoint in a thread, for tests and demos).
+Modules. `endpoint`: the MavlinkEndpoint (a facade: build, open, readers, on_tick, close) and `attach_endpoint`.
+Its parts, none importing another in a loop: `common` (counters, the gate's access classes, NaN-means-unset
+helpers, the PX4 mode encoding), `vehicle_view` (the one adapter through which the endpoint reads and acts on the
+vehicle), `links` (connections, the read loop with its header pre-filter, sending, the .tlog), `gate` (the one
+sender check and the dispatch), `telemetry` and `builders` (heartbeat, stream schedule, message builders),
+`commands` (COMMAND_LONG/INT), `param_protocol`, `mission_protocol`, `offboard` (setpoint streams), `gcs_link`
+(heartbeat loss, TIMESYNC, PING, FTP's NAK), `background` (the worker for validation and fsyncs). Underneath:
+`frames` (every NED/FRD <-> NWU/FLU conversion), `params` (YAML <-> parameters, persistence), `signing`,
+`sockfilter` (the kernel flood filter), `tlog` (.tlog writer), `worker` (the parameter worker process).
 """
 
 from __future__ import annotations

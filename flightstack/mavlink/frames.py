@@ -1,4 +1,5 @@
-"""Every conversion between the stack's frames and MAVLink's, in one module (DESIGN.md: convert at the boundary).
+"""Every conversion between the stack's frames and MAVLink's, in one module: the stack converts at its boundaries
+only (here for MAVLink, `flightstack.io.mocap_format` for the mocap wire), never inside the flight code.
 
 The stack: world NWU (x north, y west, z up), body FLU (x forward, y left, z up), ZYX Euler angles of (2),
 quaternions (w, x, y, z) body -> world. MAVLink: world NED, body FRD. Both pairs differ by the same rotation C,

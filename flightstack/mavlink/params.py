@@ -5,8 +5,8 @@ Every tunable value of the configuration gets a stable, upper-case name of at mo
 silently cuts a 17-character name to 16, so a vehicle with 16-character names could not tell a truncated name from
 an exact one. With every name at most 15 characters, an id that fills all 16 bytes is always a truncation and is
 refused ("name too long: truncated?"). All parameters travel as
-MAV_PARAM_TYPE_REAL32: under MAV_AUTOPILOT_GENERIC the clients disagree on the integer encodings
-(reference/mavlink.md §3), so integers and enumerations are sent as floats (an enumeration as its index).
+MAV_PARAM_TYPE_REAL32: under MAV_AUTOPILOT_GENERIC the clients disagree on the integer encodings (QGC, MAVProxy and
+MAVSDK each assume another one), so integers and enumerations are sent as floats (an enumeration as its index).
 Values are in YAML units (degrees where the YAML key says `_deg`), i.e. what `config_to_dict` returns.
 
 The table is fixed when the store is built (the count and the index -> name mapping must not change after a
