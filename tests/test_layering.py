@@ -382,7 +382,7 @@ AREAS = ("flightstack/config", "flightstack/control", "flightstack/estimate", "f
          "README.md", "pyproject.toml")
 #: Areas whose owners are still replacing citations by the facts (the lead's rewrite and the other branches).
 CITING = ("flightstack/actuate", "flightstack/mavlink", "flightstack/runtime", "flightstack/messages.py",
-          "flightstack/rotation.py", "flightstack/tools/jitter.py", "sim")
+          "flightstack/rotation.py", "sim")
 
 
 def citations(area: str) -> list[str]:
@@ -404,6 +404,4 @@ def test_the_code_states_the_facts_it_relies_on(area: str) -> None:
     """GIVEN an area of the repository THEN no comment or docstring sends the reader to a document outside it (a
     hardware or design note that is not shipped): the fact is written where it is used, or in the README."""
     found = citations(area)
-    if area == "flightstack/tools":  # jitter.py has its own case (another branch owns it)
-        found = [c for c in found if not c.startswith("flightstack/tools/jitter.py:")]
     assert not found, "\n".join(found)

@@ -18,6 +18,7 @@ import flightstack.mavlink  # noqa: F401  (sets MAVLINK20 before pymavlink.mavut
 from flightstack.config import load_config
 from flightstack.setpoints.missions import builtin_mission
 from flightstack.tools.cli import build_parser, main
+from flightstack.tools.cli_common import config_from_args
 from sim.sitl import Sitl, run_sitl
 from sim.sitl_mavlink import HARNESS_STOP, GcsClient, SitlMavlink
 
@@ -99,7 +100,8 @@ def test_sitl_plots_in_the_command_after_the_flight(tmp_path, capsys, keep_signa
     argv = ["sitl", "--config", str(QUAD), "--lockstep", "--mission", "hover", "--duration", "1", "--quiet",
             "--mocap-port", "0", "--log", str(tmp_path / "log"), "--plot", str(tmp_path / "flight.png")]
     # GIVEN --log and --plot WHEN the simulator's run_sitl alone flies THEN it hands back the log, draws nothing
-    out = run_sitl(build_parser().parse_args(argv))
+    args = build_parser().parse_args(argv)
+    out = run_sitl(args, config_from_args(args))
     assert out.code == 0 and out.error is None and out.cfg is not None
     assert Path(f"{out.log_path}.json").exists() and not (tmp_path / "flight.png").exists()
     capsys.readouterr()

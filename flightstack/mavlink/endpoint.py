@@ -1,381 +1,80 @@
-"""The vehicle's MAVLink 2 endpoint: links, telemetry streams, commands, parameters, missions, offboard.
+"""The vehicle's MAVLink 2 endpoint: a small facade over its parts (build, open, readers, on_tick, close).
 
-What it implements is reference/mavlink.md §1 (the conformance checklist), for QGroundControl, MAVProxy, MAVSDK
-and pymavlink clients against a MAV_AUTOPILOT_GENERIC quadrotor:
+It is a MAV_AUTOPILOT_GENERIC multirotor for QGroundControl, MAVProxy, MAVSDK and pymavlink clients. What those
+clients need of such a vehicle, and where each part of it lives:
 
-- HEARTBEAT at 1 Hz from the control loop (only while the attitude loop is ticking), sysid/compid from the YAML,
-  type QUADROTOR (HEXA/OCTO by motor count), base_mode CUSTOM_MODE_ENABLED | SAFETY_ARMED, PX4-encoded custom_mode.
-- Streams sent by default and unrequested, with SET_MESSAGE_INTERVAL / GET_MESSAGE_INTERVAL / REQUEST_MESSAGE per
-  link: SYS_STATUS (health bits from the stack's real flags), ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
-  GLOBAL_POSITION_INT (from the fixed local origin), VFR_HUD, BATTERY_STATUS, EXTENDED_SYS_STATE, HOME_POSITION,
-  MISSION_CURRENT, DEBUG_VECT (the sliding variables), optional SERVO_OUTPUT_RAW and ODOMETRY.
-- Every COMMAND_LONG / COMMAND_INT gets a COMMAND_ACK addressed to the sender; unknown -> UNSUPPORTED. Each
-  handler states the parameters it reads: NaN means "unset" where MAVLink says so (ARM p2, TAKEOFF p7,
-  REPOSITION p1/p4-p7, MISSION_START p1, DO_SET_MODE p3), a required NaN, an inf or an out-of-range value is
-  DENIED with the reason in a STATUSTEXT (counted: bad_command).
-- One sender gate for everything (`_handle`): every dispatch entry is a `Route` with an `Access` class, required
-  when the tables are built. READ_ONLY entries (parameter and mission reads, REQUEST_MESSAGE, GET_MESSAGE_INTERVAL,
-  PING, TIMESYNC, FTP's NAK) are answered to anyone; AUTHORITY entries (every command that acts, every setpoint,
-  mission uploads and edits, parameter sets, SET_MESSAGE_INTERVAL, and HEARTBEAT, which proves the GCS link
-  alive) from a system id
-  outside gcs_system_ids are refused before their handler runs, counted (denied_sender) and answered as their
-  protocol expects (COMMAND_ACK / MISSION_ACK DENIED, the unchanged PARAM_VALUE) or not at all. So only an
-  allowed sender's heartbeat keeps the link-loss failsafe away, and only its setpoints keep offboard alive.
-- Setpoint streams (SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT, SET_ATTITUDE_TARGET) read only the fields their
-  type_mask uses; a setpoint that cannot be flown (a used field non-finite, outside the fence, a thrust outside
-  [0, 1], a quaternion that is not one) is dropped and counted (bad_setpoint), said at most once a second.
-  Mission items are checked field by field as they arrive; one bad item refuses the whole upload with the
-  MAV_MISSION_RESULT naming the field and a STATUSTEXT naming the item (GcsMission holds the fence rules).
-- The parameter protocol over `params.ParamStore` (REAL32 only, paced list in index order, PARAM_VALUE for every
-  set, rejected or not, with a STATUSTEXT giving the reason).
-- The mission protocol (MISSION_ITEM_INT and MISSION_ITEM) for local-NED and global items (take-off, waypoint,
-  loiter-time, land, return), empty fence and rally lists, MISSION_ACK with the mission_type echoed; DO_REPOSITION.
-- FILE_TRANSFER_PROTOCOL: NAK (UnknownCommand) so MAVProxy falls back to the parameter protocol at once.
-- STATUSTEXT for the stack's events and for refusals; AUTOPILOT_VERSION; TIMESYNC and PING answers.
-- MAVLink 2 signing (`signing.py`) when a key is given (mavlink.signing_key_file): every link signs what it sends
-  and ignores, counting them (`unsigned`, `bad_signature`, of which `replayed`), unsigned frames (except
-  RADIO_STATUS), frames with a wrong signature and replays (a timestamp not newer than the last of its stream, on
-  any link). The timestamp persists in `signing_state.json` next to the parameter overlay (`SigningState`), so a
-  frame captured before a restart is refused after it.
+- MAVLink 2 framing (MAVLINK20 is set before pymavlink is imported: `flightstack.mavlink`), system id and
+  component id from the YAML (component 1: QGroundControl ignores the heartbeats of other components), messages
+  addressed to component 0 (broadcast) treated as ours (`gate`).
+- HEARTBEAT at 1 Hz from the control loop, only while the attitude loop ticks, type QUADROTOR (HEXA/OCTO by motor
+  count), base_mode CUSTOM_MODE_ENABLED | SAFETY_ARMED, PX4-encoded custom_mode (`telemetry`, `builders`,
+  `common`). Streams sent by default and unrequested, per link SET_MESSAGE_INTERVAL / GET_MESSAGE_INTERVAL /
+  REQUEST_MESSAGE: SYS_STATUS (health bits from the stack's real flags), ATTITUDE, ATTITUDE_QUATERNION,
+  LOCAL_POSITION_NED, GLOBAL_POSITION_INT (from the fixed local origin), VFR_HUD, BATTERY_STATUS,
+  EXTENDED_SYS_STATE, HOME_POSITION, MISSION_CURRENT, DEBUG_VECT (the sliding variables), optional
+  SERVO_OUTPUT_RAW and ODOMETRY; AUTOPILOT_VERSION with the capability bits and a stable nonzero uid.
+- Every COMMAND_LONG / COMMAND_INT gets a COMMAND_ACK addressed to the sender; unknown -> UNSUPPORTED (so
+  AVAILABLE_MODES, COMPONENT_METADATA get a fast "no" instead of retries); NaN means "unset" where MAVLink says so,
+  anything else unusable is DENIED with the reason in a STATUSTEXT (`commands`).
+- One sender gate for everything (`gate`): only system ids in gcs_system_ids may change anything or count as the
+  ground-station link; reads stay open to anyone.
+- The parameter protocol (`param_protocol`: REAL32 only, paced list in index order, PARAM_VALUE for every set);
+  the mission protocol (`mission_protocol`: MISSION_ITEM_INT and MISSION_ITEM, empty fence and rally lists,
+  mission_type echoed); offboard setpoint streams (`offboard`); heartbeat loss, TIMESYNC, PING and FTP's NAK
+  (`gcs_link`).
+- The links (`links`: UDP/TCP, a header pre-filter and flood guard on UDP, the .tlog), and MAVLink 2 signing
+  (`signing`) when a key is given (mavlink.signing_key_file): every link signs what it sends and ignores, counting
+  them, unsigned frames (except RADIO_STATUS), frames with a wrong signature and replays; the timestamp persists
+  in `signing_state.json` next to the parameter overlay, so a frame captured before a restart is refused after it.
+- Frames: the stack is NWU/FLU; every conversion goes through `frames` (MAVLink NED/FRD).
+- The vehicle is read and acted on only through `vehicle_view.VehicleView`.
 
-Frames: the stack is NWU/FLU; every conversion goes through `frames` (MAVLink NED/FRD).
+Bounded work: `on_tick` (call it after every scheduler tick; it works on position ticks) handles at most
+`max_messages_per_tick` messages, and each reader callback registered with the scheduler (`readers()`) at most as
+many per call, so a flooding client costs idle time but never a deadline. Parameter validation and every fsync run
+off the control thread (`background`); telemetry is queued when due and sent a few messages per tick.
 
-Non-blocking and bounded: the links are pymavlink `mavutil` connections (UDP/TCP sockets are non-blocking);
-`on_tick` (call it after every scheduler tick; it works on position ticks) handles at most `max_messages_per_tick`
-messages, and each reader callback registered with the scheduler (`readers()`) at most as many per call, so a
-flooding client costs idle time but never a deadline. On UDP links a look at each datagram's raw header sorts it
-before anything is parsed: the allowed system ids' frames first, the others within a small budget per tick, the
-rest dropped unread and counted; a flood from other ids attaches a kernel socket filter that drops them before
-they take buffer space (`_read`, `sockfilter.py`), so the ground station's heartbeats are never crowded out. A
-UDP datagram that ends inside a frame is discarded whole (it must not swallow the start of the next datagram),
-and so is the rest of a datagram after a corrupt frame.
-Parameter validation (the loader's `from_dict`, milliseconds of Python) and the overlay's fsync run in a worker
-process (`worker.py`: a thread would hold the GIL the loop needs); results are applied on the control thread at the
-next tick. Telemetry is queued when due and sent a few messages per tick.
-
-Safety integration (flightstack/supervise/failsafe.py): a GCS whose heartbeat stops while armed feeds the link-loss failsafe
-(hold, then the monitor's own landing); force-disarm and flight termination go through the monitor's kill;
-while a failsafe lands the vehicle, the heartbeat reports AUTO.LAND / EMERGENCY and mode commands are refused.
+Safety integration (flightstack/supervise/failsafe.py): a ground station whose heartbeat stops while armed feeds
+the link-loss failsafe (hold, then the monitor's own landing); force-disarm and flight termination go through the
+monitor's kill; while a failsafe lands the vehicle, the heartbeat reports AUTO.LAND / EMERGENCY and mode commands
+are refused.
 """
 
 from __future__ import annotations
 
-import collections
-import enum
-import math
-import socket
-import struct
-import time
-import zlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from concurrent.futures import BrokenExecutor, Future, ThreadPoolExecutor
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from flightstack.mavlink import frames
+from flightstack.mavlink.background import Offload, SigningCheckpoint
+from flightstack.mavlink.builders import TelemetryBuilder
+from flightstack.mavlink.commands import Commands
+from flightstack.mavlink.common import Access, EndpointCounters, Route, build_routes
+from flightstack.mavlink.gate import Gate
+from flightstack.mavlink.gcs_link import GcsLink
+from flightstack.mavlink.links import Link, Links
+from flightstack.mavlink.mission_protocol import MissionProtocol
+from flightstack.mavlink.offboard import Offboard
+from flightstack.mavlink.param_protocol import ParamProtocol
+from flightstack.mavlink.params import ParamStore
+from flightstack.mavlink.signing import SigningState, key_path_for, load_key, state_path_for
+from flightstack.mavlink.telemetry import DEFAULT_STREAMS_HZ, Telemetry, default_intervals
+from flightstack.mavlink.vehicle_view import VehicleView
+from flightstack.setpoints.ground_station import GcsMission
 
-from flightstack.mavlink import mavutil
-
-from flightstack.mavlink import sockfilter
-from flightstack.rotation import euler_to_quat, quat_to_euler
-from flightstack.mavlink import mavlink as M
-from flightstack.setpoints.ground_station import (
-    HOLD,
-    LAND,
-    MAX_HOLD_S,
-    MISSION,
-    RTL,
-    GcsMission,
-    MissionItem,
-    OffboardTarget,
-    custom_mode,
-    mode_from_custom_mode,
-    mode_from_px4,
-)
-from flightstack.mavlink.params import (
-    PARAM_ID_BYTES,
-    REAL32,
-    ParamStore,
-    PendingSet,
-    Rejection,
-    ValidatedSet,
-    name_too_long,
-    save_overlay,
-    validate_data,
-)
-from flightstack.mavlink.signing import (
-    SigningState,
-    is_signed_frame,
-    key_path_for,
-    load_key,
-    save_state,
-    state_path_for,
-)
-from flightstack.mavlink.tlog import TlogWriter
-from flightstack.mavlink.worker import ProcessWorker
-from flightstack.rotation import quat_rotate_inv
-from flightstack.supervise.failsafe import Action
-
-VERSION = (0, 1, 0)  # flightstack version reported in AUTOPILOT_VERSION.flight_sw_version
-
-#: msg id -> (name, default rate in Hz; 0 = off until requested). The order spreads the first sends.
-DEFAULT_STREAMS_HZ: dict[int, tuple[str, float]] = {
-    M.MAVLINK_MSG_ID_SYS_STATUS: ("SYS_STATUS", 1.0),
-    M.MAVLINK_MSG_ID_ATTITUDE: ("ATTITUDE", 20.0),
-    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: ("ATTITUDE_QUATERNION", 10.0),
-    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: ("LOCAL_POSITION_NED", 20.0),
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: ("GLOBAL_POSITION_INT", 5.0),
-    M.MAVLINK_MSG_ID_VFR_HUD: ("VFR_HUD", 4.0),
-    M.MAVLINK_MSG_ID_BATTERY_STATUS: ("BATTERY_STATUS", 1.0),
-    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: ("EXTENDED_SYS_STATE", 1.0),
-    M.MAVLINK_MSG_ID_HOME_POSITION: ("HOME_POSITION", 0.2),
-    M.MAVLINK_MSG_ID_MISSION_CURRENT: ("MISSION_CURRENT", 1.0),
-    M.MAVLINK_MSG_ID_DEBUG_VECT: ("DEBUG_VECT", 5.0),
-    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: ("SERVO_OUTPUT_RAW", 0.0),
-    M.MAVLINK_MSG_ID_ODOMETRY: ("ODOMETRY", 0.0),
-    M.MAVLINK_MSG_ID_HIGHRES_IMU: ("HIGHRES_IMU", 10.0),
-    M.MAVLINK_MSG_ID_ATTITUDE_TARGET: ("ATTITUDE_TARGET", 10.0),
-    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: ("POSITION_TARGET_LOCAL_NED", 10.0),
-}
-
-#: A MAVLink 2 frame is at most 280 bytes; routers may pack a few per datagram. Longer datagrams are junk.
-MAX_DATAGRAM_BYTES = 2048
-#: Datagrams read from a socket per read call at most (the cheap part: a recv and a look at the header, ~2 µs
-#: each here); the reader runs again while time is left before the next deadline, so a flood is drained at up to
-#: ~1e5 datagrams/s of idle time without one call taking more than ~0.2 ms.
-READ_BATCH = 96
-#: Allowed senders' datagrams waiting to be parsed, per link at most (beyond: dropped, `backlog_dropped`).
-INBOX_MAX = 512
-_RCVBUF_BYTES = 4 * 1024 * 1024
-#: Strangers' datagrams per position tick (~7.7 kHz at 120 Hz) that attach the kernel filter; it is released when
-#: the flood, as far as the filter's 1-in-64 sample shows, has fallen below a quarter of that for 2 s.
-FLOOD_PER_TICK = 64
-_FLOOD_RELEASE_S = 2.0
-_FLOOD_SAMPLE_LOG2 = 6  # the attached filter still passes 1 in 64 strangers' datagrams (to see the flood go on)
-_KERNEL_DROPS_PERIOD_S = 1.0
-_MAGIC_V2, _MAGIC_V1 = 0xFD, 0xFE
-
-_ACTION_LAND = int(Action.LAND)  # a failsafe at least this strong flies the vehicle itself (land, blind descent)
-_OUTQ_MAX = 64  # queued telemetry per link; beyond it due streams are skipped (rates asked beyond capacity)
-_ECHOES_MAX = 256  # confirmations waiting for their save (only grows while saving fails)
-
-FORCE_MAGIC = 21196.0  # ARM_DISARM p2: force (MAVLink spec); QGC's force-arm sends 2989
-QGC_FORCE_ARM = 2989.0
-
-_SEV_WARNING = M.MAV_SEVERITY_WARNING
-_SEV_NOTICE = M.MAV_SEVERITY_NOTICE
-_SEV_INFO = M.MAV_SEVERITY_INFO
-
-_LANDED = {"on_ground": M.MAV_LANDED_STATE_ON_GROUND, "takeoff": M.MAV_LANDED_STATE_TAKEOFF,
-           "in_air": M.MAV_LANDED_STATE_IN_AIR, "landing": M.MAV_LANDED_STATE_LANDING}
-
-_COV_UNKNOWN = [math.nan] + [0.0] * 20
-
-# FTP (MAVLink file transfer protocol) payload layout: seq u16, session u8, opcode u8, size u8, req_opcode u8,
-# burst_complete u8, padding u8, offset u32, data[239].
-_FTP_NAK = 129
-_FTP_ERR_UNKNOWN_COMMAND = 7
-
-_COMMAND_TYPES = ("COMMAND_LONG", "COMMAND_INT")
-_WAYPOINT_COMMANDS = (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME)
-_MISSION_COMMANDS = _WAYPOINT_COMMANDS + (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
-#: MISSION_ACK result for a refused target, by the axis GcsMission.check_item names (x, y, z).
-_AXIS_RESULT = {0: M.MAV_MISSION_INVALID_PARAM5_X, 1: M.MAV_MISSION_INVALID_PARAM6_Y, 2: M.MAV_MISSION_INVALID_PARAM7}
-
-_GLOBAL_FRAMES = {M.MAV_FRAME_GLOBAL: "amsl", M.MAV_FRAME_GLOBAL_INT: "amsl",
-                  M.MAV_FRAME_GLOBAL_RELATIVE_ALT: "rel", M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: "rel"}
+__all__ = ["DEFAULT_STREAMS_HZ", "Access", "EndpointCounters", "Link", "MavlinkEndpoint", "Route", "attach_endpoint",
+           "build_routes"]
 
 
-def _used(v: tuple[float, float, float], mask: int, bit: int) -> tuple[float, float, float]:
-    """The components of a SET_POSITION_TARGET vector the type_mask uses (bit, bit << 1, bit << 2 = ignore x, y,
-    z); ignored ones read as 0.0."""
-    return tuple(0.0 if mask & (bit << i) else float(v[i]) for i in range(3))  # type: ignore[return-value]
-
-
-def _command_name(cmd: int) -> str:
-    entry = M.enums["MAV_CMD"].get(cmd)
-    return entry.name[len("MAV_CMD_"):] if entry is not None else f"command {cmd}"
-
-
-def _clamp_int(value: float, lo: int, hi: int) -> int:
-    if math.isnan(value):
-        return 0
-    v = round(value)
-    return lo if v < lo else (min(v, hi))
-
-
-def _i16(v: float) -> int:
-    return _clamp_int(v, -32768, 32767)
-
-
-def _i32(v: float) -> int:
-    return _clamp_int(v, -2147483648, 2147483647)
-
-
-INT32_MAX = 2147483647  # COMMAND_INT x/y: "unused" (MAVLink), read as NaN
-
-
-class Access(enum.Enum):
-    """Who may send a message (or a COMMAND) that the endpoint handles. Every dispatch entry has one."""
-
-    #: Answered to anyone: it changes nothing on the vehicle (parameter and mission reads, REQUEST_MESSAGE,
-    #: GET_MESSAGE_INTERVAL, PING, TIMESYNC, FTP's NAK).
-    READ_ONLY = "read-only"
-    #: Changes the vehicle's state, or proves the ground-station link or the offboard stream alive (commands,
-    #: setpoints of every kind, mission uploads, parameter sets, heartbeats; SET_MESSAGE_INTERVAL too, since the
-    #: link's telemetry is the real GCS's): system ids in gcs_system_ids only.
-    AUTHORITY = "authority"
-
-
-@dataclass(frozen=True)
-class Route:
-    """One entry of a dispatch table: the handler, its access class (required: an entry cannot be unclassified),
-    the answer a refused sender gets (None: the frame is only counted), and whether a refusal is said in a
-    STATUSTEXT (not for heartbeats: other vehicles and companions on the network send them all the time)."""
-
-    handler: Callable[..., Any]
-    access: Access
-    refuse: Callable[[Any, Any], None] | None = None
-    say: bool = True
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.access, Access):
-            raise TypeError(f"route {getattr(self.handler, '__name__', self.handler)!r}: access must be "
-                            f"Access.READ_ONLY or Access.AUTHORITY, found {self.access!r}")
-
-
-def build_routes(entries: Mapping[Any, Route]) -> dict[Any, Route]:
-    """A dispatch table (message name or command id -> Route). Every entry must be a classified Route: a bare
-    handler raises TypeError, so a new handler cannot skip the sender check by being forgotten."""
-    table: dict[Any, Route] = {}
-    for key, route in entries.items():
-        if not isinstance(route, Route):
-            raise TypeError(f"dispatch entry {key!r}: expected Route(handler, Access.READ_ONLY | Access.AUTHORITY), "
-                            f"found {route!r}")
-        table[key] = route
-    return table
-
-
-class CommandRefused(Exception):
-    """A command parameter cannot be used: COMMAND_ACK DENIED, the reason in a STATUSTEXT."""
-
-
-def _opt(p: Sequence[float], i: int, what: str) -> float | None:
-    """Command parameter i: NaN -> None ("unset", MAVLink); +-inf refused; else the value."""
-    v = p[i]
-    if math.isnan(v):
-        return None
-    if not math.isfinite(v):
-        raise CommandRefused(f"{what} (param{i + 1}) is {v}")
-    return float(v)
-
-
-def _req(p: Sequence[float], i: int, what: str) -> float:
-    """Command parameter i, required finite."""
-    v = _opt(p, i, what)
-    if v is None:
-        raise CommandRefused(f"{what} (param{i + 1}) is NaN")
-    return v
-
-
-def _int(p: Sequence[float], i: int, what: str, lo: int, hi: int, unset: int | None = None) -> int:
-    """Command parameter i as an integer in [lo, hi]; NaN -> `unset` (refused if None)."""
-    v = _req(p, i, what) if unset is None else _opt(p, i, what)
-    if v is None:
-        return unset  # type: ignore[return-value]
-    if v != int(v) or not lo <= v <= hi:
-        raise CommandRefused(f"{what} (param{i + 1}) = {v:g}: an integer in [{lo}, {hi}] expected")
-    return int(v)
-
-
-@dataclass
-class EndpointCounters:
-    """What the endpoint did, counted since open (tests, logs and the hostile-input checks read these)."""
-
-    received: int = 0  # decoded messages (including unknown ids)
-    sent: int = 0
-    bad_crc: int = 0
-    garbage: int = 0  # bytes that do not start a frame
-    malformed: int = 0  # other decoder errors (bad length, bad incompat flags, ...)
-    truncated: int = 0  # UDP datagrams that ended inside a frame
-    oversize: int = 0  # UDP datagrams longer than MAX_DATAGRAM_BYTES (dropped unparsed)
-    unknown_msg: int = 0  # message ids the common dialect does not have
-    not_for_us: int = 0  # addressed to another system/component
-    ignored: int = 0  # valid messages this vehicle does not handle
-    denied_sender: int = 0  # authority messages from a system id not in gcs_system_ids (refused by the gate)
-    bad_setpoint: int = 0  # offboard setpoints dropped: non-finite, out of range, outside the fence, bad frame
-    bad_command: int = 0  # commands refused for a parameter (non-finite, out of range, outside the fence)
-    bad_mission_item: int = 0  # mission uploads refused at an item that cannot be flown
-    prefiltered: int = 0  # datagrams from other system ids (or not MAVLink) dropped unparsed: over their budget
-    kernel_dropped: int = 0  # datagrams the kernel dropped on a link's socket: the flood filter's, buffer overflows
-    floods: int = 0  # times a flood from other system ids attached the kernel filter
-    backlog_dropped: int = 0  # datagrams from allowed system ids dropped unparsed: INBOX_MAX waiting already
-    unsigned: int = 0  # signing on: unsigned frames ignored (all but RADIO_STATUS)
-    bad_signature: int = 0  # signing on: wrong key, altered frame, or replay (timestamp not newer)
-    replayed: int = 0  # of bad_signature: the right key but a stale timestamp (a replay, also across a restart)
-    handler_errors: int = 0  # a handler raised (logged, the loop goes on)
-    send_errors: int = 0
-    io_errors: int = 0
-    commands: int = 0
-    param_sets: int = 0
-    param_rejected: int = 0
-    budget_exhausted: int = 0  # ticks that stopped reading because the budget was used up
-    max_per_tick: int = 0  # most messages handled in one tick
-
-
-@dataclass
-class _Upload:
-    partner: tuple[int, int]
-    count: int
-    next_seq: int = 0
-    raw: list[tuple] = field(default_factory=list)
-    items: list[MissionItem] = field(default_factory=list)
-    t_request: float = 0.0
-    retries: int = 0
-
-
-class Link:
-    """One MAVLink connection (a pymavlink mavfile) and its per-link state: stream schedule, parameter list
-    position, mission transfer."""
-
-    def __init__(self, url: str, conn: Any, datagram: bool):
-        self.url = url
-        self.conn = conn
-        self.mav = conn.mav
-        self.datagram = datagram
-        self.interval_s: dict[int, float | None] = {}
-        self.next_t: dict[int, float] = {}
-        self.param_next: int | None = None
-        self.param_credit = 0.0
-        self.upload: _Upload | None = None
-        self.outq: collections.deque = collections.deque()  # stream messages due, sent a few per tick
-        self.warned: set[str] = set()
-        self.next_warning_s = -math.inf  # rate limit of refusal STATUSTEXTs on this link
-        self.last_gcs_s = -math.inf
-        # datagrams read and sorted by the header pre-filter, waiting to be parsed: (bytes, sender address)
-        self.inbox: collections.deque[tuple[bytes, Any]] = collections.deque()  # from allowed system ids
-        self.strangers: collections.deque[tuple[bytes, Any]] = collections.deque()  # the others, within budget
-        port_out = getattr(conn, "port_out", None)  # mavmcast sends from its own socket and hears itself on it
-        self.own_port = port_out.getsockname()[1] if port_out is not None else -1
-        # the flood guard (`MavlinkEndpoint._flood_guard`)
-        self.strangers_seen = 0  # datagrams from other system ids read from the socket
-        self.strangers_mark = 0  # strangers_seen at the last position tick
-        self.kernel_filter = False  # the kernel socket filter is attached
-        self.kernel_filter_failed = False  # this system refused it: do not try again
-        self.flood_window = 0  # strangers seen since the filter's last release check
-        self.release_check_s = 0.0
-        self.kernel_drops_seen: int | None = None  # the socket's drop counter when last read
-        self.next_drops_s = 0.0
-
-    def fileno(self) -> int:
-        return self.conn.fd
-
-    def close(self) -> None:
-        try:
-            self.conn.close()
-        except OSError:
-            pass
+def _merged(*tables: Mapping[str, Route]) -> dict[str, Route]:
+    """The parts' message routes in one table; a message claimed by two parts is a programming error."""
+    out: dict[str, Route] = {}
+    for table in tables:
+        for name, route in table.items():
+            if name in out:
+                raise ValueError(f"MAVLink message {name} is routed twice")
+            out[name] = route
+    return out
 
 
 class MavlinkEndpoint:
@@ -384,19 +83,19 @@ class MavlinkEndpoint:
 
     Parameters
     ----------
-    stack: the FlightStack (read for telemetry; arm()/disarm() for commands; att_ctrl/pos_ctrl.set_gains).
+    stack: the FlightStack (read and acted on through `VehicleView`, whose docstring lists what it uses).
     links: pymavlink connection strings, e.g. "udpout:127.0.0.1:14550", "udpin:0.0.0.0:14555", "tcpin:...".
     params: the parameter store (None: no parameters).
     gcs: the GCS-driven setpoint source if the stack flies one (None: a built-in mission flies; mode commands
         are refused).
     system_id, component_id: this vehicle's ids (the autopilot must be component 1 for QGC).
     gcs_system_ids: system ids allowed to change anything (commands, parameters, missions, setpoints) or to count
-        as the ground-station link (heartbeats); the gate in `_handle` refuses the rest.
+        as the ground-station link (heartbeats); the gate refuses the rest.
     heartbeat_timeout_s: a GCS is "lost" after this long without its heartbeat (s).
     max_messages_per_tick: bound on messages handled per tick and per reader call.
     stranger_messages_per_tick: datagrams from system ids outside gcs_system_ids (or not MAVLink) parsed per
-        position tick, all links together; the rest is dropped unread (`_read`). Their read-only requests are
-        answered within it.
+        position tick, all links together; the rest is dropped unread. Their read-only requests are answered
+        within it.
     home_lat_deg, home_lon_deg, home_alt_m: the fixed origin of the local frame (deg, deg, m AMSL).
     param_stream_hz: PARAM_VALUE messages per second while a parameter list is sent (per link).
     stream_rates_hz: overrides of DEFAULT_STREAMS_HZ by message name (Hz, 0 = off).
@@ -421,136 +120,40 @@ class MavlinkEndpoint:
                  tlog_path: str | Path | None = None, param_worker: str = "process",
                  signing_key: bytes | None = None, signing_state_path: str | Path | None = None,
                  signing_clock: Callable[[], float] | None = None):
-        self.stack = stack
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError(f"signing_key must be 32 bytes, got {len(signing_key)}")
-        self.signing_key = None if signing_key is None else bytes(signing_key)
-        self._signing_state_path = signing_state_path
-        self._signing_clock = signing_clock
-        self.signing: SigningState | None = None
-        self._signing_saving: tuple[int, Future] | None = None
-        self.urls = tuple(links)
+        self._new_signing = _signing_factory(signing_key, signing_state_path, signing_clock)
+        view = self._view = VehicleView(stack)
         self.params = params
-        self.gcs = gcs
-        self.system_id = int(system_id)
-        self.component_id = int(component_id)
-        self.gcs_system_ids = frozenset(int(s) for s in gcs_system_ids)
-        self.heartbeat_timeout_s = float(heartbeat_timeout_s)
-        self.max_messages_per_tick = int(max_messages_per_tick)
-        self.stranger_messages_per_tick = int(stranger_messages_per_tick)
-        self._stranger_left = self.stranger_messages_per_tick
-        self.home = (float(home_lat_deg), float(home_lon_deg), float(home_alt_m))
-        self.param_stream_hz = float(param_stream_hz)
-        self.min_stream_interval_s = float(min_stream_interval_s)
-        self.max_stream_sends_per_tick = int(max_stream_sends_per_tick)
-        rates = {name: hz for name, hz in DEFAULT_STREAMS_HZ.values()}
-        for name, hz in (stream_rates_hz or {}).items():
-            if name not in rates:
-                raise ValueError(f"stream_rates_hz: unknown stream {name!r}; expected one of {sorted(rates)}")
-            rates[name] = float(hz)
-        self._default_interval: dict[int, float | None] = {
-            mid: (1.0 / rates[name] if rates[name] > 0.0 else None) for mid, (name, _) in DEFAULT_STREAMS_HZ.items()}
-        if gcs is None:
-            self._default_interval[M.MAVLINK_MSG_ID_MISSION_CURRENT] = None
-        self.tlog = TlogWriter(tlog_path) if tlog_path is not None else None
-        self._param_worker = param_worker
-        self.counters = EndpointCounters()
-        self.links: list[Link] = []
-        self.gcs_lost = False
-        self._gcs_seen_s = -math.inf
-        self._t_boot_s = 0.0
-        self._next_hb_s = 0.0
-        self._hb_att_ticks = -1
-        self.heartbeats_sent = 0
-        self._events_seen = 0
-        self._statustext_id = 0
-        self._executor: Any = None  # ProcessWorker | ThreadPoolExecutor | None (inline)
-        self._set_queue: collections.deque = collections.deque()
-        self._validating: tuple[Link, PendingSet, Future] | None = None
-        self._saving: tuple[int, Future] | None = None
-        self._saved_revision = 0
-        self._save_retry_s = -math.inf  # after a failed save, the next attempt not before this time (s)
-        # PARAM_VALUE answers to sets, waiting for the overlay revision they report to be on disk:
-        # (revision, index, value, note for the sender, sender's link, to every link (an accepted set))
-        self._echoes: collections.deque[tuple[int, int, float, str, Link, bool]] = collections.deque()
-        self.saves = 0  # overlay writes completed
-        self._next_flush_s = 0.0
-        self._mission_raw: list[tuple] = []
-        self._mission_current_sent = -1
-        self._health_prev: tuple[int, int, int, int] | None = None
-        self._load_prev: tuple[float, float] | None = None
-        self._cmd_frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT
-        cfg = stack.cfg
-        self._tick_hz = float(cfg.loops.position_hz)
-        self.mav_type = {4: M.MAV_TYPE_QUADROTOR, 6: M.MAV_TYPE_HEXAROTOR, 8: M.MAV_TYPE_OCTOROTOR}.get(
-            len(cfg.vehicle.motors), M.MAV_TYPE_GENERIC_MULTIROTOR)
-        # AUTOPILOT_VERSION.uid must be nonzero and stable: a hash of the vehicle's name and system id
-        self.uid = zlib.crc32(f"{cfg.vehicle.name}/{self.system_id}".encode()) | (1 << 32)
-        # The dispatch tables. Each entry is a Route with its access class; the gate in `_handle` refuses (and
-        # counts) AUTHORITY entries from a system id outside gcs_system_ids before any handler runs.
-        ro, auth = Access.READ_ONLY, Access.AUTHORITY
-        refuse_cmd = self._refuse_command
-        self._commands: dict[int, Route] = build_routes({
-            M.MAV_CMD_COMPONENT_ARM_DISARM: Route(self._cmd_arm, auth, refuse_cmd),
-            M.MAV_CMD_NAV_TAKEOFF: Route(self._cmd_takeoff, auth, refuse_cmd),
-            M.MAV_CMD_NAV_LAND: Route(self._cmd_land, auth, refuse_cmd),
-            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Route(self._cmd_rtl, auth, refuse_cmd),
-            M.MAV_CMD_DO_SET_MODE: Route(self._cmd_set_mode, auth, refuse_cmd),
-            M.MAV_CMD_DO_REPOSITION: Route(self._cmd_reposition, auth, refuse_cmd),
-            M.MAV_CMD_MISSION_START: Route(self._cmd_mission_start, auth, refuse_cmd),
-            M.MAV_CMD_DO_FLIGHTTERMINATION: Route(self._cmd_terminate, auth, refuse_cmd),
-            # a link is shared by whoever talks on it: a stranger must not switch the real GCS's telemetry off
-            M.MAV_CMD_SET_MESSAGE_INTERVAL: Route(self._cmd_set_interval, auth, refuse_cmd),
-            M.MAV_CMD_GET_MESSAGE_INTERVAL: Route(self._cmd_get_interval, ro),
-            M.MAV_CMD_REQUEST_MESSAGE: Route(self._cmd_request_message, ro),
-            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: Route(self._cmd_request_version, ro),
-            M.MAV_CMD_GET_HOME_POSITION: Route(self._cmd_get_home, ro),
-        })
-        self._unknown_command = Route(self._cmd_unsupported, ro)  # UNSUPPORTED, to anyone: it changes nothing
-        # COMMAND_LONG / COMMAND_INT are routed by their command (self._commands), everything else by name
-        self._routes: dict[str, Route] = build_routes({
-            "HEARTBEAT": Route(self._on_heartbeat, auth, say=False),  # only an allowed sender's is the GCS link
-            "PARAM_REQUEST_LIST": Route(self._on_param_request_list, ro),
-            "PARAM_REQUEST_READ": Route(self._on_param_request_read, ro),
-            "PARAM_SET": Route(self._on_param_set, auth, self._refuse_param_set),
-            "SET_MODE": Route(self._on_set_mode, auth, self._refuse_set_mode),
-            "SET_POSITION_TARGET_LOCAL_NED": Route(self._on_position_target_local, auth),
-            "SET_POSITION_TARGET_GLOBAL_INT": Route(self._on_position_target_global, auth),
-            "SET_ATTITUDE_TARGET": Route(self._on_attitude_target, auth),
-            "MISSION_COUNT": Route(self._on_mission_count, auth, self._refuse_mission),
-            "MISSION_ITEM_INT": Route(self._on_mission_item, auth),
-            "MISSION_ITEM": Route(self._on_mission_item, auth),
-            "MISSION_REQUEST_LIST": Route(self._on_mission_request_list, ro),
-            "MISSION_REQUEST_INT": Route(self._on_mission_request, ro),
-            "MISSION_REQUEST": Route(self._on_mission_request, ro),
-            "MISSION_CLEAR_ALL": Route(self._on_mission_clear_all, auth, self._refuse_mission),
-            "MISSION_SET_CURRENT": Route(self._on_mission_set_current, auth),
-            "MISSION_ACK": Route(self._on_ignore, ro),
-            "FILE_TRANSFER_PROTOCOL": Route(self._on_ftp, ro),
-            "TIMESYNC": Route(self._on_timesync, ro),
-            "PING": Route(self._on_ping, ro),
-        })
-        self._stream_senders: dict[int, Callable[[float], Any]] = {
-            M.MAVLINK_MSG_ID_SYS_STATUS: self._msg_sys_status,
-            M.MAVLINK_MSG_ID_ATTITUDE: self._msg_attitude,
-            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._msg_attitude_quaternion,
-            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._msg_local_position,
-            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._msg_global_position,
-            M.MAVLINK_MSG_ID_VFR_HUD: self._msg_vfr_hud,
-            M.MAVLINK_MSG_ID_BATTERY_STATUS: self._msg_battery,
-            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._msg_extended_sys_state,
-            M.MAVLINK_MSG_ID_HOME_POSITION: self._msg_home_position,
-            M.MAVLINK_MSG_ID_MISSION_CURRENT: self._msg_mission_current,
-            M.MAVLINK_MSG_ID_DEBUG_VECT: self._msgs_debug_vect,
-            M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self._msg_servo_output,
-            M.MAVLINK_MSG_ID_ODOMETRY: self._msg_odometry,
-            M.MAVLINK_MSG_ID_HIGHRES_IMU: self._msg_highres_imu,
-            M.MAVLINK_MSG_ID_ATTITUDE_TARGET: self._msg_attitude_target,
-            M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self._msg_position_target,
-        }
-        self._debug_round = 0
-        self._built: dict[int, Any] = {}
-        self._rr = 0
+        c = self.counters = EndpointCounters()
+        ids = (int(system_id), int(component_id))
+        allowed = frozenset(int(s) for s in gcs_system_ids)
+        home = (float(home_lat_deg), float(home_lon_deg), float(home_alt_m))
+        tick_hz = float(view.cfg.loops.position_hz)
+        default_interval = default_intervals(stream_rates_hz, mission_current=gcs is not None)
+        self._links = ln = Links(links, c, ids=ids, gcs_system_ids=allowed,
+                                 max_messages_per_tick=max_messages_per_tick,
+                                 stranger_messages_per_tick=stranger_messages_per_tick, tick_hz=tick_hz,
+                                 tlog_path=tlog_path, event=view.event)
+        self._offload = Offload(param_worker, view.event)
+        self._signing = SigningCheckpoint(self._offload, ln.statustext)
+        builder = TelemetryBuilder(ln, view, gcs, c, system_id=ids[0], home=home, logging=tlog_path is not None)
+        self._telemetry = Telemetry(ln, view, builder, default_interval=default_interval,
+                                    min_stream_interval_s=min_stream_interval_s,
+                                    max_stream_sends_per_tick=max_stream_sends_per_tick)
+        self._params = ParamProtocol(ln, view, params, c, offload=self._offload, param_stream_hz=param_stream_hz,
+                                     tick_hz=tick_hz, apply_mavlink=self._apply_mavlink_config)
+        self._missions = MissionProtocol(ln, view, gcs, c, home=home, builder=builder)
+        self._gcs_link = GcsLink(ln, view, gcs, heartbeat_timeout_s=heartbeat_timeout_s)
+        commands = Commands(ln, view, gcs, c, home=home, telemetry=self._telemetry, builder=builder)
+        offboard = Offboard(ln, view, gcs, c, home=home)
+        # COMMAND_LONG / COMMAND_INT are routed by their command (commands.table), everything else by name
+        self._gate = Gate(ln, c, ids=ids, gcs_system_ids=allowed,
+                          routes=_merged(self._gcs_link.routes(), self._params.routes(), commands.routes(),
+                                         offboard.routes(), self._missions.routes()),
+                          commands=commands.table, unknown=commands.unknown, run_command=commands.run)
+        ln.connect(self._gate.handle)
+        self._gcs = gcs
 
     # ---------------------------------------------------------------------------------------- lifecycle
 
@@ -569,1578 +172,108 @@ class MavlinkEndpoint:
 
     def open(self) -> None:
         """Create the sockets (non-blocking) and the log; start the parameter worker."""
-        now = self.stack.now_s()
-        self._t_boot_s = now
-        if self.signing_key is not None:  # before any socket: a bad state file is a start-up error
-            kw = {} if self._signing_clock is None else {"clock": self._signing_clock}
-            self.signing = SigningState(self.signing_key, self._signing_state_path, **kw)
-            self.signing.open()
-        for url in self.urls:
-            try:
-                conn = mavutil.mavlink_connection(url, source_system=self.system_id,
-                                                  source_component=self.component_id, dialect="common")
-            except (OSError, ValueError) as exc:  # address not on this host, port in use, a form pymavlink refuses
-                import errno
-
-                from flightstack.config import BindError
-
-                for link in self.links:
-                    link.close()
-                self.links = []
-                code = getattr(exc, "errno", None) or errno.EINVAL
-                raise BindError(code, f"MAVLink link {url!r} (mavlink.links or --mavlink): cannot open it: "
-                                      f"{getattr(exc, 'strerror', None) or exc}") from None
-            conn.mav.robust_parsing = True
-            if self.signing is not None:
-                self.signing.attach(conn.mav, len(self.links))
-            datagram = isinstance(conn, (mavutil.mavudp, mavutil.mavmcast))
-            if datagram:
-                # room for bursts between drains (best effort: the kernel caps it at net.core.rmem_max)
-                try:
-                    conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _RCVBUF_BYTES)
-                except OSError:
-                    pass  # the default buffer still works; it only absorbs shorter bursts
-            link = Link(url, conn, datagram)
-            for i, (mid, interval) in enumerate(self._default_interval.items()):
-                link.interval_s[mid] = interval
-                link.next_t[mid] = now + 0.007 * i  # spread the first sends over ticks
-            self.links.append(link)
-        if self.tlog is not None:
-            self.tlog.open()
-        if self.params is not None:
-            self._saved_revision = self.params.revision
-        if self.params is not None or (self.signing is not None and self.signing.path is not None):
-            self._executor = _make_executor(self._param_worker)
+        now = self._view.now_s()
+        signing = None
+        if self._new_signing is not None:  # before any socket: a bad state file is a start-up error
+            signing = self._signing.state = self._new_signing()
+            signing.open()
+        self._links.open(signing)
+        self._telemetry.start(now)
+        self._params.open()
+        if self.params is not None or (signing is not None and signing.path is not None):
+            self._offload.start()
 
     def readers(self) -> list[tuple[Any, Callable[[], None]]]:
         """(file object, handler) pairs for `scheduler.add_reader`: low-latency reads between deadlines."""
-        return [(link, self._reader(link)) for link in self.links]
+        return [(link, self._reader(link)) for link in self._links.links]
 
     def _reader(self, link: Link) -> Callable[[], None]:
+        links, view = self._links, self._view
+
         def handler() -> None:
-            self._read(link, self.max_messages_per_tick, self.stack.now_s())
+            links.read(link, links.max_messages_per_tick, view.now_s())
         return handler
 
     def close(self) -> None:
         """Finish pending parameter work (the overlay is written before this returns), close links and log."""
-        if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
-            self._executor = None
-            fut = self._saving[1] if self._saving is not None else None
-            if fut is not None and fut.done() and not fut.cancelled() and fut.exception() is None:
-                self._saved_revision = self._saving[0]  # type: ignore[index]
-            self._saving = None
-            self._signing_saving = None
-        if self.signing is not None:
-            try:
-                self.signing.close()  # the exact final timestamp, marked clean (module doc of signing.py)
-            except OSError as exc:
-                self._event(f"signing state save failed at exit: {exc}")
-        p = self.params
-        if p is not None and p.overlay_path is not None and self._saved_revision < p.revision:
-            try:
-                p.save(p.snapshot()[1])  # at exit the control loop is over: writing here blocks nobody
-            except OSError as exc:
-                self._event(f"parameter save failed at exit: {exc}")
-            else:
-                self._saved_revision = p.revision
-                self.saves += 1
-        self._send_echoes()  # what is on disk now is confirmed; the rest never was
-        for link in self.links:
-            link.close()
-        self.links = []
-        if self.tlog is not None:
-            self.tlog.close()
+        self._offload.shutdown()
+        self._signing.close(self._view.event)
+        self._params.close(self._view.event)
+        self._links.close()
 
     # --------------------------------------------------------------------------------------------- tick
 
     def on_tick(self, task: Any) -> None:
         """Call after every scheduler tick; does its (bounded) work after the position loop's ticks."""
-        if task is not self.stack.position_task:
+        if not self._view.is_position_tick(task):
             return
-        now = self.stack.now_s()
-        budget = self.max_messages_per_tick
-        used = 0
-        links = self.links
-        self._stranger_left = self.stranger_messages_per_tick  # a new tick's budget for other system ids
-        for link in links:
-            if link.strangers:  # admitted last tick but never reached (allowed traffic came first): dropped
-                self.counters.prefiltered += len(link.strangers)
-                link.strangers.clear()
-            if link.datagram:
-                self._flood_guard(link, now)
-        n = len(links)
-        self._rr = (self._rr + 1) % n if n else 0  # a different link goes first each tick: none can starve another
-        for i in range(n):
-            used += self._read(links[(self._rr + i) % n], budget - used, now)
-            if used >= budget:
-                self.counters.budget_exhausted += 1
-                break
-        self.counters.max_per_tick = max(self.counters.max_per_tick, used)
-        self._signing_checkpoint(now)
-        self._poll_params(now)
-        self._gcs_outputs(now)
-        self._forward_events()
-        self._supervise(now)
-        if now >= self._next_hb_s:
-            self._heartbeat(now)
-        self._built.clear()  # telemetry built this tick is shared by the links (pack() is per link)
-        for link in self.links:
-            self._stream_params(link)
-            self._streams(link, now)
-        if self.tlog is not None and now >= self._next_flush_s:
-            self._next_flush_s = now + 1.0
-            self.tlog.flush()
-
-    # ------------------------------------------------------------------------------------------ reading
-
-    def _read(self, link: Link, budget: int, now: float) -> int:
-        """Handle up to `budget` units of input from one link (a decoded message or a rejected frame is one unit);
-        returns the units used.
-
-        Datagram links (UDP) first drain up to READ_BATCH datagrams from the socket and sort them by a look at the
-        raw header, before pymavlink parses anything (`_prefilter`): frames from `gcs_system_ids` wait in the
-        link's inbox and are parsed first; anything else (other system ids, our own echoes, a radio's
-        RADIO_STATUS, bytes that are not MAVLink) gets `stranger_messages_per_tick` parses per position tick in
-        all, the rest is dropped unread and counted (`prefiltered`). So a flood from a system id that may not
-        command costs a recv per datagram instead of a parse; past FLOOD_PER_TICK datagrams a tick the kernel
-        drops them before they take space in the socket's buffer (`_flood_guard`), so the ground station's
-        datagrams are never pushed out. The pre-filter only schedules: what a sender may do is still decided per
-        message (`_handle`), and with signing a forged header still has to carry a valid signature."""
-        mav = link.mav
-        datagram = link.datagram
-        c = self.counters
-        handled = 0
-        if datagram:
-            self._prefilter(link)
-        while handled < budget:
-            msg = mav.parse_char(b"") if mav.buf_len() > 0 else None
-            if msg is None:
-                if datagram:
-                    if mav.buf_len() > 0:
-                        # the datagram ended inside a frame: drop the fragment so the next one parses cleanly
-                        c.truncated += 1
-                        _reset_parser(mav)
-                    box = link.inbox or link.strangers
-                    if not box:
-                        break
-                    data, addr = box.popleft()
-                    self._learn_address(link, addr)
-                else:
-                    try:
-                        data = link.conn.recv(4096)
-                    except OSError:
-                        c.io_errors += 1
-                        break
-                    if isinstance(data, str) or not data:  # pymavlink returns "" when nothing is waiting
-                        break
-                msg = mav.parse_char(data)
-                if msg is None:
-                    handled += 1
-                    continue
-            handled += 1
-            if msg.get_type() == "BAD_DATA":
-                self._count_bad(msg, mav)
-                if datagram:
-                    # legitimate senders put whole frames in a datagram: drop the rest of a corrupt one at once
-                    # (scanning junk byte by byte would cost the loop far more than the junk is worth)
-                    _reset_parser(mav)
-                continue
-            self._handle(link, msg, now)
-        return handled
-
-    def _prefilter(self, link: Link) -> None:
-        """Read up to READ_BATCH datagrams and sort them by the sender's system id in the raw header (MAVLink 2:
-        magic 0xFD, sysid at byte 5; MAVLink 1: magic 0xFE, sysid at byte 3) into the link's inbox (allowed ids)
-        or, within the stranger budget, its strangers queue; drop the rest, counted."""
-        sock = link.conn.port
-        allowed = self.gcs_system_ids
-        inbox, strangers = link.inbox, link.strangers
-        c = self.counters
-        own_port = link.own_port
-        for _ in range(READ_BATCH):
-            try:
-                data, addr = sock.recvfrom(MAX_DATAGRAM_BYTES + 1)  # longer ones are cut, then dropped
-            except (BlockingIOError, InterruptedError):
-                return
-            except ConnectionRefusedError:  # an ICMP error for something we sent: nothing to read
-                return
-            except OSError:
-                c.io_errors += 1
-                return
-            n = len(data)
-            if n == 0 or addr[1] == own_port:  # nothing, or a multicast link hearing its own frames
-                continue
-            if n > MAX_DATAGRAM_BYTES:
-                c.oversize += 1
-                continue
-            b0 = data[0]
-            if b0 == _MAGIC_V2:
-                sysid = data[5] if n > 5 else -1
-            elif b0 == _MAGIC_V1:
-                sysid = data[3] if n > 3 else -1
-            else:
-                sysid = -1
-            if sysid in allowed:
-                if len(inbox) < INBOX_MAX:
-                    inbox.append((data, addr))
-                else:
-                    c.backlog_dropped += 1
-                continue
-            link.strangers_seen += 1
-            if self._stranger_left > 0:
-                self._stranger_left -= 1
-                strangers.append((data, addr))
-            else:
-                c.prefiltered += 1
-
-    def _flood_guard(self, link: Link, now: float) -> None:
-        """Once per position tick: attach the kernel filter (`sockfilter`) to a datagram link's socket when more
-        than FLOOD_PER_TICK strangers' datagrams arrived since the last tick, release it when the flood is over;
-        add the socket's kernel drops to `kernel_dropped` once a second."""
-        seen = link.strangers_seen - link.strangers_mark
-        link.strangers_mark = link.strangers_seen
-        sock = link.conn.port
-        if not link.kernel_filter:
-            if seen >= FLOOD_PER_TICK and not link.kernel_filter_failed:
-                if sockfilter.attach(sock, sockfilter.sysid_filter(self.gcs_system_ids, _FLOOD_SAMPLE_LOG2)):
-                    link.kernel_filter = True
-                    link.flood_window = 0
-                    link.release_check_s = now + _FLOOD_RELEASE_S
-                    self.counters.floods += 1
-                    self._event(f"MAVLink flood from other system ids on {link.url}: dropping them in the kernel")
-                else:
-                    link.kernel_filter_failed = True
-        else:
-            link.flood_window += seen
-            if now >= link.release_check_s:
-                rate_hz = link.flood_window * (1 << _FLOOD_SAMPLE_LOG2) / _FLOOD_RELEASE_S
-                if rate_hz < FLOOD_PER_TICK * self._tick_hz / 4:
-                    sockfilter.detach(sock)
-                    link.kernel_filter = False
-                    self._event(f"MAVLink flood on {link.url} over: kernel filter released")
-                link.flood_window = 0
-                link.release_check_s = now + _FLOOD_RELEASE_S
-        drops = sockfilter.kernel_drops(sock) if now >= link.next_drops_s else None
-        if drops is not None:
-            link.next_drops_s = now + _KERNEL_DROPS_PERIOD_S
-            if link.kernel_drops_seen is not None:
-                self.counters.kernel_dropped += (drops - link.kernel_drops_seen) & 0xFFFFFFFF
-            link.kernel_drops_seen = drops
-
-    def _learn_address(self, link: Link, addr: Any) -> None:
-        """What pymavlink's mavudp.recv does with a sender's address, for the datagrams that are parsed: a udpin
-        link answers every client it has heard, a broadcast link locks on to the first."""
-        conn = link.conn
-        if getattr(conn, "udp_server", False):
-            conn.clients.add(addr)
-            conn.clients_last_alive[addr] = time.time()
-        elif getattr(conn, "broadcast", False):
-            conn.last_address = addr
-
-    def _signing_checkpoint(self, now: float) -> None:
-        """Keep the persisted signing timestamp within half a save period of the newest one (one save in flight,
-        off the control thread)."""
-        sg = self.signing
-        if sg is None:
-            return
-        if self._signing_saving is not None:
-            ts, fut = self._signing_saving
-            if not fut.done():
-                sg.due(now)  # the wall-clock refresh goes on
-                return
-            self._signing_saving = None
-            exc = fut.exception()
-            if exc is None:
-                sg.saved(ts)
-            else:
-                self._statustext(_SEV_WARNING, f"signing state save failed ({type(exc).__name__}: {exc})")
-                self._worker_failed(exc)
-        ts = sg.due(now)
-        if ts is None or sg.path is None:
-            return
-        if self._executor is None:
-            try:
-                save_state(sg.path, ts, False)
-            except OSError as exc:
-                self._statustext(_SEV_WARNING, f"signing state save failed ({exc})")
-                return
-            sg.saved(ts)
-            return
-        self._signing_saving = (ts, self._executor.submit(save_state, sg.path, ts, False))
-
-    def _count_bad(self, msg: Any, mav: Any) -> None:
-        reason = getattr(msg, "reason", "")
-        c = self.counters
-        if reason == "Invalid signature":
-            if is_signed_frame(msg.data):
-                c.bad_signature += 1
-                c.replayed += bool(getattr(mav.signing, "replay", False))
-            else:
-                c.unsigned += 1
-        elif "CRC" in reason:
-            c.bad_crc += 1
-        elif "prefix" in reason:
-            c.garbage += 1
-        else:
-            c.malformed += 1
-
-    def _handle(self, link: Link, msg: Any, now: float) -> None:
-        mtype = msg.get_type()
-        c = self.counters
-        c.received += 1
-        if self.tlog is not None:
-            self.tlog.write(msg.get_msgbuf())
-        if mtype.startswith("UNKNOWN_"):
-            c.unknown_msg += 1
-            return
-        command = mtype in _COMMAND_TYPES
-        route = self._commands.get(msg.command, self._unknown_command) if command else self._routes.get(mtype)
-        if route is None:
-            c.ignored += 1
-            return
-        ts = getattr(msg, "target_system", None)
-        tc = getattr(msg, "target_component", None)
-        if (ts is not None and ts not in (0, self.system_id)) or (tc is not None and tc not in (0, self.component_id)):
-            c.not_for_us += 1
-            return
-        if msg.get_srcSystem() == self.system_id and msg.get_srcComponent() == self.component_id:
-            c.ignored += 1  # our own frames echoed back (e.g. a broadcast link)
-            return
-        # SAFETY: the one sender check. Nothing that changes the vehicle or proves the link alive runs for a
-        # system id outside gcs_system_ids; the handlers below need no check of their own.
-        if route.access is Access.AUTHORITY and msg.get_srcSystem() not in self.gcs_system_ids:
-            self._refuse_sender(link, msg, route, now)
-            return
-        try:
-            if command:
-                self._on_command(link, msg, route, now)
-            else:
-                route.handler(link, msg, now)
-        except Exception as exc:  # noqa: BLE001  a handler bug must not take the flight loop down: count it, say it
-            c.handler_errors += 1
-            self._statustext(_SEV_WARNING, f"error handling {mtype}: {type(exc).__name__}: {exc}", link)
-
-    def _refuse_sender(self, link: Link, msg: Any, route: Route, now: float) -> None:
-        """An authority message from a system id outside gcs_system_ids: counted, answered as its protocol
-        expects (COMMAND_ACK / MISSION_ACK DENIED, PARAM_VALUE unchanged) or not at all, and said once a second."""
-        self.counters.denied_sender += 1
-        if route.refuse is not None:
-            route.refuse(link, msg)
-        if route.say and now >= link.next_warning_s:  # checked first: a flood costs no string formatting
-            what = msg.get_type() + (f" {msg.command}" if msg.get_type() in _COMMAND_TYPES else "")
-            self._warn_limited(link, f"{what} denied: system {msg.get_srcSystem()} is not in "
-                                     f"mavlink.gcs_system_ids", now)
-
-    def _refuse_command(self, link: Link, msg: Any) -> None:
-        self._ack(link, msg, msg.command, M.MAV_RESULT_DENIED)
-
-    def _refuse_set_mode(self, link: Link, msg: Any) -> None:
-        self._ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
-
-    def _refuse_mission(self, link: Link, msg: Any) -> None:
-        self._mission_ack(link, (msg.get_srcSystem(), msg.get_srcComponent()), M.MAV_MISSION_DENIED,
-                          msg.mission_type)
-
-    def _refuse_param_set(self, link: Link, msg: Any) -> None:
-        """PARAM_SET refused: echo the unchanged value (how clients see a failed set)."""
-        p = self.params
-        index = p.index_of(msg.param_id) if p is not None else None
-        if index is not None:
-            self._send(link, self._param_value(link.mav, index))
-
-    # ------------------------------------------------------------------------------------------ sending
-
-    def _send(self, link: Link, msg: Any) -> None:
-        try:
-            link.mav.send(msg)
-        except (OSError, struct.error, ValueError, TypeError):
-            self.counters.send_errors += 1
-            return
-        self.counters.sent += 1
-        if self.tlog is not None:
-            self.tlog.write(msg.get_msgbuf())
-
-    def _send_all(self, msg: Any) -> None:
-        for link in self.links:
-            self._send(link, msg)
-
-    def _statustext(self, severity: int, text: str, link: Link | None = None) -> None:
-        """STATUSTEXT, chunked (id, chunk_seq) when longer than 50 bytes; to one link or to all."""
-        data = text.encode("utf-8", "replace")[:50 * 8]
-        if len(data) <= 50:
-            chunks, sid = [data], 0
-        else:
-            self._statustext_id = self._statustext_id % 65535 + 1
-            sid = self._statustext_id
-            chunks = [data[i:i + 50] for i in range(0, len(data), 50)]
-        mav = self.links[0].mav if self.links else None
-        if mav is None:
-            return
-        for seq, chunk in enumerate(chunks):
-            msg = mav.statustext_encode(severity, chunk, sid, seq)
-            if link is None:
-                self._send_all(msg)
-            else:
-                self._send(link, msg)
-
-    def _ack(self, link: Link, msg: Any, command: int, result: int) -> None:
-        self._send(link, link.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(),
-                                                     msg.get_srcComponent()))
-
-    def _event(self, text: str) -> None:
-        """An event for the flight log; forwarded as STATUSTEXT at the end of the tick."""
-        self.stack.event(text)
-
-    def _forward_events(self) -> None:
-        events = self.stack.events
-        while self._events_seen < len(events):
-            _, text = events[self._events_seen]
-            self._events_seen += 1
-            self._statustext(_SEV_NOTICE, text)
-
-    # -------------------------------------------------------------------------------------- supervision
-
-    def _heartbeat(self, now: float) -> None:
-        """1 Hz, and only while the attitude loop ticks (a stalled loop must look dead to the GCS)."""
-        self._next_hb_s = now + 1.0
-        ticks = self.stack.attitude_task.stats.ticks
-        if ticks == self._hb_att_ticks:
-            return
-        self._hb_att_ticks = ticks
-        self._send_all(self._msg_heartbeat(now))
-        self.heartbeats_sent += 1
-
-    def _supervise(self, now: float) -> None:
-        if not self.gcs_lost and self._gcs_seen_s > -math.inf and now - self._gcs_seen_s > self.heartbeat_timeout_s:
-            self.gcs_lost = True
-            self._event(f"GCS heartbeat lost ({self.heartbeat_timeout_s:g} s)")
-            if self.stack.armed and self._gcs_flying() and self.gcs.mode != LAND:  # type: ignore[union-attr]
-                self.gcs.set_mode(HOLD, now, self.stack)  # type: ignore[union-attr]
-        # The safety monitor's link-loss failsafe (hold, then land after safety.link_hold_s) is fed from here,
-        # once a GCS has been heard (a vehicle flying a built-in mission without a GCS has no link to lose).
-        safety = getattr(self.stack, "safety", None)
-        if safety is not None and self.stack.armed and self._gcs_seen_s > -math.inf:
-            safety.check_link(now, self.gcs_lost)
-        for link in self.links:
-            up = link.upload
-            if up is not None and now - up.t_request > 1.5:
-                up.retries += 1
-                if up.retries > 5:
-                    link.upload = None
-                    self._statustext(_SEV_WARNING, "mission upload timed out", link)
-                else:
-                    self._request_item(link, up, now)
-
-    def _gcs_outputs(self, now: float) -> None:
-        gcs = self.gcs
-        if gcs is None:
-            return
-        while gcs.messages:
-            self._event(f"gcs: {gcs.messages.pop(0)}")
-        if not self.links:
-            return
-        while gcs.reached:
-            self._send_all(self._mav.mission_item_reached_encode(gcs.reached.pop(0)))
-        if gcs.mission_current != self._mission_current_sent:
-            self._send_all(self._msg_mission_current(now))
-
-    # ------------------------------------------------------------------------------------- parameters
-
-    def _param_value(self, mav: Any, index: int, value: float | None = None) -> Any:
-        """PARAM_VALUE of parameter `index` with `value` (default: the current one)."""
-        p = self.params
-        assert p is not None
-        v = p.value(index) if value is None else value
-        return mav.param_value_encode(p.table[index].name.encode(), v, REAL32, p.count, index)
-
-    def _on_param_request_list(self, link: Link, msg: Any, now: float) -> None:
-        if self.params is not None and self.params.count:
-            link.param_next = 0
-            link.param_credit = 1.0
-
-    def _stream_params(self, link: Link) -> None:
-        """The list in index order, paced at param_stream_hz (the last one is index count-1: MAVSDK's end)."""
-        if link.param_next is None or self.params is None:
-            return
-        link.param_credit = min(link.param_credit + self.param_stream_hz / self._tick_hz, 10.0)  # <= 10 a tick
-        while link.param_credit >= 1.0 and link.param_next is not None:
-            link.param_credit -= 1.0
-            self._send(link, self._param_value(link.mav, link.param_next))
-            link.param_next += 1
-            if link.param_next >= self.params.count:
-                link.param_next = None
-
-    def _on_param_request_read(self, link: Link, msg: Any, now: float) -> None:
-        p = self.params
-        if p is None:
-            return
-        index = msg.param_index
-        if index < 0:
-            name = msg.param_id
-            if len(name) >= PARAM_ID_BYTES:  # a 16-byte id is a truncated longer name: never answer another one
-                self._statustext(_SEV_WARNING, name_too_long(name), link)
-                return
-            found = p.index_of(name)
-            if found is None:
-                self._statustext(_SEV_WARNING, f"unknown parameter {name}", link)
-                return
-            index = found
-        if index >= p.count:
-            self._statustext(_SEV_WARNING, f"parameter index {index} out of range (0..{p.count - 1})", link)
-            return
-        self._send(link, self._param_value(link.mav, index))
-
-    def _on_param_set(self, link: Link, msg: Any, now: float) -> None:
-        p = self.params
-        if p is None:
-            return
-        self.counters.param_sets += 1
-        name = msg.param_id
-        if len(self._set_queue) >= 16:
-            idx = p.index_of(name)
-            self._reject_set(link, Rejection(name, -1 if idx is None else idx, f"{name}: busy, try again"))
-            return
-        self._set_queue.append((link, name, float(msg.param_value), int(msg.param_type)))
-        self._poll_params(now)
-
-    def _reject_set(self, link: Link, rejection: Rejection) -> None:
-        """Refused: say why now, and echo the unchanged value (how clients detect a failed set) to the sender. If an
-        earlier set of the vehicle is still being saved, the echo waits for that save like a confirmation would:
-        the value it carries may be that earlier, not yet saved, one."""
-        self.counters.param_rejected += 1
-        self._statustext(_SEV_WARNING, rejection.reason, link)
-        p = self.params
-        if rejection.index >= 0 and p is not None:
-            self._echoes.append((p.revision, rejection.index, p.value(rejection.index), "", link, False))
-            self._send_echoes()
-
-    def _poll_params(self, now: float) -> None:
-        """Advance the parameter pipeline: one validation in flight at a time, applied here (control thread)."""
-        p = self.params
-        if p is None:
-            return
-        if self._validating is not None and self._validating[2].done():
-            link, pending, fut = self._validating
-            self._validating = None
-            try:
-                result = p.conclude(pending, fut.result())
-            except Exception as exc:  # noqa: BLE001  the worker died or the loader raised: refuse, say why
-                result = Rejection(pending.spec.name, pending.index,
-                                   f"{pending.spec.name}: validation failed ({type(exc).__name__})")
-                self._worker_failed(exc)
-            self._finish_set(link, result)
-        while self._set_queue and self._validating is None:
-            link, name, value, ptype = self._set_queue.popleft()
-            checked = p.check(name, value, ptype, bool(self.stack.armed))
-            if isinstance(checked, Rejection):
-                self._reject_set(link, checked)
-                continue
-            if self._executor is None:
-                self._finish_set(link, p.validate(checked))
-            else:
-                fut = self._executor.submit(validate_data, checked.data, tuple(p.cfg.sources))
-                self._validating = (link, checked, fut)
-        if self._saving is not None and self._saving[1].done():
-            revision, fut = self._saving
-            self._saving = None
-            exc = fut.exception()
-            if exc is not None:
-                self._statustext(_SEV_WARNING, f"parameter save failed ({type(exc).__name__}: {exc}): the value "
-                                 "is in use but not saved nor confirmed; retrying")
-                self._worker_failed(exc)
-                self._save_retry_s = now + 1.0
-            else:
-                self._saved_revision = revision
-                self.saves += 1
-                self._send_echoes()
-        if self._saved_revision < p.revision and now >= self._save_retry_s:
-            self._save()
-
-    def _worker_failed(self, exc: BaseException) -> None:
-        if isinstance(exc, BrokenExecutor) and self._executor is not None:
-            self._executor = _make_executor("thread")
-            self._event("parameter worker process died: using a thread")
-
-    def _finish_set(self, link: Link, result: ValidatedSet | Rejection) -> None:
-        """An accepted set is committed and applied now; its PARAM_VALUE (the client's confirmation) goes out only
-        once the overlay that holds it is on disk (written, fsync'd, renamed): a vehicle killed right after a
-        confirmation must still have the value at the next start."""
-        p = self.params
-        assert p is not None
-        if isinstance(result, Rejection):
-            self._reject_set(link, result)
-            return
-        p.commit(result)
-        note = self._apply(result)
-        index = result.pending.index
-        self._echoes.append((p.revision, index, p.value(index), note, link, True))
-        if len(self._echoes) > _ECHOES_MAX:  # saving keeps failing and a client keeps setting: forget the oldest
-            self._echoes.popleft()
-        if p.overlay_path is None:  # nothing to persist: confirmed at once
-            self._saved_revision = p.revision
-            self._send_echoes()
-            return
-        self._save()
-
-    def _send_echoes(self) -> None:
-        """PARAM_VALUE (to every link, so other ground stations see the change) for each set now on disk."""
-        p = self.params
-        q = self._echoes
-        if p is None or not self.links:
-            return
-        while q and q[0][0] <= self._saved_revision:
-            _, index, value, note, link, to_all = q.popleft()
-            if to_all:
-                self._send_all(self._param_value(self._mav, index, value))
-            elif link in self.links:
-                self._send(link, self._param_value(link.mav, index, value))
-            if note and link in self.links:
-                self._statustext(_SEV_INFO, note, link)
-
-    def _save(self) -> None:
-        """Persist the newest revision (debounced: one write in flight; the next one takes all that came since)."""
-        p = self.params
-        if p is None or p.overlay_path is None or self._saving is not None:
-            return
-        revision, overrides = p.snapshot()
-        if self._executor is None:
-            try:
-                p.save(overrides)
-            except OSError as exc:
-                self._statustext(_SEV_WARNING, f"parameter save failed ({exc}): the value is in use but not saved "
-                                 "nor confirmed; retrying")
-                self._save_retry_s = self.stack.now_s() + 1.0
-                return
-            self._saved_revision = revision
-            self.saves += 1
-            self._send_echoes()
-            return
-        self._saving = (revision, self._executor.submit(save_overlay, p.overlay_path, overrides))
-
-    def _apply(self, result: ValidatedSet) -> str:
-        """Make a committed value take effect where it can now; returns a note for the GCS ('' if live)."""
-        spec = result.pending.spec
-        cfg = result.cfg
-        path = spec.path
-        if path[0] == "control" and spec.apply == "live":
-            loop = path[1]
-            ctrl = self.stack.att_ctrl if loop == "attitude" else self.stack.pos_ctrl
-            section = getattr(cfg.control, loop)
-            kind, axis = path[2], path[3]  # control.<loop>.<kind>.<axis>.<gain>
-            gains = getattr(getattr(section, kind), axis)
-            if kind != ctrl.kind:
-                return f"{spec.name} saved ({loop} runs {ctrl.kind}, not {kind})"
-            ctrl.set_gains(axis, gains)  # bumpless: the integral output stays continuous
-            return ""
-        if path[0] == "mavlink" and spec.apply == "live":
-            self.heartbeat_timeout_s = cfg.mavlink.heartbeat_timeout_s
-            self.max_messages_per_tick = cfg.mavlink.max_messages_per_tick
-            if self.gcs is not None:
-                self.gcs.apply_config(cfg)
-            return ""
-        return f"{spec.name} saved: applies after restart"
-
-    # --------------------------------------------------------------------------------------- commands
-
-    def _on_command(self, link: Link, msg: Any, route: Route, now: float) -> None:
-        """COMMAND_LONG / COMMAND_INT (already through the gate): decode the 7 parameters, run the command's
-        handler, ACK. A parameter the handler cannot use (CommandRefused) -> DENIED with the reason."""
-        self.counters.commands += 1
-        cmd = msg.command
-        if msg.get_type() == "COMMAND_INT":
-            frame = msg.frame
-            scale = 1e-7 if frame in _GLOBAL_FRAMES or frame == M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT else 1e-4
-            p5 = math.nan if msg.x == INT32_MAX else msg.x * scale  # INT32_MAX: unused (MAVLink)
-            p6 = math.nan if msg.y == INT32_MAX else msg.y * scale
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(p5), float(p6), msg.z)
-            self._cmd_frame = frame
-        else:
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
-            self._cmd_frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT
-        try:
-            result, text, after = route.handler(link, params, now)
-        except CommandRefused as exc:
-            self.counters.bad_command += 1
-            result, text, after = M.MAV_RESULT_DENIED, f"{_command_name(cmd)} refused: {exc}", None
-        self._ack(link, msg, cmd, result)
-        if after is not None:
-            after()
-        if text:
-            self._statustext(_SEV_WARNING if result != M.MAV_RESULT_ACCEPTED else _SEV_INFO, text, link)
-
-    def _cmd_unsupported(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        return M.MAV_RESULT_UNSUPPORTED, "", None
-
-    def _no_gcs(self) -> tuple[int, str, None]:
-        if self.gcs is not None:
-            return M.MAV_RESULT_DENIED, f"{self._failsafe_text()}: no GCS control until disarmed", None
-        name = getattr(self.stack.mission, "name", "built-in")
-        return M.MAV_RESULT_DENIED, f"mission '{name}' is flying: no GCS control", None
-
-    def _safety_action(self) -> int:
-        safety = getattr(self.stack, "safety", None)
-        return int(safety.action) if safety is not None else 0
-
-    def _not_ready_reason(self) -> str:
-        st = self.stack
-        pre = getattr(st, "last_prearm_reasons", None)
-        if pre and st.ready:
-            return "arming denied: " + "; ".join(pre)
-        now = st.now_s()
-        reasons = []
-        pose = st.mocap.latest
-        if pose is None:
-            reasons.append("no mocap pose")
-        elif st.mocap.age_s(now) >= st.cfg.mocap.timeout_s:
-            reasons.append(f"mocap pose stale ({st.mocap.age_s(now):.2f} s)")
-        if not st.yaw_initialized:
-            reasons.append("yaw not initialised")
-        if st.imu.consecutive_failures:
-            reasons.append(f"IMU failing ({st.imu.consecutive_failures} reads)")
-        return "arming denied: " + (", ".join(reasons) if reasons else "not ready")
-
-    # Command parameters (MAVLink: NaN = "unset" where the command allows it; +-inf and out-of-range refused).
-    # Each handler states what it reads; parameters it does not name are not used, whatever they hold.
-
-    def _cmd_arm(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """ARM_DISARM: p1 1 arm / 0 disarm (required); p2 21196 force (disarm in the air: the kill switch), 2989
-        QGC's force-arm (no bypass here), NaN unset."""
-        arm = _int(p, 0, "arm", 0, 1) == 1
-        magic = _opt(p, 1, "force") or 0.0
-        force = magic in (FORCE_MAGIC, QGC_FORCE_ARM)
-        st = self.stack
-        if not arm:
-            if not st.armed:
-                return M.MAV_RESULT_ACCEPTED, "", None
-            if magic == FORCE_MAGIC:  # SAFETY-CRITICAL: the emergency stop always disarms
-                self._kill(now, "force-disarm (MAVLink)")
-                return M.MAV_RESULT_ACCEPTED, "", None
-            if self.gcs is not None and self._gcs_flying():
-                ok, reason = self.gcs.can_disarm()
-            else:
-                ok, reason = st.position_m[2] < 0.1, "in the air: land first (or force-disarm)"
-            if not ok:
-                return M.MAV_RESULT_DENIED, f"disarm denied: {reason}", None
-            st.disarm("MAVLink")
-            return M.MAV_RESULT_ACCEPTED, "", None
-        if st.armed:
-            return M.MAV_RESULT_ACCEPTED, "", None
-        if self.gcs is None or not self._gcs_flying():
-            return self._no_gcs()
-        ok, reason = self.gcs.can_arm(now)
-        if not ok:
-            return M.MAV_RESULT_DENIED, f"arming denied: {reason}", None
-        if not st.arm():  # the runtime's readiness and pre-arm checks decide; there is no force-arm
-            return M.MAV_RESULT_DENIED, self._not_ready_reason() + (" (force does not bypass)" if force else ""), None
-        return M.MAV_RESULT_ACCEPTED, "", None
-
-    def _cmd_takeoff(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """NAV_TAKEOFF: p7 altitude (m above home; COMMAND_INT in an AMSL frame: AMSL), NaN or <= 0 the default.
-        p1 (pitch), p4 (yaw) and p5/p6 (position) are not used: the vehicle climbs straight up at its heading."""
-        if self.gcs is None:
-            return self._no_gcs()
-        z = _opt(p, 6, "altitude")
-        if z is not None and _GLOBAL_FRAMES.get(self._cmd_frame) == "amsl":
-            z -= self.home[2]
-        alt = z if z is not None and z > 0.0 else None
-        ok, reason = self.gcs.takeoff(alt, now, self.stack)
-        return (M.MAV_RESULT_ACCEPTED, "", None) if ok else (M.MAV_RESULT_DENIED, reason, None)
-
-    def _mode(self, mode: str, now: float) -> tuple[int, str, None]:
-        if self.gcs is None:
-            return self._no_gcs()
-        if not self._gcs_flying() or self._safety_action() >= _ACTION_LAND:
-            return M.MAV_RESULT_DENIED, f"{self._failsafe_text()}: the vehicle is landing by itself", None
-        ok, reason = self.gcs.set_mode(mode, now, self.stack)
-        return (M.MAV_RESULT_ACCEPTED, "", None) if ok else (M.MAV_RESULT_DENIED, reason, None)
-
-    def _cmd_land(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """NAV_LAND: lands where the vehicle is (p4 yaw and p5-p7 position are not used)."""
-        return self._mode(LAND, now)
-
-    def _cmd_rtl(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        return self._mode(RTL, now)
-
-    def _cmd_set_mode(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """DO_SET_MODE: p1 base mode (needs CUSTOM_MODE_ENABLED; SAFETY_ARMED there is never an arm request: MAVSDK
-        sends 129), p2 PX4 main mode, p3 sub mode (NaN: 0); integers 0..255."""
-        base = _int(p, 0, "base mode", 0, 255)
-        if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return M.MAV_RESULT_DENIED, "DO_SET_MODE needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (PX4 modes)", None
-        main, sub = _int(p, 1, "main mode", 0, 255), _int(p, 2, "sub mode", 0, 255, unset=0)
-        mode = mode_from_px4(main, sub)
-        if mode is None:
-            return M.MAV_RESULT_DENIED, f"mode {main}/{sub} not supported", None
-        return self._mode(mode, now)
-
-    def _cmd_reposition(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """DO_REPOSITION: fly to a point and hold there (mode HOLD, as PX4's Loiter). p1 ground speed (m/s; -1,
-        0 or NaN: the cruise speed), p4 yaw (deg, NED; NaN: keep the heading), p5/p6 latitude/longitude (deg; both
-        NaN: stay over the current setpoint; one alone is refused), p7 altitude (m above home, or AMSL in an AMSL
-        COMMAND_INT frame; NaN: keep). COMMAND_INT in MAV_FRAME_LOCAL_NED: x/y in 1e-4 m, z in m, NED. The target
-        must lie inside the fence by its margin (GcsMission.check_target)."""
-        if self.gcs is None:
-            return self._no_gcs()
-        speed = _opt(p, 0, "ground speed")
-        speed = speed if speed is not None and speed > 0.0 else None
-        yaw_deg = _opt(p, 3, "yaw")
-        if yaw_deg is not None and abs(yaw_deg) > 360.0:
-            raise CommandRefused(f"yaw (param4) = {yaw_deg:g} deg outside [-360, 360]")
-        a, b, c = _opt(p, 4, "x/latitude"), _opt(p, 5, "y/longitude"), _opt(p, 6, "z/altitude")
-        if (a is None) != (b is None):
-            raise CommandRefused("the horizontal position (param5, param6) must be given whole or not at all")
-        frame = self._cmd_frame
-        kind = _GLOBAL_FRAMES.get(frame)
-        if kind is not None:
-            lat0, lon0, alt0 = self.home
-            x = y = None
-            if a is not None:
-                if not (-90.0 <= a <= 90.0 and -180.0 <= b <= 180.0):  # type: ignore[operator]
-                    raise CommandRefused(f"latitude/longitude {a:g}, {b:g} out of range")
-                x, y, _ = frames.local_from_global(a, b, alt0, lat0, lon0, alt0)  # type: ignore[arg-type]
-            up = None if c is None else (c if kind == "rel" else c - alt0)
-            target = (x, y, up)
-        elif frame == M.MAV_FRAME_LOCAL_NED:
-            target = (a, None if b is None else -b, None if c is None else -c)
-        else:
-            raise CommandRefused(f"frame {frame} not supported (global frames or MAV_FRAME_LOCAL_NED)")
-        if not self._gcs_flying() or self._safety_action() >= _ACTION_LAND:
-            return M.MAV_RESULT_DENIED, f"{self._failsafe_text()}: the vehicle is landing by itself", None
-        yaw = None if yaw_deg is None else frames.yaw_nwu_from_ned(math.radians(yaw_deg))
-        ok, reason = self.gcs.reposition(target, yaw, speed, now, self.stack)
-        if not ok:
-            self.counters.bad_command += 1
-            return M.MAV_RESULT_DENIED, reason, None
-        return M.MAV_RESULT_ACCEPTED, "", None
-
-    def _cmd_mission_start(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """MISSION_START: p1 first item (NaN or negative: the current one); p2 (last item) is not used."""
-        if self.gcs is None:
-            return self._no_gcs()
-        first = _int(p, 0, "first item", -1, 65535, unset=-1)
-        if first >= 0 and not self.gcs.set_current(first, now, self.stack):
-            return M.MAV_RESULT_DENIED, f"mission start: no item {first}", None
-        return self._mode(MISSION, now)
-
-    def _cmd_terminate(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """DO_FLIGHTTERMINATION: p1 > 0.5 terminates (motors off: the kill switch); p1 must be finite."""
-        if _req(p, 0, "terminate") > 0.5:
-            self._kill(now, "flight termination (MAVLink)")
-        return M.MAV_RESULT_ACCEPTED, "", None
-
-    def _kill(self, now: float, reason: str) -> None:
-        """SAFETY-CRITICAL: motors off now, and the safety monitor's kill state (latched until re-armed)."""
-        safety = getattr(self.stack, "safety", None)
-        if safety is not None and self.stack.armed:
-            safety.kill(now)
-        self.stack.disarm(reason)
-
-    def _gcs_flying(self) -> bool:
-        """The GCS setpoint source is the one flying (a failsafe may have replaced it with its own landing)."""
-        return self.gcs is not None and self.stack.mission is self.gcs
-
-    def _failsafe_text(self) -> str:
-        safety = getattr(self.stack, "safety", None)
-        if safety is None:
-            return "failsafe"
-        return f"failsafe {safety.state.name.lower()} ({safety.action.name.lower()})"
-
-    def _cmd_set_interval(self, link: Link, p: tuple, now: float) -> tuple[int, str, None]:
-        """SET_MESSAGE_INTERVAL: p1 message id, p2 interval (us; -1 off, 0 the default). This link only."""
-        mid = _int(p, 0, "message id", 0, 0xFFFFFF)
-        interval_us = _req(p, 1, "interval")
-        if mid not in self._stream_senders:
-            return M.MAV_RESULT_UNSUPPORTED, "", None
-        if interval_us == -1.0:
-            link.interval_s[mid] = None
-        elif interval_us == 0.0:
-            link.interval_s[mid] = self._default_interval[mid]
-        elif interval_us > 0.0:
-            link.interval_s[mid] = max(interval_us * 1e-6, self.min_stream_interval_s)
-        else:
-            return M.MAV_RESULT_DENIED, "", None
-        link.next_t[mid] = now
-        return M.MAV_RESULT_ACCEPTED, "", None
-
-    def _cmd_get_interval(self, link: Link, p: tuple, now: float) -> tuple[int, str, Callable[[], None]]:
-        mid = _int(p, 0, "message id", 0, 0xFFFFFF)
-        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            us = 1_000_000
-        elif mid in self._stream_senders:
-            iv = link.interval_s.get(mid)
-            us = -1 if iv is None else round(iv * 1e6)
-        else:
-            us = 0  # not available
-        return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, link.mav.message_interval_encode(mid, us))
-
-    def _cmd_request_message(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
-        mid = _int(p, 0, "message id", 0, 0xFFFFFF)
-        if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, self._msg_autopilot_version())
-        if mid == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, self._msg_heartbeat(now))
-        if mid == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
-            return self._cmd_get_interval(link, (p[1],) + p[2:], now)
-        if mid in self._stream_senders:
-            return M.MAV_RESULT_ACCEPTED, "", lambda: self._send_stream(link, mid, now)
-        # PROTOCOL_VERSION (absent here), AVAILABLE_MODES, COMPONENT_METADATA/INFORMATION, ...: a fast "no"
-        return M.MAV_RESULT_UNSUPPORTED, "", None
-
-    def _cmd_request_version(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
-        return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, self._msg_autopilot_version())
-
-    def _cmd_get_home(self, link: Link, p: tuple, now: float) -> tuple[int, str, Any]:
-        return M.MAV_RESULT_ACCEPTED, "", lambda: self._send(link, self._msg_home_position(now))
-
-    def _on_set_mode(self, link: Link, msg: Any, now: float) -> None:
-        """Legacy SET_MODE: ACKed as COMMAND_ACK(command = SET_MODE's message id), as ArduPilot does."""
-        if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self._ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, M.MAV_RESULT_DENIED)
-            return
-        mode = mode_from_custom_mode(msg.custom_mode)
-        if mode is None:
-            result, text = M.MAV_RESULT_DENIED, f"custom_mode 0x{msg.custom_mode:08x} not supported"
-        else:
-            result, text, _ = self._mode(mode, now)
-        self._ack(link, msg, M.MAVLINK_MSG_ID_SET_MODE, result)
-        if text:
-            self._statustext(_SEV_WARNING, text, link)
-
-    # --------------------------------------------------------------------------------------- offboard
-    # A setpoint stream has no acknowledgement: a setpoint that cannot be used is dropped, counted (bad_setpoint)
-    # and said in a STATUSTEXT at most once a second. Only the fields the type_mask uses are read: an ignored
-    # field may hold anything (NaN included). A used field must be finite (GcsMission checks it, and the fence).
-
-    def _drop_setpoint(self, link: Link, reason: str, now: float) -> None:
-        self.counters.bad_setpoint += 1
-        self._warn_limited(link, reason, now)
-
-    def _on_position_target_local(self, link: Link, msg: Any, now: float) -> None:
-        if self.gcs is None:
-            self._warn_once(link, "pos", "SET_POSITION_TARGET ignored: not flown from a ground station")
-            return
-        frame = msg.coordinate_frame
-        mask = msg.type_mask
-        if mask & M.POSITION_TARGET_TYPEMASK_FORCE_SET:
-            self._drop_setpoint(link, "setpoint refused: force setpoints are not supported", now)
-            return
-        st = self.stack
-        here_ned = frames.ned_from_nwu(st.position_m)
-        yaw_ned = frames.yaw_ned_from_nwu(st.yaw_rad)
-        # ignored fields read as 0, so that a rotation below cannot mix an ignored NaN into a used axis
-        pos = _used((msg.x, msg.y, msg.z), mask, 1)
-        vel = _used((msg.vx, msg.vy, msg.vz), mask, 8)
-        acc = _used((msg.afx, msg.afy, msg.afz), mask, 64)
-        if frame == M.MAV_FRAME_LOCAL_NED:
-            pass
-        elif frame == M.MAV_FRAME_LOCAL_OFFSET_NED:
-            pos = tuple(a + b for a, b in zip(here_ned, pos))
-        elif frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED, M.MAV_FRAME_BODY_FRD):
-            if any(bool(mask & b) != bool(mask & (b << 1)) for b in (1, 8, 64)):
-                self._drop_setpoint(link, "setpoint refused: body-frame x and y must be used together", now)
-                return
-            off = frames.ned_from_body_yaw(pos, yaw_ned)
-            pos = tuple(a + b for a, b in zip(here_ned, off))
-            vel = frames.ned_from_body_yaw(vel, yaw_ned)
-            acc = frames.ned_from_body_yaw(acc, yaw_ned)
-        else:
-            self._drop_setpoint(link, f"setpoint refused: SET_POSITION_TARGET_LOCAL_NED frame {frame} not "
-                                      f"supported", now)
-            return
-        self._offboard(link, mask, frames.nwu_from_ned(pos), frames.nwu_from_ned(vel), frames.nwu_from_ned(acc),
-                       msg.yaw, msg.yaw_rate, now)
-
-    def _on_position_target_global(self, link: Link, msg: Any, now: float) -> None:
-        if self.gcs is None:
-            self._warn_once(link, "pos", "SET_POSITION_TARGET ignored: not flown from a ground station")
-            return
-        frame = msg.coordinate_frame
-        kind = _GLOBAL_FRAMES.get(frame)
-        if kind is None or msg.type_mask & M.POSITION_TARGET_TYPEMASK_FORCE_SET:
-            self._drop_setpoint(link, f"setpoint refused: SET_POSITION_TARGET_GLOBAL_INT frame {frame} / force "
-                                      f"not supported", now)
-            return
-        lat, lon = msg.lat_int * 1e-7, msg.lon_int * 1e-7
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            self._drop_setpoint(link, f"setpoint refused: latitude/longitude {lat:g}, {lon:g} out of range", now)
-            return
-        lat0, lon0, alt0 = self.home
-        alt = _used((0.0, 0.0, msg.alt), msg.type_mask, 1)[2] + (alt0 if kind == "rel" else 0.0)
-        # north depends on the latitude alone, west on the longitude alone: each axis converts on its own
-        x, y, z = frames.local_from_global(lat, lon, alt, lat0, lon0, alt0)
-        self._offboard(link, msg.type_mask, (x, y, z), frames.nwu_from_ned(_used((msg.vx, msg.vy, msg.vz),
-                       msg.type_mask, 8)), frames.nwu_from_ned(_used((msg.afx, msg.afy, msg.afz), msg.type_mask,
-                                                                     64)), msg.yaw, msg.yaw_rate, now)
-
-    def _offboard(self, link: Link, mask: int, pos: tuple, vel: tuple, acc: tuple, yaw_ned: float,
-                  yaw_rate_ned: float, now: float) -> None:
-        """type_mask bits mean *ignore* (1/2/4 position, 8/16/32 velocity, 64/128/256 acceleration, 1024 yaw,
-        2048 yaw rate)."""
-        p = tuple(None if mask & (1 << i) else pos[i] for i in range(3))
-        v = tuple(None if mask & (8 << i) else vel[i] for i in range(3))
-        a = None if (mask & (64 | 128 | 256)) == (64 | 128 | 256) else tuple(
-            0.0 if mask & (64 << i) else acc[i] for i in range(3))
-        yaw = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_IGNORE else yaw_ned
-        if yaw is not None and math.isfinite(yaw):
-            yaw = frames.yaw_nwu_from_ned(yaw) if abs(yaw) <= 2.0 * math.pi else yaw  # out of range: refused below
-        rate = None if mask & M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else -yaw_rate_ned
-        ok, reason = self.gcs.offboard_setpoint(now, OffboardTarget(p, v, a, yaw, rate))  # type: ignore[union-attr]
-        if not ok:
-            self._drop_setpoint(link, reason, now)
-
-    def _on_attitude_target(self, link: Link, msg: Any, now: float) -> None:
-        """SET_ATTITUDE_TARGET (offboard): the attitude quaternion (NED/FRD, finite, norm within 10 % of 1) and
-        thrust 0..1; body rates are not followed (type_mask must ignore them or they are ignored anyway: the
-        attitude loop tracks angles)."""
-        if self.gcs is None:
-            self._warn_once(link, "att", "SET_ATTITUDE_TARGET ignored: not flown from a ground station")
-            return
-        if msg.type_mask & 128:  # attitude ignored: nothing this vehicle can follow
-            self._drop_setpoint(link, "attitude setpoint refused: attitude ignored by type_mask", now)
-            return
-        if msg.type_mask & 64:
-            self._drop_setpoint(link, "attitude setpoint refused: this vehicle needs the thrust (type_mask)", now)
-            return
-        q = tuple(float(c) for c in msg.q)
-        norm = math.sqrt(sum(c * c for c in q)) if all(math.isfinite(c) for c in q) else math.nan
-        if not 0.9 <= norm <= 1.1:
-            self._drop_setpoint(link, f"attitude setpoint refused: quaternion norm {norm:g} (1 expected)", now)
-            return
-        roll, pitch, _ = quat_to_euler(frames.quat_nwu_from_ned(tuple(c / norm for c in q)))
-        ok, reason = self.gcs.attitude_setpoint(now, roll, pitch, float(msg.thrust))
-        if not ok:
-            self._drop_setpoint(link, reason, now)
-
-    def _warn_once(self, link: Link, key: str, text: str) -> None:
-        if key not in link.warned:
-            link.warned.add(key)
-            self._statustext(_SEV_WARNING, text, link)
-
-    def _warn_limited(self, link: Link, text: str, now: float) -> None:
-        """A refusal said at most once a second per link (a flood of bad input must not become a flood of text)."""
-        if now >= link.next_warning_s:
-            link.next_warning_s = now + 1.0
-            self._statustext(_SEV_WARNING, text, link)
-
-    # ---------------------------------------------------------------------------------------- missions
-
-    def _on_mission_count(self, link: Link, msg: Any, now: float) -> None:
-        mtype = msg.mission_type
-        partner = (msg.get_srcSystem(), msg.get_srcComponent())
-        if mtype != M.MAV_MISSION_TYPE_MISSION:
-            self._mission_ack(link, partner, M.MAV_MISSION_ACCEPTED if msg.count == 0 else M.MAV_MISSION_UNSUPPORTED,
-                              mtype)
-            return
-        if self.gcs is None:
-            self._mission_ack(link, partner, M.MAV_MISSION_UNSUPPORTED, mtype)
-            return
-        if msg.count == 0:
-            self._mission_raw = []
-            self.gcs.set_items([])
-            self._mission_ack(link, partner, M.MAV_MISSION_ACCEPTED, mtype)
-            return
-        if msg.count > 512:
-            self._mission_ack(link, partner, M.MAV_MISSION_NO_SPACE, mtype)
-            return
-        up = _Upload(partner, msg.count)
-        link.upload = up
-        self._request_item(link, up, now)
-
-    def _request_item(self, link: Link, up: _Upload, now: float) -> None:
-        up.t_request = now
-        self._send(link, link.mav.mission_request_int_encode(up.partner[0], up.partner[1], up.next_seq,
-                                                             M.MAV_MISSION_TYPE_MISSION))
-
-    def _mission_ack(self, link: Link, partner: tuple[int, int], result: int, mission_type: int) -> None:
-        self._send(link, link.mav.mission_ack_encode(partner[0], partner[1], result, mission_type))
-
-    def _on_mission_item(self, link: Link, msg: Any, now: float) -> None:
-        up = link.upload
-        if up is None or (msg.get_srcSystem(), msg.get_srcComponent()) != up.partner:
-            return
-        if msg.mission_type != M.MAV_MISSION_TYPE_MISSION:
-            return
-        if msg.seq != up.next_seq:
-            if msg.seq < up.next_seq:
-                self._request_item(link, up, now)  # a duplicate: ask again for the one we need
-            return
-        raw = _raw_item(msg, msg.get_type() == "MISSION_ITEM_INT")
-        item, error, reason = self._convert_item(raw)
-        if item is None:
-            # one item that cannot be flown refuses the whole upload (the old mission stays)
-            link.upload = None
-            self.counters.bad_mission_item += 1
-            self._mission_ack(link, up.partner, error, M.MAV_MISSION_TYPE_MISSION)
-            self._statustext(_SEV_WARNING, f"mission refused: item {msg.seq} (command {raw[1]}, frame {raw[0]}): "
-                                           f"{reason}", link)
-            return
-        up.raw.append(_storable(raw))
-        up.items.append(item)
-        up.next_seq += 1
-        up.retries = 0
-        if up.next_seq < up.count:
-            self._request_item(link, up, now)
-            return
-        link.upload = None
-        ok, reason = self.gcs.set_items(up.items)  # type: ignore[union-attr]
-        if not ok:  # each item passed on its own above: this is a second line of defence
-            self.counters.bad_mission_item += 1
-            self._mission_ack(link, up.partner, M.MAV_MISSION_INVALID, M.MAV_MISSION_TYPE_MISSION)
-            self._statustext(_SEV_WARNING, reason, link)
-            return
-        self._mission_raw = up.raw
-        self._mission_ack(link, up.partner, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION)
-        self._event(f"mission of {len(up.items)} items received")
-
-    def _convert_item(self, raw: tuple) -> tuple[MissionItem | None, int, str]:
-        """A received item (frame, command, current, autocontinue, p1..p4, x, y, z; x/y as MISSION_ITEM_INT
-        integers, or scaled floats from MISSION_ITEM) -> (MissionItem in the stack frame, ACCEPTED, '') or
-        (None, the MAV_MISSION_RESULT naming the field, the reason).
-
-        Fields, per the MAVLink mission protocol: p1 the hold time of a waypoint (s; NaN: 0), p4 the yaw (deg, NED;
-        NaN: keep the heading), x/y the position (required for waypoints; not used by take-off, land and return:
-        this vehicle takes off and lands where it is), z the altitude (NaN: keep the current one for a waypoint,
-        the default for a take-off). p2 (acceptance radius: acceptance_radius_m applies) and p3 are not used.
-        Non-finite or out-of-range values are refused; so is a target outside the fence (GcsMission.check_item)."""
-        frame, command, _, _, p1, _p2, _p3, p4, x, y, z = raw
-        if command not in _MISSION_COMMANDS:
-            return None, M.MAV_MISSION_UNSUPPORTED, "command not supported"
-        if math.isnan(p4):
-            yaw = None
-        elif not (math.isfinite(p4) and abs(p4) <= 360.0):
-            return None, M.MAV_MISSION_INVALID_PARAM4, f"yaw (param4) {p4:g} deg: NaN (keep) or within +-360"
-        else:
-            yaw = frames.yaw_nwu_from_ned(math.radians(p4))
-        if math.isnan(p1):
-            p1 = 0.0
-        if not (math.isfinite(p1) and 0.0 <= p1 <= MAX_HOLD_S) and command in _WAYPOINT_COMMANDS:
-            return None, M.MAV_MISSION_INVALID_PARAM1, f"hold time (param1) {p1:g} s outside [0, {MAX_HOLD_S:g}]"
-        if math.isinf(z):
-            return None, M.MAV_MISSION_INVALID_PARAM7, f"z {z}"
-        needs_xy = command in _WAYPOINT_COMMANDS
-        if needs_xy:
-            for v, code, name in ((x, M.MAV_MISSION_INVALID_PARAM5_X, "x"), (y, M.MAV_MISSION_INVALID_PARAM6_Y, "y")):
-                if not (math.isfinite(v) and abs(v) <= INT32_MAX):
-                    return None, code, f"{name} {v:g} (a finite position is needed)"
-        up: float | None = None if math.isnan(z) else float(z)  # up/down decided by the frame below
-        if frame == M.MAV_FRAME_LOCAL_NED:
-            pos: tuple[float | None, float | None, float | None] = (
-                x * 1e-4, -y * 1e-4, None if up is None else -up)
-            alt = None if up is None else -up
-        elif frame in _GLOBAL_FRAMES:
-            lat0, lon0, alt0 = self.home
-            alt = None if up is None else (up if _GLOBAL_FRAMES[frame] == "rel" else up - alt0)
-            if not needs_xy or (x == 0 and y == 0):
-                pos = (None, None, alt)
-            else:
-                lat, lon = x * 1e-7, y * 1e-7
-                if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-                    return None, M.MAV_MISSION_INVALID_PARAM5_X, f"latitude/longitude {lat:g}, {lon:g} out of range"
-                px, py, _ = frames.local_from_global(lat, lon, alt0, lat0, lon0, alt0)
-                pos = (px, py, alt)
-        elif frame == M.MAV_FRAME_MISSION and command in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
-            pos, alt = (None, None, None), None
-        else:
-            return None, M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {frame} not supported"
-        if needs_xy:
-            if pos[0] is None or pos[1] is None:
-                return None, M.MAV_MISSION_INVALID_PARAM5_X, "a waypoint needs x and y"
-            item = MissionItem("waypoint", pos, hold_s=p1, yaw_rad=yaw)
-        elif command == M.MAV_CMD_NAV_TAKEOFF:
-            item = MissionItem("takeoff", altitude_m=alt, yaw_rad=yaw)
-        elif command == M.MAV_CMD_NAV_LAND:
-            item = MissionItem("land")
-        else:
-            item = MissionItem("rtl")
-        reason, axis = self.gcs.check_item(item) if self.gcs is not None else ("", -1)
-        if reason:
-            return None, _AXIS_RESULT.get(axis, M.MAV_MISSION_INVALID), reason
-        return item, M.MAV_MISSION_ACCEPTED, ""
-
-    def _on_mission_request_list(self, link: Link, msg: Any, now: float) -> None:
-        mtype = msg.mission_type
-        count = len(self._mission_raw) if mtype == M.MAV_MISSION_TYPE_MISSION else 0  # no fence, no rally
-        self._send(link, link.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), count, mtype))
-
-    def _on_mission_request(self, link: Link, msg: Any, now: float) -> None:
-        mtype = msg.mission_type
-        partner = (msg.get_srcSystem(), msg.get_srcComponent())
-        if mtype != M.MAV_MISSION_TYPE_MISSION or not 0 <= msg.seq < len(self._mission_raw):
-            self._mission_ack(link, partner, M.MAV_MISSION_INVALID_SEQUENCE, mtype)
-            return
-        frame, command, _, autocontinue, p1, p2, p3, p4, x, y, z = self._mission_raw[msg.seq]
-        current = 1 if self.gcs is not None and msg.seq == self.gcs.mission_current else 0
-        if msg.get_type() == "MISSION_REQUEST_INT":
-            out = link.mav.mission_item_int_encode(partner[0], partner[1], msg.seq, frame, command, current,
-                                                   autocontinue, p1, p2, p3, p4, x, y, z, mtype)
-        else:
-            scale = 1e-7 if frame in _GLOBAL_FRAMES else 1e-4
-            out = link.mav.mission_item_encode(partner[0], partner[1], msg.seq, frame, command, current,
-                                               autocontinue, p1, p2, p3, p4, x * scale, y * scale, z, mtype)
-        self._send(link, out)
-
-    def _on_mission_clear_all(self, link: Link, msg: Any, now: float) -> None:
-        partner = (msg.get_srcSystem(), msg.get_srcComponent())
-        mtype = msg.mission_type
-        if mtype in (M.MAV_MISSION_TYPE_MISSION, M.MAV_MISSION_TYPE_ALL):
-            self._mission_raw = []
-            if self.gcs is not None:
-                self.gcs.set_items([])
-        self._mission_ack(link, partner, M.MAV_MISSION_ACCEPTED, mtype)
-
-    def _on_mission_set_current(self, link: Link, msg: Any, now: float) -> None:
-        if self.gcs is None:
-            return
-        if self.gcs.set_current(msg.seq, now, self.stack):
-            self._send_all(self._msg_mission_current(now))
-
-    # ------------------------------------------------------------------------------------- small ones
-
-    def _on_ignore(self, link: Link, msg: Any, now: float) -> None:
-        return None
-
-    def _on_heartbeat(self, link: Link, msg: Any, now: float) -> None:
-        """A heartbeat that passed the gate (an allowed system id, whatever its MAV_TYPE) is the GCS link alive."""
-        link.last_gcs_s = now
-        self._gcs_seen_s = now
-        if self.gcs_lost:
-            self.gcs_lost = False
-            self._event("GCS heartbeat regained")
-
-    def _on_ftp(self, link: Link, msg: Any, now: float) -> None:
-        """No FTP here: NAK every request (UnknownCommand) so that MAVProxy falls back at once."""
-        req = bytes(msg.payload)
-        if len(req) < 12:
-            return
-        seq, session, opcode = struct.unpack_from("<HBB", req, 0)
-        payload = bytearray(251)
-        struct.pack_into("<HBBBBBBI", payload, 0, (seq + 1) & 0xFFFF, session, _FTP_NAK, 1, opcode, 0, 0, 0)
-        payload[12] = _FTP_ERR_UNKNOWN_COMMAND
-        self._send(link, link.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
-                                                                list(payload)))
-
-    def _on_timesync(self, link: Link, msg: Any, now: float) -> None:
-        if msg.tc1 == 0:
-            self._send(link, link.mav.timesync_encode(int(now * 1e9), msg.ts1))
-
-    def _on_ping(self, link: Link, msg: Any, now: float) -> None:
-        if msg.target_system == 0:
-            self._send(link, link.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                                  msg.get_srcComponent()))
-
-    # ----------------------------------------------------------------------------------------- streams
-
-    def _streams(self, link: Link, now: float) -> None:
-        """Queue the streams that are due (absolute schedule), then send at most max_stream_sends_per_tick: a
-        tick where many streams fall due spreads them over the next ticks instead of taking one long slot."""
-        q = link.outq
-        for mid, interval in link.interval_s.items():
-            if interval is None:
-                continue
-            due = link.next_t[mid]
-            if now < due:
-                continue
-            # after a gap, restart from now rather than sending a burst
-            nxt = due + interval
-            link.next_t[mid] = nxt if nxt > now else now + interval
-            if len(q) < _OUTQ_MAX:
-                out = self._built.get(mid)
-                if out is None:
-                    out = self._built[mid] = self._stream_senders[mid](now) or ()
-                if isinstance(out, (list, tuple)):
-                    q.extend(out)
-                else:
-                    q.append(out)
-        n = self.max_stream_sends_per_tick
-        while q and n > 0:
-            self._send(link, q.popleft())
-            n -= 1
-
-    def _send_stream(self, link: Link, mid: int, now: float) -> None:
-        """One message of a stream now (REQUEST_MESSAGE)."""
-        out = self._stream_senders[mid](now)
-        if isinstance(out, list):
-            for msg in out:
-                self._send(link, msg)
-        elif out is not None:
-            self._send(link, out)
-
-    def _boot_ms(self, now: float) -> int:
-        return int((now - self._t_boot_s) * 1000.0) & 0xFFFFFFFF
+        now = self._view.now_s()
+        self._links.read_tick(now)
+        self._signing.tick(now)
+        self._params.poll(now)
+        self._missions.outputs(now)
+        self._telemetry.forward_events()
+        self._gcs_link.supervise(now)
+        self._missions.retry_uploads(now)
+        self._telemetry.heartbeat(now)
+        self._telemetry.new_tick()
+        for link in self._links.links:
+            self._params.stream(link)
+            self._telemetry.streams(link, now)
+        self._links.flush_tlog(now)
+
+    def _apply_mavlink_config(self, cfg: Any) -> None:
+        """The live mavlink.* values of an accepted parameter set."""
+        self._gcs_link.heartbeat_timeout_s = cfg.mavlink.heartbeat_timeout_s
+        self._links.max_messages_per_tick = cfg.mavlink.max_messages_per_tick
+        if self._gcs is not None:
+            self._gcs.apply_config(cfg)
+
+    # ------------------------------------------------------------------------ what callers and tests read
 
     @property
-    def _mav(self) -> Any:
-        return self.links[0].mav
+    def links(self) -> list[Link]:
+        return self._links.links
 
-    def _msg_heartbeat(self, now: float) -> Any:
-        st = self.stack
-        armed = bool(st.armed)
-        base = (M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-                | M.MAV_MODE_FLAG_GUIDED_ENABLED)
-        if armed:
-            base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        action = self._safety_action()
-        if action >= _ACTION_LAND:  # a failsafe lands (or descends blind) on its own
-            mode = custom_mode(LAND)
-            base |= M.MAV_MODE_FLAG_AUTO_ENABLED
-        elif self._gcs_flying():
-            mode = self.gcs.custom_mode  # type: ignore[union-attr]
-            if self.gcs.mode != "offboard":  # type: ignore[union-attr]
-                base |= M.MAV_MODE_FLAG_AUTO_ENABLED
-        else:
-            mode = custom_mode(MISSION)
-            base |= M.MAV_MODE_FLAG_AUTO_ENABLED
-        safety = getattr(st, "safety", None)
-        if st.attitude_task.stats.ticks == 0:
-            status = M.MAV_STATE_BOOT
-        elif not armed:
-            status = M.MAV_STATE_STANDBY
-        elif action >= _ACTION_LAND:
-            status = M.MAV_STATE_EMERGENCY
-        elif (safety is not None and int(safety.state) != 0) or not self._pose_fresh(now) or \
-                st.imu.consecutive_failures:
-            status = M.MAV_STATE_CRITICAL
-        else:
-            status = M.MAV_STATE_ACTIVE
-        return self._mav.heartbeat_encode(self.mav_type, M.MAV_AUTOPILOT_GENERIC, base, mode, status, 3)
+    @property
+    def max_messages_per_tick(self) -> int:
+        return self._links.max_messages_per_tick
 
-    def _pose_fresh(self, now: float) -> bool:
-        st = self.stack
-        return st.mocap.latest is not None and st.mocap.age_s(now) < st.cfg.mocap.timeout_s
+    @property
+    def gcs_lost(self) -> bool:
+        """The ground station's heartbeat has stopped (after one was heard)."""
+        return self._gcs_link.lost
 
-    def health(self, now: float) -> tuple[int, int, int]:
-        """SYS_STATUS (present, enabled, health) bitmaps from the stack's real flags."""
-        st = self.stack
-        S = M
-        imu_ok = st.imu.consecutive_failures == 0
-        pose_ok = self._pose_fresh(now)
-        e = st.euler
-        ahrs_ok = bool(st.yaw_initialized) and all(math.isfinite(v) for v in e)
-        att, pos = st.attitude_task.stats, st.position_task.stats
-        prev = self._health_prev
-        self._health_prev = (att.ticks, att.overruns, pos.ticks, pos.overruns)
-        if prev is None:
-            att_ok = pos_loop_ok = att.ticks > 0
-        else:
-            d_att, d_pos = att.ticks - prev[0], pos.ticks - prev[2]
-            att_ok = d_att > 0 and (att.overruns - prev[1]) * 20 < max(d_att, 1)
-            pos_loop_ok = d_pos > 0 and (pos.overruns - prev[3]) * 20 < max(d_pos, 1)
-        motors_ok = st.pwm.consecutive_failures == 0
-        sensors = S.MAV_SYS_STATUS_SENSOR_3D_GYRO | S.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-        control = (S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-                   | S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL)
-        present = (sensors | S.MAV_SYS_STATUS_SENSOR_VISION_POSITION | control | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-                   | S.MAV_SYS_STATUS_AHRS | S.MAV_SYS_STATUS_PREARM_CHECK)
-        if self.tlog is not None:
-            present |= S.MAV_SYS_STATUS_LOGGING
-        enabled = present & ~(control | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-        if st.armed:
-            enabled |= control | S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        health = S.MAV_SYS_STATUS_GEOFENCE  # no fence: healthy (MAVProxy reports a breach otherwise)
-        if imu_ok:
-            health |= sensors
-        if pose_ok:
-            health |= S.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-        if ahrs_ok:
-            health |= S.MAV_SYS_STATUS_AHRS
-        if att_ok and ahrs_ok:
-            health |= S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | S.MAV_SYS_STATUS_SENSOR_YAW_POSITION
-        if pos_loop_ok and pose_ok:
-            health |= S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-        if motors_ok:
-            health |= S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-        if st.ready and (st.armed or not st.prearm_reasons()):  # what arming would check now, not only readiness
-            health |= S.MAV_SYS_STATUS_PREARM_CHECK
-        if self.tlog is not None:
-            health |= S.MAV_SYS_STATUS_LOGGING
-        return present, enabled, health
+    @property
+    def _gcs_seen_s(self) -> float:
+        return self._gcs_link.seen_s
 
-    def _msg_sys_status(self, now: float) -> Any:
-        st = self.stack
-        att, pos = st.attitude_task.stats, st.position_task.stats
-        busy_us = att.compute.total_us + pos.compute.total_us  # loop compute time (µs), for the load in d%
-        prev = self._load_prev
-        self._load_prev = (now, busy_us)
-        load = 0
-        if prev is not None and now > prev[0]:
-            load = int(min(1000.0, max(0.0, (busy_us - prev[1]) * 1e-6 / (now - prev[0]) * 1000.0)))
-        present, enabled, health = self.health(now)
-        c = self.counters
-        errors = c.bad_crc + c.garbage + c.malformed + c.truncated
-        return self._mav.sys_status_encode(present, enabled, health, load, 65535, -1, -1, 0, min(errors, 65535),
-                                           min(st.imu.total_failures, 65535), min(att.overruns, 65535),
-                                           min(pos.overruns, 65535), min(st.mocap.counters.bad_crc, 65535))
+    @property
+    def heartbeats_sent(self) -> int:
+        return self._telemetry.heartbeats_sent
 
-    def _msg_attitude(self, now: float) -> Any:
-        st = self.stack
-        roll, pitch, yaw = frames.euler_ned_from_nwu(st.euler)
-        p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
-        return self._mav.attitude_encode(self._boot_ms(now), roll, pitch, yaw, p, q, r)
+    @property
+    def saves(self) -> int:
+        """Parameter overlay writes completed."""
+        return self._params.saves
 
-    def _msg_attitude_quaternion(self, now: float) -> Any:
-        st = self.stack
-        w, x, y, z = frames.quat_ned_from_nwu(st.estimator.q)
-        p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
-        return self._mav.attitude_quaternion_encode(self._boot_ms(now), w, x, y, z, p, q, r, [0.0, 0.0, 0.0, 0.0])
+    @property
+    def _routes(self) -> dict[str, Route]:
+        return self._gate.routes
 
-    def _msg_local_position(self, now: float) -> Any:
-        st = self.stack
-        x, y, z = frames.ned_from_nwu(st.position_m)
-        vx, vy, vz = frames.ned_from_nwu(st.velocity_mps)
-        return self._mav.local_position_ned_encode(self._boot_ms(now), x, y, z, vx, vy, vz)
-
-    def _msg_global_position(self, now: float) -> Any:
-        st = self.stack
-        lat0, lon0, alt0 = self.home
-        pos = st.position_m
-        lat, lon, alt = frames.global_from_local(pos, lat0, lon0, alt0)
-        vx, vy, vz = frames.ned_from_nwu(st.velocity_mps)
-        return self._mav.global_position_int_encode(
-            self._boot_ms(now), _i32(lat * 1e7), _i32(lon * 1e7), _i32(alt * 1000.0), _i32(pos[2] * 1000.0),
-            _i16(vx * 100.0), _i16(vy * 100.0), _i16(vz * 100.0), frames.heading_cdeg(st.yaw_rad))
-
-    def _msg_vfr_hud(self, now: float) -> Any:
-        st = self.stack
-        vx, vy, vz = st.velocity_mps
-        ground = math.hypot(vx, vy)
-        thrust = st.thrust_n
-        t_max = st.cfg.vehicle.thrust_max_n
-        throttle = _clamp_int(100.0 * sum(thrust) / (len(thrust) * t_max), 0, 100) if st.armed else 0
-        return self._mav.vfr_hud_encode(ground, ground, frames.heading_deg(st.yaw_rad), throttle,
-                                        self.home[2] + st.position_m[2], vz)
-
-    def _msg_battery(self, now: float) -> Any:
-        # no battery monitor on this vehicle: every value "unknown" (cells UINT16_MAX, current -1)
-        return self._mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_UNKNOWN, 32767,
-                                               [65535] * 10, -1, -1, -1, -1)
-
-    def _landed_state(self) -> int:
-        if self._gcs_flying():
-            return _LANDED[self.gcs.landed_state]  # type: ignore[union-attr]
-        st = self.stack
-        if not st.armed:
-            return M.MAV_LANDED_STATE_ON_GROUND
-        phase = st.mission.phase
-        if phase == "takeoff":
-            return M.MAV_LANDED_STATE_TAKEOFF
-        if phase == "land":
-            return M.MAV_LANDED_STATE_LANDING
-        return M.MAV_LANDED_STATE_IN_AIR
-
-    def _msg_extended_sys_state(self, now: float) -> Any:
-        return self._mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
-
-    def _msg_home_position(self, now: float) -> Any:
-        lat0, lon0, alt0 = self.home
-        return self._mav.home_position_encode(_i32(lat0 * 1e7), _i32(lon0 * 1e7), _i32(alt0 * 1000.0), 0.0, 0.0, 0.0,
-                                              [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(now * 1e6))
-
-    def _msg_mission_current(self, now: float) -> Any:
-        gcs = self.gcs
-        if gcs is None:
-            return None
-        n = len(gcs.items)
-        if n == 0:
-            state = M.MISSION_STATE_NO_MISSION
-        elif gcs.mode == MISSION:
-            state = M.MISSION_STATE_ACTIVE
-        elif gcs.reached and gcs.mission_current >= n - 1:
-            state = M.MISSION_STATE_COMPLETE
-        else:
-            state = M.MISSION_STATE_NOT_STARTED
-        self._mission_current_sent = gcs.mission_current
-        return self._mav.mission_current_encode(gcs.mission_current, n, state, 1 if gcs.mode == MISSION else 0)
-
-    def _msgs_debug_vect(self, now: float) -> list[Any]:
-        """The sliding variables (4) of both loops, in MAVLink axes (frames.*_axes_*): ATT_S and POS_S (s),
-        ATT_EPS/POS_EPS (eps) every time; ATT_SINT, ATT_SDOT, ATT_U, ATT_SAT and the POS_ ones every 5th time."""
-        st = self.stack
-        t_us = int((now - self._t_boot_s) * 1e6)
-        mav = self._mav
-        out = []
-        groups = [("s", "S"), ("eps", "EPS")]
-        self._debug_round = (self._debug_round + 1) % 5
-        if self._debug_round == 0:
-            groups += [("s_int", "SINT"), ("s_dot", "SDOT"), ("u", "U"), ("saturated", "SAT")]
-        for loop, axes, conv in (("ATT", st.att_ctrl.axes, frames.attitude_axes_frd),
-                                 ("POS", st.pos_ctrl.axes, frames.position_axes_ned)):
-            for attr, tag in groups:
-                v = tuple(float(getattr(ax, attr)) for ax in axes)
-                if attr != "saturated":
-                    v = conv(v)
-                out.append(mav.debug_vect_encode(f"{loop}_{tag}".encode(), t_us, v[0], v[1], v[2]))
-        return out
-
-    def _msg_servo_output(self, now: float) -> Any:
-        pulses = [_clamp_int(p, 0, 65535) for p in self.stack.pulses_us[:16]]
-        pulses += [0] * (16 - len(pulses))
-        return self._mav.servo_output_raw_encode(int((now - self._t_boot_s) * 1e6) & 0xFFFFFFFF, 0, *pulses)
-
-    def _msg_odometry(self, now: float) -> Any:
-        st = self.stack
-        q_nwu = st.estimator.q
-        x, y, z = frames.ned_from_nwu(st.position_m)
-        v_body = frames.frd_from_flu(quat_rotate_inv(q_nwu, st.velocity_mps))
-        p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
-        return self._mav.odometry_encode(int((now - self._t_boot_s) * 1e6), M.MAV_FRAME_LOCAL_NED,
-                                         M.MAV_FRAME_BODY_FRD, x, y, z, list(frames.quat_ned_from_nwu(q_nwu)),
-                                         v_body[0], v_body[1], v_body[2], p, q, r, _COV_UNKNOWN, _COV_UNKNOWN, 0,
-                                         M.MAV_ESTIMATOR_TYPE_MOCAP, 100)
-
-    def _msg_highres_imu(self, now: float) -> Any:
-        """The last IMU sample (specific force and bias-corrected rates), body FRD."""
-        st = self.stack
-        ax, ay, az = frames.frd_from_flu(st.last_accel)
-        p, q, r = frames.frd_from_flu(st.estimator.rates_rads)
-        nan = math.nan
-        return self._mav.highres_imu_encode(int((now - self._t_boot_s) * 1e6), ax, ay, az, p, q, r, nan, nan, nan,
-                                            nan, nan, nan, nan, 0b111111, 0)
-
-    def _msg_attitude_target(self, now: float) -> Any:
-        """What the attitude loop tracks: the position loop's (or a phase's) attitude setpoint and U1."""
-        st = self.stack
-        sp = st.mailbox.value
-        q = frames.quat_ned_from_nwu(euler_to_quat(sp.roll_rad, sp.pitch_rad, sp.yaw_rad))
-        p, qr, r = frames.frd_from_flu((sp.roll_rate_rads, sp.pitch_rate_rads, sp.yaw_rate_rads))
-        u1_max = st.cfg.control.position.u1_max_mps2
-        thrust = max(0.0, min(1.0, sp.u1_mps2 / u1_max))
-        return self._mav.attitude_target_encode(self._boot_ms(now), 0, list(q), p, qr, r, thrust)
-
-    def _msg_position_target(self, now: float) -> Any:
-        """What the position loop tracks (position, velocity, acceleration feed-forward, yaw), local NED."""
-        sp = self.stack.position_sp
-        x, y, z = frames.ned_from_nwu(sp.position_m)
-        vx, vy, vz = frames.ned_from_nwu(sp.velocity_mps)
-        ax, ay, az = frames.ned_from_nwu(sp.accel_mps2)
-        ignore_yaw_rate = 2048
-        return self._mav.position_target_local_ned_encode(self._boot_ms(now), M.MAV_FRAME_LOCAL_NED,
-                                                          ignore_yaw_rate, x, y, z, vx, vy, vz, ax, ay, az,
-                                                          frames.yaw_ned_from_nwu(sp.yaw_rad), 0.0)
-
-    def _msg_autopilot_version(self) -> Any:
-        caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
-                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-                | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
-        major, minor, patch = VERSION
-        sw = (major << 24) | (minor << 16) | (patch << 8) | 255  # FIRMWARE_VERSION_TYPE_OFFICIAL
-        return self._mav.autopilot_version_encode(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.uid)
+    @property
+    def _commands(self) -> dict[int, Route]:
+        return self._gate.commands
 
 
-def _make_executor(kind: str) -> Any:
-    """'process' (default: from_dict's milliseconds of Python hold no lock the flight loop needs, see worker.py),
-    'thread' (shares the GIL: the loop may wait up to the interpreter's switch interval) or 'inline' (None)."""
-    if kind == "inline":
+def _signing_factory(key: bytes | None, state_path: str | Path | None,
+                     clock: Callable[[], float] | None) -> Callable[[], SigningState] | None:
+    """What open() calls to set signing up (None: no signing)."""
+    if key is None:
         return None
-    if kind == "thread":
-        return ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavlink-params")
-    if kind != "process":
-        raise ValueError(f"param_worker {kind!r}: expected 'process', 'thread' or 'inline'")
-    worker = ProcessWorker()
-    worker.start()
-    return worker
+    kw = {} if clock is None else {"clock": clock}
+    secret = bytes(key)
+    return lambda: SigningState(secret, state_path, **kw)
 
 
 def attach_endpoint(stack: Any, cfg: Any, *, links: Sequence[str] | None = None,
@@ -2163,35 +296,12 @@ def attach_endpoint(stack: Any, cfg: Any, *, links: Sequence[str] | None = None,
         overlay: str | Path | None = overlay_path_for(cfg)
     else:
         overlay = overlay_path or None
-    gcs = stack.mission if isinstance(stack.mission, GcsMission) else None
+    view = VehicleView(stack)
+    gcs = view.mission if isinstance(view.mission, GcsMission) else None  # the configured setpoint source
     kw.setdefault("signing_state_path", state_path_for(overlay))  # the signing state lives next to the overlay
     endpoint = MavlinkEndpoint.from_config(stack, cfg, params=ParamStore(cfg, overlay), gcs=gcs, links=links,
                                            tlog_path=tlog_path, **kw)
     endpoint.open()
     for fileobj, handler in endpoint.readers():
-        stack.scheduler.add_reader(fileobj, handler)
+        view.add_reader(fileobj, handler)
     return endpoint
-
-
-def _reset_parser(mav: Any) -> None:
-    """Empty pymavlink's parser buffer (its idle state: expecting a header)."""
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = M.HEADER_LEN_V1 + 2
-
-
-def _raw_item(msg: Any, is_int: bool) -> tuple:
-    """(frame, command, current, autocontinue, p1..p4, x, y, z) with x/y in MISSION_ITEM_INT units (a MISSION_ITEM's
-    floats are scaled, not rounded: a NaN, an inf or an out-of-range value stays visible to _convert_item)."""
-    x, y = msg.x, msg.y
-    if not is_int:
-        scale = 1e7 if msg.frame in _GLOBAL_FRAMES else 1e4
-        x, y = float(x) * scale, float(y) * scale
-    return (msg.frame, msg.command, msg.current, msg.autocontinue, msg.param1, msg.param2, msg.param3, msg.param4,
-            x, y, float(msg.z))
-
-
-def _storable(raw: tuple) -> tuple:
-    """An accepted item as kept for download: x/y as int32 (fields the item does not use, possibly NaN, as 0)."""
-    x, y = raw[8], raw[9]
-    return raw[:8] + (_i32(x) if math.isfinite(x) else 0, _i32(y) if math.isfinite(y) else 0) + raw[10:]
