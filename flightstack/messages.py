@@ -1,6 +1,7 @@
 """Messages passed between the stages of the stack: frozen dataclasses, SI units in the field names.
 
-Frames: world NWU (z up), body FLU, quaternions (w, x, y, z) body -> world (DESIGN.md).
+Frames: world NWU (z up), body FLU, quaternions (w, x, y, z) body -> world
+(a vector in body components, rotated by q, gives its world components).
 """
 
 from __future__ import annotations

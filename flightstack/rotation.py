@@ -1,6 +1,6 @@
 """Rotations in plain Python floats (faster than NumPy for 3-vectors on a Pi).
 
-Conventions (DESIGN.md): world frame NWU (z up), body frame FLU, quaternions (w, x, y, z) rotating body
+Conventions: world frame NWU (z up), body frame FLU, quaternions (w, x, y, z) rotating body
 vectors into the world frame, Euler angles ZYX (yaw psi, pitch theta, roll phi) as in the paper's (2):
 R = Rz(psi) Ry(theta) Rx(phi).
 """

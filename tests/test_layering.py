@@ -377,14 +377,7 @@ def test_a_cycle_is_its_edges_only() -> None:
 OUTSIDE_DOCUMENT = re.compile(r"\b(?:hardware|DESIGN|STYLE|mavlink|natnet|failsafe-authority|gcs-modes[\w-]*)\.md\b"
                               r"|\breference/|/work/" r"shared")  # split: this line must not match itself
 #: The parts of the repository; each states the facts it relies on itself.
-AREAS = ("flightstack/config", "flightstack/control", "flightstack/estimate", "flightstack/supervise",
-         "flightstack/setpoints", "flightstack/io", "drivers", "config", "systemd", "flightstack/data", "tests",
-         "README.md", "pyproject.toml")
-#: Areas whose owners are still replacing citations by the facts (the lead's rewrite and the other branches).
-CITING = ("flightstack/actuate", "flightstack/mavlink", "flightstack/runtime", "flightstack/messages.py",
-          "flightstack/rotation.py", "sim")
-
-
+AREAS = ("flightstack", "drivers", "sim", "config", "systemd", "tests", "README.md", "pyproject.toml")
 def citations(area: str) -> list[str]:
     """file:line of every citation of a document outside the repository in `area` (a folder or a file)."""
     path = ROOT / area
@@ -396,9 +389,6 @@ def citations(area: str) -> list[str]:
 
 @pytest.mark.parametrize("area", [
     *AREAS,
-    "flightstack/tools",
-    *(pytest.param(a, marks=pytest.mark.xfail(strict=True, reason=f"{a} still cites documents outside the repository"))
-      for a in CITING),
 ])
 def test_the_code_states_the_facts_it_relies_on(area: str) -> None:
     """GIVEN an area of the repository THEN no comment or docstring sends the reader to a document outside it (a

@@ -1,4 +1,4 @@
-"""Motor thrust <-> ESC pulse width: the ArduPilot thrust-expo model (hardware.md section 2.4).
+"""Motor thrust <-> ESC pulse width: the ArduPilot thrust-expo model (MOT_THST_EXPO).
 
 A normalised command a in [0, 1] maps linearly to the pulse width,
 
@@ -11,7 +11,8 @@ and the static thrust of one rotor is modelled as
 ``pulse_min`` is the *minimum spinning* pulse (zero modelled thrust, motor turning); the separate
 ``disarmed_pulse_us`` is what the output stage sends when the motors must stop. This module never
 chooses between the two: a thrust of 0 N gives ``pulse_min``; the safety layer decides when to send the
-disarmed pulse. Battery-voltage compensation is not modelled here (see hardware.md 2.4).
+disarmed pulse. Battery-voltage compensation is not modelled here (thrust goes roughly as V²: ArduPilot divides the command by a
+filtered V / MOT_BAT_VOLT_MAX; here the integral terms absorb the sag).
 """
 
 from __future__ import annotations

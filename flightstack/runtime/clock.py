@@ -2,7 +2,8 @@
 
 `wait_until` never sleeps for "a period": it computes the time left to an absolute deadline and waits on the
 selector (so sockets are served while waiting). With `spin_us > 0` it stops sleeping that long before the deadline
-and spins for the rest (hardware.md §4: sleep-then-spin brings SCHED_FIFO p99 lateness to ~0.1 µs). The simulated
+and spins for the rest (sleep-then-spin: a plain sleep wakes tens to hundreds of µs late — a Python 200 Hz loop measured a median of
+~100 µs on an x86 VM under SCHED_OTHER, with its 50 µs default timer slack — and the spin trades CPU for that). The simulated
 clock used by SITL lives in `sim/world/lockstep.py` and has the same three methods.
 """
 

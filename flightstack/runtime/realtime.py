@@ -1,6 +1,8 @@
 """Real-time set-up of the flight process on Linux: SCHED_FIFO, CPU affinity, locked memory, frozen GC.
 
-Each step is tried on its own and may fail on its own (hardware.md §4). A refused step does not stop the others
+Each step is tried on its own and may fail on its own (SCHED_FIFO needs CAP_SYS_NICE or RLIMIT_RTPRIO, and fails
+with EPERM inside a systemd service on a kernel with CONFIG_RT_GROUP_SCHED; mlockall needs RLIMIT_MEMLOCK or
+CAP_IPC_LOCK). A refused step does not stop the others
 and never stops the flight stack: it becomes a warning that names what was refused, the errno, and the fix
 (the systemd unit sets LimitRTPRIO= and LimitMEMLOCK=; an interactive run needs root or CAP_SYS_NICE /
 CAP_IPC_LOCK). The result is a `RealtimeReport` for the log, the journal and a MAVLink STATUSTEXT.
@@ -31,7 +33,7 @@ from typing import Any
 DEFAULT_FIFO_PRIORITY = 80  # below the unit's LimitRTPRIO=90 ceiling; Linux RT priorities are 1..99
 FIFO_PRIORITY_MIN = 1
 FIFO_PRIORITY_MAX = 99
-# MCL_FUTURE also locks every new thread's stack (8 MiB by default on Linux), so shrink it first (hardware.md §4).
+# MCL_FUTURE also locks every new thread's stack (8 MiB by default on Linux), so shrink it first (threading.stack_size).
 LOCKED_THREAD_STACK_BYTES = 256 * 1024
 MCL_CURRENT = 1  # <sys/mman.h> on arm, arm64 and x86
 MCL_FUTURE = 2

@@ -1,7 +1,7 @@
 """systemd notification protocol (sd_notify) without dependencies: one AF_UNIX datagram per message.
 
 With `Type=notify` systemd waits for READY=1 before it calls the unit started; with `WatchdogSec=` it sets
-`$WATCHDOG_USEC` and kills the unit (SIGABRT) if no WATCHDOG=1 arrives within that time (hardware.md §5).
+`$WATCHDOG_USEC` and kills the unit (SIGABRT) if no WATCHDOG=1 arrives within that time (sd_notify(3), systemd.service(5)).
 `$NOTIFY_SOCKET` is a path or an abstract socket written `@name` (the `@` stands for a leading NUL byte).
 
 Everything is a no-op when `$NOTIFY_SOCKET` is unset (a run from the shell, SITL, tests). Sending never raises:

@@ -4,7 +4,7 @@ Everything here is piecewise constant in time. `DisturbanceSchedule` lists the i
 changes (gust start/end, random-force redraws) so that the plant can end an integration step exactly there;
 between two such events the plant reads the values once (not per RK4 stage).
 
-Frames and units (DESIGN.md): wind and forces in the world frame (NWU, m/s and N), torque in the body frame
+Frames and units: wind and forces in the world frame (NWU, m/s and N), torque in the body frame
 (FLU, N·m).
 """
 

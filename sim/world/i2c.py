@@ -4,7 +4,7 @@ Devices are attached by 7-bit address. A device implements `read(reg, n) -> list
 `write(reg, data)`; it handles its own auto-increment rules and may raise `OSError(EREMOTEIO)` itself to
 NACK (e.g. the MPU-9250 right after H_RESET).
 
-Behaviour copied from the real stack (hardware.md §3):
+Behaviour copied from the real stack (the Pi's i2c-bcm2835 driver and smbus2):
 - absent address: `OSError(121 EREMOTEIO)`, as i2c-bcm2835 reports any NACK;
 - `read_i2c_block_data` / `write_i2c_block_data` over 32 bytes: `ValueError`, raised by smbus2 0.6.1 before
   any ioctl (`I2C_SMBUS_BLOCK_MAX = 32`; checked in /work/venv smbus2/smbus2.py);

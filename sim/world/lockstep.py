@@ -1,7 +1,7 @@
 """The simulated clock. It has the three methods of the real one (`now_ns`, `wait_until`, `sleep`); instead of
 sleeping it advances the world to the next event and serves the stack's sockets there.
 
-Lockstep over real sockets (DESIGN.md): a datagram sent on loopback is usually readable at once, but not always.
+Lockstep over real sockets: a datagram sent on loopback is usually readable at once, but not always.
 In lockstep, before the clock moves past an instant, it waits on the sockets until every datagram the world has
 sent has been read by the stack's receivers (the world counts what it sent, the receivers count what they read),
 with a generous real-time timeout that fails the run loudly. In real time it does not wait: a datagram is read

@@ -4,7 +4,7 @@ It plays the role of the mocap system plus a MAVLink bridge: capture instants k 
 position and attitude noise, seeded dropouts, a constant latency between capture and send, and the
 bridge's axis convention (`ned` by default, as the MAVLink spec says). The lockstep harness asks
 `next_event_s()`, advances its clock there and calls `on_time(t_s, truth_fn)`; it compares
-`datagrams_sent` with the receiver's `counters.datagrams_read` before moving the clock on (DESIGN.md).
+`datagrams_sent` with the receiver's `counters.datagrams_read` before moving the clock on (sim/world/lockstep.py).
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """Register-level MPU-9250 (accelerometer + gyroscope + temperature) for the emulated I2C bus.
 
-Modelled (hardware.md §1; register map RM-MPU-9250A-00):
+Modelled (register map RM-MPU-9250A-00, product specification PS-MPU-9250A-01):
 - 256-byte register file. Reset values: 0x00 everywhere except PWR_MGMT_1 = 0x01 and WHO_AM_I = 0x71
   (register map §3). So after power-on or H_RESET the chip is *awake* (SLEEP = 0) with CLKSEL = 1; the driver
-  still writes PWR_MGMT_1 explicitly, as hardware.md advises.
+  still writes PWR_MGMT_1 explicitly (CLKSEL = 1 selects the gyro PLL once it is ready).
 - PWR_MGMT_1.H_RESET (bit 7): all registers back to their reset values, the bit self-clears, and the chip does
   not answer (NACK, errno 121) for `reset_nack_s`. The register map gives no figure for H_RESET; the default
   is the datasheet's typical "start-up time for register read/write" (11 ms, PS-MPU-9250A-01 §3.4.2). The

@@ -1,6 +1,6 @@
 """Register-level PCA9685 PWM controller for the emulated I2C bus; the world reads its output pulses.
 
-Modelled (NXP PCA9685 datasheet; hardware.md §2.1):
+Modelled (NXP PCA9685 datasheet, rev. 4):
 - Power-on: MODE1 0x11 (asleep, ALLCALL), MODE2 0x04, SUBADR1..3 0xE2/0xE4/0xE8, ALLCALLADR 0xE0,
   every LEDn_OFF_H 0x10 (full off), PRE_SCALE 0x1E.
 - PRE_SCALE is written only while MODE1.SLEEP = 1; otherwise the write is ignored (Table 3 note [1]).

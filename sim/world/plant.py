@@ -2,7 +2,7 @@
 
 This is *not* the paper's small-angle model (2): the controller may use (2), the world does not.
 
-State (frames per DESIGN.md, world NWU z-up, body FLU):
+State (frames: world NWU z-up, body FLU):
   p  position of the body origin, world (m)        v  its velocity, world (m/s)
   q  attitude quaternion (w, x, y, z), body->world  ω  body rates, body (rad/s)
   F_i per-motor thrust (N), a first-order lag behind the thrust the ESC command asks for.

@@ -7,7 +7,7 @@ station's `hook` after the endpoint in the SITL's tick hooks and ties both direc
 - vehicle -> station: before acting, the hook receives until it has every datagram the endpoint says it sent
   (`endpoint.counters.sent`; one message per datagram on a UDP link), with a real-time timeout;
 - station -> vehicle: the clock does not pass an instant until the endpoint has decoded every frame the station
-  sent (`endpoint.counters.received`), the same rule the world's mocap stream obeys (DESIGN.md, lockstep).
+  sent (`endpoint.counters.received`), the same rule the world's mocap stream obeys (sim/world/lockstep.py).
 
 So each command, setpoint or mission item is handled at a defined simulated time, and every answer the station
 reacts to (COMMAND_ACK, MISSION_REQUEST_INT, MISSION_ACK, STATUSTEXT) has arrived when it looks. Several
