@@ -336,7 +336,7 @@ class Sitl:
         try:
             stack.start()
         except BaseException:
-            if stack.pwm.is_open:  # opened first, so the chip holds the disarmed pulse: written again, closed
+            if stack.hw.pwm.is_open:  # opened first, so the chip holds the disarmed pulse: written again, closed
                 stack.shutdown()
             world.close()
             raise

@@ -688,7 +688,7 @@ def test_sitl_bind_address_not_on_this_host_is_exit_2_with_outputs_disarmed(tmp_
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert "mocap.bind_address" in err and "192.0.2.1" in err
     (sitl,) = sitl_instances
-    assert sitl.stack.pwm.is_open  # it was opened first ...
+    assert sitl.stack.hw.pwm.is_open  # it was opened first ...
     assert _disarmed_outputs(sitl) == pytest.approx([1000.0] * 4, abs=1.0)  # ... and left disarmed
 
 

@@ -292,7 +292,7 @@ def test_logs_a_real_flightstack_in_sitl(tmp_path: Path) -> None:
     t_end = world.t_ns * 1e-9 + 2.0
 
     def on_tick(task) -> None:
-        if task is stack.attitude_task:
+        if task is stack.loop_tasks[0]:
             w.attitude_row(stack.snapshot, task, (quat_to_euler(world.plant.q_wxyz)[0],))
         else:
             w.position_row(stack.snapshot, task, (world.plant.position_m[2],))

@@ -96,7 +96,7 @@ def test_hostile_mavlink_during_a_lockstep_flight(tmp_path):
         gcs.sock.close()
     assert gcs.sent > 4000
     assert s["ok"], s  # flew the whole mission, not disarmed in the air by the stranger's force-disarm
-    assert sitl.stack.att_ctrl.axes[0].gains.kp1 == 6.0  # no absurd PARAM_SET got through
+    assert sitl.stack.control.attitude_ctrl.axes[0].gains.kp1 == 6.0  # no absurd PARAM_SET got through
     assert not (tmp_path / "params.yaml").exists()
     c = endpoint.counters
     assert c.bad_crc > 0 and c.garbage > 0 and c.truncated > 0 and c.oversize > 0

@@ -11,7 +11,8 @@ from pathlib import Path
 import pytest
 
 from flightstack.config import load_config
-from flightstack.tools.jitter import bench_jitter, percentiles_us
+from flightstack.runtime.realtime import percentiles_us
+from flightstack.tools.jitter import bench_jitter
 from flightstack.runtime.realtime import RealtimeOps
 
 QUAD = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"

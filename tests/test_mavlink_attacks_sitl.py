@@ -60,10 +60,10 @@ class Flight:
 
     def _record(self, task) -> None:
         st = self.sitl.stack
-        if task is not st.position_task:
+        if task is not st.loop_tasks[1]:
             return
         p = self.sitl.world.plant.position_m
-        sp = st.position_sp.position_m
+        sp = st.snapshot.position.setpoint.position_m
         self.log.append((st.now_s(), *p, *sp, self.mission.mode, st.armed))
 
     def run(self, until_s: float) -> dict:
@@ -84,7 +84,7 @@ class Flight:
         return self.sitl.world.plant
 
     def failsafes(self) -> list[str]:
-        return [kind for _, kind, _ in self.sitl.stack.safety.history]
+        return [kind for _, kind, _ in self.sitl.stack.supervisor.monitor.history]
 
     def max_tilt_deg(self) -> float:
         arr = self.sitl.recorder.arrays()
@@ -155,7 +155,7 @@ def test_a_strangers_heartbeats_and_setpoints_do_not_keep_the_failsafes_away():
     assert f.mode_at(8.5) == OFFBOARD
     assert f.mode_at(9.0 + timeout + 0.05) != OFFBOARD  # the stranger's setpoints are no proof of life
     assert "LINK_LOST" in f.failsafes()  # nor its heartbeats
-    lost_at = next(t for t, kind, _ in f.sitl.stack.safety.history if kind == "LINK_LOST")
+    lost_at = next(t for t, kind, _ in f.sitl.stack.supervisor.monitor.history if kind == "LINK_LOST")
     assert 8.5 + f.cfg.mavlink.heartbeat_timeout_s <= lost_at <= 9.0 + f.cfg.mavlink.heartbeat_timeout_s + 0.1
     assert f.endpoint.counters.denied_sender == f.gcs.sent_by[STRANGER] > 700
     _assert_soft_landing(f)

@@ -125,7 +125,7 @@ def test_mavproxy_connects_reads_sets_and_arms(tmp_path):
             time.sleep(0.5)
         else:
             raise AssertionError("ATT_R_KP1 never read back as 6.3; output:\n" + mp.log[-4000:])
-        assert sitl.stack.att_ctrl.axes[0].gains.kp1 == pytest.approx(6.3)
+        assert sitl.stack.control.attitude_ctrl.axes[0].gains.kp1 == pytest.approx(6.3)
         mp.send("param set ATT_R_BETA 1.5")
         assert "expected <= 1" in mp.expect("ATT_R_BETA: ")
         assert "invalid returned value 0.89999" in mp.expect("Failed to set ATT_R_BETA to 1.5")

@@ -192,10 +192,10 @@ def test_a_signed_param_set_captured_before_a_restart_is_refused_after_it(tmp_pa
         attacker.sendto(captured, vehicle)
         gcs2.wait(lambda m: c.replayed >= 1, 5.0, "the replay counted")
         assert (c.replayed, c.bad_signature, c.param_sets) == (1, 1, 0)
-        assert sitl2.stack.att_ctrl.axes[0].gains.kp1 == 6.5
+        assert sitl2.stack.control.attitude_ctrl.axes[0].gains.kp1 == 6.5
         assert yaml.safe_load(overlay.read_text())["control"]["attitude"]["ftsmc"]["roll"]["kp1"] == 6.5
         assert gcs2.param_set("ATT_R_KP1", 6.25).param_value == 6.25  # the genuine station still works
-        assert sitl2.stack.att_ctrl.axes[0].gains.kp1 == 6.25 and c.replayed == 1
+        assert sitl2.stack.control.attitude_ctrl.axes[0].gains.kp1 == 6.25 and c.replayed == 1
     finally:
         attacker.close()
         sitl2.stop()
@@ -294,7 +294,7 @@ def test_a_flood_from_a_stranger_costs_the_ground_station_nothing(tmp_path):
         gcs.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         gcs.wait(lambda m: ep._gcs_seen_s > -1e300, 3.0, "the vehicle hears the ground station")
         vehicle = ep.links[0].conn.port.getsockname()
-        ticks0 = sitl.stack.attitude_task.stats.ticks
+        ticks0 = sitl.stack.loop_tasks[0].stats.ticks
         flood = subprocess.Popen([sys.executable, "-c", _FLOOD, vehicle[0], str(vehicle[1]), "2.0"],
                                  stdout=subprocess.PIPE, text=True, env={**os.environ, "MAVLINK20": "1"})
         t0 = time.monotonic()
@@ -317,7 +317,7 @@ def test_a_flood_from_a_stranger_costs_the_ground_station_nothing(tmp_path):
                 answered.add(m.param_index)
             assert not ep.gcs_lost, "the vehicle lost its ground station"
         wall = time.monotonic() - t0
-        rate = (sitl.stack.attitude_task.stats.ticks - ticks0) / wall
+        rate = (sitl.stack.loop_tasks[0].stats.ticks - ticks0) / wall
         sent, _ = (int(x) for x in flood.communicate(timeout=10)[0].split())
         c = ep.counters
         deadline = time.monotonic() + 6.0
@@ -336,11 +336,11 @@ def test_a_flood_from_a_stranger_costs_the_ground_station_nothing(tmp_path):
               f"{len(asked & answered)}/{len(asked)}; attitude {rate:.0f} ticks/s")
         assert sent > 10_000
         assert asked <= answered and len(asked) >= 15  # every request of the ground station answered
-        assert not ep.gcs_lost and not any("GCS heartbeat lost" in text for _, text in sitl.stack.events)
+        assert not ep.gcs_lost and not any("GCS heartbeat lost" in text for _, text in sitl.stack.event.items)
         assert c.floods >= 1 and c.prefiltered > 0 and c.denied_sender > 0
         assert c.prefiltered + c.kernel_dropped >= 0.9 * sent  # the drops are counted
         assert not ep.links[0].kernel_filter  # released once the flood is over
-        assert not sitl.stack.armed and sitl.stack.att_ctrl.axes[0].gains.kp1 == 6.0
+        assert not sitl.stack.armed and sitl.stack.control.attitude_ctrl.axes[0].gains.kp1 == 6.0
         assert rate > 0.85 * 200.0
     finally:
         if flood is not None and flood.poll() is None:

@@ -118,8 +118,8 @@ def test_a_gain_set_is_live_bumpless_and_persisted(rig):
     g = rig.gcs
     echo = g.param_set("ATT_R_KP1", 6.5)
     assert echo.param_value == 6.5 and echo.param_index == rig.sitl.params.index_of("ATT_R_KP1")
-    assert rig.sitl.stack.att_ctrl.axes[0].gains.kp1 == 6.5
-    assert rig.sitl.stack.att_ctrl.axes[1].gains.kp1 == 6.0
+    assert rig.sitl.stack.control.attitude_ctrl.axes[0].gains.kp1 == 6.5
+    assert rig.sitl.stack.control.attitude_ctrl.axes[1].gains.kp1 == 6.0
     deadline = time.monotonic() + 5.0
     while rig.sitl.endpoint.saves < 1:
         assert time.monotonic() < deadline, "the overlay was not written"
@@ -140,7 +140,7 @@ def test_a_bad_value_is_refused_with_the_unchanged_value_and_a_reason(rig):
     echo = g.param_set("ATT_R_KI", 1.0, ptype=M.MAV_PARAM_TYPE_INT32)
     assert echo.param_value == 0.5
     assert "REAL32" in g.text_containing("ATT_R_KI:")
-    assert rig.sitl.stack.att_ctrl.axes[0].gains.beta == 0.9
+    assert rig.sitl.stack.control.attitude_ctrl.axes[0].gains.beta == 0.9
     assert rig.sitl.endpoint.saves == saves
 
 
@@ -397,7 +397,7 @@ def test_bad_crc_unknown_ids_truncated_frames_and_a_flood_leave_the_loops_runnin
         assert m.param_id == sitl.params.table[5].name
         assert (c.bad_crc, c.unknown_msg, c.truncated) == (before[0] + 1, before[1] + 1, before[2] + 1)
         assert not sitl.stack.armed
-        ticks0, wall0 = sitl.stack.attitude_task.stats.ticks, time.monotonic()
+        ticks0, wall0 = sitl.stack.loop_tasks[0].stats.ticks, time.monotonic()
         hb0, sent0 = g.count.get("HEARTBEAT", 0), sitl.endpoint.heartbeats_sent
         flood = subprocess.Popen([sys.executable, "-c", _FLOOD, addr[0], str(addr[1]), "2.0"],
                                  stdout=subprocess.PIPE, text=True, env={**os.environ, "MAVLINK20": "1"})
@@ -405,7 +405,7 @@ def test_bad_crc_unknown_ids_truncated_frames_and_a_flood_leave_the_loops_runnin
             out, _ = flood.communicate(timeout=30)
         finally:
             flood.kill()
-        ticks1, wall1 = sitl.stack.attitude_task.stats.ticks, time.monotonic()
+        ticks1, wall1 = sitl.stack.loop_tasks[0].stats.ticks, time.monotonic()
         assert int(out) > 1000  # the flood did happen
         assert wall1 - wall0 >= 2.0
         assert sitl.endpoint.heartbeats_sent - sent0 >= 1  # 1 Hz from the control loop, flood or not

@@ -49,7 +49,7 @@ def test_lost_gcs_heartbeat_holds_then_lands_and_the_gcs_is_told(tmp_path):
         assert time.monotonic() - t_lost >= 1.0  # heartbeat timeout + link hold before the landing
         assert hb.custom_mode == custom_mode("land")
         assert any("GCS heartbeat lost" in t for t in g.texts)
-        assert sitl.stack.safety.state.name == "LINK_LOST" and sitl.stack.safety.action.name == "LAND"
+        assert sitl.stack.supervisor.monitor.state.name == "LINK_LOST" and sitl.stack.supervisor.monitor.action.name == "LAND"
         assert "link lost" in g.text_containing("FAILSAFE")
         ack = g.command(M.MAV_CMD_DO_SET_MODE, 1, 4, 3)  # back to hold: refused while the failsafe lands
         assert ack.result == M.MAV_RESULT_DENIED

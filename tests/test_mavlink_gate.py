@@ -47,35 +47,72 @@ class Safety:
         self.link_checks.append(lost)
 
 
+class Events(list):
+    """The vehicle's event log surface: called with a text, `since(n)` for the ones after the first n."""
+
+    def __init__(self, now_s):
+        super().__init__()
+        self.now_s = now_s
+
+    def __call__(self, text: str) -> None:
+        self.append((self.now_s(), text))
+
+    def since(self, seen: int) -> tuple[int, list[tuple[float, str]]]:
+        return len(self), self[seen:]
+
+
 class Vehicle:
-    """Kinematic stand-in for the FlightStack: follows each setpoint at up to 3 m/s, or, while the mission
+    """Kinematic stand-in for the runtime's Vehicle (its public surface the endpoint's VehicleView reads): follows each setpoint at up to 3 m/s, or, while the mission
     overrides the attitude (offboard attitude), accelerates as a point mass under that tilt and thrust; cannot go
     below the ground; armed and disarmed the way the runtime does it."""
 
     def __init__(self, mission: GcsMission):
         self.cfg = CFG
-        self.mission = mission
+        self.setpoint_source = mission
         self.t = 10.0
         self.position_m = (0.0, 0.0, 0.0)
         self.velocity_mps = (0.0, 0.0, 0.0)
         self.yaw_rad = 0.0
         self.ready = True
-        self.yaw_initialized = True
+        self.estimate = SimpleNamespace(yaw_initialized=True)
         self.armed = False
-        self.events: list[tuple[float, str]] = []
+        self.events = Events(self.now_s)
         self.last_prearm_reasons: list[str] = []
-        self.safety = Safety()
+        self.supervisor = SimpleNamespace(monitor=Safety())
+        self.safety = self.supervisor.monitor
         stats = SimpleNamespace(ticks=0, overruns=0, compute=SimpleNamespace(total_us=0.0))
-        self.attitude_task = SimpleNamespace(stats=stats)
-        self.position_task = SimpleNamespace(stats=stats)
-        self.imu = SimpleNamespace(consecutive_failures=0, total_failures=0)
+        self.loop_tasks = (SimpleNamespace(stats=stats), SimpleNamespace(stats=stats))
+        self.hw = SimpleNamespace(pwm=SimpleNamespace(consecutive_failures=0))
+        self.pulses_us = (1000.0,) * len(CFG.vehicle.motors)
         self.mocap = SimpleNamespace(latest=object(), age_s=lambda now: 0.0, counters=SimpleNamespace(bad_crc=0))
 
     def now_s(self) -> float:
         return self.t
 
-    def event(self, text: str) -> None:
-        self.events.append((self.t, text))
+    @property
+    def event(self) -> Events:
+        return self.events
+
+    @property
+    def snapshot(self) -> SimpleNamespace:
+        """The fields of the runtime's Snapshot the endpoint reads, from the kinematic state (level, at rest)."""
+        att = SimpleNamespace(euler_rad=(0.0, 0.0, self.yaw_rad), q_wxyz=(1.0, 0.0, 0.0, 0.0),
+                              body_rates_rads=(0.0, 0.0, 0.0), accel_mps2=(0.0, 0.0, CFG.vehicle.gravity_mps2),
+                              thrust_n=(0.0,) * len(CFG.vehicle.motors), setpoint=None,
+                              imu_consecutive_failures=0, imu_failures=0)
+        return SimpleNamespace(attitude=att, position=SimpleNamespace(setpoint=None))
+
+    @property
+    def failsafe(self) -> tuple[Failsafe, Action]:
+        return self.safety.state, self.safety.action
+
+    def check_link(self, t_s: float, lost: bool) -> None:
+        self.safety.check_link(t_s, lost)
+
+    def kill(self, reason: str) -> None:
+        if self.armed:
+            self.safety.kill(self.t)
+        self.disarm(reason)
 
     def arm(self) -> bool:
         if self.safety.state != Failsafe.NONE:
@@ -154,8 +191,8 @@ class Rig:
         v = self.vehicle
         for _ in range(n):
             v.t += DT
-            v.attitude_task.stats.ticks += 1
-            self.endpoint.on_tick(v.position_task)
+            v.loop_tasks[0].stats.ticks += 1
+            self.endpoint.on_tick(v.loop_tasks[1])
             sp = self.mission.update(v.t, v)
             self.setpoints.append(sp)
             if self.mission.want_armed is False and v.armed:
@@ -303,7 +340,7 @@ def _state(rig: Rig) -> tuple:
     m, ep = rig.mission, rig.endpoint
     return (rig.vehicle.armed, m.mode, m.mode_changes, list(m.items), m.mission_current, m._ob_t, m._att_t,
             m._phase, ep._gcs_seen_s, rig.link.upload, rig.params.value(rig.params.index_of("ATT_R_KP1")),
-            dict(rig.link.interval_s), rig.vehicle.safety.state, len(m.messages))
+            dict(rig.link.interval_s), rig.vehicle.supervisor.monitor.state, len(m.messages))
 
 
 def test_a_stranger_can_change_nothing(rig):

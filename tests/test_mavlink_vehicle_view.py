@@ -32,10 +32,10 @@ def _stack_reads(tree: ast.Module) -> set[str]:
 
 
 def _documented(tree: ast.Module) -> set[str]:
-    """The attributes the VehicleView docstring's "Stack attributes read" paragraph names (`name...`)."""
+    """The attributes the VehicleView docstring's "Vehicle names used" paragraph names (`name...`)."""
     cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "VehicleView")
     doc = ast.get_docstring(cls) or ""
-    part = doc.split("Stack attributes read", 1)[1]
+    part = doc.split("Vehicle names used", 1)[1]
     return {m.group(1) for m in re.finditer(r"`([A-Za-z_][A-Za-z0-9_]*)", part)}
 
 
@@ -47,6 +47,27 @@ def test_the_adapter_documents_exactly_the_stack_attributes_it_reads():
     assert reads, "the adapter reads nothing? (the test's parser no longer matches the file)"
     assert reads - listed == set(), f"read but not listed in VehicleView's docstring: {sorted(reads - listed)}"
     assert listed - reads == set(), f"listed in VehicleView's docstring but not read: {sorted(listed - reads)}"
+
+
+def _vehicle_public_names() -> set[str]:
+    """The runtime Vehicle's public names: its class's (methods, properties) and what its __init__ sets."""
+    tree = _tree(PKG.parent / "runtime" / "vehicle.py")
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Vehicle")
+    names = {n.name for n in cls.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))}
+    names |= {t.id for n in cls.body if isinstance(n, ast.Assign) for t in n.targets if isinstance(t, ast.Name)}
+    init = next(n for n in cls.body if isinstance(n, ast.FunctionDef) and n.name == "__init__")
+    names |= {t.attr for n in ast.walk(init) if isinstance(n, ast.Assign) for t in n.targets
+              if isinstance(t, ast.Attribute) and isinstance(t.value, ast.Name) and t.value.id == "self"}
+    return {n for n in names if not n.startswith("_")}
+
+
+def test_the_adapter_reads_only_the_vehicles_public_names():
+    """GIVEN vehicle_view.py and flightstack/runtime/vehicle.py THEN every `self._stack.X` the adapter reads is a
+    public name of the Vehicle (a method, a property, or a stage/part its constructor sets): no private name, and
+    none of the old FlightStack's that the Vehicle no longer has."""
+    reads, public = _stack_reads(_tree(VIEW)), _vehicle_public_names()
+    assert "snapshot" in public and "arm" in public  # the parser still matches the file
+    assert reads - public == set(), f"not a public name of the Vehicle: {sorted(reads - public)}"
 
 
 def _hands_on(call: ast.Call) -> bool:

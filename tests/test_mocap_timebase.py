@@ -181,7 +181,7 @@ def test_a_lockstep_flight_rides_through_a_mocap_bridge_restart_mid_hover(base_s
     ages: list[float] = []
 
     def pose_age(task) -> None:
-        if task is stack.position_task and stack.armed:
+        if task is stack.loop_tasks[1] and stack.armed:
             ages.append(stack.now_s() - stack.mocap.latest.t_s)
 
     sitl.hooks.append(pose_age)

@@ -62,7 +62,7 @@ def test_recover_from_minus_30_deg_roll_with_high_centre_of_mass(tmp_path):
     assert cfg.sim.plant.com_roll_z == pytest.approx(12.28)
     sitl, s = fly(cfg, "roll-step")
     assert s["ok"], s
-    phase = next(p for p in sitl.stack.mission.phases if p.name == "attitude")
+    phase = next(p for p in sitl.stack.setpoint_source.phases if p.name == "attitude")
     t_step = phase.step_time_s
     arr = sitl.recorder.arrays()
     t, roll = arr["att_t"], np.degrees(arr["att_roll"])
@@ -109,14 +109,14 @@ def test_an_exception_in_a_tick_leaves_the_motors_disarmed():
     # at the disarmed pulse (the shutdown path runs on every exit).
     sitl = Sitl(config(), builtin_mission("hover"))
     stack = sitl.stack
-    real_tick = stack.position_task.tick
+    real_tick = stack.loop_tasks[1].tick
 
     def failing_tick(now_ns: int) -> None:
         real_tick(now_ns)
         if stack.armed and sitl.world.plant.position_m[2] > 0.5:
             raise RuntimeError("injected failure")
 
-    stack.position_task.tick = failing_tick
+    stack.loop_tasks[1].tick = failing_tick
     with pytest.raises(RuntimeError, match="injected failure"):
         sitl.run(timeout_s=60.0)
     assert sitl.world.plant.position_m[2] > 0.3  # it failed in the air

@@ -38,7 +38,7 @@ class RssProbe:
 
     def __call__(self, task) -> None:
         t = self.sitl.world.t_ns * 1e-9
-        if task is not self.sitl.stack.position_task:
+        if task is not self.sitl.stack.loop_tasks[1]:
             return
         if self.at_warm is None and t >= self.warm_s:
             self.at_warm = rss_mb()

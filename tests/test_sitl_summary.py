@@ -27,7 +27,7 @@ def test_a_stop_in_the_air_is_followed_to_the_ground_and_reported_as_the_crash_i
     stack, plant = sitl.stack, sitl.world.plant
 
     def stop_at_1m(task) -> None:
-        if stack.armed and stack.mission.phase == "hold" and plant.position_m[2] > 0.9:
+        if stack.armed and stack.setpoint_source.phase == "hold" and plant.position_m[2] > 0.9:
             sitl.request_stop()  # what the SIGTERM handler of `flightstack sitl` calls
 
     sitl.hooks.append(stop_at_1m)
@@ -59,7 +59,7 @@ def test_time_running_out_in_the_air_lands_the_vehicle_instead_of_disarming_it(h
     assert s["stop"]["reason"] == how and s["failsafes"] == []
     assert s["landing_at_end_t_s"] == pytest.approx(2.3 + 5.0, abs=0.05)
     assert s["sim_time_s"] > s["landing_at_end_t_s"] + 1.0  # it flew on while it landed
-    assert any("landing:" in text for _, text in sitl.stack.events)
+    assert any("landing:" in text for _, text in sitl.stack.event.items)
     assert not s["ok"] and s["timed_out"] == (how == "time-out")
     assert exit_code(s) == (EXIT_FAILED if how == "time-out" else EXIT_OK)
     assert "landed first" in format_summary(s)

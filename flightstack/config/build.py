@@ -13,7 +13,6 @@ from flightstack.actuate.thrust_curve import ThrustCurve
 from flightstack.config.schema import Config
 from flightstack.control.attitude import AttitudeController
 from flightstack.control.position import PositionController
-from flightstack.messages import Vec3
 from flightstack.rotation import mounting_matrix  # noqa: F401 (re-exported: the check builds the IMU's matrix)
 
 

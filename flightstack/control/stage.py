@@ -18,7 +18,7 @@ health check consistent with the controller that flies (`sliding_s` reads the ne
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Any, Sequence
 
 from flightstack.control.attitude import AttitudeController
 from flightstack.control.position import PositionController
@@ -99,6 +99,14 @@ class Control:
         ctrl.reset()
         self.attitude_ctrl = ctrl
         self.sliding_axes = self._sliding_axes(ctrl)
+
+    def controller(self, loop: str) -> Any:
+        """The controller "attitude" or "position" runs (its kind, axes, set_gains)."""
+        return self.attitude_ctrl if loop == "attitude" else self.position_ctrl
+
+    def set_gains(self, loop: str, axis: str, gains: Any) -> None:
+        """New gains for one axis of a running controller (bumpless: the integral output stays continuous)."""
+        self.controller(loop).set_gains(axis, gains)
 
     def reset_attitude(self) -> None:
         self.attitude_ctrl.reset()

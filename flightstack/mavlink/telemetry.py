@@ -79,7 +79,6 @@ class Telemetry:
         self._next_hb_s = 0.0
         self._hb_att_ticks = -1
         self.heartbeats_sent = 0
-        self._events_seen = 0
 
     def start(self, now: float) -> None:
         """At open (s): time_boot_ms counts from `now`; every link gets the default streams, their first sends
@@ -93,10 +92,7 @@ class Telemetry:
 
     def forward_events(self) -> None:
         """Every stack event not said yet, as a STATUSTEXT to every link."""
-        events = self._view.events
-        while self._events_seen < len(events):
-            _, text = events[self._events_seen]
-            self._events_seen += 1
+        for _, text in self._view.new_events():
             self._links.statustext(SEV_NOTICE, text)
 
     def heartbeat(self, now: float) -> None:

@@ -1,9 +1,9 @@
 """The one place where the MAVLink endpoint reads or acts on the vehicle (`VehicleView`).
 
-The endpoint's parts never touch the FlightStack themselves: they ask this adapter, by name. While the runtime has
-no public API for some of what they need (the failsafe monitor's state, the controllers' gains, the loop
-statistics), the adapter reads the stack's attributes directly; switching it to the runtime's public API and its
-per-tick snapshot changes this file only.
+The endpoint's parts never touch the vehicle themselves: they ask this adapter, by name. It reads the vehicle's
+per-tick `snapshot` (flightstack.messages.Snapshot) and its public API (flightstack/runtime/vehicle.py: arming,
+the failsafe state, the link check, the setpoint source that flies, the pose receiver's counters, the loops'
+statistics, the control stage's controllers for live gains), never a stage's internals.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from collections.abc import Callable
 from typing import Any
 
 from flightstack.messages import AttitudeSetpoint, PositionSetpoint, Vec3
-from flightstack.supervise.failsafe import Action
+from flightstack.supervise.failsafe import Action, Failsafe
 
 #: A failsafe action at least this strong flies the vehicle itself (a landing, the blind descent, disarm).
 _ACTION_LAND = int(Action.LAND)
@@ -25,21 +25,17 @@ class VehicleView:
     It also satisfies `flightstack.setpoints.missions.VehicleView` (position_m, velocity_mps, yaw_rad, ready,
     armed), so the endpoint hands it to the ground-station setpoint source where that expects the vehicle.
 
-    Stack attributes read (nothing else of the stack is used by the endpoint): `cfg` (loops.position_hz,
-    vehicle.motors, vehicle.name, vehicle.thrust_max_n, mocap.timeout_s, control.position.u1_max_mps2),
-    `now_s()`, `event(text)`, `events`, `scheduler.add_reader(fileobj, handler)`, `armed`, `arm()`,
-    `disarm(reason)`, `ready`, `prearm_reasons()`, `last_prearm_reasons`, `safety.action`, `safety.state`,
-    `safety.kill(t)`, `safety.check_link(t, lost)`, `mission` (identity), `mission.name`, `mission.phase`,
-    `position_m`, `velocity_mps`, `yaw_rad`, `euler`, `estimator.q`, `estimator.rates_rads`, `last_accel`,
-    `thrust_n`, `pulses_us`, `mailbox.value` (the attitude setpoint), `position_sp`, `att_ctrl.kind`,
-    `att_ctrl.axes`, `att_ctrl.set_gains(axis, gains)`, `pos_ctrl` (the same three), `yaw_initialized`,
-    `imu.consecutive_failures`, `imu.total_failures`, `pwm.consecutive_failures`, `mocap.latest`,
-    `mocap.age_s(now)`, `mocap.counters.bad_crc`, `attitude_task.stats` and `position_task.stats` (ticks,
-    overruns, compute.total_us), `position_task` (identity).
+    Vehicle names used (nothing else of the vehicle is read): `cfg`, `now_s()`, `event(text)` and
+    `event.since(n)`, `add_reader(fileobj, handler)`, `loop_tasks` (their stats), `armed`, `ready`, `arm()`,
+    `disarm(reason)`, `kill(reason)`, `prearm_reasons()`, `last_prearm_reasons`, `failsafe`, `check_link(t, lost)`,
+    `setpoint_source`, `position_m`, `velocity_mps`, `yaw_rad`, `pulses_us`, `snapshot`, `estimate.yaw_initialized`,
+    `control.controller(loop)` (kind, axes) and `control.set_gains`, `hw.pwm.consecutive_failures`, `mocap`
+    (latest, age_s(now), counters.bad_crc).
     """
 
     def __init__(self, stack: Any):
         self._stack = stack
+        self._events_seen = 0
 
     # ------------------------------------------------------------------------------------------- time, log
 
@@ -56,18 +52,18 @@ class VehicleView:
         """An event for the flight log (the endpoint forwards every event as a STATUSTEXT)."""
         self._stack.event(text)
 
-    @property
-    def events(self) -> list[tuple[float, str]]:
-        """Every event so far, (t_s, text), oldest first (only ever appended to)."""
-        return self._stack.events
+    def new_events(self) -> list[tuple[float, str]]:
+        """The events (t_s, text) since the last call, oldest first (the vehicle keeps its last 1000)."""
+        self._events_seen, new = self._stack.event.since(self._events_seen)
+        return new
 
     def add_reader(self, fileobj: Any, handler: Callable[[], None]) -> None:
         """Have the scheduler call `handler` when `fileobj` is readable, between deadlines."""
-        self._stack.scheduler.add_reader(fileobj, handler)
+        self._stack.add_reader(fileobj, handler)
 
     def is_position_tick(self, task: Any) -> bool:
         """`task` (what the scheduler just ran) is the position loop."""
-        return task is self._stack.position_task
+        return task is self._stack.loop_tasks[1]
 
     # ------------------------------------------------------------------------------------- arming, safety
 
@@ -89,9 +85,7 @@ class VehicleView:
 
     def kill(self, now: float, reason: str) -> None:
         """SAFETY-CRITICAL: motors off now, and the safety monitor's kill state (latched until re-armed)."""
-        if self._stack.armed:
-            self._stack.safety.kill(now)
-        self._stack.disarm(reason)
+        self._stack.kill(reason)
 
     def prearm_reasons(self) -> list[str]:
         """What arming would refuse now (empty: armable)."""
@@ -104,43 +98,43 @@ class VehicleView:
 
     def check_link(self, now: float, lost: bool) -> None:
         """Feed the failsafe monitor's ground-station link check (hold, then land after safety.link_hold_s)."""
-        self._stack.safety.check_link(now, lost)
+        self._stack.check_link(now, lost)
 
     @property
     def failsafe_active(self) -> bool:
         """A failsafe is in force (any state but NONE)."""
-        return int(self._stack.safety.state) != 0
+        return self._stack.failsafe[0] != Failsafe.NONE
 
     @property
     def failsafe_flies(self) -> bool:
         """The failsafe monitor flies the vehicle itself (its action is a landing or stronger): the ground station
         has no control until it is disarmed."""
-        return int(self._stack.safety.action) >= _ACTION_LAND
+        return int(self._stack.failsafe[1]) >= _ACTION_LAND
 
     def failsafe_text(self) -> str:
         """"failsafe <state> (<action>)", lower case, for refusal texts."""
-        safety = self._stack.safety
-        return f"failsafe {safety.state.name.lower()} ({safety.action.name.lower()})"
+        state, action = self._stack.failsafe
+        return f"failsafe {state.name.lower()} ({action.name.lower()})"
 
     # ---------------------------------------------------------------------------------------- the mission
 
     @property
     def mission(self) -> Any:
         """The setpoint source flying now (the configured one, or a failsafe's landing)."""
-        return self._stack.mission
+        return self._stack.setpoint_source
 
     def flies(self, source: Any) -> bool:
         """`source` is the setpoint source flying now (a failsafe may have replaced it with its own landing)."""
-        return source is not None and self._stack.mission is source
+        return source is not None and self._stack.setpoint_source is source
 
     @property
     def mission_name(self) -> str:
-        return self._stack.mission.name
+        return self._stack.setpoint_source.name
 
     @property
     def mission_phase(self) -> str:
         """The flying mission's phase ("preflight", "takeoff", "land", ...)."""
-        return self._stack.mission.phase
+        return self._stack.setpoint_source.phase
 
     # -------------------------------------------------------------------------------------------- state
 
@@ -162,27 +156,27 @@ class VehicleView:
     @property
     def euler(self) -> Vec3:
         """Attitude as ZYX Euler angles (roll, pitch, yaw; rad; NWU/FLU)."""
-        return self._stack.euler
+        return self._stack.snapshot.attitude.euler_rad
 
     def attitude(self) -> tuple[tuple[float, float, float, float], Vec3]:
         """(attitude quaternion (w, x, y, z), body rates (rad/s, FLU)) of the estimator."""
-        est = self._stack.estimator
-        return est.q, est.rates_rads
+        a = self._stack.snapshot.attitude
+        return a.q_wxyz, a.body_rates_rads
 
     @property
     def rates_rads(self) -> Vec3:
         """Bias-corrected body rates (rad/s, FLU)."""
-        return self._stack.estimator.rates_rads
+        return self._stack.snapshot.attitude.body_rates_rads
 
     @property
     def last_accel(self) -> Vec3:
         """The last IMU specific force (m/s^2, body FLU)."""
-        return self._stack.last_accel
+        return self._stack.snapshot.attitude.accel_mps2
 
     @property
     def thrust_n(self) -> tuple[float, ...]:
         """Per-motor thrust commanded at the last attitude tick (N)."""
-        return self._stack.thrust_n
+        return self._stack.snapshot.attitude.thrust_n
 
     @property
     def pulses_us(self) -> tuple[float, ...]:
@@ -192,45 +186,45 @@ class VehicleView:
     @property
     def attitude_setpoint(self) -> AttitudeSetpoint:
         """What the attitude loop tracks (the position loop's, or a phase's, attitude setpoint and U1)."""
-        return self._stack.mailbox.value
+        return self._stack.snapshot.attitude.setpoint
 
     @property
     def position_setpoint(self) -> PositionSetpoint:
         """What the position loop tracks (world NWU)."""
-        return self._stack.position_sp
+        return self._stack.snapshot.position.setpoint
 
     def axes(self, loop: str) -> tuple[Any, ...]:
         """The controller axes of "attitude" (roll, pitch, yaw) or "position" (x, y, z): each has s, eps, s_int,
         s_dot, u and saturated."""
-        return (self._stack.att_ctrl if loop == "attitude" else self._stack.pos_ctrl).axes
+        return self._stack.control.controller(loop).axes
 
     def controller_kind(self, loop: str) -> str:
         """The controller "attitude" or "position" runs ("ftsmc", "pid", "asmc")."""
-        return (self._stack.att_ctrl if loop == "attitude" else self._stack.pos_ctrl).kind
+        return self._stack.control.controller(loop).kind
 
     def set_gains(self, loop: str, axis: str, gains: Any) -> None:
         """New gains for one axis of a running controller (bumpless: the integral output stays continuous)."""
-        (self._stack.att_ctrl if loop == "attitude" else self._stack.pos_ctrl).set_gains(axis, gains)
+        self._stack.control.set_gains(loop, axis, gains)
 
     # ------------------------------------------------------------------------------------------- health
 
     @property
     def yaw_initialized(self) -> bool:
-        return bool(self._stack.yaw_initialized)
+        return bool(self._stack.estimate.yaw_initialized)
 
     @property
     def imu_failures(self) -> int:
         """Consecutive failed IMU reads (0: reading)."""
-        return self._stack.imu.consecutive_failures
+        return self._stack.snapshot.attitude.imu_consecutive_failures
 
     @property
     def imu_total_failures(self) -> int:
-        return self._stack.imu.total_failures
+        return self._stack.snapshot.attitude.imu_failures
 
     @property
     def motor_failures(self) -> int:
         """Consecutive failed PWM writes (0: writing)."""
-        return self._stack.pwm.consecutive_failures
+        return self._stack.hw.pwm.consecutive_failures
 
     @property
     def has_pose(self) -> bool:
@@ -252,12 +246,13 @@ class VehicleView:
 
     def loop_stats(self) -> tuple[Any, Any]:
         """(attitude, position) loop statistics: ticks, overruns, compute.total_us (µs)."""
-        return self._stack.attitude_task.stats, self._stack.position_task.stats
+        att, pos = self._stack.loop_tasks
+        return att.stats, pos.stats
 
     @property
     def attitude_ticks(self) -> int:
         """Attitude loop ticks so far (the heartbeat goes out only while this grows)."""
-        return self._stack.attitude_task.stats.ticks
+        return self._stack.loop_tasks[0].stats.ticks
 
     def attitude_finite(self) -> bool:
-        return all(math.isfinite(v) for v in self._stack.euler)
+        return all(math.isfinite(v) for v in self._stack.snapshot.attitude.euler_rad)

@@ -15,14 +15,11 @@ from typing import Any, Callable
 
 from drivers.mpu9250 import Mpu9250
 from drivers.pca9685 import Pca9685
-from flightstack.actuate.allocation import Allocator, MotorGeometry
+from flightstack.actuate.allocation import Allocator
 from flightstack.actuate.stage import Actuator
-from flightstack.actuate.thrust_curve import ThrustCurve
 from flightstack.config import Config
 from flightstack.config.build import (build_allocator, build_attitude_controller,  # noqa: F401 (re-exported)
                                       build_position_controller, build_thrust_curve)
-from flightstack.control.attitude import AttitudeController
-from flightstack.control.position import PositionController
 from flightstack.control.stage import Control
 from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.estimate.mocap_attitude import MocapAttitude

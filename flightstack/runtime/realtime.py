@@ -24,11 +24,18 @@ from __future__ import annotations
 import ctypes
 import errno as _errno
 import gc
+import math
 import os
 import threading
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+from flightstack.runtime.scheduler import Task
+
+if TYPE_CHECKING:
+    from flightstack.runtime.clock import RealClock
 
 DEFAULT_FIFO_PRIORITY = 80  # below the unit's LimitRTPRIO=90 ceiling; Linux RT priorities are 1..99
 FIFO_PRIORITY_MIN = 1
@@ -348,3 +355,71 @@ def restore_realtime(report: RealtimeReport, *, ops: RealtimeOps | None = None) 
             failed.append(f"sched_setaffinity back {_errno_text(exc)}")
     _read_back(ops, report)
     return failed
+
+
+# ----------------------------------------------------------------------------- measuring a deadline loop
+# The bare loop of `flightstack bench jitter` and the timing check of `flightstack selftest` (no simulator).
+
+def _sleep_poll(timeout_s: float) -> None:
+    """What `Scheduler.poll` does with no socket registered."""
+    if timeout_s > 0.0:
+        time.sleep(timeout_s)
+
+
+def _noop(now_ns: int) -> None:
+    return None
+
+
+def percentiles_us(samples_ns: list[int]) -> dict[str, float]:
+    """Exact nearest-rank p50/p99/p99.9, max and mean of durations in ns, reported in µs."""
+    n = len(samples_ns)
+    if n == 0:
+        return {"n": 0, "p50_us": 0.0, "p99_us": 0.0, "p999_us": 0.0, "max_us": 0.0, "mean_us": 0.0}
+    s = sorted(samples_ns)
+
+    def rank(q: float) -> float:
+        return s[min(n - 1, max(0, math.ceil(q * n) - 1))] * 1e-3
+
+    return {"n": n, "p50_us": round(rank(0.50), 1), "p99_us": round(rank(0.99), 1),
+            "p999_us": round(rank(0.999), 1), "max_us": round(s[-1] * 1e-3, 1),
+            "mean_us": round(sum(s) / n * 1e-3, 2)}
+
+
+def deadline_loop(clock: RealClock, rate_hz: float, seconds: float,
+                  work: Callable[[int], None] | None = None) -> dict[str, Any]:
+    """Absolute-deadline loop for `seconds`: wait for deadline k (RealClock.wait_until), then run work(now_ns)
+    (nothing for the bare loop). Records every wake-up's lateness and the time work took; skips deadlines that
+    are already past when a tick ends, as the scheduler does."""
+    task = Task("loop", rate_hz, _noop)  # only for its exact deadline arithmetic (Fraction period)
+    task.arm(clock.now_ns() + task.period_ns)
+    end = task.start_ns + int(seconds * 1e9)
+    n_max = int(seconds * rate_hz) + 2
+    lateness = [0] * n_max  # preallocated: no allocation in the loop
+    busy = [0] * n_max
+    i = k = skipped = overruns = 0
+    now_ns = clock.now_ns
+    wait_until = clock.wait_until
+    deadline = task.deadline
+    while True:
+        d = deadline(k)
+        if d >= end or i >= n_max:
+            break
+        wait_until(d, _sleep_poll)
+        t = now_ns()
+        lateness[i] = t - d
+        if work is not None:
+            work(t)
+        after = now_ns()
+        busy[i] = after - t
+        i += 1
+        k += 1
+        if deadline(k) < after:
+            overruns += 1
+            while deadline(k) < after:
+                k += 1
+                skipped += 1
+    out: dict[str, Any] = {"ticks": i, "skipped_deadlines": skipped, "deadlines": i + skipped,
+                           "overruns": overruns, "lateness_us": percentiles_us(lateness[:i])}
+    if work is not None:
+        out["work_us"] = percentiles_us(busy[:i])
+    return out

@@ -92,17 +92,25 @@ class Hardware(NamedTuple):
 class EventLog:
     """Events with their stack time: said at once (log, STATUSTEXT through the endpoint), the last EVENTS_MAX kept."""
 
-    __slots__ = ("clock", "say", "items")
+    __slots__ = ("clock", "say", "items", "total")
 
     def __init__(self, clock: Clock, say: Callable[[str], None]):
         self.clock = clock
         self.say = say
         self.items: deque[tuple[float, str]] = deque(maxlen=EVENTS_MAX)
+        self.total = 0  # events said since start (the kept ones are the last min(total, EVENTS_MAX))
 
     def __call__(self, text: str) -> None:
         t = self.clock.now_ns() * 1e-9
         self.items.append((t, text))
+        self.total += 1
         self.say(f"[{t:8.3f}] {text}")
+
+    def since(self, seen: int) -> tuple[int, list[tuple[float, str]]]:
+        """(total, the events after the first `seen` that are still kept, oldest first): a reader that keeps the
+        total it got never sees an event twice, and loses only what fell out of the last EVENTS_MAX."""
+        new = min(self.total - seen, len(self.items))
+        return self.total, (list(self.items)[-new:] if new > 0 else [])
 
     def __iter__(self) -> Iterator[tuple[float, str]]:
         return iter(self.items)
@@ -524,41 +532,26 @@ class Vehicle:
         return self.setpoints.active
 
     @property
+    def pulses_us(self) -> tuple[float, ...]:
+        """Per-motor pulses (µs) the outputs hold now: the last tick's, or the disarmed pulse once shut down."""
+        return self.actuate.disarmed_pulses if self.state.closed else self.snapshot.attitude.pulses_us
+
+    @property
+    def last_prearm_reasons(self) -> list[str]:
+        """The pre-arm failures of the last refused arm() (empty if it passed or none was tried)."""
+        return self.state.last_prearm_reasons
+
+    @property
+    def failsafe(self) -> tuple[Failsafe, Action]:
+        """(state, action) of the failsafe monitor now (between ticks too: a link check may change them)."""
+        mon = self.supervisor.monitor
+        return mon.state, mon.action
+
+    def check_link(self, now_s: float, lost: bool) -> None:
+        """The ground-station link check (hold, then land after safety.link_hold_s) with the endpoint's verdict."""
+        self.supervisor.monitor.check_link(now_s, lost)
+
+    @property
     def loop_tasks(self) -> tuple[Task, Task]:
         """(attitude, position): the loops' tasks, for their `stats` (lateness, compute, overruns)."""
         return self.loops.attitude_task, self.loops.position_task
-
-
-    # ------------------------------------------------------------------------------------------------- compat
-    # Names the consumers of the old FlightStack read. They move to `snapshot`/`report()` and the public hooks
-    # above; this section shrinks as they do.
-
-    att_ctrl = property(lambda self: self.control.attitude_ctrl)
-    pos_ctrl = property(lambda self: self.control.position_ctrl)
-    estimator = property(lambda self: self.estimate.ahrs)
-    observer = property(lambda self: self.estimate.observer)
-    mailbox = property(lambda self: self.control.mailbox)
-    euler = property(lambda self: self.estimate.euler)
-    last_accel = property(lambda self: self.estimate.last_accel)
-    yaw_initialized = property(lambda self: self.estimate.yaw_initialized)
-    u = property(lambda self: self.snapshot.attitude.u)
-    thrust_n = property(lambda self: self.snapshot.attitude.thrust_n)
-    pulses_us = property(lambda self: self.actuate.disarmed_pulses if self.state.closed
-                         else self.snapshot.attitude.pulses_us)
-    saturated = property(lambda self: self.snapshot.attitude.saturated)
-    position_sp = property(lambda self: self.snapshot.position.setpoint)
-    safety = property(lambda self: self.supervisor.monitor)
-    att_dt = property(lambda self: self.loops.attitude_dt)
-    pos_dt = property(lambda self: self.loops.position_dt)
-    attitude_task = property(lambda self: self.loops.attitude_task)
-    position_task = property(lambda self: self.loops.position_task)
-    scheduler = property(lambda self: self.loops.scheduler)
-    imu = property(lambda self: self.hw.imu)
-    pwm = property(lambda self: self.hw.pwm)
-    mission = property(lambda self: self.setpoints.active)
-    imu_failures = property(lambda self: self.sense.failures)
-    aborted = property(lambda self: self.state.aborted)
-    _stop = property(lambda self: self.state.stop_requested)
-    events = property(lambda self: self.event.items)
-    failsafe_code = property(lambda self: int(self.supervisor.monitor.state))
-    sliding_axes = property(lambda self: self.control.sliding_axes)

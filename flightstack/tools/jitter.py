@@ -20,13 +20,12 @@ Percentiles are exact (nearest rank over every sample), not histogram bins. Targ
 
 from __future__ import annotations
 
-import math
 import sys
 import time
-from collections.abc import Callable
 from typing import Any
 
 from flightstack.runtime.clock import RealClock
+from flightstack.runtime.realtime import deadline_loop, percentiles_us
 from flightstack.runtime.realtime import (
     DEFAULT_FIFO_PRIORITY,
     RealtimeOps,
@@ -39,71 +38,6 @@ from flightstack.runtime.scheduler import Scheduler, Task
 TARGET_RATIO_P99 = 1.2
 RATIO_FLOOR_US = 1.0  # denominators below 1 µs (sleep-then-spin) make a ratio meaningless: floor them
 WARMUP_TICKS = 50
-
-
-def _sleep_poll(timeout_s: float) -> None:
-    """What `Scheduler.poll` does with no socket registered."""
-    if timeout_s > 0.0:
-        time.sleep(timeout_s)
-
-
-def _noop(now_ns: int) -> None:
-    return None
-
-
-def percentiles_us(samples_ns: list[int]) -> dict[str, float]:
-    """Exact nearest-rank p50/p99/p99.9, max and mean of durations in ns, reported in µs."""
-    n = len(samples_ns)
-    if n == 0:
-        return {"n": 0, "p50_us": 0.0, "p99_us": 0.0, "p999_us": 0.0, "max_us": 0.0, "mean_us": 0.0}
-    s = sorted(samples_ns)
-
-    def rank(q: float) -> float:
-        return s[min(n - 1, max(0, math.ceil(q * n) - 1))] * 1e-3
-
-    return {"n": n, "p50_us": round(rank(0.50), 1), "p99_us": round(rank(0.99), 1),
-            "p999_us": round(rank(0.999), 1), "max_us": round(s[-1] * 1e-3, 1),
-            "mean_us": round(sum(s) / n * 1e-3, 2)}
-
-
-def deadline_loop(clock: RealClock, rate_hz: float, seconds: float,
-                  work: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Absolute-deadline loop for `seconds`: wait for deadline k (RealClock.wait_until), then run work(now_ns)
-    (nothing for the bare loop). Records every wake-up's lateness and the time work took; skips deadlines that
-    are already past when a tick ends, as the scheduler does."""
-    task = Task("loop", rate_hz, _noop)  # only for its exact deadline arithmetic (Fraction period)
-    task.arm(clock.now_ns() + task.period_ns)
-    end = task.start_ns + int(seconds * 1e9)
-    n_max = int(seconds * rate_hz) + 2
-    lateness = [0] * n_max  # preallocated: no allocation in the loop
-    busy = [0] * n_max
-    i = k = skipped = overruns = 0
-    now_ns = clock.now_ns
-    wait_until = clock.wait_until
-    deadline = task.deadline
-    while True:
-        d = deadline(k)
-        if d >= end or i >= n_max:
-            break
-        wait_until(d, _sleep_poll)
-        t = now_ns()
-        lateness[i] = t - d
-        if work is not None:
-            work(t)
-        after = now_ns()
-        busy[i] = after - t
-        i += 1
-        k += 1
-        if deadline(k) < after:
-            overruns += 1
-            while deadline(k) < after:
-                k += 1
-                skipped += 1
-    out: dict[str, Any] = {"ticks": i, "skipped_deadlines": skipped, "deadlines": i + skipped,
-                           "overruns": overruns, "lateness_us": percentiles_us(lateness[:i])}
-    if work is not None:
-        out["work_us"] = percentiles_us(busy[:i])
-    return out
 
 
 def bare_loop(clock: RealClock, rate_hz: float, seconds: float) -> dict[str, Any]:
@@ -122,13 +56,13 @@ def _build_stack(cfg: Any, clock: RealClock) -> tuple[Any, Any]:
                                        log=messages.append, auto_arm=False)
     # World time stays at 0 (nobody advances it), so the chip's post-H_RESET NACK window would never end.
     world.mpu.reset_nack_s = 0.0
-    stack.pwm.open()
-    stack.imu.open()  # ~0.3 s of real waits in the driver (reset, PLL)
+    stack.hw.pwm.open()
+    stack.hw.imu.open()  # ~0.3 s of real waits in the driver (reset, PLL)
     world.advance_to(20_000_000)  # 20 ms of world time: the chip holds a level, at-rest sample
-    sample = stack.imu.read(stack.now_s())
+    sample = stack.hw.imu.read(stack.now_s())
     if sample is None:
         raise RuntimeError("bench jitter: no IMU sample from the emulated bus")
-    stack.estimator.initialize(sample.accel_mps2, 0.0)
+    stack.estimate.initialize(sample)
     return stack, world
 
 
@@ -193,7 +127,7 @@ def bench_jitter(cfg: Any, seconds: float = 20.0, spin_us: float = 0.0, *,
         summary, policy, priority = rt.summary(), rt.policy, rt.priority  # before restore_realtime
     finally:
         restore_failures = restore_realtime(rt, ops=ops)
-        stack.pwm.safe()
+        stack.hw.pwm.safe()
         world.close()
     b99 = bare["lateness_us"]["p99_us"]
     s99 = loop["lateness_us"]["p99_us"]

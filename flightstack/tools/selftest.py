@@ -29,7 +29,7 @@ from drivers import mpu9250_registers as R
 from drivers import pca9685_registers as P
 from drivers.mpu9250 import KNOWN_PARTS, ImuError, Mpu9250
 from drivers.pca9685 import Pca9685, PwmError
-from flightstack.tools.jitter import deadline_loop, percentiles_us
+from flightstack.runtime.realtime import deadline_loop, percentiles_us
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 

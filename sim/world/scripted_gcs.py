@@ -82,7 +82,7 @@ class ScriptedGcs:
         """Run after the endpoint on every tick of `sitl` (a sim.sitl.Sitl) and keep both directions in lockstep."""
         self._vehicle_sent = lambda: endpoint.counters.sent
         self._now_s = sitl.clock.now_s
-        self._position_task = sitl.stack.position_task
+        self._position_task = sitl.stack.loop_tasks[1]
         c = endpoint.counters
         # every frame the station sent is accounted for once the endpoint decoded it or dropped it unparsed (the
         # header pre-filter's budget for other system ids, the allowed senders' backlog)
