@@ -244,7 +244,8 @@ class Sitl:
         self._was_armed = False
         self.hooks: list[Callable[[Task], None]] = []  # called with each task after every tick (MAVLink, tests)
         self.endpoint: Any = None  # the MAVLink endpoint attach_mavlink opened, if any
-        self.faults = FaultInjector(list(faults or ()), imu_address=cfg.imu.address, realtime=not lockstep)
+        self.faults = FaultInjector(list(faults or ()), imu_address=cfg.imu.address, realtime=not lockstep,
+                                    pwm_address=cfg.pwm.address)
         self.log_dir = log_dir
         self.flight_log = None
         self._status_next = 0.0

@@ -8,16 +8,21 @@ import math
 import numpy as np
 import pytest
 
+from flightstack.config import default_config_path, load_config
+from flightstack.runtime.build import safety_params
 from flightstack.supervise.descent import BlindDescent, DescentParams
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.rotation import euler_to_quat
 from flightstack.supervise.failsafe import (POLICY, Action, AuthorityMonitor, AuthorityParams, Failsafe, FailsafeMonitor,
-                                SafetyParams, Source)
+                                Source)
+
+
+CFG = load_config([default_config_path()])  # the shipped thresholds; a test overrides what it exercises
 
 
 def monitor(**kw) -> tuple[FailsafeMonitor, list[str]]:
     said: list[str] = []
-    return FailsafeMonitor(SafetyParams(**kw), on_event=said.append), said
+    return FailsafeMonitor(safety_params(CFG, **kw), on_event=said.append), said
 
 
 # ---------------------------------------------------------------------------------------------- composition

@@ -71,6 +71,40 @@ def test_i2c_failure_lands_on_the_mocap_attitude():
     assert s["failsafe_landed"] and not s["crashed"]
 
 
+def test_failing_pwm_writes_are_a_health_fault_that_disarms():
+    """GIVEN the PCA9685 NACKs every write for 0.3 s in a hover (the outputs are stuck at their last pulses) THEN
+    the supervisor sees the failed writes: OUTPUT_FAILED -> DISARM after 10 in a row (50 ms), and once the chip
+    answers again the disarmed pulse is what it holds."""
+    sitl, s = fly(["pwm-nack@6:0.3"])
+    t0 = fault_time(s, "pwm-nack")
+    out = next(f for f in fired(s) if f[0] == "OUTPUT_FAILED")
+    assert out[1] == "DISARM" and 0.04 <= out[2] - t0 <= 0.07  # 10 failed writes at 200 Hz (+ the fault's tick)
+    assert not s["armed_at_end"]
+    disarmed, world = sitl.cfg.output.disarmed_pulse_us, sitl.world
+    channels = [m.channel for m in sitl.cfg.vehicle.motors]
+    held = world.pca.pulses_us(world.t_ns * 1e-9)
+    assert all(abs(held[c] - disarmed) < 2.0 for c in channels), held  # the chip holds the disarmed pulse
+
+
+def test_a_stop_while_the_pwm_chip_refuses_writes_retries_the_disarmed_pulse():
+    """GIVEN the PCA9685 NACKs its writes for 0.3 s from 6 s of a hover, and a stop request (SIGTERM) at 6.05 s
+    THEN the shutdown keeps writing the disarmed pulse until the chip takes it: it holds the disarmed pulse at the
+    end, not the hover throttle it had when the writes began to fail."""
+    sitl = Sitl(load_config([QUAD]), builtin_mission("hover"), seed=1, faults=[parse_fault("pwm-nack@6:0.3")])
+    t_stop = []
+
+    def stop_soon(task) -> None:
+        if not t_stop and sitl.faults.log and sitl.clock.now_s() >= sitl.faults.log[0][0] + 0.05:
+            t_stop.append(sitl.clock.now_s())
+            sitl.request_stop("signal")
+
+    sitl.hooks.append(stop_soon)
+    sitl.run(timeout_s=30.0)
+    world, disarmed = sitl.world, sitl.cfg.output.disarmed_pulse_us
+    held = world.pca.pulses_us(world.t_ns * 1e-9)
+    assert t_stop and all(abs(held[m.channel] - disarmed) < 2.0 for m in sitl.cfg.vehicle.motors), held
+
+
 def test_stuck_imu_lands_on_the_mocap_attitude():
     _, s = fly(["imu-stuck@6"])
     t0 = fault_time(s, "imu-stuck")

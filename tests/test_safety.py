@@ -6,16 +6,21 @@ import math
 
 import pytest
 
+from flightstack.config import default_config_path, load_config
+from flightstack.runtime.build import safety_params
 from flightstack.control.gains import FtsmcGains, reach_time_bound
-from flightstack.supervise.failsafe import (Action, Failsafe, FailsafeMonitor, PreArmLimits, SafetyParams, SlidingHealth,
+from flightstack.supervise.failsafe import (Action, Failsafe, FailsafeMonitor, PreArmLimits, SlidingHealth,
                                 prearm_failures)
 
 TABLE2_ATT = FtsmcGains(kp1=6.0, alpha=1.0, kp2=10.0, ki=0.5, kd=0.2, beta=0.9)
 
 
+CFG = load_config([default_config_path()])  # the shipped thresholds; a test overrides what it exercises
+
+
 def monitor(**kw) -> tuple[FailsafeMonitor, list[str]]:
     said: list[str] = []
-    return FailsafeMonitor(SafetyParams(**kw), on_event=said.append), said
+    return FailsafeMonitor(safety_params(CFG, **kw), on_event=said.append), said
 
 
 def test_short_mocap_gap_is_ridden_through_and_clears():

@@ -439,10 +439,11 @@ class DescentConfig:
 class SafetyConfig:
     """Failsafe thresholds (flightstack/supervise/failsafe.py). Each is bounded so that the failsafe still acts:
 
-    imu_max_consecutive_failures 1–100 (0.5 s at 200 Hz: a multirotor without attitude tips over within a second),
+    imu_max_consecutive_failures and output_max_consecutive_failures (failed PWM writes, one per attitude tick)
+    1–100 (0.5 s at 200 Hz: a multirotor without attitude or outputs tips over within a second),
     imu_stuck_samples 2–1000, overrun_window_s 0.1–60 s, overrun_max_per_window 0–1000, estimator divergence
     (0, 90] deg for 0–5 s, sliding trigger/band (0, 100] (band < trigger), slack 0–30 s, link_hold_s 0–30 s (hold
-    before landing on a lost link), mocap_innovation_m 0.01–5 m.
+    before landing on a lost link), mocap_innovation_m 0.01–5 m for mocap_innovation_time_s 0–5 s.
 
     Geofence: a box in the local frame (x forward, y left, z up), lab-sized: |x|, |y| <= 100 m, z in [-5, 50] m,
     min < max on every axis. It must contain the take-off box [-0.5, 0.5] x [-0.5, 0.5] x [-0.1, 0.5] m around
@@ -473,6 +474,8 @@ class SafetyConfig:
     sliding_slack_s: float = spec(lo=0.0, hi=30.0)
     link_hold_s: float = spec(lo=0.0, hi=30.0)
     mocap_innovation_m: float = spec(lo=0.01, hi=5.0)
+    mocap_innovation_time_s: float = spec(default=0.3, lo=0.0, hi=5.0)
+    output_max_consecutive_failures: int = spec(default=10, lo=1, hi=100)
     mocap_max_rate_rads: float = spec(default=20.0, lo=5.0, hi=500.0, unit="rad/s")
     degraded_max_tilt_rad: float = spec(default=15.0 * DEG, yaml_key="degraded_max_tilt_deg", scale=DEG,
                                         lo=2.0 * DEG, hi=45.0 * DEG)

@@ -138,6 +138,7 @@ safety:                            # pre-arm checks and failsafes (flightstack/s
   mocap_ride_through_s: 0.5        # pose gaps up to this are flown on the velocity observer; then blind descent
   blind_descent_mps: 0.5
   imu_max_consecutive_failures: 10 # 50 ms of failed reads -> IMU failed
+  output_max_consecutive_failures: 10  # 50 ms of failed PWM writes -> outputs failed: disarm
   imu_stuck_samples: 40            # 200 ms of identical data -> IMU failed
   tipover_tilt_deg: 60.0           # crash / tip-over -> disarm
   tipover_time_s: 0.3
@@ -153,7 +154,8 @@ safety:                            # pre-arm checks and failsafes (flightstack/s
   sliding_band: 0.2                # ... and |s| must be back below this by the bound plus the slack
   sliding_slack_s: 1.0
   link_hold_s: 2.0                 # GCS/offboard link lost: hold this long, then land
-  mocap_innovation_m: 0.3          # mocap 0.3 m from the inertial prediction for 0.3 s: mocap not trusted
+  mocap_innovation_m: 0.3          # mocap this far from the inertial prediction ...
+  mocap_innovation_time_s: 0.3     # ... for this long: mocap not trusted
   mocap_max_rate_rads: 20.0        # mocap attitude turning faster than this between poses: not trusted
   degraded_max_tilt_deg: 15.0      # tilt limit of a failsafe landing on the mocap attitude or a weak motor
   authority:                       # loss of control authority (flightstack.supervise.failsafe.AuthorityMonitor) -> land

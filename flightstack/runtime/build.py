@@ -10,6 +10,7 @@ order — sense (sense/imu.py), estimate (estimate/stage.py), supervise (supervi
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from typing import Any, Callable
 
@@ -53,21 +54,20 @@ def build_estimator(cfg: Config) -> StateEstimator:
                           e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g)
 
 
+def safety_params(cfg: Config, **overrides: Any) -> SafetyParams:
+    """The failsafe thresholds of `cfg.safety` (each field by its name; `mocap_fresh_s` is `mocap.timeout_s`),
+    with `overrides` (tests) on top."""
+    sf = cfg.safety
+    values = {f.name: getattr(sf, f.name) for f in dataclasses.fields(SafetyParams) if f.name != "mocap_fresh_s"}
+    values["mocap_fresh_s"] = cfg.mocap.timeout_s
+    values.update(overrides)
+    return SafetyParams(**values)
+
+
 def build_supervisor(cfg: Config, allocator: Allocator, say: Callable[[str], None]) -> Supervisor:
     sf, g = cfg.safety, cfg.vehicle.gravity_mps2
     monitor = FailsafeMonitor(
-        SafetyParams(mocap_fresh_s=cfg.mocap.timeout_s, mocap_ride_through_s=sf.mocap_ride_through_s,
-                     blind_descent_mps=sf.blind_descent_mps,
-                     imu_max_consecutive_failures=sf.imu_max_consecutive_failures,
-                     imu_stuck_samples=sf.imu_stuck_samples, tipover_tilt_rad=sf.tipover_tilt_rad,
-                     tipover_time_s=sf.tipover_time_s, geofence_min_m=sf.geofence_min_m,
-                     geofence_max_m=sf.geofence_max_m, overrun_window_s=sf.overrun_window_s,
-                     overrun_max_per_window=sf.overrun_max_per_window,
-                     estimator_divergence_rad=sf.estimator_divergence_rad,
-                     estimator_divergence_time_s=sf.estimator_divergence_time_s,
-                     sliding_trigger=sf.sliding_trigger, sliding_band=sf.sliding_band,
-                     sliding_slack_s=sf.sliding_slack_s, link_hold_s=sf.link_hold_s,
-                     mocap_innovation_m=sf.mocap_innovation_m, mocap_max_rate_rads=sf.mocap_max_rate_rads),
+        safety_params(cfg),
         sliding=[SlidingHealth(g_, sf.sliding_trigger, sf.sliding_band, sf.sliding_slack_s)
                  for g_ in sliding_gains(cfg)],
         on_event=say)
@@ -94,7 +94,7 @@ def build_supervisor(cfg: Config, allocator: Allocator, say: Callable[[str], Non
     return Supervisor(monitor, authority, descent, prearm, normal_max_tilt_rad=cfg.control.position.max_tilt_rad,
                       degraded_max_tilt_rad=sf.degraded_max_tilt_rad,
                       u_limits_rads2=(att.torque_limit_nm / ixx, att.torque_limit_nm / iyy),
-                      ground_band_m=au.ground_band_m)
+                      ground_band_m=au.ground_band_m, output_max_failures=sf.output_max_consecutive_failures)
 
 
 def build_hardware(cfg: Config, bus: Any, clock: Clock, now_s: Callable[[], float]) -> Hardware:

@@ -56,6 +56,7 @@ from flightstack.supervise.failsafe import Action, Failsafe, Source
 from flightstack.supervise.supervisor import Supervisor
 
 EVENTS_MAX = 1000  # events kept in memory (the log and STATUSTEXT have them all)
+SAFE_WRITE_ATTEMPTS = 200  # shutdown's disarmed-pulse writes while the chip refuses them: 1 s at 200 Hz
 ARM_GIVE_UP_S = 10.0  # a setpoint source that cannot arm for this long is abandoned (its pre-arm reasons were said)
 _NAN3 = (math.nan, math.nan, math.nan)
 
@@ -236,12 +237,20 @@ class Vehicle:
         step = self.loops.scheduler.step
         st = self.state
         try:
-            while not (st.stop_requested or self.setpoints.finished or stop() or (st.aborted and not st.armed)):
+            while not (st.stop_requested or stop() or self._flight_over()):
                 task = step()
                 if on_tick is not None:
                     on_tick(task)
         finally:
             self.shutdown()
+
+    def _flight_over(self) -> bool:
+        """The setpoint source finished, or a failsafe ended the flight and the vehicle is disarmed — and the last
+        PWM write was acknowledged: while the chip refuses writes its outputs may still hold a throttle pulse, so
+        the loops go on writing the disarmed pulse every tick until one is acknowledged (a stop request or a
+        signal still ends the run at once; `shutdown` then retries)."""
+        st = self.state
+        return (self.setpoints.finished or (st.aborted and not st.armed)) and self.hw.pwm.consecutive_failures == 0
 
     def request_stop(self) -> None:
         self.state.stop_requested = True
@@ -262,12 +271,24 @@ class Vehicle:
         st.armed = False
         try:
             if self.hw.pwm.is_open:  # never opened (it did not answer): nothing of ours was written to it
-                self.hw.pwm.safe()
+                self._write_safe()
         finally:
             if not st.closed:
                 st.closed = True
                 self.mocap.close()
                 self.loops.scheduler.close()
+
+    def _write_safe(self) -> None:
+        """The disarmed pulse, retried once per attitude period up to SAFE_WRITE_ATTEMPTS times while the chip
+        refuses it (a NACKing PCA9685 keeps its last pulses); said if it never answered (the systemd unit's
+        ExecStopPost tries again)."""
+        pwm, period = self.hw.pwm, 1.0 / self.cfg.loops.attitude_hz
+        for attempt in range(SAFE_WRITE_ATTEMPTS):
+            if pwm.safe():
+                return
+            if attempt + 1 < SAFE_WRITE_ATTEMPTS:
+                self.clock.sleep(period)
+        self.event(f"outputs: the disarmed pulse was not acknowledged after {SAFE_WRITE_ATTEMPTS} writes")
 
     # ---------------------------------------------------------------------------------------------- arming
 

@@ -124,28 +124,31 @@ CLEARS_BY_ITSELF = frozenset({Failsafe.MOCAP_GAP, Failsafe.LINK_LOST})
 
 @dataclass(frozen=True)
 class SafetyParams:
-    """Thresholds (SI). Built from the YAML `safety:` section by the runtime."""
+    """Thresholds (SI), one per key of the YAML's `safety:` section (`mocap_fresh_s` is `mocap.timeout_s`): built by
+    `flightstack.runtime.build.safety_params`, so the schema (flightstack/config/schema.py) holds the only
+    defaults and ranges. `sliding_trigger`/`sliding_band` are |s| in rad/s (attitude); `mocap_max_rate_rads` is
+    the attitude change between consecutive poses above which they are inconsistent."""
 
-    mocap_fresh_s: float = 0.25  # a pose younger than this is fresh (mocap.timeout_s)
-    mocap_ride_through_s: float = 0.5  # gaps up to this are flown on the velocity observer
-    blind_descent_mps: float = 0.5
-    imu_max_consecutive_failures: int = 10
-    imu_stuck_samples: int = 40
-    tipover_tilt_rad: float = math.radians(60.0)
-    tipover_time_s: float = 0.3
-    geofence_min_m: tuple[float, float, float] = (-5.0, -5.0, -1.0)
-    geofence_max_m: tuple[float, float, float] = (5.0, 5.0, 4.0)
-    overrun_window_s: float = 1.0
-    overrun_max_per_window: int = 20
-    estimator_divergence_rad: float = math.radians(15.0)
-    estimator_divergence_time_s: float = 0.5
-    sliding_trigger: float = 1.0  # |s| above this starts a reach-time check (rad/s for attitude)
-    sliding_band: float = 0.2  # |s| must be below this by bound (15) + slack
-    sliding_slack_s: float = 1.0
-    link_hold_s: float = 2.0
-    mocap_innovation_m: float = 0.3  # mocap position vs the accelerometer-propagated prediction
-    mocap_innovation_time_s: float = 0.3
-    mocap_max_rate_rads: float = 20.0  # attitude change between consecutive poses faster than this: inconsistent
+    mocap_fresh_s: float
+    mocap_ride_through_s: float
+    blind_descent_mps: float
+    imu_max_consecutive_failures: int
+    imu_stuck_samples: int
+    tipover_tilt_rad: float
+    tipover_time_s: float
+    geofence_min_m: tuple[float, float, float]
+    geofence_max_m: tuple[float, float, float]
+    overrun_window_s: float
+    overrun_max_per_window: int
+    estimator_divergence_rad: float
+    estimator_divergence_time_s: float
+    sliding_trigger: float
+    sliding_band: float
+    sliding_slack_s: float
+    link_hold_s: float
+    mocap_innovation_m: float
+    mocap_innovation_time_s: float
+    mocap_max_rate_rads: float
 
 
 class Detector:

@@ -32,20 +32,16 @@ from flightstack.supervise.descent import BlindDescent
 from flightstack.supervise.failsafe import (Action, AuthorityMonitor, Failsafe, FailsafeMonitor, PreArmLimits, Source,
                                             prearm_failures)
 
-#: consecutive failed PWM writes (one per attitude tick) that make the outputs untrustworthy: 50 ms at 200 Hz
-OUTPUT_MAX_CONSECUTIVE_FAILURES = 10
-
-
 class Supervisor:
     """See the module docstring."""
 
     __slots__ = ("monitor", "authority", "descent", "prearm_limits", "degraded_max_tilt_rad", "normal_max_tilt_rad",
                  "u_limits", "ground_band_m", "degraded", "_on_mocap", "_overruns_seen", "_rate_prev",
-                 "_output_failures")
+                 "output_max_failures", "_output_failures")
 
     def __init__(self, monitor: FailsafeMonitor, authority: AuthorityMonitor, descent: BlindDescent,
                  prearm_limits: PreArmLimits, *, normal_max_tilt_rad: float, degraded_max_tilt_rad: float,
-                 u_limits_rads2: tuple[float, float], ground_band_m: float):
+                 u_limits_rads2: tuple[float, float], ground_band_m: float, output_max_failures: int):
         self.monitor = monitor
         self.authority = authority
         self.descent = descent
@@ -58,6 +54,7 @@ class Supervisor:
         self._on_mocap = False
         self._overruns_seen = 0
         self._rate_prev: tuple[Quat, float] | None = None  # (q, sender t) of the previous pose
+        self.output_max_failures = output_max_failures  # safety.output_max_consecutive_failures
         self._output_failures = 0
 
     # ----------------------------------------------------------------------------------------- what to fly on
@@ -114,9 +111,9 @@ class Supervisor:
         return None
 
     def output(self, t_s: float, armed: bool, write_ok: bool) -> None:
-        """The PWM write's health: OUTPUT_FAILED after OUTPUT_MAX_CONSECUTIVE_FAILURES failed writes in a row."""
+        """The PWM write's health: OUTPUT_FAILED after `output_max_failures` failed writes in a row."""
         self._output_failures = 0 if write_ok else self._output_failures + 1
-        if armed and self._output_failures >= OUTPUT_MAX_CONSECUTIVE_FAILURES:
+        if armed and self._output_failures >= self.output_max_failures:
             self.monitor.check_output(t_s, self._output_failures)
 
     def authority_check(self, t_s: float, achieved: Sequence[float], u2: float, u3: float, saturated: bool,

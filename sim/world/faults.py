@@ -12,6 +12,7 @@ the start of the flight loops.
 | mocap-spin | the poses' heading turns at ARG rad/s for DURATION while the vehicle does not (a wrong rigid body) | rad/s (default 0.5) |
 | mocap-restart | the mocap bridge restarts at T: silent for DURATION (default 0), then its timestamps count from ARG s (a new time base) | seconds (default 0) |
 | i2c-nack | the MPU-9250 NACKs (errno 121) for DURATION | |
+| pwm-nack | the PCA9685 NACKs (errno 121) for DURATION: the motor writes fail | |
 | imu-stuck | the MPU-9250 returns the same bytes for DURATION | |
 | motor-efficiency | motor 0 gives ARG of its thrust from T on (a damaged prop) | fraction (default 0.5) |
 | wind-gust | a gust of ARG m/s along +x for DURATION (force through the plant's drag) | speed (default 5) |
@@ -29,8 +30,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-restart", "i2c-nack", "imu-stuck", "motor-efficiency",
-         "wind-gust", "loop-stall", "torque", "gcs-loss", "gyro-bias")
+KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-restart", "i2c-nack", "pwm-nack", "imu-stuck",
+         "motor-efficiency", "wind-gust", "loop-stall", "torque", "gcs-loss", "gyro-bias")
 
 
 class FaultSpecError(ValueError):
@@ -80,12 +81,13 @@ def parse_fault(spec: str) -> Fault:
 class FaultInjector:
     """Applies faults to the world at their times; `step(world, t0_s)` runs after every tick of the stack."""
 
-    def __init__(self, faults: list[Fault], imu_address: int = 0x68, realtime: bool = False):
+    def __init__(self, faults: list[Fault], imu_address: int = 0x68, realtime: bool = False, pwm_address: int = 0x40):
         self.realtime = realtime
         self.pending = sorted(faults, key=lambda f: f.t_s)
         self.active: list[Fault] = []
         self.log: list[tuple[float, str]] = []
         self.imu_address = imu_address
+        self.pwm_address = pwm_address
         self._axes_before: str | None = None
         self._bias_before = (0.0, 0.0, 0.0)
 
@@ -123,6 +125,10 @@ class FaultInjector:
             # transactions to refuse: reads and retries at 200 Hz (~10 min when no duration is given)
             reads = 250_000 if f.duration_s is None else int(f.duration_s * 400) + 1
             bus.inject_nack(self.imu_address, reads)
+        elif f.kind == "pwm-nack":
+            # the writes to refuse: one per attitude tick at 200 Hz (~10 min when no duration is given)
+            writes = 120_000 if f.duration_s is None else int(f.duration_s * 200) + 1
+            bus.inject_nack(self.pwm_address, writes)
         elif f.kind == "imu-stuck":
             bus.set_stuck(self.imu_address, True)
         elif f.kind == "motor-efficiency":
@@ -159,6 +165,8 @@ class FaultInjector:
             world.emitter.spin = None
         elif f.kind == "i2c-nack":
             bus.clear_faults(self.imu_address)
+        elif f.kind == "pwm-nack":
+            bus.clear_faults(self.pwm_address)
         elif f.kind == "imu-stuck":
             bus.set_stuck(self.imu_address, False)
         elif f.kind == "motor-efficiency":
