@@ -90,6 +90,10 @@ def run(what: str, args, cfg: Config) -> dict[str, Any]:
         return bench_control(cfg)
     if what == "plant":
         return bench_plant(cfg, args.seconds)
+    if what == "campaign":
+        from sim.campaign.bench import bench_campaign
+
+        return bench_campaign(cfg)
     if what == "jitter":
         from flightstack.tools.jitter import bench_jitter
 

@@ -144,12 +144,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in (_add_check_config, _add_gains, _add_bench, _add_sitl, _add_run, _add_keygen):
         add(sub)
-    from flightstack.tools import deploy_cli, experiment_cli
+    from flightstack.tools import campaign_cli, deploy_cli, experiment_cli
     from flightstack.tools import plot as plot_cmd
 
     plot_cmd.register(sub)
     deploy_cli.register(sub)
     experiment_cli.register(sub)
+    campaign_cli.register(sub)
     return parser
 
 
@@ -186,7 +187,7 @@ def _add_gains(sub: argparse._SubParsersAction) -> None:
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks: control, plant, or the whole stack (default)")
-    p.add_argument("what", nargs="?", default="stack", choices=("stack", "control", "plant", "jitter"))
+    p.add_argument("what", nargs="?", default="stack", choices=("stack", "control", "plant", "jitter", "campaign"))
     add_config_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--seconds", type=float, default=None, help="simulated seconds / run length")
