@@ -1,5 +1,6 @@
-"""Running the cases: one case in lockstep SITL (`run_case`), many over a process pool (`run_cases`), the
-scenarios' cases with a progress bar and their rows (`run_experiments`).
+"""Running the cases: one case in lockstep SITL (`run_case`), many through the campaigns' local executor
+(`run_cases`, sim/campaign/executors.py), the scenarios' cases with a progress bar and their rows
+(`run_experiments`).
 
 Every Sitl binds its mocap receiver to port 0, so concurrent runs in several processes do not collide, and a
 lockstep flight is deterministic for its seed: the pool changes the wall time, never a result.
@@ -11,7 +12,6 @@ import math
 import sys
 import time
 from collections.abc import Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 from flightstack.config import Config
@@ -114,17 +114,21 @@ def run_cases(
         if progress is not None:
             progress.update(f"{r.case.describe()} seed {r.seed}" + (f"  [{r.note}]" if r.note else ""))
 
-    if jobs <= 1 or len(tasks) <= 1:
-        for c, s in tasks:
-            note(run_case(base, c, s))
-        return out
-    # Longest flights first: the pool then ends with short ones and the cores stay busy.
-    order = sorted(tasks, key=lambda cs: -duration_guess(cs[0]))
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futures = [pool.submit(run_case, base, c, s) for c, s in order]
-        for fut in as_completed(futures):
-            note(fut.result())
+    # Longest flights first: the pool then ends with short ones and the cores stay busy. The campaigns' local
+    # executor (sim/campaign/executors.py) runs them: in this process for one job, else a process pool.
+    from sim.campaign.executors import Failure, LocalExecutor
+
+    order = tasks if jobs <= 1 else sorted(tasks, key=lambda cs: -duration_guess(cs[0]))
+    for i, r in LocalExecutor(jobs).imap_unordered(_run_task, [(base, c, s) for c, s in order]):
+        if isinstance(r, Failure):
+            r = CaseResult(order[i][0], order[i][1], {}, note=f"error: {r}")
+        note(r)
     return out
+
+
+def _run_task(task: tuple[Config, Case, int]) -> CaseResult:
+    """run_case of one (base, case, seed): the executor's one-argument form."""
+    return run_case(*task)
 
 
 def run_experiments(
