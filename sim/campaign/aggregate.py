@@ -51,7 +51,10 @@ def wilson(k: int, n: int) -> dict[str, Any]:
     d = 1 + Z95**2 / n
     c = (p + Z95**2 / (2 * n)) / d
     h = Z95 * math.sqrt(p * (1 - p) / n + Z95**2 / (4 * n * n)) / d
-    return {"n": n, "k": k, "rate": p, "lo": max(0.0, c - h), "hi": min(1.0, c + h)}
+    # At 0 % and 100 % the bound is exactly 0 or 1 (c - h and c + h are, but for rounding).
+    lo = 0.0 if k == 0 else max(0.0, c - h)
+    hi = 1.0 if k == n else min(1.0, c + h)
+    return {"n": n, "k": k, "rate": p, "lo": lo, "hi": hi}
 
 
 def replay_command(campaign: Campaign, run_id: str) -> str:
