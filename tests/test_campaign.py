@@ -336,3 +336,41 @@ def test_a_flight_that_raises_is_a_record_with_its_error(local_run):
     assert "sim.mocap.dropout_prob" in rec["error"] and "\n" not in rec["error"]
     cell = aggregate(camp, [rec])[0]
     assert cell["errors"] == 1 and cell["rates"]["mission_failed"]["rate"] == 1.0
+
+
+def test_progress_says_runs_rate_eta_and_failures():
+    """GIVEN 4 runs, 1 held from before WHEN two more end, one failed THEN each stderr line says done/total, the
+    rate, the ETA and the failures so far."""
+    import io
+
+    from sim.campaign.engine import Progress
+
+    stream = io.StringIO()
+    bar = Progress(4, already=1, stream=stream)
+    bar.update({"metrics": {"ok": True}, "error": None})
+    bar.update({"metrics": {}, "error": "ValueError: x"}, "[ValueError: x]")
+    lines = stream.getvalue().splitlines()
+    assert lines[0].startswith("2/4 runs") and "failures 0" in lines[0]
+    assert lines[1].startswith("3/4 runs") and "failures 1" in lines[1] and "[ValueError: x]" in lines[1]
+    assert all("flights/min" in ln and "ETA " in ln for ln in lines)
+
+
+def test_a_dask_worker_lost_mid_run_loses_and_duplicates_nothing(tmp_path):
+    """GIVEN a Dask LocalCluster whose worker process dies mid-item (os._exit) WHEN the items run THEN Dask reruns
+    that item on a worker and every result comes back exactly once (needs the cluster extra)."""
+    pytest.importorskip("distributed")
+    import cloudpickle
+
+    from sim.campaign.executors import DaskExecutor
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers need not import this test module
+    marker = str(tmp_path / "marker")
+    ex = DaskExecutor(None, 2)
+    try:
+        results = list(ex.imap_unordered(_die_once, [(marker, i) for i in range(6)]))
+    finally:
+        ex.close()
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert os.path.exists(marker)
+    assert sorted(i for i, _ in results) == list(range(6))
+    assert all(r == i * i for i, r in results)
