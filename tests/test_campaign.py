@@ -374,3 +374,16 @@ def test_a_dask_worker_lost_mid_run_loses_and_duplicates_nothing(tmp_path):
     assert os.path.exists(marker)
     assert sorted(i for i, _ in results) == list(range(6))
     assert all(r == i * i for i, r in results)
+
+
+@pytest.mark.slow
+def test_bench_campaign_measures_every_executor_on_the_same_records():
+    """`flightstack bench campaign`'s figures: each executor's flights/min and overhead, records identical."""
+    pytest.importorskip("distributed")
+    from flightstack.config import load_config
+    from sim.campaign.bench import bench_campaign
+
+    out = bench_campaign(load_config(ROOT / "config" / "quad.yaml"), flights=2, repeats=1)
+    assert out["records_identical"] is True and out["flights"] == 2
+    for name in ("local_1", "local_2", "dask_local_2"):
+        assert out[name]["flights_per_min"] > 0 and out[name]["wall_s"] > 0

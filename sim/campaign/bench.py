@@ -68,6 +68,7 @@ def bench_campaign(cfg: Any, flights: int = 8, repeats: int = 3) -> dict[str, An
         note = f"dask_local_2 not run: {exc}"
     walls: dict[str, list[float]] = {k: [] for k in executors}
     overheads: dict[str, list[float]] = {k: [] for k in executors}
+    flight_walls: dict[str, list[float]] = {k: [] for k in executors}
     reference = None
     identical = True
     try:
@@ -75,6 +76,7 @@ def bench_campaign(cfg: Any, flights: int = 8, repeats: int = 3) -> dict[str, An
             for name, ex in executors.items():
                 wall, records = _round(ex, jobs)
                 flown = sum(r["timing"]["wall_s"] for r in records)
+                flight_walls[name] += [r["timing"]["wall_s"] for r in records]
                 walls[name].append(wall)
                 overheads[name].append((wall * ex.workers - flown) / len(records))
                 same = sorted(({k: v for k, v in r.items() if k != "timing"} for r in records),
@@ -87,12 +89,14 @@ def bench_campaign(cfg: Any, flights: int = 8, repeats: int = 3) -> dict[str, An
     out: dict[str, Any] = {
         name: {"flights_per_min": round(60 * len(jobs) / statistics.median(w), 1),
                "overhead_per_flight_s": round(statistics.median(overheads[name]), 3),
+               "flight_wall_s": round(statistics.median(flight_walls[name]), 3),
                "wall_s": round(statistics.median(w), 2)}
         for name, w in walls.items()}
     out.update(flights=len(jobs), repeats=repeats, records_identical=identical, cores=os.cpu_count(),
                load_avg_1min=round(os.getloadavg()[0], 2),
                method="medians over interleaved rounds; overhead = (wall x workers - sum of flight walls) / flights;"
-                      " the machine may be shared (see load_avg_1min)")
+                      " flight_wall_s = one flight's own wall time in its worker (it grows when the cores are"
+                      " shared); the machine may be shared (see load_avg_1min)")
     if note:
         out["note"] = note
     return out
