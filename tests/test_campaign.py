@@ -387,3 +387,19 @@ def test_bench_campaign_measures_every_executor_on_the_same_records():
     assert out["records_identical"] is True and out["flights"] == 2
     for name in ("local_1", "local_2", "dask_local_2"):
         assert out[name]["flights_per_min"] > 0 and out[name]["wall_s"] > 0
+
+
+def test_log_true_writes_each_flights_log_under_its_run_id(tmp_path):
+    """GIVEN `log: true` WHEN one run flies (--limit 1) THEN its flight log is in DIR/logs/RUN_ID/, loadable, and
+    the other run is left for the next command."""
+    from flightstack.io.flightlog import load_log
+
+    path = write_campaign(tmp_path, seeds=1, extra="log: true\n")
+    out = tmp_path / "out"
+    assert main(["campaign", str(path), "--out", str(out), "--workers", "1", "--limit", "1", "--quiet",
+                 "--no-plots"]) == 0
+    (run_id,) = [p.name for p in (out / "logs").iterdir()]
+    assert run_id == expand(load_campaign(path))[0].run_id
+    (header,) = (out / "logs" / run_id).glob("*.json")
+    log = load_log(str(header)[: -len(".json")])
+    assert log["attitude"].size > 500

@@ -1,9 +1,9 @@
 """`flightstack campaign FILE.yaml` (registered by flightstack/tools/campaign_cli.py): check the file, fly the
 runs not held yet through the executor asked for, store, aggregate, print the table and the worst seeds, plot.
 
-Exit codes: 0 every run of the campaign has its record; 1 some runs could not be run by the executor (no record:
-the same command retries them); 2 a bad campaign file or option (every problem named, nothing flew); 130 stopped
-by Ctrl-C (the records so far are kept: the same command resumes).
+Exit codes: 0 every run asked for (all of them, or --limit N) has its record; 1 some runs could not be run by the
+executor (no record: the same command retries them); 2 a bad campaign file or option (every problem named,
+nothing flew); 130 stopped by Ctrl-C (the records so far are kept: the same command resumes).
 """
 
 from __future__ import annotations
@@ -61,7 +61,8 @@ def _replay(camp: Any, runs: list[Any], args: argparse.Namespace) -> int:
         return _error(f"--replay: expected a run id of {camp.path} (the worst seeds list them), "
                       f"found {args.replay!r}")
     record, summary = fly_with_summary(job(camp, run, args.log))
-    print(f"run {run.run_id}: seed {run.seed}, " + ", ".join(f"{k}={v}" for k, v in run.params) or "(no axes)")
+    axes = ", ".join(f"{k}={v}" for k, v in run.params) or "(no axes)"
+    print(f"run {run.run_id}: seed {run.seed}, {axes}")
     if summary is None:
         print(f"error: {record['error']}", file=sys.stderr)
         return 1
@@ -93,7 +94,8 @@ def _run(camp: Any, args: argparse.Namespace) -> int:
               f"results in {store.path}" + (f" ({len(store.records)} held: resumed)" if store.records else ""),
               file=sys.stderr)
         try:
-            outcome = run_campaign(camp, executor, store, progress=not args.quiet, limit=args.limit)
+            logs = str(out / "logs") if camp.log else None  # log: true in the file: DIR/logs/RUN_ID/
+            outcome = run_campaign(camp, executor, store, progress=not args.quiet, limit=args.limit, log_dir=logs)
         finally:
             executor.close()
     finally:

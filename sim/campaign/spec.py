@@ -27,6 +27,7 @@ the axis key in front).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -155,7 +156,7 @@ def load_campaign(path: str | Path) -> Campaign:
         raise CampaignError(pr.lines)
     swept = tuple(dict.fromkeys([k for k, _ in grid] + [k for pt in points for k in pt]
                                 + [a.key for a in rnd_axes]))
-    return Campaign(**{**camp.__dict__, "swept_keys": swept})
+    return dataclasses.replace(camp, swept_keys=swept)
 
 
 def _base(value: Any, folder: Path, pr: _Problems) -> tuple[dict[str, Any] | None, tuple[str, ...]]:
@@ -194,11 +195,18 @@ def _mission(value: Any, folder: Path, pr: _Problems) -> tuple[str, Any]:
     if not path.is_file():
         pr.add("mission", f"one of {', '.join(BUILTIN)} or an existing mission YAML file", value)
         return "hover", None
+    from flightstack.setpoints.missions import MissionError, load_mission
+
     try:
-        return str(path), read_yaml(path)
+        doc = read_yaml(path)
+        load_mission(str(path))  # its phases are checked here, not in every worker
     except ConfigError as exc:
         pr.lines += [f"{pr.file}: mission: {line}" for line in exc.problems]
         return "hover", None
+    except MissionError as exc:
+        pr.lines.append(f"{pr.file}: mission: {exc}")
+        return "hover", None
+    return str(path), doc
 
 
 def _seconds(doc: dict[str, Any], key: str, default: float | None, pr: _Problems) -> float | None:
