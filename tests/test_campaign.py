@@ -94,18 +94,25 @@ def test_flights_are_the_same_on_two_local_workers(local_run, tmp_path):
     assert plain(campaign_records(path, tmp_path / "local2", LocalExecutor(2))) == plain(records)
 
 
-def test_flights_are_the_same_on_a_dask_local_cluster(local_run, tmp_path):
-    """GIVEN the campaign WHEN flown on a real Dask LocalCluster of 2 worker processes THEN its records are
-    identical to the local ones (needs the cluster extra)."""
+def test_flights_are_the_same_on_a_dask_local_cluster(local_run, tmp_path, capsys):
+    """GIVEN a real Dask LocalCluster of 2 worker processes WHEN `flightstack campaign --scheduler ADDRESS` flies
+    the campaign on it THEN its records are identical to the local ones, flown by the cluster's worker processes
+    (needs the cluster extra)."""
     pytest.importorskip("distributed")
-    from sim.campaign.executors import DaskExecutor
+    from distributed import LocalCluster
 
     path, records = local_run
-    ex = DaskExecutor(None, 2)
-    assert ex.workers == 2
-    dask_records = campaign_records(path, tmp_path / "dask", ex)
+    out = tmp_path / "dask"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        code = main(["campaign", str(path), "--out", str(out), "--scheduler", cluster.scheduler_address,
+                     "--quiet", "--no-plots"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert f"dask {cluster.scheduler_address} x2" in err
+    camp = load_campaign(path)
+    dask_records = ordered(camp, ResultStore(out, camp.name, fingerprint(camp)))
     assert plain(dask_records) == plain(records)
-    assert len({r["timing"]["worker"] for r in dask_records}) >= 1
+    assert os.getpid() not in {int(r["timing"]["worker"].rsplit(":", 1)[1]) for r in dask_records}
 
 
 def test_an_interrupted_campaign_resumes_to_the_same_result(local_run, tmp_path):
