@@ -466,11 +466,18 @@ class Sitl:
         d = Path(self.log_dir)
         d.mkdir(parents=True, exist_ok=True)
         mission = self.mission.name
+        from flightstack.io.logdir import unique_base
+
+        # The truth of the simulated world (NWU, ZYX Euler of the FLU body), beside the stack's estimate. A new
+        # name per run (the clock's time, then -2, -3, ...): a second run never overwrites the first.
         self.flight_log = FlightLogWriter(
-            d / f"sitl-{mission}-seed{self.seed}", self.cfg.n_motors,
-            extra_attitude_columns=("true_x", "true_y", "true_z", "true_roll", "true_pitch", "true_yaw"),
-            extra_position_columns=("true_x", "true_y", "true_z", "true_vx", "true_vy", "true_vz"),
-            metadata=run_metadata(self.cfg, seed=self.seed, mission=mission))
+            unique_base(d, f"sitl-{mission}-seed{self.seed}"), self.cfg.n_motors,
+            extra_attitude_columns=(("true_x", "m"), ("true_y", "m"), ("true_z", "m"), ("true_roll", "rad"),
+                                    ("true_pitch", "rad"), ("true_yaw", "rad")),
+            extra_position_columns=(("true_x", "m"), ("true_y", "m"), ("true_z", "m"), ("true_vx", "m/s"),
+                                    ("true_vy", "m/s"), ("true_vz", "m/s")),
+            metadata=run_metadata(self.cfg, seed=self.seed, mission=mission), events=self.stack.event,
+            exclusive=True)
         return self.flight_log.open()
 
     def _status(self) -> None:
@@ -551,7 +558,8 @@ class Sitl:
         """The SITL recorder's arrays (truth beside the stack's view) as .npz, next to the flight log."""
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        path = d / f"sitl-{self.mission.name}-seed{self.seed}.truth.npz"
+        name = self.flight_log.base.name if self.flight_log is not None else f"sitl-{self.mission.name}-seed{self.seed}"
+        path = d / f"{name}.truth.npz"
         np.savez_compressed(path, **self.recorder.arrays())
         return path
 

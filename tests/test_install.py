@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import pytest
@@ -138,3 +139,20 @@ def test_register_fits_the_real_parser():
         pytest.skip("deploy_cli.register is already wired into build_parser()")
     register(sub)  # no name clash with the existing subcommands
     assert parser.parse_args(["selftest"]).func.__name__ == "cmd_selftest"
+
+
+def test_staged_root_gets_an_execstart_valid_on_the_target_with_logging_on(tmp_path):
+    # Staging an image on a laptop: this machine's venv path would not exist on the Pi. Without the target's
+    # paths the unit keeps /usr/bin/env (a system-wide install on the target), and logs into the LogsDirectory.
+    actions = install(tmp_path, "flightstack", False, False, run=no_commands)
+    text = paths(tmp_path)[0].read_text()
+    exec_start = next(line for line in text.splitlines() if line.startswith("ExecStart="))
+    assert exec_start.startswith("ExecStart=/usr/bin/env flightstack run ")
+    assert sys.executable not in text and str(Path(sys.executable).parent) not in text
+    assert exec_start.endswith("--log /var/log/flightstack")
+    assert any("staged for another root" in a for a in actions)
+    # the target's own paths, when given, are written as they are
+    install(tmp_path, "flightstack", False, False, run=no_commands, flightstack_exe="/opt/fs/bin/flightstack",
+            python_exe="/opt/fs/bin/python3")
+    text = paths(tmp_path)[0].read_text()
+    assert "ExecStart=/opt/fs/bin/flightstack run " in text and "ExecStopPost=/opt/fs/bin/python3 -m" in text

@@ -106,7 +106,9 @@ def test_required_settings():
     configs = "--config /etc/flightstack/quad.yaml --config /var/lib/flightstack/params.yaml"
     # the tuned overlay may not exist yet: `run` takes it as --optional-config; safe_stop skips missing files
     assert one("ExecStart") == ("/usr/bin/env flightstack run --config /etc/flightstack/quad.yaml "
-                                "--optional-config /var/lib/flightstack/params.yaml")
+                                "--optional-config /var/lib/flightstack/params.yaml --log /var/log/flightstack")
+    # logging on: the flight logs go into the LogsDirectory the unit creates (writable under ProtectSystem=strict)
+    assert one("LogsDirectory") == "flightstack"
     assert one("ExecStopPost").endswith(f"-m flightstack.tools.safe_stop {configs}")  # the same configuration
     assert "modprobe@i2c_dev.service" in u["Unit"]["After"][0] and "modprobe@i2c_dev.service" in u["Unit"]["Wants"][0]
     assert u["Install"]["WantedBy"] == ["multi-user.target"]

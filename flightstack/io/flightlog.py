@@ -17,6 +17,12 @@ One run is three files that share a base path ``BASE`` (``BASE`` is the header p
     fills it with the configuration sources, the whole configuration (YAML keys and units, so a run can be
     re-analysed without its YAML files), the controller kinds, the loop rates and the seed.
 
+``BASE.events.jsonl``
+    The events (arming, disarming, failsafe transitions with their action, landings, warnings), one JSON object a
+    line, ``{"t": <stack time [s]>, "text": "..."}``, oldest first; written at each flush (events are rare: a
+    flight has tens), so a crash loses the same as for the rows. The header names the file
+    (``"events": {"file": ..., "format": "jsonl"}``); a log written without an event source has an empty one.
+
 ``BASE.attitude.bin``, ``BASE.position.bin``
     No header, no padding: a sequence of records, one per tick of that loop, each record ``n`` little-endian
     IEEE-754 float64 values in the order of ``columns``. Booleans are 0.0/1.0, integer codes are exact floats,
@@ -76,6 +82,10 @@ _ATT_AXES = ("roll", "pitch", "yaw")
 _POS_AXES = ("x", "y", "z")
 
 Column = tuple[str, str]  # (name, unit)
+
+
+class LogError(ValueError):
+    """A flight log that cannot be read: missing, not a flight log, another version (one line, names the file)."""
 
 
 def attitude_columns(n_motors: int, extra: Sequence[str | Column] = ()) -> tuple[Column, ...]:
@@ -148,11 +158,16 @@ class FlightLogWriter:
     flush_period_s: stack-clock time between flushes [s]; a crash loses at most this much. In (0, 1].
     buffer_rows: rows buffered per stream before a forced flush (>= 1).
     fsync: os.fsync after each flush (power-cut safety at the cost of possible stalls).
+    events: where the events come from: an object with ``since(seen) -> (total, [(t [s], text), ...])`` (the
+        Vehicle's EventLog); read at each flush, never per row. `events_seen` is how many of its events precede
+        this log (they are not written). `event(t, text)` adds one directly.
+    exclusive: refuse (FileExistsError) to open over an existing log instead of truncating it.
     """
 
     def __init__(self, path: str | Path, n_motors: int, extra_attitude_columns: Sequence[str | Column] = (),
                  extra_position_columns: Sequence[str | Column] = (), metadata: Mapping[str, Any] | None = None,
-                 flush_period_s: float = 0.5, buffer_rows: int = 512, fsync: bool = False) -> None:
+                 flush_period_s: float = 0.5, buffer_rows: int = 512, fsync: bool = False, events: Any = None,
+                 events_seen: int = 0, exclusive: bool = False) -> None:
         if not (isinstance(n_motors, int) and n_motors >= 1):
             raise ValueError(f"n_motors = {n_motors!r}: must be an int >= 1")
         if not (0.0 < flush_period_s <= 1.0):
@@ -187,6 +202,12 @@ class FlightLogWriter:
         self._att_fd = -1
         self._pos_fd = -1
         self._next_flush_t = -math.inf
+        self._events_src = events
+        self._events_seen = int(events_seen)
+        self._pending_events: list[tuple[float, str]] = []
+        self._ev_fd = -1
+        self.exclusive = bool(exclusive)
+        self.events_written = 0
         self.rows = {"attitude": 0, "position": 0}
         self.flushes = 0
         self.bytes_written = 0
@@ -208,19 +229,30 @@ class FlightLogWriter:
             streams[s] = {"file": self.stream_path(s).name, "dtype": "<f8", "record_bytes": 8 * len(cols),
                           "columns": [c[0] for c in cols], "units": [c[1] for c in cols]}
         return {"format": FORMAT, "version": VERSION, "byte_order": "little", "streams": streams,
+                "events": {"file": self.events_path.name, "format": "jsonl"},
                 "n_motors": self.n_motors, "flush_period_s": self.flush_period_s, "meta": self.metadata}
+
+    @property
+    def events_path(self) -> Path:
+        return self.base.with_name(f"{self.base.name}.events.jsonl")
 
     def open(self) -> Self:
         """Write the header (atomically) and create the empty stream files (truncating old ones)."""
         if self._att_fd >= 0:
             return self
         text = json.dumps(self.header(), indent=1, allow_nan=False)
-        tmp = self.header_path.with_name(self.header_path.name + ".tmp")
-        tmp.write_text(text + "\n", encoding="utf-8")
-        os.replace(tmp, self.header_path)
+        if self.exclusive:  # claims the name: a second writer of the same base fails here, before any rows
+            fd = os.open(self.header_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            with os.fdopen(fd, "w", encoding="utf-8") as f:
+                f.write(text + "\n")
+        else:
+            tmp = self.header_path.with_name(self.header_path.name + ".tmp")
+            tmp.write_text(text + "\n", encoding="utf-8")
+            os.replace(tmp, self.header_path)
         flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_BINARY", 0)
         self._att_fd = os.open(self.stream_path("attitude"), flags, 0o644)
         self._pos_fd = os.open(self.stream_path("position"), flags, 0o644)
+        self._ev_fd = os.open(self.events_path, flags, 0o644)
         self._att_pack = self._structs[0].pack_into
         self._pos_pack = self._structs[1].pack_into
         self.closed = False
@@ -315,12 +347,36 @@ class FlightLogWriter:
             self.rows["position"] += self._pos_off // self._pos_size
             self._write_all(self._pos_fd, self._pos_buf, self._pos_off)
             self._pos_off = 0
+        self._flush_events()
         if self.fsync:
             os.fsync(self._att_fd)
             os.fsync(self._pos_fd)
+            os.fsync(self._ev_fd)
         self.flushes += 1
         if t_s is not None:
             self._next_flush_t = t_s + self.flush_period_s
+
+    @property
+    def events_seen(self) -> int:
+        """How many events of the event source this log has consumed (the next log starts from here)."""
+        return self._events_seen
+
+    def event(self, t_s: float, text: str) -> None:
+        """Add one event (stack time [s], one line of text); written at the next flush."""
+        self._pending_events.append((float(t_s), str(text)))
+
+    def _flush_events(self) -> None:
+        pending = self._pending_events
+        if self._events_src is not None:
+            self._events_seen, new = self._events_src.since(self._events_seen)
+            pending.extend(new)
+        if not pending:
+            return
+        pending.sort(key=lambda e: e[0])
+        data = "".join(json.dumps({"t": t, "text": text}) + "\n" for t, text in pending).encode("utf-8")
+        self.events_written += len(pending)
+        pending.clear()
+        self._write_all(self._ev_fd, bytearray(data), len(data))
 
     def _write_all(self, fd: int, buf: bytearray, n: int) -> None:
         view = memoryview(buf)
@@ -339,7 +395,8 @@ class FlightLogWriter:
         finally:
             os.close(self._att_fd)
             os.close(self._pos_fd)
-            self._att_fd = self._pos_fd = -1
+            os.close(self._ev_fd)
+            self._att_fd = self._pos_fd = self._ev_fd = -1
             self._att_pack = self._pos_pack = _not_open
             self.closed = True
 
@@ -355,11 +412,19 @@ def read_header(path: str | Path) -> dict[str, Any]:
     """The JSON header of a log (path: BASE, BASE.json or a stream file); checks format and version."""
     base = base_path(path)
     hp = base.with_name(base.name + ".json")
-    header = json.loads(hp.read_text(encoding="utf-8"))
-    if header.get("format") != FORMAT:
-        raise ValueError(f"{hp}: not a {FORMAT} header (format = {header.get('format')!r})")
+    try:
+        header = json.loads(hp.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise LogError(f"{hp}: no such flight log (expected BASE.json with BASE.attitude.bin, BASE.position.bin)")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LogError(f"{hp}: cannot read the flight log header ({exc})") from None
+    except ValueError as exc:
+        raise LogError(f"{hp}: not a {FORMAT} header (invalid JSON: {exc})") from None
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        found = header.get("format") if isinstance(header, dict) else type(header).__name__
+        raise LogError(f"{hp}: not a {FORMAT} header (format = {found!r})")
     if header.get("version") != VERSION:
-        raise ValueError(f"{hp}: log version {header.get('version')!r}, this reader knows {VERSION}")
+        raise LogError(f"{hp}: log version {header.get('version')!r}, this reader knows {VERSION}")
     return header
 
 
@@ -381,6 +446,25 @@ def load_log(path: str | Path) -> dict[str, np.ndarray]:
         p = base.parent / header["streams"][stream]["file"]
         n = p.stat().st_size // dt.itemsize if p.exists() else 0
         out[stream] = np.fromfile(p, dtype=dt, count=n) if n else np.zeros(0, dtype=dt)
+    return out
+
+
+def load_events(path: str | Path) -> list[tuple[float, str]]:
+    """The events of a log, (t [s], text) oldest first; [] for a log without an events file. A torn last line
+    (the process died inside a write) is dropped."""
+    base = base_path(path)
+    header = read_header(base)
+    name = header.get("events", {}).get("file", f"{base.name}.events.jsonl")
+    p = base.parent / name
+    if not p.exists():
+        return []
+    out = []
+    for line in p.read_text(encoding="utf-8", errors="replace").splitlines():
+        try:
+            item = json.loads(line)
+            out.append((float(item["t"]), str(item["text"])))
+        except (ValueError, KeyError, TypeError):
+            continue
     return out
 
 

@@ -80,8 +80,12 @@ def cmd_gains_from_pid(args: argparse.Namespace) -> int:
 
     from flightstack.control.gains import PidGains, ftsmc_from_pid, linear_coefficients_ftsmc
 
-    pid = PidGains(kp1=args.kp1, kp2=args.kp2, ki=args.ki, kd=args.kd)
-    g = ftsmc_from_pid(pid, alpha=args.alpha, beta=args.beta, band=args.band)
+    try:
+        pid = PidGains(kp1=args.kp1, kp2=args.kp2, ki=args.ki, kd=args.kd)
+        g = ftsmc_from_pid(pid, alpha=args.alpha, beta=args.beta, band=args.band)
+    except ValueError as exc:  # the gains' own rules (4a), (5): named, one line
+        print(f"error: gains from-pid: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     axes = ("roll", "pitch", "yaw") if args.loop == "attitude" else ("x", "y", "z")
     gains = {"kp1": g.kp1, "alpha": g.alpha, "kp2": g.kp2, "ki": g.ki, "kd": g.kd, "beta": g.beta, "band": g.band}
     doc = {"control": {args.loop: {"ftsmc": {axis: dict(gains) for axis in axes}}}}
@@ -98,6 +102,9 @@ def cmd_gains_from_pid(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace, cfg: Config) -> int:
     from flightstack.tools import bench
 
+    if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0.0):
+        print(f"error: --seconds: expected a run length > 0 s, found {args.seconds:g}", file=sys.stderr)
+        return EXIT_CONFIG
     result = bench.run(args.what, args, cfg)
     if args.json:
         print(json.dumps(result, indent=2))
@@ -137,17 +144,33 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
 # ---------------------------------------------------------------------------------------------------- parser
 
 
+#: The exit codes of every subcommand (also in the README, "Exit codes").
+EXIT_CODES_TEXT = """exit codes:
+  0    success (sitl: the mission flown and landed, or stopped by a signal / --duration)
+  1    failure (sitl: crashed or mission not completed; a device or socket that does not answer; a check failed)
+  2    bad input: command line, configuration, mission or fault spec, log file (one line; nothing flew)
+  3    sitl: a failsafe ended the flight and the vehicle landed under control;
+       selftest: passed with warnings; experiment --check: a reproduction target was missed
+  130  interrupted (Ctrl-C)
+  141  the reader of the output went away (a broken pipe)"""
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from flightstack import __version__
+
     parser = argparse.ArgumentParser(
         prog="flightstack",
-        description="Finite-time sliding-mode flight stack (MPU-9250 + PCA9685 on a Raspberry Pi, or SITL).")
+        description="Finite-time sliding-mode flight stack (MPU-9250 + PCA9685 on a Raspberry Pi, or SITL).",
+        epilog=EXIT_CODES_TEXT, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"flightstack {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in (_add_check_config, _add_gains, _add_bench, _add_sitl, _add_run, _add_keygen):
         add(sub)
-    from flightstack.tools import deploy_cli, experiment_cli
+    from flightstack.tools import deploy_cli, experiment_cli, log_cli
     from flightstack.tools import plot as plot_cmd
 
     plot_cmd.register(sub)
+    log_cli.register(sub)
     deploy_cli.register(sub)
     experiment_cli.register(sub)
     return parser
@@ -229,7 +252,12 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tlog", metavar="FILE", default=None, help="write every MAVLink message to this .tlog")
     p.add_argument("--auto-arm", action="store_true",
                    help="let the mission arm the vehicle at take-off (off by default: the stack stays disarmed)")
-    p.add_argument("--log", metavar="DIR", default=None)
+    p.add_argument("--log", metavar="DIR", default=None,
+                   help="flight logs directory (default: $LOGS_DIRECTORY under systemd, else /var/log/flightstack "
+                        "if writable, else ~/.local/state/flightstack/logs); one log per arming")
+    p.add_argument("--no-log", action="store_true", help="write no flight log (logging is on by default)")
+    p.add_argument("--log-max-mb", type=float, default=3072.0, metavar="MB",
+                   help="rotate: delete the oldest logs while the logs directory holds more (default 3072)")
     p.set_defaults(func=cmd_run)
 
 
@@ -247,6 +275,7 @@ def _add_keygen(sub: argparse._SubParsersAction) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     from flightstack.config import BindError, ConfigError
+    from flightstack.io.flightlog import LogError
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -263,6 +292,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_CONFIG
     except BindError as exc:  # a socket the configuration names, at start-up (outputs are already disarmed)
         return startup_failure(exc)
+    except LogError as exc:  # a flight log that is missing or not one (log, plot)
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:  # the reader of stdout went away (`... | head`): no traceback, nothing more to say

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
 
 from flightstack.config import Config
-from flightstack.tools.cli_common import add_config_options
+from flightstack.tools.cli_common import EXIT_CONFIG, add_config_options
 
 EXIT_OK = 0
 EXIT_FAIL = 1
@@ -33,7 +34,8 @@ def cmd_install(args: argparse.Namespace) -> int:
 
     try:
         actions = install(Path(args.prefix), user=args.user, create_user=not args.no_create_user,
-                          dry_run=args.dry_run)
+                          dry_run=args.dry_run, flightstack_exe=getattr(args, "flightstack_exe", None),
+                          python_exe=getattr(args, "python_exe", None))
     except InstallError as exc:
         _err(f"install: {exc}")
         return EXIT_FAIL
@@ -82,6 +84,10 @@ def cmd_esc_calibrate(args: argparse.Namespace, cfg: Config, *, bus: Any = None,
     own_bus = False
     if args.dry_run:
         bus = _NoBus()
+        if confirm is None:  # nothing is commanded in a dry run: every step is shown as if confirmed, no terminal
+            def confirm(prompt: str) -> bool:
+                print(f"{prompt}(dry run: assumed confirmed)")
+                return True
     elif bus is None:
         try:
             bus = open_smbus(cfg.pwm.bus)
@@ -95,7 +101,10 @@ def cmd_esc_calibrate(args: argparse.Namespace, cfg: Config, *, bus: Any = None,
     try:
         result = calibrate(pwm, lo, hi, confirm or console_confirm(), sleep_s or time.sleep, print,
                            dry_run=args.dry_run, props_off_confirmed=args.yes_props_off)
-    except (ValueError, PwmError, RuntimeError, OSError) as exc:
+    except ValueError as exc:  # the pulse range (--min-us/--max-us or the YAML): bad input, nothing commanded
+        _err(f"esc-calibrate: {exc}")
+        return EXIT_CONFIG
+    except (PwmError, RuntimeError, OSError) as exc:
         _err(f"esc-calibrate: {exc}")
         return EXIT_FAIL
     finally:
@@ -116,12 +125,17 @@ def cmd_selftest(args: argparse.Namespace, cfg: Config, *, bus: Any = None, cloc
     from flightstack.runtime.realtime import apply_realtime, restore_realtime
     from flightstack.tools.selftest import FAIL, PASS, selftest
 
+    if not (math.isfinite(args.seconds) and 0.0 < args.seconds <= 3600.0):
+        _err(f"selftest: --seconds: expected a loop test length in (0, 3600] s, found {args.seconds:g}")
+        return EXIT_CONFIG
     own_bus = False
     if bus is None:
         try:
             bus = open_smbus(cfg.imu.bus)
         except BusUnavailableError as exc:
             _err(f"selftest: FAIL: {exc}")
+            if args.json:  # a script reading stdout gets the verdict too
+                print(json.dumps({"verdict": FAIL, "error": str(exc)}, indent=2))
             return EXIT_FAIL
         own_bus = True
     rt = apply_realtime(args.fifo_priority, None, False, False) if args.fifo_priority else None
@@ -159,6 +173,10 @@ def register(sub: Any) -> None:
     p.add_argument("--user", default=DEFAULT_USER, help=f"service user (default {DEFAULT_USER})")
     p.add_argument("--no-create-user", action="store_true", help="do not create the user / add it to group i2c")
     p.add_argument("--dry-run", action="store_true", help="print what would be done, change nothing")
+    p.add_argument("--flightstack-exe", metavar="PATH", default=None,
+                   help="the target's `flightstack` for ExecStart= (default: this installation's when --prefix is /, "
+                        "else /usr/bin/env flightstack)")
+    p.add_argument("--python-exe", metavar="PATH", default=None, help="the target's Python for ExecStopPost=")
     p.set_defaults(func=cmd_install)
 
     p = sub.add_parser("uninstall", help="stop and remove the systemd service (keeps configuration and state)")

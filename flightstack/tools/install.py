@@ -172,7 +172,10 @@ def install(prefix: Path, user: str = DEFAULT_USER, create_user: bool = True, dr
 
     unit_src = default_unit_path()
     config_src = default_config_path()
-    fs_exe, py_exe = installed_executables()
+    if root:
+        fs_exe, py_exe = installed_executables()
+    else:  # this machine's venv does not exist on the target: `/usr/bin/env ...` unless told the target's paths
+        fs_exe = py_exe = None
     fs_exe = flightstack_exe or fs_exe
     py_exe = python_exe or py_exe
 
@@ -185,7 +188,10 @@ def install(prefix: Path, user: str = DEFAULT_USER, create_user: bool = True, dr
         _ensure_user(user, dry_run, run, actions)
 
     unit_text = render_unit(unit_src.read_text(encoding="utf-8"), user, fs_exe, py_exe)
-    if fs_exe is None:
+    if fs_exe is None and not root:
+        actions.append("note: staged for another root: ExecStart= runs /usr/bin/env flightstack (install the "
+                       "package system-wide on the target, or pass --flightstack-exe/--python-exe with its paths)")
+    elif fs_exe is None:
         actions.append("note: no `flightstack` script found for this interpreter: ExecStart= keeps /usr/bin/env "
                        "flightstack, which systemd finds only in /usr/local/bin, /usr/bin or /bin")
     _write_if_changed(prefix / UNIT_DIR / UNIT_NAME, unit_text, dry_run, actions, "unit")

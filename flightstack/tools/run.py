@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import signal
 import sys
-import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -46,7 +45,21 @@ def run_on_hardware(args: Any, cfg: Config) -> int:
     from flightstack.mavlink.endpoint import attach_endpoint
     from flightstack.mavlink.signing import KeyFileError
 
-    tlog = args.tlog or (str(Path(args.log) / time.strftime("mavlink-%Y%m%d-%H%M%S.tlog")) if args.log else None)
+    from flightstack.io.flightlog import run_metadata
+    from flightstack.io.logdir import ArmedLogger, default_log_dir, unique_base
+
+    log_dir = None if args.no_log else Path(args.log) if args.log else default_log_dir()
+    logger = None
+    if log_dir is not None:  # before the chips are touched: a directory that cannot be written stops nothing
+        try:
+            logger = ArmedLogger(log_dir, cfg.n_motors, None, run_metadata(cfg, mission=args.mission),
+                                 max_total_bytes=int(args.log_max_mb * 1024**2))
+        except OSError as exc:
+            bus.close()
+            print(f"error: logs directory {log_dir}: {exc.strerror or exc} (--log DIR elsewhere, or --no-log)",
+                  file=sys.stderr)
+            return 1
+    tlog = args.tlog or (f"{unique_base(log_dir, 'mavlink')}.tlog" if log_dir is not None else None)
     try:  # nothing is written to the chips before stack.start(): only the bus needs closing on a failure here
         stack = build_vehicle(cfg, bus, clock, mission, auto_arm=args.auto_arm)
         endpoint = attach_endpoint(stack, cfg, links=args.mavlink or None, tlog_path=tlog)
@@ -81,11 +94,11 @@ def run_on_hardware(args: Any, cfg: Config) -> int:
         stack.event(rt.summary())
         for w in rt.warnings:
             stack.event("warning: " + w)
-        if args.log:
-            from flightstack.io.flightlog import FlightLogWriter, run_metadata
-
-            log = FlightLogWriter(Path(args.log) / time.strftime("run-%Y%m%d-%H%M%S"), cfg.n_motors,
-                                  metadata=run_metadata(cfg, mission=args.mission)).open()
+        if logger is not None:  # one log per arming, with the vehicle's events
+            logger.events = stack.event
+            logger.say = stack.event
+            log = logger
+            stack.event(f"flight logs: {log_dir} (one per arming)")
         notifier.ready()  # READY=1 once the self-tests passed and the loops run; the watchdog starts now
         notifier.status(rt.short_summary())
 
