@@ -60,8 +60,8 @@ def open_smbus(bus_number: int, *, force: bool = False) -> I2CBus:
         return smbus2.SMBus(bus_number, force=force)
     except FileNotFoundError as exc:
         raise BusUnavailableError(
-            f"{path} does not exist: enable I2C (dtparam=i2c_arm=on in /boot/firmware/config.txt, /boot/config.txt before bookworm) and load i2c-dev "
-            "(modprobe i2c-dev)"
+            f"{path} does not exist: enable I2C (dtparam=i2c_arm=on in /boot/firmware/config.txt, /boot/config.txt "
+            "before bookworm) and load i2c-dev (modprobe i2c-dev)"
         ) from exc
     except PermissionError as exc:
         raise BusUnavailableError(

@@ -220,7 +220,7 @@ class Sitl:
 
     def __init__(self, cfg: Config, mission: Mission, seed: int | None = None, lockstep: bool = True,
                  initial: InitialState | None = None, mocap_port: int = 0, quiet: bool = True,
-                 faults: list[Fault] | None = None, log_dir: str | Path | None = None):
+                 faults: list[Fault] | None = None, log_dir: str | Path | None = None, fault_clock: str = "loops"):
         self.cfg = cfg
         self.seed = cfg.sim.seed if seed is None else seed
         if not lockstep:
@@ -245,6 +245,13 @@ class Sitl:
         self.hooks: list[Callable[[Task], None]] = []  # called with each task after every tick (MAVLink, tests)
         self.endpoint: Any = None  # the MAVLink endpoint attach_mavlink opened, if any
         self.faults = FaultInjector(list(faults or ()), imu_address=cfg.imu.address, realtime=not lockstep)
+        # A fault's T counts from the loops' start ("loops", the API's and the reference flights') or on the stack
+        # clock of the summary, the flight log and the events ("stack", `flightstack sitl --fault`).
+        if fault_clock not in ("loops", "stack"):
+            raise ValueError(f"fault_clock = {fault_clock!r}: expected 'loops' or 'stack'")
+        self.fault_clock = fault_clock
+        self.faults_never_fired: list[str] = []
+        self.loops_start_t_s: float | None = None
         self.log_dir = log_dir
         self.flight_log = None
         self._status_next = 0.0
@@ -281,6 +288,8 @@ class Sitl:
         self._start(freeze_gc)
         t0 = self.world.t_ns * 1e-9
         t_end = (t0 + duration_s) if duration_s is not None else t0 + timeout_s
+        self.loops_start_t_s = t0
+        self._check_fault_times(t0, t_end)
         error: BaseException | None = None
         log = notifier = None
         flew = False
@@ -309,6 +318,25 @@ class Sitl:
         summary = self.summary(timed_out=self.stop_state["reason"] == "time-out")
         summary["stopped_at_duration"] = duration_s is not None and not self.mission.finished
         return summary
+
+    def _check_fault_times(self, t0: float, t_end: float) -> None:
+        """Before the loops: say which faults can never fire (scheduled at or after the end of the run) and which
+        start with the loops (scheduled before them, on the stack clock); the summary lists the first kind."""
+        origin = t0 if self.fault_clock == "loops" else 0.0
+        for f in self.faults.pending:
+            t = origin + f.t_s
+            spec = f"{f.kind}@{f.t_s:g}"
+            if t >= t_end:
+                self.faults_never_fired.append(spec)
+                self._warn(f"warning: --fault {spec}: at t = {t:.2f} s, but the run ends at t = {t_end:.2f} s "
+                           f"(the loops started at {t0:.2f} s): it will never fire")
+            elif t < t0:
+                self._warn(f"warning: --fault {spec}: before the loops start (t = {t0:.2f} s, after the gyro "
+                           f"calibration): it starts with them")
+
+    def _warn(self, text: str) -> None:
+        self.messages.append(text)
+        print(text, file=sys.stderr)
 
     def _end_loops(self, flew: bool, froze_gc: bool, gc_was_enabled: bool, notifier: Any, log: Any) -> None:
         """After the loops (or a failure between the start-up and the loops: the log directory, say): outputs
@@ -352,6 +380,7 @@ class Sitl:
         lockstep run)."""
         stack, world, rec = self.stack, self.world, self.recorder
         faults, hooks, disarms, plant = self.faults, self.hooks, self.disarms, world.plant
+        fault_t0 = t0 if self.fault_clock == "loops" else 0.0
         wall_ns = time.monotonic_ns
         self._was_armed = stack.armed
 
@@ -367,7 +396,7 @@ class Sitl:
                 else:
                     log.position_row(snap, task, (*plant.position_m, *plant.velocity_mps))
             if faults.pending or faults.active:
-                faults.step(world, t0)
+                faults.step(world, fault_t0)
             armed = stack.armed
             if armed != self._was_armed:
                 self._was_armed = armed
@@ -535,6 +564,9 @@ class Sitl:
         out["failsafes"] = [{"t_s": round(t, 3), "failsafe": kind, "action": action}
                             for t, kind, action in report.failsafes]
         out["faults"] = [{"t_s": round(t, 3), "event": text} for t, text in self.faults.log]
+        out["faults_never_fired"] = list(self.faults_never_fired)
+        if self.loops_start_t_s is not None:
+            out["loops_start_t_s"] = round(self.loops_start_t_s, 3)
         out["prearm_refusals"] = [text for _, text in report.events if text.startswith("arming refused")]
         landed_safely = out["landed"] and not out["armed_at_end"]
         ended_by_failsafe = any(action in ("LAND", "BLIND_DESCENT", "DISARM") for _, _, action in report.failsafes)
@@ -625,6 +657,8 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  failsafe at {f['t_s']:.2f} s: {f['failsafe'].lower()} -> {f['action'].lower()}")
     for f in _tail(s.get("faults", []), "fault events", lines):
         lines.append(f"  fault at {f['t_s']:.2f} s: {f['event']}")
+    for spec in s.get("faults_never_fired", []):
+        lines.append(f"  fault {spec}: never fired (scheduled after the end of the run)")
     for td in _tail(s["touchdowns"], "touchdowns", lines):
         lines.append(f"  touchdown at {td['t_s']:.2f} s: {td['speed_mps']:.2f} m/s, tilt {td['tilt_deg']:.1f} deg")
     for name, st in s["loops"].items():
@@ -651,7 +685,7 @@ def _mission(cfg: Config, name: str) -> Mission:
         from flightstack.setpoints.ground_station import GcsMission
 
         return GcsMission.from_config(cfg)
-    return load_mission(name)
+    return load_mission(name, cfg)
 
 
 #: `flightstack sitl` exit codes (README, "Commands").
@@ -709,7 +743,7 @@ def run_sitl(args: Any, cfg: Config) -> SitlOutcome:
         return SitlOutcome(EXIT_USAGE)
     try:
         sitl = Sitl(cfg, mission, seed=args.seed, lockstep=args.lockstep, mocap_port=port, quiet=args.quiet,
-                    faults=faults, log_dir=args.log)
+                    faults=faults, log_dir=args.log, fault_clock="stack")
     except (KeyFileError, ValueError) as exc:  # the key file changed since the check, or the world refused a value
         print(f"error: {exc}", file=sys.stderr)
         return SitlOutcome(EXIT_USAGE)

@@ -42,7 +42,13 @@ class VehicleView(Protocol):
 
 
 class MissionError(ValueError):
-    pass
+    """A mission that cannot be flown. `problems`: one line each (file, phase, key); the message lists them all."""
+
+    def __init__(self, problem: str | list[str]):
+        self.problems = [problem] if isinstance(problem, str) else list(problem)
+        text = self.problems[0] if len(self.problems) == 1 else (
+            f"{len(self.problems)} problems in the mission:\n  " + "\n  ".join(self.problems))
+        super().__init__(text)
 
 
 @dataclass
@@ -364,34 +370,143 @@ _PHASES = {"takeoff": Takeoff, "hold": Hold, "goto": GoTo, "circle": Circle, "la
            "attitude": AttitudeStep, "roll-sine": AttitudeSine}
 
 
-def load_mission(spec: str) -> Mission:
-    """A built-in mission name or the path of a mission YAML file."""
+#: What each phase kind of a mission file takes (the README's "Mission files" documents the same table).
+PHASE_DOC = {
+    "takeoff": "arm and climb to altitude_m [m] (0.1-20, default 1) at speed_mps [m/s] (0.05-3, default 0.5)",
+    "hold": "hold the last setpoint for duration_s [s] (required)",
+    "goto": "fly a straight line to position_m [x, y, z] (world NWU, m; required) at speed_mps (default 0.5); "
+            "done within tolerance_m (default 0.1); yaw_rad (default: keep)",
+    "step": "a position step: offset_m [dx, dy, dz] [m] from the last setpoint, held for duration_s [s]",
+    "circle": "radius_m (0-10, default 0.5) at frequency_hz (0-2, default 0.33) for turns (default 2); "
+              "center_m [x, y, z] (default: radius_m behind the start)",
+    "land": "descend at speed_mps (default 0.4) and disarm after settle_s (default 0.5) on the ground",
+    "attitude": "an attitude step: roll_deg, pitch_deg (|.| <= 45; default -30, 0) after lead_s [s] (default 1.5), "
+                "held for duration_s [s] (default 4); altitude held",
+    "roll-sine": "roll tracks amplitude_deg (0-30, default 10) at frequency_hz (0-5, default 2) for duration_s "
+                 "(default 5); altitude held",
+}
+_VECTOR_KEYS = ("position_m", "offset_m", "center_m")
+
+
+def _phase_problems(where: str, kind: str, kwargs: object) -> list[str]:
+    """What is wrong with one phase's arguments, each naming the key (before the phase is built)."""
+    import inspect
+
+    if kwargs is None:
+        kwargs = {}
+    if not isinstance(kwargs, dict):
+        return [f"{where}: expected a mapping of arguments ({PHASE_DOC[kind]}), found {kwargs!r}"]
+    params = {n: p for n, p in inspect.signature(_PHASES[kind].__init__).parameters.items() if n != "self"}
+    out = []
+    for key, value in kwargs.items():
+        if key not in params:
+            out.append(f"{where}: key {key!r}: not an argument of {kind}; expected one of {', '.join(params)}")
+        elif key in _VECTOR_KEYS:
+            ok = (isinstance(value, (list, tuple)) and len(value) == 3
+                  and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                          for v in value))
+            if not ok:
+                out.append(f"{where}: key {key!r}: expected 3 finite numbers [m], found {value!r}")
+        elif key == "yaw_rad" and value is None:
+            continue
+        elif not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)):
+            out.append(f"{where}: key {key!r}: expected a finite number, found {value!r}")
+    for name, p in params.items():
+        if p.default is inspect.Parameter.empty and name not in kwargs:
+            out.append(f"{where}: key {name!r}: required ({PHASE_DOC[kind]})")
+    return out
+
+
+def load_mission(spec: str, cfg: object = None) -> Mission:
+    """A built-in mission name or the path of a mission YAML file. Every problem of a file is reported at once
+    (one MissionError, one line per problem: file, phase index and kind, key). With `cfg` the mission is also
+    checked against the vehicle (`mission_limit_problems`: the geofence, the position loop's acceleration)."""
     path = Path(spec)
     if not (spec.endswith((".yaml", ".yml")) or path.exists()):
-        return builtin_mission(spec)
-    import yaml
+        mission = builtin_mission(spec)
+    else:
+        mission = _load_mission_file(spec, path)
+    if cfg is not None:
+        problems = mission_limit_problems(mission, cfg)
+        if problems:
+            raise MissionError([f"{spec}: {p}" for p in problems])
+    return mission
 
-    try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, yaml.YAMLError) as exc:
-        raise MissionError(f"{spec}: cannot read the mission ({exc})") from None
+
+def _load_mission_file(spec: str, path: Path) -> Mission:
+    from flightstack.config.errors import ConfigError
+    from flightstack.config.reading import read_yaml
+
+    try:  # the configuration's reader: regular file, bounded, UTF-8, duplicate keys refused with their lines
+        doc = read_yaml(path)
+    except ConfigError as exc:
+        raise MissionError(list(exc.problems)) from None
     items = doc.get("mission") if isinstance(doc, dict) else None
     if not isinstance(items, list) or not items:
         raise MissionError(f"{spec}: mission: expected a non-empty list of phases, found {items!r}")
     phases: list[Phase] = []
+    problems: list[str] = []
     for i, item in enumerate(items):
         if not (isinstance(item, dict) and len(item) == 1):
-            raise MissionError(f"{spec}: mission[{i}]: expected one of {sorted(_PHASES)} with its arguments, "
-                               f"found {item!r}")
+            problems.append(f"mission[{i}]: expected one of {', '.join(_PHASES)} with its arguments, found {item!r}")
+            continue
         (kind, kwargs), = item.items()
         if kind not in _PHASES:
-            raise MissionError(f"{spec}: mission[{i}]: expected one of {sorted(_PHASES)}, found {kind!r}")
+            problems.append(f"mission[{i}]: expected one of {', '.join(_PHASES)}, found {kind!r}")
+            continue
+        found = _phase_problems(f"mission[{i}] ({kind})", kind, kwargs)
+        if found:
+            problems += found
+            continue
         try:
             phases.append(_PHASES[kind](**(kwargs or {})))
-        except TypeError as exc:
-            raise MissionError(f"{spec}: mission[{i}].{kind}: {exc}") from None
-    if not any(isinstance(p, Takeoff) for p in phases):
-        raise MissionError(f"{spec}: mission: expected a takeoff phase (the mission arms at take-off)")
+        except MissionError as exc:
+            problems.append(f"mission[{i}] ({kind}): {exc}")
+    if not problems and not any(isinstance(p, Takeoff) for p in phases):
+        problems.append("mission: expected a takeoff phase (the mission arms at take-off)")
+    if problems:
+        raise MissionError([f"{spec}: {p}" for p in problems])
     if not isinstance(phases[-1], Land):
         phases.append(Land())
     return Mission(path.stem, phases)
+
+
+def mission_limit_problems(mission: Mission, cfg: object) -> list[str]:
+    """Where the mission's setpoints would leave the geofence (safety.geofence_min_m/max_m, world NWU [m]) or ask
+    the position loop for more than it may give (a circle's centripetal acceleration r (2 pi f)^2 above
+    control.position.accel_limit_mps2), found by walking the phases from the take-off point (0, 0, 0)."""
+    lo, hi = cfg.safety.geofence_min_m, cfg.safety.geofence_max_m  # type: ignore[attr-defined]
+    accel = cfg.control.position.accel_limit_mps2  # type: ignore[attr-defined]
+    pos = (0.0, 0.0, 0.0)
+    out = []
+
+    def check(where: str, *points: tuple[float, ...]) -> None:
+        for p in points:  # the first point of the phase outside the fence
+            if any(not lo[k] <= p[k] <= hi[k] for k in range(3)):
+                shown = ", ".join(f"{v:g}" for v in p)
+                out.append(f"{where}: the setpoint ({shown}) m is outside the geofence {list(lo)} .. {list(hi)} m "
+                           "(safety.geofence_min_m/max_m)")
+                return
+
+    for i, phase in enumerate(p for p in mission.phases if not isinstance(p, WaitReady)):
+        where = f"mission[{i}] ({phase.name})"
+        if isinstance(phase, Takeoff):
+            pos = (pos[0], pos[1], phase.altitude_m)
+        elif isinstance(phase, GoTo):
+            pos = phase.target
+        elif isinstance(phase, Step):
+            pos = tuple(a + b for a, b in zip(pos, phase.offset))
+        elif isinstance(phase, Circle):
+            c = phase.center if phase.center is not None else (pos[0] - phase.r, pos[1], pos[2])
+            check(where, *((c[0] + dx, c[1] + dy, c[2])
+                           for dx, dy in ((phase.r, 0.0), (-phase.r, 0.0), (0.0, phase.r), (0.0, -phase.r))))
+            a = phase.r * (2.0 * math.pi * phase.f) ** 2
+            if a > accel:
+                out.append(f"{where}: radius_m {phase.r:g} at frequency_hz {phase.f:g} needs {a:.2f} m/s^2, above "
+                           f"control.position.accel_limit_mps2 = {accel:g}")
+            pos = (c[0] + phase.r, c[1], c[2]) if phase.center is not None else pos
+            continue
+        elif isinstance(phase, Land):
+            pos = (pos[0], pos[1], 0.0)
+        check(where, pos)
+    return out

@@ -144,6 +144,10 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
 # ---------------------------------------------------------------------------------------------------- parser
 
 
+#: `sitl --fault` kinds, for --help (sim/world/faults.py KINDS; the parser may not import sim: a test compares)
+FAULT_KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-restart", "i2c-nack", "imu-stuck",
+               "gyro-bias", "motor-efficiency", "wind-gust", "loop-stall", "torque", "gcs-loss")
+
 #: The exit codes of every subcommand (also in the README, "Exit codes").
 EXIT_CODES_TEXT = """exit codes:
   0    success (sitl: the mission flown and landed, or stopped by a signal / --duration)
@@ -236,9 +240,10 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.add_argument("--json", metavar="FILE", default=None, help="write the run summary as JSON")
     p.add_argument("--fault", action="append", metavar="KIND@T[:DURATION[:ARG]]",
-                   help="inject a fault at T s after the loops start (repeatable); kinds: mocap-loss, mocap-axes, "
-                        "mocap-restart, i2c-nack, imu-stuck, gyro-bias, motor-efficiency, wind-gust, loop-stall, "
-                        "torque, gcs-loss (sim/world/faults.py)")
+                   help="inject a fault at T s on the summary's clock (the stack's time since start, as in the "
+                        "flight log; the loops start after the ~2.3 s gyro calibration), repeatable; kinds: "
+                        f"{', '.join(FAULT_KINDS)} (sim/world/faults.py). A fault the run cannot reach is "
+                        "reported before the flight")
     p.add_argument("--plot", metavar="FILE.png", default=None, help="plot the flight at the end (needs --log)")
     p.set_defaults(func=cmd_sitl)
 

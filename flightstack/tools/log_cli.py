@@ -29,10 +29,19 @@ def _duration(log: dict[str, Any]) -> float:
     return float(att["t"][-1] - att["t"][0]) if len(att) > 1 else 0.0
 
 
-def _arming(att: Any) -> list[tuple[float, float | None]]:
-    """[(armed at [s], disarmed at [s] or None)] from the attitude stream's armed column."""
+def _arming(att: Any, events: list[tuple[float, str]]) -> list[tuple[float, float | None]]:
+    """[(armed at [s], disarmed at [s] or None)]: from the "armed" / "disarmed ..." events, else (a log without
+    events) from the attitude stream's armed column."""
     import numpy as np
 
+    if any(text == "armed" for _, text in events):
+        spans: list[tuple[float, float | None]] = []
+        for t, text in events:
+            if text == "armed":
+                spans.append((t, None))
+            elif text.startswith("disarmed") and spans and spans[-1][1] is None:
+                spans[-1] = (spans[-1][0], t)
+        return spans
     if not len(att):
         return []
     armed = att["armed"] > 0.5
@@ -65,7 +74,7 @@ def log_summary(path: str | Path) -> dict[str, Any]:
             "t_first_s": float(att["t"][0]) if len(att) else None,
             "rows": {s: len(a) for s, a in log.items()},
             "arming": [{"armed_s": round(a, 3), "disarmed_s": None if d is None else round(d, 3)}
-                       for a, d in _arming(att)],
+                       for a, d in _arming(att, events)],
             "failsafes": [{"t_s": round(t, 3), "text": text} for t, text in events if text.startswith("FAILSAFE")],
             "events": [{"t_s": round(t, 3), "text": text} for t, text in events],
             "config_sources": meta.get("config_sources", []),

@@ -32,7 +32,7 @@ def run_on_hardware(args: Any, cfg: Config) -> int:
 
             mission = GcsMission.from_config(cfg)
         else:
-            mission = load_mission(args.mission)
+            mission = load_mission(args.mission, cfg)
     except MissionError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
