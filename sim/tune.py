@@ -45,6 +45,9 @@ from sim.experiments.cases import POS_AFTER_S, ROLL_AFTER_S, Case, CaseResult
 from sim.experiments.runner import run_case
 
 EXP_MIN = 0.3  # lower bound of alpha and beta in the search (the loader allows (0, 1])
+#: upper bound of beta by default: the finite-time guarantee of (14)/(15) needs beta < 1 (at beta = 1 the reaching
+#: law is linear and the reach-time bound is infinite); `tune(beta_max=1.0)` (`--allow-beta-one`) lifts it
+BETA_MAX = 0.95
 GAIN_FLOOR = 0.02  # a PID gain of 0 (K_D) starts the log-scale search here
 INITIAL_LOG_STEP = math.log(1.5)  # first step of the gains: x1.5 / ÷1.5
 INITIAL_EXP_STEP = 0.15  # first step of the exponents
@@ -64,6 +67,7 @@ DEFAULTS = {
 }
 PARAMS = ("kp1", "kp2", "ki", "kd", "alpha", "beta")
 AXES = {"attitude": ("roll", "pitch"), "position": ("x", "y")}
+OTHER_AXIS = {"attitude": "yaw", "position": "z"}  # not tuned: no step of the objective excites them
 
 
 @dataclass
@@ -165,10 +169,10 @@ def _encode(g: FtsmcGains) -> np.ndarray:
     )
 
 
-def _decode(x: np.ndarray, template: FtsmcGains, loop: str) -> FtsmcGains:
+def _decode(x: np.ndarray, template: FtsmcGains, loop: str, beta_max: float = 1.0) -> FtsmcGains:
     kp1, kp2, ki, kd = (float(math.exp(v)) for v in x[:4])
     alpha = float(min(1.0, max(EXP_MIN, x[4])))
-    beta = float(min(1.0, max(EXP_MIN, x[5])))
+    beta = float(min(beta_max, max(EXP_MIN, x[5])))
     alpha, beta = round(alpha, 4), round(beta, 4)
     band = template.band if (alpha >= 1.0 or template.band > 0.0) else DEFAULT_BAND[loop]
     return FtsmcGains(
@@ -191,6 +195,7 @@ class _Search:
         self.cache: dict[FtsmcGains, Evaluation] = {}
         self.history: list[Evaluation] = []
         self.best = Evaluation(start, math.inf)
+        self.beta_max = 1.0
 
     @property
     def spent(self) -> bool:
@@ -217,8 +222,8 @@ class _Search:
                 y = x.copy()
                 y[i] += sign * steps[i]
                 if i >= 4:
-                    y[i] = min(1.0, max(EXP_MIN, y[i]))
-                g = _decode(y, template, loop)
+                    y[i] = min(1.0 if i == 4 else self.beta_max, max(EXP_MIN, y[i]))
+                g = _decode(y, template, loop, self.beta_max)
                 if g in self.cache:  # seen (or clamped back onto a point seen): costs no evaluation
                     continue
                 e = self.f(g)
@@ -238,8 +243,11 @@ def tune(
     start: FtsmcGains | None = None,
     progress: Callable[[int, int, Evaluation, Evaluation], None] | None = None,
     run: Callable[[Config, Case, int], CaseResult] = run_case,
+    beta_max: float = BETA_MAX,
 ) -> TuneResult:
-    """Compass search of the module docstring; `budget` counts objective evaluations (the start included)."""
+    """Compass search of the module docstring; `budget` counts objective evaluations (the start included).
+    beta_max: the largest beta proposed (the start's beta is lowered to it): BETA_MAX keeps the finite-time
+    guarantee; 1.0 allows the linear reaching law."""
     if loop not in AXES:
         raise ValueError(f"loop {loop!r}: expected 'attitude' or 'position'")
     if budget < 1:
@@ -247,8 +255,13 @@ def tune(
     target = DEFAULTS[loop]["target_settling_s"] if target_settling_s is None else float(target_settling_s)
     max_os = DEFAULTS[loop]["max_overshoot_pct"] if max_overshoot_pct is None else float(max_overshoot_pct)
     rng = np.random.default_rng(seed)
+    if not EXP_MIN <= beta_max <= 1.0:
+        raise ValueError(f"beta_max = {beta_max}: expected {EXP_MIN}..1")
     g0 = start or starting_gains(base, loop)
+    if g0.beta > beta_max:
+        g0 = dataclasses.replace(g0, beta=beta_max)
     search = _Search(lambda g: evaluate(base, loop, g, target, max_os, seed, run), budget, g0, progress)
+    search.beta_max = beta_max
     search.best = start_eval = search.f(g0)
     x = _encode(g0)
     steps = np.array([INITIAL_LOG_STEP] * 4 + [INITIAL_EXP_STEP] * 2)
@@ -277,7 +290,10 @@ def overlay_yaml(result: TuneResult, command: str = "flightstack tune") -> str:
     start, best = result.start.objective, result.best.objective
     head = [
         f"# Finite-time gains of the {result.loop} loop tuned in SITL by `{command}` (sim/tune.py).",
-        f"# Start: the Table 2 PID gains renamed by (25), alpha = beta = 1; objective {start:.4f}.",
+        f"# Start: the Table 2 PID gains renamed by (25), alpha = 1, beta = {result.start.gains.beta:g}; objective "
+        + f"{start:.4f}.",
+        f"# Axes tuned: {' and '.join(AXES[result.loop])} (the objective flies steps on these only; "
+        + f"{OTHER_AXIS[result.loop]} keeps the gains of the configuration).",
         f"# Best after {len(result.history)} evaluations: objective {best:.4f}; target settling "
         + f"{result.target_settling_s:g} s, max overshoot {result.max_overshoot_pct:g} %.",
         "# Use as an overlay: --config config/quad.yaml --config this.yaml",
@@ -325,12 +341,20 @@ def run_tune(args: Any, base: Config) -> int:
             flush=True,
         )
 
+    beta_max = 1.0 if getattr(args, "allow_beta_one", False) else BETA_MAX
     result = tune(
-        base, args.loop, args.target_settling, args.max_overshoot, args.budget, args.seed, progress=progress
+        base, args.loop, args.target_settling, args.max_overshoot, args.budget, args.seed, progress=progress,
+        beta_max=beta_max,
     )
     if tty:
         print(file=sys.stderr)
-    print(format_result(result))
+    # The table goes to stderr, so that `flightstack tune ... > overlay.yaml` writes valid YAML.
+    print(format_result(result), file=sys.stderr)
+    print(f"axes tuned: {', '.join(AXES[args.loop])}; {OTHER_AXIS[args.loop]} keeps the configuration's gains",
+          file=sys.stderr)
+    if result.best.gains.beta >= 1.0:
+        print("warning: the proposed beta = 1 gives no finite-time guarantee (the reach-time bound (15) is "
+              "unbounded); asked for with --allow-beta-one", file=sys.stderr)
     text = overlay_yaml(
         result, f"flightstack tune --loop {args.loop} --budget {args.budget} --seed {args.seed}"
     )
@@ -340,7 +364,8 @@ def run_tune(args: Any, base: Config) -> int:
         load_config(
             paths + [str(out)]
         )  # the overlay loads on top of the tuned configuration (as check-config)
-        print(f"overlay written to {out} (check: flightstack check-config {' '.join(paths)} {out})")
+        print(f"overlay written to {out} (check: flightstack check-config {' '.join(paths)} {out})",
+              file=sys.stderr)
     else:
         with tempfile.TemporaryDirectory() as d:
             p = Path(d) / "tuned.yaml"

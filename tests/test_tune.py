@@ -105,4 +105,29 @@ def test_tune_command_writes_a_valid_overlay(tmp_path, capsys):
     doc = yaml.safe_load(out.read_text())
     assert set(doc["control"]["position"]["ftsmc"]) == {"x", "y"}
     load_config([QUAD, out])
-    assert "objective" in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert "objective" in captured.err  # the table on stderr: stdout is only ever the overlay
+
+
+def test_tune_keeps_the_finite_time_guarantee_unless_asked():
+    # beta < 1 is what makes (15) a finite bound: the search never proposes beta = 1 by default, even from the
+    # renamed PID (beta = 1) and with an objective that rewards beta = 1 (fake_run: overshoot 3 (1 - beta) %)
+    base = load_config([QUAD])
+    r = tune.tune(base, "attitude", budget=25, seed=4, run=fake_run)
+    assert max(e.gains.beta for e in r.history) <= tune.BETA_MAX < 1.0
+    allowed = tune.tune(base, "attitude", budget=25, seed=4, run=fake_run, beta_max=1.0)
+    assert allowed.start.gains.beta == 1.0
+
+
+def test_tune_without_out_prints_only_the_overlay_on_stdout(tmp_path, capsys, monkeypatch):
+    parser = argparse.ArgumentParser(prog="flightstack")
+    experiment_cli.register(parser.add_subparsers(dest="command"))
+    monkeypatch.setattr(tune, "run_case", fake_run)
+    monkeypatch.setattr(tune.tune, "__defaults__", tune.tune.__defaults__[:-2] + (fake_run, tune.BETA_MAX))
+    args = parser.parse_args(["tune", "--loop", "attitude", "--budget", "3", "--config", str(QUAD)])
+    assert run_command(args) == 0
+    captured = capsys.readouterr()
+    doc = yaml.safe_load(captured.out)  # `tune > overlay.yaml` is valid YAML
+    assert set(doc["control"]["attitude"]["ftsmc"]) == {"roll", "pitch"}
+    assert "objective" in captured.err and "yaw keeps the configuration's gains" in captured.err
+    assert "# Axes tuned: roll and pitch" in captured.out

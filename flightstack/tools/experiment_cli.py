@@ -8,8 +8,10 @@ Both need the simulated world, so `sim` is imported inside the command functions
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
+from pathlib import Path
 from typing import Any
 
 from flightstack.config import Config
@@ -56,7 +58,7 @@ def register(subparsers: Any) -> None:
 
     p = subparsers.add_parser(
         "tune",
-        help="search the finite-time gains of one loop by SITL simulation, write a YAML overlay",
+        help="search the finite-time gains of one loop (roll+pitch or x+y) by SITL simulation, write a YAML overlay",
         description="Start from the Table 2 PID gains renamed by (25) and run a seeded compass search on "
         "|settling - target| + overshoot, high-CoM and wind penalties (sim/tune.py).",
     )
@@ -92,6 +94,9 @@ def _tune_arguments(p: argparse.ArgumentParser) -> None:
         help="objective evaluations, 2 SITL flights each (default 30)",
     )
     p.add_argument("--seed", type=int, default=1, help="seed of the search and of the simulated world")
+    p.add_argument("--allow-beta-one", action="store_true",
+                   help="let the search propose beta = 1 (a linear reaching law: no finite-time guarantee); by "
+                        "default beta <= 0.95")
 
 
 def cmd_experiment(args: argparse.Namespace, base: Config) -> int:
@@ -111,6 +116,9 @@ def cmd_experiment(args: argparse.Namespace, base: Config) -> int:
         return 2
     if args.seeds < 1:
         print("error: --seeds must be >= 1", file=sys.stderr)
+        return 2
+    if args.jobs is not None and args.jobs < 1:
+        print(f"error: --jobs: expected >= 1, found {args.jobs}", file=sys.stderr)
         return 2
     p = base.sim.plant
     if not any((p.com_roll_z, p.com_roll_y, p.com_pitch_z, p.com_pitch_x)):
@@ -152,5 +160,12 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
 
     if args.budget < 1:
         print("error: --budget must be >= 1", file=sys.stderr)
+        return 2
+    for name, value in (("--target-settling", args.target_settling), ("--max-overshoot", args.max_overshoot)):
+        if value is not None and not (math.isfinite(value) and value > 0.0):
+            print(f"error: {name}: expected a number > 0, found {value:g}", file=sys.stderr)
+            return 2
+    if args.out and Path(args.out).is_dir():
+        print(f"error: --out {args.out}: expected a file, found a directory", file=sys.stderr)
         return 2
     return run_tune(args, cfg)
