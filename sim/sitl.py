@@ -789,6 +789,12 @@ def _command_line_problems(args: Any, cfg: Config) -> tuple[int, list[str]]:
             problems.append(f"--mavlink: expected {reason}, found {url!r}")
     if args.log and Path(args.log).exists() and not Path(args.log).is_dir():
         problems.append(f"--log: expected a directory, found a file: {args.log}")
+    for opt, value in (("--json", args.json), ("--tlog", args.tlog), ("--plot", getattr(args, "plot", None))):
+        if value and not Path(value).parent.is_dir():  # refused now, not after the flight
+            problems.append(f"{opt}: expected a file in an existing directory, found {value} "
+                            f"({Path(value).parent} does not exist)")
+        elif value and Path(value).is_dir():
+            problems.append(f"{opt}: expected a file, found a directory: {value}")
     return port, problems
 
 
