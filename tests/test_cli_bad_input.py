@@ -57,6 +57,7 @@ BAD = [
     ("sitl --lockstep --log {NOTALOG}", "--log"),
     ("sitl --lockstep --config {DUP}", "duplicate key"),
     ("run --mission {BAD_MISSION}", "key 'speed'"),
+    ("run --log-max-mb 0", "--log-max-mb"),
     ("bench nothing", "invalid choice"),
     ("bench control --seconds -5", "--seconds"),
     ("experiment nope", "unknown scenario"),

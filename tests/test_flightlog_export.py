@@ -220,3 +220,49 @@ def test_run_logs_by_default_and_the_directory_comes_from_systemd(monkeypatch, t
     monkeypatch.setenv("XDG_STATE_HOME", str(tmp_path))
     d = default_log_dir()
     assert d in (Path("/var/log/flightstack"), tmp_path / "flightstack" / "logs")
+
+
+def test_armed_logger_on_a_real_vehicle_writes_one_log_with_its_events(tmp_path: Path) -> None:
+    # `flightstack run`'s logger (flightstack/tools/run.py wires it the same way: on_tick after every tick, the
+    # vehicle's EventLog as the event source) on the unmodified Vehicle flying the hover mission in lockstep SITL
+    from flightstack.io.flightlog import run_metadata
+    from flightstack.setpoints.missions import builtin_mission
+    from sim.sitl import Sitl
+
+    cfg = load_config([default_config_path()])
+    sitl = Sitl(cfg, builtin_mission("hover"), seed=2)
+    logger = ArmedLogger(tmp_path, cfg.n_motors, sitl.stack.event, run_metadata(cfg, mission="hover"),
+                         say=sitl.stack.event)
+    sitl.hooks.append(lambda task: logger.on_tick(sitl.stack.snapshot, task))
+    summary = sitl.run()
+    logger.close()
+    assert summary["ok"]
+    assert len(logger.logs) == 1 and logger.logs[0].name.startswith("flight-0001-")
+    log = load_log(logger.logs[0])
+    att = log["attitude"]
+    assert att["armed"][0] == 1.0  # from the arming tick ...
+    texts = [text for _, text in load_events(logger.logs[0])]
+    assert "armed" in texts and any(t.startswith("disarmed") for t in texts)
+    assert any(t.startswith("gyro bias calibrated") for t in texts)  # ... with the events since start
+    # the ULog of it loads
+    out = tmp_path / "f.ulg"
+    assert main(["log", "export", str(logger.logs[0]), "--ulog", "--out", str(out)]) == 0
+    assert len(pyulog.ULog(str(out)).get_dataset("attitude").data["timestamp"]) == len(att)
+
+
+def test_run_creates_its_logs_directory_before_touching_the_bus(tmp_path: Path, monkeypatch, capsys) -> None:
+    import drivers.bus
+    from drivers.bus import BusUnavailableError
+
+    def no_bus(n: int):
+        raise BusUnavailableError("/dev/i2c-1 does not exist")
+
+    monkeypatch.setattr(drivers.bus, "open_smbus", no_bus)
+    monkeypatch.setenv("LOGS_DIRECTORY", str(tmp_path / "logs"))
+    assert main(["run", "--config", str(default_config_path())]) == 1
+    assert "/dev/i2c-1 does not exist" in capsys.readouterr().err
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    assert main(["run", "--config", str(default_config_path()), "--log", str(blocked / "logs")]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: logs directory") and "--no-log" in err

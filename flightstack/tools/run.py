@@ -36,6 +36,22 @@ def run_on_hardware(args: Any, cfg: Config) -> int:
     except MissionError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    from flightstack.io.flightlog import run_metadata
+    from flightstack.io.logdir import ArmedLogger, default_log_dir, unique_base
+
+    if not args.log_max_mb > 0.0:
+        print(f"error: --log-max-mb: expected a size > 0 MB, found {args.log_max_mb:g}", file=sys.stderr)
+        return 2
+    log_dir = None if args.no_log else Path(args.log) if args.log else default_log_dir()
+    logger = None
+    if log_dir is not None:  # before the chips are touched: a directory that cannot be written stops nothing
+        try:
+            logger = ArmedLogger(log_dir, cfg.n_motors, None, run_metadata(cfg, mission=args.mission),
+                                 max_total_bytes=int(args.log_max_mb * 1024**2))
+        except OSError as exc:
+            print(f"error: logs directory {log_dir}: {exc.strerror or exc} (--log DIR elsewhere, or --no-log)",
+                  file=sys.stderr)
+            return 1
     try:
         bus = open_smbus(cfg.imu.bus)
     except BusUnavailableError as exc:
@@ -45,20 +61,6 @@ def run_on_hardware(args: Any, cfg: Config) -> int:
     from flightstack.mavlink.endpoint import attach_endpoint
     from flightstack.mavlink.signing import KeyFileError
 
-    from flightstack.io.flightlog import run_metadata
-    from flightstack.io.logdir import ArmedLogger, default_log_dir, unique_base
-
-    log_dir = None if args.no_log else Path(args.log) if args.log else default_log_dir()
-    logger = None
-    if log_dir is not None:  # before the chips are touched: a directory that cannot be written stops nothing
-        try:
-            logger = ArmedLogger(log_dir, cfg.n_motors, None, run_metadata(cfg, mission=args.mission),
-                                 max_total_bytes=int(args.log_max_mb * 1024**2))
-        except OSError as exc:
-            bus.close()
-            print(f"error: logs directory {log_dir}: {exc.strerror or exc} (--log DIR elsewhere, or --no-log)",
-                  file=sys.stderr)
-            return 1
     tlog = args.tlog or (f"{unique_base(log_dir, 'mavlink')}.tlog" if log_dir is not None else None)
     try:  # nothing is written to the chips before stack.start(): only the bus needs closing on a failure here
         stack = build_vehicle(cfg, bus, clock, mission, auto_arm=args.auto_arm)
