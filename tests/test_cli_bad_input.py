@@ -51,6 +51,8 @@ BAD = [
     ("sitl --lockstep --fault bogus@1", "KIND@T"),
     ("sitl --lockstep --fault mocap-loss@-1", "T >= 0"),
     ("sitl --lockstep --plot x.png", "--plot needs --log"),
+    ("sitl --lockstep --log {DIR} --plot x.jpg", "expected a .png, .pdf or .svg"),
+    ("plot {NOTALOG} --out x.gif", "expected a .png, .pdf or .svg"),
     ("sitl --lockstep --duration -1", "--duration"),
     ("sitl --lockstep --seed x", "--seed"),
     ("sitl --lockstep --json {MISSING}.json", "--json"),

@@ -131,3 +131,78 @@ def test_plot_command(tmp_path: Path, cfg, capsys) -> None:
     assert (tmp_path / "p.png").read_bytes()[:4] == b"\x89PNG"
     t_att, _ = reach_times(cfg, load_log(tmp_path / "run"))
     assert f"roll {t_att:.2f} s" in capsys.readouterr().out
+
+
+def _legend_labels(ax) -> list[str]:
+    leg = ax.get_legend()
+    return [] if leg is None else [t.get_text() for t in leg.get_texts()]
+
+
+def test_report_figure_legends_beside_the_data_with_every_shading_and_marker(tmp_path: Path, cfg) -> None:
+    """Legends never cover data (each sits outside its panel), the disarmed shading and the settling band are in
+    the legends, the settling time of the step is marked, and the lateness panel draws what was measured."""
+    write_synthetic_log(tmp_path / "run", cfg)
+    log = load_log(tmp_path / "run")
+    fig = build_figure(log, reach_time_s=1.3, reach_time_position_s=0.9)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    panels = [ax for ax in fig.axes if ax.get_legend() is not None]
+    assert len(panels) == 8
+    for ax in panels:
+        box, leg = ax.get_window_extent(renderer), ax.get_legend().get_window_extent(renderer)
+        assert leg.x0 >= box.x1 - 1.0, ax.get_title()  # to the right of its panel
+        assert "disarmed" in _legend_labels(ax)
+    pos_labels = _legend_labels(fig.axes[0])
+    assert "±2 % band" in pos_labels
+    settled = [label for label in pos_labels if label.startswith("settled (")]
+    assert len(settled) == 1
+    from flightstack.tools.metrics import settling_time
+
+    pos = log["position"]
+    after = pos["t"] >= STEP_T
+    expected = settling_time(pos["t"][after], pos["x"][after], 1.0, 0.02, 0.0)
+    assert settled[0] == f"settled ({expected:.2f} s after the step)"
+    assert "roll (estimate)" in _legend_labels(fig.axes[1])
+    assert any(line.get_label() == "attitude" for line in fig.axes[6].get_lines())  # lateness measured: drawn
+
+
+def test_truth_is_drawn_beside_the_estimate_and_lockstep_lateness_is_not_a_flat_zero(tmp_path: Path, cfg) -> None:
+    """A SITL log with truth columns and no measured lateness (lockstep)."""
+    from numpy.lib import recfunctions as rfn
+
+    write_synthetic_log(tmp_path / "run", cfg)
+    log = load_log(tmp_path / "run")
+    att = rfn.append_fields(log["attitude"], "true_roll", log["attitude"]["roll"] + 0.01, usemask=False)
+    att["lateness_us"] = 0.0
+    pos = log["position"].copy()
+    pos["lateness_us"] = 0.0
+    fig = build_figure({"attitude": att, "position": pos})
+    labels = _legend_labels(fig.axes[1])
+    assert "roll (estimate)" in labels and "roll (truth, SITL)" in labels
+    lateness = fig.axes[6]
+    assert lateness.get_lines() == []
+    assert any("not measured" in t.get_text() for t in lateness.texts)
+
+
+@pytest.mark.parametrize("suffix, magic", [(".pdf", b"%PDF"), (".svg", b"<?xml")])
+def test_vector_output_by_extension(tmp_path: Path, cfg, suffix: str, magic: bytes) -> None:
+    write_synthetic_log(tmp_path / "run", cfg)
+    out = plot_log(load_log(tmp_path / "run"), tmp_path / f"run{suffix}")
+    assert out.read_bytes()[:len(magic)] == magic
+
+
+def test_png_is_print_sized_and_a_bad_extension_is_refused(tmp_path: Path, cfg, capsys) -> None:
+    import struct
+
+    from flightstack.tools.plot import DEFAULT_DPI, FIGSIZE_IN
+
+    write_synthetic_log(tmp_path / "run", cfg)
+    out = plot_log(load_log(tmp_path / "run"), tmp_path / "run.png")
+    width, height = struct.unpack(">II", out.read_bytes()[16:24])  # the PNG IHDR
+    assert (width, height) == (int(FIGSIZE_IN[0] * DEFAULT_DPI), int(FIGSIZE_IN[1] * DEFAULT_DPI))
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["plot", str(tmp_path / "run.json"), "--out", str(tmp_path / "p.jpg")])
+    assert args.func(args) == 2
+    assert "expected a .png, .pdf or .svg" in capsys.readouterr().err
+    assert not (tmp_path / "p.jpg").exists()

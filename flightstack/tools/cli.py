@@ -124,6 +124,14 @@ def cmd_sitl(args: argparse.Namespace, cfg: Config) -> int:
 
     from sim.sitl import run_sitl
 
+    if getattr(args, "plot", None):  # refused before the flight, not after it
+        from flightstack.tools.plot import PlotError, output_format
+
+        try:
+            output_format(args.plot)
+        except PlotError as exc:
+            print(f"error: --plot {exc}", file=sys.stderr)
+            return EXIT_CONFIG
     outcome = run_sitl(args, cfg)
     if getattr(args, "plot", None) and outcome.log_path is not None and outcome.error is None:
         from flightstack.io.flightlog import load_log
@@ -244,7 +252,8 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
                         "flight log; the loops start after the ~2.3 s gyro calibration), repeatable; kinds: "
                         f"{', '.join(FAULT_KINDS)} (sim/world/faults.py). A fault the run cannot reach is "
                         "reported before the flight")
-    p.add_argument("--plot", metavar="FILE.png", default=None, help="plot the flight at the end (needs --log)")
+    p.add_argument("--plot", metavar="FILE", default=None,
+                   help="plot the flight at the end (needs --log; .png, or vector .pdf / .svg)")
     p.set_defaults(func=cmd_sitl)
 
 
