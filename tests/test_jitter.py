@@ -23,13 +23,13 @@ def cfg():
     return load_config([str(QUAD)])
 
 
-def _check_loop(loop: dict, expected_deadlines: int) -> None:
+def _check_loop(loop: dict, expected_deadlines: int, windows: int = 1) -> None:
     lat = loop["lateness_us"]
     assert 0.0 <= lat["p50_us"] <= lat["p99_us"] <= lat["p999_us"] <= lat["max_us"]
     assert lat["n"] == loop["ticks"] >= 1
     # every deadline of the window was either served or skipped (absolute deadlines: no drift, none lost)
     assert loop["ticks"] + loop["skipped_deadlines"] == loop["deadlines"]
-    assert abs(loop["deadlines"] - expected_deadlines) <= 1
+    assert abs(loop["deadlines"] - expected_deadlines) <= windows  # one deadline either way per window
 
 
 def test_percentiles_are_exact_nearest_rank():
@@ -47,8 +47,10 @@ def test_bench_jitter_report_is_consistent_and_restores_the_process(cfg):
     r = bench_jitter(cfg, seconds=seconds)
     # 200 Hz for seconds/2 each: 50 deadlines per loop, about seconds * 200 in total
     per_loop = round(seconds / 2 * cfg.loops.attitude_hz)
-    _check_loop(r["bare"], per_loop)
-    _check_loop(r["stack"], per_loop)
+    # the loops alternate (bare, stack, bare, stack): both see the same machine, not one half each
+    assert r["windows_per_loop"] >= 2
+    _check_loop(r["bare"], per_loop, r["windows_per_loop"])
+    _check_loop(r["stack"], per_loop, r["windows_per_loop"])
     comp = r["stack"]["compute_us"]
     assert 0.0 < comp["p50_us"] <= comp["p99_us"] <= comp["max_us"]  # the tick does real work
     assert comp["n"] == r["stack"]["ticks"]
@@ -72,4 +74,17 @@ def test_bench_jitter_reports_the_fallback_when_fifo_is_refused(cfg):
     assert r["policy"] != "SCHED_FIFO" and r["fifo_requested"] == 80
     assert any("EPERM" in w and "LimitRTPRIO=" in w for w in r["realtime_warnings"])
     assert "refused" in r["realtime"]
-    _check_loop(r["stack"], round(0.1 * cfg.loops.attitude_hz))
+    _check_loop(r["stack"], round(0.1 * cfg.loops.attitude_hz), r["windows_per_loop"])
+
+
+def test_bench_jitter_interleaves_the_two_loops(cfg, monkeypatch):
+    # the order of the windows is bare, stack, bare, stack, ...: recorded from the calls themselves
+    import flightstack.tools.jitter as jitter
+
+    calls = []
+    real_bare, real_stack = jitter.bare_loop, jitter.stack_loop
+    monkeypatch.setattr(jitter, "bare_loop", lambda *a, **k: calls.append("bare") or real_bare(*a, **k))
+    monkeypatch.setattr(jitter, "stack_loop", lambda *a, **k: calls.append("stack") or real_stack(*a, **k))
+    r = bench_jitter(cfg, seconds=0.4, lock_memory=False, freeze_gc=False, sched_fifo_priority=None)
+    assert calls == ["bare", "stack"] * r["windows_per_loop"] and len(calls) >= 4
+    assert r["bare"]["lateness_us"]["n"] == r["bare"]["ticks"]  # the windows' samples merged

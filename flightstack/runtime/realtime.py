@@ -386,10 +386,11 @@ def percentiles_us(samples_ns: list[int]) -> dict[str, float]:
 
 
 def deadline_loop(clock: RealClock, rate_hz: float, seconds: float,
-                  work: Callable[[int], None] | None = None) -> dict[str, Any]:
+                  work: Callable[[int], None] | None = None, record: list[int] | None = None) -> dict[str, Any]:
     """Absolute-deadline loop for `seconds`: wait for deadline k (RealClock.wait_until), then run work(now_ns)
     (nothing for the bare loop). Records every wake-up's lateness and the time work took; skips deadlines that
-    are already past when a tick ends, as the scheduler does."""
+    are already past when a tick ends, as the scheduler does. record: the lateness samples [ns] are appended to
+    it (after the loop), so that windows can be merged."""
     task = Task("loop", rate_hz, _noop)  # only for its exact deadline arithmetic (Fraction period)
     task.arm(clock.now_ns() + task.period_ns)
     end = task.start_ns + int(seconds * 1e9)
@@ -418,6 +419,8 @@ def deadline_loop(clock: RealClock, rate_hz: float, seconds: float,
             while deadline(k) < after:
                 k += 1
                 skipped += 1
+    if record is not None:
+        record.extend(lateness[:i])
     out: dict[str, Any] = {"ticks": i, "skipped_deadlines": skipped, "deadlines": i + skipped,
                            "overruns": overruns, "lateness_us": percentiles_us(lateness[:i])}
     if work is not None:

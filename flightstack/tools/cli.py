@@ -105,12 +105,14 @@ def cmd_bench(args: argparse.Namespace, cfg: Config) -> int:
     if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0.0):
         print(f"error: --seconds: expected a run length > 0 s, found {args.seconds:g}", file=sys.stderr)
         return EXIT_CONFIG
+    from flightstack.tools.report_table import as_json, checks, format_table
+
     result = bench.run(args.what, args, cfg)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(as_json(args.what, result), indent=2))
     else:
-        for key, value in result.items():
-            print(f"{key}: {value}")
+        notes = [str(result[k]) for k in ("method", "note") if result.get(k)]
+        print(format_table(checks(args.what, result), notes))
     return 0
 
 
@@ -220,7 +222,8 @@ def _add_gains(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks: control, plant, or the whole stack (default)")
+    p = sub.add_parser("bench", help="benchmarks: control, plant, jitter or the whole stack (default); a table of each "
+                                     "figure with its target and pass/miss (--json: JSON with the checks)")
     p.add_argument("what", nargs="?", default="stack", choices=("stack", "control", "plant", "jitter"))
     add_config_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
