@@ -143,3 +143,12 @@ def test_selftest_json_prints_json_even_without_a_bus(capsys) -> None:
     out = capsys.readouterr().out
     assert code == 1  # no /dev/i2c-1 on the test machine
     assert json.loads(out)["verdict"] == "FAIL"
+
+
+def test_check_config_names_the_overlay_that_broke_a_rule_across_keys(tmp_path: Path, capsys) -> None:
+    # alpha < 1 needs a band B > 0 (4a): quad.yaml sets the band, the overlay the alpha (and a band of 0)
+    overlay = tmp_path / "overlay.yaml"
+    overlay.write_text("control:\n  attitude:\n    ftsmc:\n      roll:\n        alpha: 0.5\n        band: 0\n")
+    assert main(["check-config", QUAD, str(overlay)]) == 2
+    err = capsys.readouterr().err
+    assert f"{overlay}: control.attitude.ftsmc.roll:" in err and "quad.yaml:" not in err

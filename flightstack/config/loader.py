@@ -79,7 +79,9 @@ class _Builder:
         try:
             return cls(**values)
         except (TypeError, ValueError) as exc:
-            self.problem(path or "<top>", "a consistent set of values", str(exc))
+            # a rule across the keys of this mapping: name the last file that set any of them (an overlay)
+            self.problem(path or "<top>", "a consistent set of values", str(exc),
+                         involves=[join(path, key_text(k)) for k in data])
             return None
 
     def _unknown_key(self, path: str, key: Any, known: list[str]) -> None:
