@@ -266,3 +266,16 @@ def test_run_creates_its_logs_directory_before_touching_the_bus(tmp_path: Path, 
     assert main(["run", "--config", str(default_config_path()), "--log", str(blocked / "logs")]) == 1
     err = capsys.readouterr().err
     assert err.startswith("error: logs directory") and "--no-log" in err
+
+
+def test_px4_attitude_is_the_frd_body_in_ned() -> None:
+    # NWU/FLU -> NED/FRD is a rotation by pi about x on both sides: roll unchanged, pitch and yaw change sign
+    from flightstack.io.ulog import _quaternion_ned
+
+    roll, pitch, yaw = np.array([0.3]), np.array([-0.2]), np.array([0.25])
+    w, x, y, z = _quaternion_ned(roll, pitch, yaw)[0]
+    r = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    p = math.asin(2 * (w * y - z * x))
+    ya = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    assert (r, p, ya) == pytest.approx((0.3, 0.2, -0.25))
+    assert w * w + x * x + y * y + z * z == pytest.approx(1.0)

@@ -147,20 +147,22 @@ class ArmedLogger:
         self.linger_s = float(linger_s)
         self.say = say if say is not None else (lambda text: None)
         self.writer: FlightLogWriter | None = None
+        self._row: Any = None  # the open writer's on_tick (bound once: the per-tick path is one call)
         self.logs: list[Path] = []  # every log this logger wrote, oldest first
         self._events_seen = 0
         self._disarmed_at: float | None = None
         self._rotate()
 
     def on_tick(self, snap: Any, task: Any) -> None:
-        w = self.writer
-        if w is None:
+        row = self._row
+        if row is None:
             if not snap.armed:
                 return
-            w = self._open()
-        w.on_tick(snap, task)
+            row = self._open().on_tick
+        row(snap, task)
         if snap.armed:
-            self._disarmed_at = None
+            if self._disarmed_at is not None:
+                self._disarmed_at = None
         elif self._disarmed_at is None:
             self._disarmed_at = snap.t_s
         elif snap.t_s - self._disarmed_at >= self.linger_s:
@@ -171,12 +173,13 @@ class ArmedLogger:
         meta = dict(self.metadata, start_utc=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
         self.writer = FlightLogWriter(base, self.n_motors, metadata=meta, events=self.events,
                                       events_seen=self._events_seen, exclusive=True).open()
+        self._row = self.writer.on_tick
         self.logs.append(base)
         return self.writer
 
     def close(self) -> None:
         """Close the open log (if any) and rotate the directory (idempotent)."""
-        w, self.writer = self.writer, None
+        w, self.writer, self._row = self.writer, None, None
         self._disarmed_at = None
         if w is None:
             return
