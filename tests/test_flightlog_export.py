@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flightstack.config import config_to_dict, default_config_path, load_config
+from flightstack.config import default_config_path, load_config
 from flightstack.config.params_table import build_table, get_path
 from flightstack.io.flightlog import FlightLogWriter, load_events, load_log, read_header
 from flightstack.io.logdir import ArmedLogger, list_logs, next_flight_base, rotate, unique_base
