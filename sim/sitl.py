@@ -323,7 +323,9 @@ class Sitl:
         """Before the loops: say which faults can never fire (scheduled at or after the end of the run) and which
         start with the loops (scheduled before them, on the stack clock); the summary lists the first kind."""
         origin = t0 if self.fault_clock == "loops" else 0.0
-        for f in self.faults.pending:
+        for f in list(getattr(self.faults, "pending", None) or ()):
+            if not isinstance(f, Fault):  # an injector of a test's own (hostile traffic) schedules what it likes
+                continue
             t = origin + f.t_s
             spec = f"{f.kind}@{f.t_s:g}"
             if t >= t_end:
