@@ -765,7 +765,7 @@ def run_sitl(args: Any, cfg: Config) -> SitlOutcome:
     if args.log:
         held = "" if sitl.recorder.max_rows is None else f" (the last {sitl.recorder.max_rows} ticks of each loop)"
         log_path = sitl.flight_log.base
-        print(f"flight log: {log_path}.json (+ .attitude.bin, .position.bin); "
+        print(f"flight log: {log_path}.json (+ .attitude.bin, .position.bin, .events.jsonl); "
               f"truth{held}: {sitl.save_recording(args.log)}")
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=2))

@@ -120,9 +120,13 @@ def test_log_info_and_list(failsafe_flight: Path, capsys) -> None:
     assert len(info["arming"]) == 1 and info["arming"][0]["disarmed_s"] is not None
     assert [f["text"].split(":")[0] for f in info["failsafes"]] == ["FAILSAFE mocap gap", "FAILSAFE mocap lost"]
     assert info["seed"] == 3 and info["mission"] == "hover" and info["duration_s"] > 5.0
+    assert info["parameters"]["ATT_R_KP1"] == read_header(failsafe_flight)["meta"]["config"]["control"][
+        "attitude"]["ftsmc"]["roll"]["kp1"]
     assert main(["log", "info", str(failsafe_flight)]) == 0
     text = capsys.readouterr().out
-    assert "failsafes: 2" in text and "armed at" in text
+    assert "failsafes: 2" in text and "armed at" in text and f"parameters: {len(info['parameters'])}" in text
+    assert main(["log", "info", str(failsafe_flight), "--params"]) == 0
+    assert "ATT_R_KP1" in capsys.readouterr().out
     assert main(["log", "list", str(failsafe_flight.parent)]) == 0
     text = capsys.readouterr().out
     assert failsafe_flight.name in text and "yes" in text

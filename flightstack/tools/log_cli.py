@@ -3,7 +3,7 @@
 - ``log list [DIR]``: the logs of a directory (default: the logs directory `flightstack run` writes), oldest
   first, with start, duration, size and whether a failsafe acted.
 - ``log info LOG``: duration, arming times, failsafes, events, the configuration sources and controllers, the
-  rows of each stream. ``--json`` for a script.
+  rows of each stream, the parameters flown (MAVLink names; ``--params`` lists them). ``--json`` for a script.
 - ``log export LOG --ulog [--out FILE]``: PX4 ULog (pyulog, PlotJuggler, Flight Review; flightstack/io/ulog.py).
   ``log export LOG --csv [--out DIR]``: one CSV per stream (header row ``name [unit]``) and the events.
 
@@ -59,6 +59,20 @@ def _arming(att: Any, events: list[tuple[float, str]]) -> list[tuple[float, floa
     return out
 
 
+def _parameters(config: Any) -> dict[str, float]:
+    """The MAVLink parameter table's values of the logged configuration ({} if the log has none)."""
+    if not isinstance(config, dict):
+        return {}
+    from flightstack.config.params_table import build_table, get_path
+
+    out = {}
+    for spec in build_table(config):
+        value = spec.encode(get_path(config, spec.path))
+        if math.isfinite(value):
+            out[spec.name] = value
+    return out
+
+
 def log_summary(path: str | Path) -> dict[str, Any]:
     """What `log info` shows, as plain data (JSON-serialisable)."""
     from flightstack.io.flightlog import base_path, load_events, load_log, read_header
@@ -77,6 +91,7 @@ def log_summary(path: str | Path) -> dict[str, Any]:
                        for a, d in _arming(att, events)],
             "failsafes": [{"t_s": round(t, 3), "text": text} for t, text in events if text.startswith("FAILSAFE")],
             "events": [{"t_s": round(t, 3), "text": text} for t, text in events],
+            "parameters": _parameters(meta.get("config")),
             "config_sources": meta.get("config_sources", []),
             "controllers": {"attitude": meta.get("attitude_controller"),
                             "position": meta.get("position_controller")},
@@ -134,6 +149,13 @@ def cmd_log_info(args: argparse.Namespace) -> int:
     print(f"events: {len(s['events'])}")
     for e in s["events"]:
         print(f"  [{e['t_s']:8.3f}] {e['text']}")
+    params = s["parameters"]
+    if args.params:
+        print(f"parameters ({len(params)}, MAVLink names):")
+        for name, value in params.items():
+            print(f"  {name:<16} {value:g}")
+    else:
+        print(f"parameters: {len(params)} (the configuration flown; --params lists them)")
     return 0
 
 
@@ -189,6 +211,7 @@ def register(sub: Any) -> None:
     g = lsub.add_parser("info", help="duration, arming, failsafes, events, configuration of one log")
     g.add_argument("log", metavar="LOG", help="the log's base path or its .json header")
     g.add_argument("--json", action="store_true", help="print JSON")
+    g.add_argument("--params", action="store_true", help="list every parameter (MAVLink name and value)")
     g.set_defaults(func=cmd_log_info)
     g = lsub.add_parser("export", help="convert a log: --ulog (PX4 ULog) or --csv")
     g.add_argument("log", metavar="LOG", help="the log's base path or its .json header")
