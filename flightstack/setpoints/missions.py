@@ -9,7 +9,10 @@ and an arming request. Built-in missions: demo, hover, step, circle; or a YAML f
       - land: {speed_mps: 0.4}
 
 The vehicle must be ready (pose fresh, IMU and estimator up) before the mission arms it; a mission ends with the
-vehicle landed and disarmed.
+vehicle landed and disarmed. The phase kinds and their arguments: `PHASE_DOC` (takeoff, hold, goto, step, circle,
+land, attitude, roll-sine; the README's "Mission files" table). `load_mission` reports every problem of a file at
+once (file, phase, key) and, given the configuration, refuses a mission that leaves the geofence or asks more
+acceleration than the position loop may give (`mission_limit_problems`), before anything flies.
 """
 
 from __future__ import annotations
