@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 import yaml
@@ -68,3 +69,49 @@ def test_mission_file_errors_name_the_file_and_phase(tmp_path):
         load_mission(str(p))
     with pytest.raises(MissionError, match="unknown mission"):
         load_mission("nonsense")
+
+
+def test_a_mission_file_reports_every_problem_at_once_with_file_phase_and_key(tmp_path):
+    from flightstack.setpoints.missions import MissionError, load_mission
+
+    p = tmp_path / "m.yaml"
+    p.write_text("mission:\n  - takeoff: {altitude_m: 1.0}\n  - goto: {position_m: [1, 0, 1], speed: 3}\n"
+                 "  - hold: {}\n  - circle: {radius_m: abc}\n  - fly: {}\n")
+    with pytest.raises(MissionError) as exc:
+        load_mission(str(p))
+    problems = exc.value.problems
+    assert len(problems) == 4 and all(q.startswith(f"{p}: mission[") for q in problems)
+    assert "mission[1] (goto): key 'speed': not an argument of goto" in problems[0]
+    assert "speed_mps" in problems[0]  # what it expected
+    assert "mission[2] (hold): key 'duration_s': required" in problems[1]
+    assert "mission[3] (circle): key 'radius_m': expected a finite number, found 'abc'" in problems[2]
+    assert "mission[4]: expected one of" in problems[3] and "'fly'" in problems[3]
+    assert "__init__" not in str(exc.value)  # never Python internals
+
+
+def test_a_mission_is_checked_against_the_geofence_and_the_position_loop_before_take_off(tmp_path):
+    from flightstack.config import default_config_path, load_config
+    from flightstack.setpoints.missions import BUILTIN, MissionError, builtin_mission, load_mission, \
+        mission_limit_problems
+
+    cfg = load_config([default_config_path()])  # fence [-4, 4] x [-4, 4] x [-1, 3] m, accel limit 6 m/s^2
+    p = tmp_path / "far.yaml"
+    p.write_text("mission:\n  - takeoff: {}\n  - goto: {position_m: [50, 0, 1]}\n"
+                 "  - circle: {radius_m: 2, frequency_hz: 1, center_m: [0, 0, 1]}\n")
+    load_mission(str(p))  # the file itself is well formed
+    with pytest.raises(MissionError) as exc:
+        load_mission(str(p), cfg)
+    text = str(exc.value)
+    assert "mission[1] (goto): the setpoint (50, 0, 1) m is outside the geofence" in text
+    assert "mission[2] (circle): radius_m 2 at frequency_hz 1 needs 78.96 m/s^2" in text
+    # the built-in missions' setpoints stay inside the shipped fence and limits
+    assert {name: mission_limit_problems(builtin_mission(name), cfg) for name in BUILTIN} == \
+        {name: [] for name in BUILTIN}
+
+
+def test_every_phase_kind_is_documented():
+    from flightstack.setpoints.missions import _PHASES, PHASE_DOC
+
+    assert set(PHASE_DOC) == set(_PHASES)
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert all(f"| `{kind}` |" in readme for kind in _PHASES)
