@@ -25,10 +25,12 @@ def _files(tmp: Path) -> dict[str, str]:
     dup.write_text("loops:\n  attitude_hz: 200\n  attitude_hz: 100\n")
     not_a_log = tmp / "notalog.json"
     not_a_log.write_text('{"format": "something else"}')
+    broken = tmp / "broken.json"
+    broken.write_text('{"format": "flightstack-log", "version": 1, "streams": {"attitude": {}}}')
     a_dir = tmp / "adir"
     a_dir.mkdir()
     return {"BAD_MISSION": str(bad_mission), "FAR": str(far), "DUP": str(dup), "NOTALOG": str(not_a_log),
-            "DIR": str(a_dir), "MISSING": str(tmp / "missing" / "x"), "TMP": str(tmp)}
+            "DIR": str(a_dir), "BROKEN": str(broken), "MISSING": str(tmp / "missing" / "x"), "TMP": str(tmp)}
 
 
 #: (argv with placeholders, a fragment the one-line message must contain)
@@ -40,6 +42,8 @@ BAD = [
     ("plot {MISSING}", "no such flight log"),
     ("plot {NOTALOG}", "not a flightstack-log"),
     ("log info {MISSING}", "no such flight log"),
+    ("log info {BROKEN}", "streams.attitude: expected"),
+    ("log export {BROKEN} --ulog", "streams.attitude: expected"),
     ("log export {MISSING} --ulog", "no such flight log"),
     ("log export {NOTALOG}", "--ulog"),
     ("log list {MISSING}", "no such logs directory"),

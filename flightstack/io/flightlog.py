@@ -425,6 +425,16 @@ def read_header(path: str | Path) -> dict[str, Any]:
         raise LogError(f"{hp}: not a {FORMAT} header (format = {found!r})")
     if header.get("version") != VERSION:
         raise LogError(f"{hp}: log version {header.get('version')!r}, this reader knows {VERSION}")
+    streams = header.get("streams")
+    for stream in STREAMS:
+        s = streams.get(stream) if isinstance(streams, dict) else None
+        ok = (isinstance(s, dict) and isinstance(s.get("file"), str) and isinstance(s.get("columns"), list)
+              and s["columns"] and all(isinstance(c, str) for c in s["columns"])
+              and isinstance(s.get("units"), list) and len(s["units"]) == len(s["columns"]) and s.get("dtype") == "<f8")
+        if not ok:
+            raise LogError(f"{hp}: streams.{stream}: expected file, columns, units (as many) and dtype <f8")
+    if not isinstance(header.get("n_motors"), int):
+        raise LogError(f"{hp}: n_motors: expected an integer, found {header.get('n_motors')!r}")
     return header
 
 
