@@ -27,10 +27,14 @@ def _files(tmp: Path) -> dict[str, str]:
     not_a_log.write_text('{"format": "something else"}')
     broken = tmp / "broken.json"
     broken.write_text('{"format": "flightstack-log", "version": 1, "streams": {"attitude": {}}}')
+    from flightstack.io.flightlog import FlightLogWriter
+
+    log = tmp / "empty"
+    FlightLogWriter(log, 4).open().close()
     a_dir = tmp / "adir"
     a_dir.mkdir()
     return {"BAD_MISSION": str(bad_mission), "FAR": str(far), "DUP": str(dup), "NOTALOG": str(not_a_log),
-            "DIR": str(a_dir), "BROKEN": str(broken), "MISSING": str(tmp / "missing" / "x"), "TMP": str(tmp)}
+            "DIR": str(a_dir), "BROKEN": str(broken), "LOG": str(log), "MISSING": str(tmp / "missing" / "x"), "TMP": str(tmp)}
 
 
 #: (argv with placeholders, a fragment the one-line message must contain)
@@ -44,6 +48,7 @@ BAD = [
     ("log info {MISSING}", "no such flight log"),
     ("log info {BROKEN}", "streams.attitude: expected"),
     ("log export {BROKEN} --ulog", "streams.attitude: expected"),
+    ("log export {LOG} --ulog --out {MISSING}/x.ulg", "does not exist"),
     ("log export {MISSING} --ulog", "no such flight log"),
     ("log export {NOTALOG}", "--ulog"),
     ("log list {MISSING}", "no such logs directory"),

@@ -173,6 +173,9 @@ def cmd_log_export(args: argparse.Namespace) -> int:
         out = Path(args.out) if args.out else base.with_name(base.name + ".ulg")
         if out.is_dir():
             out = out / (base.name + ".ulg")
+        if not out.parent.is_dir():
+            print(f"error: --out {out}: {out.parent} does not exist", file=sys.stderr)
+            return EXIT_CONFIG
         counts = write_ulog(out, header, log, events, version=__version__)
         print(f"ulog: {out} ({counts['attitude']} attitude, {counts['position']} position records, "
               f"{counts['events']} events, {counts['parameters']} parameters)")
