@@ -43,6 +43,11 @@ BAD = [
     ("gains from-pid --kp1 1 --kp2 1 --ki 1", "--kd"),
     ("gains reach-time --loop attitude --axis q", "--axis"),
     ("gains reach-time --loop attitude --axis roll", "--error-deg"),
+    ("gains reach-time --loop attitude --axis roll --error-deg nan", "--error-deg"),
+    ("gains reach-time --loop attitude --axis roll --error-deg 30 --delta -1", "--delta"),
+    ("gains from-pid --kp1 1 --kp2 1 --ki 1 --kd 1 --beta 1.5", "--beta"),
+    ("install --prefix {NOTALOG} --dry-run", "--prefix"),
+    ("experiment roll-nominal --plots {NOTALOG}", "--plots"),
     ("plot {MISSING}", "no such flight log"),
     ("plot {NOTALOG}", "not a flightstack-log"),
     ("log info {MISSING}", "no such flight log"),
@@ -161,3 +166,15 @@ def test_check_config_names_the_overlay_that_broke_a_rule_across_keys(tmp_path: 
     assert main(["check-config", QUAD, str(overlay)]) == 2
     err = capsys.readouterr().err
     assert f"{overlay}: control.attitude.ftsmc.roll:" in err and "quad.yaml:" not in err
+
+
+def test_from_pid_says_when_beta_leaves_the_finite_time_guarantee(capsys) -> None:
+    import yaml
+
+    base = ["gains", "from-pid", "--kp1", "3", "--kp2", "9.5", "--ki", "3.7", "--kd", "0"]
+    assert main(base) == 0
+    out = capsys.readouterr().out
+    assert "no finite-time guarantee" in out
+    yaml.safe_load(out)  # still a valid overlay (the note is a comment)
+    assert main(base + ["--beta", "0.9"]) == 0
+    assert "no finite-time guarantee" not in capsys.readouterr().out

@@ -52,6 +52,14 @@ def cmd_gains_reach_time(args: argparse.Namespace, cfg: Config) -> int:
         print(f"error: --axis for the {args.loop} loop is one of {', '.join(axes)}", file=sys.stderr)
         return EXIT_CONFIG
     gains = getattr(section.ftsmc, args.axis)
+    for name in ("error_deg", "error_m"):
+        value = getattr(args, name)
+        if value is not None and not math.isfinite(value):
+            print(f"error: --{name.replace('_', '-')}: expected a finite number, found {value}", file=sys.stderr)
+            return EXIT_CONFIG
+    if not (math.isfinite(args.delta) and args.delta >= 0.0):
+        print(f"error: --delta: expected a finite number >= 0, found {args.delta}", file=sys.stderr)
+        return EXIT_CONFIG
     if args.loop == "attitude":
         if args.error_deg is None:
             print("error: --error-deg is required for the attitude loop", file=sys.stderr)
@@ -80,6 +88,11 @@ def cmd_gains_from_pid(args: argparse.Namespace) -> int:
 
     from flightstack.control.gains import PidGains, ftsmc_from_pid, linear_coefficients_ftsmc
 
+    for name in ("alpha", "beta"):  # the exponents of (4), (5): the loader's range
+        value = getattr(args, name)
+        if not (math.isfinite(value) and 0.0 < value <= 1.0):
+            print(f"error: gains from-pid: --{name}: expected 0 < {name} <= 1, found {value:g}", file=sys.stderr)
+            return EXIT_CONFIG
     try:
         pid = PidGains(kp1=args.kp1, kp2=args.kp2, ki=args.ki, kd=args.kd)
         g = ftsmc_from_pid(pid, alpha=args.alpha, beta=args.beta, band=args.band)
@@ -92,6 +105,9 @@ def cmd_gains_from_pid(args: argparse.Namespace) -> int:
     coeffs = linear_coefficients_ftsmc(g)
     print("# finite-time gains renamed from the PID gains by (25); use as an overlay: --config this.yaml")
     print("# with alpha = beta = 1 these give U = %.4g eps + %.4g eps' + %.4g eps'' + %.4g int(eps)" % tuple(coeffs))
+    if g.beta >= 1.0:
+        print("# note: beta = 1 is the linear reaching law: no finite-time guarantee (the reach-time bound (15) is "
+              "unbounded); --beta below 1 (e.g. 0.9) for one")
     print(yaml.safe_dump(doc, sort_keys=False).rstrip())
     return 0
 
@@ -214,9 +230,11 @@ def _add_gains(sub: argparse._SubParsersAction) -> None:
     g = gsub.add_parser("from-pid", help="print finite-time gains (YAML overlay) renamed from PID gains by (25)")
     for name in ("kp1", "kp2", "ki", "kd"):
         g.add_argument(f"--{name}", type=float, required=True)
-    g.add_argument("--alpha", type=float, default=1.0)
-    g.add_argument("--beta", type=float, default=1.0)
-    g.add_argument("--band", type=float, default=0.0)
+    g.add_argument("--alpha", type=float, default=1.0, help="exponent of the error term, 0 < alpha <= 1 (alpha < 1 "
+                                                            "needs --band > 0)")
+    g.add_argument("--beta", type=float, default=1.0,
+                   help="exponent of the reaching law, 0 < beta <= 1 (beta < 1 for the finite-time guarantee)")
+    g.add_argument("--band", type=float, default=0.0, help="boundary band B of (4a) [rad or m]")
     g.add_argument("--loop", choices=("attitude", "position"), default="attitude")
     g.set_defaults(func=cmd_gains_from_pid)
 

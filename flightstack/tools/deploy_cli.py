@@ -32,6 +32,9 @@ def _err(text: str) -> None:
 def cmd_install(args: argparse.Namespace) -> int:
     from flightstack.tools.install import InstallError, install, next_steps
 
+    if Path(args.prefix).exists() and not Path(args.prefix).is_dir():
+        _err(f"install: --prefix {args.prefix}: expected a directory (the install root), found a file")
+        return EXIT_CONFIG
     try:
         actions = install(Path(args.prefix), user=args.user, create_user=not args.no_create_user,
                           dry_run=args.dry_run, flightstack_exe=getattr(args, "flightstack_exe", None),

@@ -117,6 +117,9 @@ def cmd_experiment(args: argparse.Namespace, base: Config) -> int:
     if args.seeds < 1:
         print("error: --seeds must be >= 1", file=sys.stderr)
         return 2
+    if args.plots and Path(args.plots).exists() and not Path(args.plots).is_dir():
+        print(f"error: --plots {args.plots}: expected a directory, found a file", file=sys.stderr)
+        return 2
     if args.jobs is not None and args.jobs < 1:
         print(f"error: --jobs: expected >= 1, found {args.jobs}", file=sys.stderr)
         return 2
