@@ -202,12 +202,8 @@ class FlightLogWriter:
         self._att_fd = -1
         self._pos_fd = -1
         self._next_flush_t = -math.inf
-        self._events_src = events
-        self._events_seen = int(events_seen)
-        self._pending_events: list[tuple[float, str]] = []
-        self._ev_fd = -1
+        self._events = _EventStream(events, int(events_seen))
         self.exclusive = bool(exclusive)
-        self.events_written = 0
         self.rows = {"attitude": 0, "position": 0}
         self.flushes = 0
         self.bytes_written = 0
@@ -252,7 +248,7 @@ class FlightLogWriter:
         flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | getattr(os, "O_BINARY", 0)
         self._att_fd = os.open(self.stream_path("attitude"), flags, 0o644)
         self._pos_fd = os.open(self.stream_path("position"), flags, 0o644)
-        self._ev_fd = os.open(self.events_path, flags, 0o644)
+        self._events.fd = os.open(self.events_path, flags, 0o644)
         self._att_pack = self._structs[0].pack_into
         self._pos_pack = self._structs[1].pack_into
         self.closed = False
@@ -351,7 +347,7 @@ class FlightLogWriter:
         if self.fsync:
             os.fsync(self._att_fd)
             os.fsync(self._pos_fd)
-            os.fsync(self._ev_fd)
+            os.fsync(self._events.fd)
         self.flushes += 1
         if t_s is not None:
             self._next_flush_t = t_s + self.flush_period_s
@@ -359,24 +355,21 @@ class FlightLogWriter:
     @property
     def events_seen(self) -> int:
         """How many events of the event source this log has consumed (the next log starts from here)."""
-        return self._events_seen
+        return self._events.seen
+
+    @property
+    def events_written(self) -> int:
+        """Events written to BASE.events.jsonl so far."""
+        return self._events.written
 
     def event(self, t_s: float, text: str) -> None:
         """Add one event (stack time [s], one line of text); written at the next flush."""
-        self._pending_events.append((float(t_s), str(text)))
+        self._events.pending.append((float(t_s), str(text)))
 
     def _flush_events(self) -> None:
-        pending = self._pending_events
-        if self._events_src is not None:
-            self._events_seen, new = self._events_src.since(self._events_seen)
-            pending.extend(new)
-        if not pending:
-            return
-        pending.sort(key=lambda e: e[0])
-        data = "".join(json.dumps({"t": t, "text": text}) + "\n" for t, text in pending).encode("utf-8")
-        self.events_written += len(pending)
-        pending.clear()
-        self._write_all(self._ev_fd, bytearray(data), len(data))
+        data = self._events.drain()
+        if data:
+            self._write_all(self._events.fd, bytearray(data), len(data))
 
     def _write_all(self, fd: int, buf: bytearray, n: int) -> None:
         view = memoryview(buf)
@@ -395,10 +388,37 @@ class FlightLogWriter:
         finally:
             os.close(self._att_fd)
             os.close(self._pos_fd)
-            os.close(self._ev_fd)
-            self._att_fd = self._pos_fd = self._ev_fd = -1
+            os.close(self._events.fd)
+            self._att_fd = self._pos_fd = self._events.fd = -1
             self._att_pack = self._pos_pack = _not_open
             self.closed = True
+
+
+class _EventStream:
+    """The events part of a log: where they come from (`source.since`), how many of the source's were seen, the
+    ones added directly, the file descriptor of BASE.events.jsonl and how many were written."""
+
+    __slots__ = ("source", "seen", "pending", "fd", "written")
+
+    def __init__(self, source: Any, seen: int) -> None:
+        self.source, self.seen = source, seen
+        self.pending: list[tuple[float, str]] = []
+        self.fd = -1
+        self.written = 0
+
+    def drain(self) -> bytes:
+        """The new events as JSON lines, oldest first (b"" if none); they count as written."""
+        pending = self.pending
+        if self.source is not None:
+            self.seen, new = self.source.since(self.seen)
+            pending.extend(new)
+        if not pending:
+            return b""
+        pending.sort(key=lambda e: e[0])
+        data = "".join(json.dumps({"t": t, "text": text}) + "\n" for t, text in pending).encode("utf-8")
+        self.written += len(pending)
+        pending.clear()
+        return data
 
 
 def _not_open(*args: object) -> None:
