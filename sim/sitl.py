@@ -220,7 +220,7 @@ class Sitl:
 
     def __init__(self, cfg: Config, mission: Mission, seed: int | None = None, lockstep: bool = True,
                  initial: InitialState | None = None, mocap_port: int = 0, quiet: bool = True,
-                 faults: list[Fault] | None = None, log_dir: str | Path | None = None):
+                 faults: list[Fault] | None = None, log_dir: str | Path | None = None, fault_clock: str = "loops"):
         self.cfg = cfg
         self.seed = cfg.sim.seed if seed is None else seed
         if not lockstep:
@@ -246,6 +246,13 @@ class Sitl:
         self.endpoint: Any = None  # the MAVLink endpoint attach_mavlink opened, if any
         self.faults = FaultInjector(list(faults or ()), imu_address=cfg.imu.address, realtime=not lockstep,
                                     pwm_address=cfg.pwm.address)
+        # A fault's T counts from the loops' start ("loops", the API's and the reference flights') or on the stack
+        # clock of the summary, the flight log and the events ("stack", `flightstack sitl --fault`).
+        if fault_clock not in ("loops", "stack"):
+            raise ValueError(f"fault_clock = {fault_clock!r}: expected 'loops' or 'stack'")
+        self.fault_clock = fault_clock
+        self.faults_never_fired: list[str] = []
+        self.loops_start_t_s: float | None = None
         self.log_dir = log_dir
         self.flight_log = None
         self._status_next = 0.0
@@ -282,6 +289,8 @@ class Sitl:
         self._start(freeze_gc)
         t0 = self.world.t_ns * 1e-9
         t_end = (t0 + duration_s) if duration_s is not None else t0 + timeout_s
+        self.loops_start_t_s = t0
+        self._check_fault_times(t0, t_end)
         error: BaseException | None = None
         log = notifier = None
         flew = False
@@ -310,6 +319,27 @@ class Sitl:
         summary = self.summary(timed_out=self.stop_state["reason"] == "time-out")
         summary["stopped_at_duration"] = duration_s is not None and not self.mission.finished
         return summary
+
+    def _check_fault_times(self, t0: float, t_end: float) -> None:
+        """Before the loops: say which faults can never fire (scheduled at or after the end of the run) and which
+        start with the loops (scheduled before them, on the stack clock); the summary lists the first kind."""
+        origin = t0 if self.fault_clock == "loops" else 0.0
+        for f in list(getattr(self.faults, "pending", None) or ()):
+            if not isinstance(f, Fault):  # an injector of a test's own (hostile traffic) schedules what it likes
+                continue
+            t = origin + f.t_s
+            spec = f"{f.kind}@{f.t_s:g}"
+            if t >= t_end:
+                self.faults_never_fired.append(spec)
+                self._warn(f"warning: --fault {spec}: at t = {t:.2f} s, but the run ends at t = {t_end:.2f} s "
+                           f"(the loops started at {t0:.2f} s): it will never fire")
+            elif t < t0:
+                self._warn(f"warning: --fault {spec}: before the loops start (t = {t0:.2f} s, after the gyro "
+                           f"calibration): it starts with them")
+
+    def _warn(self, text: str) -> None:
+        self.messages.append(text)
+        print(text, file=sys.stderr)
 
     def _end_loops(self, flew: bool, froze_gc: bool, gc_was_enabled: bool, notifier: Any, log: Any) -> None:
         """After the loops (or a failure between the start-up and the loops: the log directory, say): outputs
@@ -353,6 +383,7 @@ class Sitl:
         lockstep run)."""
         stack, world, rec = self.stack, self.world, self.recorder
         faults, hooks, disarms, plant = self.faults, self.hooks, self.disarms, world.plant
+        fault_t0 = t0 if self.fault_clock == "loops" else 0.0
         wall_ns = time.monotonic_ns
         self._was_armed = stack.armed
 
@@ -368,7 +399,7 @@ class Sitl:
                 else:
                     log.position_row(snap, task, (*plant.position_m, *plant.velocity_mps))
             if faults.pending or faults.active:
-                faults.step(world, t0)
+                faults.step(world, fault_t0)
             armed = stack.armed
             if armed != self._was_armed:
                 self._was_armed = armed
@@ -467,11 +498,18 @@ class Sitl:
         d = Path(self.log_dir)
         d.mkdir(parents=True, exist_ok=True)
         mission = self.mission.name
+        from flightstack.io.logdir import unique_base
+
+        # The truth of the simulated world (NWU, ZYX Euler of the FLU body), beside the stack's estimate. A new
+        # name per run (the clock's time, then -2, -3, ...): a second run never overwrites the first.
         self.flight_log = FlightLogWriter(
-            d / f"sitl-{mission}-seed{self.seed}", self.cfg.n_motors,
-            extra_attitude_columns=("true_x", "true_y", "true_z", "true_roll", "true_pitch", "true_yaw"),
-            extra_position_columns=("true_x", "true_y", "true_z", "true_vx", "true_vy", "true_vz"),
-            metadata=run_metadata(self.cfg, seed=self.seed, mission=mission))
+            unique_base(d, f"sitl-{mission}-seed{self.seed}"), self.cfg.n_motors,
+            extra_attitude_columns=(("true_x", "m"), ("true_y", "m"), ("true_z", "m"), ("true_roll", "rad"),
+                                    ("true_pitch", "rad"), ("true_yaw", "rad")),
+            extra_position_columns=(("true_x", "m"), ("true_y", "m"), ("true_z", "m"), ("true_vx", "m/s"),
+                                    ("true_vy", "m/s"), ("true_vz", "m/s")),
+            metadata=run_metadata(self.cfg, seed=self.seed, mission=mission), events=self.stack.event,
+            exclusive=True)
         return self.flight_log.open()
 
     def _status(self) -> None:
@@ -529,6 +567,9 @@ class Sitl:
         out["failsafes"] = [{"t_s": round(t, 3), "failsafe": kind, "action": action}
                             for t, kind, action in report.failsafes]
         out["faults"] = [{"t_s": round(t, 3), "event": text} for t, text in self.faults.log]
+        out["faults_never_fired"] = list(self.faults_never_fired)
+        if self.loops_start_t_s is not None:
+            out["loops_start_t_s"] = round(self.loops_start_t_s, 3)
         out["prearm_refusals"] = [text for _, text in report.events if text.startswith("arming refused")]
         landed_safely = out["landed"] and not out["armed_at_end"]
         ended_by_failsafe = any(action in ("LAND", "BLIND_DESCENT", "DISARM") for _, _, action in report.failsafes)
@@ -552,7 +593,8 @@ class Sitl:
         """The SITL recorder's arrays (truth beside the stack's view) as .npz, next to the flight log."""
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        path = d / f"sitl-{self.mission.name}-seed{self.seed}.truth.npz"
+        name = self.flight_log.base.name if self.flight_log is not None else f"sitl-{self.mission.name}-seed{self.seed}"
+        path = d / f"{name}.truth.npz"
         np.savez_compressed(path, **self.recorder.arrays())
         return path
 
@@ -618,6 +660,8 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  failsafe at {f['t_s']:.2f} s: {f['failsafe'].lower()} -> {f['action'].lower()}")
     for f in _tail(s.get("faults", []), "fault events", lines):
         lines.append(f"  fault at {f['t_s']:.2f} s: {f['event']}")
+    for spec in s.get("faults_never_fired", []):
+        lines.append(f"  fault {spec}: never fired (scheduled after the end of the run)")
     for td in _tail(s["touchdowns"], "touchdowns", lines):
         lines.append(f"  touchdown at {td['t_s']:.2f} s: {td['speed_mps']:.2f} m/s, tilt {td['tilt_deg']:.1f} deg")
     for name, st in s["loops"].items():
@@ -644,7 +688,7 @@ def _mission(cfg: Config, name: str) -> Mission:
         from flightstack.setpoints.ground_station import GcsMission
 
         return GcsMission.from_config(cfg)
-    return load_mission(name)
+    return load_mission(name, cfg)
 
 
 #: `flightstack sitl` exit codes (README, "Commands").
@@ -702,7 +746,7 @@ def run_sitl(args: Any, cfg: Config) -> SitlOutcome:
         return SitlOutcome(EXIT_USAGE)
     try:
         sitl = Sitl(cfg, mission, seed=args.seed, lockstep=args.lockstep, mocap_port=port, quiet=args.quiet,
-                    faults=faults, log_dir=args.log)
+                    faults=faults, log_dir=args.log, fault_clock="stack")
     except (KeyFileError, ValueError) as exc:  # the key file changed since the check, or the world refused a value
         print(f"error: {exc}", file=sys.stderr)
         return SitlOutcome(EXIT_USAGE)
@@ -722,7 +766,7 @@ def run_sitl(args: Any, cfg: Config) -> SitlOutcome:
     if args.log:
         held = "" if sitl.recorder.max_rows is None else f" (the last {sitl.recorder.max_rows} ticks of each loop)"
         log_path = sitl.flight_log.base
-        print(f"flight log: {log_path}.json (+ .attitude.bin, .position.bin); "
+        print(f"flight log: {log_path}.json (+ .attitude.bin, .position.bin, .events.jsonl); "
               f"truth{held}: {sitl.save_recording(args.log)}")
     if args.json:
         Path(args.json).write_text(json.dumps(summary, indent=2))
@@ -748,6 +792,12 @@ def _command_line_problems(args: Any, cfg: Config) -> tuple[int, list[str]]:
             problems.append(f"--mavlink: expected {reason}, found {url!r}")
     if args.log and Path(args.log).exists() and not Path(args.log).is_dir():
         problems.append(f"--log: expected a directory, found a file: {args.log}")
+    for opt, value in (("--json", args.json), ("--tlog", args.tlog), ("--plot", getattr(args, "plot", None))):
+        if value and not Path(value).parent.is_dir():  # refused now, not after the flight
+            problems.append(f"{opt}: expected a file in an existing directory, found {value} "
+                            f"({Path(value).parent} does not exist)")
+        elif value and Path(value).is_dir():
+            problems.append(f"{opt}: expected a file, found a directory: {value}")
     return port, problems
 
 

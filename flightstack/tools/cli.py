@@ -52,6 +52,14 @@ def cmd_gains_reach_time(args: argparse.Namespace, cfg: Config) -> int:
         print(f"error: --axis for the {args.loop} loop is one of {', '.join(axes)}", file=sys.stderr)
         return EXIT_CONFIG
     gains = getattr(section.ftsmc, args.axis)
+    for name in ("error_deg", "error_m"):
+        value = getattr(args, name)
+        if value is not None and not math.isfinite(value):
+            print(f"error: --{name.replace('_', '-')}: expected a finite number, found {value}", file=sys.stderr)
+            return EXIT_CONFIG
+    if not (math.isfinite(args.delta) and args.delta >= 0.0):
+        print(f"error: --delta: expected a finite number >= 0, found {args.delta}", file=sys.stderr)
+        return EXIT_CONFIG
     if args.loop == "attitude":
         if args.error_deg is None:
             print("error: --error-deg is required for the attitude loop", file=sys.stderr)
@@ -80,14 +88,26 @@ def cmd_gains_from_pid(args: argparse.Namespace) -> int:
 
     from flightstack.control.gains import PidGains, ftsmc_from_pid, linear_coefficients_ftsmc
 
-    pid = PidGains(kp1=args.kp1, kp2=args.kp2, ki=args.ki, kd=args.kd)
-    g = ftsmc_from_pid(pid, alpha=args.alpha, beta=args.beta, band=args.band)
+    for name in ("alpha", "beta"):  # the exponents of (4), (5): the loader's range
+        value = getattr(args, name)
+        if not (math.isfinite(value) and 0.0 < value <= 1.0):
+            print(f"error: gains from-pid: --{name}: expected 0 < {name} <= 1, found {value:g}", file=sys.stderr)
+            return EXIT_CONFIG
+    try:
+        pid = PidGains(kp1=args.kp1, kp2=args.kp2, ki=args.ki, kd=args.kd)
+        g = ftsmc_from_pid(pid, alpha=args.alpha, beta=args.beta, band=args.band)
+    except ValueError as exc:  # the gains' own rules (4a), (5): named, one line
+        print(f"error: gains from-pid: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     axes = ("roll", "pitch", "yaw") if args.loop == "attitude" else ("x", "y", "z")
     gains = {"kp1": g.kp1, "alpha": g.alpha, "kp2": g.kp2, "ki": g.ki, "kd": g.kd, "beta": g.beta, "band": g.band}
     doc = {"control": {args.loop: {"ftsmc": {axis: dict(gains) for axis in axes}}}}
     coeffs = linear_coefficients_ftsmc(g)
     print("# finite-time gains renamed from the PID gains by (25); use as an overlay: --config this.yaml")
     print("# with alpha = beta = 1 these give U = %.4g eps + %.4g eps' + %.4g eps'' + %.4g int(eps)" % tuple(coeffs))
+    if g.beta >= 1.0:
+        print("# note: beta = 1 is the linear reaching law: no finite-time guarantee (the reach-time bound (15) is "
+              "unbounded); --beta below 1 (e.g. 0.9) for one")
     print(yaml.safe_dump(doc, sort_keys=False).rstrip())
     return 0
 
@@ -98,12 +118,17 @@ def cmd_gains_from_pid(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace, cfg: Config) -> int:
     from flightstack.tools import bench
 
+    if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0.0):
+        print(f"error: --seconds: expected a run length > 0 s, found {args.seconds:g}", file=sys.stderr)
+        return EXIT_CONFIG
+    from flightstack.tools.report_table import as_json, checks, format_table
+
     result = bench.run(args.what, args, cfg)
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(json.dumps(as_json(args.what, result), indent=2))
     else:
-        for key, value in result.items():
-            print(f"{key}: {value}")
+        notes = [str(result[k]) for k in ("method", "note") if result.get(k)]
+        print(format_table(checks(args.what, result), notes))
     return 0
 
 
@@ -117,6 +142,14 @@ def cmd_sitl(args: argparse.Namespace, cfg: Config) -> int:
 
     from sim.sitl import run_sitl
 
+    if getattr(args, "plot", None):  # refused before the flight, not after it
+        from flightstack.tools.plot import PlotError, output_format
+
+        try:
+            output_format(args.plot)
+        except PlotError as exc:
+            print(f"error: --plot {exc}", file=sys.stderr)
+            return EXIT_CONFIG
     outcome = run_sitl(args, cfg)
     if getattr(args, "plot", None) and outcome.log_path is not None and outcome.error is None:
         from flightstack.io.flightlog import load_log
@@ -137,17 +170,37 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
 # ---------------------------------------------------------------------------------------------------- parser
 
 
+#: `sitl --fault` kinds, for --help (sim/world/faults.py KINDS; the parser may not import sim: a test compares)
+FAULT_KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-restart", "i2c-nack", "pwm-nack",
+               "imu-stuck", "gyro-bias", "motor-efficiency", "wind-gust", "loop-stall", "torque", "gcs-loss")
+
+#: The exit codes of every subcommand (also in the README, "Exit codes").
+EXIT_CODES_TEXT = """exit codes:
+  0    success (sitl: the mission flown and landed, or stopped by a signal / --duration)
+  1    failure (sitl: crashed or mission not completed; a device or socket that does not answer; a check failed)
+  2    bad input: command line, configuration, mission or fault spec, log file (one line; nothing flew)
+  3    sitl: a failsafe ended the flight and the vehicle landed under control;
+       selftest: passed with warnings; experiment --check: a reproduction target was missed
+  130  interrupted (Ctrl-C)
+  141  the reader of the output went away (a broken pipe)"""
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from flightstack import __version__
+
     parser = argparse.ArgumentParser(
         prog="flightstack",
-        description="Finite-time sliding-mode flight stack (MPU-9250 + PCA9685 on a Raspberry Pi, or SITL).")
+        description="Finite-time sliding-mode flight stack (MPU-9250 + PCA9685 on a Raspberry Pi, or SITL).",
+        epilog=EXIT_CODES_TEXT, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"flightstack {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in (_add_check_config, _add_gains, _add_bench, _add_sitl, _add_run, _add_keygen):
         add(sub)
-    from flightstack.tools import campaign_cli, deploy_cli, experiment_cli
+    from flightstack.tools import campaign_cli, deploy_cli, experiment_cli, log_cli
     from flightstack.tools import plot as plot_cmd
 
     plot_cmd.register(sub)
+    log_cli.register(sub)
     deploy_cli.register(sub)
     experiment_cli.register(sub)
     campaign_cli.register(sub)
@@ -178,15 +231,18 @@ def _add_gains(sub: argparse._SubParsersAction) -> None:
     g = gsub.add_parser("from-pid", help="print finite-time gains (YAML overlay) renamed from PID gains by (25)")
     for name in ("kp1", "kp2", "ki", "kd"):
         g.add_argument(f"--{name}", type=float, required=True)
-    g.add_argument("--alpha", type=float, default=1.0)
-    g.add_argument("--beta", type=float, default=1.0)
-    g.add_argument("--band", type=float, default=0.0)
+    g.add_argument("--alpha", type=float, default=1.0, help="exponent of the error term, 0 < alpha <= 1 (alpha < 1 "
+                                                            "needs --band > 0)")
+    g.add_argument("--beta", type=float, default=1.0,
+                   help="exponent of the reaching law, 0 < beta <= 1 (beta < 1 for the finite-time guarantee)")
+    g.add_argument("--band", type=float, default=0.0, help="boundary band B of (4a) [rad or m]")
     g.add_argument("--loop", choices=("attitude", "position"), default="attitude")
     g.set_defaults(func=cmd_gains_from_pid)
 
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmarks: control, plant, or the whole stack (default)")
+    p = sub.add_parser("bench", help="benchmarks: control, plant, jitter or the whole stack (default); a table of each "
+                                     "figure with its target and pass/miss (--json: JSON with the checks)")
     p.add_argument("what", nargs="?", default="stack", choices=("stack", "control", "plant", "jitter", "campaign"))
     add_config_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
@@ -214,10 +270,12 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.add_argument("--json", metavar="FILE", default=None, help="write the run summary as JSON")
     p.add_argument("--fault", action="append", metavar="KIND@T[:DURATION[:ARG]]",
-                   help="inject a fault at T s after the loops start (repeatable); kinds: mocap-loss, mocap-axes, "
-                        "mocap-restart, i2c-nack, imu-stuck, gyro-bias, motor-efficiency, wind-gust, loop-stall, "
-                        "torque, gcs-loss (sim/world/faults.py)")
-    p.add_argument("--plot", metavar="FILE.png", default=None, help="plot the flight at the end (needs --log)")
+                   help="inject a fault at T s on the summary's clock (the stack's time since start, as in the "
+                        "flight log; the loops start after the ~2.3 s gyro calibration), repeatable; kinds: "
+                        f"{', '.join(FAULT_KINDS)} (sim/world/faults.py). A fault the run cannot reach is "
+                        "reported before the flight")
+    p.add_argument("--plot", metavar="FILE", default=None,
+                   help="plot the flight at the end (needs --log; .png, or vector .pdf / .svg)")
     p.set_defaults(func=cmd_sitl)
 
 
@@ -230,7 +288,12 @@ def _add_run(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tlog", metavar="FILE", default=None, help="write every MAVLink message to this .tlog")
     p.add_argument("--auto-arm", action="store_true",
                    help="let the mission arm the vehicle at take-off (off by default: the stack stays disarmed)")
-    p.add_argument("--log", metavar="DIR", default=None)
+    p.add_argument("--log", metavar="DIR", default=None,
+                   help="flight logs directory (default: $LOGS_DIRECTORY under systemd, else /var/log/flightstack "
+                        "if writable, else ~/.local/state/flightstack/logs); one log per arming")
+    p.add_argument("--no-log", action="store_true", help="write no flight log (logging is on by default)")
+    p.add_argument("--log-max-mb", type=float, default=3072.0, metavar="MB",
+                   help="rotate: delete the oldest logs while the logs directory holds more (default 3072)")
     p.set_defaults(func=cmd_run)
 
 
@@ -248,6 +311,7 @@ def _add_keygen(sub: argparse._SubParsersAction) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     from flightstack.config import BindError, ConfigError
+    from flightstack.io.flightlog import LogError
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -264,6 +328,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_CONFIG
     except BindError as exc:  # a socket the configuration names, at start-up (outputs are already disarmed)
         return startup_failure(exc)
+    except LogError as exc:  # a flight log that is missing or not one (log, plot)
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:  # the reader of stdout went away (`... | head`): no traceback, nothing more to say
