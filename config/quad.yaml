@@ -124,6 +124,16 @@ mocap:                             # poses as MAVLink ATT_POS_MOCAP / VISION_POS
   axes: ned                        # the convention the bridge sends: ned (MAVLink) | nwu | yup (Motive default)
   velocity_cutoff_hz: 20.0
   timeout_s: 0.25                  # pose older than this: not fresh
+  source: mavlink                  # mavlink (a bridge) | natnet (OptiTrack Motive directly; set axes: yup, the port below)
+  natnet:
+    server_address: 127.0.0.1      # Motive's host (also in the allowlist)
+    command_port: 1510
+    multicast: false               # unicast: the choice on Wi-Fi
+    multicast_group: 239.255.42.99
+    data_port: 1511
+    rigid_body_id: 1               # Motive's Streaming ID; 0 = by rigid_body_name
+    rigid_body_name: ""
+    version: auto                  # auto (Motive's SERVERINFO) | 3.0 .. 4.3
 
 safety:                            # pre-arm checks and failsafes (flightstack/supervise/failsafe.py states the actions)
   prearm:
@@ -226,6 +236,8 @@ sim:                               # the simulated world (flightstack sitl); ign
     attitude_noise_rad: 0.002
     dropout_prob: 0.0
     axes: ned                      # the convention the emulated bridge sends
+    protocol: mavlink              # mavlink (a bridge) | natnet (an emulated Motive; needs mocap.source: natnet)
+    natnet_version: "4.1"
   disturbance:
     wind_mps: [0.0, 0.0, 0.0]
     gusts: []                      # e.g. [{start_s: 10, duration_s: 3, wind_mps: [5, 0, 0]}]

@@ -208,10 +208,18 @@ def emulated_vehicle(cfg: Config, mission: Mission, seed: int, *, initial: Initi
     if initial is None:
         initial = InitialState(euler_rad=(0.0, 0.0, cfg.sim.initial_yaw_rad))
     world = World(cfg, seed, initial)
+    if cfg.sim.mocap.protocol == "natnet":  # the stack's NatNet client is pointed at the emulated Motive
+        cfg = _natnet_server_at(cfg, world.open_natnet_server())
     if clock is None:
         clock = SimClock(world, realtime=realtime)
     stack = build_vehicle(cfg, world.bus, clock, mission, mocap_port=mocap_port, log=log, auto_arm=auto_arm)
     return EmulatedVehicle(world, clock, stack)
+
+
+def _natnet_server_at(cfg: Config, command_port: int) -> Config:
+    """cfg with the NatNet server at 127.0.0.1:command_port (the SITL's Motive listens on an ephemeral port)."""
+    natnet = dataclasses.replace(cfg.mocap.natnet, server_address="127.0.0.1", command_port=command_port)
+    return dataclasses.replace(cfg, mocap=dataclasses.replace(cfg.mocap, natnet=natnet))
 
 
 class Sitl:
@@ -745,6 +753,8 @@ def _command_line_problems(args: Any, cfg: Config) -> tuple[int, list[str]]:
         reason = link_url_problem(url)
         if reason:
             problems.append(f"--mavlink: expected {reason}, found {url!r}")
+    if cfg.mocap.source == "natnet" and cfg.sim.mocap.protocol != "natnet":
+        problems.append(f"sim.mocap.protocol: expected natnet (mocap.source is natnet), found {cfg.sim.mocap.protocol}")
     if args.log and Path(args.log).exists() and not Path(args.log).is_dir():
         problems.append(f"--log: expected a directory, found a file: {args.log}")
     return port, problems

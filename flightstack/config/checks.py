@@ -185,6 +185,29 @@ def _check_mocap(cfg: Config, report: Report) -> None:
             reason = "a sender address (0.0.0.0 never sends)"
         if reason:
             report(f"mocap.allowlist[{i}]", reason, describe(sender))
+    if m.source == "natnet":
+        _check_natnet(m, report)
+    if cfg.sim.mocap.protocol == "natnet" and m.source != "natnet":
+        report("sim.mocap.protocol", f"the protocol mocap.source receives ({m.source})", "natnet",
+               involves=("mocap.source",))
+
+
+def _check_natnet(m: Any, report: Report) -> None:
+    """Motive's address is an IPv4 literal on the allowlist (else every frame is dropped), the group a multicast
+    address, the rigid body named when it has no id."""
+    n = m.natnet
+    reason = ipv4_problem(n.server_address)
+    if reason:
+        report("mocap.natnet.server_address", reason, describe(n.server_address))
+    elif n.server_address not in m.allowlist:
+        report("mocap.natnet.server_address", f"an address in mocap.allowlist {list(m.allowlist)} (frames from "
+               "anywhere else are dropped)", describe(n.server_address), involves=("mocap.allowlist",))
+    if n.multicast and (ipv4_problem(n.multicast_group) or not ipaddress.IPv4Address(n.multicast_group).is_multicast):
+        report("mocap.natnet.multicast_group", "an IPv4 multicast address (224.0.0.0/4), Motive's default "
+               "239.255.42.99", describe(n.multicast_group), involves=("mocap.natnet.multicast",))
+    if n.rigid_body_id == 0 and not n.rigid_body_name:
+        report("mocap.natnet.rigid_body_name", "the rigid body's name in Motive (rigid_body_id is 0: pick by name)",
+               "''", involves=("mocap.natnet.rigid_body_id",))
 
 
 def _check_geofence(cfg: Config, report: Report) -> None:

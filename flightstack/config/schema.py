@@ -373,11 +373,31 @@ class PwmConfig:
 
 
 @dataclass(frozen=True)
+class NatNetConfig:
+    """OptiTrack Motive's NatNet stream (flightstack.io.natnet), used with `mocap.source: natnet`.
+    server_address: Motive's host, an IPv4 address (it must be in mocap.allowlist). command_port: 1–65535 (Motive:
+    1510). multicast: receive frames on (multicast_group, data_port) too (a 224.0.0.0/4 address; Motive:
+    239.255.42.99, 1511); off = unicast, the choice on Wi-Fi. rigid_body_id: Motive's Streaming ID, 1–2^31-1, or 0
+    to pick by rigid_body_name from the model definitions. version: the NatNet version Motive streams, `auto`
+    (what its SERVERINFO says) or pinned."""
+
+    server_address: str = spec(default="127.0.0.1")
+    command_port: int = spec(default=1510, lo=1, hi=65535)
+    multicast: bool = spec(default=False)
+    multicast_group: str = spec(default="239.255.42.99")
+    data_port: int = spec(default=1511, lo=1, hi=65535)
+    rigid_body_id: int = spec(default=1, lo=0, hi=2**31 - 1)
+    rigid_body_name: str = spec(default="")
+    version: Literal["auto", "3.0", "3.1", "4.0", "4.1", "4.2", "4.3"] = spec(default="auto")
+
+
+@dataclass(frozen=True)
 class MocapConfig:
     """port: 1–65535. bind_address: an IPv4 address of this host (127.0.0.1, or 0.0.0.0 for every interface).
     allowlist: at least one sender IPv4 address (an empty list would drop every pose). velocity_cutoff_hz:
     0.1–500 Hz. timeout_s: 0.01–1 s (a pose older than this is not fresh; a longer timeout would fly on a frozen
-    pose)."""
+    pose). source: `mavlink` (ATT_POS_MOCAP / VISION_POSITION_ESTIMATE from a bridge) or `natnet` (Motive
+    directly, `natnet` below; `port` is then the local port the NatNet client sends from and receives on)."""
 
     port: int = spec(lo=1, hi=65535)
     bind_address: str = spec()
@@ -385,6 +405,8 @@ class MocapConfig:
     axes: Literal["ned", "nwu", "zup", "yup"] = spec()
     velocity_cutoff_hz: float = spec(lo=0.1, hi=500.0)
     timeout_s: float = spec(lo=0.01, hi=1.0)
+    source: Literal["mavlink", "natnet"] = spec(default="mavlink")
+    natnet: NatNetConfig = spec(default=NatNetConfig())
 
 
 @dataclass(frozen=True)
@@ -540,7 +562,9 @@ class SimPwmConfig:
 
 @dataclass(frozen=True)
 class SimMocapConfig:
-    """rate 1–1000 Hz, latency 0–1 s, noise 0–1 m and 0–1 rad, dropout probability [0, 1)."""
+    """rate 1–1000 Hz, latency 0–1 s, noise 0–1 m and 0–1 rad, dropout probability [0, 1). protocol: what the
+    emulated mocap speaks, MAVLink (a bridge) or NatNet (Motive; the stack needs `mocap.source: natnet`), with
+    natnet_version the NatNet version it streams."""
 
     rate_hz: float = spec(lo=1.0, hi=1000.0)
     latency_s: float = spec(lo=0.0, hi=1.0)
@@ -548,6 +572,8 @@ class SimMocapConfig:
     attitude_noise_rad: float = spec(lo=0.0, hi=1.0)
     dropout_prob: float = spec(lo=0.0, hi=1.0, hi_open=True)
     axes: Literal["ned", "nwu", "zup", "yup"] = spec()
+    protocol: Literal["mavlink", "natnet"] = spec(default="mavlink")  # natnet: sim/world/natnet_emitter.py
+    natnet_version: Literal["3.0", "3.1", "4.0", "4.1", "4.2", "4.3"] = spec(default="4.1")
 
 
 @dataclass(frozen=True)

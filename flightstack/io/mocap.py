@@ -251,6 +251,10 @@ class MocapReceiver:
 
     # ---------------------------------------------------------------------------------------------- receive
 
+    def service(self, now_s: float) -> None:
+        """Periodic sends of a receiver that must talk to its source (NatNet's CONNECT and KEEPALIVE); the
+        MAVLink input only listens. Called every position tick."""
+
     def drain(self, now_s: float) -> int:
         """Read the datagrams available now (at most max_datagrams_per_drain), without blocking.
 

@@ -115,6 +115,16 @@ def build_mocap(cfg: Config, port: int | None) -> tuple[MocapReceiver, bytes | N
     m = cfg.mocap
     key_path = key_path_for(cfg)
     key = load_key(key_path) if key_path is not None else None
+    if m.source == "natnet":  # Motive directly (flightstack/io/natnet.py); NatNet is not signed
+        from flightstack.io.natnet import NatNetReceiver, parse_version
+
+        n = m.natnet
+        return NatNetReceiver(
+            m.port if port is None else port, server=(n.server_address, n.command_port), bind_address=m.bind_address,
+            allowlist=m.allowlist, axes=m.axes, velocity_cutoff_hz=m.velocity_cutoff_hz,
+            rigid_body_id=n.rigid_body_id, rigid_body_name=n.rigid_body_name,
+            version=None if n.version == "auto" else parse_version(n.version), multicast=n.multicast,
+            multicast_group=n.multicast_group, data_port=n.data_port), None
     receiver = MocapReceiver(m.port if port is None else port, bind_address=m.bind_address, allowlist=m.allowlist,
                              axes=m.axes, velocity_cutoff_hz=m.velocity_cutoff_hz, signing_key=key)
     return receiver, key

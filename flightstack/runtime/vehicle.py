@@ -424,6 +424,7 @@ class Vehicle:
         t = now_ns * 1e-9
         dt = self.loops.position_dt.step(t)
         st, sup, est, mocap = self.state, self.supervisor, self.estimate, self.mocap
+        mocap.service(t)  # NatNet: CONNECT until Motive answers, then KEEPALIVE (the MAVLink input: nothing)
         pose = mocap.latest
         age = t - pose.t_s if pose is not None else math.inf
         fresh = age < self.cfg.mocap.timeout_s

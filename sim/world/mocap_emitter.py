@@ -206,22 +206,32 @@ class MocapEmitter:
         queue = self._queue
         while queue and queue[0][0] <= due:
             _, datagram = queue.popleft()
-            self._sock.sendto(datagram, self._target)
-            self.datagrams_sent += 1
-            self.bytes_sent += len(datagram)
-            sent += 1
+            sent += self._deliver(datagram)
         return sent
+
+    def _deliver(self, datagram: bytes) -> int:
+        """Send one datagram to the receiver; returns the datagrams sent (counted for the lockstep clock)."""
+        self._sock.sendto(datagram, self._target)  # type: ignore[union-attr]
+        self.datagrams_sent += 1
+        self.bytes_sent += len(datagram)
+        return 1
 
     def _capture(self, t_capture_s: float, truth_fn: TruthFn) -> None:
         self.captures += 1
         if t_capture_s < self._paused_until_s:
             self.paused += 1
             return
-        rng = self._rng
-        if rng.random() < self._dropout:
+        if self._rng.random() < self._dropout:
             self.dropped += 1
             return
-        n = rng.standard_normal(6)
+        p_m, q_m = self._measure(t_capture_s, truth_fn)
+        datagram = self._encode(self._mav, max(0, round((t_capture_s + self._stamp_offset_s) * 1e6)), p_m, q_m)
+        self._queue.append((t_capture_s + self._latency_s, datagram))
+
+    def _measure(self, t_capture_s: float, truth_fn: TruthFn) -> tuple[Vec3, Quat]:
+        """The pose the mocap system measures at t_capture_s (s): truth + noise + the faults' glitch and spin,
+        in the sender's axis convention (position m, q (w, x, y, z))."""
+        n = self._rng.standard_normal(6)
         position, q = truth_fn()
         ps, qs = self._pos_sigma, self._att_sigma
         off = self.offset_m
@@ -241,6 +251,4 @@ class MocapEmitter:
             rate, t0 = self.spin
             half = 0.5 * rate * (t_capture_s - t0)
             q_noisy = quat_mul((math.cos(half), 0.0, 0.0, math.sin(half)), q_noisy)
-        p_m, q_m = from_stack(self._axes, p_noisy, q_noisy)
-        datagram = self._encode(self._mav, max(0, round((t_capture_s + self._stamp_offset_s) * 1e6)), p_m, q_m)
-        self._queue.append((t_capture_s + self._latency_s, datagram))
+        return from_stack(self._axes, p_noisy, q_noisy)

@@ -19,6 +19,7 @@ from flightstack.rotation import euler_to_quat
 from sim.world.disturbances import DisturbanceParams, Gust
 from sim.world.i2c import EmulatedBus
 from sim.world.mocap_emitter import MocapEmitter
+from sim.world.natnet_emitter import NatNetEmitter
 from sim.world.mpu9250_sim import Mpu9250Sim
 from sim.world.pca9685_sim import Pca9685Sim
 from sim.world.plant import Plant, PlantParams
@@ -85,6 +86,7 @@ class World:
                                 position_noise_m=sm.position_noise_m, attitude_noise_rad=sm.attitude_noise_rad,
                                 dropout_prob=sm.dropout_prob, axes=sm.axes)
         self.emitter: MocapEmitter | None = None
+        self._natnet: NatNetEmitter | None = None  # sim.mocap.protocol natnet: the emulated Motive, opened early
         self.link_relays: list = []  # world-side relays on the MAVLink links (sim/world/link_relay.py)
         self._next_imu_ns = 0
         self._mocap_next_s = math.inf
@@ -98,12 +100,29 @@ class World:
     def now_s(self) -> float:
         return self.t_ns * 1e-9
 
+    def open_natnet_server(self) -> int:
+        """NatNet (`sim.mocap.protocol: natnet`): open the emulated Motive's command socket on an ephemeral
+        loopback port before the stack is built, so that the stack can be pointed at it; returns the port. It
+        answers the stack's CONNECT once `connect_mocap` has switched the cameras on."""
+        from flightstack.io.natnet import parse_version
+
+        sm, n = self.cfg.sim.mocap, self.cfg.mocap.natnet
+        self._natnet = NatNetEmitter(version=parse_version(sm.natnet_version), rigid_body_id=n.rigid_body_id or 3,
+                                     rigid_body_name=n.rigid_body_name or "quad", **self._mocap_args)
+        self._natnet.open()
+        return self._natnet.port
+
     def connect_mocap(self, port: int, host: str = "127.0.0.1", signing_key: bytes | None = None) -> MocapEmitter:
         """Start streaming poses to the stack's mocap port (the mocap system is switched on); with a key the
-        bridge signs its MAVLink frames."""
+        bridge signs its MAVLink frames. NatNet: the server opened by `open_natnet_server` starts capturing and
+        streams to the clients that CONNECT (port, host and key are not used: NatNet is not signed)."""
         start_s = math.ceil(self.t_ns * 1e-9 * self.cfg.sim.mocap.rate_hz) / self.cfg.sim.mocap.rate_hz
-        self.emitter = MocapEmitter((host, port), start_s=start_s, signing_key=signing_key, **self._mocap_args)
-        self.emitter.open()
+        if self._natnet is not None:
+            self.emitter = self._natnet
+            self._natnet.schedule_from(start_s)
+        else:
+            self.emitter = MocapEmitter((host, port), start_s=start_s, signing_key=signing_key, **self._mocap_args)
+            self.emitter.open()
         self._set_mocap_next(self.emitter.next_event_s())
         return self.emitter
 
@@ -201,6 +220,8 @@ class World:
     def close(self) -> None:
         if self.emitter is not None:
             self.emitter.close()
+        if self._natnet is not None:
+            self._natnet.close()
 
 
 def _to_ns(t_s: float) -> int:
