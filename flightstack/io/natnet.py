@@ -46,7 +46,9 @@ little-endian and packed; struct formats here are explicit `<`):
   system latency is (transmit - mid-exposure) / frequency: `reported_latency_s` holds the newest one.
 
 Threat model: as for the MAVLink input — datagrams from addresses not in `mocap.allowlist` (put Motive's host
-there) are counted and dropped; a datagram longer than `MAX_DATAGRAM_BYTES`, shorter than its header says, with a
+there) are counted and dropped, and so (`foreign_source`) is anything from an allowlisted host that is not
+Motive's command port (server address and port exactly), except multicast frames, which Motive sends from another
+socket of its host; a datagram longer than `MAX_DATAGRAM_BYTES`, shorter than its header says, with a
 count its length cannot hold, a wrong end tag, non-finite values or |q| not ~ 1 is counted and dropped; work per
 `drain` is bounded by `max_datagrams_per_drain` and, per datagram, by its length.
 """
@@ -478,7 +480,7 @@ class NatNetReceiver(MocapReceiver):
                 c.oversized += 1
                 continue
             try:
-                self._on_message(view[:nbytes], now_s)
+                self._on_message(view[:nbytes], now_s, addr)
             except NatNetError as exc:
                 if exc.kind == "truncated":
                     c.truncated += 1
@@ -488,10 +490,15 @@ class NatNetReceiver(MocapReceiver):
                 c.truncated += 1
         return n_read
 
-    def _on_message(self, datagram: memoryview, now_s: float) -> None:
+    def _on_message(self, datagram: memoryview, now_s: float, addr: tuple[str, int]) -> None:
         mid, payload = split_header(datagram)
         c = self.counters
-        if mid == NAT_FRAMEOFDATA:
+        if addr != self._server and (mid != NAT_FRAMEOFDATA or not self._multicast):
+            # Unicast, Motive sends everything from its command port; multicast frames come from its data socket
+            # (any port of an allowlisted address). Another sender on an allowlisted host can neither inject a
+            # pose nor change the frame layout with a SERVERINFO of its own.
+            c.foreign_source += 1
+        elif mid == NAT_FRAMEOFDATA:
             self._on_frame(payload, now_s)
         elif mid == NAT_SERVERINFO:
             info = parse_server_info(payload)
@@ -525,9 +532,10 @@ class NatNetReceiver(MocapReceiver):
             c.no_server_info += 1
             return
         frame = parse_frame(payload, version)
-        if frame.models_changed and self._want_id == 0:
-            self._next_modeldef_s = now_s  # the names may point at other ids now
-            self._body_id = None
+        if frame.models_changed and self._want_id == 0 and now_s >= self._next_modeldef_s:
+            # The name may point at another id now: ask again (rate-limited; the current id flies until then).
+            self._next_modeldef_s = now_s + self._retry_s
+            self._send(NAT_REQUEST_MODELDEF)
         body = next((b for b in frame.rigid_bodies if b.id == self._body_id), None)
         if body is None:
             c.body_absent += 1
