@@ -2,7 +2,9 @@
 
 One module owns the format; the stack's receiver (`flightstack.io.mocap`) and the SITL emitter
 (`sim.world.mocap_emitter`) both use it, so existing MAVLink mocap bridges (MAVProxy's optitrack module, PX4-style
-vision bridges) work unchanged.
+vision bridges) work unchanged. The axis conventions below are also those of the NatNet input
+(`flightstack.io.natnet`, Motive directly): Motive streams Y-up (`yup`) unless its Up Axis is set to Z (`zup`), and
+sends quaternions as (qx, qy, qz, qw), which that module reorders to (w, x, y, z) before `to_stack`.
 
 Messages (MAVLink common.xml):
 - ATT_POS_MOCAP (id 138): time_usec, q (w, x, y, z), x, y, z in metres, NED world / FRD body per the spec,
