@@ -6,6 +6,8 @@ Frames: world NWU (z up), body FLU, quaternions (w, x, y, z) body -> world
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 
 Vec3 = tuple[float, float, float]
@@ -137,6 +139,7 @@ class PositionTick(NamedTuple):
     tilt_limited: bool
     thrust_limited: bool
     phase: str  # the setpoint source's phase or mode
+    mocap_latency_s: float = math.nan  # the pose delay measured behind the gyro (flightstack/estimate/latency.py)
 
 
 class Snapshot(NamedTuple):

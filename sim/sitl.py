@@ -527,6 +527,9 @@ class Sitl:
             for st in out["loops"].values():
                 st["lateness"] = self.clock.timing
         out["mocap"] = dataclasses.asdict(report.mocap_counters)
+        lat = self.stack.latency
+        out["mocap_latency"] = {"ms": None if not lat.known else round(lat.latency_s * 1e3, 2),
+                                "estimates": lat.estimates, "emitted_ms": round(self.cfg.sim.mocap.latency_s * 1e3, 2)}
         out["imu"] = {"failures": report.imu_failures, "consecutive_failures": report.imu_consecutive_failures}
         out["dt_clamps"] = dict(report.dt_clamps)
         out["final_tilt_deg"] = round(math.degrees(tilt_of(plant.q_wxyz)), 2)
@@ -640,6 +643,11 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append(f"  mocap: {m.get('accepted', 0)} poses accepted, {m.get('datagrams_read', 0)} datagrams read"
                  + (f", {m['time_base_resyncs']} time-base re-synchronisations" if m.get("time_base_resyncs")
                     else ""))
+    ml = s.get("mocap_latency")
+    if ml is not None:
+        lines.append(f"  mocap latency measured against the gyro: "
+                     + ("not yet (no motion)" if ml["ms"] is None else f"{ml['ms']:.1f} ms")
+                     + f" (the emulated mocap's {ml['emitted_ms']:.1f} ms)")
     lines.append(f"  landed: {s['landed']}, armed at end: {s['armed_at_end']}; motor outputs at exit "
                  f"{s['outputs_at_exit_us']} µs")
     return "\n".join(lines)

@@ -413,7 +413,7 @@ class MocapConfig:
 class PreArmConfig:
     """Pre-arm gates; each bounded so that it still checks something: tilt (0, 45] deg, gyro (0, 1] rad/s,
     estimator error (0, 30] deg, mocap age (0, 1] s, mocap rate 0–1000 Hz, mocap tilt error (0, 45] deg, mocap yaw
-    rate error (0, 2] rad/s, loop lateness p99 (0, 100 000] µs."""
+    rate error (0, 2] rad/s, loop lateness p99 (0, 100 000] µs, measured mocap latency (0, 0.15] s."""
 
     max_tilt_rad: float = spec(yaml_key="max_tilt_deg", scale=DEG, lo=0.0, hi=45.0 * DEG, lo_open=True)
     max_gyro_rads: float = spec(lo=0.0, hi=1.0, lo_open=True)
@@ -425,6 +425,9 @@ class PreArmConfig:
                                            lo_open=True)
     max_mocap_yaw_rate_error_rads: float = spec(lo=0.0, hi=2.0, lo_open=True)
     max_lateness_p99_us: float = spec(lo=0.0, hi=100_000.0, lo_open=True)
+    # The measured pose delay behind the gyro (flightstack.estimate.latency) may not exceed this (s): (0, 0.15]
+    # (0.15 s is the most the estimator searches; mocap systems warn above 0.1 s).
+    max_mocap_latency_s: float = spec(default=0.1, lo=0.0, hi=0.15, lo_open=True, unit="s")
 
 
 @dataclass(frozen=True)

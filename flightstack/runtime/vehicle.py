@@ -45,6 +45,7 @@ from flightstack.config import Config
 from flightstack.control.attitude import AttitudeController
 from flightstack.control.stage import Control
 from flightstack.estimate.stage import StateEstimator
+from flightstack.estimate.latency import PoseLatencyEstimator
 from flightstack.io.mocap import MocapReceiver
 from flightstack.messages import AttitudeTick, AxisTrace, PositionSetpoint, PositionTick, Snapshot, Vec3
 from flightstack.rotation import tilt_of
@@ -170,7 +171,8 @@ class Vehicle:
 
     def __init__(self, cfg: Config, clock: Clock, events: EventLog, auto_arm: bool, *, hardware: Hardware,
                  mocap: MocapReceiver, signing_key: bytes | None, sense: ImuSense, estimate: StateEstimator,
-                 supervisor: Supervisor, control: Control, actuate: Actuator, setpoints: SetpointSelector):
+                 supervisor: Supervisor, control: Control, actuate: Actuator, setpoints: SetpointSelector,
+                 latency: PoseLatencyEstimator | None = None):
         self.cfg = cfg
         self.clock = clock
         self.event = events
@@ -183,6 +185,9 @@ class Vehicle:
         self.control = control
         self.actuate = actuate
         self.setpoints = setpoints
+        # The mocap pose delay measured against the gyro: fed here, read by the pre-arm check and the snapshot.
+        self.latency = latency if latency is not None else PoseLatencyEstimator()
+        self._latency_seq = -1  # the last pose fed to it
         self.state = FlightState(auto_arm)
         position_task = Task("position", cfg.loops.position_hz, self.position_tick)
         attitude_task = Task("attitude", cfg.loops.attitude_hz, self.attitude_tick)
@@ -321,7 +326,7 @@ class Vehicle:
         fresh = pose is not None and age < cfg.mocap.timeout_s
         recent = self.loops.attitude_task.stats.recent.at(self.clock.now_ns())  # the last 0.5-1 s, not since start
         sf = cfg.safety
-        return self.supervisor.prearm_reasons(
+        reasons = self.supervisor.prearm_reasons(
             imu_ok=self.hw.imu.consecutive_failures == 0 and self.hw.imu.samples > 0,
             gyro_calibrated=self.state.gyro_calibrated, accel=est.last_accel, gyro=est.ahrs.rates_rads,
             est_tilt_rad=tilt_of(est.ahrs.q), mocap_age_s=age, mocap_rate_hz=self.mocap.rate_hz,
@@ -330,6 +335,11 @@ class Vehicle:
             lateness_p99_us=recent.quantile(0.99), overruns_recent=recent.overruns,
             inside_geofence=pose is None or all(lo <= v <= hi for v, lo, hi in zip(
                 pose.position_m, sf.geofence_min_m, sf.geofence_max_m)))
+        lat = self.latency.latency_s
+        if lat > sf.prearm.max_mocap_latency_s:  # NaN (not yet measured: no motion so far) compares False
+            reasons.append(f"mocap latency {lat * 1e3:.0f} ms (measured against the gyro) above "
+                           f"safety.prearm.max_mocap_latency_s ({sf.prearm.max_mocap_latency_s * 1e3:.0f} ms)")
+        return reasons
 
     # ------------------------------------------------------------------------- setpoint sources' view of it
 
@@ -354,6 +364,8 @@ class Vehicle:
         st, sup, est = self.state, self.supervisor, self.estimate
         sample = self.hw.imu.read(t)  # sense
         imu = self.sense.update(sample, self.hw.imu.consecutive_failures)
+        if sample is not None and imu.finite:
+            self.latency.add_gyro(sample.t_s, sample.gyro_rads)
         dt = self.loops.attitude_dt.step(sample.t_s if sample is not None else t)
         est.imu(sample, imu.finite, sup.trusts(Source.IMU), sup.trusts(Source.ESTIMATE), dt)  # estimate
         pose = self.mocap.latest
@@ -426,6 +438,10 @@ class Vehicle:
         st, sup, est, mocap = self.state, self.supervisor, self.estimate, self.mocap
         mocap.service(t)  # NatNet: CONNECT until Motive answers, then KEEPALIVE (the MAVLink input: nothing)
         pose = mocap.latest
+        if pose is not None and pose.seq != self._latency_seq:
+            self._latency_seq = pose.seq
+            self.latency.add_pose(pose.t_s, pose.q_wxyz)
+        self.latency.update(t)  # a few lags of the delay search per tick
         age = t - pose.t_s if pose is not None else math.inf
         fresh = age < self.cfg.mocap.timeout_s
         if est.position(pose, fresh, st.armed, mocap.velocity_mps, mocap.velocity_valid, dt):  # estimate
@@ -491,7 +507,7 @@ class Vehicle:
             pose_p, age = pose.position_m, self.loops.position_dt.last_t_s - pose.t_s
         p = PositionTick(self.loops.position_dt.last_t_s, pose_p, age, self.position_m, est.observer.velocity_mps,
                          sp, self.control.position_traces(), pc.u_virtual, self.control.mailbox.value.u1_mps2,
-                         pc.tilt_limited, pc.thrust_limited, phase)
+                         pc.tilt_limited, pc.thrust_limited, phase, self.latency.latency_s)
         mon = self.supervisor.monitor
         self.snapshot = Snapshot("position", t, self.state.armed, int(mon.state), int(mon.action),
                                  self.snapshot.attitude, p)

@@ -1,0 +1,188 @@
+"""The mocap pose delay, measured from the data: mocap-derived rotation against the gyro.
+
+A pose arrives (stack clock) some time after the cameras saw it: exposure, the mocap system's solve, the network.
+The gyro sees the same rotation with a delay of its own (its low-pass and sample hold: a few ms). This estimator
+finds the lag L that best lines the two up: for every pose i it takes the rotation between pose i - m and pose i
+(the rotation vector of q[i-m]^-1 q[i], body frame, rad; a baseline of m poses, ~`baseline_s`, averages out the
+poses' noise) and compares it with the gyro's integral (trapezoidal, rad) over the same interval shifted back by L:
+
+    J(L) = sum_i | (d_i - mean d) - (G(a_i - L) - G(a_{i-m} - L) - mean) |^2          (a_i: arrival times, s)
+
+The means are removed so that a constant gyro bias (rad/s x baseline) drops out. J is evaluated on a 2 ms grid over
+[0, max_lag_s] and its minimum refined by a parabola through the three nearest grid points. This is the least-
+squares form of cross-correlating the two rate signals. The result is the pose delay *behind the gyro* (s), which is
+what the fusion needs: the state estimate is driven by the gyro, so a pose is compared with the state L earlier.
+
+It needs motion: while the poses' rotation over the window has an RMS rate (after the mean) below
+`min_excitation_rads`, no new estimate is made (`latency_s` keeps the last one, NaN before the first): on the
+ground, turn the vehicle by hand for a few seconds before arming; in flight every manoeuvre refreshes it.
+
+Pure: no I/O, no clock of its own; the Vehicle feeds it gyro samples (attitude tick) and new poses (position tick)
+and calls `update(now_s)`. Bounded memory (the window) and bounded work (an evaluation per `update_period_s`, spread over ticks a few lags at a time).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+
+import numpy as np
+
+_GRID_S = 0.002  # lag grid step (s); the parabola refines below it
+
+
+def _rotvec_between(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """Rotation vectors (rad, in frame a) of qa^-1 (x) qb, row-wise; quaternions (w, x, y, z)."""
+    aw, ax, ay, az = qa[:, 0], -qa[:, 1], -qa[:, 2], -qa[:, 3]
+    bw, bx, by, bz = qb[:, 0], qb[:, 1], qb[:, 2], qb[:, 3]
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    sign = np.where(w < 0.0, -1.0, 1.0)  # the short way round
+    w, v = w * sign, np.stack((x, y, z), axis=1) * sign[:, None]
+    s = np.linalg.norm(v, axis=1)
+    angle = 2.0 * np.arctan2(s, w)
+    scale = np.where(s > 1e-12, angle / np.maximum(s, 1e-12), 2.0)
+    return v * scale[:, None]
+
+
+class PoseLatencyEstimator:
+    """See the module docstring.
+
+    Parameters (units): window_s: poses compared per estimate (s of history). max_lag_s: the largest delay
+    searched (s). baseline_s: the span of one rotation increment (s). update_period_s: how often `update` evaluates
+    (s). min_excitation_rads: the RMS rotation rate (rad/s, mean removed) below which no estimate is made.
+    smoothing: weight of each new estimate in `latency_s` (0-1, 1 = no smoothing). lags_per_update: lags of the
+    grid evaluated per `update` call (the work per tick is bounded: ~0.1 ms a lag here for a 3 s window; the 76
+    lags of 0-150 ms take 19 position ticks at 4 a tick).
+    """
+
+    def __init__(self, window_s: float = 3.0, max_lag_s: float = 0.15, baseline_s: float = 0.05,
+                 update_period_s: float = 1.0, min_excitation_rads: float = 0.15, smoothing: float = 0.5,
+                 lags_per_update: int = 4) -> None:
+        if not (window_s > 0.0 and 0.0 < max_lag_s < window_s and baseline_s > 0.0 and update_period_s > 0.0):
+            raise ValueError("window_s > max_lag_s > 0, baseline_s > 0 and update_period_s > 0 are required")
+        if not (min_excitation_rads >= 0.0 and 0.0 < smoothing <= 1.0):
+            raise ValueError("min_excitation_rads >= 0 and smoothing in (0, 1] are required")
+        self._window_s = window_s
+        self._max_lag_s = max_lag_s
+        self._baseline_s = baseline_s
+        self._period_s = update_period_s
+        self._min_exc = min_excitation_rads
+        self._alpha = smoothing
+        self._lags_per_update = max(1, lags_per_update)
+        self._job: list | None = None  # an evaluation in progress: arrays, lags, costs so far, next lag index
+        self._gyro: deque[tuple[float, float, float, float]] = deque()  # (t s, integral x y z rad)
+        self._poses: deque[tuple[float, float, float, float, float]] = deque()  # (arrival s, w x y z)
+        self._last_gyro: tuple[float, float, float, float] | None = None  # (t, rates) of the previous sample
+        self._next_update_s = -math.inf
+        self.latency_s = math.nan  # the pose delay behind the gyro (s); NaN until the first estimate
+        self.last_raw_s = math.nan  # the newest single estimate (s), before smoothing
+        self.excitation_rads = 0.0  # RMS rotation rate of the last evaluated window (rad/s)
+        self.estimates = 0  # estimates made
+
+    @property
+    def known(self) -> bool:
+        return not math.isnan(self.latency_s)
+
+    def add_gyro(self, t_s: float, rates_rads: Sequence[float]) -> None:
+        """One gyro sample: stack-clock time (s) and body rates (rad/s). Non-finite samples are skipped."""
+        gx, gy, gz = rates_rads
+        if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gz) and math.isfinite(t_s)):
+            return
+        prev = self._last_gyro
+        if prev is None or not t_s > prev[0]:
+            if prev is None:
+                self._gyro.append((t_s, 0.0, 0.0, 0.0))
+            self._last_gyro = (t_s, gx, gy, gz)
+            return
+        dt = t_s - prev[0]
+        _, ix, iy, iz = self._gyro[-1]
+        # Trapezoidal: the integral of the sampled rate, with no half-sample shift.
+        self._gyro.append((t_s, ix + 0.5 * (prev[1] + gx) * dt, iy + 0.5 * (prev[2] + gy) * dt,
+                           iz + 0.5 * (prev[3] + gz) * dt))
+        self._last_gyro = (t_s, gx, gy, gz)
+        horizon = t_s - self._window_s - self._max_lag_s - 2.0 * self._baseline_s
+        while self._gyro and self._gyro[0][0] < horizon:
+            self._gyro.popleft()
+
+    def add_pose(self, arrival_s: float, q_wxyz: Sequence[float]) -> None:
+        """One new pose: its arrival time on the stack clock (s) and attitude (w, x, y, z, body -> world)."""
+        self._poses.append((arrival_s, float(q_wxyz[0]), float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3])))
+        while self._poses and self._poses[0][0] < arrival_s - self._window_s:
+            self._poses.popleft()
+
+    def reset(self) -> None:
+        """Forget the history (a time-base change, a new mocap source); the last estimate stays."""
+        self._gyro.clear()
+        self._poses.clear()
+        self._last_gyro = None
+
+    def update(self, now_s: float) -> bool:
+        """Advance the evaluation by at most `lags_per_update` lags; a new one starts `update_period_s` after the
+        last began. True when an evaluation completed with a new estimate (then `latency_s` holds it)."""
+        job = self._job
+        if job is None:
+            if now_s < self._next_update_s:
+                return False
+            self._next_update_s = now_s + self._period_s
+            job = self._job = self._prepare()
+            if job is None:
+                return False
+        t0, t1, d, tg, gyro, lags, cost, k = job
+        stop = min(len(lags), k + self._lags_per_update)
+        for j in range(k, stop):  # J(L) for the next few lags (bounded work per tick)
+            total = 0.0
+            for axis in range(3):
+                g = gyro[:, axis]
+                inc = np.interp(t1 - lags[j], tg, g) - np.interp(t0 - lags[j], tg, g)
+                r = d[:, axis] - (inc - inc.mean())
+                total += float(r @ r)
+            cost[j] = total
+        if stop < len(lags):
+            job[7] = stop
+            return False
+        self._job = None
+        lag = _minimum(lags, cost)
+        self.last_raw_s = lag
+        self.latency_s = lag if not self.known else self.latency_s + self._alpha * (lag - self.latency_s)
+        self.estimates += 1
+        return True
+
+    def _prepare(self) -> list | None:
+        """The arrays of one evaluation (the window as it is now), or None (too little data or motion)."""
+        if len(self._poses) < 20 or len(self._gyro) < 20:
+            return None
+        poses = np.asarray(self._poses)
+        gyro = np.asarray(self._gyro)
+        a = poses[:, 0]
+        spacing = float(np.median(np.diff(a)))
+        if not spacing > 0.0:
+            return None
+        m = max(1, int(round(self._baseline_s / spacing)))
+        # Increments whose shifted interval lies inside the gyro history for every lag searched.
+        ok = (a[:-m] - self._max_lag_s - _GRID_S >= gyro[0, 0]) & (a[m:] <= gyro[-1, 0])
+        if int(ok.sum()) < 10:
+            return None
+        t0, t1 = a[:-m][ok], a[m:][ok]
+        d = _rotvec_between(poses[:-m, 1:][ok], poses[m:, 1:][ok])
+        d -= d.mean(axis=0)
+        span = float(np.mean(t1 - t0))
+        self.excitation_rads = float(np.sqrt(np.mean(np.sum(d * d, axis=1)))) / span
+        if self.excitation_rads < self._min_exc:
+            return None
+        lags = np.arange(0.0, self._max_lag_s + 0.5 * _GRID_S, _GRID_S)
+        return [t0, t1, d, gyro[:, 0].copy(), gyro[:, 1:].copy(), lags, np.empty(len(lags)), 0]
+
+
+def _minimum(lags: np.ndarray, cost: np.ndarray) -> float:
+    """The lag (s) of the least cost, refined by a parabola through the grid points either side."""
+    k = int(np.argmin(cost))
+    if k == 0 or k == len(lags) - 1:
+        return float(lags[k])  # at the edge of the search: no parabola
+    c0, c1, c2 = cost[k - 1], cost[k], cost[k + 1]
+    denom = c0 - 2.0 * c1 + c2
+    shift = 0.5 * (c0 - c2) / denom if denom > 0.0 else 0.0
+    return float(lags[k] + shift * _GRID_S)
