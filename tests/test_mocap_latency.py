@@ -1,0 +1,124 @@
+"""The mocap pose delay measured against the gyro (flightstack/estimate/latency.py): pure tests on synthetic
+motion, and SITL flights with the emulated mocap's latency at 5, 20 and 50 ms (the estimate within 2 ms)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightstack.config import load_config
+from flightstack.estimate.latency import PoseLatencyEstimator
+from flightstack.rotation import quat_mul, quat_normalize
+from flightstack.setpoints.missions import builtin_mission
+from sim.sitl import Sitl
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _q(t: float, amp: float) -> tuple[float, float, float, float]:
+    """A rocking attitude: roll amp sin(4 pi t), pitch amp/2 sin(2.6 pi t), yaw 0.3 t (rad)."""
+    r, p, y = amp * math.sin(4 * math.pi * t), 0.5 * amp * math.sin(2.6 * math.pi * t), 0.3 * t
+    qr = (math.cos(r / 2), math.sin(r / 2), 0.0, 0.0)
+    qp = (math.cos(p / 2), 0.0, math.sin(p / 2), 0.0)
+    qy = (math.cos(y / 2), 0.0, 0.0, math.sin(y / 2))
+    return quat_mul(qy, quat_mul(qp, qr))
+
+
+def _body_rate(t: float, amp: float, h: float = 1e-5):
+    a, b = _q(t - h, amp), _q(t + h, amp)
+    d = quat_mul((a[0], -a[1], -a[2], -a[3]), b)
+    return tuple(v / h for v in d[1:])
+
+
+def _feed(est: PoseLatencyEstimator, latency_s: float, amp: float, seconds: float = 6.0, seed: int = 0,
+          bias=(0.02, -0.01, 0.005)) -> None:
+    """Gyro at 200 Hz (noise 3 mrad/s, a bias), poses at 120 Hz arriving latency_s after capture (2 mrad noise),
+    in time order, with `update` after every pose as the position tick does."""
+    rng = np.random.default_rng(seed)
+    events = [(k * 0.005, 0, k * 0.005) for k in range(int(seconds / 0.005))]
+    events += [(k / 120 + latency_s, 1, k / 120) for k in range(int(seconds * 120))]
+    for t, kind, t_true in sorted(events):
+        if kind == 0:
+            est.add_gyro(t, [w + b + 0.003 * rng.standard_normal() for w, b in zip(_body_rate(t_true, amp), bias)])
+        else:
+            n = 0.001 * rng.standard_normal(3)
+            est.add_pose(t, quat_normalize(quat_mul(_q(t_true, amp), (1.0, n[0], n[1], n[2]))))
+            est.update(t)
+
+
+@pytest.mark.parametrize("latency_s", [0.0, 0.005, 0.02, 0.05, 0.12])
+def test_the_delay_of_synthetic_poses_is_found(latency_s):
+    est = PoseLatencyEstimator()
+    _feed(est, latency_s, amp=0.15)
+    assert est.estimates >= 2
+    assert est.latency_s == pytest.approx(latency_s, abs=0.001)
+
+
+def test_no_motion_no_estimate():
+    """Still on the ground: nothing to line up, no estimate (NaN), and the pre-arm gate stays open."""
+    est = PoseLatencyEstimator()
+    _feed(est, 0.03, amp=0.0, bias=(0.0, 0.0, 0.0))
+    # a constant yaw rate is the only motion: removed with the means (it is indistinguishable from a bias)
+    assert est.estimates == 0 and math.isnan(est.latency_s) and not est.known
+    assert est.excitation_rads < 0.15
+
+
+def test_work_per_update_and_memory_are_bounded():
+    est = PoseLatencyEstimator(window_s=2.0, lags_per_update=4)
+    _feed(est, 0.02, amp=0.15, seconds=10.0)
+    assert len(est._poses) <= 2.0 * 120 + 1
+    assert len(est._gyro) <= (2.0 + 0.15 + 0.1) * 200 + 2
+    # an evaluation of the 76 lags (0-150 ms, 2 ms grid) takes 19 updates at 4 lags each
+    est2 = PoseLatencyEstimator(lags_per_update=4)
+    _feed(est2, 0.02, amp=0.15, seconds=3.2)
+    calls = 0
+    est2._next_update_s = -math.inf
+    while not est2.update(10.0):
+        calls += 1
+        assert calls < 100
+    assert calls + 1 == 19
+
+
+def _flight(latency_s: float, mission: str = "roll-sine", seed: int = 1, **overrides):
+    from flightstack.config.loader import load_docs, read_yaml
+
+    base = ROOT / "config" / "quad.yaml"
+    cfg = load_docs([(base, read_yaml(base)), ("latency.yaml", {"sim": {"mocap": {"latency_s": latency_s}},
+                                                                 **overrides})])
+    sitl = Sitl(cfg, builtin_mission(mission), seed=seed)
+    return sitl, sitl.run(timeout_s=120.0)
+
+
+@pytest.mark.parametrize("latency_s", [0.005, 0.02, 0.05])
+def test_sitl_latency_measured_within_2_ms(latency_s):
+    """The roll-sine mission (a 10 deg, 2 Hz roll for 5 s) with the emulated mocap's latency at 5, 20, 50 ms:
+    the delay measured against the gyro in flight is within 2 ms of it (the residual is the emulated gyro's own
+    low-pass delay, ~1 ms: the estimate is the delay behind the gyro)."""
+    sitl, s = _flight(latency_s)
+    assert s["ok"], s
+    ml = s["mocap_latency"]
+    assert ml["estimates"] >= 3
+    assert ml["ms"] == pytest.approx(latency_s * 1e3, abs=2.0)
+    assert sitl.stack.snapshot.position.mocap_latency_s == pytest.approx(latency_s, abs=0.002)
+
+
+def test_prearm_refuses_a_measured_latency_above_the_limit():
+    from sim.sitl import emulated_vehicle
+
+    cfg = load_config(ROOT / "config" / "quad.yaml")
+    ev = emulated_vehicle(cfg, builtin_mission("hover"), seed=1)
+    try:
+        lim = cfg.safety.prearm.max_mocap_latency_s
+        assert not any("mocap latency" in r for r in ev.stack.prearm_reasons())  # not measured yet: no reason
+        est = PoseLatencyEstimator()
+        _feed(est, 0.13, amp=0.15)  # a lab's Wi-Fi at 130 ms, measured by turning the vehicle by hand
+        assert est.latency_s > lim
+        ev.stack.latency = est
+        reasons = [r for r in ev.stack.prearm_reasons() if "mocap latency" in r]
+        assert reasons == [f"mocap latency 130 ms (measured against the gyro) above "
+                           f"safety.prearm.max_mocap_latency_s ({lim * 1e3:.0f} ms)"]
+    finally:
+        ev.world.close()
