@@ -122,3 +122,19 @@ def test_prearm_refuses_a_measured_latency_above_the_limit():
                            f"safety.prearm.max_mocap_latency_s ({lim * 1e3:.0f} ms)"]
     finally:
         ev.world.close()
+
+
+def test_compensation_brings_a_50_ms_flight_near_the_zero_latency_one():
+    """The circle mission (true state): at 50 ms of mocap latency the velocity observer, corrected against its
+    state at each pose's capture time (estimator.mocap_delay_compensation, the measured delay), tracks the circle
+    clearly better than without, and within 0.05 m (mean) of the flight with no latency at all. Measured here:
+    0.119 m (0 ms), 0.209 m (50 ms), 0.153 m (50 ms, compensated)."""
+    _, zero = _flight(0.0, "circle")
+    _, late = _flight(0.05, "circle")
+    _, comp = _flight(0.05, "circle", estimator={"mocap_delay_compensation": True})
+    for s in (zero, late, comp):
+        assert s["ok"], s
+    err = {k: s["tracking_error"]["circle"]["mean_m"] for k, s in (("zero", zero), ("late", late), ("comp", comp))}
+    assert err["comp"] < err["late"] - 0.03, err
+    assert err["comp"] <= err["zero"] + 0.05, err
+    assert comp["mocap_latency"]["ms"] == pytest.approx(50.0, abs=2.0)

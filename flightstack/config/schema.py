@@ -343,6 +343,9 @@ class EstimatorConfig:
     velocity_bandwidth_hz: float = spec(lo=0.1, hi=30.0)
     mocap_rate_cutoff_hz: float = spec(default=15.0, lo=1.0, hi=60.0, unit="Hz")  # flightstack.estimate.mocap_attitude
     mocap_gyro_bias_tau_s: float = spec(default=0.3, lo=0.02, hi=10.0, unit="s")
+    # Compare each pose with the observer's state at its capture time, the pose delay measured against the gyro
+    # (flightstack/estimate/latency.py) earlier, instead of with the state now.
+    mocap_delay_compensation: bool = spec(default=False)
 
 
 @dataclass(frozen=True)

@@ -37,7 +37,7 @@ _YAW_RATE_BASELINE_S = 0.25  # the pre-arm yaw rate: heading change over this mu
 class StateEstimator:
     """See the module docstring. Build with `from_config`-style arguments; call its methods from the ticks."""
 
-    __slots__ = ("ahrs", "observer", "fallback", "timeout_s", "euler", "last_accel", "yaw_initialized",
+    __slots__ = ("ahrs", "observer", "fallback", "timeout_s", "pose_delay_s", "euler", "last_accel", "yaw_initialized",
                  "_accel_filters", "_accel_world", "_last_seq", "_last_sender_t", "_yaw", "mocap_yaw_rate_rads")
 
     def __init__(self, ahrs: MahonyEstimator, observer: VelocityObserver, fallback: MocapAttitude,
@@ -46,6 +46,9 @@ class StateEstimator:
         self.observer = observer
         self.fallback = fallback
         self.timeout_s = mocap_timeout_s
+        # How long before its arrival a pose was captured (s): the Vehicle sets it from the measured latency when
+        # estimator.mocap_delay_compensation is on; the observer then compares the pose with its state back then.
+        self.pose_delay_s = 0.0
         self.euler: Vec3 = (0.0, 0.0, 0.0)  # the attitude the loop flies on (rad)
         self.last_accel: Vec3 = (0.0, 0.0, gravity_mps2)  # newest trusted specific force (body)
         self.yaw_initialized = False
@@ -126,7 +129,7 @@ class StateEstimator:
             if self._last_seq < 0 or not 0.0 < interval < self.timeout_s:
                 obs.reset(pose.position_m, obs.velocity_mps if armed else mocap_velocity_mps)  # type: ignore
             else:
-                obs.correct(pose.position_m, interval)  # type: ignore[union-attr]
+                obs.correct(pose.position_m, interval, self.pose_delay_s)  # type: ignore[union-attr]
                 corrected = True
             self._last_seq = pose.seq  # type: ignore[union-attr]
             self._last_sender_t = pose.sender_t_s  # type: ignore[union-attr]

@@ -70,9 +70,13 @@ class VelocityObserver:
             p[1] += v[1] * dt
             p[2] += v[2] * dt
 
-    def correct(self, position_m: Vec3, interval_s: float) -> bool:
+    def correct(self, position_m: Vec3, interval_s: float, delay_s: float = 0.0) -> bool:
         """Pull the state towards a new mocap position (interval_s: time since the previous pose). A pose outside
-        the innovation gate is not used (returns False): the accelerometer cannot explain it."""
+        the innovation gate is not used (returns False): the accelerometer cannot explain it.
+
+        delay_s: how long ago (s) the pose was captured. The innovation is then taken against the state at capture
+        time, p - v delay_s (constant velocity over the delay: 1.3 mm off at 1 m/s^2 and 50 ms), and applied to
+        the state now; 0 compares with the state now."""
         if not self.initialized:
             self.reset(position_m)
             return True
@@ -80,14 +84,18 @@ class VelocityObserver:
         alpha = min(1.0, 2.0 * self._zeta * w * interval_s)
         beta = w * w * interval_s
         p, v = self.p, self.v
-        self.innovation_m = math.sqrt(sum((position_m[i] - p[i]) ** 2 for i in range(3)))
+        if delay_s > 0.0:
+            ref = (p[0] - v[0] * delay_s, p[1] - v[1] * delay_s, p[2] - v[2] * delay_s)
+        else:
+            ref = p
+        self.innovation_m = math.sqrt(sum((position_m[i] - ref[i]) ** 2 for i in range(3)))
         if self.innovation_m > self.gate_m:
             self.rejected += 1
             self.last_rejected = True
             return False
         self.last_rejected = False
         for i in range(3):
-            e = position_m[i] - p[i]
+            e = position_m[i] - ref[i]
             p[i] += alpha * e
             v[i] += beta * e
         self.corrections += 1

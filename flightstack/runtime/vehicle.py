@@ -442,6 +442,8 @@ class Vehicle:
             self._latency_seq = pose.seq
             self.latency.add_pose(pose.t_s, pose.q_wxyz)
         self.latency.update(t)  # a few lags of the delay search per tick
+        if self.cfg.estimator.mocap_delay_compensation and self.latency.known:
+            est.pose_delay_s = self.latency.latency_s
         age = t - pose.t_s if pose is not None else math.inf
         fresh = age < self.cfg.mocap.timeout_s
         if est.position(pose, fresh, st.armed, mocap.velocity_mps, mocap.velocity_valid, dt):  # estimate
