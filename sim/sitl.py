@@ -198,7 +198,8 @@ class EmulatedVehicle(NamedTuple):
 
 def emulated_vehicle(cfg: Config, mission: Mission, seed: int, *, initial: InitialState | None = None,
                      clock: Clock | None = None, realtime: bool = False, mocap_port: int = 0,
-                     log: Callable[[str], None] | None = None, auto_arm: bool = True) -> EmulatedVehicle:
+                     log: Callable[[str], None] | None = None, auto_arm: bool = True,
+                     wrap_bus: Callable[[Any], Any] | None = None) -> EmulatedVehicle:
     """The one place the simulator wires a vehicle: a new World (seeded; at rest on the ground at `initial`,
     default the origin at sim.initial_yaw_rad) and the Vehicle on its emulated I2C bus, not started.
 
@@ -212,7 +213,8 @@ def emulated_vehicle(cfg: Config, mission: Mission, seed: int, *, initial: Initi
         cfg = _natnet_server_at(cfg, world.open_natnet_server())
     if clock is None:
         clock = SimClock(world, realtime=realtime)
-    stack = build_vehicle(cfg, world.bus, clock, mission, mocap_port=mocap_port, log=log, auto_arm=auto_arm)
+    bus = world.bus if wrap_bus is None else wrap_bus(world.bus)  # wrap_bus: the inputs recording's tap
+    stack = build_vehicle(cfg, bus, clock, mission, mocap_port=mocap_port, log=log, auto_arm=auto_arm)
     return EmulatedVehicle(world, clock, stack)
 
 
@@ -240,8 +242,22 @@ class Sitl:
         self.quiet = quiet
         self.tty = sys.stderr.isatty()
         self.messages: deque[str] = deque(maxlen=1000)  # the stack's event lines (the newest)
+        # With a log directory the raw inputs are recorded too (BASE.inputs.bin, flightstack/io/inputs.py), from
+        # the first I2C read on: `flightstack replay BASE` feeds them back through the stack.
+        self.inputs = None
+        if log_dir is not None:
+            from flightstack.io.inputs import InputRecorder
+
+            self.inputs = InputRecorder(Path(log_dir) / f"sitl-{mission.name}-seed{self.seed}", {})
         self.world, self.clock, self.stack = emulated_vehicle(
-            cfg, mission, self.seed, initial=initial, realtime=not lockstep, mocap_port=mocap_port, log=self._log)
+            cfg, mission, self.seed, initial=initial, realtime=not lockstep, mocap_port=mocap_port, log=self._log,
+            wrap_bus=self.inputs.bus if self.inputs is not None else None)
+        if self.inputs is not None:
+            from flightstack.config.loader import config_to_dict
+
+            self.inputs.header = {"config": config_to_dict(self.stack.cfg), "mission": mission.name,
+                                  "seed": self.seed, "lockstep": lockstep}
+            self.stack.mocap.tap = self.inputs.mocap
         self.mission = mission  # the flight's own mission (the stack swaps in a landing source when it lands)
         self.recorder = Recorder()
         self.disarms: deque[dict[str, Any]] = deque(maxlen=100)  # every disarm: when, how, airborne, height
@@ -323,6 +339,8 @@ class Sitl:
         disarmed, the collector as it was, the systemd notifier, the world's sockets and the log closed."""
         if not flew:
             self.stack.shutdown()
+        if self.inputs is not None:
+            self.inputs.close(self.world.t_ns * 1e-9)
         if froze_gc:
             gc.unfreeze()
             if gc_was_enabled:
@@ -360,6 +378,8 @@ class Sitl:
         lockstep run)."""
         stack, world, rec = self.stack, self.world, self.recorder
         faults, hooks, disarms, plant = self.faults, self.hooks, self.disarms, world.plant
+        inputs = self.inputs
+        from flightstack.io.inputs import tick_outputs, tick_record
         wall_ns = time.monotonic_ns
         self._was_armed = stack.armed
 
@@ -368,6 +388,8 @@ class Sitl:
             for hook in hooks:
                 hook(task)
             rec.on_tick(task, stack, world)
+            if inputs is not None:
+                inputs.tick(stack.snapshot.loop, tick_outputs(tick_record(stack.snapshot)))
             if log is not None:
                 snap = stack.snapshot
                 if snap.loop == "attitude":
@@ -404,7 +426,10 @@ class Sitl:
                 return True
             if self.end_landing_t_s is None:  # time is up in the air: land first, the run ends on the ground
                 self.end_landing_t_s = t
-                stack.request_landing("--duration reached" if duration_s is not None else "SITL time-out")
+                reason = "--duration reached" if duration_s is not None else "SITL time-out"
+                stack.request_landing(reason)
+                if self.inputs is not None:  # a command to the vehicle: replayed at the same point
+                    self.inputs.command("request_landing", reason)
             return t >= self.end_landing_t_s + landing_timeout_s
 
         return should_stop
@@ -470,6 +495,9 @@ class Sitl:
         if self.log_dir is None:
             return None
         from flightstack.io.flightlog import FlightLogWriter, run_metadata
+
+        if self.inputs is not None:
+            self.inputs.open()
 
         d = Path(self.log_dir)
         d.mkdir(parents=True, exist_ok=True)

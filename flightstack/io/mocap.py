@@ -39,7 +39,7 @@ from __future__ import annotations
 import errno
 import math
 import socket
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Self
 
@@ -153,6 +153,9 @@ class MocapReceiver:
         self._sock: socket.socket | None = None
 
         self.latest: Pose | None = None
+        # Sees every datagram read, (now_s, datagram, addr), before it is judged: the inputs recording
+        # (flightstack/io/inputs.py). None: nothing extra per datagram.
+        self.tap: Callable[[float, memoryview | bytes, tuple[str, int]], None] | None = None
         self._reset_state()
 
     # ---------------------------------------------------------------------------------------------- socket
@@ -263,10 +266,8 @@ class MocapReceiver:
         sock = self._sock
         if sock is None:
             raise RuntimeError("MocapReceiver not open")
-        c = self.counters
-        allow = self._allow
         view = self._view
-        parse = self._parser.parse
+        handle = self.handle
         n_read = 0
         while n_read < self._max_drain:
             try:
@@ -274,16 +275,24 @@ class MocapReceiver:
             except (BlockingIOError, InterruptedError):
                 break
             n_read += 1
-            c.datagrams_read += 1
-            if allow is not None and addr[0] not in allow:
-                c.foreign_source += 1
-                continue
-            if nbytes > _MAX_DATAGRAM_BYTES:  # no bridge sends that much per pose: do not spend time parsing
-                c.oversized += 1
-                continue
-            for _name, sysid, t_us, pos, q in parse(view[:nbytes]):
-                self._accept(now_s, sysid, t_us, pos, q)
+            handle(now_s, view[:nbytes], addr)
         return n_read
+
+    def handle(self, now_s: float, datagram: memoryview | bytes, addr: tuple[str, int]) -> None:
+        """One datagram as read from the socket by a drain at now_s (s, stack clock), from addr (IP, port): what
+        `drain` does with each; `flightstack replay` feeds recorded ones here. `tap`, when set, sees each first."""
+        c = self.counters
+        c.datagrams_read += 1
+        if self.tap is not None:
+            self.tap(now_s, datagram, addr)
+        if self._allow is not None and addr[0] not in self._allow:
+            c.foreign_source += 1
+            return
+        if len(datagram) > _MAX_DATAGRAM_BYTES:  # no bridge sends that much per pose: do not spend time parsing
+            c.oversized += 1
+            return
+        for _name, sysid, t_us, pos, q in self._parser.parse(datagram):
+            self._accept(now_s, sysid, t_us, pos, q)
 
     def _accept(
         self, now_s: float, sysid: int, t_us: int, pos: Vec3, q: tuple[float, float, float, float]

@@ -461,7 +461,7 @@ class NatNetReceiver(MocapReceiver):
         return n
 
     def _drain_socket(self, sock: socket.socket, now_s: float, budget: int) -> int:
-        c, allow, view = self.counters, self._allow, self._view
+        view = self._view
         n_read = 0
         while n_read < budget:
             try:
@@ -469,26 +469,33 @@ class NatNetReceiver(MocapReceiver):
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:  # ICMP port unreachable from a CONNECT to a server not yet up: nothing to read
-                c.send_errors += 1
+                self.counters.send_errors += 1
                 continue
             n_read += 1
-            c.datagrams_read += 1
-            if allow is not None and addr[0] not in allow:
-                c.foreign_source += 1
-                continue
-            if nbytes > MAX_DATAGRAM_BYTES:
-                c.oversized += 1
-                continue
-            try:
-                self._on_message(view[:nbytes], now_s, addr)
-            except NatNetError as exc:
-                if exc.kind == "truncated":
-                    c.truncated += 1
-                else:
-                    c.malformed += 1
-            except struct.error:  # a field past the end the bounds checks did not catch: still counted
-                c.truncated += 1
+            self.handle(now_s, view[:nbytes], addr)
         return n_read
+
+    def handle(self, now_s: float, datagram: memoryview | bytes, addr: tuple[str, int]) -> None:
+        """One datagram as read by a drain at now_s (s, stack clock) from addr: counted, judged, parsed."""
+        c = self.counters
+        c.datagrams_read += 1
+        if self.tap is not None:
+            self.tap(now_s, datagram, addr)
+        if self._allow is not None and addr[0] not in self._allow:
+            c.foreign_source += 1
+            return
+        if len(datagram) > MAX_DATAGRAM_BYTES:
+            c.oversized += 1
+            return
+        try:
+            self._on_message(memoryview(datagram), now_s, addr)
+        except NatNetError as exc:
+            if exc.kind == "truncated":
+                c.truncated += 1
+            else:
+                c.malformed += 1
+        except struct.error:  # a field past the end the bounds checks did not catch: still counted
+            c.truncated += 1
 
     def _on_message(self, datagram: memoryview, now_s: float, addr: tuple[str, int]) -> None:
         mid, payload = split_header(datagram)

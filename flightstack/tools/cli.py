@@ -144,12 +144,13 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in (_add_check_config, _add_gains, _add_bench, _add_sitl, _add_run, _add_keygen):
         add(sub)
-    from flightstack.tools import deploy_cli, experiment_cli
+    from flightstack.tools import deploy_cli, experiment_cli, replay_cli
     from flightstack.tools import plot as plot_cmd
 
     plot_cmd.register(sub)
     deploy_cli.register(sub)
     experiment_cli.register(sub)
+    replay_cli.register(sub)
     return parser
 
 
