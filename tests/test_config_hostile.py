@@ -613,7 +613,7 @@ def test_every_subcommand_with_a_config_option_is_handed_the_layered_config(tmp_
     with_config = []
     for name, sub in _subcommands(build_parser()):
         dests = {o: a.dest for a in sub._actions for o in a.option_strings}
-        if "--config" not in dests or name == "plot":  # plot's default is the configuration stored in the log
+        if "--config" not in dests or name in ("plot", "replay"):  # their base is the configuration stored in the log
             continue
         with_config.append(name)
         assert (dests["--config"], dests.get("--optional-config")) == ("config", "optional_config"), name
