@@ -68,9 +68,9 @@ def test_no_motion_no_estimate():
 
 def test_work_per_update_and_memory_are_bounded():
     est = PoseLatencyEstimator(window_s=2.0, lags_per_update=4)
-    _feed(est, 0.02, amp=0.15, seconds=10.0)
-    assert len(est._poses) <= 2.0 * 120 + 1
-    assert len(est._gyro) <= (2.0 + 0.15 + 0.1) * 200 + 2
+    _feed(est, 0.02, amp=0.15, seconds=30.0)  # 3600 poses, 6000 gyro samples: the buffers stay at capacity
+    assert len(est._poses) == 3600 and len(est._gyro) == est._gyro.a.shape[0] == 4096
+    assert est.latency_s == pytest.approx(0.02, abs=0.001)  # the ring's order after wrapping is right
     # an evaluation of the 76 lags (0-150 ms, 2 ms grid) takes 19 updates at 4 lags each
     est2 = PoseLatencyEstimator(lags_per_update=4)
     _feed(est2, 0.02, amp=0.15, seconds=3.2)

@@ -24,12 +24,40 @@ and calls `update(now_s)`. Bounded memory (the window) and bounded work (an eval
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 
 import numpy as np
 
 _GRID_S = 0.002  # lag grid step (s); the parabola refines below it
+_CAPACITY = 4096  # rows kept per signal: 3 s of poses and 3.3 s of gyro at up to 1 kHz
+
+
+class _Ring:
+    """The newest `capacity` rows of a signal, in a preallocated array."""
+
+    __slots__ = ("a", "n")
+
+    def __init__(self, capacity: int, width: int) -> None:
+        self.a = np.empty((capacity, width))
+        self.n = 0  # rows appended since the last clear
+
+    def append(self, row: tuple[float, ...]) -> None:
+        self.a[self.n % len(self.a)] = row
+        self.n += 1
+
+    def clear(self) -> None:
+        self.n = 0
+
+    def __len__(self) -> int:
+        return min(self.n, len(self.a))
+
+    def rows(self) -> np.ndarray:
+        """The rows, oldest first (a copy when the buffer has wrapped)."""
+        cap = len(self.a)
+        if self.n <= cap:
+            return self.a[:self.n]
+        i = self.n % cap
+        return np.concatenate((self.a[i:], self.a[:i]))
 
 
 def _rotvec_between(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
@@ -55,13 +83,13 @@ class PoseLatencyEstimator:
     searched (s). baseline_s: the span of one rotation increment (s). update_period_s: how often `update` evaluates
     (s). min_excitation_rads: the RMS rotation rate (rad/s, mean removed) below which no estimate is made.
     smoothing: weight of each new estimate in `latency_s` (0-1, 1 = no smoothing). lags_per_update: lags of the
-    grid evaluated per `update` call (the work per tick is bounded: ~0.1 ms a lag here for a 3 s window; the 76
-    lags of 0-150 ms take 19 position ticks at 4 a tick).
+    grid evaluated per `update` call (the work per tick is bounded: ~0.07 ms a lag here for a 3 s window, the
+    window's preparation ~0.15 ms; the 76 lags of 0-150 ms take 76 position ticks, 0.63 s at 120 Hz).
     """
 
     def __init__(self, window_s: float = 3.0, max_lag_s: float = 0.15, baseline_s: float = 0.05,
                  update_period_s: float = 1.0, min_excitation_rads: float = 0.15, smoothing: float = 0.5,
-                 lags_per_update: int = 4) -> None:
+                 lags_per_update: int = 1) -> None:
         if not (window_s > 0.0 and 0.0 < max_lag_s < window_s and baseline_s > 0.0 and update_period_s > 0.0):
             raise ValueError("window_s > max_lag_s > 0, baseline_s > 0 and update_period_s > 0 are required")
         if not (min_excitation_rads >= 0.0 and 0.0 < smoothing <= 1.0):
@@ -74,9 +102,11 @@ class PoseLatencyEstimator:
         self._alpha = smoothing
         self._lags_per_update = max(1, lags_per_update)
         self._job: list | None = None  # an evaluation in progress: arrays, lags, costs so far, next lag index
-        self._gyro: deque[tuple[float, float, float, float]] = deque()  # (t s, integral x y z rad)
-        self._poses: deque[tuple[float, float, float, float, float]] = deque()  # (arrival s, w x y z)
+        # Ring buffers (numpy rows: no conversion per evaluation); the window is cut by time when evaluating.
+        self._gyro = _Ring(_CAPACITY, 4)  # (t s, integral x y z rad)
+        self._poses = _Ring(_CAPACITY, 5)  # (arrival s, w x y z)
         self._last_gyro: tuple[float, float, float, float] | None = None  # (t, rates) of the previous sample
+        self._integral = (0.0, 0.0, 0.0)
         self._next_update_s = -math.inf
         self.latency_s = math.nan  # the pose delay behind the gyro (s); NaN until the first estimate
         self.last_raw_s = math.nan  # the newest single estimate (s), before smoothing
@@ -95,30 +125,30 @@ class PoseLatencyEstimator:
         prev = self._last_gyro
         if prev is None or not t_s > prev[0]:
             if prev is None:
+                self._integral = (0.0, 0.0, 0.0)
                 self._gyro.append((t_s, 0.0, 0.0, 0.0))
             self._last_gyro = (t_s, gx, gy, gz)
             return
         dt = t_s - prev[0]
-        _, ix, iy, iz = self._gyro[-1]
+        ix, iy, iz = self._integral
         # Trapezoidal: the integral of the sampled rate, with no half-sample shift.
-        self._gyro.append((t_s, ix + 0.5 * (prev[1] + gx) * dt, iy + 0.5 * (prev[2] + gy) * dt,
-                           iz + 0.5 * (prev[3] + gz) * dt))
+        ix += 0.5 * (prev[1] + gx) * dt
+        iy += 0.5 * (prev[2] + gy) * dt
+        iz += 0.5 * (prev[3] + gz) * dt
+        self._integral = (ix, iy, iz)
+        self._gyro.append((t_s, ix, iy, iz))
         self._last_gyro = (t_s, gx, gy, gz)
-        horizon = t_s - self._window_s - self._max_lag_s - 2.0 * self._baseline_s
-        while self._gyro and self._gyro[0][0] < horizon:
-            self._gyro.popleft()
 
     def add_pose(self, arrival_s: float, q_wxyz: Sequence[float]) -> None:
         """One new pose: its arrival time on the stack clock (s) and attitude (w, x, y, z, body -> world)."""
-        self._poses.append((arrival_s, float(q_wxyz[0]), float(q_wxyz[1]), float(q_wxyz[2]), float(q_wxyz[3])))
-        while self._poses and self._poses[0][0] < arrival_s - self._window_s:
-            self._poses.popleft()
+        self._poses.append((arrival_s, q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3]))
 
     def reset(self) -> None:
         """Forget the history (a time-base change, a new mocap source); the last estimate stays."""
         self._gyro.clear()
         self._poses.clear()
         self._last_gyro = None
+        self._job = None
 
     def update(self, now_s: float) -> bool:
         """Advance the evaluation by at most `lags_per_update` lags; a new one starts `update_period_s` after the
@@ -155,8 +185,12 @@ class PoseLatencyEstimator:
         """The arrays of one evaluation (the window as it is now), or None (too little data or motion)."""
         if len(self._poses) < 20 or len(self._gyro) < 20:
             return None
-        poses = np.asarray(self._poses)
-        gyro = np.asarray(self._gyro)
+        poses = self._poses.rows()
+        poses = poses[poses[:, 0] >= poses[-1, 0] - self._window_s]
+        gyro = self._gyro.rows()
+        gyro = gyro[gyro[:, 0] >= poses[0, 0] - self._max_lag_s - 2.0 * self._baseline_s]
+        if len(poses) < 20 or len(gyro) < 20:
+            return None
         a = poses[:, 0]
         spacing = float(np.median(np.diff(a)))
         if not spacing > 0.0:
