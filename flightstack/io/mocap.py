@@ -281,18 +281,25 @@ class MocapReceiver:
     def handle(self, now_s: float, datagram: memoryview | bytes, addr: tuple[str, int]) -> None:
         """One datagram as read from the socket by a drain at now_s (s, stack clock), from addr (IP, port): what
         `drain` does with each; `flightstack replay` feeds recorded ones here. `tap`, when set, sees each first."""
+        # no bridge sends more than a few frames per datagram: a longer one is not worth parsing
+        if self._admit(now_s, datagram, addr, _MAX_DATAGRAM_BYTES):
+            for _name, sysid, t_us, pos, q in self._parser.parse(datagram):
+                self._accept(now_s, sysid, t_us, pos, q)
+
+    def _admit(self, now_s: float, datagram: memoryview | bytes, addr: tuple[str, int], max_bytes: int) -> bool:
+        """Count the datagram, show it to the tap, and say whether it is worth parsing: from an allowlisted
+        address and at most max_bytes long (else counted as foreign_source / oversized)."""
         c = self.counters
         c.datagrams_read += 1
         if self.tap is not None:
             self.tap(now_s, datagram, addr)
         if self._allow is not None and addr[0] not in self._allow:
             c.foreign_source += 1
-            return
-        if len(datagram) > _MAX_DATAGRAM_BYTES:  # no bridge sends that much per pose: do not spend time parsing
+            return False
+        if len(datagram) > max_bytes:
             c.oversized += 1
-            return
-        for _name, sysid, t_us, pos, q in self._parser.parse(datagram):
-            self._accept(now_s, sysid, t_us, pos, q)
+            return False
+        return True
 
     def _accept(
         self, now_s: float, sysid: int, t_us: int, pos: Vec3, q: tuple[float, float, float, float]

@@ -477,16 +477,9 @@ class NatNetReceiver(MocapReceiver):
 
     def handle(self, now_s: float, datagram: memoryview | bytes, addr: tuple[str, int]) -> None:
         """One datagram as read by a drain at now_s (s, stack clock) from addr: counted, judged, parsed."""
+        if not self._admit(now_s, datagram, addr, MAX_DATAGRAM_BYTES):
+            return
         c = self.counters
-        c.datagrams_read += 1
-        if self.tap is not None:
-            self.tap(now_s, datagram, addr)
-        if self._allow is not None and addr[0] not in self._allow:
-            c.foreign_source += 1
-            return
-        if len(datagram) > MAX_DATAGRAM_BYTES:
-            c.oversized += 1
-            return
         try:
             self._on_message(memoryview(datagram), now_s, addr)
         except NatNetError as exc:
