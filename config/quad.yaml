@@ -101,6 +101,7 @@ estimator:
   velocity_bandwidth_hz: 3.0
   mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
   mocap_gyro_bias_tau_s: 0.3       # ... with the IMU: the gyro less a bias learned against mocap (this tau)
+  mocap_delay_compensation: false  # true: a pose corrects the velocity observer against its state at capture time
 
 imu:                               # MPU-9250 on I2C (0x68 with AD0 low, 0x69 high)
   bus: 1
@@ -124,6 +125,16 @@ mocap:                             # poses as MAVLink ATT_POS_MOCAP / VISION_POS
   axes: ned                        # the convention the bridge sends: ned (MAVLink) | nwu | yup (Motive default)
   velocity_cutoff_hz: 20.0
   timeout_s: 0.25                  # pose older than this: not fresh
+  source: mavlink                  # mavlink (a bridge) | natnet (OptiTrack Motive directly; set axes: yup, the port below)
+  natnet:
+    server_address: 127.0.0.1      # Motive's host (also in the allowlist)
+    command_port: 1510
+    multicast: false               # unicast: the choice on Wi-Fi
+    multicast_group: 239.255.42.99
+    data_port: 1511
+    rigid_body_id: 1               # Motive's Streaming ID; 0 = by rigid_body_name
+    rigid_body_name: ""
+    version: auto                  # auto (Motive's SERVERINFO) | 3.0 .. 4.3
 
 safety:                            # pre-arm checks and failsafes (flightstack/supervise/failsafe.py states the actions)
   prearm:
@@ -135,6 +146,7 @@ safety:                            # pre-arm checks and failsafes (flightstack/s
     max_mocap_tilt_error_deg: 5.0  # mocap tilt vs accelerometer tilt: catches a wrong axis mapping
     max_mocap_yaw_rate_error_rads: 0.2
     max_lateness_p99_us: 2000.0    # attitude-loop lateness over the last seconds
+    max_mocap_latency_s: 0.1       # the pose delay measured against the gyro (once the vehicle has moved)
   mocap_ride_through_s: 0.5        # pose gaps up to this are flown on the velocity observer; then blind descent
   blind_descent_mps: 0.5
   imu_max_consecutive_failures: 10 # 50 ms of failed reads -> IMU failed
@@ -228,6 +240,8 @@ sim:                               # the simulated world (flightstack sitl); ign
     attitude_noise_rad: 0.002
     dropout_prob: 0.0
     axes: ned                      # the convention the emulated bridge sends
+    protocol: mavlink              # mavlink (a bridge) | natnet (an emulated Motive; needs mocap.source: natnet)
+    natnet_version: "4.1"
   disturbance:
     wind_mps: [0.0, 0.0, 0.0]
     gusts: []                      # e.g. [{start_s: 10, duration_s: 3, wind_mps: [5, 0, 0]}]

@@ -198,7 +198,8 @@ class EmulatedVehicle(NamedTuple):
 
 def emulated_vehicle(cfg: Config, mission: Mission, seed: int, *, initial: InitialState | None = None,
                      clock: Clock | None = None, realtime: bool = False, mocap_port: int = 0,
-                     log: Callable[[str], None] | None = None, auto_arm: bool = True) -> EmulatedVehicle:
+                     log: Callable[[str], None] | None = None, auto_arm: bool = True,
+                     wrap_bus: Callable[[Any], Any] | None = None) -> EmulatedVehicle:
     """The one place the simulator wires a vehicle: a new World (seeded; at rest on the ground at `initial`,
     default the origin at sim.initial_yaw_rad) and the Vehicle on its emulated I2C bus, not started.
 
@@ -208,10 +209,19 @@ def emulated_vehicle(cfg: Config, mission: Mission, seed: int, *, initial: Initi
     if initial is None:
         initial = InitialState(euler_rad=(0.0, 0.0, cfg.sim.initial_yaw_rad))
     world = World(cfg, seed, initial)
+    if cfg.sim.mocap.protocol == "natnet":  # the stack's NatNet client is pointed at the emulated Motive
+        cfg = _natnet_server_at(cfg, world.open_natnet_server())
     if clock is None:
         clock = SimClock(world, realtime=realtime)
-    stack = build_vehicle(cfg, world.bus, clock, mission, mocap_port=mocap_port, log=log, auto_arm=auto_arm)
+    bus = world.bus if wrap_bus is None else wrap_bus(world.bus)  # wrap_bus: the inputs recording's tap
+    stack = build_vehicle(cfg, bus, clock, mission, mocap_port=mocap_port, log=log, auto_arm=auto_arm)
     return EmulatedVehicle(world, clock, stack)
+
+
+def _natnet_server_at(cfg: Config, command_port: int) -> Config:
+    """cfg with the NatNet server at 127.0.0.1:command_port (the SITL's Motive listens on an ephemeral port)."""
+    natnet = dataclasses.replace(cfg.mocap.natnet, server_address="127.0.0.1", command_port=command_port)
+    return dataclasses.replace(cfg, mocap=dataclasses.replace(cfg.mocap, natnet=natnet))
 
 
 class Sitl:
@@ -232,8 +242,22 @@ class Sitl:
         self.quiet = quiet
         self.tty = sys.stderr.isatty()
         self.messages: deque[str] = deque(maxlen=1000)  # the stack's event lines (the newest)
+        # With a log directory the raw inputs are recorded too (BASE.inputs.bin, flightstack/io/inputs.py), from
+        # the first I2C read on: `flightstack replay BASE` feeds them back through the stack.
+        self.inputs = None
+        if log_dir is not None:
+            from flightstack.io.inputs import InputRecorder
+
+            self.inputs = InputRecorder(Path(log_dir) / f"sitl-{mission.name}-seed{self.seed}", {})
         self.world, self.clock, self.stack = emulated_vehicle(
-            cfg, mission, self.seed, initial=initial, realtime=not lockstep, mocap_port=mocap_port, log=self._log)
+            cfg, mission, self.seed, initial=initial, realtime=not lockstep, mocap_port=mocap_port, log=self._log,
+            wrap_bus=self.inputs.bus if self.inputs is not None else None)
+        if self.inputs is not None:
+            from flightstack.config.loader import config_to_dict
+
+            self.inputs.header = {"config": config_to_dict(self.stack.cfg), "mission": mission.name,
+                                  "seed": self.seed, "lockstep": lockstep}
+            self.stack.mocap.tap = self.inputs.mocap
         self.mission = mission  # the flight's own mission (the stack swaps in a landing source when it lands)
         self.recorder = Recorder()
         self.disarms: deque[dict[str, Any]] = deque(maxlen=100)  # every disarm: when, how, airborne, height
@@ -346,6 +370,8 @@ class Sitl:
         disarmed, the collector as it was, the systemd notifier, the world's sockets and the log closed."""
         if not flew:
             self.stack.shutdown()
+        if self.inputs is not None:
+            self.inputs.close(self.world.t_ns * 1e-9)
         if froze_gc:
             gc.unfreeze()
             if gc_was_enabled:
@@ -384,6 +410,8 @@ class Sitl:
         stack, world, rec = self.stack, self.world, self.recorder
         faults, hooks, disarms, plant = self.faults, self.hooks, self.disarms, world.plant
         fault_t0 = t0 if self.fault_clock == "loops" else 0.0
+        inputs = self.inputs
+        from flightstack.io.inputs import tick_outputs, tick_record
         wall_ns = time.monotonic_ns
         self._was_armed = stack.armed
 
@@ -392,6 +420,8 @@ class Sitl:
             for hook in hooks:
                 hook(task)
             rec.on_tick(task, stack, world)
+            if inputs is not None:
+                inputs.tick(stack.snapshot.loop, tick_outputs(tick_record(stack.snapshot)))
             if log is not None:
                 snap = stack.snapshot
                 if snap.loop == "attitude":
@@ -428,7 +458,10 @@ class Sitl:
                 return True
             if self.end_landing_t_s is None:  # time is up in the air: land first, the run ends on the ground
                 self.end_landing_t_s = t
-                stack.request_landing("--duration reached" if duration_s is not None else "SITL time-out")
+                reason = "--duration reached" if duration_s is not None else "SITL time-out"
+                stack.request_landing(reason)
+                if self.inputs is not None:  # a command to the vehicle: replayed at the same point
+                    self.inputs.command("request_landing", reason)
             return t >= self.end_landing_t_s + landing_timeout_s
 
         return should_stop
@@ -500,10 +533,15 @@ class Sitl:
         mission = self.mission.name
         from flightstack.io.logdir import unique_base
 
-        # The truth of the simulated world (NWU, ZYX Euler of the FLU body), beside the stack's estimate. A new
-        # name per run (the clock's time, then -2, -3, ...): a second run never overwrites the first.
+        # A new name per run (the clock's time, then -2, -3, ...): a second run never overwrites the first. The
+        # raw inputs go next to the flight log, under the same name (BASE.inputs.bin).
+        base = unique_base(d, f"sitl-{mission}-seed{self.seed}")
+        if self.inputs is not None:
+            self.inputs.retarget(base)
+            self.inputs.open()
+        # The truth of the simulated world (NWU, ZYX Euler of the FLU body), beside the stack's estimate.
         self.flight_log = FlightLogWriter(
-            unique_base(d, f"sitl-{mission}-seed{self.seed}"), self.cfg.n_motors,
+            base, self.cfg.n_motors,
             extra_attitude_columns=(("true_x", "m"), ("true_y", "m"), ("true_z", "m"), ("true_roll", "rad"),
                                     ("true_pitch", "rad"), ("true_yaw", "rad")),
             extra_position_columns=(("true_x", "m"), ("true_y", "m"), ("true_z", "m"), ("true_vx", "m/s"),
@@ -558,6 +596,9 @@ class Sitl:
             for st in out["loops"].values():
                 st["lateness"] = self.clock.timing
         out["mocap"] = dataclasses.asdict(report.mocap_counters)
+        lat = self.stack.latency
+        out["mocap_latency"] = {"ms": None if not lat.known else round(lat.latency_s * 1e3, 2),
+                                "estimates": lat.estimates, "emitted_ms": round(self.cfg.sim.mocap.latency_s * 1e3, 2)}
         out["imu"] = {"failures": report.imu_failures, "consecutive_failures": report.imu_consecutive_failures}
         out["dt_clamps"] = dict(report.dt_clamps)
         out["final_tilt_deg"] = round(math.degrees(tilt_of(plant.q_wxyz)), 2)
@@ -677,6 +718,11 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append(f"  mocap: {m.get('accepted', 0)} poses accepted, {m.get('datagrams_read', 0)} datagrams read"
                  + (f", {m['time_base_resyncs']} time-base re-synchronisations" if m.get("time_base_resyncs")
                     else ""))
+    ml = s.get("mocap_latency")
+    if ml is not None:
+        lines.append(f"  mocap latency measured against the gyro: "
+                     + ("not yet (no motion)" if ml["ms"] is None else f"{ml['ms']:.1f} ms")
+                     + f" (the emulated mocap's {ml['emitted_ms']:.1f} ms)")
     lines.append(f"  landed: {s['landed']}, armed at end: {s['armed_at_end']}; motor outputs at exit "
                  f"{s['outputs_at_exit_us']} µs")
     return "\n".join(lines)
@@ -790,6 +836,8 @@ def _command_line_problems(args: Any, cfg: Config) -> tuple[int, list[str]]:
         reason = link_url_problem(url)
         if reason:
             problems.append(f"--mavlink: expected {reason}, found {url!r}")
+    if cfg.mocap.source == "natnet" and cfg.sim.mocap.protocol != "natnet":
+        problems.append(f"sim.mocap.protocol: expected natnet (mocap.source is natnet), found {cfg.sim.mocap.protocol}")
     if args.log and Path(args.log).exists() and not Path(args.log).is_dir():
         problems.append(f"--log: expected a directory, found a file: {args.log}")
     for opt, value in (("--json", args.json), ("--tlog", args.tlog), ("--plot", getattr(args, "plot", None))):

@@ -343,6 +343,9 @@ class EstimatorConfig:
     velocity_bandwidth_hz: float = spec(lo=0.1, hi=30.0)
     mocap_rate_cutoff_hz: float = spec(default=15.0, lo=1.0, hi=60.0, unit="Hz")  # flightstack.estimate.mocap_attitude
     mocap_gyro_bias_tau_s: float = spec(default=0.3, lo=0.02, hi=10.0, unit="s")
+    # Compare each pose with the observer's state at its capture time, the pose delay measured against the gyro
+    # (flightstack/estimate/latency.py) earlier, instead of with the state now.
+    mocap_delay_compensation: bool = spec(default=False)
 
 
 @dataclass(frozen=True)
@@ -373,11 +376,31 @@ class PwmConfig:
 
 
 @dataclass(frozen=True)
+class NatNetConfig:
+    """OptiTrack Motive's NatNet stream (flightstack.io.natnet), used with `mocap.source: natnet`.
+    server_address: Motive's host, an IPv4 address (it must be in mocap.allowlist). command_port: 1–65535 (Motive:
+    1510). multicast: receive frames on (multicast_group, data_port) too (a 224.0.0.0/4 address; Motive:
+    239.255.42.99, 1511); off = unicast, the choice on Wi-Fi. rigid_body_id: Motive's Streaming ID, 1–2^31-1, or 0
+    to pick by rigid_body_name from the model definitions. version: the NatNet version Motive streams, `auto`
+    (what its SERVERINFO says) or pinned."""
+
+    server_address: str = spec(default="127.0.0.1")
+    command_port: int = spec(default=1510, lo=1, hi=65535)
+    multicast: bool = spec(default=False)
+    multicast_group: str = spec(default="239.255.42.99")
+    data_port: int = spec(default=1511, lo=1, hi=65535)
+    rigid_body_id: int = spec(default=1, lo=0, hi=2**31 - 1)
+    rigid_body_name: str = spec(default="")
+    version: Literal["auto", "3.0", "3.1", "4.0", "4.1", "4.2", "4.3"] = spec(default="auto")
+
+
+@dataclass(frozen=True)
 class MocapConfig:
     """port: 1–65535. bind_address: an IPv4 address of this host (127.0.0.1, or 0.0.0.0 for every interface).
     allowlist: at least one sender IPv4 address (an empty list would drop every pose). velocity_cutoff_hz:
     0.1–500 Hz. timeout_s: 0.01–1 s (a pose older than this is not fresh; a longer timeout would fly on a frozen
-    pose)."""
+    pose). source: `mavlink` (ATT_POS_MOCAP / VISION_POSITION_ESTIMATE from a bridge) or `natnet` (Motive
+    directly, `natnet` below; `port` is then the local port the NatNet client sends from and receives on)."""
 
     port: int = spec(lo=1, hi=65535)
     bind_address: str = spec()
@@ -385,13 +408,15 @@ class MocapConfig:
     axes: Literal["ned", "nwu", "zup", "yup"] = spec()
     velocity_cutoff_hz: float = spec(lo=0.1, hi=500.0)
     timeout_s: float = spec(lo=0.01, hi=1.0)
+    source: Literal["mavlink", "natnet"] = spec(default="mavlink")
+    natnet: NatNetConfig = spec(default=NatNetConfig())
 
 
 @dataclass(frozen=True)
 class PreArmConfig:
     """Pre-arm gates; each bounded so that it still checks something: tilt (0, 45] deg, gyro (0, 1] rad/s,
     estimator error (0, 30] deg, mocap age (0, 1] s, mocap rate 0–1000 Hz, mocap tilt error (0, 45] deg, mocap yaw
-    rate error (0, 2] rad/s, loop lateness p99 (0, 100 000] µs."""
+    rate error (0, 2] rad/s, loop lateness p99 (0, 100 000] µs, measured mocap latency (0, 0.15] s."""
 
     max_tilt_rad: float = spec(yaml_key="max_tilt_deg", scale=DEG, lo=0.0, hi=45.0 * DEG, lo_open=True)
     max_gyro_rads: float = spec(lo=0.0, hi=1.0, lo_open=True)
@@ -403,6 +428,9 @@ class PreArmConfig:
                                            lo_open=True)
     max_mocap_yaw_rate_error_rads: float = spec(lo=0.0, hi=2.0, lo_open=True)
     max_lateness_p99_us: float = spec(lo=0.0, hi=100_000.0, lo_open=True)
+    # The measured pose delay behind the gyro (flightstack.estimate.latency) may not exceed this (s): (0, 0.15]
+    # (0.15 s is the most the estimator searches; mocap systems warn above 0.1 s).
+    max_mocap_latency_s: float = spec(default=0.1, lo=0.0, hi=0.15, lo_open=True, unit="s")
 
 
 @dataclass(frozen=True)
@@ -543,7 +571,9 @@ class SimPwmConfig:
 
 @dataclass(frozen=True)
 class SimMocapConfig:
-    """rate 1–1000 Hz, latency 0–1 s, noise 0–1 m and 0–1 rad, dropout probability [0, 1)."""
+    """rate 1–1000 Hz, latency 0–1 s, noise 0–1 m and 0–1 rad, dropout probability [0, 1). protocol: what the
+    emulated mocap speaks, MAVLink (a bridge) or NatNet (Motive; the stack needs `mocap.source: natnet`), with
+    natnet_version the NatNet version it streams."""
 
     rate_hz: float = spec(lo=1.0, hi=1000.0)
     latency_s: float = spec(lo=0.0, hi=1.0)
@@ -551,6 +581,8 @@ class SimMocapConfig:
     attitude_noise_rad: float = spec(lo=0.0, hi=1.0)
     dropout_prob: float = spec(lo=0.0, hi=1.0, hi_open=True)
     axes: Literal["ned", "nwu", "zup", "yup"] = spec()
+    protocol: Literal["mavlink", "natnet"] = spec(default="mavlink")  # natnet: sim/world/natnet_emitter.py
+    natnet_version: Literal["3.0", "3.1", "4.0", "4.1", "4.2", "4.3"] = spec(default="4.1")
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,7 @@ from __future__ import annotations
 import errno
 import math
 import socket
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Self
 
@@ -153,6 +153,9 @@ class MocapReceiver:
         self._sock: socket.socket | None = None
 
         self.latest: Pose | None = None
+        # Sees every datagram read, (now_s, datagram, addr), before it is judged: the inputs recording
+        # (flightstack/io/inputs.py). None: nothing extra per datagram.
+        self.tap: Callable[[float, memoryview | bytes, tuple[str, int]], None] | None = None
         self._reset_state()
 
     # ---------------------------------------------------------------------------------------------- socket
@@ -251,6 +254,10 @@ class MocapReceiver:
 
     # ---------------------------------------------------------------------------------------------- receive
 
+    def service(self, now_s: float) -> None:
+        """Periodic sends of a receiver that must talk to its source (NatNet's CONNECT and KEEPALIVE); the
+        MAVLink input only listens. Called every position tick."""
+
     def drain(self, now_s: float) -> int:
         """Read the datagrams available now (at most max_datagrams_per_drain), without blocking.
 
@@ -259,10 +266,8 @@ class MocapReceiver:
         sock = self._sock
         if sock is None:
             raise RuntimeError("MocapReceiver not open")
-        c = self.counters
-        allow = self._allow
         view = self._view
-        parse = self._parser.parse
+        handle = self.handle
         n_read = 0
         while n_read < self._max_drain:
             try:
@@ -270,16 +275,31 @@ class MocapReceiver:
             except (BlockingIOError, InterruptedError):
                 break
             n_read += 1
-            c.datagrams_read += 1
-            if allow is not None and addr[0] not in allow:
-                c.foreign_source += 1
-                continue
-            if nbytes > _MAX_DATAGRAM_BYTES:  # no bridge sends that much per pose: do not spend time parsing
-                c.oversized += 1
-                continue
-            for _name, sysid, t_us, pos, q in parse(view[:nbytes]):
-                self._accept(now_s, sysid, t_us, pos, q)
+            handle(now_s, view[:nbytes], addr)
         return n_read
+
+    def handle(self, now_s: float, datagram: memoryview | bytes, addr: tuple[str, int]) -> None:
+        """One datagram as read from the socket by a drain at now_s (s, stack clock), from addr (IP, port): what
+        `drain` does with each; `flightstack replay` feeds recorded ones here. `tap`, when set, sees each first."""
+        # no bridge sends more than a few frames per datagram: a longer one is not worth parsing
+        if self._admit(now_s, datagram, addr, _MAX_DATAGRAM_BYTES):
+            for _name, sysid, t_us, pos, q in self._parser.parse(datagram):
+                self._accept(now_s, sysid, t_us, pos, q)
+
+    def _admit(self, now_s: float, datagram: memoryview | bytes, addr: tuple[str, int], max_bytes: int) -> bool:
+        """Count the datagram, show it to the tap, and say whether it is worth parsing: from an allowlisted
+        address and at most max_bytes long (else counted as foreign_source / oversized)."""
+        c = self.counters
+        c.datagrams_read += 1
+        if self.tap is not None:
+            self.tap(now_s, datagram, addr)
+        if self._allow is not None and addr[0] not in self._allow:
+            c.foreign_source += 1
+            return False
+        if len(datagram) > max_bytes:
+            c.oversized += 1
+            return False
+        return True
 
     def _accept(
         self, now_s: float, sysid: int, t_us: int, pos: Vec3, q: tuple[float, float, float, float]
