@@ -114,16 +114,23 @@ def test_check_config_names_a_register_that_changed():
 
 
 def test_readback_mismatch_raises_imuconfigerror_naming_the_register():
-    # GIVEN a chip whose SMPLRT_DIV does not take writes
-    class Broken(Mpu9250Sim):
+    # GIVEN a chip whose SMPLRT_DIV does not take writes (a wrapper: the compiled world's chip class is native and
+    # takes no interpreted subclass)
+    class Broken:
+        def __init__(self, chip: Mpu9250Sim):
+            self.chip = chip
+
         def write(self, reg: int, data: list[int]) -> None:
             if reg == 0x19:
                 return
-            super().write(reg, data)
+            self.chip.write(reg, data)
+
+        def __getattr__(self, name: str):
+            return getattr(self.chip, name)
 
     w = World()
     w.bus.detach(ADDR)
-    w.sim = Broken(w.now, np.random.default_rng(0))
+    w.sim = Broken(Mpu9250Sim(w.now, np.random.default_rng(0)))
     w.bus.attach(ADDR, w.sim)
     with pytest.raises(ImuConfigError) as info:
         w.driver().open()

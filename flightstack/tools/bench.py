@@ -56,42 +56,185 @@ def bench_control(cfg) -> dict[str, Any]:
             "method": "median over 7 batches of the mean per-call cost (perf_counter_ns), 20000 calls"}
 
 
-def bench_plant(cfg, seconds: float | None) -> dict[str, Any]:
-    from sim.world.bench_plant import bench_plant as run
+def bench_plant(cfg, seconds: float | None, runs: int = 5) -> dict[str, Any]:
+    """The plant's RK4 step alone, the compiled world's beside the pure-Python one's: `runs` interleaved runs of
+    each, each in its own process; medians."""
+    import json
+    import os
+    import subprocess
+    import sys
 
-    return run(seconds=seconds or 5.0, step_s=cfg.sim.step_s)
+    code = ("import json, sys; from sim.world.bench_plant import bench_plant; import sim.world; "
+            "r = bench_plant(seconds=float(sys.argv[1]), step_s=float(sys.argv[2])); r['build'] = sim.world.build(); "
+            "print(json.dumps(r))")
+    rows: dict[str, list[dict[str, Any]]] = {"compiled": [], "python": []}
+    for _ in range(runs):
+        for build in rows:
+            env = {k: v for k, v in os.environ.items() if k != "FLIGHTSTACK_PURE_SIM"}
+            if build == "python":
+                env["FLIGHTSTACK_PURE_SIM"] = "1"
+            out = subprocess.run([sys.executable, "-c", code, str(seconds or 5.0), str(cfg.sim.step_s)], env=env,
+                                 capture_output=True, text=True, check=True)
+            rows[build].append(json.loads(out.stdout.splitlines()[-1]))
+    result: dict[str, Any] = {}
+    for build, rs in rows.items():
+        result[build] = {"loaded_build": sorted({r["build"] for r in rs}),
+                         "plant_step_us_median": round(statistics.median(r["plant_step_us_median"] for r in rs), 3),
+                         "plant_realtime_factor": round(statistics.median(r["plant_realtime_factor"] for r in rs), 1)}
+    result.update(step_s=cfg.sim.step_s, seconds=seconds or 5.0, target_step_us=1.0,
+                  met=result["compiled"]["plant_step_us_median"] <= 1.0,
+                  method=f"medians of {runs} interleaved runs per build, each its own process")
+    return result
 
 
-def bench_stack(cfg, seconds: float | None) -> dict[str, Any]:
-    """Whole-tick costs (emulated bus I/O included) and the lockstep real-time factor of `--mission demo`,
-    flown by `Sitl.run` exactly as `flightstack sitl --lockstep` flies it (seconds: simulated; None = the mission)."""
+#: Targets of the whole-stack benchmark (issue 14): a miss is printed as a miss, never hidden.
+STACK_TARGETS = {"sitl_realtime_factor": 80.0, "sitl_realtime_factor_mavlink_log": 60.0, "attitude_tick_us": 25.0,
+                 "position_tick_us": 12.0, "telemetry_ms_per_sim_s": 3.0, "import_ms": 150.0}
+#: Runs per build (each in its own process: the build is chosen when the world is imported); medians of these.
+STACK_RUNS = 5
+
+
+def stack_run(sources: list[str], seconds: float | None, mavlink_log: bool) -> dict[str, Any]:
+    """One lockstep `--mission demo` flown by `Sitl.run` exactly as `flightstack sitl --lockstep` flies it, in
+    this process (whatever SITL world it imports). mavlink_log: with the MAVLink endpoint (one udpout link to a
+    silent ground station, the default stream rates) and the flight log attached. Returns the wall time, the
+    simulated time, the tick medians (µs) and the MAVLink side's cost (endpoint + link relays, ms per simulated s)."""
+    import socket
+    import tempfile
+
+    from flightstack.config import load_layered
     from flightstack.setpoints.missions import builtin_mission
     from sim.sitl import Sitl
+    import sim.world
 
-    sitl = Sitl(cfg, builtin_mission("demo"), lockstep=True, mocap_port=0)
-    t0 = time.perf_counter()
-    summary = sitl.run(duration_s=seconds)
-    wall = time.perf_counter() - t0
+    cfg = load_layered(sources)
+    with tempfile.TemporaryDirectory() as tmp:
+        sitl = Sitl(cfg, builtin_mission("demo"), lockstep=True, mocap_port=0, log_dir=tmp if mavlink_log else None)
+        sink = None
+        spent = [0]
+        if mavlink_log:
+            sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sink.bind(("127.0.0.1", 0))
+            sitl.attach_mavlink([f"udpout:127.0.0.1:{sink.getsockname()[1]}"], overlay_path=None)
+            hooks = list(sitl.hooks)
+
+            def timed(task: Any) -> None:  # the MAVLink hooks (relays, endpoint), timed as one
+                t0 = time.perf_counter_ns()
+                for hook in hooks:
+                    hook(task)
+                spent[0] += time.perf_counter_ns() - t0
+
+            sitl.hooks[:] = [timed]
+        try:
+            t0 = time.perf_counter()
+            summary = sitl.run(duration_s=seconds)
+            wall = time.perf_counter() - t0
+        finally:
+            if mavlink_log:
+                sitl.close_mavlink()
+                sink.close()
     loops = summary["loops"]
-    a, p = loops["attitude"]["compute"], loops["position"]["compute"]
-    return {
-        "attitude_tick_us": {"median": a["p50_us"], "p99": a["p99_us"]},
-        "position_tick_us": {"median": p["p50_us"], "p99": p["p99_us"]},
-        "sitl_realtime_factor": round(summary["sim_time_s"] / wall, 2),
-        "sim_time_s": summary["sim_time_s"], "wall_s": round(wall, 2), "mission_ok": summary["ok"],
-        "targets": {"attitude_tick_us": 50, "position_tick_us": 30, "sitl_realtime_factor": 50},
-        "note": "tick medians are histogram bin edges (1 µs bins below 100 µs)",
-    }
+    sim_s = summary["sim_time_s"]
+    return {"build": sim.world.build(), "wall_s": wall, "sim_time_s": sim_s, "mission_ok": summary["ok"],
+            "attitude_tick_us": loops["attitude"]["compute"]["p50_us"],
+            "position_tick_us": loops["position"]["compute"]["p50_us"],
+            "telemetry_ms_per_sim_s": spent[0] / 1e6 / sim_s if mavlink_log else None}
+
+
+def _stack_run_in_subprocess(sources: list[str], seconds: float | None, mavlink_log: bool,
+                             pure: bool) -> dict[str, Any]:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    env.pop("FLIGHTSTACK_PURE_SIM", None)
+    if pure:
+        env["FLIGHTSTACK_PURE_SIM"] = "1"
+    code = ("import json, sys; from flightstack.tools.bench import stack_run; "
+            "print(json.dumps(stack_run(*json.loads(sys.argv[1]))))")
+    out = subprocess.run([sys.executable, "-c", code, json.dumps([sources, seconds, mavlink_log])], env=env,
+                         capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.splitlines()[-1])
+
+
+def import_ms(pure: bool, runs: int = STACK_RUNS) -> float:
+    """Median (ms) of the time a fresh interpreter takes to import `flightstack run`'s modules (the runtime's
+    run entry, which imports the drivers, the stages, the mocap receiver and the flight log), minus a bare
+    interpreter's start (measured interleaved)."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    if pure:
+        env["FLIGHTSTACK_PURE_SIM"] = "1"
+
+    def timed(code: str) -> float:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-c", code], env=env, check=True)
+        return time.perf_counter() - t0
+
+    diffs = []
+    for _ in range(runs):
+        bare = timed("pass")
+        full = timed("import flightstack.tools.run, flightstack.tools.cli")
+        diffs.append((full - bare) * 1000.0)
+    return round(statistics.median(diffs), 1)
+
+
+def bench_stack(cfg, seconds: float | None, runs: int = STACK_RUNS) -> dict[str, Any]:
+    """Whole-tick costs (emulated bus I/O included) and the lockstep real-time factor of `--mission demo`, without
+    and with the MAVLink endpoint + flight log, for the compiled SITL world and the pure-Python world side by side:
+    `runs` runs of each (build, variant), interleaved (so load on a shared machine hits both alike), each in its
+    own process; medians. seconds: simulated (None = the whole mission)."""
+    sources = [str(s) for s in cfg.sources]
+    builds = {"compiled": False, "python": True}
+    raw: dict[str, dict[str, list[dict[str, Any]]]] = {b: {"bare": [], "mavlink_log": []} for b in builds}
+    for _ in range(runs):
+        for build, pure in builds.items():
+            for variant in ("bare", "mavlink_log"):
+                raw[build][variant].append(_stack_run_in_subprocess(sources, seconds, variant == "mavlink_log", pure))
+
+    def med(rows: list[dict[str, Any]], key: str) -> float:
+        return round(statistics.median(r[key] for r in rows), 3)
+
+    out: dict[str, Any] = {}
+    for build, variants in raw.items():
+        bare, full = variants["bare"], variants["mavlink_log"]
+        loaded = {r["build"] for r in bare + full}
+        out[build] = {
+            "loaded_build": sorted(loaded),  # 'python' under "compiled" means no compiled world is built here
+            "sitl_realtime_factor": round(statistics.median(r["sim_time_s"] / r["wall_s"] for r in bare), 2),
+            "sitl_realtime_factor_mavlink_log": round(statistics.median(r["sim_time_s"] / r["wall_s"] for r in full), 2),
+            "attitude_tick_us": med(bare, "attitude_tick_us"), "position_tick_us": med(bare, "position_tick_us"),
+            "telemetry_ms_per_sim_s": med(full, "telemetry_ms_per_sim_s"),
+            "mission_ok": all(r["mission_ok"] for r in bare + full),
+        }
+    out["compiled"]["import_ms"] = import_ms(pure=False, runs=runs)
+    out["python"]["import_ms"] = import_ms(pure=True, runs=runs)
+    fast = out["compiled"]
+    out["speedup_compiled_over_python"] = round(
+        fast["sitl_realtime_factor"] / out["python"]["sitl_realtime_factor"], 2)
+    out["sim_time_s"] = raw["compiled"]["bare"][0]["sim_time_s"]
+    out["targets"] = STACK_TARGETS
+    out["met"] = {k: (fast[k] >= v if k.startswith("sitl") else fast[k] <= v) for k, v in STACK_TARGETS.items()}
+    out["method"] = (f"medians of {runs} interleaved runs per build and variant, each its own process; "
+                     "tick medians are histogram bin edges (1 µs bins below 100 µs); telemetry = the MAVLink "
+                     "endpoint's and the link relays' after-tick hooks; import = fresh interpreter minus a bare one")
+    return out
 
 
 def run(what: str, args, cfg: Config) -> dict[str, Any]:
     """`flightstack bench WHAT` with the configuration the command line loaded."""
     if what == "control":
         return bench_control(cfg)
+    runs = max(1, int(getattr(args, "runs", None) or STACK_RUNS))
     if what == "plant":
-        return bench_plant(cfg, args.seconds)
+        return bench_plant(cfg, args.seconds, runs)
     if what == "jitter":
         from flightstack.tools.jitter import bench_jitter
 
         return bench_jitter(cfg, args.seconds or 20.0)
-    return bench_stack(cfg, args.seconds)
+    return bench_stack(cfg, args.seconds, runs)

@@ -190,6 +190,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     add_config_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--seconds", type=float, default=None, help="simulated seconds / run length")
+    p.add_argument("--runs", type=int, default=5, help="runs per build for stack and plant (medians; default 5)")
     p.set_defaults(func=cmd_bench)
 
 

@@ -28,6 +28,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from sim.world.devices import PlainRegisters  # noqa: F401 - re-exported (its home stays plain Python)
+
 I2C_BLOCK_MAX = 32  # smbus2 I2C_SMBUS_BLOCK_MAX
 I2C_M_RD = 0x0001  # i2c_msg.flags bit for a read message (linux/i2c.h, smbus2)
 I2C_RDWR_MSG_MAX = 8192  # i2c-dev limit on one message's length
@@ -55,22 +57,6 @@ class Transaction:
 
 def _oserror(code: int) -> OSError:
     return OSError(code, os.strerror(code))
-
-
-class PlainRegisters:
-    """A 256-byte register file with auto-increment and no behaviour (like the kernel's i2c-stub)."""
-
-    def __init__(self, initial: Sequence[int] | None = None) -> None:
-        self.regs = bytearray(256)
-        if initial is not None:
-            self.regs[: len(initial)] = bytes(initial)
-
-    def read(self, reg: int, n: int) -> list[int]:
-        return [self.regs[(reg + i) & 0xFF] for i in range(n)]
-
-    def write(self, reg: int, data: list[int]) -> None:
-        for i, v in enumerate(data):
-            self.regs[(reg + i) & 0xFF] = v
 
 
 class EmulatedBus:

@@ -28,11 +28,11 @@ from __future__ import annotations
 import time
 from typing import Callable
 
+from sim.world.errors import LockstepError
 from sim.world.world import World
 
 
-class LockstepError(RuntimeError):
-    pass
+__all__ = ["LockstepError", "SimClock"]
 
 
 def _no_poll(timeout_s: float) -> None:

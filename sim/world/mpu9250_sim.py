@@ -99,6 +99,7 @@ class Mpu9250Sim:
         self._nack_until_s = -math.inf
         self.samples_taken = 0
         self.resets = 0
+        self._last_sample_t_s: float | None = None  # None: no sample since the reset (the DLPF starts there)
         self._reset_registers()
 
     # --- test hooks ------------------------------------------------------------------------------------
@@ -254,7 +255,7 @@ class Mpu9250Sim:
         self.regs[:] = bytes(256)
         self.regs[R.PWR_MGMT_1] = R.PWR_MGMT_1_RESET_VALUE
         self.regs[R.WHO_AM_I] = self._who_am_i
-        self._last_sample_t_s: float | None = None
+        self._last_sample_t_s = None
         self._filt_a = [0.0, 0.0, 0.0]
         self._filt_g = [0.0, 0.0, 0.0]
 

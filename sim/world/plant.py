@@ -115,12 +115,19 @@ class PlantParams:
             raise ValueError("thrust_expo must be in [0, 1]")
         if self.rotor_thrust_coeff <= 0.0:
             raise ValueError("rotor_thrust_coeff must be > 0")
-        if any(not 0.0 <= e <= 1.0 for e in self.motor_efficiency):
+        if any(not 0.0 <= e <= 1.0 for e in self.motor_efficiency or ()):
             raise ValueError("motor_efficiency entries must be in [0, 1]")
 
     @property
     def n_motors(self) -> int:
         return len(self.motor_xy_m)
+
+
+def _scales(params: PlantParams) -> tuple[float, ...]:
+    """thrust_scale as __post_init__ normalised it (one entry per motor, never None)."""
+    scale = params.thrust_scale
+    assert scale is not None
+    return scale
 
 
 def thrust_from_pulse(params: PlantParams, motor: int, pulse_us: float) -> float:
@@ -134,12 +141,12 @@ def thrust_from_pulse(params: PlantParams, motor: int, pulse_us: float) -> float
     if a > 1.0:
         a = 1.0
     e = params.thrust_expo
-    return params.thrust_max_n * ((1.0 - e) * a + e * a * a) * params.thrust_scale[motor]
+    return params.thrust_max_n * ((1.0 - e) * a + e * a * a) * _scales(params)[motor]
 
 
 def pulse_for_thrust(params: PlantParams, motor: int, thrust_n: float) -> float:
     """Inverse of `thrust_from_pulse` (µs) for the nominal curve of `motor` (test and harness helper)."""
-    t = thrust_n / (params.thrust_max_n * params.thrust_scale[motor])
+    t = thrust_n / (params.thrust_max_n * _scales(params)[motor])
     t = min(max(t, 0.0), 1.0)
     e = params.thrust_expo
     if e == 0.0:
@@ -221,7 +228,7 @@ class Plant:
         self._v = tuple(float(c) for c in velocity_mps)
         self._q = quat_normalize(tuple(float(c) for c in q_wxyz))  # type: ignore[arg-type]
         self._w = tuple(float(c) for c in omega_rads)
-        self._eff = [float(e) for e in params.motor_efficiency]
+        self._eff = [float(e) for e in params.motor_efficiency or ()]
         self._ext_force: Vec3 = (0.0, 0.0, 0.0)
         self._ext_torque: Vec3 = (0.0, 0.0, 0.0)
         self._dist = DisturbanceSchedule(disturbances or DisturbanceParams(), rng, self._t)
@@ -288,7 +295,7 @@ class Plant:
         self._pulse_min = float(p.pulse_min_us)
         self._pulse_gain = 1.0 / (p.pulse_max_us - p.pulse_min_us)
         self._expo = float(p.thrust_expo)
-        self._tmax = tuple(p.thrust_max_n * s for s in p.thrust_scale)
+        self._tmax = tuple(p.thrust_max_n * s for s in _scales(p))
 
     def _rest(self, settle: bool = True) -> None:
         """Put the vehicle at rest on the ground: z = 0, no motion, levelled (yaw kept) — at once at start-up,

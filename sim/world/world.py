@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -81,7 +82,7 @@ class World:
         self.bus.attach(cfg.pwm.address, self.pca)
         self.channels = tuple(m.channel for m in cfg.vehicle.motors)
         sm = cfg.sim.mocap
-        self._mocap_args = dict(rng=rng_mocap, rate_hz=sm.rate_hz, latency_s=sm.latency_s,
+        self._mocap_args: dict[str, Any] = dict(rng=rng_mocap, rate_hz=sm.rate_hz, latency_s=sm.latency_s,
                                 position_noise_m=sm.position_noise_m, attitude_noise_rad=sm.attitude_noise_rad,
                                 dropout_prob=sm.dropout_prob, axes=sm.axes)
         self.emitter: MocapEmitter | None = None
@@ -152,9 +153,10 @@ class World:
             # The chip samples at up to 8 kHz before it is configured; the world calls it at most at 1 kHz.
             period_ns = max(_to_ns(self.mpu.sample_period_s), 1_000_000)
             self._next_imu_ns = (t_ns // period_ns + 1) * period_ns
-        if t_ns >= self._mocap_next_ns:
-            self.emitter.on_time(self._mocap_next_s, self.truth_pose)
-            self._set_mocap_next(self.emitter.next_event_s())
+        emitter = self.emitter
+        if t_ns >= self._mocap_next_ns and emitter is not None:  # a mocap event is scheduled only with one
+            emitter.on_time(self._mocap_next_s, self.truth_pose)
+            self._set_mocap_next(emitter.next_event_s())
 
     def _motor_pulses(self, t_s: float) -> tuple[float, ...]:
         pulses = self.pca.pulses_us(t_s)
