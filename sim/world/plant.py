@@ -521,36 +521,6 @@ class Plant:
         for k, lc, dl in gyro:
             hr1 += k * sqrt(lc + dl * e)
 
-        def deriv(vx: float, vy: float, vz: float, qw: float, qx: float, qy: float, qz: float,
-                  wx: float, wy: float, wz: float, a: float, tx: float, ty: float, tz: float, hr: float):
-            # Third column and third row of R(q).
-            qxx2 = 2.0 * qx * qx
-            qyy2 = 2.0 * qy * qy
-            r33 = 1.0 - qxx2 - qyy2
-            xz = qx * qz
-            wy_ = qw * qy
-            yz = qy * qz
-            wx_ = qw * qx
-            r13 = 2.0 * (xz + wy_)
-            r23 = 2.0 * (yz - wx_)
-            r31 = 2.0 * (xz - wy_)
-            r32 = 2.0 * (yz + wx_)
-            lx = ixx * wx
-            ly = iyy * wy
-            lz = izz * wz + hr
-            return (
-                a * r13 - kx * vx + acx,
-                a * r23 - ky * vy + acy,
-                a * r33 - kz * vz + acz,
-                -0.5 * (qx * wx + qy * wy + qz * wz),
-                0.5 * (qw * wx + qy * wz - qz * wy),
-                0.5 * (qw * wy - qx * wz + qz * wx),
-                0.5 * (qw * wz + qx * wy - qy * wx),
-                (tx + gxz * r32 - gxy * r33 - (wy * lz - wz * ly)) * ixx_i - krx * wx,
-                (ty + gyx * r33 - gyz * r31 - (wz * lx - wx * lz)) * iyy_i - kry * wy,
-                (tz + gxy * r31 - gyx * r32 - (wx * ly - wy * lx)) * izz_i - krz * wz,
-            )
-
         while t < t_end:
             rem = t_end - t
             if rem > lim:
@@ -585,26 +555,138 @@ class Plant:
                     hr2 += k * sqrt(lc + dl * e2)
                     hr4 += k * sqrt(lc + dl * e4)
             hh = 0.5 * h
-            (k1vx, k1vy, k1vz, k1qw, k1qx, k1qy, k1qz, k1wx, k1wy, k1wz) = deriv(
-                vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, a1, x1, y1, z1, hr1)
+            # The four stages written out, not called: a call per stage cost a third of the step (15 arguments
+            # boxed, a tuple returned); the operations and their order are those of the one derivative.
+            # k1 = f(v, q, w at stage 1): the derivative of (p, v, q, w); R(q)'s third column and row
+            qxx2 = 2.0 * qx * qx
+            qyy2 = 2.0 * qy * qy
+            r33 = 1.0 - qxx2 - qyy2
+            xz = qx * qz
+            wy_ = qw * qy
+            yz = qy * qz
+            wx_ = qw * qx
+            r13 = 2.0 * (xz + wy_)
+            r23 = 2.0 * (yz - wx_)
+            r31 = 2.0 * (xz - wy_)
+            r32 = 2.0 * (yz + wx_)
+            lx = ixx * wx
+            ly = iyy * wy
+            lz = izz * wz + hr1
+            k1vx = a1 * r13 - kx * vx + acx
+            k1vy = a1 * r23 - ky * vy + acy
+            k1vz = a1 * r33 - kz * vz + acz
+            k1qw = -0.5 * (qx * wx + qy * wy + qz * wz)
+            k1qx = 0.5 * (qw * wx + qy * wz - qz * wy)
+            k1qy = 0.5 * (qw * wy - qx * wz + qz * wx)
+            k1qz = 0.5 * (qw * wz + qx * wy - qy * wx)
+            k1wx = (x1 + gxz * r32 - gxy * r33 - (wy * lz - wz * ly)) * ixx_i - krx * wx
+            k1wy = (y1 + gyx * r33 - gyz * r31 - (wz * lx - wx * lz)) * iyy_i - kry * wy
+            k1wz = (z1 + gxy * r31 - gyx * r32 - (wx * ly - wy * lx)) * izz_i - krz * wz
             v2x = vx + hh * k1vx
             v2y = vy + hh * k1vy
             v2z = vz + hh * k1vz
-            (k2vx, k2vy, k2vz, k2qw, k2qx, k2qy, k2qz, k2wx, k2wy, k2wz) = deriv(
-                v2x, v2y, v2z, qw + hh * k1qw, qx + hh * k1qx, qy + hh * k1qy, qz + hh * k1qz,
-                wx + hh * k1wx, wy + hh * k1wy, wz + hh * k1wz, a2, x2, y2, z2, hr2)
+            s2qw = qw + hh * k1qw
+            s2qx = qx + hh * k1qx
+            s2qy = qy + hh * k1qy
+            s2qz = qz + hh * k1qz
+            s2wx = wx + hh * k1wx
+            s2wy = wy + hh * k1wy
+            s2wz = wz + hh * k1wz
+            # k2 = f(v, q, w at stage 2): the derivative of (p, v, q, w); R(q)'s third column and row
+            qxx2 = 2.0 * s2qx * s2qx
+            qyy2 = 2.0 * s2qy * s2qy
+            r33 = 1.0 - qxx2 - qyy2
+            xz = s2qx * s2qz
+            wy_ = s2qw * s2qy
+            yz = s2qy * s2qz
+            wx_ = s2qw * s2qx
+            r13 = 2.0 * (xz + wy_)
+            r23 = 2.0 * (yz - wx_)
+            r31 = 2.0 * (xz - wy_)
+            r32 = 2.0 * (yz + wx_)
+            lx = ixx * s2wx
+            ly = iyy * s2wy
+            lz = izz * s2wz + hr2
+            k2vx = a2 * r13 - kx * v2x + acx
+            k2vy = a2 * r23 - ky * v2y + acy
+            k2vz = a2 * r33 - kz * v2z + acz
+            k2qw = -0.5 * (s2qx * s2wx + s2qy * s2wy + s2qz * s2wz)
+            k2qx = 0.5 * (s2qw * s2wx + s2qy * s2wz - s2qz * s2wy)
+            k2qy = 0.5 * (s2qw * s2wy - s2qx * s2wz + s2qz * s2wx)
+            k2qz = 0.5 * (s2qw * s2wz + s2qx * s2wy - s2qy * s2wx)
+            k2wx = (x2 + gxz * r32 - gxy * r33 - (s2wy * lz - s2wz * ly)) * ixx_i - krx * s2wx
+            k2wy = (y2 + gyx * r33 - gyz * r31 - (s2wz * lx - s2wx * lz)) * iyy_i - kry * s2wy
+            k2wz = (z2 + gxy * r31 - gyx * r32 - (s2wx * ly - s2wy * lx)) * izz_i - krz * s2wz
             v3x = vx + hh * k2vx
             v3y = vy + hh * k2vy
             v3z = vz + hh * k2vz
-            (k3vx, k3vy, k3vz, k3qw, k3qx, k3qy, k3qz, k3wx, k3wy, k3wz) = deriv(
-                v3x, v3y, v3z, qw + hh * k2qw, qx + hh * k2qx, qy + hh * k2qy, qz + hh * k2qz,
-                wx + hh * k2wx, wy + hh * k2wy, wz + hh * k2wz, a2, x2, y2, z2, hr2)
+            s3qw = qw + hh * k2qw
+            s3qx = qx + hh * k2qx
+            s3qy = qy + hh * k2qy
+            s3qz = qz + hh * k2qz
+            s3wx = wx + hh * k2wx
+            s3wy = wy + hh * k2wy
+            s3wz = wz + hh * k2wz
+            # k3 = f(v, q, w at stage 3): the derivative of (p, v, q, w); R(q)'s third column and row
+            qxx2 = 2.0 * s3qx * s3qx
+            qyy2 = 2.0 * s3qy * s3qy
+            r33 = 1.0 - qxx2 - qyy2
+            xz = s3qx * s3qz
+            wy_ = s3qw * s3qy
+            yz = s3qy * s3qz
+            wx_ = s3qw * s3qx
+            r13 = 2.0 * (xz + wy_)
+            r23 = 2.0 * (yz - wx_)
+            r31 = 2.0 * (xz - wy_)
+            r32 = 2.0 * (yz + wx_)
+            lx = ixx * s3wx
+            ly = iyy * s3wy
+            lz = izz * s3wz + hr2
+            k3vx = a2 * r13 - kx * v3x + acx
+            k3vy = a2 * r23 - ky * v3y + acy
+            k3vz = a2 * r33 - kz * v3z + acz
+            k3qw = -0.5 * (s3qx * s3wx + s3qy * s3wy + s3qz * s3wz)
+            k3qx = 0.5 * (s3qw * s3wx + s3qy * s3wz - s3qz * s3wy)
+            k3qy = 0.5 * (s3qw * s3wy - s3qx * s3wz + s3qz * s3wx)
+            k3qz = 0.5 * (s3qw * s3wz + s3qx * s3wy - s3qy * s3wx)
+            k3wx = (x2 + gxz * r32 - gxy * r33 - (s3wy * lz - s3wz * ly)) * ixx_i - krx * s3wx
+            k3wy = (y2 + gyx * r33 - gyz * r31 - (s3wz * lx - s3wx * lz)) * iyy_i - kry * s3wy
+            k3wz = (z2 + gxy * r31 - gyx * r32 - (s3wx * ly - s3wy * lx)) * izz_i - krz * s3wz
             v4x = vx + h * k3vx
             v4y = vy + h * k3vy
             v4z = vz + h * k3vz
-            (k4vx, k4vy, k4vz, k4qw, k4qx, k4qy, k4qz, k4wx, k4wy, k4wz) = deriv(
-                v4x, v4y, v4z, qw + h * k3qw, qx + h * k3qx, qy + h * k3qy, qz + h * k3qz,
-                wx + h * k3wx, wy + h * k3wy, wz + h * k3wz, a4, x4, y4, z4, hr4)
+            s4qw = qw + h * k3qw
+            s4qx = qx + h * k3qx
+            s4qy = qy + h * k3qy
+            s4qz = qz + h * k3qz
+            s4wx = wx + h * k3wx
+            s4wy = wy + h * k3wy
+            s4wz = wz + h * k3wz
+            # k4 = f(v, q, w at stage 4): the derivative of (p, v, q, w); R(q)'s third column and row
+            qxx2 = 2.0 * s4qx * s4qx
+            qyy2 = 2.0 * s4qy * s4qy
+            r33 = 1.0 - qxx2 - qyy2
+            xz = s4qx * s4qz
+            wy_ = s4qw * s4qy
+            yz = s4qy * s4qz
+            wx_ = s4qw * s4qx
+            r13 = 2.0 * (xz + wy_)
+            r23 = 2.0 * (yz - wx_)
+            r31 = 2.0 * (xz - wy_)
+            r32 = 2.0 * (yz + wx_)
+            lx = ixx * s4wx
+            ly = iyy * s4wy
+            lz = izz * s4wz + hr4
+            k4vx = a4 * r13 - kx * v4x + acx
+            k4vy = a4 * r23 - ky * v4y + acy
+            k4vz = a4 * r33 - kz * v4z + acz
+            k4qw = -0.5 * (s4qx * s4wx + s4qy * s4wy + s4qz * s4wz)
+            k4qx = 0.5 * (s4qw * s4wx + s4qy * s4wz - s4qz * s4wy)
+            k4qy = 0.5 * (s4qw * s4wy - s4qx * s4wz + s4qz * s4wx)
+            k4qz = 0.5 * (s4qw * s4wz + s4qx * s4wy - s4qy * s4wx)
+            k4wx = (x4 + gxz * r32 - gxy * r33 - (s4wy * lz - s4wz * ly)) * ixx_i - krx * s4wx
+            k4wy = (y4 + gyx * r33 - gyz * r31 - (s4wz * lx - s4wx * lz)) * iyy_i - kry * s4wy
+            k4wz = (z4 + gxy * r31 - gyx * r32 - (s4wx * ly - s4wy * lx)) * izz_i - krz * s4wz
             h6 = h / 6.0
             px += h6 * (vx + 2.0 * (v2x + v3x) + v4x)
             py += h6 * (vy + 2.0 * (v2y + v3y) + v4y)
