@@ -96,6 +96,11 @@ class Source(IntFlag):
 
 
 ALL_SOURCES = Source.IMU | Source.ESTIMATE | Source.MOCAP | Source.ACTUATORS
+#: The sources the estimate-vs-mocap comparison needs, as a plain int (an IntFlag `|` or `&` builds an enum
+#: member through Python code, ~1 µs here and ~10 µs on a Pi, several per tick): see _AND.
+_ATTITUDE_INPUTS = int(Source.ESTIMATE | Source.MOCAP | Source.IMU)
+#: int's own `&` on Source values: the same bits as Source.__and__, without building an enum member (hot checks).
+_AND = int.__and__
 
 #: failsafe kind -> (the action it asks for, the sources it declares bad)
 POLICY: dict[Failsafe, tuple[Action, Source]] = {
@@ -339,15 +344,16 @@ class FailsafeMonitor:
         return ALL_SOURCES & ~self.distrusted
 
     def trusts(self, source: Source) -> bool:
-        return not (self.distrusted & source)
+        return not _AND(self.distrusted, source)
 
     @property
     def attitude_source(self) -> Source:
         """What the attitude loop flies on now: Source.ESTIMATE while it is trusted, else Source.MOCAP (the mocap
         attitude, trusted and fresh), else Source.NONE (nothing: the resolution disarms)."""
-        if not self.distrusted & Source.ESTIMATE:
+        d = self.distrusted
+        if not _AND(d, Source.ESTIMATE):
             return Source.ESTIMATE
-        if not self.distrusted & Source.MOCAP and self._mocap_fresh:
+        if not _AND(d, Source.MOCAP) and self._mocap_fresh:
             return Source.MOCAP
         return Source.NONE
 
@@ -358,7 +364,7 @@ class FailsafeMonitor:
     @property
     def yaw_released(self) -> bool:
         """Control authority lost: the allocation gives yaw up so that roll, pitch and thrust keep every motor."""
-        return bool(self.distrusted & Source.ACTUATORS)
+        return bool(_AND(self.distrusted, Source.ACTUATORS))
 
     def _can_run(self, action: Action) -> bool:
         d = self.distrusted
@@ -471,7 +477,7 @@ class FailsafeMonitor:
         distrusted there is nothing left to compare."""
         if self._tip.update(tilt_rad > self.p.tipover_tilt_rad, t_s):
             self._enter(Failsafe.TIPOVER, t_s, f"tilt {math.degrees(tilt_rad):.0f} deg")
-        if est_vs_mocap_rad is None or self.distrusted & (Source.ESTIMATE | Source.MOCAP | Source.IMU):
+        if est_vs_mocap_rad is None or _AND(self.distrusted, _ATTITUDE_INPUTS):
             self._diverged.reset()
             return
         if self._diverged.update(est_vs_mocap_rad > self.p.estimator_divergence_rad, t_s):
