@@ -271,3 +271,60 @@ def test_non_finite_values_are_passed_through_for_the_receiver_to_reject():
     )
     ((_, _, _, _, q),) = list(parser.parse(vpe))
     assert all(math.isnan(v) for v in q)
+
+
+# --- the parser's one-frame fast path ----------------------------------------------------------------------
+
+
+def _slow_parser(**kw) -> mf.MocapParser:
+    """A parser with the fast path off: every datagram through pymavlink (the reference)."""
+    parser = mf.MocapParser(**kw)
+    parser._fast = False
+    return parser
+
+
+def _frames() -> list[bytes]:
+    mav = mf.make_mav(7)
+    good = [mf.encode_att_pos_mocap(mav, 10**6 * k + 17, (0.5 * k, -1.25, 2.0), (0.9, 0.1 * k, -0.2, 0.3))
+            for k in range(3)]
+    full_cov = mf.encode_att_pos_mocap(mav, 5, (1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0), covariance=[0.1] * 21)
+    zeros = mf.encode_att_pos_mocap(mav, 0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), covariance=[0.0] * 21)
+    vision = mf.encode_vision_position_estimate(mav, 9, (1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0))
+    return [*good, full_cov, zeros, vision]
+
+
+def test_mavlink_crc_is_pymavlinks_x25():
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    for frame in _frames():
+        data = frame[1:-2] + bytes([mavlink2.MAVLink_att_pos_mocap_message.crc_extra])
+        assert mf.mavlink_crc(data) == mavlink2.x25crc(data).crc
+
+
+def test_fast_path_decodes_exactly_what_pymavlink_decodes_and_rejects_what_it_rejects():
+    # GIVEN valid frames (trimmed and full payloads, all-zero payload, another message) and, from each, damaged
+    # copies: every single-byte change, the frame cut short or extended, two frames in one datagram
+    import random
+
+    rng = random.Random(14)
+    frames = _frames()
+    datagrams = list(frames) + [frames[0] + frames[1], frames[0][:-1], frames[0] + b"\x00", b"", b"\xfd"]
+    for frame in frames:
+        for i in range(len(frame)):
+            b = bytearray(frame)
+            b[i] ^= 1 << rng.randrange(8)
+            datagrams.append(bytes(b))
+    fast, slow = mf.MocapParser(), _slow_parser()
+    assert fast._fast and not slow._fast
+    # WHEN each is parsed by the fast parser and by pymavlink alone THEN the poses and every counter agree
+    for d in datagrams:
+        for view in (d, memoryview(bytearray(d))):
+            assert list(fast.parse(view)) == list(slow.parse(view)), d.hex()
+    assert fast.counters == slow.counters
+    assert slow.counters.bad_crc > 0 and slow.counters.garbage > 0  # the damaged copies were rejected
+
+
+def test_a_signed_link_never_takes_the_fast_path():
+    parser = mf.MocapParser(signing_key=bytes(range(32)))
+    assert not parser._fast
+    assert parser.parse(_frames()[0]) == [] and parser.counters.unsigned == 1

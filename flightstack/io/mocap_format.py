@@ -24,7 +24,9 @@ conversion is exact in floating point and `from_stack` inverts `to_stack` bit fo
 
 from __future__ import annotations
 
+import binascii
 import math
+import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -227,6 +229,47 @@ _NAN_Q: Quat = (math.nan, math.nan, math.nan, math.nan)
 _HEADER_LEN_V1 = 6  # pymavlink's HEADER_LEN_V1; its parser's idle expected_length is this + 2
 
 
+# The one-frame fast path of MocapParser (see there): a datagram that is exactly one unsigned MAVLink 2
+# ATT_POS_MOCAP frame with a good checksum is decoded with struct, the way pymavlink decodes it (zero-trimmed
+# payload padded back to its full 120 bytes, then '<Q4ffff21f'); anything else goes through pymavlink.
+_MAV2_MAGIC = 0xFD
+_MAV2_HEADER = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid (3 bytes)
+_ATT_POS_MOCAP_ID = mavlink2.MAVLINK_MSG_ID_ATT_POS_MOCAP
+_ATT_POS_MOCAP_CRC_EXTRA = bytes([mavlink2.MAVLink_att_pos_mocap_message.crc_extra])
+_ATT_POS_MOCAP_LEN = mavlink2.MAVLink_att_pos_mocap_message.unpacker.size  # 120
+_ATT_POS_MOCAP_HEAD = struct.Struct("<Q7f")  # time_usec, q[4], x, y, z: the first 36 payload bytes
+_ZEROS = bytes(_ATT_POS_MOCAP_LEN)
+#: Bit-reversal of a byte: MAVLink's CRC-16/MCRF4XX is CRC-CCITT (binascii.crc_hqx, C speed) on reflected bits.
+_REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+
+
+def mavlink_crc(data: bytes) -> int:
+    """MAVLink's X.25 checksum (CRC-16/MCRF4XX: poly 0x1021 reflected, init 0xFFFF) of data (the frame from the
+    length byte to the end of the payload, then the message's CRC-extra byte)."""
+    c = binascii.crc_hqx(data.translate(_REV8), 0xFFFF)
+    return (_REV8[c & 0xFF] << 8) | _REV8[c >> 8]
+
+
+def _fast_att_pos_mocap(datagram: bytes | bytearray | memoryview) -> RawPose | None:
+    """The pose of a datagram that is exactly one unsigned, well-formed MAVLink 2 ATT_POS_MOCAP frame; None
+    for anything else (the caller then parses it with pymavlink, which counts what is wrong with it)."""
+    size = len(datagram)
+    if size < _MAV2_HEADER + 2 or datagram[0] != _MAV2_MAGIC:
+        return None
+    n = datagram[1]
+    if (size != _MAV2_HEADER + n + 2 or n > _ATT_POS_MOCAP_LEN or datagram[2] != 0
+            or datagram[7] | (datagram[8] << 8) | (datagram[9] << 16) != _ATT_POS_MOCAP_ID):
+        return None
+    frame = bytes(datagram)
+    if mavlink_crc(frame[1:_MAV2_HEADER + n] + _ATT_POS_MOCAP_CRC_EXTRA) != frame[-2] | (frame[-1] << 8):
+        return None
+    payload = frame[_MAV2_HEADER:_MAV2_HEADER + n]
+    if n < 36:
+        payload += _ZEROS[: 36 - n]
+    t_us, qw, qx, qy, qz, x, y, z = _ATT_POS_MOCAP_HEAD.unpack_from(payload)
+    return (ATT_POS_MOCAP, frame[5], t_us, (x, y, z), (qw, qx, qy, qz))
+
+
 class MocapParser:
     """Turns one UDP datagram into the mocap poses it carries, counting what it rejects.
 
@@ -248,6 +291,9 @@ class MocapParser:
         self.counters = counters if counters is not None else ParseCounters()
         self._mav = mavlink2.MAVLink(None)
         self._mav.robust_parsing = True
+        # The one-frame fast path decodes the common case (one unsigned ATT_POS_MOCAP frame per datagram) in ~1 µs
+        # instead of pymavlink's ~10 µs (on a Pi ~10x both); with signing every frame goes through pymavlink.
+        self._fast = signing_key is None
         if signing_key is not None:
             from flightstack.mavlink.signing import setup_signing
 
@@ -258,6 +304,11 @@ class MocapParser:
         """Poses in `datagram`, in order. The returned list is reused by the next call: copy it to keep it."""
         out = self._out
         out.clear()
+        if self._fast:
+            pose = _fast_att_pos_mocap(datagram)
+            if pose is not None:
+                out.append(pose)
+                return out
         mav = self._mav
         msgs = mav.parse_buffer(datagram)
         if mav.buf_len() > 0:
