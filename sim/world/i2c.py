@@ -161,8 +161,9 @@ class EmulatedBus:
         if len(data) > I2C_BLOCK_MAX:
             raise ValueError("Data length cannot exceed %d bytes" % I2C_BLOCK_MAX)
         values = list(data)
-        for v in values:
-            _check_byte(v, "data byte")
+        if not isinstance(data, (bytes, bytearray)):  # their items are ints 0..255 already (the driver's buffer)
+            for v in values:
+                _check_byte(v, "data byte")
         self._write(i2c_addr, register, values)
 
     def i2c_rdwr(self, *i2c_msgs: Any) -> None:
@@ -211,11 +212,11 @@ class EmulatedBus:
     def _t(self) -> float | None:
         return self._now_s() if self._now_s is not None else None
 
-    def _log(self, kind: str, address: int, register: int, data: tuple[int, ...], code: int | None) -> None:
-        if self.record:
-            self.log.append(Transaction(self._t(), kind, address, register, data, code))
+    def _log(self, kind: str, address: int, register: int, data: Sequence[int], code: int | None) -> None:
+        if self.record:  # the tuple is built only when recording (the per-tick path does not record)
+            self.log.append(Transaction(self._t(), kind, address, register, tuple(data), code))
 
-    def _transfer_check(self, address: int, kind: str, register: int, data: tuple[int, ...]) -> I2CDevice:
+    def _transfer_check(self, address: int, kind: str, register: int, data: Sequence[int]) -> I2CDevice:
         """Address phase: open bus, injected faults, device present. Returns the device."""
         self._check_open()
         _check_address(address)
@@ -245,18 +246,18 @@ class EmulatedBus:
                 raise
             self._last_reads[key] = data
         self._pointer[address] = (register + n) & 0xFF
-        self._log("read", address, register, tuple(data), None)
+        self._log("read", address, register, data, None)
         return data
 
     def _write(self, address: int, register: int, data: list[int]) -> None:
-        device = self._transfer_check(address, "write", register, tuple(data))
+        device = self._transfer_check(address, "write", register, data)
         try:
             device.write(register, data)
         except OSError as exc:
-            self._log("write", address, register, tuple(data), exc.errno)
+            self._log("write", address, register, data, exc.errno)
             raise
         self._pointer[address] = (register + len(data)) & 0xFF
-        self._log("write", address, register, tuple(data), None)
+        self._log("write", address, register, data, None)
 
 
 def _check_address(address: int) -> None:

@@ -30,11 +30,18 @@ import math
 import os
 import struct
 from collections.abc import Callable
+from typing import Final
 
 import numpy as np
 
 from drivers import mpu9250_registers as R
 from drivers.mpu9250 import check_rotation_matrix
+
+# Register addresses the per-tick read uses, as this module's finals (C constants in the compiled world, where
+# R.NAME is an attribute lookup on the interpreted register module).
+_INT_STATUS: Final = R.INT_STATUS
+_INT_PIN_CFG: Final = R.INT_PIN_CFG
+_ANYRD_2CLEAR: Final = R.INT_PIN_CFG_INT_ANYRD_2CLEAR
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -228,9 +235,12 @@ class Mpu9250Sim:
     def read(self, reg: int, n: int) -> list[int]:
         self._check_ack()
         regs = self.regs
-        out = [regs[(reg + i) & 0xFF] for i in range(n)]
-        if ((R.INT_STATUS - reg) & 0xFF) < n or regs[R.INT_PIN_CFG] & R.INT_PIN_CFG_INT_ANYRD_2CLEAR:
-            regs[R.INT_STATUS] = 0
+        if reg + n <= 256:  # no wrap-around: one slice (the per-tick 14-byte burst)
+            out = list(regs[reg:reg + n])
+        else:
+            out = [regs[(reg + i) & 0xFF] for i in range(n)]
+        if ((_INT_STATUS - reg) & 0xFF) < n or regs[_INT_PIN_CFG] & _ANYRD_2CLEAR:
+            regs[_INT_STATUS] = 0
         return out
 
     def write(self, reg: int, data: list[int]) -> None:

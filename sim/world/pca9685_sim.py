@@ -33,6 +33,7 @@ import math
 import os
 from collections import deque
 from collections.abc import Callable
+from typing import Final
 
 from drivers import pca9685_registers as P
 
@@ -133,6 +134,15 @@ class Pca9685Sim:
         self.writes += 1
         pwm_written = False
         r = reg
+        regs = self.regs
+        if regs[_MODE1] & _MODE1_AI and _LED0_ON_L <= reg and reg + len(data) - 1 <= _LED15_OFF_H:
+            # The per-tick block write (LED registers only, auto-increment on): what the loop below does for
+            # it, without the per-byte dispatch. Odd offsets are ON_H / OFF_H: bits 7:5 reserved (read 0).
+            for v in data:
+                regs[r] = v & _LED_H_MASK if (r - _LED0_ON_L) & 1 else v
+                r += 1
+            data = []
+            pwm_written = True
         for v in data:
             if P.LED0_ON_L <= r <= P.LED15_OFF_H:
                 # odd offsets are ON_H / OFF_H: bits 7:5 reserved (read 0)
@@ -204,23 +214,33 @@ class Pca9685Sim:
     def _compute_pulses(self) -> tuple[float, ...]:
         regs = self.regs
         period_us = 1e6 / self.frequency_hz
-        us_per_count = period_us / P.COUNTS_PER_PERIOD
+        us_per_count = period_us / _COUNTS
         out = []
-        for ch in range(P.N_CHANNELS):
-            base = P.led_on_l(ch)
+        for base in _LED_BASES:
             on_l, on_h, off_l, off_h = regs[base], regs[base + 1], regs[base + 2], regs[base + 3]
-            if off_h & P.LED_FULL:
+            if off_h & _LED_FULL:
                 out.append(0.0)
-            elif on_h & P.LED_FULL:
+            elif on_h & _LED_FULL:
                 out.append(period_us)
             else:
-                on = on_l | (on_h & P.LED_COUNT_H_MASK) << 8
-                off = off_l | (off_h & P.LED_COUNT_H_MASK) << 8
-                out.append(((off - on) % P.COUNTS_PER_PERIOD) * us_per_count)
+                on = on_l | (on_h & _LED_COUNT_H_MASK) << 8
+                off = off_l | (off_h & _LED_COUNT_H_MASK) << 8
+                out.append(((off - on) % _COUNTS) * us_per_count)
         return tuple(out)
 
 
 _ZEROS: tuple[float, ...] = (0.0,) * P.N_CHANNELS
+# The register map's constants as this module's own finals: the compiled world reads them as C constants, where
+# every P.NAME is an attribute lookup on the (interpreted) register module.
+_MODE1: Final = P.MODE1
+_MODE1_AI: Final = P.MODE1_AI
+_LED0_ON_L: Final = P.LED0_ON_L
+_LED15_OFF_H: Final = P.LED15_OFF_H
+_LED_FULL: Final = P.LED_FULL
+_LED_COUNT_H_MASK: Final = P.LED_COUNT_H_MASK
+_LED_H_MASK: Final = P.LED_FULL | P.LED_COUNT_H_MASK
+_COUNTS: Final = P.COUNTS_PER_PERIOD
+_LED_BASES: Final = tuple(P.led_on_l(ch) for ch in range(P.N_CHANNELS))
 
 
 def _reserved(reg: int) -> bool:
