@@ -328,3 +328,37 @@ def test_a_signed_link_never_takes_the_fast_path():
     parser = mf.MocapParser(signing_key=bytes(range(32)))
     assert not parser._fast
     assert parser.parse(_frames()[0]) == [] and parser.counters.unsigned == 1
+
+
+def test_the_fast_encoder_builds_pymavlinks_bytes():
+    # GIVEN random poses, covariances (unknown, all zero, full) and every sequence number, around the wrap
+    import random
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    rng = random.Random(3)
+    fast, ref = mf.make_mav(9), mf.make_mav(9)
+    fast.seq = ref.seq = 250
+    for k in range(300):
+        t = rng.randrange(0, 2**40)
+        p = [rng.uniform(-50, 50) for _ in range(3)]
+        q = [rng.uniform(-1, 1) for _ in range(4)]
+        cov = (None, [0.0] * 21, [rng.random() for _ in range(21)])[k % 3]
+        # WHEN the fast path and pymavlink's own encoder (what the fast path replaces) encode it
+        got = mf.encode_att_pos_mocap(fast, t, p, q, cov)
+        msg = ref.att_pos_mocap_encode(t, q, p[0], p[1], p[2], mf._COVARIANCE_UNKNOWN if cov is None else cov)
+        want = mf._pack(ref, msg)
+        # THEN the bytes, the sequence and the counters are the same
+        assert got == want, k
+        assert (fast.seq, fast.total_packets_sent, fast.total_bytes_sent) == (
+            ref.seq, ref.total_packets_sent, ref.total_bytes_sent)
+    assert mavlink2.MAVLINK_MSG_ID_ATT_POS_MOCAP == got[7] | got[8] << 8 | got[9] << 16
+
+
+def test_a_signing_sender_is_encoded_by_pymavlink():
+    from flightstack.mavlink.signing import setup_signing
+
+    mav = mf.make_mav(9)
+    setup_signing(mav, bytes(range(32)), sign_outgoing=True, allow_unsigned=False)
+    frame = mf.encode_att_pos_mocap(mav, 1, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0))
+    assert frame[2] & 0x01 and len(frame) == 10 + frame[1] + 2 + 13  # signed: incompat flag and 13-byte signature

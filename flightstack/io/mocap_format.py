@@ -154,6 +154,21 @@ def _pack(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message) -> bytes:
     return buf
 
 
+def _pack_unsigned(mav: mavlink2.MAVLink, msg_id: int, crc_extra: bytes, payload: bytes) -> bytes:
+    """An unsigned MAVLink 2 frame exactly as pymavlink's MAVLink_message._pack builds it (trailing zero bytes of
+    the payload trimmed, at least one kept; header '<BBBBBBBHB'; X.25 CRC with CRC-extra), with _pack's sequence
+    and counters."""
+    body = payload.rstrip(b"\x00") or payload[:1]
+    header = _MAV2_HEADER_STRUCT.pack(_MAV2_MAGIC, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
+                                      msg_id & 0xFFFF, msg_id >> 16)
+    crc = mavlink_crc(header[1:] + body + crc_extra)
+    buf = header + body + _CRC_STRUCT.pack(crc)
+    mav.seq = (mav.seq + 1) % 256
+    mav.total_packets_sent += 1
+    mav.total_bytes_sent += len(buf)
+    return buf
+
+
 def encode_att_pos_mocap(
     mav: mavlink2.MAVLink,
     time_usec: int,
@@ -164,6 +179,11 @@ def encode_att_pos_mocap(
     """One ATT_POS_MOCAP frame (bytes). time_usec: sender timestamp (µs); position (m) and q (w, x, y, z) in
     the mocap convention (NED/FRD per the spec); covariance: 21 floats, None = unknown (NaN first element)."""
     cov = _COVARIANCE_UNKNOWN if covariance is None else list(covariance)
+    if not mav.signing.sign_outgoing:  # the bytes pymavlink would build, ~5x faster (struct + crc_hqx)
+        q = q_mocap
+        return _pack_unsigned(mav, _ATT_POS_MOCAP_ID, _ATT_POS_MOCAP_CRC_EXTRA, _ATT_POS_MOCAP_STRUCT.pack(
+            int(time_usec), float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(position_mocap[0]),
+            float(position_mocap[1]), float(position_mocap[2]), *cov))
     msg = mav.att_pos_mocap_encode(
         int(time_usec),
         [float(v) for v in q_mocap],
@@ -229,7 +249,7 @@ _NAN_Q: Quat = (math.nan, math.nan, math.nan, math.nan)
 _HEADER_LEN_V1 = 6  # pymavlink's HEADER_LEN_V1; its parser's idle expected_length is this + 2
 
 
-# The one-frame fast path of MocapParser (see there): a datagram that is exactly one unsigned MAVLink 2
+# The one-frame fast paths of MocapParser (see there) and of encode_att_pos_mocap: a datagram that is exactly one unsigned MAVLink 2
 # ATT_POS_MOCAP frame with a good checksum is decoded with struct, the way pymavlink decodes it (zero-trimmed
 # payload padded back to its full 120 bytes, then '<Q4ffff21f'); anything else goes through pymavlink.
 _MAV2_MAGIC = 0xFD
@@ -238,6 +258,9 @@ _ATT_POS_MOCAP_ID = mavlink2.MAVLINK_MSG_ID_ATT_POS_MOCAP
 _ATT_POS_MOCAP_CRC_EXTRA = bytes([mavlink2.MAVLink_att_pos_mocap_message.crc_extra])
 _ATT_POS_MOCAP_LEN = mavlink2.MAVLink_att_pos_mocap_message.unpacker.size  # 120
 _ATT_POS_MOCAP_HEAD = struct.Struct("<Q7f")  # time_usec, q[4], x, y, z: the first 36 payload bytes
+_ATT_POS_MOCAP_STRUCT = mavlink2.MAVLink_att_pos_mocap_message.unpacker  # '<Q4ffff21f', the whole payload
+_MAV2_HEADER_STRUCT = struct.Struct("<BBBBBBBHB")  # pymavlink's MAVLink_header.pack for MAVLink 2
+_CRC_STRUCT = struct.Struct("<H")
 _ZEROS = bytes(_ATT_POS_MOCAP_LEN)
 #: Bit-reversal of a byte: MAVLink's CRC-16/MCRF4XX is CRC-CCITT (binascii.crc_hqx, C speed) on reflected bits.
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
