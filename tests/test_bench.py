@@ -15,7 +15,7 @@ def test_one_stack_run_with_the_endpoint_and_log_times_the_mavlink_hooks():
     # GIVEN 2 s of the demo with the endpoint streaming to a silent ground station and the flight log on
     r = stack_run([QUAD], 2.0, True)
     # THEN the flight ran (ticks were timed) and the MAVLink hooks cost something per simulated second
-    assert r["sim_time_s"] >= 2.0 and r["wall_s"] > 0.0
+    assert r["sim_time_s"] >= 2.0 and r["wall_s"] > 0.0 and r["cpu_s"] > 0.0
     assert r["attitude_tick_us"] > 0.0 and r["position_tick_us"] > 0.0
     assert r["telemetry_ms_per_sim_s"] > 0.0
     assert r["build"] in ("compiled", "python")

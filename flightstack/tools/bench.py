@@ -126,16 +126,17 @@ def stack_run(sources: list[str], seconds: float | None, mavlink_log: bool) -> d
 
             sitl.hooks[:] = [timed]
         try:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             summary = sitl.run(duration_s=seconds)
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         finally:
             if mavlink_log:
                 sitl.close_mavlink()
                 sink.close()
     loops = summary["loops"]
     sim_s = summary["sim_time_s"]
-    return {"build": sim.world.build(), "wall_s": wall, "sim_time_s": sim_s, "mission_ok": summary["ok"],
+    return {"build": sim.world.build(), "wall_s": wall, "cpu_s": cpu, "sim_time_s": sim_s,
+            "mission_ok": summary["ok"],
             "attitude_tick_us": loops["attitude"]["compute"]["p50_us"],
             "position_tick_us": loops["position"]["compute"]["p50_us"],
             "telemetry_ms_per_sim_s": spent[0] / 1e6 / sim_s if mavlink_log else None}
@@ -208,6 +209,11 @@ def bench_stack(cfg, seconds: float | None, runs: int = STACK_RUNS) -> dict[str,
             "loaded_build": sorted(loaded),  # 'python' under "compiled" means no compiled world is built here
             "sitl_realtime_factor": round(statistics.median(r["sim_time_s"] / r["wall_s"] for r in bare), 2),
             "sitl_realtime_factor_mavlink_log": round(statistics.median(r["sim_time_s"] / r["wall_s"] for r in full), 2),
+            # simulated s per CPU s of the process (the whole stack and world run in it): what the factor would
+            # be on an idle core, and much steadier than the wall-clock one on a shared machine
+            "sitl_cpu_realtime_factor": round(statistics.median(r["sim_time_s"] / r["cpu_s"] for r in bare), 2),
+            "sitl_cpu_realtime_factor_mavlink_log": round(
+                statistics.median(r["sim_time_s"] / r["cpu_s"] for r in full), 2),
             "attitude_tick_us": med(bare, "attitude_tick_us"), "position_tick_us": med(bare, "position_tick_us"),
             "telemetry_ms_per_sim_s": med(full, "telemetry_ms_per_sim_s"),
             "mission_ok": all(r["mission_ok"] for r in bare + full),
@@ -217,6 +223,8 @@ def bench_stack(cfg, seconds: float | None, runs: int = STACK_RUNS) -> dict[str,
     fast = out["compiled"]
     out["speedup_compiled_over_python"] = round(
         fast["sitl_realtime_factor"] / out["python"]["sitl_realtime_factor"], 2)
+    out["cpu_speedup_compiled_over_python"] = round(
+        fast["sitl_cpu_realtime_factor"] / out["python"]["sitl_cpu_realtime_factor"], 2)
     out["sim_time_s"] = raw["compiled"]["bare"][0]["sim_time_s"]
     out["targets"] = STACK_TARGETS
     out["met"] = {k: (fast[k] >= v if k.startswith("sitl") else fast[k] <= v) for k, v in STACK_TARGETS.items()}
