@@ -50,7 +50,7 @@ def _extensions() -> list:
     try:
         return mypycify(["--ignore-missing-imports", "--follow-imports=silent",
                          *(f"sim/world/{m}.py" for m in COMPILED)], opt_level="3",
-                        group_name="flightstack_sim_world")
+                        group_name="flightstack_sim_world")  # -> sim.world.GROUP
     except Exception as exc:  # noqa: BLE001 - a type error mypyc refuses: install the pure-Python world
         print(f"warning: compiled SITL world not built ({exc}); the pure-Python world is used", file=sys.stderr)
         return []

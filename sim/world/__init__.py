@@ -4,7 +4,9 @@ Two builds of the same source fly bit-identical flights: the compiled world (Cyt
 these .py files by `pip install`, see setup.py) and the pure-Python world (these .py files as they are). Python
 imports an extension module ahead of the .py beside it, so the compiled world is used wherever it is built;
 ``FLIGHTSTACK_PURE_SIM=1`` in the environment loads the .py files instead (the fallback, and the reference the
-equivalence test compares the compiled world to). `build()` says which one this process runs.
+equivalence test compares the compiled world to), and so does a build older than any of its .py files (edited or
+merged since: it would fly other code than the source), with a one-line warning. `build()` says which one this
+process runs.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import sys
 from pathlib import Path
 
 _HERE = Path(__file__).resolve().parent
+#: The shared library of the compiled world (setup.py's mypycify group_name).
+GROUP = "flightstack_sim_world__mypyc"
 
 
 class _PureSourceFinder(importlib.abc.MetaPathFinder):
@@ -33,8 +37,39 @@ class _PureSourceFinder(importlib.abc.MetaPathFinder):
             fullname, source, loader=importlib.machinery.SourceFileLoader(fullname, str(source)))
 
 
-if os.environ.get("FLIGHTSTACK_PURE_SIM") == "1" and not any(isinstance(f, _PureSourceFinder) for f in sys.meta_path):
-    sys.meta_path.insert(0, _PureSourceFinder())
+def _stale_extensions() -> list[str]:
+    """The world modules whose .py is newer than the extension module built from it (edited, checked out or
+    merged since the last build): that extension would fly other code than the source says."""
+    # mypyc puts the compiled code of every module in one shared library (GROUP, beside the packages); the
+    # per-module extensions here are shims that load it, rebuilt only when their own tiny source changes.
+    group = importlib.util.find_spec(GROUP)
+    group_mtime = Path(group.origin).stat().st_mtime if group is not None and group.origin else 0.0
+    stale = []
+    for so in _HERE.iterdir():
+        name, dot, suffix = so.name.partition(".")
+        if not dot or not any(so.name.endswith(s) for s in importlib.machinery.EXTENSION_SUFFIXES):
+            continue
+        source = _HERE / f"{name}.py"
+        if source.is_file() and source.stat().st_mtime > max(so.stat().st_mtime, group_mtime):
+            stale.append(name)
+    return sorted(stale)
+
+
+def _choose_build() -> None:
+    if any(isinstance(f, _PureSourceFinder) for f in sys.meta_path):
+        return
+    if os.environ.get("FLIGHTSTACK_PURE_SIM") == "1":
+        sys.meta_path.insert(0, _PureSourceFinder())
+        return
+    stale = _stale_extensions()
+    if stale:  # never fly a stale build: the whole world from source (one warning line)
+        print(f"warning: the compiled SITL world is older than sim/world/{stale[0]}.py"
+              f"{f' and {len(stale) - 1} more' if len(stale) > 1 else ''}: using the pure-Python world "
+              "(rebuild with: pip install -e .)", file=sys.stderr)
+        sys.meta_path.insert(0, _PureSourceFinder())
+
+
+_choose_build()
 
 
 def build() -> str:
