@@ -68,3 +68,23 @@ def test_the_pure_python_world_flies_bit_identical_flight_logs(tmp_path):
         changed = sorted(k for k in digests.keys() | pure["digests"][flight].keys()
                          if digests.get(k) != pure["digests"][flight].get(k))
         assert not changed, f"{flight}: the builds differ in {changed[:12]}"
+
+
+def test_a_build_older_than_its_source_is_found_stale(tmp_path):
+    # GIVEN a module with its extension built after it, and one whose .py was edited after its build
+    import importlib.machinery
+
+    import sim.world
+
+    suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
+    for name, py_t, so_t in (("fresh", 100.0, 200.0), ("edited", 300.0, 200.0), ("shim_only", 300.0, 100.0)):
+        (tmp_path / f"{name}.py").write_text("")
+        (tmp_path / f"{name}{suffix}").write_bytes(b"")
+        os.utime(tmp_path / f"{name}.py", (py_t, py_t))
+        os.utime(tmp_path / f"{name}{suffix}", (so_t, so_t))
+    (tmp_path / "plain.py").write_text("")  # never compiled: not a build at all
+    # WHEN the builds are checked against the shared library's build time
+    # THEN only the modules edited after both their shim and the shared library are stale
+    assert sim.world.stale_extensions(tmp_path, group_mtime=250.0) == ["edited", "shim_only"]
+    assert sim.world.stale_extensions(tmp_path, group_mtime=400.0) == []
+

@@ -37,19 +37,25 @@ class _PureSourceFinder(importlib.abc.MetaPathFinder):
             fullname, source, loader=importlib.machinery.SourceFileLoader(fullname, str(source)))
 
 
-def _stale_extensions() -> list[str]:
-    """The world modules whose .py is newer than the extension module built from it (edited, checked out or
-    merged since the last build): that extension would fly other code than the source says."""
-    # mypyc puts the compiled code of every module in one shared library (GROUP, beside the packages); the
-    # per-module extensions here are shims that load it, rebuilt only when their own tiny source changes.
+def _group_mtime() -> float:
+    """When mypyc's shared library was built (0 if there is none): it holds the compiled code of every module
+    (GROUP, beside the packages); the per-module extensions here are shims that load it, rebuilt only when their
+    own tiny source changes."""
     group = importlib.util.find_spec(GROUP)
-    group_mtime = Path(group.origin).stat().st_mtime if group is not None and group.origin else 0.0
+    return Path(group.origin).stat().st_mtime if group is not None and group.origin else 0.0
+
+
+def stale_extensions(here: Path = _HERE, group_mtime: float | None = None) -> list[str]:
+    """The modules in `here` whose .py is newer than the extension module built from it (edited, checked out or
+    merged since the last build): that extension would fly other code than the source says."""
+    if group_mtime is None:
+        group_mtime = _group_mtime()
     stale = []
-    for so in _HERE.iterdir():
+    for so in here.iterdir():
         name, dot, suffix = so.name.partition(".")
         if not dot or not any(so.name.endswith(s) for s in importlib.machinery.EXTENSION_SUFFIXES):
             continue
-        source = _HERE / f"{name}.py"
+        source = here / f"{name}.py"
         if source.is_file() and source.stat().st_mtime > max(so.stat().st_mtime, group_mtime):
             stale.append(name)
     return sorted(stale)
@@ -61,7 +67,7 @@ def _choose_build() -> None:
     if os.environ.get("FLIGHTSTACK_PURE_SIM") == "1":
         sys.meta_path.insert(0, _PureSourceFinder())
         return
-    stale = _stale_extensions()
+    stale = stale_extensions()
     if stale:  # never fly a stale build: the whole world from source (one warning line)
         print(f"warning: the compiled SITL world is older than sim/world/{stale[0]}.py"
               f"{f' and {len(stale) - 1} more' if len(stale) > 1 else ''}: using the pure-Python world "
