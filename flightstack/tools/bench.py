@@ -234,6 +234,58 @@ def bench_stack(cfg, seconds: float | None, runs: int = STACK_RUNS) -> dict[str,
     return out
 
 
+def _rss_mb() -> float:
+    """This process's resident set (MB) after a full collection (Linux /proc)."""
+    import gc
+    import os
+
+    gc.collect()
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def bench_memory(cfg, seconds: float | None, warm_s: float = 120.0) -> dict[str, Any]:
+    """RSS growth of a `--mission gcs` session in lockstep: the MAVLink endpoint streaming telemetry at the
+    default rates to a silent ground station, the flight log on, idle on the ground for `seconds` simulated
+    (default 900), the RSS read every 60 s of simulated time after `warm_s` of warm-up."""
+    import socket
+    import tempfile
+
+    from flightstack.setpoints.ground_station import GcsMission
+    from sim.sitl import Sitl
+
+    seconds = seconds or 900.0
+    samples: list[tuple[float, float]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        sitl = Sitl(cfg, GcsMission.from_config(cfg), lockstep=True, mocap_port=0, log_dir=tmp)
+        sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sink.bind(("127.0.0.1", 0))
+        sitl.attach_mavlink([f"udpout:127.0.0.1:{sink.getsockname()[1]}"], overlay_path=None)
+        position_task = sitl.stack.loop_tasks[1]
+
+        def probe(task: Any) -> None:
+            t = sitl.world.t_ns * 1e-9
+            if task is position_task and t >= warm_s and (not samples or t - samples[-1][0] >= 60.0):
+                samples.append((t, _rss_mb()))
+
+        sitl.hooks.append(probe)
+        try:
+            sitl.run(duration_s=seconds)
+        finally:
+            sitl.close_mavlink()
+            sink.close()
+    if len(samples) < 2:
+        return {"error": f"run longer than warm_s + 60 s (got {seconds:g} s)"}
+    growth = max(r for _, r in samples) - samples[0][1]
+    span_h = (samples[-1][0] - samples[0][0]) / 3600.0
+    return {"rss_after_warmup_mb": round(samples[0][1], 1), "rss_growth_mb": round(growth, 2),
+            "over_sim_s": round(samples[-1][0] - samples[0][0], 1),
+            "growth_mb_per_hour": round(growth / span_h, 2), "target_mb_per_hour": 5.0,
+            "met": growth / span_h < 5.0,
+            "method": "lockstep --mission gcs with the endpoint and the flight log; RSS (/proc/self/statm) after "
+                      "gc.collect every 60 s simulated after the warm-up; growth = the largest minus the first"}
+
+
 def run(what: str, args, cfg: Config) -> dict[str, Any]:
     """`flightstack bench WHAT` with the configuration the command line loaded."""
     if what == "control":
@@ -241,6 +293,8 @@ def run(what: str, args, cfg: Config) -> dict[str, Any]:
     runs = max(1, int(getattr(args, "runs", None) or STACK_RUNS))
     if what == "plant":
         return bench_plant(cfg, args.seconds, runs)
+    if what == "memory":
+        return bench_memory(cfg, args.seconds)
     if what == "jitter":
         from flightstack.tools.jitter import bench_jitter
 

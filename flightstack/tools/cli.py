@@ -186,7 +186,7 @@ def _add_gains(sub: argparse._SubParsersAction) -> None:
 
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks: control, plant, or the whole stack (default)")
-    p.add_argument("what", nargs="?", default="stack", choices=("stack", "control", "plant", "jitter"))
+    p.add_argument("what", nargs="?", default="stack", choices=("stack", "control", "plant", "jitter", "memory"))
     add_config_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--seconds", type=float, default=None, help="simulated seconds / run length")
