@@ -271,3 +271,94 @@ def test_non_finite_values_are_passed_through_for_the_receiver_to_reject():
     )
     ((_, _, _, _, q),) = list(parser.parse(vpe))
     assert all(math.isnan(v) for v in q)
+
+
+# --- the parser's one-frame fast path ----------------------------------------------------------------------
+
+
+def _slow_parser(**kw) -> mf.MocapParser:
+    """A parser with the fast path off: every datagram through pymavlink (the reference)."""
+    parser = mf.MocapParser(**kw)
+    parser._fast = False
+    return parser
+
+
+def _frames() -> list[bytes]:
+    mav = mf.make_mav(7)
+    good = [mf.encode_att_pos_mocap(mav, 10**6 * k + 17, (0.5 * k, -1.25, 2.0), (0.9, 0.1 * k, -0.2, 0.3))
+            for k in range(3)]
+    full_cov = mf.encode_att_pos_mocap(mav, 5, (1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0), covariance=[0.1] * 21)
+    zeros = mf.encode_att_pos_mocap(mav, 0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 0.0), covariance=[0.0] * 21)
+    vision = mf.encode_vision_position_estimate(mav, 9, (1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0))
+    return [*good, full_cov, zeros, vision]
+
+
+def test_mavlink_crc_is_pymavlinks_x25():
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    for frame in _frames():
+        data = frame[1:-2] + bytes([mavlink2.MAVLink_att_pos_mocap_message.crc_extra])
+        assert mf.mavlink_crc(data) == mavlink2.x25crc(data).crc
+
+
+def test_fast_path_decodes_exactly_what_pymavlink_decodes_and_rejects_what_it_rejects():
+    # GIVEN valid frames (trimmed and full payloads, all-zero payload, another message) and, from each, damaged
+    # copies: every single-byte change, the frame cut short or extended, two frames in one datagram
+    import random
+
+    rng = random.Random(14)
+    frames = _frames()
+    datagrams = list(frames) + [frames[0] + frames[1], frames[0][:-1], frames[0] + b"\x00", b"", b"\xfd"]
+    for frame in frames:
+        for i in range(len(frame)):
+            b = bytearray(frame)
+            b[i] ^= 1 << rng.randrange(8)
+            datagrams.append(bytes(b))
+    fast, slow = mf.MocapParser(), _slow_parser()
+    assert fast._fast and not slow._fast
+    # WHEN each is parsed by the fast parser and by pymavlink alone THEN the poses and every counter agree
+    for d in datagrams:
+        for view in (d, memoryview(bytearray(d))):
+            assert list(fast.parse(view)) == list(slow.parse(view)), d.hex()
+    assert fast.counters == slow.counters
+    assert slow.counters.bad_crc > 0 and slow.counters.garbage > 0  # the damaged copies were rejected
+
+
+def test_a_signed_link_never_takes_the_fast_path():
+    parser = mf.MocapParser(signing_key=bytes(range(32)))
+    assert not parser._fast
+    assert parser.parse(_frames()[0]) == [] and parser.counters.unsigned == 1
+
+
+def test_the_fast_encoder_builds_pymavlinks_bytes():
+    # GIVEN random poses, covariances (unknown, all zero, full) and every sequence number, around the wrap
+    import random
+
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    rng = random.Random(3)
+    fast, ref = mf.make_mav(9), mf.make_mav(9)
+    fast.seq = ref.seq = 250
+    for k in range(300):
+        t = rng.randrange(0, 2**40)
+        p = [rng.uniform(-50, 50) for _ in range(3)]
+        q = [rng.uniform(-1, 1) for _ in range(4)]
+        cov = (None, [0.0] * 21, [rng.random() for _ in range(21)])[k % 3]
+        # WHEN the fast path and pymavlink's own encoder (what the fast path replaces) encode it
+        got = mf.encode_att_pos_mocap(fast, t, p, q, cov)
+        msg = ref.att_pos_mocap_encode(t, q, p[0], p[1], p[2], mf._COVARIANCE_UNKNOWN if cov is None else cov)
+        want = mf._pack(ref, msg)
+        # THEN the bytes, the sequence and the counters are the same
+        assert got == want, k
+        assert (fast.seq, fast.total_packets_sent, fast.total_bytes_sent) == (
+            ref.seq, ref.total_packets_sent, ref.total_bytes_sent)
+    assert mavlink2.MAVLINK_MSG_ID_ATT_POS_MOCAP == got[7] | got[8] << 8 | got[9] << 16
+
+
+def test_a_signing_sender_is_encoded_by_pymavlink():
+    from flightstack.mavlink.signing import setup_signing
+
+    mav = mf.make_mav(9)
+    setup_signing(mav, bytes(range(32)), sign_outgoing=True, allow_unsigned=False)
+    frame = mf.encode_att_pos_mocap(mav, 1, (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0))
+    assert frame[2] & 0x01 and len(frame) == 10 + frame[1] + 2 + 13  # signed: incompat flag and 13-byte signature

@@ -244,10 +244,12 @@ def _add_gains(sub: argparse._SubParsersAction) -> None:
 def _add_bench(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks: control, plant, jitter or the whole stack (default); a table of each "
                                      "figure with its target and pass/miss (--json: JSON with the checks)")
-    p.add_argument("what", nargs="?", default="stack", choices=("stack", "control", "plant", "jitter", "campaign"))
+    p.add_argument("what", nargs="?", default="stack",
+                   choices=("stack", "control", "plant", "jitter", "memory", "campaign"))
     add_config_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--seconds", type=float, default=None, help="simulated seconds / run length")
+    p.add_argument("--runs", type=int, default=5, help="runs per build for stack and plant (medians; default 5)")
     p.set_defaults(func=cmd_bench)
 
 
