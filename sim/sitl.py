@@ -417,6 +417,8 @@ class Sitl:
             reason = self.stop_reason
         elif self.mission.finished:
             reason = "mission finished"
+        elif self.stack.setpoints.pilot_landed:
+            reason = "landed by the ground station"
         elif self.end_landing_t_s is not None or t_stop >= t_end:
             reason = "--duration" if duration_s is not None else "time-out"
         elif report.aborted:
@@ -531,7 +533,11 @@ class Sitl:
         out["prearm_refusals"] = [text for _, text in report.events if text.startswith("arming refused")]
         landed_safely = out["landed"] and not out["armed_at_end"]
         ended_by_failsafe = any(action in ("LAND", "BLIND_DESCENT", "DISARM") for _, _, action in report.failsafes)
-        out["ok"] = bool(mission.finished and landed_safely and not ended_by_failsafe)
+        # a pilot who took the flight over and landed it ended it as the pilot wanted: a clean end (README,
+        # "Pilot authority"), reported as such
+        out["pilot_landed"] = bool(stack.setpoints.pilot_landed and landed_safely)
+        out["taken_over"] = stack.setpoints.takeovers > 0
+        out["ok"] = bool((mission.finished or out["pilot_landed"]) and landed_safely and not ended_by_failsafe)
         out["failsafe_landed"] = bool(landed_safely and ended_by_failsafe)
         return out
 
@@ -572,6 +578,8 @@ def _verdict(s: dict[str, Any]) -> str:
         verdict = "FAILED (error in the flight code)"
     elif s.get("stopped_by_signal"):
         verdict = "STOPPED (signal)"
+    elif s["ok"] and s.get("pilot_landed"):
+        verdict = "LANDED BY GROUND STATION"
     elif s["ok"]:
         verdict = "OK"
     elif s.get("failsafe_landed"):
@@ -647,7 +655,8 @@ def _mission(cfg: Config, name: str) -> Mission:
 
 
 #: `flightstack sitl` exit codes (README, "Commands").
-EXIT_OK = 0  # the mission flown and landed; or stopped by a signal or --duration without a crash
+EXIT_OK = 0  # the mission flown and landed (or taken over and landed by a ground station); or stopped by a
+# signal or --duration without a crash
 EXIT_FAILED = 1  # crashed, the mission did not complete (time-out, arming abandoned), or the flight code raised
 EXIT_USAGE = 2  # a bad configuration, mission file or --fault spec (nothing flew)
 EXIT_FAILSAFE = 3  # a failsafe ended the flight and the vehicle landed under control

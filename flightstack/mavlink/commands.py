@@ -42,7 +42,7 @@ from flightstack.mavlink.common import (
 from flightstack.mavlink.links import Link, Links
 from flightstack.mavlink.telemetry import Telemetry
 from flightstack.mavlink.vehicle_view import VehicleView
-from flightstack.setpoints.ground_station import LAND, MISSION, RTL, GcsMission
+from flightstack.setpoints.ground_station import LAND, MISSION, RTL, Brake, GcsMission
 
 FORCE_MAGIC = 21196.0  # ARM_DISARM p2: force (MAVLink spec); QGC's force-arm sends 2989
 QGC_FORCE_ARM = 2989.0
@@ -133,9 +133,45 @@ class Commands:
         return self._view.flies(self._gcs)
 
     def _no_gcs(self) -> Outcome:
+        if self._gcs is not None and self._view.failsafe_flies:
+            return M.MAV_RESULT_DENIED, f"{self._view.failsafe_text()}: no GCS control until disarmed", None
+        if self._gcs is not None and self._view.taken_over is None and not self._gcs_flying():
+            return (M.MAV_RESULT_DENIED, f"mission '{self._view.mission_name}' is flying: take it over with a mode "
+                    "first (HOLD, LAND, RTL)", None)
         if self._gcs is not None:
             return M.MAV_RESULT_DENIED, f"{self._view.failsafe_text()}: no GCS control until disarmed", None
         return M.MAV_RESULT_DENIED, f"mission '{self._view.mission_name}' is flying: no GCS control", None
+
+    def _take_over(self, action: Callable[[], tuple[bool, str]], now: float) -> Outcome:
+        """Pilot authority: a mode, take-off or reposition command while a scripted mission flies takes the vehicle
+        from it (README, "Pilot authority"). The ground-station source adopts the mission's last setpoint (HOLD
+        there, braking first), then `action` applies the command; refused, nothing changes hands. A failsafe's or a
+        supervisor's landing is never taken over."""
+        v, gcs = self._view, self._gcs
+        assert gcs is not None
+        if v.failsafe_flies or not v.can_take_over(gcs):
+            return M.MAV_RESULT_DENIED, f"{v.failsafe_text()}: the vehicle is landing by itself", None
+        name = v.mission_name
+        gcs.adopt(now, v, v.position_setpoint)
+        ok, reason = action()
+        if not ok or not v.take_over(gcs):
+            return M.MAV_RESULT_DENIED, reason or "take-over refused", None
+        v.event(f"ground station took over from mission '{name}' ({gcs.mode.upper()})")
+        return M.MAV_RESULT_ACCEPTED, "", None
+
+    def _resume(self, now: float) -> Outcome:
+        """MISSION while the ground station flies a scripted mission it took over (and has no uploaded mission of
+        its own): the scripted mission continues from its interrupted phase (Mission.resume)."""
+        v, gcs = self._view, self._gcs
+        assert gcs is not None
+        name = v.taken_over
+        sp = v.position_setpoint
+        lead = [Brake(gcs.brake_accel_mps2)] if any(abs(c) > 1e-6 for c in sp.velocity_mps) else []
+        reason = v.resume_scripted(gcs, now, lead)
+        if reason:
+            return M.MAV_RESULT_DENIED, reason, None
+        v.event(f"mission '{name}' resumed")
+        return M.MAV_RESULT_ACCEPTED, "", None
 
     def _not_ready_reason(self) -> str:
         v = self._view
@@ -158,8 +194,12 @@ class Commands:
         """Switch the ground-station source to `mode` (refused while a failsafe flies the vehicle)."""
         if self._gcs is None:
             return self._no_gcs()
-        if not self._gcs_flying() or self._view.failsafe_flies:
+        if not self._gcs_flying():
+            return self._take_over(lambda: self._gcs.set_mode(mode, now, self._view), now)  # type: ignore[union-attr]
+        if self._view.failsafe_flies:
             return M.MAV_RESULT_DENIED, f"{self._view.failsafe_text()}: the vehicle is landing by itself", None
+        if mode == MISSION and self._view.taken_over is not None and not self._gcs.items:
+            return self._resume(now)
         ok, reason = self._gcs.set_mode(mode, now, self._view)
         return (M.MAV_RESULT_ACCEPTED, "", None) if ok else (M.MAV_RESULT_DENIED, reason, None)
 
@@ -206,6 +246,8 @@ class Commands:
         if z is not None and GLOBAL_FRAMES.get(self._frame) == "amsl":
             z -= self._home[2]
         alt = z if z is not None and z > 0.0 else None
+        if not self._gcs_flying():
+            return self._take_over(lambda: self._gcs.takeoff(alt, now, self._view), now)  # type: ignore[union-attr]
         ok, reason = self._gcs.takeoff(alt, now, self._view)
         return (M.MAV_RESULT_ACCEPTED, "", None) if ok else (M.MAV_RESULT_DENIED, reason, None)
 
@@ -276,9 +318,12 @@ class Commands:
         if yaw_deg is not None and abs(yaw_deg) > 360.0:
             raise CommandRefused(f"yaw (param4) = {yaw_deg:g} deg outside [-360, 360]")
         target = self._reposition_target(p)
-        if not self._gcs_flying() or self._view.failsafe_flies:
-            return M.MAV_RESULT_DENIED, f"{self._view.failsafe_text()}: the vehicle is landing by itself", None
         yaw = None if yaw_deg is None else frames.yaw_nwu_from_ned(math.radians(yaw_deg))
+        if not self._gcs_flying():
+            return self._take_over(lambda: self._gcs.reposition(  # type: ignore[union-attr]
+                target, yaw, speed, now, self._view), now)
+        if self._view.failsafe_flies:
+            return M.MAV_RESULT_DENIED, f"{self._view.failsafe_text()}: the vehicle is landing by itself", None
         ok, reason = self._gcs.reposition(target, yaw, speed, now, self._view)
         if not ok:
             self._counters.bad_command += 1

@@ -283,7 +283,8 @@ def attach_endpoint(stack: Any, cfg: Any, *, links: Sequence[str] | None = None,
 
     links: connection strings (None: cfg.mavlink.links). overlay_path: where parameter sets persist (True: the
     configured mavlink.params_overlay next to the first config file; None/False: not persisted). The stack's mission
-    is flown under GCS control when it is a GcsMission. Call `on_tick(task)` after every tick and `close()` at exit.
+    is flown under GCS control when it is a GcsMission; a scripted mission flies until a ground station takes it over
+(a mode, take-off or reposition command: pilot authority). Call `on_tick(task)` after every tick and `close()` at exit.
     """
     from flightstack.config import ConfigError, link_url_problem
     from flightstack.mavlink.params import overlay_path_for
@@ -297,7 +298,9 @@ def attach_endpoint(stack: Any, cfg: Any, *, links: Sequence[str] | None = None,
     else:
         overlay = overlay_path or None
     view = VehicleView(stack)
-    gcs = view.mission if isinstance(view.mission, GcsMission) else None  # the configured setpoint source
+    # The configured setpoint source if it is the ground station's; with a scripted mission, a ground-station source
+    # of its own that takes the flight over on the pilot's first mode command (Commands._take_over).
+    gcs = view.mission if isinstance(view.mission, GcsMission) else GcsMission.from_config(cfg)
     kw.setdefault("signing_state_path", state_path_for(overlay))  # the signing state lives next to the overlay
     endpoint = MavlinkEndpoint.from_config(stack, cfg, params=ParamStore(cfg, overlay), gcs=gcs, links=links,
                                            tlog_path=tlog_path, **kw)

@@ -28,9 +28,9 @@ class VehicleView:
     Vehicle names used (nothing else of the vehicle is read): `cfg`, `now_s()`, `event(text)` and
     `event.since(n)`, `add_reader(fileobj, handler)`, `loop_tasks` (their stats), `armed`, `ready`, `arm()`,
     `disarm(reason)`, `kill(reason)`, `prearm_reasons()`, `last_prearm_reasons`, `failsafe`, `check_link(t, lost)`,
-    `setpoint_source`, `position_m`, `velocity_mps`, `yaw_rad`, `pulses_us`, `snapshot`, `estimate.yaw_initialized`,
-    `control.controller(loop)` (kind, axes) and `control.set_gains`, `hw.pwm.consecutive_failures`, `mocap`
-    (latest, age_s(now), counters.bad_crc).
+    `setpoint_source`, `setpoints` (can_take_over, take_over, scripted, resume: pilot authority), `position_m`,
+    `velocity_mps`, `yaw_rad`, `pulses_us`, `snapshot`, `estimate.yaw_initialized`, `control.controller(loop)` (kind,
+    axes) and `control.set_gains`, `hw.pwm.consecutive_failures`, `mocap` (latest, age_s(now), counters.bad_crc).
     """
 
     def __init__(self, stack: Any):
@@ -126,6 +126,26 @@ class VehicleView:
     def flies(self, source: Any) -> bool:
         """`source` is the setpoint source flying now (a failsafe may have replaced it with its own landing)."""
         return source is not None and self._stack.setpoint_source is source
+
+    def can_take_over(self, source: Any) -> bool:
+        """The ground-station source `source` may take the vehicle from the scripted mission flying now (not from a
+        failsafe's or supervisor's landing: `SetpointSelector.can_take_over`)."""
+        return self._stack.setpoints.can_take_over(source)
+
+    def take_over(self, source: Any) -> bool:
+        """`source` flies from now on; the scripted mission is set aside where it is (False: not allowed now)."""
+        return self._stack.setpoints.take_over(source, self.armed)
+
+    @property
+    def taken_over(self) -> str | None:
+        """The name of the scripted mission a ground station took over and may resume (None: there is none)."""
+        m = self._stack.setpoints.scripted
+        return None if m is None else m.name
+
+    def resume_scripted(self, source: Any, now: float, lead: list) -> str:
+        """Give the vehicle back to the scripted mission `source` took over, from `source`'s last setpoint after
+        the `lead` phases. '' or why not."""
+        return self._stack.setpoints.resume(source, now, self._stack, self.position_setpoint, lead)
 
     @property
     def mission_name(self) -> str:

@@ -549,6 +549,25 @@ class GcsMission:
         roll, pitch, thrust = self._att  # type: ignore[misc]
         return (roll, pitch, 0.0, 0.0, thrust * self.u1_max_mps2)
 
+    def adopt(self, t_s: float, view: VehicleView, last: PositionSetpoint) -> None:
+        """Take the vehicle over from another setpoint source (a scripted mission a pilot takes over) whose last
+        setpoint was `last`: HOLD from there, braking first if it moves, so the switch is as continuous as any mode
+        change here. Armed, the vehicle counts as flying (a scripted mission arms at its take-off): the land detector,
+        not a height threshold, decides when it is down. The caller then applies the commanded mode."""
+        self._t = t_s
+        self._armed = view.armed
+        self.airborne = view.armed
+        self.want_armed = None
+        self._phase = None
+        self._queue = []
+        self._ob_lost_t = None
+        self._landed_pending = False
+        self._quiet_since = None
+        self._idle_since = t_s
+        self._ground = view.position_m
+        self._last = last
+        self._enter_hold(view)
+
     def set_items(self, items: list[MissionItem]) -> tuple[bool, str]:
         """A new mission (upload complete), checked whole: one item that cannot be flown refuses all of them (the
         old mission stays). Flying it in mission mode restarts at item 0 -> hold."""

@@ -320,6 +320,37 @@ class Mission:
         self._last = sp
         return sp
 
+    def can_resume(self) -> str:
+        """'' if the mission can continue in the air after a ground station took it over, else why not."""
+        if self.finished:
+            return f"mission '{self.name}' is over"
+        if self.index < 0 or isinstance(self.phases[self.index], (WaitReady, Takeoff)):
+            return f"mission '{self.name}' cannot resume before its take-off ended: it restarts from the ground"
+        return ""
+
+    def resume(self, t_s: float, view: VehicleView, last: PositionSetpoint, lead: list[Phase]) -> None:
+        """Continue after a ground station flew the vehicle (`can_resume` must be ''): fly the `lead` phases from
+        `last` (the ground station's last setpoint), then the interrupted phase again from where they end. A
+        hold restarts its full time, a goto or a landing flies its line from there, a circle with a fixed centre is
+        rejoined at its start point first; a step or an attitude experiment measured from another point would be
+        meaningless, so it is skipped. The phases that follow run as planned."""
+        phase = self.phases[self.index]
+        rest = self.phases[self.index + 1:]
+        if isinstance(phase, (Step, AttitudeStep)):
+            again: list[Phase] = []
+        elif isinstance(phase, Circle) and phase.center is not None:
+            c = phase.center
+            again = [GoTo((c[0] + phase.r, c[1], c[2]), 0.4), phase]
+        else:
+            again = [phase]
+        done = self.phases[:self.index]
+        self.phases = done + list(lead) + again + (rest or [Land()])  # a mission always ends landed
+        self.index = len(done)
+        self._last = last
+        first = self.phases[self.index]
+        first.start(t_s, view, last)
+        self.phase_log.append((first.name, t_s))
+
     def _advance(self, t_s: float, view: VehicleView) -> None:
         if self.index >= 0 and isinstance(self.phases[self.index], Land):
             self.want_armed = False
