@@ -162,3 +162,20 @@ def test_the_kill_switch_stops_the_motors_during_a_scripted_mission():
     assert [r for t, c, r in f.gcs.acks if c == M.MAV_CMD_COMPONENT_ARM_DISARM] == [ACCEPTED]
     assert not f.sitl.stack.armed and s["outputs_at_exit_us"] == pytest.approx([1000.0] * 4, abs=0.7)
     assert s["disarmed_in_air"] and not s["ok"]
+
+
+def test_mavproxy_mode_land_by_arducopter_number_lands_the_demo_mission():
+    """MAVProxy's `mode LAND` (pymavlink set_mode_apm): DO_SET_MODE(CUSTOM_MODE_ENABLED, ArduCopter's number for
+    LAND as pymavlink maps it for a quadrotor, 0)."""
+    from pymavlink import mavutil
+
+    land = mavutil.mode_mapping_byname(M.MAV_TYPE_QUADROTOR)["LAND"]
+    loiter = mavutil.mode_mapping_byname(M.MAV_TYPE_QUADROTOR)["LOITER"]
+    f = DemoFlight()
+    f.gcs.at(9.0, lambda g, t: g.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, loiter, 0))
+    f.gcs.at(10.0, lambda g, t: g.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, land, 0))
+    s = f.run()
+    assert [r for t, c, r in f.gcs.acks if c == M.MAV_CMD_DO_SET_MODE] == [ACCEPTED, ACCEPTED]
+    assert f.rows(9.5, 10.0)[-1][7] == "hold" and f.rows(10.1)[0][7] == "land"
+    _soft(s)
+    assert s["pilot_landed"]

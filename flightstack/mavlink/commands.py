@@ -7,7 +7,7 @@ a required NaN, an inf or an out-of-range value is DENIED with the reason in a S
 An unknown command is UNSUPPORTED. COMMAND_INT's x/y are scaled integers (1e-7 deg in global frames, 1e-4 m in
 local ones; INT32_MAX: unused, read as NaN).
 
-Modes come in PX4's encoding (`common.mode_from_px4`); a mode change, a take-off or a reposition is the
+Modes come in PX4's encoding, or as unambiguous ArduCopter numbers (`common.mode_from_set_mode`); a mode change, a take-off or a reposition is the
 ground-station setpoint source's decision (`GcsMission`), and while a failsafe flies the vehicle (a landing or
 stronger) every mode command is refused. Force-disarm (ARM_DISARM p1 0, p2 21196) and DO_FLIGHTTERMINATION stop
 the motors at once, whatever the vehicle is doing, and latch the failsafe monitor's kill state.
@@ -34,7 +34,7 @@ from flightstack.mavlink.common import (
     build_routes,
     command_name,
     mode_from_custom_mode,
-    mode_from_px4,
+    mode_from_set_mode,
     param_int,
     param_opt,
     param_req,
@@ -260,12 +260,13 @@ class Commands:
 
     def _set_mode(self, link: Link, p: tuple, now: float) -> Outcome:
         """DO_SET_MODE: p1 base mode (needs CUSTOM_MODE_ENABLED; SAFETY_ARMED there is never an arm request: MAVSDK
-        sends 129), p2 PX4 main mode, p3 sub mode (NaN: 0); integers 0..255."""
+        sends 129), p2 PX4 main mode, p3 sub mode (NaN: 0); integers 0..255. An ArduCopter mode number with p3 0
+        (MAVProxy's `mode LAND`) where it is unambiguous (common.COPTER_MODES)."""
         base = param_int(p, 0, "base mode", 0, 255)
         if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return M.MAV_RESULT_DENIED, "DO_SET_MODE needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (PX4 modes)", None
         main, sub = param_int(p, 1, "main mode", 0, 255), param_int(p, 2, "sub mode", 0, 255, unset=0)
-        mode = mode_from_px4(main, sub)
+        mode = mode_from_set_mode(main, sub)
         if mode is None:
             return M.MAV_RESULT_DENIED, f"mode {main}/{sub} not supported", None
         return self.mode(mode, now)

@@ -9,6 +9,12 @@ PX4 mode encoding. The vehicle reports and accepts its flight modes (the mode na
 QGroundControl decode for a MAV_AUTOPILOT_GENERIC vehicle: HEARTBEAT.custom_mode = main << 16 | sub << 24 (main mode
 in byte 2, sub mode in byte 3, PX4's px4_custom_mode.h), DO_SET_MODE carries main and sub as p2 and p3, SET_MODE the
 encoded custom_mode. POSCTL (main 3) is accepted as hold: this vehicle has no sticks.
+
+ArduCopter mode numbers. MAVProxy and pymavlink's `set_mode("LAND")` give a non-PX4 quadrotor ArduCopter's mode
+numbers (pymavlink `mode_mapping_bynumber`: 5 LOITER, 9 LAND, 16 POSHOLD, 17 BRAKE, 4 GUIDED ...) and send
+DO_SET_MODE(p1 CUSTOM_MODE_ENABLED, p2 number, p3 0). Where a number cannot be mistaken for a PX4 mode this vehicle
+flies, it is accepted too (`COPTER_MODES`): LAND lands, LOITER / POSHOLD / BRAKE / GUIDED hold. RTL (6) and AUTO (3)
+collide with PX4's OFFBOARD and POSCTL, which win; MAVProxy's `rtl` command sends NAV_RETURN_TO_LAUNCH instead.
 """
 
 from __future__ import annotations
@@ -60,8 +66,22 @@ def mode_from_px4(main: int, sub: int) -> str | None:
     return None
 
 
+#: ArduCopter mode number -> mode, for the numbers that are no PX4 mode here (module docstring).
+COPTER_MODES: dict[int, str] = {4: HOLD, 5: HOLD, 9: LAND, 16: HOLD, 17: HOLD}
+
+
+def mode_from_set_mode(main: int, sub: int) -> str | None:
+    """DO_SET_MODE's p2/p3: PX4's (main, sub), else an ArduCopter number with sub 0; None if not supported."""
+    mode = mode_from_px4(main, sub)
+    if mode is None and sub == 0:
+        mode = COPTER_MODES.get(main)
+    return mode
+
+
 def mode_from_custom_mode(value: int) -> str | None:
-    """Decode a PX4-encoded custom_mode (SET_MODE)."""
+    """Decode SET_MODE's custom_mode: PX4-encoded, or a small ArduCopter number (COPTER_MODES)."""
+    if value < 1 << 16:
+        return COPTER_MODES.get(value)
     return mode_from_px4((value >> 16) & 0xFF, (value >> 24) & 0xFF)
 
 
