@@ -7,9 +7,10 @@ a required NaN, an inf or an out-of-range value is DENIED with the reason in a S
 An unknown command is UNSUPPORTED. COMMAND_INT's x/y are scaled integers (1e-7 deg in global frames, 1e-4 m in
 local ones; INT32_MAX: unused, read as NaN).
 
-Modes come in PX4's encoding, or as unambiguous ArduCopter numbers (`common.mode_from_set_mode`); a mode change, a take-off or a reposition is the
-ground-station setpoint source's decision (`GcsMission`), and while a failsafe flies the vehicle (a landing or
-stronger) every mode command is refused. Force-disarm (ARM_DISARM p1 0, p2 21196) and DO_FLIGHTTERMINATION stop
+Modes come in PX4's encoding, or as unambiguous ArduCopter numbers (`common.mode_from_set_mode`); a mode change, a
+take-off or a reposition is the ground-station setpoint source's decision (`GcsMission`); while a scripted mission
+flies, the first such command takes the flight over (`_take_over`: pilot authority); while a failsafe flies the
+vehicle (a landing or stronger) every mode command is refused. Force-disarm (ARM_DISARM p1 0, p2 21196) and DO_FLIGHTTERMINATION stop
 the motors at once, whatever the vehicle is doing, and latch the failsafe monitor's kill state.
 """
 
