@@ -646,11 +646,16 @@ def format_summary(s: dict[str, Any]) -> str:
 
 
 def _mission(cfg: Config, name: str) -> Mission:
-    """`gcs`: the vehicle waits for a ground station (MAVLink); otherwise a built-in mission or a YAML file."""
+    """`gcs`: the vehicle waits for a ground station (MAVLink); otherwise a built-in mission, a YAML file or a
+    QGroundControl `.plan` file."""
     if name == "gcs":
         from flightstack.setpoints.ground_station import GcsMission
 
         return GcsMission.from_config(cfg)
+    if name.endswith(".plan"):  # a QGroundControl plan, through the fixed home (flightstack/mavlink/plan.py)
+        from flightstack.mavlink.plan import plan_mission
+
+        return plan_mission(name, cfg)
     return load_mission(name)
 
 

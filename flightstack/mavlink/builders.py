@@ -327,10 +327,12 @@ class TelemetryBuilder:
         n = len(gcs.items)
         if n == 0:
             state = M.MISSION_STATE_NO_MISSION
+        elif gcs.mission_done:  # MAVSDK's mission_progress reads this as "finished"
+            state = M.MISSION_STATE_COMPLETE
         elif gcs.mode == MISSION:
             state = M.MISSION_STATE_ACTIVE
-        elif gcs.reached and gcs.mission_current >= n - 1:
-            state = M.MISSION_STATE_COMPLETE
+        elif gcs.mission_started:  # left for another mode (MAVSDK's pause_mission: HOLD) before the end
+            state = M.MISSION_STATE_PAUSED
         else:
             state = M.MISSION_STATE_NOT_STARTED
         self.mission_current_sent = gcs.mission_current

@@ -70,6 +70,10 @@ class Upload:
     items: list[MissionItem] = field(default_factory=list)
     t_request: float = 0.0
     retries: int = 0
+    #: item 0 if it may be ArduPilot's home item: (the waypoint it would otherwise be or None, the MAV_MISSION_RESULT
+    #: and reason if that waypoint cannot be flown); decided when the upload is complete
+    home: tuple[MissionItem | None, int, str] | None = None
+    notes: list[str] = field(default_factory=list)  # items accepted as no-ops, said once the upload is accepted
 
 
 class Link:

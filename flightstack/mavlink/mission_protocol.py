@@ -1,10 +1,9 @@
 """The mission protocol: upload (MISSION_COUNT, MISSION_ITEM_INT / MISSION_ITEM answered by MISSION_REQUEST_INT),
 download, clear, set current; MISSION_ITEM_REACHED and MISSION_CURRENT as the ground-station source flies.
 
-Items: take-off, waypoint, loiter-time, land and return, in MAV_FRAME_LOCAL_NED (x/y in 1e-4 m as
-MISSION_ITEM_INT integers, z in m, NED) or a global frame (lat/lon in 1e-7 deg, altitude above home or AMSL,
-converted from the fixed local origin). Fence and rally lists are answered empty, and MISSION_ACK echoes the
-mission_type (clients ignore an ACK of another type). Items are checked field by field as they arrive; one item
+Items: take-off, waypoint, loiter-time, delay, land and return in local or global frames, and the DO_ items
+QGroundControl and MAVSDK plans carry (`mission_items`, which says what each becomes). Fence and rally lists are answered empty, and MISSION_ACK echoes the mission_type (clients ignore an ACK of another
+type). Items are checked field by field as they arrive; one item
 that cannot be flown (a non-finite or out-of-range field, a target outside the fence: `GcsMission.check_item`)
 refuses the whole upload with the MAV_MISSION_RESULT naming the field and a STATUSTEXT naming the item; the
 mission flown before stays. A partner that stops answering is asked again every 1.5 s, five times, as
@@ -16,24 +15,18 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from flightstack.mavlink import frames
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.builders import TelemetryBuilder
-from flightstack.mavlink.common import GLOBAL_FRAMES, INT32_MAX, SEV_WARNING, Access, EndpointCounters, Route, i32
+from flightstack.mavlink.common import (GLOBAL_FRAMES, SEV_INFO, SEV_WARNING, Access, EndpointCounters,
+                                        Route, i32)
 from flightstack.mavlink.links import Link, Links, Upload
+from flightstack.mavlink.mission_items import ItemConverter
 from flightstack.mavlink.vehicle_view import VehicleView
-from flightstack.setpoints.ground_station import MAX_HOLD_S, GcsMission, MissionItem
+from flightstack.setpoints.ground_station import INSTANT_COMMANDS, GcsMission, MissionItem
 
-_WAYPOINT_COMMANDS = (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME)
-_MISSION_COMMANDS = _WAYPOINT_COMMANDS + (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
-#: MISSION_ACK result for a refused target, by the axis GcsMission.check_item names (x, y, z).
-_AXIS_RESULT = {0: M.MAV_MISSION_INVALID_PARAM5_X, 1: M.MAV_MISSION_INVALID_PARAM6_Y, 2: M.MAV_MISSION_INVALID_PARAM7}
 _MAX_ITEMS = 512
 _RETRY_S = 1.5  # an item not received this long after its request is asked for again ...
 _RETRIES = 5  # ... this many times, then the upload is given up
-
-Target = tuple[float | None, float | None, float | None]
-
 
 class MissionProtocol:
     """Mission transfers on every link, for the ground-station source `gcs` (None: uploads are UNSUPPORTED).
@@ -49,6 +42,7 @@ class MissionProtocol:
         self._home = home
         self._builder = builder
         self._raw: list[tuple] = []  # the accepted mission as received, for download
+        self._converter = ItemConverter(home, gcs.check_item if gcs is not None else None)
 
     def routes(self) -> dict[str, Route]:
         ro, auth = Access.READ_ONLY, Access.AUTHORITY
@@ -138,7 +132,13 @@ class MissionProtocol:
                 self._request_item(link, up, now)  # a duplicate: ask again for the one we need
             return
         raw = _raw_item(msg, msg.get_type() == "MISSION_ITEM_INT")
-        item, error, reason = self._convert_item(raw)
+        item, error, reason = self._converter.convert(raw)
+        if msg.seq == 0 and up.count > 1 and raw[1] == M.MAV_CMD_NAV_WAYPOINT and raw[0] in (
+                M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):  # perhaps ArduPilot's home: decided at the end
+            up.home = (item, error, reason)
+            item = MissionItem("home")
+        elif item is not None and item.command == "noop":
+            up.notes.append(f"{msg.seq} ({raw[1]})")
         if item is None:
             # one item that cannot be flown refuses the whole upload (the old mission stays)
             link.upload = None
@@ -155,6 +155,14 @@ class MissionProtocol:
             self._request_item(link, up, now)
             return
         link.upload = None
+        if up.home is not None and not self._is_home(up.items):
+            wp, error, reason = up.home  # item 0 is a waypoint after all: flown, so checked as one
+            if wp is None:
+                self._counters.bad_mission_item += 1
+                self._ack(link, up.partner, error, M.MAV_MISSION_TYPE_MISSION)
+                self._links.statustext(SEV_WARNING, f"mission refused: item 0: {reason}", link)
+                return
+            up.items[0] = wp
         ok, reason = self._gcs.set_items(up.items)  # type: ignore[union-attr]
         if not ok:  # each item passed on its own above: this is a second line of defence
             self._counters.bad_mission_item += 1
@@ -163,77 +171,18 @@ class MissionProtocol:
             return
         self._raw = up.raw
         self._ack(link, up.partner, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION)
-        self._view.event(f"mission of {len(up.items)} items received")
+        home = " (item 0: home, not flown)" if up.items[0].command == "home" else ""
+        self._view.event(f"mission of {len(up.items)} items received{home}")
+        if up.notes:
+            self._links.statustext(SEV_INFO, f"mission: items {', '.join(up.notes)} accepted as no-ops (nothing for this vehicle to do)",
+                                   link)
 
-    def _item_position(self, raw: tuple, needs_xy: bool) -> tuple[Target | None, float | None, int, str]:
-        """(the item's target (m, NWU; None: keep that axis), its altitude (m above home), ACCEPTED, ''), by its
-        frame; or (None, None, the MAV_MISSION_RESULT, the reason) for a frame or position that cannot be used."""
-        frame, command, _, _, _, _, _, _, x, y, z = raw
-        ok = M.MAV_MISSION_ACCEPTED
-        up: float | None = None if math.isnan(z) else float(z)  # up/down decided by the frame below
-        if frame == M.MAV_FRAME_LOCAL_NED:
-            return (x * 1e-4, -y * 1e-4, None if up is None else -up), (None if up is None else -up), ok, ""
-        if frame in GLOBAL_FRAMES:
-            lat0, lon0, alt0 = self._home
-            alt = None if up is None else (up if GLOBAL_FRAMES[frame] == "rel" else up - alt0)
-            if not needs_xy or (x == 0 and y == 0):
-                return (None, None, alt), alt, ok, ""
-            lat, lon = x * 1e-7, y * 1e-7
-            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-                return None, None, M.MAV_MISSION_INVALID_PARAM5_X, f"latitude/longitude {lat:g}, {lon:g} out of range"
-            px, py, _ = frames.local_from_global(lat, lon, alt0, lat0, lon0, alt0)
-            return (px, py, alt), alt, ok, ""
-        if frame == M.MAV_FRAME_MISSION and command in (M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH):
-            return (None, None, None), None, ok, ""
-        return None, None, M.MAV_MISSION_UNSUPPORTED_FRAME, f"frame {frame} not supported"
-
-    def _convert_item(self, raw: tuple) -> tuple[MissionItem | None, int, str]:
-        """A received item (frame, command, current, autocontinue, p1..p4, x, y, z; x/y as MISSION_ITEM_INT
-        integers, or scaled floats from MISSION_ITEM) -> (MissionItem in the stack frame, ACCEPTED, '') or
-        (None, the MAV_MISSION_RESULT naming the field, the reason).
-
-        Fields, per the MAVLink mission protocol: p1 the hold time of a waypoint (s; NaN: 0), p4 the yaw (deg, NED;
-        NaN: keep the heading), x/y the position (required for waypoints; not used by take-off, land and return:
-        this vehicle takes off and lands where it is), z the altitude (NaN: keep the current one for a waypoint,
-        the default for a take-off). p2 (acceptance radius: acceptance_radius_m applies) and p3 are not used.
-        Non-finite or out-of-range values are refused; so is a target outside the fence (GcsMission.check_item)."""
-        _, command, _, _, p1, _p2, _p3, p4, x, y, z = raw
-        if command not in _MISSION_COMMANDS:
-            return None, M.MAV_MISSION_UNSUPPORTED, "command not supported"
-        if math.isnan(p4):
-            yaw = None
-        elif not (math.isfinite(p4) and abs(p4) <= 360.0):
-            return None, M.MAV_MISSION_INVALID_PARAM4, f"yaw (param4) {p4:g} deg: NaN (keep) or within +-360"
-        else:
-            yaw = frames.yaw_nwu_from_ned(math.radians(p4))
-        if math.isnan(p1):
-            p1 = 0.0
-        if not (math.isfinite(p1) and 0.0 <= p1 <= MAX_HOLD_S) and command in _WAYPOINT_COMMANDS:
-            return None, M.MAV_MISSION_INVALID_PARAM1, f"hold time (param1) {p1:g} s outside [0, {MAX_HOLD_S:g}]"
-        if math.isinf(z):
-            return None, M.MAV_MISSION_INVALID_PARAM7, f"z {z}"
-        needs_xy = command in _WAYPOINT_COMMANDS
-        if needs_xy:
-            for v, code, name in ((x, M.MAV_MISSION_INVALID_PARAM5_X, "x"), (y, M.MAV_MISSION_INVALID_PARAM6_Y, "y")):
-                if not (math.isfinite(v) and abs(v) <= INT32_MAX):
-                    return None, code, f"{name} {v:g} (a finite position is needed)"
-        pos, alt, error, reason = self._item_position(raw, needs_xy)
-        if pos is None:
-            return None, error, reason
-        if needs_xy:
-            if pos[0] is None or pos[1] is None:
-                return None, M.MAV_MISSION_INVALID_PARAM5_X, "a waypoint needs x and y"
-            item = MissionItem("waypoint", pos, hold_s=p1, yaw_rad=yaw)
-        elif command == M.MAV_CMD_NAV_TAKEOFF:
-            item = MissionItem("takeoff", altitude_m=alt, yaw_rad=yaw)
-        elif command == M.MAV_CMD_NAV_LAND:
-            item = MissionItem("land")
-        else:
-            item = MissionItem("rtl")
-        reason, axis = self._gcs.check_item(item) if self._gcs is not None else ("", -1)
-        if reason:
-            return None, _AXIS_RESULT.get(axis, M.MAV_MISSION_INVALID), reason
-        return item, M.MAV_MISSION_ACCEPTED, ""
+    @staticmethod
+    def _is_home(items: list[MissionItem]) -> bool:
+        """Item 0 (a global NAV_WAYPOINT) is ArduPilot's home item: the first item that flies after it is the
+        take-off (a waypoint before the take-off could not be flown from the ground anyway)."""
+        nxt = next((it for it in items[1:] if it.command not in INSTANT_COMMANDS), None)
+        return nxt is not None and nxt.command == "takeoff"
 
     # ------------------------------------------------------------------------------- download and edits
 

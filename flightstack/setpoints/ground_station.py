@@ -125,18 +125,29 @@ class OffboardTarget:
     yaw_rate_rads: float | None = None
 
 
+#: Mission items that fly: take-off, waypoint (a loiter-time is a waypoint with a hold), land, return, and a delay
+#: (hold where the vehicle is for hold_s).
+FLOWN_COMMANDS = ("takeoff", "waypoint", "land", "rtl", "delay")
+#: Items done the moment they are reached, in sequence: "speed" sets the speed of the legs that follow (speed_mps;
+#: None: back to cruise_speed_mps); "home" is a planned home position (ArduPilot's seq 0; the local origin stays
+#: home); "noop" is an item this vehicle cannot do and may safely skip (a camera or gimbal action).
+INSTANT_COMMANDS = ("speed", "home", "noop")
+
+
 @dataclass(frozen=True)
 class MissionItem:
-    """One mission item in the stack's frame. command: "takeoff" | "waypoint" | "land" | "rtl".
+    """One mission item in the stack's frame. command: one of FLOWN_COMMANDS or INSTANT_COMMANDS.
 
-    position_m: NWU target (m), None components keep the current setpoint's; hold_s: time to stay at a waypoint;
-    yaw_rad: None keeps the heading; altitude_m: take-off altitude above home (None: the default)."""
+    position_m: NWU target (m), None components keep the current setpoint's; hold_s: time to stay at a waypoint
+    (or to wait, for a delay); yaw_rad: None keeps the heading; altitude_m: take-off altitude above home (None: the
+    default); speed_mps: a "speed" item's leg speed (m/s; None: cruise_speed_mps)."""
 
     command: str
     position_m: tuple[float | None, float | None, float | None] = (None, None, None)
     hold_s: float = 0.0
     yaw_rad: float | None = None
     altitude_m: float | None = None
+    speed_mps: float | None = None
 
 
 class Brake(Phase):
@@ -239,6 +250,8 @@ class GcsMission:
         self.reached: list[int] = []  # mission items reached (MISSION_ITEM_REACHED); the endpoint drains it
         self.items: list[MissionItem] = []
         self.mission_current = 0
+        self.mission_started = False  # the uploaded mission has flown an item since it was set (MISSION_CURRENT)
+        self.mission_done = False  # ... and its last item is done (mission_state COMPLETE)
         self.mode_changes = 0
         self.guard_trips = 0  # setpoints the last guard had to replace (0 unless a check above has a hole)
         self._armed = False
@@ -368,8 +381,10 @@ class GcsMission:
 
     def check_item(self, item: MissionItem) -> tuple[str, int]:
         """('', -1) if the item can be flown, else (reason, the offending axis 0/1/2 or -1 for another field)."""
-        if item.command not in ("takeoff", "waypoint", "land", "rtl"):
+        if item.command not in FLOWN_COMMANDS + INSTANT_COMMANDS:
             return f"unknown command {item.command!r}", -1
+        if item.speed_mps is not None and not (math.isfinite(item.speed_mps) and item.speed_mps > 0.0):
+            return f"speed {item.speed_mps} m/s: > 0 expected (or no change)", -1
         if item.yaw_rad is not None and not (math.isfinite(item.yaw_rad) and abs(item.yaw_rad) <= 2.0 * math.pi):
             return f"yaw {item.yaw_rad} rad not finite or beyond 2 pi", -1
         if not (math.isfinite(item.hold_s) and 0.0 <= item.hold_s <= MAX_HOLD_S):
@@ -442,6 +457,8 @@ class GcsMission:
                 return False, "MISSION refused: no mission uploaded"
             if armed and not self.airborne and not self._mission_can_start(on_ground=True):
                 return False, "MISSION refused: on the ground and the current item is not a takeoff"
+            if self.mission_done:  # a completed mission flown again starts over, as on PX4
+                self.mission_current, self.mission_done = 0, False
             self._set_mode(MISSION)
             if armed:
                 self._start_item(t_s, view)
@@ -577,6 +594,7 @@ class GcsMission:
                 return False, f"mission refused: item {i}: {reason}"
         self.items = list(items)
         self.mission_current = 0
+        self.mission_started = self.mission_done = False
         if self.mode == MISSION and self._armed:
             self._enter_hold(None)
             self.messages.append("mission replaced: hold")
@@ -586,6 +604,7 @@ class GcsMission:
         if not 0 <= seq < len(self.items):
             return False
         self.mission_current = seq
+        self.mission_done = False
         if self.mode == MISSION and self._armed:
             self._start_item(t_s, view)
         return True
@@ -734,12 +753,38 @@ class GcsMission:
             return False
         if not on_ground:
             return True
-        return self.items[self.mission_current].command == "takeoff"
+        i = self._next_flown(self.mission_current)
+        return i < len(self.items) and self.items[i].command == "takeoff"
+
+    def _next_flown(self, i: int) -> int:
+        """The first item at or after `i` that flies (len(items) if none)."""
+        while i < len(self.items) and self.items[i].command in INSTANT_COMMANDS:
+            i += 1
+        return i
+
+    def leg_speed_mps(self, seq: int) -> float:
+        """The speed of the legs at item `seq` (m/s): the last "speed" item before it, else cruise_speed_mps; never
+        above offboard_max_speed_mps (the speed the fence margin is computed for)."""
+        speed = self.cruise_speed_mps
+        for item in self.items[:seq]:
+            if item.command == "speed":
+                speed = self.cruise_speed_mps if item.speed_mps is None else item.speed_mps
+        return min(speed, max(self.cruise_speed_mps, self.offboard_max_speed_mps))
 
     def _start_item(self, t_s: float, view: VehicleView) -> None:
+        if self.airborne or (self.mission_current < len(self.items)
+                             and self.items[self._next_flown(self.mission_current)].command == "takeoff"):
+            while self.mission_current < len(self.items) and self.items[self.mission_current].command in \
+                    INSTANT_COMMANDS:  # done as they are reached: MISSION_ITEM_REACHED for each, in order
+                self.reached.append(self.mission_current)
+                self.mission_current += 1
         if self.mission_current >= len(self.items):
+            self.messages.append("mission complete: hold")
+            self.mission_current = len(self.items) - 1
+            self.mission_done = True
             self._enter_hold(view)
             return
+        self.mission_started = True
         item = self.items[self.mission_current]
         if not self.airborne and item.command != "takeoff":
             self.messages.append("mission: on the ground and the current item is not a takeoff: hold")
@@ -757,9 +802,12 @@ class GcsMission:
         elif item.command == "waypoint":
             target = tuple(last.position_m[i] if item.position_m[i] is None else item.position_m[i]
                            for i in range(3))
-            phases = [GoTo(target, self.cruise_speed_mps, self.acceptance_radius_m, yaw_rad=item.yaw_rad)]
+            phases = [GoTo(target, self.leg_speed_mps(self.mission_current), self.acceptance_radius_m,
+                           yaw_rad=item.yaw_rad)]
             if item.hold_s > 0.0:
                 phases.append(Hold(item.hold_s))
+        elif item.command == "delay":
+            phases = [Hold(item.hold_s)]
         elif item.command == "land":
             phases = [Land(self.land_speed_mps)]
         else:  # rtl
@@ -852,6 +900,13 @@ class GcsMission:
                 self._landed_pending = True
                 if self.mode == MISSION:
                     self.reached.append(self.mission_current)
+                    # what follows a landing cannot fly: the instant items after it (MAVSDK's gimbal release)
+                    # are done with it, so the mission reads complete
+                    while (self.mission_current + 1 < len(self.items)
+                           and self.items[self.mission_current + 1].command in INSTANT_COMMANDS):
+                        self.mission_current += 1
+                        self.reached.append(self.mission_current)
+                    self.mission_done = self.mission_current == len(self.items) - 1
                 self.messages.append("landed: disarming")
                 return self._last or PositionSetpoint(view.position_m, yaw_rad=view.yaw_rad)
             last = phase.setpoint(t_s, view)  # where this phase ends: the next starts there, at rest
@@ -873,6 +928,7 @@ class GcsMission:
                     return self._step(t_s, view)
                 self.messages.append("mission complete: hold")
                 self.mission_current = len(self.items) - 1
+                self.mission_done = True
             self._hold_at(last)
             return self._hold_sp  # type: ignore[return-value]
         return phase.setpoint(t_s, view)

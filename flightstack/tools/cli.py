@@ -201,7 +201,7 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
                    help="stop S simulated seconds after the loops start (a flying vehicle is landed first)")
     p.add_argument("--mission", default="demo",
                    help="demo | hover | step | circle | roll-step | roll-sine | gcs (fly from a ground station) | "
-                        "a mission YAML file")
+                        "a mission YAML file | a QGroundControl .plan file")
     p.add_argument("--mavlink", "--gcs", action="append", metavar="URL", dest="mavlink",
                    help="MAVLink link as a pymavlink connection string (repeatable; replaces mavlink.links). "
                         "Real-time runs and --mission gcs open the YAML's links by default")

@@ -32,6 +32,10 @@ def run_on_hardware(args: Any, cfg: Config) -> int:
             from flightstack.setpoints.ground_station import GcsMission
 
             mission = GcsMission.from_config(cfg)
+        elif args.mission.endswith(".plan"):  # a QGroundControl plan (flightstack/mavlink/plan.py)
+            from flightstack.mavlink.plan import plan_mission
+
+            mission = plan_mission(args.mission, cfg)
         else:
             mission = load_mission(args.mission)
     except MissionError as exc:

@@ -66,6 +66,11 @@ class ScriptedGcs:
         self.acks: list[tuple[float, int, int]] = []  # (t_s, command, result)
         self.mission_acks: list[tuple[float, int]] = []  # (t_s, MAV_MISSION_RESULT)
         self.texts: list[tuple[float, str]] = []
+        self.reached: list[int] = []  # MISSION_ITEM_REACHED seqs, in order
+        self.mission_currents: list[tuple[float, int, int, int]] = []  # (t_s, seq, total, mission_state)
+        self.downloaded: list[Any] | None = None  # MISSION_ITEM_INT of the last download, once complete
+        self._download: list[Any] | None = None
+        self._download_count = 0
         self.scripts: list[Script] = []
         self._actions: list[tuple[float, Script]] = []
         self._upload: list[tuple] | None = None
@@ -172,6 +177,13 @@ class ScriptedGcs:
         self._upload_float = as_float
         self.send(M.MAVLink_mission_count_message(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION), mav)
 
+    def download_mission(self, mav: Any = None) -> None:
+        """Start a mission download (MISSION_REQUEST_LIST, then MISSION_REQUEST_INT per item, MISSION_ACK at the
+        end, as QGC and MAVSDK do); the items land in `downloaded`."""
+        self._download = []
+        self.downloaded = None
+        self.send(M.MAVLink_mission_request_list_message(1, 1, M.MAV_MISSION_TYPE_MISSION), mav)
+
     # ------------------------------------------------------------------------------------------ receiving
 
     def _drain(self) -> None:
@@ -206,12 +218,31 @@ class ScriptedGcs:
         elif mtype == "MISSION_ACK":
             self.mission_acks.append((t, msg.type))
             self._upload = None
+        elif mtype == "MISSION_ITEM_REACHED":
+            self.reached.append(msg.seq)
+        elif mtype == "MISSION_CURRENT":
+            self.mission_currents.append((t, msg.seq, msg.total, msg.mission_state))
+        elif mtype == "MISSION_COUNT" and self._download is not None:
+            self._download_count = msg.count
+            self._next_download()
+        elif mtype == "MISSION_ITEM_INT" and self._download is not None and msg.seq == len(self._download):
+            self._download.append(msg)
+            self._next_download()
         elif mtype in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and self._upload is not None:
             if 0 <= msg.seq < len(self._upload):
                 frame, command, p1, p2, p3, p4, x, y, z = self._upload[msg.seq]
                 kind = M.MAVLink_mission_item_message if self._upload_float else M.MAVLink_mission_item_int_message
                 self.send(kind(1, 1, msg.seq, frame, command, int(msg.seq == 0), 1, p1, p2, p3, p4, x, y, z,
                                M.MAV_MISSION_TYPE_MISSION), self._upload_mav)
+
+    def _next_download(self) -> None:
+        got = self._download
+        assert got is not None
+        if len(got) < self._download_count:
+            self.send(M.MAVLink_mission_request_int_message(1, 1, len(got), M.MAV_MISSION_TYPE_MISSION))
+            return
+        self.send(M.MAVLink_mission_ack_message(1, 1, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION))
+        self.downloaded, self._download = got, None
 
     def results(self, command: int) -> list[int]:
         """Every COMMAND_ACK result received for `command`, in order."""
