@@ -207,3 +207,70 @@ def test_mavsdk_connects_arms_takes_off_flies_offboard_lands_and_disarms(tmp_pat
         assert not sitl.sitl.world.plant.crashed and sitl.sitl.world.plant.on_ground
     finally:
         sitl.stop()
+
+
+@pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+@pytest.mark.skipif(importlib.util.find_spec("mavsdk") is None, reason='MAVSDK is not installed (pip install "mavsdk<4")')
+def test_mavsdk_mission_plugin_uploads_starts_completes_and_downloads(tmp_path):
+    """GIVEN MAVSDK 3's mission plugin WHEN it uploads two global waypoints with a speed (it adds DO_CHANGE_SPEED,
+    frame MAV_FRAME_MISSION, after each: once refused as "mission item 1 refused (command 178, frame 2)"), starts the
+    mission in the air THEN mission_progress ends finished (current == total), the vehicle is at the last waypoint
+    (truth), and download_mission gives back the two waypoints."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
+        from mavsdk import System
+        from mavsdk.action import ActionError
+        from mavsdk.mission import MissionItem, MissionPlan
+    from flightstack.mavlink.frames import global_from_local
+
+    cfg = load_config(QUAD)
+    home = (cfg.mavlink.home_lat_deg, cfg.mavlink.home_lon_deg, cfg.mavlink.home_alt_m)
+    udp, grpc = free_udp_port(), free_tcp_port()
+    sitl = SitlMavlink(cfg, [f"udpout:127.0.0.1:{udp}"], overlay_path=None)
+    sitl.start()
+
+    def item(north: float, west: float) -> MissionItem:
+        lat, lon, _ = global_from_local((north, west, 0.0), *home)
+        return MissionItem(lat, lon, 1.0, 0.4, True, float("nan"), float("nan"), MissionItem.CameraAction.NONE,
+                           float("nan"), float("nan"), float("nan"), float("nan"), float("nan"),
+                           MissionItem.VehicleAction.NONE)
+
+    async def first(stream, pred):
+        async for it in stream:
+            if pred(it):
+                return it
+
+    async def fly():
+        drone = System(port=grpc)
+        await drone.connect(system_address=f"udpin://127.0.0.1:{udp}")
+        await first(drone.core.connection_state(), lambda s: s.is_connected)
+        await first(drone.telemetry.health(), lambda h: h.is_armable and h.is_local_position_ok)
+        await drone.mission.upload_mission(MissionPlan([item(0.4, 0.0), item(0.4, 0.4)]))
+        await drone.action.set_takeoff_altitude(1.0)
+        for attempt in range(5):  # a loaded machine can leave a pre-arm check (estimator settling) failing briefly
+            try:
+                await drone.action.arm()
+                break
+            except ActionError:
+                if attempt == 4:
+                    raise
+                await asyncio.sleep(1.0)
+        await drone.action.takeoff()
+        await first(drone.telemetry.position_velocity_ned(), lambda p: p.position.down_m < -0.9)
+        await drone.mission.start_mission()
+        done = await first(drone.mission.mission_progress(), lambda p: p.total == 2 and p.current == p.total)
+        assert done.current == 2
+        north, east, _ = sitl.truth_position_ned()
+        assert abs(north - 0.4) < 0.12 and abs(east + 0.4) < 0.12  # NED east = -west
+        plan = await drone.mission.download_mission()
+        assert len(plan.mission_items) == 2
+        assert abs(plan.mission_items[1].longitude_deg - item(0.4, 0.4).longitude_deg) < 1e-6
+        await drone.action.land()
+        await first(drone.telemetry.armed(), lambda a: not a)
+
+    try:
+        asyncio.run(asyncio.wait_for(fly(), 120.0))
+        assert not sitl.sitl.world.plant.crashed
+    finally:
+        sitl.stop()
