@@ -773,8 +773,9 @@ def _fly(sitl: Sitl, args: Any, cfg: Config) -> tuple[dict[str, Any], str | None
     from flightstack.tools.cli_common import startup_failure
 
     try:
-        if args.mission == "gcs" or args.mavlink or not args.lockstep:
-            # MAVLink links: the YAML's (QGroundControl/MAVProxy on 14550, MAVSDK on 14540) or --mavlink URL ...
+        if args.mission == "gcs" or args.mavlink or not args.lockstep or args.log or args.tlog:
+            # MAVLink links: the YAML's (QGroundControl/MAVProxy on 14550, MAVSDK on 14540) or --mavlink URL ...;
+            # in lockstep too when a log is asked for: the .tlog is part of it (each message once, however many links)
             tlog = args.tlog or (str(Path(args.log) / "mavlink.tlog") if args.log else None)
             sitl.attach_mavlink(args.mavlink or list(cfg.mavlink.links), tlog_path=tlog)
         summary = sitl.run(duration_s=args.duration, timeout_s=math.inf if args.mission == "gcs" else 300.0)

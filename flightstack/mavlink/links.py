@@ -141,6 +141,7 @@ class Links:
         self.stranger_messages_per_tick = int(stranger_messages_per_tick)
         self._stranger_left = self.stranger_messages_per_tick
         self.tlog = TlogWriter(tlog_path) if tlog_path is not None else None
+        self._logged: set[tuple[int, bytes]] = set()  # messages sent since the last tick, for the .tlog
         self._event = event
         self.links: list[Link] = []
         self._dispatch: Dispatch | None = None
@@ -201,7 +202,9 @@ class Links:
             self.tlog.close()
 
     def flush_tlog(self, now: float) -> None:
-        """Write the .tlog's buffer out, about once a second."""
+        """Write the .tlog's buffer out, about once a second (call after every tick: it also ends the tick's
+        de-duplication of messages sent on several links)."""
+        self._logged.clear()
         if self.tlog is not None and now >= self._next_flush_s:
             self._next_flush_s = now + 1.0
             self.tlog.flush()
@@ -361,7 +364,13 @@ class Links:
             return
         self.counters.sent += 1
         if self.tlog is not None:
-            self.tlog.write(msg.get_msgbuf())
+            # One record per message, whatever the number of links: the same message (id and payload) sent on
+            # several links in one tick (send_all, the per-link streams of the same rate) is logged once, as the
+            # vehicle's own log of what it said; what differs between links (an ACK to one sender) has its own.
+            key = (msg.get_msgId(), bytes(msg.get_payload() or b""))
+            if key not in self._logged:
+                self._logged.add(key)
+                self.tlog.write(msg.get_msgbuf())
 
     def send_all(self, msg: Any) -> None:
         for link in self.links:
