@@ -770,14 +770,16 @@ def _fly(sitl: Sitl, args: Any, cfg: Config) -> tuple[dict[str, Any], str | None
     from drivers.mpu9250 import ImuError
     from drivers.pca9685 import PwmError
     from flightstack.config import BindError
-    from flightstack.tools.cli_common import startup_failure
+    from flightstack.tools.cli_common import params_choice, startup_failure
 
     try:
         if args.mission == "gcs" or args.mavlink or not args.lockstep or args.log or args.tlog:
             # MAVLink links: the YAML's (QGroundControl/MAVProxy on 14550, MAVSDK on 14540) or --mavlink URL ...;
             # in lockstep too when a log is asked for: the .tlog is part of it (each message once, however many links)
             tlog = args.tlog or (str(Path(args.log) / "mavlink.tlog") if args.log else None)
-            sitl.attach_mavlink(args.mavlink or list(cfg.mavlink.links), tlog_path=tlog)
+            # PARAM_SETs persist where the configuration's overlay was read from (--params FILE, --no-params)
+            sitl.attach_mavlink(args.mavlink or list(cfg.mavlink.links), tlog_path=tlog,
+                                overlay_path=params_choice(args) or None)
         summary = sitl.run(duration_s=args.duration, timeout_s=math.inf if args.mission == "gcs" else 300.0)
         return summary, None
     except (BindError, ImuError, PwmError) as exc:

@@ -2,8 +2,10 @@
 
 Order: the ``--config`` files (the base, then overlays; each must exist), then the ``--optional-config`` files
 that exist (e.g. the tuned parameters of an installed vehicle), then the parameter overlay a ground station saved
-(``mavlink.params_overlay``, relative to the first file's folder) if it exists. A file already loaded is not
-loaded twice; `Config.sources` lists every file read, in order. The optional files and the parameter overlay hold
+(``mavlink.params_overlay``, relative to the first file's folder; from a source checkout, where that would be
+inside the tree, ``$XDG_STATE_HOME/flightstack/sitl-params.yaml`` instead) if it exists, or the file given with
+``--params`` (none with ``--no-params``). Every start says which tuned files it loaded and what each changed
+(`describe_tuned`). A file already loaded is not loaded twice; `Config.sources` lists every file read, in order. The optional files and the parameter overlay hold
 tuned parameters, so only keys that MAVLink may set belong there (`params_table.check_overlay`). Then the files
 the configuration names are checked: the signing key file must exist, be a regular file readable by its owner
 only, and hold 64 hex characters. `flightstack check-config` reads exactly this and says which overlays it loaded.
@@ -25,9 +27,11 @@ from flightstack.config.schema import Config
 
 
 def load_layered(paths: str | Path | Sequence[str | Path], *, optional: Sequence[str | Path] = (),
-                 params_overlay: bool = True) -> Config:
+                 params_overlay: bool | str | Path = True, notes: list[str] | None = None) -> Config:
     """The configuration every command flies with (the module docstring gives the order): `paths` (the --config
-    files), then the `optional` files that exist, then, with `params_overlay`, the parameter overlay if it exists.
+    files), then the `optional` files that exist, then the parameter overlay if it exists: `params_overlay` True
+    the default one (`params_overlay_path`), a path that file (--params FILE), False none (--no-params). `notes`
+    (if given) receives one line per tuned-parameter file loaded, saying what it changed (`describe_tuned`).
     Raises ConfigError with every problem."""
     names = as_path_list(paths)
     if not names:
@@ -36,17 +40,89 @@ def load_layered(paths: str | Path | Sequence[str | Path], *, optional: Sequence
     tuned: list[str] = []  # files of tuned parameters: only keys MAVLink may set belong there
     for p in optional:
         _add_if_present(docs, tuned, str(p), "an --optional-config file")
-    if params_overlay:
+    if params_overlay is True:
         overlay = _params_overlay_name(docs)
         if overlay is not None:
-            _add_if_present(docs, tuned, str(relative_to_first(overlay, names[0])),
+            _add_if_present(docs, tuned, str(_redirected(relative_to_first(overlay, names[0]))),
                             "the parameter overlay named by mavlink.params_overlay")
+    elif params_overlay:
+        _add_if_present(docs, tuned, str(params_overlay), "the parameter file given with --params")
     cfg = load_docs(docs)
     _, origin = merge_documents(docs)
     problems = _check_files(cfg, origin) + _check_tuned(cfg, docs, tuned)
     if problems:
         raise ConfigError(problems)
+    if notes is not None:
+        notes += describe_tuned(cfg, docs, tuned)
     return cfg
+
+
+def describe_tuned(cfg: Config, docs: list[tuple[str, Any]], tuned: list[str]) -> list[str]:
+    """One line per tuned-parameter file loaded: how many parameters it changed and each change, by MAVLink name,
+    in YAML units ("loaded 2 tuned parameters from F: ATT_R_KP1 6.0 → 6.946, ..."), so no start is tuned silently."""
+    if not tuned:
+        return []
+    table = build_table(config_to_dict(cfg))
+    lines = []
+    for i, (p, _) in enumerate(docs):
+        if not any(same_file(p, q) for q in tuned):
+            continue
+        before, _ = merge_documents(docs[:i])
+        after, _ = merge_documents(docs[:i + 1])
+        changes = [(spec.name, _at(before, spec.path), _at(after, spec.path)) for spec in table]
+        changes = [(n, a, b) for n, a, b in changes if a != b]
+        path = os.path.abspath(p)
+        if not changes:
+            lines.append(f"loaded {path}: no parameter changed")
+            continue
+        s = "" if len(changes) == 1 else "s"
+        lines.append(f"loaded {len(changes)} tuned parameter{s} from {path}: "
+                     + ", ".join(f"{n} {a} → {b}" for n, a, b in changes))
+    return lines
+
+
+def _at(data: Any, path: tuple) -> Any:
+    """The value at a key path (str keys, int list indices) of merged YAML data; None where absent."""
+    for key in path:
+        if isinstance(key, int):
+            if not isinstance(data, list) or not -len(data) <= key < len(data):
+                return None
+        elif not isinstance(data, dict) or key not in data:
+            return None
+        data = data[key]
+    return data
+
+
+def state_dir() -> Path:
+    """Where a user's flightstack keeps state outside any source tree: $XDG_STATE_HOME/flightstack (default
+    ~/.local/state/flightstack)."""
+    base = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
+    return Path(base) / "flightstack"
+
+
+#: The parameter overlay of runs from a source checkout, in `state_dir()`.
+SITL_PARAMS = "sitl-params.yaml"
+
+
+def source_tree() -> Path | None:
+    """The source checkout this flightstack runs from (the folder holding pyproject.toml next to the package), or
+    None for an installed package."""
+    root = Path(__file__).resolve().parents[2]
+    return root if (root / "pyproject.toml").is_file() and (root / "flightstack").is_dir() else None
+
+
+def _redirected(overlay: Path) -> Path:
+    """A parameter overlay that would lie inside the source checkout (config/params.yaml next to config/quad.yaml)
+    goes to the user's state directory instead: tuning persisted by a SITL session never lands in the source tree,
+    where every later command of that checkout would pick it up unseen."""
+    root = source_tree()
+    if root is None:
+        return overlay
+    try:
+        inside = Path(os.path.abspath(overlay)).resolve().is_relative_to(root)
+    except (OSError, RuntimeError):
+        inside = False
+    return state_dir() / SITL_PARAMS if inside else overlay
 
 
 def _add_if_present(docs: list[tuple[str, Any]], tuned: list[str], path: str, why: str) -> None:
@@ -116,11 +192,11 @@ def relative_to_first(name: str, first: str) -> Path:
 
 def params_overlay_path(cfg: Config) -> Path:
     """mavlink.params_overlay resolved against the folder of the first configuration file (as the MAVLink
-    parameter store writes it)."""
+    parameter store writes it), moved to the user's state directory if that is inside the source checkout."""
     first = cfg.sources[0] if cfg.sources else ""
     if not first:
         return Path(cfg.mavlink.params_overlay)
-    return relative_to_first(cfg.mavlink.params_overlay, first)
+    return _redirected(relative_to_first(cfg.mavlink.params_overlay, first))
 
 
 def same_file(a: str | Path, b: str | Path) -> bool:

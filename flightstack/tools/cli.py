@@ -14,7 +14,8 @@ from typing import Sequence
 
 from flightstack.config import Config
 # startup_failure and EXIT_CONFIG are importable from here too (the command line's names).
-from flightstack.tools.cli_common import EXIT_CONFIG, add_config_options, run_command, startup_failure  # noqa: F401
+from flightstack.tools.cli_common import (EXIT_CONFIG, add_config_options, add_params_options, run_command,  # noqa: F401
+                                          startup_failure)
 
 
 # ------------------------------------------------------------------------------------------------ check-config
@@ -25,17 +26,24 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     import os
 
     from flightstack.config import load_layered, params_overlay_path, summary
+    from flightstack.tools.cli_common import params_choice
 
-    cfg = load_layered(list(args.files), optional=args.optional_config or ())
+    notes: list[str] = []
+    choice = params_choice(args)
+    cfg = load_layered(list(args.files), optional=args.optional_config or (), params_overlay=choice, notes=notes)
     loaded = [os.path.realpath(s) for s in cfg.sources]
     print(f"OK {' + '.join(cfg.sources)}")
     for p in args.optional_config or ():
         print(f"optional overlay {p}: {'loaded' if os.path.realpath(p) in loaded else 'absent, not applied'}")
-    overlay = params_overlay_path(cfg)
-    if os.path.realpath(overlay) in loaded:
-        print(f"parameter overlay (mavlink.params_overlay): {overlay} (loaded)")
+    overlay = params_overlay_path(cfg) if choice is True else choice
+    if not overlay:
+        print("parameter overlay: not loaded (--no-params)")
+    elif os.path.realpath(overlay) in loaded:
+        print(f"parameter overlay: {overlay} (loaded)")
     else:
-        print(f"parameter overlay (mavlink.params_overlay): none yet at {overlay}")
+        print(f"parameter overlay: none yet at {overlay}")
+    for line in notes:
+        print(line)
     print(summary(cfg))
     return 0
 
@@ -159,6 +167,7 @@ def _add_check_config(sub: argparse._SubParsersAction) -> None:
     p.add_argument("files", nargs="+", metavar="FILE")
     p.add_argument("--optional-config", action="append", metavar="FILE",
                    help="an overlay applied after the files only if it exists (as for `run`)")
+    add_params_options(p)
     p.set_defaults(func=cmd_check_config)
 
 

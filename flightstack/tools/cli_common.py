@@ -24,15 +24,38 @@ def add_config_options(p: argparse.ArgumentParser) -> None:
                    help="YAML file; repeat to overlay (later files override keys). Default: config/quad.yaml")
     p.add_argument("--optional-config", action="append", metavar="FILE",
                    help="an overlay applied after the --config files only if it exists (tuned parameters)")
+    add_params_options(p)
     p.set_defaults(with_config=True)
+
+
+def add_params_options(p: argparse.ArgumentParser) -> None:
+    """--params FILE / --no-params: which parameter overlay (tuned parameters a ground station saved) to load and,
+    for `sitl` and `run`, to persist PARAM_SETs to."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--params", metavar="FILE", default=None,
+                   help="the parameter overlay to load and save PARAM_SETs to (default: mavlink.params_overlay; "
+                        "from a source checkout $XDG_STATE_HOME/flightstack/sitl-params.yaml)")
+    g.add_argument("--no-params", action="store_true", help="ignore the parameter overlay (and save no PARAM_SET)")
+
+
+def params_choice(args: argparse.Namespace) -> bool | str:
+    """The parameter overlay the options chose: True the default one, a path (--params), False none."""
+    if getattr(args, "no_params", False):
+        return False
+    return getattr(args, "params", None) or True
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
     """The configuration a subcommand flies with: `load_layered` of the --config files (default
-    config/quad.yaml), the --optional-config files that exist and the parameter overlay a ground station saved
-    (mavlink.params_overlay) if it exists. Raises ConfigError."""
+    config/quad.yaml), the --optional-config files that exist and the parameter overlay (`params_choice`) if it
+    exists. Says on stderr which tuned files it loaded and what each changed. Raises ConfigError."""
     paths = list(args.config) if getattr(args, "config", None) else [str(default_config_path())]
-    return load_layered(paths, optional=getattr(args, "optional_config", None) or ())
+    notes: list[str] = []
+    cfg = load_layered(paths, optional=getattr(args, "optional_config", None) or (), params_overlay=params_choice(args),
+                       notes=notes)
+    for line in notes:
+        print(line, file=sys.stderr)
+    return cfg
 
 
 def run_command(args: argparse.Namespace) -> int:

@@ -21,7 +21,7 @@ def run_on_hardware(args: Any, cfg: Config) -> int:
     from drivers.bus import BusUnavailableError, open_smbus
     from drivers.mpu9250 import ImuError
     from drivers.pca9685 import PwmError
-    from flightstack.tools.cli_common import startup_failure
+    from flightstack.tools.cli_common import params_choice, startup_failure
     from flightstack.runtime.clock import RealClock
     from flightstack.config import BindError
     from flightstack.runtime.build import build_vehicle
@@ -53,7 +53,8 @@ def run_on_hardware(args: Any, cfg: Config) -> int:
     tlog = args.tlog or (str(Path(args.log) / time.strftime("mavlink-%Y%m%d-%H%M%S.tlog")) if args.log else None)
     try:  # nothing is written to the chips before stack.start(): only the bus needs closing on a failure here
         stack = build_vehicle(cfg, bus, clock, mission, auto_arm=args.auto_arm)
-        endpoint = attach_endpoint(stack, cfg, links=args.mavlink or None, tlog_path=tlog)
+        endpoint = attach_endpoint(stack, cfg, links=args.mavlink or None, tlog_path=tlog,
+                                   overlay_path=params_choice(args) or None)  # where the overlay was read
     except KeyFileError as exc:  # the key file changed since the configuration was checked
         bus.close()
         print(f"error: {exc}", file=sys.stderr)
