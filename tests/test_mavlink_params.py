@@ -236,8 +236,11 @@ def test_write_atomic_replaces_and_leaves_no_temp_file(tmp_path):
 def test_the_readme_parameter_table_is_the_table(cfg):
     """The README's parameter table lists every parameter of the quad, in index order, with its YAML key and how
     it applies (so a rename or a lock shows up there)."""
+    from flightstack.config.param_metadata import MARKDOWN_HEADER
+    from flightstack.config.params_table import loader_key
+
     readme = (QUAD.parents[1] / "README.md").read_text().splitlines()
-    start = readme.index("| MAVLink name | YAML key | applies | unit | renamed from |") + 2
+    start = readme.index(MARKDOWN_HEADER) + 2
     rows = []
     for line in readme[start:]:
         if not line.startswith("|"):
@@ -245,4 +248,4 @@ def test_the_readme_parameter_table_is_the_table(cfg):
         cells = [c.strip() for c in line.strip("|").split("|")]
         rows.append((cells[0].split("`")[1], cells[1].strip("`"), cells[2]))
     table = build_table(config_to_dict(cfg))
-    assert rows == [(p.name, ".".join(str(k) for k in p.path), p.apply) for p in table]
+    assert rows == [(p.name, loader_key(p.path), p.apply) for p in table]

@@ -150,7 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="flightstack",
         description="Finite-time sliding-mode flight stack (MPU-9250 + PCA9685 on a Raspberry Pi, or SITL).")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for add in (_add_check_config, _add_gains, _add_bench, _add_sitl, _add_run, _add_keygen):
+    for add in (_add_check_config, _add_gains, _add_bench, _add_sitl, _add_run, _add_keygen, _add_params):
         add(sub)
     from flightstack.tools import deploy_cli, experiment_cli
     from flightstack.tools import plot as plot_cmd
@@ -159,6 +159,28 @@ def build_parser() -> argparse.ArgumentParser:
     deploy_cli.register(sub)
     experiment_cli.register(sub)
     return parser
+
+
+def cmd_params(args: argparse.Namespace, cfg: Config) -> int:
+    """`flightstack params`: the parameter metadata (flightstack/config/param_metadata.py), as QGroundControl's
+    parameter-metadata JSON or the README's table."""
+    from flightstack.config.param_metadata import markdown, param_metadata, qgc_json
+
+    metas = param_metadata(cfg)
+    if args.json:
+        print(json.dumps(qgc_json(metas), indent=1))
+    else:
+        print(markdown(metas), end="")
+    return 0
+
+
+def _add_params(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("params", help="the MAVLink parameter table with its metadata (units, ranges, defaults)")
+    add_config_options(p)
+    fmt = p.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true", help="QGroundControl's parameter-metadata JSON (version 1)")
+    fmt.add_argument("--markdown", action="store_true", help="the README's table (the default)")
+    p.set_defaults(func=cmd_params)
 
 
 def _add_check_config(sub: argparse._SubParsersAction) -> None:
