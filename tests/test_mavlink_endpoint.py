@@ -67,7 +67,8 @@ def test_heartbeat_identifies_a_generic_px4_moded_quadrotor_in_mavlink2(rig):
 
 def test_autopilot_version_and_unsupported_requests_are_answered(rig):
     """QGC's connect sequence: REQUEST_MESSAGE(AUTOPILOT_VERSION) -> ACCEPTED + the message with MAVLINK2 and
-    the capability bits; AVAILABLE_MODES / COMPONENT_METADATA -> UNSUPPORTED at once; unknown command ->
+    the capability bits; AVAILABLE_MODES -> ACCEPTED (the standard-modes protocol); COMPONENT_METADATA ->
+    UNSUPPORTED at once; unknown command ->
     UNSUPPORTED; NaN in unused parameters (MAVSDK) is not an error."""
     g = rig.gcs
     ack = g.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
@@ -78,8 +79,9 @@ def test_autopilot_version_and_unsupported_requests_are_answered(rig):
         assert av.capabilities & bit
     assert not av.capabilities & (M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
     assert av.uid != 0 and av.flight_sw_version != 0
-    for mid in (435, 397, 395):  # AVAILABLE_MODES, COMPONENT_METADATA, COMPONENT_INFORMATION
+    for mid in (397, 395):  # COMPONENT_METADATA, COMPONENT_INFORMATION
         assert g.command(M.MAV_CMD_REQUEST_MESSAGE, mid).result == M.MAV_RESULT_UNSUPPORTED
+    assert g.command(M.MAV_CMD_REQUEST_MESSAGE, 435, 1).result == M.MAV_RESULT_ACCEPTED  # AVAILABLE_MODES
     assert g.command(31337).result == M.MAV_RESULT_UNSUPPORTED
     assert g.command(M.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1).result == M.MAV_RESULT_UNSUPPORTED
     ack = g.command(M.MAV_CMD_GET_HOME_POSITION, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)

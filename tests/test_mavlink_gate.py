@@ -23,6 +23,7 @@ from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.endpoint import DEFAULT_STREAMS_HZ, Access, MavlinkEndpoint, Route, build_routes
 from flightstack.mavlink.common import PX4_MODES
 from flightstack.setpoints.ground_station import HOLD, MODES, OFFBOARD, Fence, GcsMission, MissionItem, OffboardTarget
+from flightstack.setpoints.selector import SetpointSelector
 from flightstack.mavlink.params import ParamStore
 from flightstack.supervise.failsafe import Action, Failsafe
 
@@ -69,6 +70,8 @@ class Vehicle:
     def __init__(self, mission: GcsMission):
         self.cfg = CFG
         self.setpoint_source = mission
+        # the runtime's setpoint stage (pilot authority asks it whether a scripted mission could be taken over)
+        self.setpoints = SetpointSelector(mission, land_speed_mps=0.4)
         self.t = 10.0
         self.position_m = (0.0, 0.0, 0.0)
         self.velocity_mps = (0.0, 0.0, 0.0)

@@ -1,8 +1,12 @@
-"""MAVLink 2 for the vehicle (pymavlink, common dialect): telemetry, commands, parameters, missions, offboard.
+"""MAVLink 2 for the vehicle (pymavlink, development dialect: common plus the standard-modes messages AVAILABLE_MODES,
+CURRENT_MODE and MAV_CMD_DO_SET_STANDARD_MODE, which pymavlink 2.4 ships only there): telemetry, commands,
+parameters, missions, offboard.
 
 pymavlink frames MAVLink 1 unless MAVLINK20 is set *before* `pymavlink.mavutil` is imported (without it: no
 extension fields, no signing), and its default dialect is ardupilotmega; both are fixed here, first, for every
-module of this package and for anything in the process that uses mavutil afterwards.
+module of this package and for anything in the process that uses mavutil afterwards. The development dialect is a
+superset of common (the same messages and CRCs), so a client on common reads everything but the standard-modes
+messages, which it ignores.
 
 Modules. `endpoint`: the MavlinkEndpoint (a facade: build, open, readers, on_tick, close) and `attach_endpoint`.
 Its parts, none importing another in a loop: `common` (counters, the gate's access classes, NaN-means-unset
@@ -20,11 +24,11 @@ from __future__ import annotations
 import os
 
 os.environ["MAVLINK20"] = "1"
-os.environ.setdefault("MAVLINK_DIALECT", "common")
+os.environ.setdefault("MAVLINK_DIALECT", "development")
 
 from pymavlink import mavutil
 
-mavutil.set_dialect("common")  # in case mavutil was imported earlier with other settings
+mavutil.set_dialect("development")  # in case mavutil was imported earlier with other settings
 
 #: The dialect module every part of this package encodes and decodes with (MAVLink 2 framing).
 mavlink = mavutil.mavlink

@@ -18,7 +18,8 @@ from typing import Any
 
 from flightstack.mavlink import frames
 from flightstack.mavlink import mavlink as M
-from flightstack.mavlink.common import EndpointCounters, clamp_int, custom_mode, i16, i32
+from flightstack.mavlink.common import (STANDARD_MODES, EndpointCounters, clamp_int, custom_mode, i16, i32,
+                                        standard_mode_of)
 from flightstack.mavlink.links import Links
 from flightstack.mavlink.vehicle_view import VehicleView
 from flightstack.rotation import euler_to_quat, quat_rotate_inv
@@ -74,6 +75,7 @@ class TelemetryBuilder:
             M.MAVLINK_MSG_ID_HIGHRES_IMU: self.highres_imu,
             M.MAVLINK_MSG_ID_ATTITUDE_TARGET: self.attitude_target,
             M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self.position_target,
+            M.MAVLINK_MSG_ID_CURRENT_MODE: self.current_mode,
         }
 
     def _boot_ms(self, now: float) -> int:
@@ -92,15 +94,9 @@ class TelemetryBuilder:
         if armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
         failsafe_flies = v.failsafe_flies
-        if failsafe_flies:  # a failsafe lands (or descends blind) on its own
-            mode = custom_mode(LAND)
-            base |= M.MAV_MODE_FLAG_AUTO_ENABLED
-        elif self._gcs_flying():
-            mode = custom_mode(self._gcs.mode)  # type: ignore[union-attr]
-            if self._gcs.mode != "offboard":  # type: ignore[union-attr]
-                base |= M.MAV_MODE_FLAG_AUTO_ENABLED
-        else:
-            mode = custom_mode(MISSION)
+        name = self.mode_name()
+        mode = custom_mode(name)
+        if name != "offboard":
             base |= M.MAV_MODE_FLAG_AUTO_ENABLED
         if v.attitude_ticks == 0:
             status = M.MAV_STATE_BOOT
@@ -113,6 +109,28 @@ class TelemetryBuilder:
         else:
             status = M.MAV_STATE_ACTIVE
         return self._links.mav.heartbeat_encode(self._mav_type, M.MAV_AUTOPILOT_GENERIC, base, mode, status, 3)
+
+    def mode_name(self) -> str:
+        """The mode HEARTBEAT and CURRENT_MODE report: LAND while a failsafe lands (or descends blind), the ground
+        station's mode while it flies, MISSION while a scripted mission does."""
+        if self._view.failsafe_flies:
+            return LAND
+        if self._gcs_flying():
+            return self._gcs.mode  # type: ignore[union-attr]
+        return MISSION
+
+    def current_mode(self, now: float) -> Any:
+        """CURRENT_MODE: the standard mode (or NON_STANDARD), the custom_mode HEARTBEAT carries, and the intended
+        custom_mode (the same: a mode change here is immediate)."""
+        name = self.mode_name()
+        cm = custom_mode(name)
+        return self._links.mav.current_mode_encode(standard_mode_of(name), cm, cm)
+
+    def available_mode(self, index: int) -> Any:
+        """AVAILABLE_MODES for mode_index `index` (1-based, common.STANDARD_MODES)."""
+        name, std, label, props = STANDARD_MODES[index - 1]
+        return self._links.mav.available_modes_encode(len(STANDARD_MODES), index, std, custom_mode(name), props,
+                                                      label.encode())
 
     def health(self, now: float) -> tuple[int, int, int]:
         """SYS_STATUS (present, enabled, health) bitmaps from the stack's real flags."""

@@ -35,7 +35,9 @@ from flightstack.mavlink.common import (
     build_routes,
     command_name,
     mode_from_custom_mode,
+    STANDARD_MODES,
     mode_from_set_mode,
+    mode_from_standard,
     param_int,
     param_opt,
     param_req,
@@ -77,6 +79,7 @@ class Commands:
             M.MAV_CMD_NAV_LAND: Route(self._land, auth, refuse),
             M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Route(self._rtl, auth, refuse),
             M.MAV_CMD_DO_SET_MODE: Route(self._set_mode, auth, refuse),
+            M.MAV_CMD_DO_SET_STANDARD_MODE: Route(self._set_standard_mode, auth, refuse),
             M.MAV_CMD_DO_REPOSITION: Route(self._reposition, auth, refuse),
             M.MAV_CMD_MISSION_START: Route(self._mission_start, auth, refuse),
             M.MAV_CMD_DO_FLIGHTTERMINATION: Route(self._terminate, auth, refuse),
@@ -272,6 +275,15 @@ class Commands:
             return M.MAV_RESULT_DENIED, f"mode {main}/{sub} not supported", None
         return self.mode(mode, now)
 
+    def _set_standard_mode(self, link: Link, p: tuple, now: float) -> Outcome:
+        """DO_SET_STANDARD_MODE: p1 MAV_STANDARD_MODE (POSITION_HOLD, MISSION, TAKEOFF, LAND here); another is FAILED,
+        as the standard-modes protocol says."""
+        std = param_int(p, 0, "standard mode", 0, 255)
+        mode = mode_from_standard(std)
+        if mode is None:
+            return M.MAV_RESULT_FAILED, f"standard mode {std} not supported", None
+        return self.mode(mode, now)
+
     def _on_set_mode(self, link: Link, msg: Any, now: float) -> None:
         """Legacy SET_MODE: ACKed as COMMAND_ACK(command = SET_MODE's message id), as ArduPilot does."""
         if not msg.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
@@ -371,9 +383,16 @@ class Commands:
             return M.MAV_RESULT_ACCEPTED, "", lambda: send(link, self._builder.heartbeat(now))
         if mid == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
             return self._get_interval(link, (p[1],) + p[2:], now)
+        if mid == M.MAVLINK_MSG_ID_AVAILABLE_MODES:  # p2: mode_index 1..N, or 0 for all (QGC walks 1, 2, ...)
+            index = param_int(p, 1, "mode index", 0, 255, unset=0)
+            n = len(STANDARD_MODES)
+            if index > n:
+                return M.MAV_RESULT_DENIED, f"AVAILABLE_MODES: no mode index {index} (1..{n})", None
+            wanted = range(1, n + 1) if index == 0 else (index,)
+            return M.MAV_RESULT_ACCEPTED, "", lambda: [send(link, self._builder.available_mode(i)) for i in wanted]
         if self._telemetry.has_stream(mid):
             return M.MAV_RESULT_ACCEPTED, "", lambda: self._telemetry.send_stream(link, mid, now)
-        # PROTOCOL_VERSION (absent here), AVAILABLE_MODES, COMPONENT_METADATA/INFORMATION, ...: a fast "no"
+        # PROTOCOL_VERSION (absent here), COMPONENT_METADATA/INFORMATION, ...: a fast "no"
         return M.MAV_RESULT_UNSUPPORTED, "", None
 
     def _request_version(self, link: Link, p: tuple, now: float) -> Outcome:

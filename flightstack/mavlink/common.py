@@ -85,6 +85,33 @@ def mode_from_custom_mode(value: int) -> str | None:
     return mode_from_px4((value >> 16) & 0xFF, (value >> 24) & 0xFF)
 
 
+# ------------------------------------------------------------------------------------------ standard modes
+
+#: The modes as the standard-modes protocol lists them (AVAILABLE_MODES, mode_index = position + 1): (mode,
+#: MAV_STANDARD_MODE, name for a non-standard mode, MAV_MODE_PROPERTY bits). QGroundControl labels standard modes
+#: itself ("Position", "Mission", "Takeoff", "Land") and shows `mode_name` for the others; custom_mode is each mode's
+#: unique PX4 encoding, the value HEARTBEAT carries while it is active. OFFBOARD is not user-selectable: it needs a
+#: setpoint stream, which a menu cannot give.
+STANDARD_MODES: tuple[tuple[str, int, str, int], ...] = (
+    (HOLD, M.MAV_STANDARD_MODE_POSITION_HOLD, "", 0),
+    (MISSION, M.MAV_STANDARD_MODE_MISSION, "", 0),
+    (TAKEOFF, M.MAV_STANDARD_MODE_TAKEOFF, "", 0),
+    (LAND, M.MAV_STANDARD_MODE_LAND, "", 0),
+    (RTL, M.MAV_STANDARD_MODE_NON_STANDARD, "Return", 0),
+    (OFFBOARD, M.MAV_STANDARD_MODE_NON_STANDARD, "Offboard", M.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE),
+)
+
+
+def standard_mode_of(mode: str) -> int:
+    """MAV_STANDARD_MODE of a mode (NON_STANDARD for return and offboard)."""
+    return next(std for name, std, _, _ in STANDARD_MODES if name == mode)
+
+
+def mode_from_standard(standard: int) -> str | None:
+    """DO_SET_STANDARD_MODE's p1 -> the mode; None if this vehicle has no such standard mode."""
+    return next((name for name, std, _, _ in STANDARD_MODES if std == standard and std), None)
+
+
 # ------------------------------------------------------------------------------------------- constants
 
 SEV_WARNING = M.MAV_SEVERITY_WARNING

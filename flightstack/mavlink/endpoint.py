@@ -14,7 +14,8 @@ clients need of such a vehicle, and where each part of it lives:
   EXTENDED_SYS_STATE, HOME_POSITION, MISSION_CURRENT, DEBUG_VECT (the sliding variables), optional
   SERVO_OUTPUT_RAW and ODOMETRY; AUTOPILOT_VERSION with the capability bits and a stable nonzero uid.
 - Every COMMAND_LONG / COMMAND_INT gets a COMMAND_ACK addressed to the sender; unknown -> UNSUPPORTED (so
-  AVAILABLE_MODES, COMPONENT_METADATA get a fast "no" instead of retries); NaN means "unset" where MAVLink says so,
+  COMPONENT_METADATA gets a fast "no" instead of retries); the standard-modes protocol (AVAILABLE_MODES on
+  REQUEST_MESSAGE, CURRENT_MODE on change and at 0.5 Hz, DO_SET_STANDARD_MODE) names the modes for QGroundControl; NaN means "unset" where MAVLink says so,
   anything else unusable is DENIED with the reason in a STATUSTEXT (`commands`).
 - One sender gate for everything (`gate`): only system ids in gcs_system_ids may change anything or count as the
   ground-station link; reads stay open to anyone.
@@ -216,6 +217,7 @@ class MavlinkEndpoint:
         self._gcs_link.supervise(now)
         self._missions.retry_uploads(now)
         self._telemetry.heartbeat(now)
+        self._telemetry.mode_change(now)
         self._telemetry.new_tick()
         for link in self._links.links:
             self._params.stream(link)

@@ -167,7 +167,7 @@ class Links:
         for url in self.urls:
             try:
                 conn = mavutil.mavlink_connection(url, source_system=system_id, source_component=component_id,
-                                                  dialect="common")
+                                                  dialect="development")
             except (OSError, ValueError) as exc:  # address not on this host, port in use, a form pymavlink refuses
                 import errno
 

@@ -39,6 +39,7 @@ DEFAULT_STREAMS_HZ: dict[int, tuple[str, float]] = {
     M.MAVLINK_MSG_ID_HIGHRES_IMU: ("HIGHRES_IMU", 10.0),
     M.MAVLINK_MSG_ID_ATTITUDE_TARGET: ("ATTITUDE_TARGET", 10.0),
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: ("POSITION_TARGET_LOCAL_NED", 10.0),
+    M.MAVLINK_MSG_ID_CURRENT_MODE: ("CURRENT_MODE", 0.5),  # and on every change (Telemetry.mode_change)
 }
 
 _OUTQ_MAX = 64  # queued telemetry per link; beyond it due streams are skipped (rates asked beyond capacity)
@@ -77,6 +78,7 @@ class Telemetry:
         self.max_stream_sends_per_tick = int(max_stream_sends_per_tick)
         self._built: dict[int, Any] = {}  # the messages built this tick (shared by the links)
         self._next_hb_s = 0.0
+        self._mode_sent: str | None = None  # the mode the last CURRENT_MODE (or the start) reported
         self._hb_att_ticks = -1
         self.heartbeats_sent = 0
 
@@ -106,6 +108,15 @@ class Telemetry:
         self._hb_att_ticks = ticks
         self._links.send_all(self._builder.heartbeat(now))
         self.heartbeats_sent += 1
+
+    def mode_change(self, now: float) -> None:
+        """CURRENT_MODE to every link when the reported mode changes (the standard-modes protocol: on change, and
+        at 0.5 Hz as a stream)."""
+        name = self._builder.mode_name()
+        if name != self._mode_sent:
+            if self._mode_sent is not None:
+                self._links.send_all(self._builder.current_mode(now))
+            self._mode_sent = name
 
     def new_tick(self) -> None:
         """Forget the messages built last tick."""

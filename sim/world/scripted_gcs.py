@@ -67,6 +67,7 @@ class ScriptedGcs:
         self.mission_acks: list[tuple[float, int]] = []  # (t_s, MAV_MISSION_RESULT)
         self.texts: list[tuple[float, str]] = []
         self.reached: list[int] = []  # MISSION_ITEM_REACHED seqs, in order
+        self.collected: dict[str, list[tuple[float, Any]]] = {}  # every (t_s, message) of the types named here
         self.mission_currents: list[tuple[float, int, int, int]] = []  # (t_s, seq, total, mission_state)
         self.downloaded: list[Any] | None = None  # MISSION_ITEM_INT of the last download, once complete
         self._download: list[Any] | None = None
@@ -211,6 +212,8 @@ class ScriptedGcs:
         self.messages[mtype] = self.messages.get(mtype, 0) + 1
         self.last[mtype] = msg
         t = self._now_s()
+        if mtype in self.collected:
+            self.collected[mtype].append((t, msg))
         if mtype == "COMMAND_ACK":
             self.acks.append((t, msg.command, msg.result))
         elif mtype == "STATUSTEXT":
@@ -243,6 +246,11 @@ class ScriptedGcs:
             return
         self.send(M.MAVLink_mission_ack_message(1, 1, M.MAV_MISSION_ACCEPTED, M.MAV_MISSION_TYPE_MISSION))
         self.downloaded, self._download = got, None
+
+    def collect(self, *types: str) -> None:
+        """Keep every message of these types (in `collected`, by type), not only the newest."""
+        for t in types:
+            self.collected.setdefault(t, [])
 
     def results(self, command: int) -> list[int]:
         """Every COMMAND_ACK result received for `command`, in order."""
