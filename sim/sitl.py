@@ -198,18 +198,20 @@ class EmulatedVehicle(NamedTuple):
 
 def emulated_vehicle(cfg: Config, mission: Mission, seed: int, *, initial: InitialState | None = None,
                      clock: Clock | None = None, realtime: bool = False, mocap_port: int = 0,
-                     log: Callable[[str], None] | None = None, auto_arm: bool = True) -> EmulatedVehicle:
+                     log: Callable[[str], None] | None = None, auto_arm: bool = True,
+                     speedup: float = 1.0) -> EmulatedVehicle:
     """The one place the simulator wires a vehicle: a new World (seeded; at rest on the ground at `initial`,
     default the origin at sim.initial_yaw_rad) and the Vehicle on its emulated I2C bus, not started.
 
     clock: the stack's clock; None = the world's SimClock, in lockstep or (realtime) paced to the wall clock.
     `flightstack bench jitter` passes a RealClock and never advances the world. mocap_port: the stack's mocap
-    receiver (0 = any free port, so concurrent SITLs do not collide). log: the stack's event lines."""
+    receiver (0 = any free port, so concurrent SITLs do not collide). log: the stack's event lines. speedup: real
+    time at N x the wall clock (1..20)."""
     if initial is None:
         initial = InitialState(euler_rad=(0.0, 0.0, cfg.sim.initial_yaw_rad))
     world = World(cfg, seed, initial)
     if clock is None:
-        clock = SimClock(world, realtime=realtime)
+        clock = SimClock(world, realtime=realtime, speedup=speedup)
     stack = build_vehicle(cfg, world.bus, clock, mission, mocap_port=mocap_port, log=log, auto_arm=auto_arm)
     return EmulatedVehicle(world, clock, stack)
 
@@ -220,7 +222,7 @@ class Sitl:
 
     def __init__(self, cfg: Config, mission: Mission, seed: int | None = None, lockstep: bool = True,
                  initial: InitialState | None = None, mocap_port: int = 0, quiet: bool = True,
-                 faults: list[Fault] | None = None, log_dir: str | Path | None = None):
+                 faults: list[Fault] | None = None, log_dir: str | Path | None = None, speedup: float = 1.0):
         self.cfg = cfg
         self.seed = cfg.sim.seed if seed is None else seed
         if not lockstep:
@@ -233,7 +235,8 @@ class Sitl:
         self.tty = sys.stderr.isatty()
         self.messages: deque[str] = deque(maxlen=1000)  # the stack's event lines (the newest)
         self.world, self.clock, self.stack = emulated_vehicle(
-            cfg, mission, self.seed, initial=initial, realtime=not lockstep, mocap_port=mocap_port, log=self._log)
+            cfg, mission, self.seed, initial=initial, realtime=not lockstep, mocap_port=mocap_port, log=self._log,
+            speedup=speedup)
         self.mission = mission  # the flight's own mission (the stack swaps in a landing source when it lands)
         self.recorder = Recorder()
         self.disarms: deque[dict[str, Any]] = deque(maxlen=100)  # every disarm: when, how, airborne, height
@@ -443,6 +446,7 @@ class Sitl:
         relayed, relays = relay_links(links)
         self.world.link_relays = relays
         try:
+            kw.setdefault("wall_speedup", getattr(self.clock, "speedup", 1.0))
             endpoint = attach_endpoint(self.stack, self.cfg, links=relayed, **kw)
         except BaseException:  # a link that cannot open (port in use): nothing of it stays open
             self.close_mavlink()
@@ -715,7 +719,7 @@ def run_sitl(args: Any, cfg: Config) -> SitlOutcome:
         return SitlOutcome(EXIT_USAGE)
     try:
         sitl = Sitl(cfg, mission, seed=args.seed, lockstep=args.lockstep, mocap_port=port, quiet=args.quiet,
-                    faults=faults, log_dir=args.log)
+                    faults=faults, log_dir=args.log, speedup=getattr(args, "speedup", 1.0))
     except (KeyFileError, ValueError) as exc:  # the key file changed since the check, or the world refused a value
         print(f"error: {exc}", file=sys.stderr)
         return SitlOutcome(EXIT_USAGE)
@@ -755,6 +759,11 @@ def _command_line_problems(args: Any, cfg: Config) -> tuple[int, list[str]]:
         problems.append(f"--seed: expected 0..{2**32 - 1}, found {args.seed}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= 0.0):
         problems.append(f"--duration: expected a finite number of seconds >= 0, found {args.duration}")
+    speedup = getattr(args, "speedup", 1.0)
+    if not (math.isfinite(speedup) and 1.0 <= speedup <= 20.0):
+        problems.append(f"--speedup: expected 1..20 (times the wall clock), found {speedup:g}")
+    elif speedup != 1.0 and args.lockstep:
+        problems.append(f"--speedup: real time only (--lockstep already runs as fast as it can), found {speedup:g}")
     for url in args.mavlink or ():
         reason = link_url_problem(url)
         if reason:

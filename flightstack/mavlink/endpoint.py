@@ -109,6 +109,10 @@ class MavlinkEndpoint:
     signing_state_path: where the signing timestamp persists across restarts (`signing.SigningState`; None: not
         persisted, a frame captured in the minute before a restart could be replayed after it).
     signing_clock: the wall clock for signing, s since the Unix epoch (default time.time).
+    wall_speedup: the vehicle's clock runs this many times the wall clock (`flightstack sitl --speedup N`). What a
+        client counts in wall time is scaled so it stays right for the client: the heartbeat and the telemetry
+        rates (per wall second), the ground-station heartbeat timeout, the offboard stream timeout and the mission
+        transfer's retry; the vehicle's own behaviour (holds, landings, failsafes) stays in its own time.
     """
 
     def __init__(self, stack: Any, links: Sequence[str], *, params: ParamStore | None = None,
@@ -120,7 +124,7 @@ class MavlinkEndpoint:
                  max_stream_sends_per_tick: int = 3, stranger_messages_per_tick: int = 2,
                  tlog_path: str | Path | None = None, param_worker: str = "process",
                  signing_key: bytes | None = None, signing_state_path: str | Path | None = None,
-                 signing_clock: Callable[[], float] | None = None):
+                 signing_clock: Callable[[], float] | None = None, wall_speedup: float = 1.0):
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError(f"signing_key must be 32 bytes, got {len(signing_key)}")
         self._new_signing = _signing_factory(signing_key, signing_state_path, signing_clock)
@@ -131,7 +135,12 @@ class MavlinkEndpoint:
         allowed = frozenset(int(s) for s in gcs_system_ids)
         home = (float(home_lat_deg), float(home_lon_deg), float(home_alt_m))
         tick_hz = float(view.cfg.loops.position_hz)
-        default_interval = default_intervals(stream_rates_hz, mission_current=gcs is not None)
+        self.wall_speedup = k = float(wall_speedup)
+        default_interval = {mid: (None if v is None else v * k) for mid, v in
+                            default_intervals(stream_rates_hz, mission_current=gcs is not None).items()}
+        heartbeat_timeout_s *= k
+        if gcs is not None and k != 1.0:
+            gcs.time_scale = k
         self._links = ln = Links(links, c, ids=ids, gcs_system_ids=allowed,
                                  max_messages_per_tick=max_messages_per_tick,
                                  stranger_messages_per_tick=stranger_messages_per_tick, tick_hz=tick_hz,
@@ -142,9 +151,10 @@ class MavlinkEndpoint:
         self._telemetry = Telemetry(ln, view, builder, default_interval=default_interval,
                                     min_stream_interval_s=min_stream_interval_s,
                                     max_stream_sends_per_tick=max_stream_sends_per_tick)
+        self._telemetry.heartbeat_period_s = 1.0 * k
         self._params = ParamProtocol(ln, view, params, c, offload=self._offload, param_stream_hz=param_stream_hz,
                                      tick_hz=tick_hz, apply_mavlink=self._apply_mavlink_config)
-        self._missions = MissionProtocol(ln, view, gcs, c, home=home, builder=builder)
+        self._missions = MissionProtocol(ln, view, gcs, c, home=home, builder=builder, retry_s=1.5 * k)
         self._gcs_link = GcsLink(ln, view, gcs, heartbeat_timeout_s=heartbeat_timeout_s)
         commands = Commands(ln, view, gcs, c, home=home, telemetry=self._telemetry, builder=builder)
         offboard = Offboard(ln, view, gcs, c, home=home)
@@ -226,7 +236,7 @@ class MavlinkEndpoint:
 
     def _apply_mavlink_config(self, cfg: Any) -> None:
         """The live mavlink.* values of an accepted parameter set."""
-        self._gcs_link.heartbeat_timeout_s = cfg.mavlink.heartbeat_timeout_s
+        self._gcs_link.heartbeat_timeout_s = cfg.mavlink.heartbeat_timeout_s * self.wall_speedup
         self._links.max_messages_per_tick = cfg.mavlink.max_messages_per_tick
         if self._gcs is not None:
             self._gcs.apply_config(cfg)

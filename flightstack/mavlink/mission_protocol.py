@@ -34,13 +34,14 @@ class MissionProtocol:
     home: the local frame's origin (deg, deg, m AMSL). builder: MISSION_CURRENT."""
 
     def __init__(self, links: Links, view: VehicleView, gcs: GcsMission | None, counters: EndpointCounters, *,
-                 home: tuple[float, float, float], builder: TelemetryBuilder):
+                 home: tuple[float, float, float], builder: TelemetryBuilder, retry_s: float = 1.5):
         self._links = links
         self._view = view
         self._gcs = gcs
         self._counters = counters
         self._home = home
         self._builder = builder
+        self._retry_s = retry_s  # _RETRY_S, in the vehicle's time (scaled under --speedup)
         self._raw: list[tuple] = []  # the accepted mission as received, for download
         self._converter = ItemConverter(home, gcs.check_item if gcs is not None else None)
 
@@ -85,7 +86,7 @@ class MissionProtocol:
         """Ask again for an item that did not come; give the upload up after _RETRIES."""
         for link in self._links.links:
             up = link.upload
-            if up is not None and now - up.t_request > _RETRY_S:
+            if up is not None and now - up.t_request > self._retry_s:
                 up.retries += 1
                 if up.retries > _RETRIES:
                     link.upload = None

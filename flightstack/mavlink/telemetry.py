@@ -78,6 +78,7 @@ class Telemetry:
         self.max_stream_sends_per_tick = int(max_stream_sends_per_tick)
         self._built: dict[int, Any] = {}  # the messages built this tick (shared by the links)
         self._next_hb_s = 0.0
+        self.heartbeat_period_s = 1.0  # vehicle time; 1 s of wall time under --speedup (the endpoint sets it)
         self._mode_sent: str | None = None  # the mode the last CURRENT_MODE (or the start) reported
         self._hb_att_ticks = -1
         self.heartbeats_sent = 0
@@ -101,7 +102,7 @@ class Telemetry:
         """At 1 Hz, and only while the attitude loop ticks (a stalled loop must look dead to the GCS)."""
         if now < self._next_hb_s:
             return
-        self._next_hb_s = now + 1.0
+        self._next_hb_s = now + self.heartbeat_period_s
         ticks = self._view.attitude_ticks
         if ticks == self._hb_att_ticks:
             return

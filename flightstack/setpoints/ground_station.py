@@ -279,6 +279,7 @@ class GcsMission:
         self._ob_yaw_des = 0.0
         self._yaw_sp = 0.0
         self._landed_pending = False
+        self.time_scale = 1.0  # the vehicle's clock per wall second (sitl --speedup N: N)
 
     @classmethod
     def from_config(cls, cfg: Any, **overrides: Any) -> GcsMission:
@@ -329,7 +330,9 @@ class GcsMission:
         return "in_air" if self.airborne else "on_ground"
 
     def offboard_fresh(self, t_s: float) -> bool:
-        return t_s - self._ob_t <= self.offboard_timeout_s
+        """A setpoint arrived within offboard_timeout_s of wall time (x time_scale in the vehicle's time: a client
+        streams at wall-clock rates under `sitl --speedup`)."""
+        return t_s - self._ob_t <= self.offboard_timeout_s * self.time_scale
 
     # ------------------------------------------------------------------------------------------ bounds
 
@@ -557,7 +560,8 @@ class GcsMission:
         return True, ""
 
     def _attitude_active(self, t_s: float) -> bool:
-        return self.mode == OFFBOARD and self._att is not None and t_s - self._att_t <= self.offboard_timeout_s
+        return self.mode == OFFBOARD and self._att is not None and t_s - self._att_t <= (
+            self.offboard_timeout_s * self.time_scale)
 
     def attitude_override(self, t_s: float) -> tuple[float, ...] | None:
         """While offboard with a fresh attitude stream: (roll, pitch, 0, 0, U1) for the runtime."""

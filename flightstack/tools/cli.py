@@ -230,6 +230,9 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lockstep", action="store_true", help="simulated clock: as fast as possible, deterministic")
     p.add_argument("--duration", type=float, default=None,
                    help="stop S simulated seconds after the loops start (a flying vehicle is landed first)")
+    p.add_argument("--speedup", type=float, default=1.0, metavar="N",
+                   help="real time at N x the wall clock (1..20; ground-station timeouts and the heartbeat stay "
+                        "right for the client)")
     p.add_argument("--mission", default="demo",
                    help="demo | hover | step | circle | roll-step | roll-sine | gcs (fly from a ground station) | "
                         "a mission YAML file | a QGroundControl .plan file")

@@ -21,6 +21,11 @@ Two time bases, chosen by `realtime`; the flight code cannot tell them apart (it
   `loop-stall` fault) finds the world moved on without it, exactly as a vehicle would: the loop-overrun failsafe
   and the pre-arm timing check see what the machine really did. The measured lateness includes the simulated
   world's own cost (it runs on the same thread), so it is an upper bound of the flight code's.
+- Real time, sped up (`speedup` N > 1, `flightstack sitl --speedup N`): the simulated clock runs at N times the
+  wall clock (`now_ns` = the world's time at the first reading + N x the wall time since). Everything above holds
+  in simulated time; the machine must keep up with N times the loop rates (the loop-overrun failsafe says when it
+  does not). Ground-station timeouts that count a client's wall-clock messages scale with it (the endpoint's
+  `wall_speedup`).
 """
 
 from __future__ import annotations
@@ -43,24 +48,31 @@ class SimClock:
     """The stack's clock in SITL (see the module docstring). `timing` says what the loops' lateness measures:
     "wall clock" (real time) or "not measured (lockstep)"."""
 
-    def __init__(self, world: World, realtime: bool = False, sync_timeout_s: float = 10.0):
+    def __init__(self, world: World, realtime: bool = False, sync_timeout_s: float = 10.0, speedup: float = 1.0):
+        if not (realtime or speedup == 1.0) or not 1.0 <= speedup <= 20.0:
+            raise ValueError(f"speedup: 1..20 in real time expected, found {speedup:g}"
+                             + ("" if realtime else " in lockstep (which runs as fast as it can)"))
         self.world = world
         self.realtime = realtime
+        self.speedup = float(speedup)
         self.timing = "wall clock" if realtime else "not measured (lockstep)"
         self.sync_timeout_s = sync_timeout_s
         self._receivers: list[Callable[[], int]] = []
         self._senders: list[Callable[[], int]] = []
         self._baseline = 0
         self._poll: Callable[[float], None] = _no_poll
-        self._wall0_ns: int | None = None  # real time: monotonic_ns() at which the world's time was 0
+        self._wall0_ns: int | None = None  # real time: monotonic_ns() at the first reading ...
+        self._sim0_ns = 0  # ... and the world's time then
         self.sync_waits = 0
 
     def now_ns(self) -> int:
         if not self.realtime:
             return self.world.t_ns
         if self._wall0_ns is None:  # the first reading: the wall clock starts at the world's time
-            self._wall0_ns = time.monotonic_ns() - self.world.t_ns
-        return time.monotonic_ns() - self._wall0_ns
+            self._wall0_ns = time.monotonic_ns()
+            self._sim0_ns = self.world.t_ns
+        wall = time.monotonic_ns() - self._wall0_ns
+        return self._sim0_ns + (wall if self.speedup == 1.0 else int(wall * self.speedup))
 
     def now_s(self) -> float:
         return self.now_ns() * 1e-9
@@ -108,6 +120,7 @@ class SimClock:
             remaining = target_ns - self.now_ns()
             if remaining <= 0:
                 return
+            remaining = int(remaining / self.speedup)  # simulated ns -> wall ns
             if remaining > 2_000_000:
                 poll((remaining - 1_500_000) * 1e-9)
             else:
