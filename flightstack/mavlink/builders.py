@@ -81,6 +81,10 @@ class TelemetryBuilder:
     def _boot_ms(self, now: float) -> int:
         return int((now - self.t_boot_s) * 1000.0) & 0xFFFFFFFF
 
+    def boot_ms(self, now: float) -> int:
+        """time_boot_ms at `now` (ms since the endpoint started, wrapping at 2^32)."""
+        return self._boot_ms(now)
+
     def _gcs_flying(self) -> bool:
         return self._view.flies(self._gcs)
 
@@ -220,7 +224,8 @@ class TelemetryBuilder:
                 | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
                 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
-                | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+                | M.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | M.MAV_PROTOCOL_CAPABILITY_FTP)  # the metadata server (ftp.py): how clients discover FTP
         major, minor, patch = VERSION
         sw = (major << 24) | (minor << 16) | (patch << 8) | 255  # FIRMWARE_VERSION_TYPE_OFFICIAL
         return self._links.mav.autopilot_version_encode(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,

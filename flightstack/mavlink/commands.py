@@ -62,7 +62,8 @@ class Commands:
     the vehicle is refused). home: the local frame's origin (deg, deg, m AMSL)."""
 
     def __init__(self, links: Links, view: VehicleView, gcs: GcsMission | None, counters: EndpointCounters, *,
-                 home: tuple[float, float, float], telemetry: Telemetry, builder: TelemetryBuilder):
+                 home: tuple[float, float, float], telemetry: Telemetry, builder: TelemetryBuilder,
+                 metadata: Callable[[float], Any] | None = None):
         self._links = links
         self._view = view
         self._gcs = gcs
@@ -70,6 +71,7 @@ class Commands:
         self._home = home
         self._telemetry = telemetry
         self._builder = builder
+        self._metadata = metadata  # COMPONENT_METADATA at a time (None: not offered)
         self._frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT  # the frame of the command being handled
         ro, auth = Access.READ_ONLY, Access.AUTHORITY
         refuse = self._refuse
@@ -383,6 +385,8 @@ class Commands:
             return M.MAV_RESULT_ACCEPTED, "", lambda: send(link, self._builder.heartbeat(now))
         if mid == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
             return self._get_interval(link, (p[1],) + p[2:], now)
+        if mid == 397 and self._metadata is not None:  # COMPONENT_METADATA (in no bundled dialect: ftp.py)
+            return M.MAV_RESULT_ACCEPTED, "", lambda: send(link, self._metadata(now))  # type: ignore[misc]
         if mid == M.MAVLINK_MSG_ID_AVAILABLE_MODES:  # p2: mode_index 1..N, or 0 for all (QGC walks 1, 2, ...)
             index = param_int(p, 1, "mode index", 0, 255, unset=0)
             n = len(STANDARD_MODES)
@@ -392,7 +396,7 @@ class Commands:
             return M.MAV_RESULT_ACCEPTED, "", lambda: [send(link, self._builder.available_mode(i)) for i in wanted]
         if self._telemetry.has_stream(mid):
             return M.MAV_RESULT_ACCEPTED, "", lambda: self._telemetry.send_stream(link, mid, now)
-        # PROTOCOL_VERSION (absent here), COMPONENT_METADATA/INFORMATION, ...: a fast "no"
+        # PROTOCOL_VERSION (absent here), COMPONENT_INFORMATION (deprecated), ...: a fast "no"
         return M.MAV_RESULT_UNSUPPORTED, "", None
 
     def _request_version(self, link: Link, p: tuple, now: float) -> Outcome:

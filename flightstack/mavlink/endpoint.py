@@ -15,14 +15,15 @@ clients need of such a vehicle, and where each part of it lives:
   SERVO_OUTPUT_RAW and ODOMETRY; AUTOPILOT_VERSION with the capability bits and a stable nonzero uid.
 - Every COMMAND_LONG / COMMAND_INT gets a COMMAND_ACK addressed to the sender; unknown -> UNSUPPORTED (so
   COMPONENT_METADATA gets a fast "no" instead of retries); the standard-modes protocol (AVAILABLE_MODES on
-  REQUEST_MESSAGE, CURRENT_MODE on change and at 0.5 Hz, DO_SET_STANDARD_MODE) names the modes for QGroundControl; NaN means "unset" where MAVLink says so,
+  REQUEST_MESSAGE, CURRENT_MODE on change and at 0.5 Hz, DO_SET_STANDARD_MODE) names the modes for QGroundControl;
+  COMPONENT_METADATA points it at the parameter metadata, served by a read-only MAVLink FTP server (`ftp`); NaN means "unset" where MAVLink says so,
   anything else unusable is DENIED with the reason in a STATUSTEXT (`commands`).
 - One sender gate for everything (`gate`): only system ids in gcs_system_ids may change anything or count as the
   ground-station link; reads stay open to anyone.
 - The parameter protocol (`param_protocol`: REAL32 only, paced list in index order, PARAM_VALUE for every set);
   the mission protocol (`mission_protocol`: MISSION_ITEM_INT and MISSION_ITEM, empty fence and rally lists,
-  mission_type echoed); offboard setpoint streams (`offboard`); heartbeat loss, TIMESYNC, PING and FTP's NAK
-  (`gcs_link`).
+  mission_type echoed); offboard setpoint streams (`offboard`); heartbeat loss, TIMESYNC, PING and FTP
+  (`gcs_link`, `ftp`).
 - The links (`links`: UDP/TCP, a header pre-filter and flood guard on UDP, the .tlog), and MAVLink 2 signing
   (`signing`) when a key is given (mavlink.signing_key_file): every link signs what it sends and ignores, counting
   them, unsigned frames (except RADIO_STATUS), frames with a wrong signature and replays; the timestamp persists
@@ -52,6 +53,8 @@ from flightstack.mavlink.builders import TelemetryBuilder
 from flightstack.mavlink.commands import Commands
 from flightstack.mavlink.common import Access, EndpointCounters, Route, build_routes
 from flightstack.mavlink.gate import Gate
+from flightstack.config.param_metadata import param_metadata, qgc_json
+from flightstack.mavlink.ftp import FtpServer, component_metadata, metadata_files
 from flightstack.mavlink.gcs_link import GcsLink
 from flightstack.mavlink.links import Link, Links
 from flightstack.mavlink.mission_protocol import MissionProtocol
@@ -155,8 +158,13 @@ class MavlinkEndpoint:
         self._params = ParamProtocol(ln, view, params, c, offload=self._offload, param_stream_hz=param_stream_hz,
                                      tick_hz=tick_hz, apply_mavlink=self._apply_mavlink_config)
         self._missions = MissionProtocol(ln, view, gcs, c, home=home, builder=builder, retry_s=1.5 * k)
-        self._gcs_link = GcsLink(ln, view, gcs, heartbeat_timeout_s=heartbeat_timeout_s)
-        commands = Commands(ln, view, gcs, c, home=home, telemetry=self._telemetry, builder=builder)
+        # the component metadata (parameter units, ranges, descriptions) QGroundControl reads over MAVLink FTP
+        self.metadata_files = metadata_files(qgc_json(param_metadata(view.cfg)))
+        self._gcs_link = GcsLink(ln, view, gcs, heartbeat_timeout_s=heartbeat_timeout_s,
+                                 ftp=FtpServer(self.metadata_files))
+        commands = Commands(ln, view, gcs, c, home=home, telemetry=self._telemetry, builder=builder,
+                            metadata=lambda now: component_metadata(self.metadata_files,
+                                                                    lambda: builder.boot_ms(now)))
         offboard = Offboard(ln, view, gcs, c, home=home)
         # COMMAND_LONG / COMMAND_INT are routed by their command (commands.table), everything else by name
         self._gate = Gate(ln, c, ids=ids, gcs_system_ids=allowed,

@@ -7,28 +7,20 @@ flown from the ground station, the vehicle then holds, and the failsafe monitor'
 (it holds, then lands after safety.link_hold_s, on its own). A vehicle flying a built-in mission without ever
 hearing a ground station has no link to lose.
 
-FTP is not implemented: every request is NAKed (opcode 129 with the request's opcode and seq + 1, error 7
-UnknownCommand), which makes MAVProxy fall back to the parameter protocol at once instead of ~11 s of timeouts.
+FTP: the read-only server of the component-metadata files (`ftp`: QGroundControl reads the parameter metadata
+there); MAVProxy's `@PARAM/param.pck` is NAKed FileNotFound at once, so it falls back to the parameter protocol.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 from typing import Any
 
 from flightstack.mavlink.common import Access, Route
+from flightstack.mavlink.ftp import FtpServer
 from flightstack.mavlink.links import Link, Links
 from flightstack.mavlink.vehicle_view import VehicleView
 from flightstack.setpoints.ground_station import HOLD, LAND, GcsMission
-
-# FTP (MAVLink file transfer protocol) payload layout: seq u16, session u8, opcode u8, size u8, req_opcode u8,
-# burst_complete u8, padding u8, offset u32, data[239].
-_FTP_NAK = 129
-_FTP_ERR_UNKNOWN_COMMAND = 7
-_FTP_PAYLOAD_BYTES = 251
-_FTP_HEADER_BYTES = 12
-
 
 class GcsLink:
     """The ground-station heartbeat watch (`lost`, `seen_s`) and the link-level answers.
@@ -36,11 +28,13 @@ class GcsLink:
     gcs: the ground-station setpoint source (held on link loss; None: nothing to hold).
     heartbeat_timeout_s: a ground station is lost after this long without its heartbeat (s; live: a parameter)."""
 
-    def __init__(self, links: Links, view: VehicleView, gcs: GcsMission | None, *, heartbeat_timeout_s: float):
+    def __init__(self, links: Links, view: VehicleView, gcs: GcsMission | None, *, heartbeat_timeout_s: float,
+                 ftp: FtpServer | None = None):
         self._links = links
         self._view = view
         self._gcs = gcs
         self.heartbeat_timeout_s = float(heartbeat_timeout_s)
+        self.ftp = ftp if ftp is not None else FtpServer({})
         self.lost = False
         self.seen_s = -math.inf  # the last allowed heartbeat (s; -inf: none yet)
 
@@ -76,16 +70,10 @@ class GcsLink:
             v.check_link(now, self.lost)
 
     def _on_ftp(self, link: Link, msg: Any, now: float) -> None:
-        """No FTP here: NAK every request (UnknownCommand) so that MAVProxy falls back at once."""
-        req = bytes(msg.payload)
-        if len(req) < _FTP_HEADER_BYTES:
-            return
-        seq, session, opcode = struct.unpack_from("<HBB", req, 0)
-        payload = bytearray(_FTP_PAYLOAD_BYTES)
-        struct.pack_into("<HBBBBBBI", payload, 0, (seq + 1) & 0xFFFF, session, _FTP_NAK, 1, opcode, 0, 0, 0)
-        payload[_FTP_HEADER_BYTES] = _FTP_ERR_UNKNOWN_COMMAND
-        self._links.send(link, link.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
-                                                                      list(payload)))
+        """MAVLink FTP: the read-only metadata server (`ftp.FtpServer`), replies addressed to the sender."""
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        for payload in self.ftp.handle(bytes(msg.payload), sender):
+            self._links.send(link, link.mav.file_transfer_protocol_encode(0, sender[0], sender[1], payload))
 
     def _on_timesync(self, link: Link, msg: Any, now: float) -> None:
         """A request (tc1 = 0) is answered with our time (ns) and its ts1."""
