@@ -67,8 +67,8 @@ def test_heartbeat_identifies_a_generic_px4_moded_quadrotor_in_mavlink2(rig):
 
 def test_autopilot_version_and_unsupported_requests_are_answered(rig):
     """QGC's connect sequence: REQUEST_MESSAGE(AUTOPILOT_VERSION) -> ACCEPTED + the message with MAVLINK2 and
-    the capability bits; AVAILABLE_MODES -> ACCEPTED (the standard-modes protocol); COMPONENT_METADATA ->
-    UNSUPPORTED at once; unknown command ->
+    the capability bits; AVAILABLE_MODES and COMPONENT_METADATA -> ACCEPTED; the deprecated COMPONENT_INFORMATION
+    -> UNSUPPORTED at once; unknown command ->
     UNSUPPORTED; NaN in unused parameters (MAVSDK) is not an error."""
     g = rig.gcs
     ack = g.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
@@ -79,8 +79,8 @@ def test_autopilot_version_and_unsupported_requests_are_answered(rig):
         assert av.capabilities & bit
     assert not av.capabilities & (M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE | M.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY)
     assert av.uid != 0 and av.flight_sw_version != 0
-    for mid in (397, 395):  # COMPONENT_METADATA, COMPONENT_INFORMATION
-        assert g.command(M.MAV_CMD_REQUEST_MESSAGE, mid).result == M.MAV_RESULT_UNSUPPORTED
+    assert g.command(M.MAV_CMD_REQUEST_MESSAGE, 397).result == M.MAV_RESULT_ACCEPTED  # COMPONENT_METADATA
+    assert g.command(M.MAV_CMD_REQUEST_MESSAGE, 395).result == M.MAV_RESULT_UNSUPPORTED  # COMPONENT_INFORMATION
     assert g.command(M.MAV_CMD_REQUEST_MESSAGE, 435, 1).result == M.MAV_RESULT_ACCEPTED  # AVAILABLE_MODES
     assert g.command(31337).result == M.MAV_RESULT_UNSUPPORTED
     assert g.command(M.MAV_CMD_REQUEST_PROTOCOL_VERSION, 1).result == M.MAV_RESULT_UNSUPPORTED
@@ -219,16 +219,20 @@ def test_default_streams_health_and_message_intervals(rig):
 
 
 def test_ftp_is_nakked_so_clients_fall_back_to_the_parameter_protocol(rig):
-    """MAVProxy tries an FTP parameter download first: a NAK (opcode 129, error 7 UnknownCommand) with the request's
-    opcode and seq + 1 makes it fall back at once (about 1 s, instead of ~11 s of FTP time-outs)."""
+    """MAVProxy tries an FTP parameter download first (@PARAM/param.pck): a NAK (opcode 129, error 10 FileNotFound)
+    with the request's opcode and seq + 1 makes it fall back at once (about 1 s, instead of ~11 s of FTP time-outs);
+    the metadata files are served (tests/test_component_metadata_sitl.py)."""
     g = rig.gcs
     payload = bytearray(251)
+    name = b"@PARAM/param.pck?withdefaults=1"
     payload[0:2] = (41).to_bytes(2, "little")
     payload[3] = 4  # OpenFileRO
+    payload[4] = len(name)
+    payload[12:12 + len(name)] = name
     g.mav.file_transfer_protocol_send(0, 1, 1, list(payload))
     m = g.wait_type("FILE_TRANSFER_PROTOCOL")
     p = bytes(m.payload)
-    assert int.from_bytes(p[0:2], "little") == 42 and p[3] == 129 and p[5] == 4 and p[12] == 7
+    assert int.from_bytes(p[0:2], "little") == 42 and p[3] == 129 and p[5] == 4 and p[12] == 10
 
 
 # ---------------------------------------------------------------------------------------------- missions

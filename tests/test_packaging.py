@@ -16,8 +16,9 @@ def test_packaged_defaults_match_the_sources():
 
 def test_readme_documents_every_mavlink_parameter():
     from flightstack.config import config_to_dict, load_config
+    from flightstack.config.params_table import loader_key
     from flightstack.mavlink.params import build_table
 
     readme = (ROOT / "README.md").read_text()
     for spec in build_table(config_to_dict(load_config(ROOT / "config" / "quad.yaml"))):
-        assert f"| `{spec.name}` | `{'.'.join(str(p) for p in spec.path)}` | {spec.apply} |" in readme, spec.name
+        assert f"| `{spec.name}` | `{loader_key(spec.path)}` | {spec.apply} |" in readme, spec.name
