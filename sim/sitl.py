@@ -199,20 +199,21 @@ class EmulatedVehicle(NamedTuple):
 def emulated_vehicle(cfg: Config, mission: Mission, seed: int, *, initial: InitialState | None = None,
                      clock: Clock | None = None, realtime: bool = False, mocap_port: int = 0,
                      log: Callable[[str], None] | None = None, auto_arm: bool = True,
-                     wrap_bus: Callable[[Any], Any] | None = None) -> EmulatedVehicle:
+                     wrap_bus: Callable[[Any], Any] | None = None, speedup: float = 1.0) -> EmulatedVehicle:
     """The one place the simulator wires a vehicle: a new World (seeded; at rest on the ground at `initial`,
     default the origin at sim.initial_yaw_rad) and the Vehicle on its emulated I2C bus, not started.
 
     clock: the stack's clock; None = the world's SimClock, in lockstep or (realtime) paced to the wall clock.
     `flightstack bench jitter` passes a RealClock and never advances the world. mocap_port: the stack's mocap
-    receiver (0 = any free port, so concurrent SITLs do not collide). log: the stack's event lines."""
+    receiver (0 = any free port, so concurrent SITLs do not collide). log: the stack's event lines. speedup: real
+    time at N x the wall clock (1..20)."""
     if initial is None:
         initial = InitialState(euler_rad=(0.0, 0.0, cfg.sim.initial_yaw_rad))
     world = World(cfg, seed, initial)
     if cfg.sim.mocap.protocol == "natnet":  # the stack's NatNet client is pointed at the emulated Motive
         cfg = _natnet_server_at(cfg, world.open_natnet_server())
     if clock is None:
-        clock = SimClock(world, realtime=realtime)
+        clock = SimClock(world, realtime=realtime, speedup=speedup)
     bus = world.bus if wrap_bus is None else wrap_bus(world.bus)  # wrap_bus: the inputs recording's tap
     stack = build_vehicle(cfg, bus, clock, mission, mocap_port=mocap_port, log=log, auto_arm=auto_arm)
     return EmulatedVehicle(world, clock, stack)
@@ -230,7 +231,8 @@ class Sitl:
 
     def __init__(self, cfg: Config, mission: Mission, seed: int | None = None, lockstep: bool = True,
                  initial: InitialState | None = None, mocap_port: int = 0, quiet: bool = True,
-                 faults: list[Fault] | None = None, log_dir: str | Path | None = None, fault_clock: str = "loops"):
+                 faults: list[Fault] | None = None, log_dir: str | Path | None = None, fault_clock: str = "loops",
+                 speedup: float = 1.0):
         self.cfg = cfg
         self.seed = cfg.sim.seed if seed is None else seed
         if not lockstep:
@@ -251,7 +253,7 @@ class Sitl:
             self.inputs = InputRecorder(Path(log_dir) / f"sitl-{mission.name}-seed{self.seed}", {})
         self.world, self.clock, self.stack = emulated_vehicle(
             cfg, mission, self.seed, initial=initial, realtime=not lockstep, mocap_port=mocap_port, log=self._log,
-            wrap_bus=self.inputs.bus if self.inputs is not None else None)
+            wrap_bus=self.inputs.bus if self.inputs is not None else None, speedup=speedup)
         if self.inputs is not None:
             from flightstack.config.loader import config_to_dict
 
@@ -482,6 +484,8 @@ class Sitl:
             reason = self.stop_reason
         elif self.mission.finished:
             reason = "mission finished"
+        elif self.stack.setpoints.pilot_landed:
+            reason = "landed by the ground station"
         elif self.end_landing_t_s is not None or t_stop >= t_end:
             reason = "--duration" if duration_s is not None else "time-out"
         elif report.aborted:
@@ -506,6 +510,7 @@ class Sitl:
         relayed, relays = relay_links(links)
         self.world.link_relays = relays
         try:
+            kw.setdefault("wall_speedup", getattr(self.clock, "speedup", 1.0))
             endpoint = attach_endpoint(self.stack, self.cfg, links=relayed, **kw)
         except BaseException:  # a link that cannot open (port in use): nothing of it stays open
             self.close_mavlink()
@@ -614,7 +619,11 @@ class Sitl:
         out["prearm_refusals"] = [text for _, text in report.events if text.startswith("arming refused")]
         landed_safely = out["landed"] and not out["armed_at_end"]
         ended_by_failsafe = any(action in ("LAND", "BLIND_DESCENT", "DISARM") for _, _, action in report.failsafes)
-        out["ok"] = bool(mission.finished and landed_safely and not ended_by_failsafe)
+        # a pilot who took the flight over and landed it ended it as the pilot wanted: a clean end (README,
+        # "Pilot authority"), reported as such
+        out["pilot_landed"] = bool(stack.setpoints.pilot_landed and landed_safely)
+        out["taken_over"] = stack.setpoints.takeovers > 0
+        out["ok"] = bool((mission.finished or out["pilot_landed"]) and landed_safely and not ended_by_failsafe)
         out["failsafe_landed"] = bool(landed_safely and ended_by_failsafe)
         return out
 
@@ -656,6 +665,8 @@ def _verdict(s: dict[str, Any]) -> str:
         verdict = "FAILED (error in the flight code)"
     elif s.get("stopped_by_signal"):
         verdict = "STOPPED (signal)"
+    elif s["ok"] and s.get("pilot_landed"):
+        verdict = "LANDED BY GROUND STATION"
     elif s["ok"]:
         verdict = "OK"
     elif s.get("failsafe_landed"):
@@ -729,16 +740,22 @@ def format_summary(s: dict[str, Any]) -> str:
 
 
 def _mission(cfg: Config, name: str) -> Mission:
-    """`gcs`: the vehicle waits for a ground station (MAVLink); otherwise a built-in mission or a YAML file."""
+    """`gcs`: the vehicle waits for a ground station (MAVLink); otherwise a built-in mission, a YAML file or a
+    QGroundControl `.plan` file."""
     if name == "gcs":
         from flightstack.setpoints.ground_station import GcsMission
 
         return GcsMission.from_config(cfg)
+    if name.endswith(".plan"):  # a QGroundControl plan, through the fixed home (flightstack/mavlink/plan.py)
+        from flightstack.mavlink.plan import plan_mission
+
+        return plan_mission(name, cfg)
     return load_mission(name, cfg)
 
 
 #: `flightstack sitl` exit codes (README, "Commands").
-EXIT_OK = 0  # the mission flown and landed; or stopped by a signal or --duration without a crash
+EXIT_OK = 0  # the mission flown and landed (or taken over and landed by a ground station); or stopped by a
+# signal or --duration without a crash
 EXIT_FAILED = 1  # crashed, the mission did not complete (time-out, arming abandoned), or the flight code raised
 EXIT_USAGE = 2  # a bad configuration, mission file or --fault spec (nothing flew)
 EXIT_FAILSAFE = 3  # a failsafe ended the flight and the vehicle landed under control
@@ -792,7 +809,7 @@ def run_sitl(args: Any, cfg: Config) -> SitlOutcome:
         return SitlOutcome(EXIT_USAGE)
     try:
         sitl = Sitl(cfg, mission, seed=args.seed, lockstep=args.lockstep, mocap_port=port, quiet=args.quiet,
-                    faults=faults, log_dir=args.log, fault_clock="stack")
+                    faults=faults, log_dir=args.log, fault_clock="stack", speedup=getattr(args, "speedup", 1.0))
     except (KeyFileError, ValueError) as exc:  # the key file changed since the check, or the world refused a value
         print(f"error: {exc}", file=sys.stderr)
         return SitlOutcome(EXIT_USAGE)
@@ -832,6 +849,11 @@ def _command_line_problems(args: Any, cfg: Config) -> tuple[int, list[str]]:
         problems.append(f"--seed: expected 0..{2**32 - 1}, found {args.seed}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= 0.0):
         problems.append(f"--duration: expected a finite number of seconds >= 0, found {args.duration}")
+    speedup = getattr(args, "speedup", 1.0)
+    if not (math.isfinite(speedup) and 1.0 <= speedup <= 20.0):
+        problems.append(f"--speedup: expected 1..20 (times the wall clock), found {speedup:g}")
+    elif speedup != 1.0 and args.lockstep:
+        problems.append(f"--speedup: real time only (--lockstep already runs as fast as it can), found {speedup:g}")
     for url in args.mavlink or ():
         reason = link_url_problem(url)
         if reason:
@@ -855,13 +877,16 @@ def _fly(sitl: Sitl, args: Any, cfg: Config) -> tuple[dict[str, Any], str | None
     from drivers.mpu9250 import ImuError
     from drivers.pca9685 import PwmError
     from flightstack.config import BindError
-    from flightstack.tools.cli_common import startup_failure
+    from flightstack.tools.cli_common import params_choice, startup_failure
 
     try:
-        if args.mission == "gcs" or args.mavlink or not args.lockstep:
-            # MAVLink links: the YAML's (QGroundControl/MAVProxy on 14550, MAVSDK on 14540) or --mavlink URL ...
+        if args.mission == "gcs" or args.mavlink or not args.lockstep or args.log or args.tlog:
+            # MAVLink links: the YAML's (QGroundControl/MAVProxy on 14550, MAVSDK on 14540) or --mavlink URL ...;
+            # in lockstep too when a log is asked for: the .tlog is part of it (each message once, however many links)
             tlog = args.tlog or (str(Path(args.log) / "mavlink.tlog") if args.log else None)
-            sitl.attach_mavlink(args.mavlink or list(cfg.mavlink.links), tlog_path=tlog)
+            # PARAM_SETs persist where the configuration's overlay was read from (--params FILE, --no-params)
+            sitl.attach_mavlink(args.mavlink or list(cfg.mavlink.links), tlog_path=tlog,
+                                overlay_path=params_choice(args) or None)
         summary = sitl.run(duration_s=args.duration, timeout_s=math.inf if args.mission == "gcs" else 300.0)
         return summary, None
     except (BindError, ImuError, PwmError) as exc:

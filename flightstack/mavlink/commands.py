@@ -7,9 +7,10 @@ a required NaN, an inf or an out-of-range value is DENIED with the reason in a S
 An unknown command is UNSUPPORTED. COMMAND_INT's x/y are scaled integers (1e-7 deg in global frames, 1e-4 m in
 local ones; INT32_MAX: unused, read as NaN).
 
-Modes come in PX4's encoding (`common.mode_from_px4`); a mode change, a take-off or a reposition is the
-ground-station setpoint source's decision (`GcsMission`), and while a failsafe flies the vehicle (a landing or
-stronger) every mode command is refused. Force-disarm (ARM_DISARM p1 0, p2 21196) and DO_FLIGHTTERMINATION stop
+Modes come in PX4's encoding, or as unambiguous ArduCopter numbers (`common.mode_from_set_mode`); a mode change, a
+take-off or a reposition is the ground-station setpoint source's decision (`GcsMission`); while a scripted mission
+flies, the first such command takes the flight over (`_take_over`: pilot authority); while a failsafe flies the
+vehicle (a landing or stronger) every mode command is refused. Force-disarm (ARM_DISARM p1 0, p2 21196) and DO_FLIGHTTERMINATION stop
 the motors at once, whatever the vehicle is doing, and latch the failsafe monitor's kill state.
 """
 
@@ -34,7 +35,9 @@ from flightstack.mavlink.common import (
     build_routes,
     command_name,
     mode_from_custom_mode,
-    mode_from_px4,
+    STANDARD_MODES,
+    mode_from_set_mode,
+    mode_from_standard,
     param_int,
     param_opt,
     param_req,
@@ -42,7 +45,7 @@ from flightstack.mavlink.common import (
 from flightstack.mavlink.links import Link, Links
 from flightstack.mavlink.telemetry import Telemetry
 from flightstack.mavlink.vehicle_view import VehicleView
-from flightstack.setpoints.ground_station import LAND, MISSION, RTL, GcsMission
+from flightstack.setpoints.ground_station import LAND, MISSION, RTL, Brake, GcsMission
 
 FORCE_MAGIC = 21196.0  # ARM_DISARM p2: force (MAVLink spec); QGC's force-arm sends 2989
 QGC_FORCE_ARM = 2989.0
@@ -59,7 +62,8 @@ class Commands:
     the vehicle is refused). home: the local frame's origin (deg, deg, m AMSL)."""
 
     def __init__(self, links: Links, view: VehicleView, gcs: GcsMission | None, counters: EndpointCounters, *,
-                 home: tuple[float, float, float], telemetry: Telemetry, builder: TelemetryBuilder):
+                 home: tuple[float, float, float], telemetry: Telemetry, builder: TelemetryBuilder,
+                 metadata: Callable[[float], Any] | None = None):
         self._links = links
         self._view = view
         self._gcs = gcs
@@ -67,6 +71,7 @@ class Commands:
         self._home = home
         self._telemetry = telemetry
         self._builder = builder
+        self._metadata = metadata  # COMPONENT_METADATA at a time (None: not offered)
         self._frame = M.MAV_FRAME_GLOBAL_RELATIVE_ALT  # the frame of the command being handled
         ro, auth = Access.READ_ONLY, Access.AUTHORITY
         refuse = self._refuse
@@ -76,6 +81,7 @@ class Commands:
             M.MAV_CMD_NAV_LAND: Route(self._land, auth, refuse),
             M.MAV_CMD_NAV_RETURN_TO_LAUNCH: Route(self._rtl, auth, refuse),
             M.MAV_CMD_DO_SET_MODE: Route(self._set_mode, auth, refuse),
+            M.MAV_CMD_DO_SET_STANDARD_MODE: Route(self._set_standard_mode, auth, refuse),
             M.MAV_CMD_DO_REPOSITION: Route(self._reposition, auth, refuse),
             M.MAV_CMD_MISSION_START: Route(self._mission_start, auth, refuse),
             M.MAV_CMD_DO_FLIGHTTERMINATION: Route(self._terminate, auth, refuse),
@@ -133,9 +139,45 @@ class Commands:
         return self._view.flies(self._gcs)
 
     def _no_gcs(self) -> Outcome:
+        if self._gcs is not None and self._view.failsafe_flies:
+            return M.MAV_RESULT_DENIED, f"{self._view.failsafe_text()}: no GCS control until disarmed", None
+        if self._gcs is not None and self._view.taken_over is None and not self._gcs_flying():
+            return (M.MAV_RESULT_DENIED, f"mission '{self._view.mission_name}' is flying: take it over with a mode "
+                    "first (HOLD, LAND, RTL)", None)
         if self._gcs is not None:
             return M.MAV_RESULT_DENIED, f"{self._view.failsafe_text()}: no GCS control until disarmed", None
         return M.MAV_RESULT_DENIED, f"mission '{self._view.mission_name}' is flying: no GCS control", None
+
+    def _take_over(self, action: Callable[[], tuple[bool, str]], now: float) -> Outcome:
+        """Pilot authority: a mode, take-off or reposition command while a scripted mission flies takes the vehicle
+        from it (README, "Pilot authority"). The ground-station source adopts the mission's last setpoint (HOLD
+        there, braking first), then `action` applies the command; refused, nothing changes hands. A failsafe's or a
+        supervisor's landing is never taken over."""
+        v, gcs = self._view, self._gcs
+        assert gcs is not None
+        if v.failsafe_flies or not v.can_take_over(gcs):
+            return M.MAV_RESULT_DENIED, f"{v.failsafe_text()}: the vehicle is landing by itself", None
+        name = v.mission_name
+        gcs.adopt(now, v, v.position_setpoint)
+        ok, reason = action()
+        if not ok or not v.take_over(gcs):
+            return M.MAV_RESULT_DENIED, reason or "take-over refused", None
+        v.event(f"ground station took over from mission '{name}' ({gcs.mode.upper()})")
+        return M.MAV_RESULT_ACCEPTED, "", None
+
+    def _resume(self, now: float) -> Outcome:
+        """MISSION while the ground station flies a scripted mission it took over (and has no uploaded mission of
+        its own): the scripted mission continues from its interrupted phase (Mission.resume)."""
+        v, gcs = self._view, self._gcs
+        assert gcs is not None
+        name = v.taken_over
+        sp = v.position_setpoint
+        lead = [Brake(gcs.brake_accel_mps2)] if any(abs(c) > 1e-6 for c in sp.velocity_mps) else []
+        reason = v.resume_scripted(gcs, now, lead)
+        if reason:
+            return M.MAV_RESULT_DENIED, reason, None
+        v.event(f"mission '{name}' resumed")
+        return M.MAV_RESULT_ACCEPTED, "", None
 
     def _not_ready_reason(self) -> str:
         v = self._view
@@ -158,8 +200,12 @@ class Commands:
         """Switch the ground-station source to `mode` (refused while a failsafe flies the vehicle)."""
         if self._gcs is None:
             return self._no_gcs()
-        if not self._gcs_flying() or self._view.failsafe_flies:
+        if not self._gcs_flying():
+            return self._take_over(lambda: self._gcs.set_mode(mode, now, self._view), now)  # type: ignore[union-attr]
+        if self._view.failsafe_flies:
             return M.MAV_RESULT_DENIED, f"{self._view.failsafe_text()}: the vehicle is landing by itself", None
+        if mode == MISSION and self._view.taken_over is not None and not self._gcs.items:
+            return self._resume(now)
         ok, reason = self._gcs.set_mode(mode, now, self._view)
         return (M.MAV_RESULT_ACCEPTED, "", None) if ok else (M.MAV_RESULT_DENIED, reason, None)
 
@@ -206,6 +252,8 @@ class Commands:
         if z is not None and GLOBAL_FRAMES.get(self._frame) == "amsl":
             z -= self._home[2]
         alt = z if z is not None and z > 0.0 else None
+        if not self._gcs_flying():
+            return self._take_over(lambda: self._gcs.takeoff(alt, now, self._view), now)  # type: ignore[union-attr]
         ok, reason = self._gcs.takeoff(alt, now, self._view)
         return (M.MAV_RESULT_ACCEPTED, "", None) if ok else (M.MAV_RESULT_DENIED, reason, None)
 
@@ -218,14 +266,24 @@ class Commands:
 
     def _set_mode(self, link: Link, p: tuple, now: float) -> Outcome:
         """DO_SET_MODE: p1 base mode (needs CUSTOM_MODE_ENABLED; SAFETY_ARMED there is never an arm request: MAVSDK
-        sends 129), p2 PX4 main mode, p3 sub mode (NaN: 0); integers 0..255."""
+        sends 129), p2 PX4 main mode, p3 sub mode (NaN: 0); integers 0..255. An ArduCopter mode number with p3 0
+        (MAVProxy's `mode LAND`) where it is unambiguous (common.COPTER_MODES)."""
         base = param_int(p, 0, "base mode", 0, 255)
         if not base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return M.MAV_RESULT_DENIED, "DO_SET_MODE needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (PX4 modes)", None
         main, sub = param_int(p, 1, "main mode", 0, 255), param_int(p, 2, "sub mode", 0, 255, unset=0)
-        mode = mode_from_px4(main, sub)
+        mode = mode_from_set_mode(main, sub)
         if mode is None:
             return M.MAV_RESULT_DENIED, f"mode {main}/{sub} not supported", None
+        return self.mode(mode, now)
+
+    def _set_standard_mode(self, link: Link, p: tuple, now: float) -> Outcome:
+        """DO_SET_STANDARD_MODE: p1 MAV_STANDARD_MODE (POSITION_HOLD, MISSION, TAKEOFF, LAND here); another is FAILED,
+        as the standard-modes protocol says."""
+        std = param_int(p, 0, "standard mode", 0, 255)
+        mode = mode_from_standard(std)
+        if mode is None:
+            return M.MAV_RESULT_FAILED, f"standard mode {std} not supported", None
         return self.mode(mode, now)
 
     def _on_set_mode(self, link: Link, msg: Any, now: float) -> None:
@@ -276,9 +334,12 @@ class Commands:
         if yaw_deg is not None and abs(yaw_deg) > 360.0:
             raise CommandRefused(f"yaw (param4) = {yaw_deg:g} deg outside [-360, 360]")
         target = self._reposition_target(p)
-        if not self._gcs_flying() or self._view.failsafe_flies:
-            return M.MAV_RESULT_DENIED, f"{self._view.failsafe_text()}: the vehicle is landing by itself", None
         yaw = None if yaw_deg is None else frames.yaw_nwu_from_ned(math.radians(yaw_deg))
+        if not self._gcs_flying():
+            return self._take_over(lambda: self._gcs.reposition(  # type: ignore[union-attr]
+                target, yaw, speed, now, self._view), now)
+        if self._view.failsafe_flies:
+            return M.MAV_RESULT_DENIED, f"{self._view.failsafe_text()}: the vehicle is landing by itself", None
         ok, reason = self._gcs.reposition(target, yaw, speed, now, self._view)
         if not ok:
             self._counters.bad_command += 1
@@ -324,9 +385,18 @@ class Commands:
             return M.MAV_RESULT_ACCEPTED, "", lambda: send(link, self._builder.heartbeat(now))
         if mid == M.MAVLINK_MSG_ID_MESSAGE_INTERVAL:
             return self._get_interval(link, (p[1],) + p[2:], now)
+        if mid == 397 and self._metadata is not None:  # COMPONENT_METADATA (in no bundled dialect: ftp.py)
+            return M.MAV_RESULT_ACCEPTED, "", lambda: send(link, self._metadata(now))  # type: ignore[misc]
+        if mid == M.MAVLINK_MSG_ID_AVAILABLE_MODES:  # p2: mode_index 1..N, or 0 for all (QGC walks 1, 2, ...)
+            index = param_int(p, 1, "mode index", 0, 255, unset=0)
+            n = len(STANDARD_MODES)
+            if index > n:
+                return M.MAV_RESULT_DENIED, f"AVAILABLE_MODES: no mode index {index} (1..{n})", None
+            wanted = range(1, n + 1) if index == 0 else (index,)
+            return M.MAV_RESULT_ACCEPTED, "", lambda: [send(link, self._builder.available_mode(i)) for i in wanted]
         if self._telemetry.has_stream(mid):
             return M.MAV_RESULT_ACCEPTED, "", lambda: self._telemetry.send_stream(link, mid, now)
-        # PROTOCOL_VERSION (absent here), AVAILABLE_MODES, COMPONENT_METADATA/INFORMATION, ...: a fast "no"
+        # PROTOCOL_VERSION (absent here), COMPONENT_INFORMATION (deprecated), ...: a fast "no"
         return M.MAV_RESULT_UNSUPPORTED, "", None
 
     def _request_version(self, link: Link, p: tuple, now: float) -> Outcome:

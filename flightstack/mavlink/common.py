@@ -9,6 +9,12 @@ PX4 mode encoding. The vehicle reports and accepts its flight modes (the mode na
 QGroundControl decode for a MAV_AUTOPILOT_GENERIC vehicle: HEARTBEAT.custom_mode = main << 16 | sub << 24 (main mode
 in byte 2, sub mode in byte 3, PX4's px4_custom_mode.h), DO_SET_MODE carries main and sub as p2 and p3, SET_MODE the
 encoded custom_mode. POSCTL (main 3) is accepted as hold: this vehicle has no sticks.
+
+ArduCopter mode numbers. MAVProxy and pymavlink's `set_mode("LAND")` give a non-PX4 quadrotor ArduCopter's mode
+numbers (pymavlink `mode_mapping_bynumber`: 5 LOITER, 9 LAND, 16 POSHOLD, 17 BRAKE, 4 GUIDED ...) and send
+DO_SET_MODE(p1 CUSTOM_MODE_ENABLED, p2 number, p3 0). Where a number cannot be mistaken for a PX4 mode this vehicle
+flies, it is accepted too (`COPTER_MODES`): LAND lands, LOITER / POSHOLD / BRAKE / GUIDED hold. RTL (6) and AUTO (3)
+collide with PX4's OFFBOARD and POSCTL, which win; MAVProxy's `rtl` command sends NAV_RETURN_TO_LAUNCH instead.
 """
 
 from __future__ import annotations
@@ -60,9 +66,50 @@ def mode_from_px4(main: int, sub: int) -> str | None:
     return None
 
 
+#: ArduCopter mode number -> mode, for the numbers that are no PX4 mode here (module docstring).
+COPTER_MODES: dict[int, str] = {4: HOLD, 5: HOLD, 9: LAND, 16: HOLD, 17: HOLD}
+
+
+def mode_from_set_mode(main: int, sub: int) -> str | None:
+    """DO_SET_MODE's p2/p3: PX4's (main, sub), else an ArduCopter number with sub 0; None if not supported."""
+    mode = mode_from_px4(main, sub)
+    if mode is None and sub == 0:
+        mode = COPTER_MODES.get(main)
+    return mode
+
+
 def mode_from_custom_mode(value: int) -> str | None:
-    """Decode a PX4-encoded custom_mode (SET_MODE)."""
+    """Decode SET_MODE's custom_mode: PX4-encoded, or a small ArduCopter number (COPTER_MODES)."""
+    if value < 1 << 16:
+        return COPTER_MODES.get(value)
     return mode_from_px4((value >> 16) & 0xFF, (value >> 24) & 0xFF)
+
+
+# ------------------------------------------------------------------------------------------ standard modes
+
+#: The modes as the standard-modes protocol lists them (AVAILABLE_MODES, mode_index = position + 1): (mode,
+#: MAV_STANDARD_MODE, name for a non-standard mode, MAV_MODE_PROPERTY bits). QGroundControl labels standard modes
+#: itself ("Position", "Mission", "Takeoff", "Land") and shows `mode_name` for the others; custom_mode is each mode's
+#: unique PX4 encoding, the value HEARTBEAT carries while it is active. OFFBOARD is not user-selectable: it needs a
+#: setpoint stream, which a menu cannot give.
+STANDARD_MODES: tuple[tuple[str, int, str, int], ...] = (
+    (HOLD, M.MAV_STANDARD_MODE_POSITION_HOLD, "", 0),
+    (MISSION, M.MAV_STANDARD_MODE_MISSION, "", 0),
+    (TAKEOFF, M.MAV_STANDARD_MODE_TAKEOFF, "", 0),
+    (LAND, M.MAV_STANDARD_MODE_LAND, "", 0),
+    (RTL, M.MAV_STANDARD_MODE_NON_STANDARD, "Return", 0),
+    (OFFBOARD, M.MAV_STANDARD_MODE_NON_STANDARD, "Offboard", M.MAV_MODE_PROPERTY_NOT_USER_SELECTABLE),
+)
+
+
+def standard_mode_of(mode: str) -> int:
+    """MAV_STANDARD_MODE of a mode (NON_STANDARD for return and offboard)."""
+    return next(std for name, std, _, _ in STANDARD_MODES if name == mode)
+
+
+def mode_from_standard(standard: int) -> str | None:
+    """DO_SET_STANDARD_MODE's p1 -> the mode; None if this vehicle has no such standard mode."""
+    return next((name for name, std, _, _ in STANDARD_MODES if std == standard and std), None)
 
 
 # ------------------------------------------------------------------------------------------- constants

@@ -14,14 +14,16 @@ clients need of such a vehicle, and where each part of it lives:
   EXTENDED_SYS_STATE, HOME_POSITION, MISSION_CURRENT, DEBUG_VECT (the sliding variables), optional
   SERVO_OUTPUT_RAW and ODOMETRY; AUTOPILOT_VERSION with the capability bits and a stable nonzero uid.
 - Every COMMAND_LONG / COMMAND_INT gets a COMMAND_ACK addressed to the sender; unknown -> UNSUPPORTED (so
-  AVAILABLE_MODES, COMPONENT_METADATA get a fast "no" instead of retries); NaN means "unset" where MAVLink says so,
+  COMPONENT_METADATA gets a fast "no" instead of retries); the standard-modes protocol (AVAILABLE_MODES on
+  REQUEST_MESSAGE, CURRENT_MODE on change and at 0.5 Hz, DO_SET_STANDARD_MODE) names the modes for QGroundControl;
+  COMPONENT_METADATA points it at the parameter metadata, served by a read-only MAVLink FTP server (`ftp`); NaN means "unset" where MAVLink says so,
   anything else unusable is DENIED with the reason in a STATUSTEXT (`commands`).
 - One sender gate for everything (`gate`): only system ids in gcs_system_ids may change anything or count as the
   ground-station link; reads stay open to anyone.
 - The parameter protocol (`param_protocol`: REAL32 only, paced list in index order, PARAM_VALUE for every set);
   the mission protocol (`mission_protocol`: MISSION_ITEM_INT and MISSION_ITEM, empty fence and rally lists,
-  mission_type echoed); offboard setpoint streams (`offboard`); heartbeat loss, TIMESYNC, PING and FTP's NAK
-  (`gcs_link`).
+  mission_type echoed); offboard setpoint streams (`offboard`); heartbeat loss, TIMESYNC, PING and FTP
+  (`gcs_link`, `ftp`).
 - The links (`links`: UDP/TCP, a header pre-filter and flood guard on UDP, the .tlog), and MAVLink 2 signing
   (`signing`) when a key is given (mavlink.signing_key_file): every link signs what it sends and ignores, counting
   them, unsigned frames (except RADIO_STATUS), frames with a wrong signature and replays; the timestamp persists
@@ -51,6 +53,8 @@ from flightstack.mavlink.builders import TelemetryBuilder
 from flightstack.mavlink.commands import Commands
 from flightstack.mavlink.common import Access, EndpointCounters, Route, build_routes
 from flightstack.mavlink.gate import Gate
+from flightstack.config.param_metadata import param_metadata, qgc_json
+from flightstack.mavlink.ftp import FtpServer, component_metadata, metadata_files
 from flightstack.mavlink.gcs_link import GcsLink
 from flightstack.mavlink.links import Link, Links
 from flightstack.mavlink.mission_protocol import MissionProtocol
@@ -108,6 +112,10 @@ class MavlinkEndpoint:
     signing_state_path: where the signing timestamp persists across restarts (`signing.SigningState`; None: not
         persisted, a frame captured in the minute before a restart could be replayed after it).
     signing_clock: the wall clock for signing, s since the Unix epoch (default time.time).
+    wall_speedup: the vehicle's clock runs this many times the wall clock (`flightstack sitl --speedup N`). What a
+        client counts in wall time is scaled so it stays right for the client: the heartbeat and the telemetry
+        rates (per wall second), the ground-station heartbeat timeout, the offboard stream timeout and the mission
+        transfer's retry; the vehicle's own behaviour (holds, landings, failsafes) stays in its own time.
     """
 
     def __init__(self, stack: Any, links: Sequence[str], *, params: ParamStore | None = None,
@@ -119,7 +127,7 @@ class MavlinkEndpoint:
                  max_stream_sends_per_tick: int = 3, stranger_messages_per_tick: int = 2,
                  tlog_path: str | Path | None = None, param_worker: str = "process",
                  signing_key: bytes | None = None, signing_state_path: str | Path | None = None,
-                 signing_clock: Callable[[], float] | None = None):
+                 signing_clock: Callable[[], float] | None = None, wall_speedup: float = 1.0):
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError(f"signing_key must be 32 bytes, got {len(signing_key)}")
         self._new_signing = _signing_factory(signing_key, signing_state_path, signing_clock)
@@ -130,7 +138,12 @@ class MavlinkEndpoint:
         allowed = frozenset(int(s) for s in gcs_system_ids)
         home = (float(home_lat_deg), float(home_lon_deg), float(home_alt_m))
         tick_hz = float(view.cfg.loops.position_hz)
-        default_interval = default_intervals(stream_rates_hz, mission_current=gcs is not None)
+        self.wall_speedup = k = float(wall_speedup)
+        default_interval = {mid: (None if v is None else v * k) for mid, v in
+                            default_intervals(stream_rates_hz, mission_current=gcs is not None).items()}
+        heartbeat_timeout_s *= k
+        if gcs is not None and k != 1.0:
+            gcs.time_scale = k
         self._links = ln = Links(links, c, ids=ids, gcs_system_ids=allowed,
                                  max_messages_per_tick=max_messages_per_tick,
                                  stranger_messages_per_tick=stranger_messages_per_tick, tick_hz=tick_hz,
@@ -141,11 +154,17 @@ class MavlinkEndpoint:
         self._telemetry = Telemetry(ln, view, builder, default_interval=default_interval,
                                     min_stream_interval_s=min_stream_interval_s,
                                     max_stream_sends_per_tick=max_stream_sends_per_tick)
+        self._telemetry.heartbeat_period_s = 1.0 * k
         self._params = ParamProtocol(ln, view, params, c, offload=self._offload, param_stream_hz=param_stream_hz,
                                      tick_hz=tick_hz, apply_mavlink=self._apply_mavlink_config)
-        self._missions = MissionProtocol(ln, view, gcs, c, home=home, builder=builder)
-        self._gcs_link = GcsLink(ln, view, gcs, heartbeat_timeout_s=heartbeat_timeout_s)
-        commands = Commands(ln, view, gcs, c, home=home, telemetry=self._telemetry, builder=builder)
+        self._missions = MissionProtocol(ln, view, gcs, c, home=home, builder=builder, retry_s=1.5 * k)
+        # the component metadata (parameter units, ranges, descriptions) QGroundControl reads over MAVLink FTP
+        self.metadata_files = metadata_files(qgc_json(param_metadata(view.cfg)))
+        self._gcs_link = GcsLink(ln, view, gcs, heartbeat_timeout_s=heartbeat_timeout_s,
+                                 ftp=FtpServer(self.metadata_files))
+        commands = Commands(ln, view, gcs, c, home=home, telemetry=self._telemetry, builder=builder,
+                            metadata=lambda now: component_metadata(self.metadata_files,
+                                                                    lambda: builder.boot_ms(now)))
         offboard = Offboard(ln, view, gcs, c, home=home)
         # COMMAND_LONG / COMMAND_INT are routed by their command (commands.table), everything else by name
         self._gate = Gate(ln, c, ids=ids, gcs_system_ids=allowed,
@@ -216,6 +235,7 @@ class MavlinkEndpoint:
         self._gcs_link.supervise(now)
         self._missions.retry_uploads(now)
         self._telemetry.heartbeat(now)
+        self._telemetry.mode_change(now)
         self._telemetry.new_tick()
         for link in self._links.links:
             self._params.stream(link)
@@ -224,7 +244,7 @@ class MavlinkEndpoint:
 
     def _apply_mavlink_config(self, cfg: Any) -> None:
         """The live mavlink.* values of an accepted parameter set."""
-        self._gcs_link.heartbeat_timeout_s = cfg.mavlink.heartbeat_timeout_s
+        self._gcs_link.heartbeat_timeout_s = cfg.mavlink.heartbeat_timeout_s * self.wall_speedup
         self._links.max_messages_per_tick = cfg.mavlink.max_messages_per_tick
         if self._gcs is not None:
             self._gcs.apply_config(cfg)
@@ -283,7 +303,8 @@ def attach_endpoint(stack: Any, cfg: Any, *, links: Sequence[str] | None = None,
 
     links: connection strings (None: cfg.mavlink.links). overlay_path: where parameter sets persist (True: the
     configured mavlink.params_overlay next to the first config file; None/False: not persisted). The stack's mission
-    is flown under GCS control when it is a GcsMission. Call `on_tick(task)` after every tick and `close()` at exit.
+    is flown under GCS control when it is a GcsMission; a scripted mission flies until a ground station takes it over
+(a mode, take-off or reposition command: pilot authority). Call `on_tick(task)` after every tick and `close()` at exit.
     """
     from flightstack.config import ConfigError, link_url_problem
     from flightstack.mavlink.params import overlay_path_for
@@ -297,7 +318,9 @@ def attach_endpoint(stack: Any, cfg: Any, *, links: Sequence[str] | None = None,
     else:
         overlay = overlay_path or None
     view = VehicleView(stack)
-    gcs = view.mission if isinstance(view.mission, GcsMission) else None  # the configured setpoint source
+    # The configured setpoint source if it is the ground station's; with a scripted mission, a ground-station source
+    # of its own that takes the flight over on the pilot's first mode command (Commands._take_over).
+    gcs = view.mission if isinstance(view.mission, GcsMission) else GcsMission.from_config(cfg)
     kw.setdefault("signing_state_path", state_path_for(overlay))  # the signing state lives next to the overlay
     endpoint = MavlinkEndpoint.from_config(stack, cfg, params=ParamStore(cfg, overlay), gcs=gcs, links=links,
                                            tlog_path=tlog_path, **kw)

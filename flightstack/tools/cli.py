@@ -14,7 +14,8 @@ from typing import Sequence
 
 from flightstack.config import Config
 # startup_failure and EXIT_CONFIG are importable from here too (the command line's names).
-from flightstack.tools.cli_common import EXIT_CONFIG, add_config_options, run_command, startup_failure  # noqa: F401
+from flightstack.tools.cli_common import (EXIT_CONFIG, add_config_options, add_params_options, run_command,  # noqa: F401
+                                          startup_failure)
 
 
 # ------------------------------------------------------------------------------------------------ check-config
@@ -25,17 +26,24 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     import os
 
     from flightstack.config import load_layered, params_overlay_path, summary
+    from flightstack.tools.cli_common import params_choice
 
-    cfg = load_layered(list(args.files), optional=args.optional_config or ())
+    notes: list[str] = []
+    choice = params_choice(args)
+    cfg = load_layered(list(args.files), optional=args.optional_config or (), params_overlay=choice, notes=notes)
     loaded = [os.path.realpath(s) for s in cfg.sources]
     print(f"OK {' + '.join(cfg.sources)}")
     for p in args.optional_config or ():
         print(f"optional overlay {p}: {'loaded' if os.path.realpath(p) in loaded else 'absent, not applied'}")
-    overlay = params_overlay_path(cfg)
-    if os.path.realpath(overlay) in loaded:
-        print(f"parameter overlay (mavlink.params_overlay): {overlay} (loaded)")
+    overlay = params_overlay_path(cfg) if choice is True else choice
+    if not overlay:
+        print("parameter overlay: not loaded (--no-params)")
+    elif os.path.realpath(overlay) in loaded:
+        print(f"parameter overlay: {overlay} (loaded)")
     else:
-        print(f"parameter overlay (mavlink.params_overlay): none yet at {overlay}")
+        print(f"parameter overlay: none yet at {overlay}")
+    for line in notes:
+        print(line)
     print(summary(cfg))
     return 0
 
@@ -194,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog=EXIT_CODES_TEXT, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"flightstack {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for add in (_add_check_config, _add_gains, _add_bench, _add_sitl, _add_run, _add_keygen):
+    for add in (_add_check_config, _add_gains, _add_bench, _add_sitl, _add_run, _add_keygen, _add_params):
         add(sub)
     from flightstack.tools import campaign_cli, deploy_cli, experiment_cli, log_cli, replay_cli
     from flightstack.tools import plot as plot_cmd
@@ -208,12 +216,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def cmd_params(args: argparse.Namespace, cfg: Config) -> int:
+    """`flightstack params`: the parameter metadata (flightstack/config/param_metadata.py), as QGroundControl's
+    parameter-metadata JSON or the README's table."""
+    from flightstack.config.param_metadata import markdown, param_metadata, qgc_json
+
+    metas = param_metadata(cfg)
+    if args.json:
+        print(json.dumps(qgc_json(metas), indent=1))
+    else:
+        print(markdown(metas), end="")
+    return 0
+
+
+def _add_params(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("params", help="the MAVLink parameter table with its metadata (units, ranges, defaults)")
+    add_config_options(p)
+    fmt = p.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true", help="QGroundControl's parameter-metadata JSON (version 1)")
+    fmt.add_argument("--markdown", action="store_true", help="the README's table (the default)")
+    p.set_defaults(func=cmd_params)
+
+
 def _add_check_config(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("check-config", help="validate YAML files (base + overlays) and summarise them; reads what "
                                             "`run`/`sitl` read: also the parameter overlay (mavlink.params_overlay)")
     p.add_argument("files", nargs="+", metavar="FILE")
     p.add_argument("--optional-config", action="append", metavar="FILE",
                    help="an overlay applied after the files only if it exists (as for `run`)")
+    add_params_options(p)
     p.set_defaults(func=cmd_check_config)
 
 
@@ -259,9 +290,12 @@ def _add_sitl(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lockstep", action="store_true", help="simulated clock: as fast as possible, deterministic")
     p.add_argument("--duration", type=float, default=None,
                    help="stop S simulated seconds after the loops start (a flying vehicle is landed first)")
+    p.add_argument("--speedup", type=float, default=1.0, metavar="N",
+                   help="real time at N x the wall clock (1..20; ground-station timeouts and the heartbeat stay "
+                        "right for the client)")
     p.add_argument("--mission", default="demo",
                    help="demo | hover | step | circle | roll-step | roll-sine | gcs (fly from a ground station) | "
-                        "a mission YAML file")
+                        "a mission YAML file | a QGroundControl .plan file")
     p.add_argument("--mavlink", "--gcs", action="append", metavar="URL", dest="mavlink",
                    help="MAVLink link as a pymavlink connection string (repeatable; replaces mavlink.links). "
                         "Real-time runs and --mission gcs open the YAML's links by default")

@@ -20,7 +20,7 @@ def run_on_hardware(args: Any, cfg: Config) -> int:
     from drivers.bus import BusUnavailableError, open_smbus
     from drivers.mpu9250 import ImuError
     from drivers.pca9685 import PwmError
-    from flightstack.tools.cli_common import startup_failure
+    from flightstack.tools.cli_common import params_choice, startup_failure
     from flightstack.runtime.clock import RealClock
     from flightstack.config import BindError
     from flightstack.runtime.build import build_vehicle
@@ -31,6 +31,10 @@ def run_on_hardware(args: Any, cfg: Config) -> int:
             from flightstack.setpoints.ground_station import GcsMission
 
             mission = GcsMission.from_config(cfg)
+        elif args.mission.endswith(".plan"):  # a QGroundControl plan (flightstack/mavlink/plan.py)
+            from flightstack.mavlink.plan import plan_mission
+
+            mission = plan_mission(args.mission, cfg)
         else:
             mission = load_mission(args.mission, cfg)
     except MissionError as exc:
@@ -64,7 +68,8 @@ def run_on_hardware(args: Any, cfg: Config) -> int:
     tlog = args.tlog or (f"{unique_base(log_dir, 'mavlink')}.tlog" if log_dir is not None else None)
     try:  # nothing is written to the chips before stack.start(): only the bus needs closing on a failure here
         stack = build_vehicle(cfg, bus, clock, mission, auto_arm=args.auto_arm)
-        endpoint = attach_endpoint(stack, cfg, links=args.mavlink or None, tlog_path=tlog)
+        endpoint = attach_endpoint(stack, cfg, links=args.mavlink or None, tlog_path=tlog,
+                                   overlay_path=params_choice(args) or None)  # where the overlay was read
     except KeyFileError as exc:  # the key file changed since the configuration was checked
         bus.close()
         print(f"error: {exc}", file=sys.stderr)
