@@ -87,11 +87,17 @@ control:
       z: {lam: 1.2, eta: 2.5, k0: 0.05, gamma: 0.1, phi: 0.3}
 
 estimator:
-  kp: 0.3                          # Mahony proportional gain (1/s) ASSUMPTION: 1.0 lets the lag of the
-                                   # mocap acceleration correction pull the estimate (Fig. 7a needs < 0.5 deg)
-  ki: 0.05                         # gyro-bias integral gain ASSUMPTION
+  # While a trusted pose is fresh the whole mocap attitude corrects the gyro (as PX4's external-vision attitude
+  # fusion): tilt at mocap_tilt_gain, heading at mocap_yaw_gain, the pose carried forward over mocap_latency_s
+  # with the gyro history. Without mocap the accelerometer corrects the tilt at kp, weighted down as | |a| - g |
+  # approaches the gate and as the body rate exceeds accel_rate_ref_rads (flightstack/estimate/attitude.py).
+  kp: 1.0                          # accelerometer gain at rest (1/s) ASSUMPTION (IMU-only sweep: tests/test_estimator_stream.py)
+  ki: 0.2                          # gyro-bias integral gain (1/s^2): bias pole ki/kp = 0.2 /s ASSUMPTION (sweep: same test)
   accel_gate_frac: 0.15            # use the accelerometer only while | |a| - g | <= 15 % of g
-  mocap_yaw_gain: 0.5              # yaw correction towards the mocap heading (1/s)
+  accel_rate_ref_rads: 3.0         # its weight is halved at this body rate ASSUMPTION
+  mocap_tilt_gain: 5.0             # tilt correction towards the mocap attitude (1/s) ASSUMPTION
+  mocap_yaw_gain: 0.5              # heading correction towards the mocap attitude (1/s)
+  mocap_latency_s: 0.004           # capture to arrival of a pose (PX4's EKF2_EV_DELAY); measure it on the rig
   # A multirotor's accelerometer reads thrust, not gravity: in a turn it points away from "down". While poses
   # are fresh, the linear acceleration (derivative of the mocap velocity, low-passed here) is removed from the
   # accelerometer before the tilt correction.

@@ -13,6 +13,7 @@ from flightstack.actuate.thrust_curve import ThrustCurve
 from flightstack.config.schema import Config
 from flightstack.control.attitude import AttitudeController
 from flightstack.control.position import PositionController
+from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.rotation import mounting_matrix  # noqa: F401 (re-exported: the check builds the IMU's matrix)
 
 
@@ -51,3 +52,11 @@ def build_thrust_curve(cfg: Config) -> ThrustCurve:
     o = cfg.output
     return ThrustCurve(thrust_max_n=cfg.vehicle.thrust_max_n, pulse_min_us=o.pulse_min_us,
                        pulse_max_us=o.pulse_max_us, disarmed_pulse_us=o.disarmed_pulse_us, expo=o.thrust_expo)
+
+
+def build_ahrs(cfg: Config) -> MahonyEstimator:
+    """The attitude filter of the estimator section (flightstack/estimate/attitude.py)."""
+    e = cfg.estimator
+    return MahonyEstimator(kp=e.kp, ki=e.ki, accel_gate_frac=e.accel_gate_frac, mocap_yaw_gain=e.mocap_yaw_gain,
+                           gravity_mps2=cfg.vehicle.gravity_mps2, mocap_tilt_gain=e.mocap_tilt_gain,
+                           accel_rate_ref_rads=e.accel_rate_ref_rads)

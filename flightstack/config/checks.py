@@ -305,7 +305,6 @@ def _runtime_builds(cfg: Config) -> tuple[tuple[str, str, Any], ...]:
     from drivers.mpu9250 import Mpu9250
     from drivers.pca9685 import Pca9685
     from flightstack.control.filters import FilteredDerivative
-    from flightstack.estimate.attitude import MahonyEstimator
     from flightstack.estimate.velocity import VelocityObserver
     from flightstack.config import build as rt
     from flightstack.io.mocap import MocapReceiver
@@ -316,8 +315,7 @@ def _runtime_builds(cfg: Config) -> tuple[tuple[str, str, Any], ...]:
         ("output", "the thrust curve", lambda: rt.build_thrust_curve(cfg)),
         ("control.attitude", "the attitude controller", lambda: rt.build_attitude_controller(cfg)),
         ("control.position", "the position controller", lambda: rt.build_position_controller(cfg)),
-        ("estimator", "the attitude estimator", lambda: MahonyEstimator(
-            kp=e.kp, ki=e.ki, accel_gate_frac=e.accel_gate_frac, mocap_yaw_gain=e.mocap_yaw_gain, gravity_mps2=g)),
+        ("estimator", "the attitude estimator", lambda: rt.build_ahrs(cfg)),
         ("estimator", "the velocity observer", lambda: (
             VelocityObserver(e.velocity_bandwidth_hz, g, gate_m=cfg.safety.mocap_innovation_m),
             FilteredDerivative(e.mocap_accel_cutoff_hz))),

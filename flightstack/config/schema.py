@@ -331,7 +331,8 @@ class EstimatorConfig:
 
     kp: proportional gain, 0.01–10 1/s (0.3–2 usual; kp·dt must stay far below 1 at 50 Hz, and 1e308 overflowed
         inside the attitude tick once). ki: gyro-bias integral gain, 0–5 1/s² (0.01–0.1 usual).
-    accel_gate_frac: (0, 1]. mocap_yaw_gain: 0–10 1/s. mocap_accel_cutoff_hz: 0.1 Hz up to half the position rate
+    accel_gate_frac: (0, 1]. mocap_yaw_gain: 0–10 1/s. mocap_tilt_gain: 0–50 1/s (0: tilt from the
+    accelerometer only). mocap_latency_s: 0–0.1 s. accel_rate_ref_rads: 0.1–100 rad/s. mocap_accel_cutoff_hz: 0.1 Hz up to half the position rate
     (the filter runs in the position loop). velocity_bandwidth_hz: 0.1–30 Hz.
     """
 
@@ -343,6 +344,10 @@ class EstimatorConfig:
     velocity_bandwidth_hz: float = spec(lo=0.1, hi=30.0)
     mocap_rate_cutoff_hz: float = spec(default=15.0, lo=1.0, hi=60.0, unit="Hz")  # flightstack.estimate.mocap_attitude
     mocap_gyro_bias_tau_s: float = spec(default=0.3, lo=0.02, hi=10.0, unit="s")
+    # the mocap attitude fused while fresh (flightstack.estimate.stage); 0 = yaw only, tilt from the accelerometer
+    mocap_tilt_gain: float = spec(default=5.0, lo=0.0, hi=50.0, unit="1/s")
+    mocap_latency_s: float = spec(default=0.004, lo=0.0, hi=0.1, unit="s")  # capture to arrival, <= MAX_LATENCY_S
+    accel_rate_ref_rads: float = spec(default=3.0, lo=0.1, hi=100.0, unit="rad/s")
 
 
 @dataclass(frozen=True)

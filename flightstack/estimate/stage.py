@@ -2,11 +2,20 @@
 
 Per attitude tick (`imu`, `heading`, `attitude`):
 
-- the Mahony filter (estimate/attitude.py) integrates the gyro and corrects its tilt with the accelerometer less the
-  linear acceleration mocap sees (a multirotor's accelerometer reads thrust, not gravity: in a turn it points away
-  from "down"; the derivative of the mocap velocity, low-passed at `estimator.mocap_accel_cutoff_hz`, is removed
-  first), and its yaw towards the mocap heading; the velocity observer (estimate/velocity.py) is propagated with
-  the accelerometer, or coasts when the IMU or the estimate is not trusted;
+- the Mahony filter (estimate/attitude.py) integrates the gyro and corrects it, while a trusted pose is fresh, with
+  the whole mocap attitude (gains `estimator.mocap_tilt_gain`, `estimator.mocap_yaw_gain`), as PX4 fuses an
+  external-vision attitude and the Crazyflie its extpose. The pose describes the vehicle `estimator.mocap_latency_s`
+  before it arrived: it is carried forward to the present with the gyro increments of the ticks since (a ring of
+  the last MAX_LATENCY_S), and then forward tick by tick until the next pose. Without mocap (lost, not trusted,
+  `mocap_tilt_gain` 0) the tilt is corrected with the accelerometer less the linear acceleration mocap saw (a
+  multirotor's accelerometer reads thrust, not gravity: in a turn it points away from "down"; the derivative of
+  the mocap velocity, low-passed at `estimator.mocap_accel_cutoff_hz`, is removed first), at a gain that falls
+  with | |a| - g | and the rotation rate, and the yaw towards the mocap heading. Why the mocap attitude and not
+  the accelerometer: after a 30 deg manoeuvre the compensated accelerometer still leaves ~0.5-1 deg of tilt error
+  (the mocap acceleration lags the lateral acceleration), more than the 2 % settling band of the paper's roll
+  step (0.6 deg); the mocap attitude's noise (2 mrad) averaged at 5 /s is ~0.02 deg. The velocity observer
+  (estimate/velocity.py) is propagated with the accelerometer, or coasts when the IMU or the estimate is not
+  trusted;
 - the attitude the attitude loop flies on comes from the source the supervisor trusts: the estimate (ZYX angles,
   Euler rates from the body rates), or the mocap attitude (estimate/mocap_attitude.py).
 
@@ -24,13 +33,17 @@ Pure: poses and samples in, estimates out; the runtime reads the sockets and the
 
 from __future__ import annotations
 
+import math
+from collections import deque
+
 from flightstack.control.filters import FilteredDerivative
 from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.estimate.velocity import VelocityObserver
 from flightstack.messages import ImuSample, Pose, Quat, Vec3
-from flightstack.rotation import euler_rates_from_body, quat_rotate_inv, quat_to_euler, wrap_pi
+from flightstack.rotation import euler_rates_from_body, quat_mul, quat_rotate_inv, quat_to_euler, wrap_pi
 
+MAX_LATENCY_S = 0.1  # the gyro history kept to carry a pose forward (a later pose is not fused, see heading())
 _YAW_RATE_BASELINE_S = 0.25  # the pre-arm yaw rate: heading change over this much sender time (noise / 0.25 s)
 
 
@@ -38,10 +51,12 @@ class StateEstimator:
     """See the module docstring. Build with `from_config`-style arguments; call its methods from the ticks."""
 
     __slots__ = ("ahrs", "observer", "fallback", "timeout_s", "euler", "last_accel", "yaw_initialized",
-                 "_accel_filters", "_accel_world", "_last_seq", "_last_sender_t", "_yaw", "mocap_yaw_rate_rads")
+                 "_accel_filters", "_accel_world", "_last_seq", "_last_sender_t", "_yaw", "mocap_yaw_rate_rads",
+                 "latency_s", "_gyro_hist", "_ref", "_ref_seq")
 
     def __init__(self, ahrs: MahonyEstimator, observer: VelocityObserver, fallback: MocapAttitude,
-                 mocap_accel_cutoff_hz: float, mocap_timeout_s: float, gravity_mps2: float):
+                 mocap_accel_cutoff_hz: float, mocap_timeout_s: float, gravity_mps2: float,
+                 mocap_latency_s: float = 0.0, attitude_hz: float = 200.0):
         self.ahrs = ahrs
         self.observer = observer
         self.fallback = fallback
@@ -55,6 +70,11 @@ class StateEstimator:
         self._last_sender_t = 0.0
         self._yaw: tuple[int, float, float] | None = None  # (seq, yaw, sender t) of the last pose, for the yaw rate
         self.mocap_yaw_rate_rads = 0.0
+        self.latency_s = mocap_latency_s
+        # (t_end s, bias-corrected body rate rad/s, dt s) of each filter step, newest last
+        self._gyro_hist: deque[tuple[float, Vec3, float]] = deque(maxlen=int(MAX_LATENCY_S * attitude_hz) + 2)
+        self._ref: Quat | None = None  # the mocap attitude carried forward to the present, or None
+        self._ref_seq = -1
 
     def initialize(self, sample: ImuSample) -> None:
         """Level from the accelerometer at start-up (yaw 0 until the first pose)."""
@@ -72,10 +92,21 @@ class StateEstimator:
                 ahrs = self.ahrs
                 # remove the linear acceleration seen by mocap, so the tilt correction sees gravity alone
                 lx, ly, lz = quat_rotate_inv(ahrs.q, self._accel_world)
-                ahrs.update(sample.gyro_rads, (ax - lx, ay - ly, az - lz), dt)
+                ref = self._ref  # valid at the time of the estimate before this step
+                p0 = ahrs.rates_rads
+                ahrs.update(sample.gyro_rads, (ax - lx, ay - ly, az - lz), dt, ref)
+                p1 = ahrs.rates_rads
+                # the increment the filter integrated (its trapezoidal mean rate) carries the reference forward
+                mean = (0.5 * (p0[0] + p1[0]), 0.5 * (p0[1] + p1[1]), 0.5 * (p0[2] + p1[2]))
+                self._gyro_hist.append((sample.t_s, mean, dt))
+                if ref is not None:
+                    self._ref = quat_mul(ref, _rotation(mean, dt))
                 self.observer.predict(sample.accel_mps2, ahrs.q, dt)
             if finite and trust_imu:
                 self.last_accel = sample.accel_mps2
+        if sample is None or not both or not finite:
+            self._ref = None  # nothing to carry the reference forward with
+            self._gyro_hist.clear()
         if sample is None or not both:
             self.observer.coast(dt)
 
@@ -85,14 +116,30 @@ class StateEstimator:
         # a pose the accelerometer cannot explain (outside the observer's gate) is not used for yaw either, and
         # nothing of mocap is used once it is declared bad
         if not (fresh and trust_mocap) or self.observer.last_rejected:
+            self._ref = None
             return None
         q = pose.q_wxyz  # type: ignore[union-attr]
-        yaw_mocap = quat_to_euler(q)[2]
         if not self.yaw_initialized:
-            self.ahrs.initialize(self.last_accel, yaw_mocap)
+            self.ahrs.initialize(self.last_accel, quat_to_euler(q)[2])
             self.yaw_initialized = True
+        elif self.ahrs.mocap_tilt_gain > 0.0:
+            if pose.seq != self._ref_seq:  # type: ignore[union-attr]
+                self._ref_seq = pose.seq  # type: ignore[union-attr]
+                self._ref = self._carry_forward(q, pose.t_s - self.latency_s)  # type: ignore[union-attr]
         else:
-            self.ahrs.correct_yaw(yaw_mocap, dt)
+            self.ahrs.correct_yaw(quat_to_euler(q)[2], dt)
+        return q
+
+    def _carry_forward(self, q: Quat, t_capture_s: float) -> Quat | None:
+        """The attitude q the vehicle had at t_capture_s (stack clock), rotated by the gyro increments since then
+        to the time of the newest filter step; None if the history does not reach back that far."""
+        hist = self._gyro_hist
+        if not hist or hist[0][0] - hist[0][2] > t_capture_s:
+            return None
+        for t_end, rate, dt in hist:
+            h = t_end - t_capture_s
+            if h > 0.0:
+                q = quat_mul(q, _rotation(rate, h if h < dt else dt))
         return q
 
     def attitude(self, from_mocap: bool, sample: ImuSample | None, imu_ok: bool, mocap_q: Quat | None,
@@ -171,3 +218,14 @@ class StateEstimator:
     def restart_fallback(self) -> None:
         """The supervisor switched the loop onto the mocap attitude: its rate history starts afresh."""
         self.fallback.reset()
+
+
+def _rotation(rate: Vec3, dt: float) -> Quat:
+    """exp(rate dt / 2): the rotation of a constant body rate [rad/s] over dt [s], as a unit quaternion."""
+    x, y, z = rate
+    n = math.sqrt(x * x + y * y + z * z)
+    if n < 1e-12:
+        return (1.0, 0.5 * x * dt, 0.5 * y * dt, 0.5 * z * dt)
+    half = 0.5 * n * dt
+    s = math.sin(half) / n
+    return (math.cos(half), x * s, y * s, z * s)

@@ -18,10 +18,9 @@ from drivers.pca9685 import Pca9685
 from flightstack.actuate.allocation import Allocator
 from flightstack.actuate.stage import Actuator
 from flightstack.config import Config
-from flightstack.config.build import (build_allocator, build_attitude_controller,  # noqa: F401 (re-exported)
-                                      build_position_controller, build_thrust_curve)
+from flightstack.config.build import (build_ahrs, build_allocator,  # noqa: F401 (re-exported)
+                                      build_attitude_controller, build_position_controller, build_thrust_curve)
 from flightstack.control.stage import Control
-from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.estimate.stage import StateEstimator
 from flightstack.estimate.velocity import VelocityObserver
@@ -46,11 +45,10 @@ def sliding_gains(cfg: Config) -> list:
 
 def build_estimator(cfg: Config) -> StateEstimator:
     e, g = cfg.estimator, cfg.vehicle.gravity_mps2
-    ahrs = MahonyEstimator(kp=e.kp, ki=e.ki, accel_gate_frac=e.accel_gate_frac, mocap_yaw_gain=e.mocap_yaw_gain,
-                           gravity_mps2=g)
+    ahrs = build_ahrs(cfg)
     observer = VelocityObserver(e.velocity_bandwidth_hz, g, gate_m=cfg.safety.mocap_innovation_m)
     return StateEstimator(ahrs, observer, MocapAttitude(e.mocap_rate_cutoff_hz, e.mocap_gyro_bias_tau_s),
-                          e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g)
+                          e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g, e.mocap_latency_s, cfg.loops.attitude_hz)
 
 
 def build_supervisor(cfg: Config, allocator: Allocator, say: Callable[[str], None]) -> Supervisor:

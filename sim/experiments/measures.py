@@ -91,6 +91,9 @@ def measure_roll_step(res: CaseResult, run: Flown) -> None:
     m["settling_truth_s"] = settling_time(tt, roll, 0.0, SETTLE_BAND)
     m["overshoot_truth_pct"] = overshoot_pct(tt, roll, 0.0)
     m["initial_roll_deg"] = math.degrees(float(roll[0]))
+    # the estimator's tilt error (roll and pitch, estimate - truth) over the recovery, at its worst sample
+    pitch_err = arr["att_est_pitch"][w] - arr["att_pitch"][w]
+    m["est_tilt_error_max_deg"] = math.degrees(float(np.max(np.hypot(est - roll, pitch_err))))
     ixx = cfg.vehicle.inertia_kgm2[0]
     tail = w & (t >= t[w][-1] - 1.5)
     m["u2_rms_tail_nm"] = ixx * rms(arr["att_u2"][tail] - arr["att_u2"][tail].mean())
