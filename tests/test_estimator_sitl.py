@@ -27,7 +27,7 @@ def test_tilt_error_through_the_high_com_roll_recovery_stays_below_0_3_deg() -> 
     res = run_case(base(), Case("roll-step", "ftsmc", com=True), seed=1)
     assert not res.note, res.note
     assert res.metrics["est_tilt_error_max_deg"] <= 0.3, res.metrics
-    assert res.metrics["settling_truth_s"] <= 1.2 * 0.93, res.metrics  # Fig. 7a: 0.93 s with the high CoM
+    assert res.metrics["settling_s"] <= 1.2 * 0.93, res.metrics  # Fig. 7a: 0.93 s with the high CoM
 
 
 def test_demo_tilt_error_rms_below_0_1_deg() -> None:

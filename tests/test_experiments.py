@@ -123,7 +123,7 @@ def test_rows_growth_ratio_and_never_settling():
                 ("asmc", False): [1.0, 1.0],
             }[(c.controller, not nominal)][s - 1]
             results[(c, s)] = ex.CaseResult(
-                c, s, {"settling_s": ts, "overshoot_pct": 1.0, "settling_truth_s": ts}
+                c, s, {"settling_s": ts, "overshoot_pct": 1.0, "settling_est_s": ts}
             )
     rows = {(r["metric"], r["controller"]): r for r in ex.scenario_rows(sc, results, seeds)}
     g = rows[("settling_growth_pct", "ftsmc")]

@@ -84,12 +84,11 @@ def measure_roll_step(res: CaseResult, run: Flown) -> None:
     if tt.size < 2 or tt[-1] - t_step < ROLL_AFTER_S - 0.1:
         raise ValueError("flight ended before the end of the roll step")
     m = res.metrics
-    # On the estimated roll: what the controller regulates and what the paper's IMU-based plots show; the true
-    # roll differs from it by the estimator's transient error (see the package docstring).
-    m["settling_s"] = settling_time(tt, est, 0.0, SETTLE_BAND)
-    m["overshoot_pct"] = overshoot_pct(tt, est, 0.0)
-    m["settling_truth_s"] = settling_time(tt, roll, 0.0, SETTLE_BAND)
-    m["overshoot_truth_pct"] = overshoot_pct(tt, roll, 0.0)
+    # On the true roll (the world's); the same on the estimated roll (what the controller regulates) beside it.
+    m["settling_s"] = settling_time(tt, roll, 0.0, SETTLE_BAND)
+    m["overshoot_pct"] = overshoot_pct(tt, roll, 0.0)
+    m["settling_est_s"] = settling_time(tt, est, 0.0, SETTLE_BAND)
+    m["overshoot_est_pct"] = overshoot_pct(tt, est, 0.0)
     m["initial_roll_deg"] = math.degrees(float(roll[0]))
     # the estimator's tilt error (roll and pitch, estimate - truth) over the recovery, at its worst sample
     pitch_err = arr["att_est_pitch"][w] - arr["att_pitch"][w]

@@ -86,8 +86,9 @@ def _ratio(metric: str, mission: str, **kw: Any) -> Derived:
 ROLL_METRICS = _same(
     "settling_s",
     "overshoot_pct",
-    "settling_truth_s",
-    "overshoot_truth_pct",
+    "settling_est_s",
+    "overshoot_est_pct",
+    "est_tilt_error_max_deg",
     "reach_time_bound_s",
     "reach_time_s",
 )
@@ -101,7 +102,7 @@ def _roll_step_scenarios() -> list[Scenario]:
         Derived("growth", metric, Case("roll-step", c, com=False), Case("roll-step", c, com=True), row, c)
         for metric, row in (
             ("settling_s", "settling_growth_pct"),
-            ("settling_truth_s", "settling_truth_growth_pct"),
+            ("settling_est_s", "settling_est_growth_pct"),
         )
         for c in CONTROLLERS
     )
@@ -265,9 +266,10 @@ PAPER: dict[tuple[str, str, str], float] = {
 
 UNITS = {
     "settling_s": "s",
-    "settling_truth_s": "s",
-    "overshoot_truth_pct": "%",
-    "settling_truth_growth_pct": "%",
+    "settling_est_s": "s",
+    "overshoot_est_pct": "%",
+    "settling_est_growth_pct": "%",
+    "est_tilt_error_max_deg": "deg",
     "overshoot_pct": "%",
     "reach_time_bound_s": "s",
     "reach_time_s": "s",
