@@ -74,9 +74,15 @@ control:
     ftsmc:                         # Table 2, F-time
       # band B of (4a) in m (not in the paper, ASSUMPTION; a wider band slows the approach: on the decoupled
       # model B = 0.05 m settles a 0.5 m step in 3.25 s, B = 0.2 m in 3.6 s as in Table 3).
-      x: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
-      y: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
-      z: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
+      # reach_band B_s of the reaching law in m/s (not in the paper, ASSUMPTION): |s|^0.7 has an infinite slope at
+      # s = 0, which behind the inner loop's lag kept a windless hover shaking at 1.2 Hz (true roll std 0.61 deg,
+      # pitch 1.09 deg, seed 1, high CoM). Sweep (hover roll / pitch std deg, motor pulse std us): B_s = 0: 0.61 /
+      # 1.09, 21.1; 0.02: 0.39 / 0.91, 19.7; 0.05: 0.19 / 0.11, 16.0; 0.1: 0.12 / 0.08, 14.9; 0.2: 0.08 / 0.07,
+      # 14.0; 0.5: 0.06 / 0.06, 13.1; beta = 1 (linear law): 0.05 / 0.05, 12.3. 0.1 is shipped: the step, wind,
+      # gust and circle figures are within 3 % of B_s = 0's (README, "Reproducing the paper").
+      x: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05, reach_band: 0.1}
+      y: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05, reach_band: 0.1}
+      z: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05, reach_band: 0.1}
     pid:                           # Table 2, PID
       x: {kp1: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4}
       y: {kp1: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4}

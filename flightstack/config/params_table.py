@@ -44,7 +44,7 @@ KeyPath = tuple[Any, ...]  # a key path into config_to_dict(cfg): str keys and i
 _ATT_AXES = (("roll", "R"), ("pitch", "P"), ("yaw", "Y"))
 _POS_AXES = (("x", "X"), ("y", "Y"), ("z", "Z"))
 _FTSMC = (("kp1", "KP1"), ("alpha", "ALPHA"), ("kp2", "KP2"), ("ki", "KI"), ("kd", "KD"), ("beta", "BETA"),
-          ("band", "BAND"))
+          ("band", "BAND"), ("reach_band", "RBAND"))
 _PID = (("kp1", "KP1"), ("kp2", "KP2"), ("ki", "KI"), ("kd", "KD"))
 _ASMC = (("lam", "LAM"), ("eta", "ETA"), ("k0", "K0"), ("gamma", "GAM"), ("phi", "PHI"))
 _AXES_ENUM = ("ned", "nwu", "zup", "yup")

@@ -86,7 +86,7 @@ GAIN_RANGES: dict[type, dict[str, dict[str, Any]]] = {
         "kp1": {"lo": 1e-3, "hi": 1000.0}, "alpha": {"lo": 0.0, "hi": 1.0, "lo_open": True},
         "kp2": {"lo": 1e-3, "hi": 1000.0}, "ki": {"lo": 0.0, "hi": 1000.0},
         "kd": {"lo": 0.0, "hi": 100.0}, "beta": {"lo": 0.0, "hi": 1.0, "lo_open": True},
-        "band": {"lo": 0.0, "hi": 10.0},
+        "band": {"lo": 0.0, "hi": 10.0}, "reach_band": {"lo": 0.0, "hi": 10.0},
     },
     PidGains: {"kp1": {"lo": 0.0, "hi": 1000.0}, "kp2": {"lo": 0.0, "hi": 1000.0}, "ki": {"lo": 0.0, "hi": 1000.0},
                "kd": {"lo": 0.0, "hi": 100.0}},

@@ -45,6 +45,8 @@ class FtsmcAxis(AxisBase):
         "_e",
         "_band",
         "_band_k",
+        "_rband",
+        "_rband_k",
     )
 
     def __init__(
@@ -63,6 +65,8 @@ class FtsmcAxis(AxisBase):
         self._band = float(g.band)
         # B^(b-3)/2 of (4a)/(4b), computed once.
         self._band_k = 0.5 * self._band ** (self._b - 3.0) if self._band > 0.0 else 0.0
+        self._rband = float(g.reach_band)
+        self._rband_k = 0.5 * self._rband ** (self._e - 3.0) if self._rband > 0.0 else 0.0
         self._igain = self._c
         self._i_max = self.out_limit / self._c if self._c > 0.0 else 0.0
 
@@ -95,7 +99,13 @@ class FtsmcAxis(AxisBase):
             pd = k * (3.0 * (b - 1.0) * e2 + (3.0 - b) * bb)  # (4b)
         s = eps_dot + a * p  # (4)
         s_dot = self._deriv.update(s, dt)
-        reach = self._d * (s**self._e if s >= 0.0 else -((-s) ** self._e))  # d |s|^e sgn(s)  (5)
+        e = self._e
+        rb = self._rband
+        if (s if s >= 0.0 else -s) >= rb:
+            reach = self._d * (s**e if s >= 0.0 else -((-s) ** e))  # d |s|^e sgn(s)  (5)
+        else:  # the cubic core of (4a) applied to s: a finite slope at s = 0 (FtsmcGains.reach_band)
+            rr = rb * rb
+            reach = self._d * self._rband_k * ((e - 1.0) * s * s + (3.0 - e) * rr) * s
         # (6)/(18) without the integral term
         base = x_ddot_d + self.drag * x_dot + a * pd * eps_dot + reach + self._kd * s_dot + feedforward
         u = self._integrate_and_clamp(base, self._c, s, self._i_max, dt)  # (6)/(18)

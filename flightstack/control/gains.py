@@ -31,6 +31,12 @@ class FtsmcGains:
     beta:  e    > 0, exponent of the reaching law; finite reach time needs 0 < e < 1   (15)
     band:  B   >= 0, half-width of the cubic core of p (axis unit: rad or m); must be > 0 when alpha < 1
            (4a); B = 0 means the pure power |eps|^b sgn(eps).
+    reach_band: B_s >= 0, half-width of the same cubic core in the reaching law (axis unit per second: rad/s
+           or m/s): d p(s; e, B_s) replaces d |s|^e sgn(s) of (5). Not in the paper. |s|^e with e < 1 has an
+           infinite slope at s = 0, and behind the lag of an inner loop that infinite gain sustains a limit cycle
+           (the finite-time position loop shook a windless hover at 1.2 Hz, 0.6-1.1 deg: flightstack/control/
+           ftsmc.py gives the ablation); the core caps the slope at d (3 - e)/2 B_s^(e-1). Outside |s| >= B_s the
+           law is (5) unchanged, so the reach-time bound (15) holds down to |s| = B_s. 0 = the pure power.
     """
 
     kp1: float
@@ -40,6 +46,7 @@ class FtsmcGains:
     kd: float
     beta: float
     band: float = 0.0
+    reach_band: float = 0.0
 
     def __post_init__(self) -> None:
         _check("kp1", self.kp1, self.kp1 > 0.0, "> 0")
@@ -49,6 +56,7 @@ class FtsmcGains:
         _check("kd", self.kd, self.kd >= 0.0, ">= 0")
         _check("beta", self.beta, self.beta > 0.0, "> 0")
         _check("band", self.band, self.band >= 0.0, ">= 0")
+        _check("reach_band", self.reach_band, self.reach_band >= 0.0, ">= 0")
         if self.alpha < 1.0 and self.band <= 0.0:
             # (4a): p'(0) = b |0|^(b-1) is singular for b < 1 without the cubic core.
             raise ValueError(f"band must be > 0 when alpha = {self.alpha} < 1 (4a)")

@@ -45,6 +45,56 @@ class MissionError(ValueError):
     pass
 
 
+#: Acceleration limit of the shaped setpoints (take-off, goto, land, the circle's spin-up and spin-down) [m/s^2].
+#: ASSUMPTION, gentle (PX4's MPC_ACC_UP_MAX defaults to 4): a phase that starts or stops at full speed steps the
+#: velocity setpoint, and the position loop answers a velocity step with a step of tilt or thrust (the demo's roll
+#: setpoint jumped by 32.8 deg in one tick at the goto and the circle, U1 dipped to 3.8 m/s^2 at the end of the
+#: take-off); a ramp at this acceleration keeps the attitude setpoints continuous.
+SHAPE_ACCEL_MPS2 = 0.5
+
+
+def trapezoid(distance: float, speed: float, accel: float, t: float) -> tuple[float, float, float]:
+    """(s, s_dot, s_ddot) at time t [s] of a rest-to-rest move over `distance` (>= 0, math.inf: no stop) at most
+    `speed` (> 0): accelerate, cruise, decelerate (a triangle when the distance is short). The units are the
+    caller's (m, m/s, m/s^2; or rad, rad/s, rad/s^2). Its duration is `trapezoid_duration`.
+
+    The velocity ramps take speed / accel each, as a trapezoid of acceleration `accel` would, but the acceleration
+    is a raised cosine, accel (1 - cos(2 pi t / T)), so it is continuous: the position loop turns the acceleration
+    feed-forward into tilt (atan(a / g)), and a step of 1 m/s^2 was a 5.8 deg step of the attitude setpoint."""
+    if t <= 0.0:
+        return (0.0, 0.0, 0.0)
+    t_acc = speed / accel
+    if distance < speed * t_acc:  # triangle: the top speed is never reached
+        t_acc = math.sqrt(distance / accel)
+        speed = accel * t_acc
+    t_cruise_end = distance / speed if math.isfinite(distance) else math.inf  # start of the deceleration
+    if t < t_acc:
+        return _ramp(speed, t_acc, t)
+    if t < t_cruise_end:
+        return (speed * (t - 0.5 * t_acc), speed, 0.0)
+    left = t_cruise_end + t_acc - t
+    if left <= 0.0:
+        return (distance, 0.0, 0.0)
+    s, v, a = _ramp(speed, t_acc, left)
+    return (distance - s, v, -a)
+
+
+def _ramp(speed: float, period: float, t: float) -> tuple[float, float, float]:
+    """(s, v, a) at 0 <= t <= period of the raised-cosine ramp from rest to `speed` in `period`."""
+    k = 2.0 * math.pi / period
+    c, sn = math.cos(k * t), math.sin(k * t)
+    return (speed * (0.5 * t * t / period + (c - 1.0) / (k * k * period)), speed * (t / period - sn / (k * period)),
+            speed / period * (1.0 - c))
+
+
+def trapezoid_duration(distance: float, speed: float, accel: float) -> float:
+    """How long `trapezoid` takes [s] to cover `distance`."""
+    t_acc = speed / accel
+    if distance < speed * t_acc:
+        return 2.0 * math.sqrt(distance / accel)
+    return distance / speed + t_acc
+
+
 @dataclass
 class Phase:
     """Base phase; `start` is called once when the phase begins."""
@@ -97,12 +147,14 @@ class Takeoff(Phase):
         self.yaw = view.yaw_rad
 
     def setpoint(self, t_s, view):
-        z = min(self.altitude_m, self.z0 + self.speed * (t_s - self.t0))
-        vz = self.speed if z < self.altitude_m else 0.0
-        return PositionSetpoint((self.xy[0], self.xy[1], z), (0.0, 0.0, vz), yaw_rad=self.yaw)
+        dist = max(0.0, self.altitude_m - self.z0)
+        h, vz, az = trapezoid(dist, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0)
+        return PositionSetpoint((self.xy[0], self.xy[1], self.z0 + h), (0.0, 0.0, vz), (0.0, 0.0, az),
+                                yaw_rad=self.yaw)
 
     def done(self, t_s, view):
-        return (self.z0 + self.speed * (t_s - self.t0) >= self.altitude_m
+        dist = max(0.0, self.altitude_m - self.z0)
+        return (t_s - self.t0 >= trapezoid_duration(dist, self.speed, SHAPE_ACCEL_MPS2)
                 and abs(view.position_m[2] - self.altitude_m) < 0.1)
 
 
@@ -131,14 +183,14 @@ class GoTo(Phase):
         d = [b - a for a, b in zip(self.p0, self.target)]
         self.dist = math.sqrt(sum(c * c for c in d))
         self.dir = tuple(c / self.dist for c in d) if self.dist > 1e-9 else (0.0, 0.0, 0.0)
-        self.duration = self.dist / self.speed
+        self.duration = trapezoid_duration(self.dist, self.speed, SHAPE_ACCEL_MPS2)
         self.yaw_sp = last.yaw_rad if self.yaw is None else self.yaw
 
     def setpoint(self, t_s, view):
-        s = min(self.dist, self.speed * (t_s - self.t0))
-        v = self.speed if s < self.dist else 0.0
-        p = tuple(a + c * s for a, c in zip(self.p0, self.dir))
-        return PositionSetpoint(p, tuple(c * v for c in self.dir), yaw_rad=self.yaw_sp)
+        s, v, a = trapezoid(self.dist, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0)
+        p = tuple(p0 + c * s for p0, c in zip(self.p0, self.dir))
+        return PositionSetpoint(p, tuple(c * v for c in self.dir), tuple(c * a for c in self.dir),
+                                yaw_rad=self.yaw_sp)
 
     def done(self, t_s, view):
         if t_s - self.t0 < self.duration:
@@ -183,17 +235,27 @@ class Circle(Phase):
         self.w = 2.0 * math.pi * self.f
         self.yaw = last.yaw_rad
 
+    def _angle(self, tau: float) -> tuple[float, float, float]:
+        """The angle on the circle [rad], its rate and acceleration: spun up and down at SHAPE_ACCEL_MPS2 along
+        the circle, so the setpoint starts and ends at rest (the turns at full speed are turns / f long)."""
+        return trapezoid(2.0 * math.pi * self.turns, self.w, SHAPE_ACCEL_MPS2 / self.r, tau)
+
     def setpoint(self, t_s, view):
-        tau = min(t_s - self.t0, self.turns / self.f)
-        wt, r, w = self.w * tau, self.r, self.w
-        c, s = math.cos(wt), math.sin(wt)
-        moving = tau < self.turns / self.f
-        v = (-r * w * s, r * w * c, 0.0) if moving else (0.0, 0.0, 0.0)
-        a = (-r * w * w * c, -r * w * w * s, 0.0) if moving else (0.0, 0.0, 0.0)
+        th, w, dw = self._angle(t_s - self.t0)
+        r = self.r
+        c, s = math.cos(th), math.sin(th)
+        v = (-r * w * s, r * w * c, 0.0)
+        # tangential r dw plus centripetal r w^2
+        a = (-r * dw * s - r * w * w * c, r * dw * c - r * w * w * s, 0.0)
         return PositionSetpoint((self.c[0] + r * c, self.c[1] + r * s, self.c[2]), v, a, yaw_rad=self.yaw)
 
+    @property
+    def duration_s(self) -> float:
+        """The circle's duration [s]: turns / f at full speed plus the spin-up and spin-down (r w / a)."""
+        return trapezoid_duration(2.0 * math.pi * self.turns, 2.0 * math.pi * self.f, SHAPE_ACCEL_MPS2 / self.r)
+
     def done(self, t_s, view):
-        return t_s - self.t0 >= self.turns / self.f
+        return t_s - self.t0 >= self.duration_s
 
 
 class Land(Phase):
@@ -210,8 +272,10 @@ class Land(Phase):
         self.quiet_since: float | None = None
 
     def setpoint(self, t_s, view):
-        z = max(-0.5, self.p0[2] - self.speed * (t_s - self.t0))
-        return PositionSetpoint((self.p0[0], self.p0[1], z), (0.0, 0.0, -self.speed if z > -0.5 else 0.0),
+        # down to 0.5 m below the start's ground level (the ground stops the vehicle first), from rest
+        d, v, a = trapezoid(self.p0[2] + 0.5, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0) if self.p0[2] > -0.5 \
+            else (0.0, 0.0, 0.0)
+        return PositionSetpoint((self.p0[0], self.p0[1], self.p0[2] - d), (0.0, 0.0, -v), (0.0, 0.0, -a),
                                 yaw_rad=self.yaw)
 
     def done(self, t_s, view):

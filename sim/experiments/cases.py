@@ -273,5 +273,5 @@ def duration_guess(case: Case) -> float:
         "roll-sine": SINE_S,
         "pos-step": 1.0 + POS_AFTER_S,
         "hold": WIND_HOLD_S if case.wind == "random" else 12.0,
-        "circle": 2.0 + CIRCLE_TURNS / CIRCLE_HZ,
+        "circle": 3.0 + CIRCLE_TURNS / CIRCLE_HZ,
     }[case.mission]

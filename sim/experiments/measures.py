@@ -194,8 +194,12 @@ def measure_circle(res: CaseResult, run: Flown) -> None:
     arr = run.arr
     phase = phase_of(run.mission, Circle)
     t = arr["pos_t"]
+    # The setpoint spins up to full speed and down again at the missions' SHAPE_ACCEL_MPS2 (r w / a = 1.04 s each);
+    # the turns at full speed are CIRCLE_TURNS / CIRCLE_HZ long. "All turns": the whole phase, spin-up and
+    # spin-down included; the steady figure skips the first turn (the entry transient) and ends when the
+    # spin-down begins.
     t_end = phase.t0 + CIRCLE_TURNS / CIRCLE_HZ
-    w = window(t, phase.t0, t_end)
+    w = window(t, phase.t0, phase.t0 + phase.duration_s)
     steady = window(t, phase.t0 + CIRCLE_SKIP_TURNS / CIRCLE_HZ, t_end)
     if steady.sum() < 100:
         raise ValueError("flight ended before the circle")

@@ -1,0 +1,95 @@
+"""A clean hover and continuous setpoints with the paper's controller, on the true state of the SITL world.
+
+The finite-time position loop's reaching law |s|^0.7 has an infinite slope at s = 0; behind the inner loop's lag it
+kept a windless hover shaking at 1.2 Hz (true roll std 0.61 deg, pitch 1.09 deg). The reach band of
+FtsmcGains.reach_band caps that slope (the sweep is in config/quad.yaml). Phases that started or stopped at full
+speed stepped the velocity setpoint (a 32.8 deg step of the roll setpoint in one tick, U1 down to 3.8 m/s^2 at the
+end of the take-off); the missions' raised-cosine ramps (flightstack/setpoints/missions.py) remove the steps.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from flightstack.config import load_config
+from flightstack.control.ftsmc import FtsmcAxis
+from flightstack.control.gains import FtsmcGains
+from flightstack.setpoints.missions import trapezoid, trapezoid_duration, builtin_mission
+from sim.sitl import Recorder, Sitl
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def fly(mission: str, seed: int = 1) -> dict[str, np.ndarray]:
+    sitl = Sitl(load_config([ROOT / "config" / "quad.yaml"]), builtin_mission(mission), seed=seed, lockstep=True,
+                mocap_port=0)
+    sitl.recorder = Recorder(max_rows=None)
+    summary = sitl.run(timeout_s=120.0)
+    assert not summary["failsafes"], summary["failsafes"]
+    return sitl.recorder.arrays()
+
+
+def test_windless_hover_with_the_high_com_is_steady_and_quiet() -> None:
+    """GIVEN the shipped configuration (finite-time in both loops, high CoM, no wind) WHEN the hover mission holds
+    1 m THEN over 6 s of the hold the true roll and pitch std are <= 0.2 deg (0.61 / 1.09 deg before the reach
+    band), and U1 never dips below 0.8 g while airborne (3.8 m/s^2 at the take-off -> hold switch before)."""
+    a = fly("hover")
+    t, z = a["att_t"], a["att_z"]
+    t0 = t[np.flatnonzero(z > 0.95)[0]] + 3.0
+    w = (t >= t0) & (t < t0 + 6.0)
+    roll_std, pitch_std = np.degrees(a["att_roll"][w]).std(), np.degrees(a["att_pitch"][w]).std()
+    assert roll_std <= 0.2 and pitch_std <= 0.2, (roll_std, pitch_std)
+    air = (a["att_armed"] > 0.5) & (z > 0.1)
+    assert a["att_u1"][air].min() >= 0.8 * 9.81
+
+
+def test_demo_attitude_setpoints_are_continuous_and_clear_of_the_tilt_limit() -> None:
+    """GIVEN the demo (take-off, hold, goto, circle, goto, land) WHEN flown THEN the roll/pitch setpoint never moves
+    by more than 3 deg in one attitude tick while airborne (32.8 deg before the ramps) and the tilt setpoint stays
+    5 deg or more below the 30 deg limit."""
+    a = fly("demo")
+    air = (a["att_armed"] > 0.5) & (a["att_z"] > 0.05)
+    sp = np.degrees(np.column_stack([a["att_sp_roll"], a["att_sp_pitch"]]))
+    steps = np.abs(np.diff(sp, axis=0)).max(axis=1)[air[1:] & air[:-1]]
+    assert steps.max() <= 3.0, steps.max()
+    assert np.hypot(sp[air, 0], sp[air, 1]).max() <= 25.0
+
+
+@pytest.mark.parametrize("distance", [0.05, 0.5, 2.0])
+def test_ramp_is_smooth_and_lands_on_the_target(distance: float) -> None:
+    """GIVEN a rest-to-rest move THEN it ends at the distance at rest after trapezoid_duration, its speed never
+    exceeds the limit, and position, velocity and acceleration are continuous (their own derivatives agree)."""
+    speed, accel = 0.4, 0.5
+    T = trapezoid_duration(distance, speed, accel)
+    ts = np.linspace(0.0, T + 0.2, 20001)
+    r = np.array([trapezoid(distance, speed, accel, t) for t in ts])
+    assert r[-1] == pytest.approx((distance, 0.0, 0.0), abs=1e-9)
+    assert r[:, 1].max() <= speed + 1e-9
+    dt = ts[1] - ts[0]
+    np.testing.assert_allclose(np.diff(r[:, 0]) / dt, 0.5 * (r[1:, 1] + r[:-1, 1]), atol=1e-4)
+    np.testing.assert_allclose(np.diff(r[:, 1]) / dt, 0.5 * (r[1:, 2] + r[:-1, 2]), atol=1e-3)
+    assert np.abs(np.diff(r[:, 2])).max() < 0.01  # no step of acceleration
+
+
+def test_reach_band_caps_the_slope_of_the_reaching_law_and_keeps_it_outside() -> None:
+    """GIVEN the position finite-time gains with and without a reach band WHEN s is tiny THEN the banded law's
+    output per unit s is finite (d (3 - e)/2 B_s^(e-1)) where the pure power's grows without bound; and outside the
+    band the two laws agree."""
+    g0 = FtsmcGains(kp1=0.8, alpha=0.8, kp2=4.0, ki=0.0, kd=0.0, beta=0.7, band=0.05)
+    gb = FtsmcGains(kp1=0.8, alpha=0.8, kp2=4.0, ki=0.0, kd=0.0, beta=0.7, band=0.05, reach_band=0.1)
+
+    def reach(g: FtsmcGains, s: float) -> float:
+        ax = FtsmcAxis(g, math.inf, 100.0)
+        # eps = 0 and eps_dot = s give s = eps_dot; subtract the a p'(0) eps_dot term to leave the reaching term
+        pd0 = 0.5 * g.band ** (g.alpha - 3.0) * (3.0 - g.alpha) * g.band ** 2
+        return ax.update_error(0.0, s, 0.0, 0.0, 0.005) - g.kp1 * pd0 * s
+
+    s = 1e-8
+    slope_cap = 4.0 * (3.0 - 0.7) / 2.0 * 0.1 ** (0.7 - 1.0)
+    assert reach(gb, s) / s == pytest.approx(slope_cap, rel=1e-3)
+    assert reach(g0, s) / s > 20.0 * slope_cap  # 4 s^-0.3 = 1000 at 1e-8
+    assert reach(gb, 0.3) == pytest.approx(reach(g0, 0.3), rel=1e-9)
