@@ -282,7 +282,7 @@ CASES: list[tuple[str, Builder, tuple[str, ...]]] = [
     ("3 motors", setting("vehicle.motors", motors(3)), ("vehicle.motors",)),
     ("9 motors", setting("vehicle.motors", motors(9)), ("vehicle.motors", "4 to 8")),
     # --- NaN and infinities in every form YAML allows
-    (".nan", sub("kp: 0.3", "kp: .nan"), ("estimator.kp", "finite")),
+    (".nan", sub("kp: 1.0  ", "kp: .nan  "), ("estimator.kp", "finite")),
     (".NaN", sub("geofence_min_m: [-4.0,", "geofence_min_m: [.NaN,"), ("safety.geofence_min_m[0]", "finite")),
     (".inf", sub("mass_kg: 1.2", "mass_kg: .inf"), ("vehicle.mass_kg", "finite")),
     ("-.inf", sub("com_roll_z: 12.28", "com_roll_z: -.inf"), ("sim.plant.com_roll_z", "finite")),

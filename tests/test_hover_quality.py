@@ -93,3 +93,42 @@ def test_reach_band_caps_the_slope_of_the_reaching_law_and_keeps_it_outside() ->
     assert reach(gb, s) / s == pytest.approx(slope_cap, rel=1e-3)
     assert reach(g0, s) / s > 20.0 * slope_cap  # 4 s^-0.3 = 1000 at 1e-8
     assert reach(gb, 0.3) == pytest.approx(reach(g0, 0.3), rel=1e-9)
+
+
+def test_the_configuration_check_refuses_a_cascade_that_does_not_hover(tmp_path: Path) -> None:
+    """GIVEN the P-PID attitude loop under the finite-time position loop (a windless hover oscillated at 0.6 Hz with
+    a true roll std of 14.5 deg) WHEN the configuration is loaded THEN it is refused, naming both keys and why."""
+    from flightstack.config import ConfigError
+
+    overlay = tmp_path / "pid-attitude.yaml"
+    overlay.write_text("control:\n  attitude: {controller: pid}\n")
+    with pytest.raises(ConfigError) as err:
+        load_config([ROOT / "config" / "quad.yaml", overlay])
+    text = str(err.value)
+    assert "control.attitude.controller" in text and "control.position.controller" in text and "hover" in text
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("com", [True, False], ids=["high-com", "h0"])
+@pytest.mark.parametrize("att,pos", [(a, p) for a in ("ftsmc", "pid", "asmc") for p in ("ftsmc", "pid", "asmc")
+                                     if (a, p) not in {("pid", "ftsmc"), ("pid", "asmc")}])
+def test_every_pairing_the_check_accepts_hovers(att: str, pos: str, com: bool) -> None:
+    """GIVEN each (attitude, position) controller pairing the configuration check accepts, on both vehicles the
+    experiments fly (the high CoM of Table 1 and h = 0) WHEN the hover mission holds 1 m without wind THEN the true
+    roll and pitch std over 6 s of the hold are <= 0.2 deg."""
+    import dataclasses
+
+    paths = [ROOT / "config" / "quad.yaml"] + ([] if com else [ROOT / "config" / "nominal.yaml"])
+    cfg = load_config(paths)
+    c = cfg.control
+    cfg = dataclasses.replace(cfg, control=dataclasses.replace(
+        c, attitude=dataclasses.replace(c.attitude, controller=att),
+        position=dataclasses.replace(c.position, controller=pos)))
+    sitl = Sitl(cfg, builtin_mission("hover"), seed=1, lockstep=True, mocap_port=0)
+    sitl.recorder = Recorder(max_rows=None)
+    sitl.run(timeout_s=60.0)
+    a = sitl.recorder.arrays()
+    t, z = a["att_t"], a["att_z"]
+    t0 = t[np.flatnonzero(z > 0.95)[0]] + 3.0
+    w = (t >= t0) & (t < t0 + 6.0)
+    assert np.degrees(a["att_roll"][w]).std() <= 0.2 and np.degrees(a["att_pitch"][w]).std() <= 0.2

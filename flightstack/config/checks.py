@@ -26,7 +26,7 @@ class Report(Protocol):
 def check_semantics(cfg: Config, report: Report) -> None:
     """Every rule between keys (each function below is one part of the configuration)."""
     for check in (_check_outputs, _check_pwm_rate, _check_vehicle, _check_motors, _check_lift, _check_loops,
-                  _check_bands, _check_thrust_range, _check_buses, _check_mocap, _check_geofence, _check_safety,
+                  _check_pairing, _check_bands, _check_thrust_range, _check_buses, _check_mocap, _check_geofence, _check_safety,
                   _check_mavlink):
         check(cfg, report)
 
@@ -128,6 +128,28 @@ def _check_loops(cfg: Config, report: Report) -> None:
         if cutoff > rate / 2.0:
             report(key, f"<= half of {rate_key} ({rate / 2.0:g} Hz, the Nyquist rate of the loop it runs in)",
                    f"{cutoff:g} Hz", involves=(rate_key,))
+
+
+#: (attitude kind, position kind) pairs that do not hold a hover, with what was measured: windless lockstep SITL
+#: hover at 1 m, seed 1, Table 2 gains, true roll std over 6 s of the hold (high CoM / h = 0). Every other pairing
+#: holds it within 0.13 deg on both vehicles. The P-PID attitude loop of Table 2 is the slowest inner loop (its
+#: 2 Hz amplitude ratio is 0.79 against the finite-time's 0.85) and the finite-time and adaptive position loops
+#: are the stiffest outer loops near zero error: the cascade oscillates at ~0.6 Hz.
+UNFLYABLE_PAIRS = {
+    ("pid", "ftsmc"): "a windless hover oscillates at ~0.6 Hz (true roll std 14.5 deg with the high CoM, 3.4 deg "
+                      "with h = 0)",
+    ("pid", "asmc"): "a windless hover with the high CoM oscillates (true roll std 1.7 deg)",
+}
+
+
+def _check_pairing(cfg: Config, report: Report) -> None:
+    """The attitude controller and the position controller make a cascade that holds a hover."""
+    att, pos = cfg.control.attitude.controller, cfg.control.position.controller
+    why = UNFLYABLE_PAIRS.get((att, pos))
+    if why is not None:
+        report("control.attitude.controller", f"a controller that holds a hover under control.position.controller "
+               f"{pos} (ftsmc or asmc; or pid in both loops): with {att} {why}", att,
+               involves=("control.position.controller",))
 
 
 def _check_bands(cfg: Config, report: Report) -> None:
