@@ -215,12 +215,13 @@ def test_every_paper_figure_has_a_scenario():
 
 @pytest.mark.slow
 def test_experiment_all_reproduces(tmp_path):
-    # GIVEN every scenario with 3 seeds WHEN run THEN no flight crashes, every paper figure has a row, and the
-    # claims this SITL reproduces hold on average: circle (finite-time <= 0.11 m and below the PID), gust (PID
-    # / finite-time >= 2), ASMC gain growth under noise, PID's settling growth with the high CoM >= 100 %.
+    # GIVEN every scenario with 3 seeds WHEN run with --check THEN no flight crashes, every checked claim passes
+    # (exit 0: Fig. 7a's growth on the true roll, the estimator through the recovery, gust, circle, the ASMC's gain
+    # growth), every paper figure has a row, and the claims hold on average.
     out = tmp_path / "all.json"
-    rc = _cli(["experiment", "all", "--seeds", "3", "--json", str(out), "--config", str(QUAD)])
+    rc = _cli(["experiment", "all", "--seeds", "3", "--check", "--json", str(out), "--config", str(QUAD)])
     assert rc == 0
+    assert all(ok is not False for _, ok, _ in ex.check_targets(json.loads(out.read_text())))
     rows = json.loads(out.read_text())
     keyed = {(r["scenario"], r["metric"], r["controller"]): r for r in rows}
     assert set(ex.PAPER) <= set(keyed)
@@ -229,4 +230,5 @@ def test_experiment_all_reproduces(tmp_path):
     assert v[("gust", "mean_error_m_ratio", "pid/ftsmc")] >= 2.0
     assert v[("noise", "k_hat_rate_rads2_per_s", "asmc")] > 0.5
     assert v[("roll-com", "settling_growth_pct", "pid")] >= 100.0
+    assert v[("roll-com", "settling_growth_pct", "ftsmc")] <= 20.0  # on the true roll
     assert np.isfinite(v[("roll-nominal", "settling_s", "ftsmc")])

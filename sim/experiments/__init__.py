@@ -33,30 +33,34 @@ Choices the paper leaves open, stated once here (each is a constant of cases.py 
   and the controller under test takes over, reset, when the level command reaches the attitude loop. So every
   controller starts from the same state with an empty memory, as in an initial-condition simulation. The
   geofence failsafe is moved out of the way for attitude cases (they drift sideways at several m/s). Settling
-  (2 % band) and overshoot are measured on the *estimated* roll (what the controller regulates, and what the
-  paper's IMU-based experiment plots show); the same on the true roll is reported as *_truth_*. The two differ
-  by the attitude estimator's transient error after a 30 deg manoeuvre (~1-1.5 deg, decaying at the Mahony
-  gain kp): the linear-acceleration compensation from mocap lags the fast change of the lateral acceleration.
-  A 2 % band is 0.6 deg, so this error decides the truth-based settling of every controller.
+  (2 % band of the 30 deg step, 0.6 deg, from the takeover to the last exit from the band within ROLL_AFTER_S)
+  and overshoot are measured on the *true* roll of the world; the same on the estimated roll (what the controller
+  regulates) stands beside it as *_est_*, with the estimator's worst tilt error over the recovery
+  (`est_tilt_error_max_deg`). With the mocap-attitude estimator (flightstack/estimate/stage.py) the two agree
+  within ~0.01 s; on the accelerometer-only estimate they differed by up to 2.3 s (a ~0.5-1 deg error after
+  the manoeuvre, at the edge of the 0.6 deg band).
 - Sensor noise (Fig. 6b: variances 5e-4 rad^2 on the roll angle, 0.22 (rad/s)^2 on the rate). The SITL noise
   is white, per sample, on the emulated MPU-9250's gyro (before its DLPF), set when the stack arms (the gyro
   calibration on the ground would refuse such a noisy "still" sensor, and vibration comes with the spinning
-  rotors). The roll noise is what the estimator makes of it: a complementary filter of gain kp integrates
-  white rate noise of standard deviation sg at 200 Hz into an angle error of variance ~ sg^2 dt / (2 kp).
-  NOISE_GYRO_RADS = sqrt(0.22) = 0.469 rad/s matches the paper's rate variance; with the default kp = 0.3 /s
-  the angle variance is then ~1.8e-3 rad^2, above the paper's 5e-4 (the paper's two figures agree with each
-  other only for kp ~ 1 /s). The scenario reports both variances as measured (estimate - truth in the window).
+  rotors). The roll noise is what the estimator makes of it: a complementary filter of gain k integrates
+  white rate noise of standard deviation sg at 200 Hz into an angle error of variance ~ sg^2 dt / (2 k).
+  NOISE_GYRO_RADS = sqrt(0.22) = 0.469 rad/s matches the paper's rate variance; with the mocap tilt gain of 5 /s
+  the angle variance is ~1.1e-4 rad^2, below the paper's 5e-4. The scenario reports both variances as measured
+  (estimate - truth in the window).
 - Random wind (Fig. 6c: "random disturbance bounded by the maximum of 12 N"): a horizontal force uniform in
   the disc of radius 12 N, redrawn every WIND_PERIOD_S = 1 ms (every plant step, as a random source in a
-  fixed-step simulation). The paper gives no spectrum, and the result depends on it strongly: redrawn every 50
-  ms the same bound gives mean errors of ~0.3 m for every controller (the force's low-frequency content grows
-  with the period).
+  fixed-step simulation). The paper gives no spectrum, and the result depends on it strongly. Sweep of the
+  redraw period (seeds 1-2, h = 0, mean error finite-time / PID, ratio): 1 ms 0.037 / 0.050 m, 1.35; 5 ms
+  0.061 / 0.105 m, 1.70; 20 ms 0.158 / 0.213 m, 1.34; 50 ms 0.303 / 0.354 m, 1.17 (a held force of period T has
+  its power below ~1/T, where the loops cannot reject it). 1 ms is kept: it is the only period whose finite-time
+  error is the paper's 0.04 m; no period gives the paper's ratio of 2.75.
 - Gust (Fig. 9): GUST_MPS along x for GUST_DURATION_S, through the plant's drag (sigma_i = K_i wind_i of (2));
   the error is averaged from the onset to GUST_AFTER_S after the gust.
 - 2 Hz roll tracking (Fig. 8): a SINE_AMPLITUDE_DEG sinusoid; the phase delay is the lag of the true roll
   behind the commanded roll (cross-correlation), after the first SINE_SKIP_S.
-- Circle (Fig. 10): CIRCLE_TURNS turns; the setpoint starts at full speed, so the first turn is an entry
-  transient: `mean_error_m` is over the later turns, `mean_error_all_turns_m` over all.
+- Circle (Fig. 10): CIRCLE_TURNS turns at full speed, spun up and down at the missions' SHAPE_ACCEL_MPS2
+  (flightstack/setpoints/missions.py); `mean_error_m` is over turns 2 and 3 (the first is the entry transient),
+  `mean_error_all_turns_m` over the whole phase, spin-up and spin-down included.
 
 Where this SITL departs from the paper's figures, and why (measured, see the rows):
 
@@ -64,10 +68,12 @@ Where this SITL departs from the paper's figures, and why (measured, see the row
   Table 2 passes it with a larger gain: the eps_dot coefficient of (25) is a + d + a K_D = 17.2 against K_P1
   K_D + K_P2 = 9.5 for the PID of (24), and K_D s_dot adds the filtered derivative of the noise. Even with K_D
   = 0 the finite-time RMS is ~1.7x the PID's, so the ordering of Fig. 6b is not reproduced.
-- Fig. 7a (F-time settling +16 % with the high CoM). After the step the finite-time loop's roll rests ~0.5-0.7
-  deg off level for seconds (its integral c = 0.5 is slow against the h_y torque and the CoM torque acting on
-  the estimator's transient error), at the edge of the 0.6 deg band: the settling time jumps from ~0.9 s to ~3
-  s with small changes of the estimator (estimator.kp = 0.3 gives +12 %).
+- Fig. 7a (F-time settling +16 % with the high CoM) is reproduced on the true roll (+11 %); the PID's growth is
+  larger than the paper's (+370 % against +147 %) with the same overshoot (7.4 % against 7.9 %). Measured (seed 1,
+  true roll after the takeover): -0.61 deg at 1.0 s, +1.95 at 1.5 s, +2.11 at 2.0 s, +1.24 at 3.0 s, +0.60 at 4.0
+  s; with h = 0: -0.28 at 1.0 s, -0.13 at 2.0 s. The overshoot returns with a ~2 s time constant (the integral
+  built against the CoM torque during the recovery unwinds), and the 2 % band (0.6 deg) waits for that tail; a 5 %
+  band would put the settling near 2.5 s. The paper does not say how its 1.93 s was measured.
 """
 
 from __future__ import annotations
