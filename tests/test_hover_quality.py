@@ -24,13 +24,21 @@ from sim.sitl import Recorder, Sitl
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def fly(mission: str, seed: int = 1) -> dict[str, np.ndarray]:
-    sitl = Sitl(load_config([ROOT / "config" / "quad.yaml"]), builtin_mission(mission), seed=seed, lockstep=True,
-                mocap_port=0)
+def fly(mission: str, seed: int = 1, cfg=None) -> dict[str, np.ndarray]:
+    cfg = cfg if cfg is not None else load_config([ROOT / "config" / "quad.yaml"])
+    sitl = Sitl(cfg, builtin_mission(mission), seed=seed, lockstep=True, mocap_port=0)
     sitl.recorder = Recorder(max_rows=None)
     summary = sitl.run(timeout_s=120.0)
     assert not summary["failsafes"], summary["failsafes"]
     return sitl.recorder.arrays()
+
+
+def hold_std_deg(a: dict[str, np.ndarray]) -> tuple[float, float]:
+    """True roll and pitch std [deg] over 6 s of the hold, from 3 s after the vehicle first reached 0.95 m."""
+    t, z = a["att_t"], a["att_z"]
+    t0 = t[np.flatnonzero(z > 0.95)[0]] + 3.0
+    w = (t >= t0) & (t < t0 + 6.0)
+    return float(np.degrees(a["att_roll"][w]).std()), float(np.degrees(a["att_pitch"][w]).std())
 
 
 def test_windless_hover_with_the_high_com_is_steady_and_quiet() -> None:
@@ -38,12 +46,9 @@ def test_windless_hover_with_the_high_com_is_steady_and_quiet() -> None:
     1 m THEN over 6 s of the hold the true roll and pitch std are <= 0.2 deg (0.61 / 1.09 deg before the reach
     band), and U1 never dips below 0.8 g while airborne (3.8 m/s^2 at the take-off -> hold switch before)."""
     a = fly("hover")
-    t, z = a["att_t"], a["att_z"]
-    t0 = t[np.flatnonzero(z > 0.95)[0]] + 3.0
-    w = (t >= t0) & (t < t0 + 6.0)
-    roll_std, pitch_std = np.degrees(a["att_roll"][w]).std(), np.degrees(a["att_pitch"][w]).std()
+    roll_std, pitch_std = hold_std_deg(a)
     assert roll_std <= 0.2 and pitch_std <= 0.2, (roll_std, pitch_std)
-    air = (a["att_armed"] > 0.5) & (z > 0.1)
+    air = (a["att_armed"] > 0.5) & (a["att_z"] > 0.1)
     assert a["att_u1"][air].min() >= 0.8 * 9.81
 
 
@@ -124,11 +129,5 @@ def test_every_pairing_the_check_accepts_hovers(att: str, pos: str, com: bool) -
     cfg = dataclasses.replace(cfg, control=dataclasses.replace(
         c, attitude=dataclasses.replace(c.attitude, controller=att),
         position=dataclasses.replace(c.position, controller=pos)))
-    sitl = Sitl(cfg, builtin_mission("hover"), seed=1, lockstep=True, mocap_port=0)
-    sitl.recorder = Recorder(max_rows=None)
-    sitl.run(timeout_s=60.0)
-    a = sitl.recorder.arrays()
-    t, z = a["att_t"], a["att_z"]
-    t0 = t[np.flatnonzero(z > 0.95)[0]] + 3.0
-    w = (t >= t0) & (t < t0 + 6.0)
-    assert np.degrees(a["att_roll"][w]).std() <= 0.2 and np.degrees(a["att_pitch"][w]).std() <= 0.2
+    roll_std, pitch_std = hold_std_deg(fly("hover", cfg=cfg))
+    assert roll_std <= 0.2 and pitch_std <= 0.2, (att, pos, com, roll_std, pitch_std)
