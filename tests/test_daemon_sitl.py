@@ -67,7 +67,7 @@ def test_signal_in_flight_disarms_and_the_summary_shows_the_fall(tmp_path, sig):
         line = proc.stderr.readline()
         armed = "armed" in line and "disarmed" not in line
     assert armed
-    time.sleep(3.0)  # the take-off ramp (1 m at 0.5 m/s) is over: hovering at 1 m
+    time.sleep(4.5)  # the take-off ramp (1 m at 0.5 m/s, 3 s with its acceleration ramps) is over: hovering at 1 m
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 1, (out, err)
