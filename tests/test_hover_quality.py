@@ -80,6 +80,13 @@ def test_ramp_is_smooth_and_lands_on_the_target(distance: float) -> None:
     assert np.abs(np.diff(r[:, 2])).max() < 0.01  # no step of acceleration
 
 
+def test_ramp_over_no_distance_stays_put() -> None:
+    """GIVEN a move of length 0 (a goto or a return to where the vehicle already is) THEN it stays at rest and
+    takes no time (a triangle of zero height once divided by zero inside the attitude tick's setpoint)."""
+    assert trapezoid(0.0, 0.4, 0.5, 1.0) == (0.0, 0.0, 0.0)
+    assert trapezoid_duration(0.0, 0.4, 0.5) == 0.0
+
+
 def test_reach_band_caps_the_slope_of_the_reaching_law_and_keeps_it_outside() -> None:
     """GIVEN the position finite-time gains with and without a reach band WHEN s is tiny THEN the banded law's
     output per unit s is finite (d (3 - e)/2 B_s^(e-1)) where the pure power's grows without bound; and outside the

@@ -61,7 +61,7 @@ def trapezoid(distance: float, speed: float, accel: float, t: float) -> tuple[fl
     The velocity ramps take speed / accel each, as a trapezoid of acceleration `accel` would, but the acceleration
     is a raised cosine, accel (1 - cos(2 pi t / T)), so it is continuous: the position loop turns the acceleration
     feed-forward into tilt (atan(a / g)), and a step of 1 m/s^2 was a 5.8 deg step of the attitude setpoint."""
-    if t <= 0.0:
+    if t <= 0.0 or not distance > 0.0:  # not started, or nowhere to go (a goto to where the vehicle is)
         return (0.0, 0.0, 0.0)
     t_acc = speed / accel
     if distance < speed * t_acc:  # triangle: the top speed is never reached
