@@ -51,6 +51,8 @@ def test_signed_mocap_flies_and_forged_unsigned_poses_are_refused(tmp_path):
     forger.sock.close()
     assert s["ok"], s
     assert forger.sent > 100
-    assert s["mocap"]["unsigned"] == forger.sent
-    assert s["mocap"]["accepted"] == sitl.world.emitter.datagrams_sent
+    # every forged pose the stack read was refused as unsigned; the forger's step runs after the world's, so its
+    # last pose can be sent after the stack's last read (it then reaches nobody): all of them, or all but that one
+    assert forger.sent - 1 <= s["mocap"]["unsigned"] <= forger.sent
+    assert s["mocap"]["accepted"] == sitl.world.emitter.datagrams_sent  # and none of them was accepted
     assert s["tracking_error"]["hold"]["mean_m"] < 0.05
