@@ -26,7 +26,7 @@ class Report(Protocol):
 def check_semantics(cfg: Config, report: Report) -> None:
     """Every rule between keys (each function below is one part of the configuration)."""
     for check in (_check_outputs, _check_pwm_rate, _check_vehicle, _check_motors, _check_lift, _check_loops,
-                  _check_bands, _check_thrust_range, _check_buses, _check_mocap, _check_geofence, _check_safety,
+                  _check_pairing, _check_bands, _check_thrust_range, _check_buses, _check_mocap, _check_geofence, _check_safety,
                   _check_mavlink):
         check(cfg, report)
 
@@ -128,6 +128,28 @@ def _check_loops(cfg: Config, report: Report) -> None:
         if cutoff > rate / 2.0:
             report(key, f"<= half of {rate_key} ({rate / 2.0:g} Hz, the Nyquist rate of the loop it runs in)",
                    f"{cutoff:g} Hz", involves=(rate_key,))
+
+
+#: (attitude kind, position kind) pairs that do not hold a hover, with what was measured: windless lockstep SITL
+#: hover at 1 m, seed 1, Table 2 gains, true roll std over 6 s of the hold (high CoM / h = 0). Every other pairing
+#: holds it within 0.13 deg on both vehicles. The P-PID attitude loop of Table 2 is the slowest inner loop (its
+#: 2 Hz amplitude ratio is 0.79 against the finite-time's 0.85) and the finite-time and adaptive position loops
+#: are the stiffest outer loops near zero error: the cascade oscillates at ~0.6 Hz.
+UNFLYABLE_PAIRS = {
+    ("pid", "ftsmc"): "a windless hover oscillates at ~0.6 Hz (true roll std 14.5 deg with the high CoM, 3.4 deg "
+                      "with h = 0)",
+    ("pid", "asmc"): "a windless hover with the high CoM oscillates (true roll std 1.7 deg)",
+}
+
+
+def _check_pairing(cfg: Config, report: Report) -> None:
+    """The attitude controller and the position controller make a cascade that holds a hover."""
+    att, pos = cfg.control.attitude.controller, cfg.control.position.controller
+    why = UNFLYABLE_PAIRS.get((att, pos))
+    if why is not None:
+        report("control.attitude.controller", f"a controller that holds a hover under control.position.controller "
+               f"{pos} (ftsmc or asmc; or pid in both loops): with {att} {why}", att,
+               involves=("control.position.controller",))
 
 
 def _check_bands(cfg: Config, report: Report) -> None:
@@ -328,7 +350,6 @@ def _runtime_builds(cfg: Config) -> tuple[tuple[str, str, Any], ...]:
     from drivers.mpu9250 import Mpu9250
     from drivers.pca9685 import Pca9685
     from flightstack.control.filters import FilteredDerivative
-    from flightstack.estimate.attitude import MahonyEstimator
     from flightstack.estimate.velocity import VelocityObserver
     from flightstack.config import build as rt
     from flightstack.io.mocap import MocapReceiver
@@ -339,8 +360,7 @@ def _runtime_builds(cfg: Config) -> tuple[tuple[str, str, Any], ...]:
         ("output", "the thrust curve", lambda: rt.build_thrust_curve(cfg)),
         ("control.attitude", "the attitude controller", lambda: rt.build_attitude_controller(cfg)),
         ("control.position", "the position controller", lambda: rt.build_position_controller(cfg)),
-        ("estimator", "the attitude estimator", lambda: MahonyEstimator(
-            kp=e.kp, ki=e.ki, accel_gate_frac=e.accel_gate_frac, mocap_yaw_gain=e.mocap_yaw_gain, gravity_mps2=g)),
+        ("estimator", "the attitude estimator", lambda: rt.build_ahrs(cfg)),
         ("estimator", "the velocity observer", lambda: (
             VelocityObserver(e.velocity_bandwidth_hz, g, gate_m=cfg.safety.mocap_innovation_m),
             FilteredDerivative(e.mocap_accel_cutoff_hz))),

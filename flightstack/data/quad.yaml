@@ -74,9 +74,15 @@ control:
     ftsmc:                         # Table 2, F-time
       # band B of (4a) in m (not in the paper, ASSUMPTION; a wider band slows the approach: on the decoupled
       # model B = 0.05 m settles a 0.5 m step in 3.25 s, B = 0.2 m in 3.6 s as in Table 3).
-      x: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
-      y: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
-      z: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05}
+      # reach_band B_s of the reaching law in m/s (not in the paper, ASSUMPTION): |s|^0.7 has an infinite slope at
+      # s = 0, which behind the inner loop's lag kept a windless hover shaking at 1.2 Hz (true roll std 0.61 deg,
+      # pitch 1.09 deg, seed 1, high CoM). Sweep (hover roll / pitch std deg, motor pulse std us): B_s = 0: 0.61 /
+      # 1.09, 21.1; 0.02: 0.39 / 0.91, 19.7; 0.05: 0.19 / 0.11, 16.0; 0.1: 0.12 / 0.08, 14.9; 0.2: 0.08 / 0.07,
+      # 14.0; 0.5: 0.06 / 0.06, 13.1; beta = 1 (linear law): 0.05 / 0.05, 12.3. 0.1 is shipped: the step, wind,
+      # gust and circle figures are within 3 % of B_s = 0's (README, "Reproducing the paper").
+      x: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05, reach_band: 0.1}
+      y: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05, reach_band: 0.1}
+      z: {kp1: 0.8, alpha: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4, beta: 0.7, band: 0.05, reach_band: 0.1}
     pid:                           # Table 2, PID
       x: {kp1: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4}
       y: {kp1: 0.8, kp2: 4.0, ki: 0.1, kd: 0.4}
@@ -87,11 +93,17 @@ control:
       z: {lam: 1.2, eta: 2.5, k0: 0.05, gamma: 0.1, phi: 0.3}
 
 estimator:
-  kp: 0.3                          # Mahony proportional gain (1/s) ASSUMPTION: 1.0 lets the lag of the
-                                   # mocap acceleration correction pull the estimate (Fig. 7a needs < 0.5 deg)
-  ki: 0.05                         # gyro-bias integral gain ASSUMPTION
+  # While a trusted pose is fresh the whole mocap attitude corrects the gyro (as PX4's external-vision attitude
+  # fusion): tilt at mocap_tilt_gain, heading at mocap_yaw_gain, the pose carried forward over mocap_latency_s
+  # with the gyro history. Without mocap the accelerometer corrects the tilt at kp, weighted down as | |a| - g |
+  # approaches the gate and as the body rate exceeds accel_rate_ref_rads (flightstack/estimate/attitude.py).
+  kp: 1.0                          # accelerometer gain at rest (1/s) ASSUMPTION (IMU-only sweep: tests/test_estimator_stream.py)
+  ki: 0.2                          # gyro-bias integral gain (1/s^2): bias pole ki/kp = 0.2 /s ASSUMPTION (sweep: same test)
   accel_gate_frac: 0.15            # use the accelerometer only while | |a| - g | <= 15 % of g
-  mocap_yaw_gain: 0.5              # yaw correction towards the mocap heading (1/s)
+  accel_rate_ref_rads: 3.0         # its weight is halved at this body rate ASSUMPTION
+  mocap_tilt_gain: 5.0             # tilt correction towards the mocap attitude (1/s) ASSUMPTION
+  mocap_yaw_gain: 0.5              # heading correction towards the mocap attitude (1/s)
+  mocap_latency_s: 0.004           # capture to arrival of a pose (PX4's EKF2_EV_DELAY); measure it on the rig
   # A multirotor's accelerometer reads thrust, not gravity: in a turn it points away from "down". While poses
   # are fresh, the linear acceleration (derivative of the mocap velocity, low-passed here) is removed from the
   # accelerometer before the tilt correction.

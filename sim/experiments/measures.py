@@ -84,13 +84,15 @@ def measure_roll_step(res: CaseResult, run: Flown) -> None:
     if tt.size < 2 or tt[-1] - t_step < ROLL_AFTER_S - 0.1:
         raise ValueError("flight ended before the end of the roll step")
     m = res.metrics
-    # On the estimated roll: what the controller regulates and what the paper's IMU-based plots show; the true
-    # roll differs from it by the estimator's transient error (see the package docstring).
-    m["settling_s"] = settling_time(tt, est, 0.0, SETTLE_BAND)
-    m["overshoot_pct"] = overshoot_pct(tt, est, 0.0)
-    m["settling_truth_s"] = settling_time(tt, roll, 0.0, SETTLE_BAND)
-    m["overshoot_truth_pct"] = overshoot_pct(tt, roll, 0.0)
+    # On the true roll (the world's); the same on the estimated roll (what the controller regulates) beside it.
+    m["settling_s"] = settling_time(tt, roll, 0.0, SETTLE_BAND)
+    m["overshoot_pct"] = overshoot_pct(tt, roll, 0.0)
+    m["settling_est_s"] = settling_time(tt, est, 0.0, SETTLE_BAND)
+    m["overshoot_est_pct"] = overshoot_pct(tt, est, 0.0)
     m["initial_roll_deg"] = math.degrees(float(roll[0]))
+    # the estimator's tilt error (roll and pitch, estimate - truth) over the recovery, at its worst sample
+    pitch_err = arr["att_est_pitch"][w] - arr["att_pitch"][w]
+    m["est_tilt_error_max_deg"] = math.degrees(float(np.max(np.hypot(est - roll, pitch_err))))
     ixx = cfg.vehicle.inertia_kgm2[0]
     tail = w & (t >= t[w][-1] - 1.5)
     m["u2_rms_tail_nm"] = ixx * rms(arr["att_u2"][tail] - arr["att_u2"][tail].mean())
@@ -192,8 +194,12 @@ def measure_circle(res: CaseResult, run: Flown) -> None:
     arr = run.arr
     phase = phase_of(run.mission, Circle)
     t = arr["pos_t"]
+    # The setpoint spins up to full speed and down again at the missions' SHAPE_ACCEL_MPS2 (r w / a = 1.04 s each);
+    # the turns at full speed are CIRCLE_TURNS / CIRCLE_HZ long. "All turns": the whole phase, spin-up and
+    # spin-down included; the steady figure skips the first turn (the entry transient) and ends when the
+    # spin-down begins.
     t_end = phase.t0 + CIRCLE_TURNS / CIRCLE_HZ
-    w = window(t, phase.t0, t_end)
+    w = window(t, phase.t0, phase.t0 + phase.duration_s)
     steady = window(t, phase.t0 + CIRCLE_SKIP_TURNS / CIRCLE_HZ, t_end)
     if steady.sum() < 100:
         raise ValueError("flight ended before the circle")
