@@ -39,8 +39,9 @@ base: {ROOT / 'config' / 'quad.yaml'}
 mission: {MISSION}
 faults: ["wind-gust@1.5:1:3"]
 sweep:
-  grid:
-    control.attitude.controller: [ftsmc, pid]
+  list:   # both loops on one kind: PID attitude under the finite-time position loop does not hover (check-config)
+    - {{control.attitude.controller: ftsmc, control.position.controller: ftsmc}}
+    - {{control.attitude.controller: pid, control.position.controller: pid}}
   random: {{n: 1, seed: 3, axes: {{sim.mocap.latency_s: {{uniform: [0.0, 0.01]}}, faults.0.arg: {{choice: [2, 4]}}}}}}
 seeds: {seeds}
 {extra}""")
@@ -307,11 +308,13 @@ def test_the_shipped_campaign_is_valid_and_expands_as_documented():
 
 
 def test_run_ids_depend_on_parameters_and_seed_only(tmp_path):
-    """GIVEN the same campaign written twice, once with its grid values in another order WHEN expanded THEN every
+    """GIVEN the same campaign written twice, once with its points in another order WHEN expanded THEN every
     run keeps its id (the store recognises it), and a random sample is the same on every expansion."""
     a = load_campaign(write_campaign(tmp_path))
     (tmp_path / "b").mkdir()
-    text = write_campaign(tmp_path / "b").read_text().replace("[ftsmc, pid]", "[pid, ftsmc]")
+    ftsmc = "    - {control.attitude.controller: ftsmc, control.position.controller: ftsmc}\n"
+    pid = "    - {control.attitude.controller: pid, control.position.controller: pid}\n"
+    text = write_campaign(tmp_path / "b").read_text().replace(ftsmc + pid, pid + ftsmc)
     (tmp_path / "b" / "tiny.yaml").write_text(text)
     b = load_campaign(tmp_path / "b" / "tiny.yaml")
     assert {r.run_id: r for r in expand(a)} == {r.run_id: r for r in expand(b)}

@@ -96,13 +96,24 @@ def _flight(latency_s: float, mission: str = "roll-sine", seed: int = 1, **overr
 def test_sitl_latency_measured_within_2_ms(latency_s):
     """The roll-sine mission (a 10 deg, 2 Hz roll for 5 s) with the emulated mocap's latency at 5, 20, 50 ms:
     the delay measured against the gyro in flight is within 2 ms of it (the residual is the emulated gyro's own
-    low-pass delay, ~1 ms: the estimate is the delay behind the gyro)."""
-    sitl, s = _flight(latency_s)
+    low-pass delay, ~1 ms: the estimate is the delay behind the gyro). The attitude fusion is told the latency
+    (estimator.mocap_latency_s), as a lab sets it from this measurement: with the shipped 4 ms against a real 50 ms
+    the estimate lags the 2 Hz roll by ~1.3 deg RMS and the estimator-divergence failsafe lands the vehicle."""
+    sitl, s = _flight(latency_s, estimator={"mocap_latency_s": latency_s})
     assert s["ok"], s
     ml = s["mocap_latency"]
     assert ml["estimates"] >= 3
     assert ml["ms"] == pytest.approx(latency_s * 1e3, abs=2.0)
     assert sitl.stack.snapshot.position.mocap_latency_s == pytest.approx(latency_s, abs=0.002)
+
+
+def test_a_fusion_told_the_wrong_latency_is_caught_by_the_divergence_check():
+    """GIVEN a real 50 ms mocap latency and the shipped estimator.mocap_latency_s (4 ms) in a 2 Hz roll sine THEN
+    the estimate and the mocap attitude disagree and ESTIMATOR_DIVERGED lands the vehicle; the measured delay
+    (what the lab should configure) is still right."""
+    _, s = _flight(0.05)
+    assert [f["failsafe"] for f in s["failsafes"]] == ["ESTIMATOR_DIVERGED"] and not s["crashed"]
+    assert s["mocap_latency"]["ms"] == pytest.approx(50.0, abs=2.0)
 
 
 def test_prearm_refuses_a_measured_latency_above_the_limit():

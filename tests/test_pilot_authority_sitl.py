@@ -84,17 +84,17 @@ def _soft(s: dict) -> None:
 
 def test_land_mid_mission_preempts_at_once_and_ends_the_flight_cleanly():
     f = DemoFlight()
-    f.gcs.at(9.0, lambda g, t: g.command(M.MAV_CMD_NAV_LAND))  # in the demo's first goto, 1 m up
+    f.gcs.at(10.0, lambda g, t: g.command(M.MAV_CMD_NAV_LAND))  # in the demo's first goto (9.3-11.4 s), 1 m up
     s = f.run()
     assert [r for t, c, r in f.gcs.acks if c == M.MAV_CMD_NAV_LAND] == [ACCEPTED]
-    before = f.rows(8.9, 9.0)[-1]
+    before = f.rows(9.9, 10.0)[-1]
     assert before[7] == "goto" and before[3] > 0.9
-    # within two position ticks the setpoint stops climbing along the goto and goes down
-    after = f.rows(9.0, 9.5)
+    # within two position ticks the setpoint leaves the goto and goes down (shaped: 0.5 m/s² up to the land speed)
+    after = f.rows(10.0, 11.0)
     assert after[2][7] == "land" and after[-1][6] < before[6] - 0.1
     assert f.gcs.text_containing("ground station took over from mission 'demo'")
     _soft(s)
-    assert s["touchdowns"][0]["t_s"] < 13.0  # landed from 1 m at 0.4 m/s, not after the 30 s mission
+    assert s["touchdowns"][0]["t_s"] < 14.0  # landed from 1 m at 0.4 m/s, not after the 30 s mission
     assert s["stop"]["reason"] == "landed by the ground station" and s["pilot_landed"] and s["ok"]
     assert exit_code(s) == 0 and "LANDED BY GROUND STATION" in format_summary(s)
     assert "circle" not in [name for name, _ in s["phases"]]

@@ -405,7 +405,12 @@ def _check_values(camp: Campaign, pr: _Problems) -> None:
         pr.lines += [f"{pr.file}: set: {line}" for line in bad]
         return
     trials: list[tuple[str, str, Any]] = [(f"sweep.grid.{k}", k, v) for k, vs in camp.grid for v in vs]
-    trials += [(f"sweep.list.{i}.{k}", k, v) for i, pt in enumerate(camp.points) for k, v in pt.items()]
+    points: list[tuple[str, dict[str, Any]]] = []  # a list point's configuration keys load together
+    for i, pt in enumerate(camp.points):
+        trials += [(f"sweep.list.{i}.{k}", k, v) for k, v in pt.items() if k.startswith("faults.")]
+        config_keys = {k: v for k, v in pt.items() if not k.startswith("faults.")}
+        if config_keys:
+            points.append((f"sweep.list.{i}", config_keys))
     for a in camp.random_axes:
         values = a.args if a.kind == "choice" else a.args[:1] if a.kind == "normal" else a.args
         trials += [(f"sweep.random.axes.{a.key}", a.key, v) for v in values]
@@ -422,16 +427,24 @@ def _check_values(camp: Campaign, pr: _Problems) -> None:
             except FaultSpecError as exc:
                 pr.add(where, str(exc).replace("--fault ", "", 1), value)
             continue
-        try:
-            doc = apply_params(fixed_doc, {key: value})
-        except KeyError as exc:
-            if where not in checked:
-                checked.add(where)
-                pr.add(where, "a key of the configuration", f"no key {exc.args[0]}")
-            continue
-        bad = _load_problems(doc)
-        if bad:
-            pr.lines += [f"{pr.file}: {where} = {describe(value)}: {line}" for line in bad]
+        _check_params(fixed_doc, where, {key: value}, describe(value), checked, pr)
+    for where, params in points:
+        _check_params(fixed_doc, where, params, describe(params), checked, pr)
+
+
+def _check_params(fixed_doc: dict[str, Any], where: str, params: dict[str, Any], shown: str, checked: set[str],
+                  pr: _Problems) -> None:
+    """`params` on top of the fixed overrides load (a key that does not exist is said once per place)."""
+    try:
+        doc = apply_params(fixed_doc, params)
+    except KeyError as exc:
+        if where not in checked:
+            checked.add(where)
+            pr.add(where, "a key of the configuration", f"no key {exc.args[0]}")
+        return
+    bad = _load_problems(doc)
+    if bad:
+        pr.lines += [f"{pr.file}: {where} = {shown}: {line}" for line in bad]
 
 
 def _load_problems(doc: dict[str, Any]) -> list[str]:
