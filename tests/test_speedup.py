@@ -8,7 +8,6 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 import pytest
 
@@ -18,6 +17,7 @@ from flightstack.mavlink.endpoint import attach_endpoint
 from flightstack.setpoints.ground_station import GcsMission
 from sim.sitl import Sitl
 from sim.world.lockstep import SimClock
+from sim.world.world import World
 
 ROOT = Path(__file__).resolve().parents[1]
 QUAD = ROOT / "config" / "quad.yaml"
@@ -25,8 +25,9 @@ QUAD = ROOT / "config" / "quad.yaml"
 
 @pytest.mark.parametrize("n", [1.0, 5.0])
 def test_the_simulated_clock_runs_n_times_the_wall_clock(n):
-    world = SimpleNamespace(t_ns=2_300_000_000)
-    clock = SimClock(world, realtime=True, speedup=n)  # type: ignore[arg-type]
+    world = World(load_config(QUAD), 1)  # a real one: the compiled clock takes nothing else
+    world.t_ns = 2_300_000_000
+    clock = SimClock(world, realtime=True, speedup=n)
     t0, w0 = clock.now_ns(), time.monotonic_ns()
     assert abs(t0 - world.t_ns) < 50_000_000  # the first reading starts at the world's time
     time.sleep(0.2)
@@ -37,7 +38,7 @@ def test_the_simulated_clock_runs_n_times_the_wall_clock(n):
 @pytest.mark.parametrize("n, realtime", [(0.5, True), (21.0, True), (2.0, False)])
 def test_a_speedup_outside_1_to_20_or_in_lockstep_is_refused(n, realtime):
     with pytest.raises(ValueError, match="speedup"):
-        SimClock(SimpleNamespace(t_ns=0), realtime=realtime, speedup=n)  # type: ignore[arg-type]
+        SimClock(World(load_config(QUAD), 1), realtime=realtime, speedup=n)
 
 
 def test_client_facing_timings_are_scaled_to_wall_time():

@@ -21,8 +21,12 @@ TUNED = "control:\n  attitude:\n    ftsmc:\n      roll:\n        kp1: 6.946\n"
 
 def _run(args: list[str], state: Path) -> subprocess.CompletedProcess:
     env = dict(os.environ, XDG_STATE_HOME=str(state))
+    # Not from inside the state folder: its flightstack/ subfolder would shadow the package for `python -m`
+    # (a namespace package wins over an editable install's import hook).
+    cwd = state.parent / "cwd"
+    cwd.mkdir(exist_ok=True)
     return subprocess.run([sys.executable, "-m", "flightstack", *args], capture_output=True, text=True, timeout=120,
-                          env=env, cwd=state)
+                          env=env, cwd=cwd)
 
 
 @pytest.fixture

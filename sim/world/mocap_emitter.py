@@ -30,6 +30,12 @@ from flightstack.io.mocap_format import (
 )
 from flightstack.rotation import quat_mul, quat_normalize
 
+try:  # the compiled world: let the NatNet emitter (plain Python, sim/world/natnet_emitter.py) subclass this one
+    from mypy_extensions import mypyc_attr
+except ImportError:  # the pure-Python world without mypy installed: the decorator does nothing
+    def mypyc_attr(*_args: object, **_kwargs: object):  # type: ignore[no-redef]
+        return lambda cls: cls
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 TruthFn = Callable[[], tuple[Vec3, Quat]]
@@ -46,6 +52,7 @@ def _rotvec_to_quat(rx: float, ry: float, rz: float) -> Quat:
     return (math.cos(0.5 * angle), rx * s, ry * s, rz * s)
 
 
+@mypyc_attr(allow_interpreted_subclasses=True)
 class MocapEmitter:
     """Emulated mocap system + MAVLink bridge sending poses to `target` over UDP.
 
