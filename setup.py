@@ -33,7 +33,7 @@ class OptionalBuildExt(build_ext):
     def run(self) -> None:
         try:
             super().run()
-        except Exception as exc:  # noqa: BLE001 - any build failure means: install the pure-Python world
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - any build failure: the pure-Python world
             print(f"warning: compiled SITL world not built ({exc}); the pure-Python world is used", file=sys.stderr)
 
 
@@ -51,7 +51,7 @@ def _extensions() -> list:
         return mypycify(["--ignore-missing-imports", "--follow-imports=silent",
                          *(f"sim/world/{m}.py" for m in COMPILED)], opt_level="3",
                         group_name="flightstack_sim_world")  # -> sim.world.GROUP
-    except Exception as exc:  # noqa: BLE001 - a type error mypyc refuses: install the pure-Python world
+    except (Exception, SystemExit) as exc:  # noqa: BLE001 - mypyc refuses (a type error exits): pure-Python world
         print(f"warning: compiled SITL world not built ({exc}); the pure-Python world is used", file=sys.stderr)
         return []
 

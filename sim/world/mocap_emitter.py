@@ -33,7 +33,7 @@ from flightstack.rotation import quat_mul, quat_normalize
 try:  # the compiled world: let the NatNet emitter (plain Python, sim/world/natnet_emitter.py) subclass this one
     from mypy_extensions import mypyc_attr
 except ImportError:  # the pure-Python world without mypy installed: the decorator does nothing
-    def mypyc_attr(*_args: object, **_kwargs: object):  # type: ignore[no-redef]
+    def mypyc_attr(*_args: object, **_kwargs: object):  # type: ignore[misc, no-redef]
         return lambda cls: cls
 
 Vec3 = tuple[float, float, float]
