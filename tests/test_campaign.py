@@ -413,3 +413,16 @@ def test_log_true_writes_each_flights_log_under_its_run_id(tmp_path):
     (header,) = (out / "logs" / run_id).glob("*.json")
     log = load_log(str(header)[: -len(".json")])
     assert log["attitude"].size > 500
+
+
+def test_swept_keys_are_named_by_their_shortest_distinct_suffix():
+    """GIVEN swept keys whose last parts collide (both loops' controller) THEN the table, the worst-seed labels and
+    the plots name them by the shortest suffix no other key ends with; the others by their last part."""
+    from sim.campaign.aggregate import short_names
+
+    keys = ["control.attitude.controller", "control.position.controller", "sim.plant.com_roll_z",
+            "vehicle.motors.0.position_m.0"]
+    assert short_names(keys) == {"control.attitude.controller": "attitude.controller",
+                                 "control.position.controller": "position.controller",
+                                 "sim.plant.com_roll_z": "com_roll_z", "vehicle.motors.0.position_m.0": "position_m.0"}
+    assert short_names(["a.x", "b.a.x"]) == {"a.x": "a.x", "b.a.x": "b.a.x"}

@@ -113,11 +113,30 @@ def _fmt(x: Any) -> str:
     return str(x)
 
 
+def short_names(keys: Any) -> dict[str, str]:
+    """Each dotted key's shortest dotted suffix that no other key ends with: `com_roll_z` for sim.plant.com_roll_z,
+    but `attitude.controller` and `position.controller` when both loops' controller keys are swept (a list index
+    keeps its list: `position_m.0`)."""
+    keys = list(dict.fromkeys(keys))
+    out = {}
+    for k in keys:
+        parts = k.split(".")
+        for n in range(1, len(parts) + 1):
+            tail = ".".join(parts[-n:])
+            if parts[-n].isdigit():  # a list index alone says nothing: name its list too
+                continue
+            if not any(o != k and (o == tail or o.endswith("." + tail)) for o in keys):
+                break
+        out[k] = tail
+    return out
+
+
 def format_table(campaign: Campaign, cells: list[dict[str, Any]], metric_names: tuple[str, ...] = ()) -> str:
     """The per-cell table as text: the swept values, runs, failure rates, and each metric's mean [95 % CI]."""
     keys = list(campaign.swept_keys)
     metric_names = metric_names or (campaign.worst_by,)
-    head = [k.split(".")[-1] for k in keys] + ["runs", "failed", "crash", "failsafe"] + list(metric_names)
+    names = short_names(keys)
+    head = [names[k] for k in keys] + ["runs", "failed", "crash", "failsafe"] + list(metric_names)
     rows = []
     for c in cells:
         row = [_fmt(c["params"].get(k)) for k in keys] + [str(c["runs"])]
@@ -137,8 +156,9 @@ def format_table(campaign: Campaign, cells: list[dict[str, Any]], metric_names: 
 def format_worst(cells: list[dict[str, Any]], worst_by: str) -> str:
     """The worst seeds of every cell, each with its reproducing command."""
     lines = [f"worst seeds by {worst_by} (errors and crashes first):"]
+    names = short_names(k for c in cells for k in c["params"])
     for c in cells:
-        label = ", ".join(f"{k.split('.')[-1]}={_fmt(v)}" for k, v in c["params"].items()) or "(one cell)"
+        label = ", ".join(f"{names[k]}={_fmt(v)}" for k, v in c["params"].items()) or "(one cell)"
         for w in c["worst"]:
             what = (f"error: {w['error']}" if w["error"] else
                     ("crashed, " if w["crashed"] else "") + f"{worst_by} {_fmt(w['value'])}")

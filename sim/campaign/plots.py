@@ -7,6 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from sim.campaign.aggregate import short_names
 from sim.campaign.spec import Campaign
 
 
@@ -26,13 +27,14 @@ def plot_axes(c: Campaign, cells: list[dict[str, Any]], directory: str | Path,
     out = []
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
+    names = short_names(c.swept_keys)
     for key in c.swept_keys:
         values = list(dict.fromkeys(cell["params"].get(key) for cell in cells))
         numeric = _numeric(values)
         pos = {v: (v if numeric else i) for i, v in enumerate(values)}
         series: dict[tuple, list[tuple[Any, dict[str, Any]]]] = {}
         for cell in cells:
-            others = tuple((k.split(".")[-1], cell["params"].get(k)) for k in c.swept_keys if k != key)
+            others = tuple((names[k], cell["params"].get(k)) for k in c.swept_keys if k != key)
             m = cell["metrics"].get(metric)
             if m and m["mean"] is not None:
                 series.setdefault(others, []).append((cell["params"].get(key), m))
