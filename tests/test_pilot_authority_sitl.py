@@ -44,13 +44,7 @@ class DemoFlight:
         self.gcs.attach(self.sitl, self.endpoint)
         self.log: list[tuple] = []
         self.sitl.hooks.append(self._record)
-        self._next_beat = 0.0
-        self.gcs.every_tick(self._beat)
-
-    def _beat(self, g: ScriptedGcs, t: float) -> None:
-        if t >= self._next_beat:
-            self._next_beat = t + 0.5
-            g.heartbeat()
+        self.gcs.heartbeat_every(0.5)
 
     def _record(self, task) -> None:
         st = self.sitl.stack

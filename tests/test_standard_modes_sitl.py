@@ -30,12 +30,9 @@ def _session(mission):
     sitl.hooks.append(ep.on_tick)
     g.attach(sitl, ep)
     g.collect("AVAILABLE_MODES", "CURRENT_MODE", "HEARTBEAT")
-    beat = {"next": 0.0}
+    g.heartbeat_every(0.5)
 
     def script(gg: ScriptedGcs, t: float) -> None:
-        if t >= beat["next"]:
-            beat["next"] = t + 0.5
-            gg.heartbeat()
         modes = gg.collected["AVAILABLE_MODES"]
         if modes and modes[-1][1].mode_index < modes[-1][1].number_modes and len(modes) == modes[-1][1].mode_index \
                 and not getattr(gg, "_asked", 0) == modes[-1][1].mode_index + 1:

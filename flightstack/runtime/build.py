@@ -22,6 +22,7 @@ from flightstack.config import Config
 from flightstack.config.build import (build_ahrs, build_allocator,  # noqa: F401 (re-exported)
                                       build_attitude_controller, build_position_controller, build_thrust_curve)
 from flightstack.control.stage import Control
+from flightstack.estimate.latency import PoseLatencyEstimator
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.estimate.stage import StateEstimator
 from flightstack.estimate.velocity import VelocityObserver
@@ -87,7 +88,8 @@ def build_supervisor(cfg: Config, allocator: Allocator, say: Callable[[str], Non
         max_tilt_rad=pa.max_tilt_rad, max_gyro_rads=pa.max_gyro_rads,
         max_estimator_error_rad=pa.max_estimator_error_rad, max_mocap_age_s=pa.max_mocap_age_s,
         min_mocap_rate_hz=pa.min_mocap_rate_hz, max_mocap_tilt_error_rad=pa.max_mocap_tilt_error_rad,
-        max_mocap_yaw_rate_error_rads=pa.max_mocap_yaw_rate_error_rads, max_lateness_p99_us=pa.max_lateness_p99_us)
+        max_mocap_yaw_rate_error_rads=pa.max_mocap_yaw_rate_error_rads, max_lateness_p99_us=pa.max_lateness_p99_us,
+        max_mocap_latency_s=pa.max_mocap_latency_s)
     att, ixx, iyy = cfg.control.attitude, cfg.vehicle.inertia_kgm2[0], cfg.vehicle.inertia_kgm2[1]
     return Supervisor(monitor, authority, descent, prearm, normal_max_tilt_rad=cfg.control.position.max_tilt_rad,
                       degraded_max_tilt_rad=sf.degraded_max_tilt_rad,
@@ -145,4 +147,4 @@ def build_vehicle(cfg: Config, bus: Any, clock: Clock, setpoints: SetpointSource
         sense=ImuSense(), estimate=build_estimator(cfg), supervisor=build_supervisor(cfg, allocator, events),
         control=Control(build_attitude_controller(cfg), build_position_controller(cfg), cfg.vehicle.gravity_mps2),
         actuate=Actuator(allocator, build_thrust_curve(cfg), cfg.output.disarmed_pulse_us, cfg.vehicle.gravity_mps2),
-        setpoints=SetpointSelector(setpoints, cfg.safety.blind_descent_mps))
+        setpoints=SetpointSelector(setpoints, cfg.safety.blind_descent_mps), latency=PoseLatencyEstimator())

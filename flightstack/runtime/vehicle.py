@@ -173,7 +173,7 @@ class Vehicle:
     def __init__(self, cfg: Config, clock: Clock, events: EventLog, auto_arm: bool, *, hardware: Hardware,
                  mocap: MocapReceiver, signing_key: bytes | None, sense: ImuSense, estimate: StateEstimator,
                  supervisor: Supervisor, control: Control, actuate: Actuator, setpoints: SetpointSelector,
-                 latency: PoseLatencyEstimator | None = None):
+                 latency: PoseLatencyEstimator):
         self.cfg = cfg
         self.clock = clock
         self.event = events
@@ -187,8 +187,9 @@ class Vehicle:
         self.actuate = actuate
         self.setpoints = setpoints
         # The mocap pose delay measured against the gyro: fed here, read by the pre-arm check and the snapshot.
-        self.latency = latency if latency is not None else PoseLatencyEstimator()
+        self.latency = latency
         self._latency_seq = -1  # the last pose fed to it
+        self._compensate_delay = cfg.estimator.mocap_delay_compensation
         self.state = FlightState(auto_arm)
         position_task = Task("position", cfg.loops.position_hz, self.position_tick)
         attitude_task = Task("attitude", cfg.loops.attitude_hz, self.attitude_tick)
@@ -347,7 +348,7 @@ class Vehicle:
         fresh = pose is not None and age < cfg.mocap.timeout_s
         recent = self.loops.attitude_task.stats.recent.at(self.clock.now_ns())  # the last 0.5-1 s, not since start
         sf = cfg.safety
-        reasons = self.supervisor.prearm_reasons(
+        return self.supervisor.prearm_reasons(
             imu_ok=self.hw.imu.consecutive_failures == 0 and self.hw.imu.samples > 0,
             gyro_calibrated=self.state.gyro_calibrated, accel=est.last_accel, gyro=est.ahrs.rates_rads,
             est_tilt_rad=tilt_of(est.ahrs.q), mocap_age_s=age, mocap_rate_hz=self.mocap.rate_hz,
@@ -355,12 +356,8 @@ class Vehicle:
             mocap_yaw_rate_rads=est.mocap_yaw_rate_rads if fresh else None,
             lateness_p99_us=recent.quantile(0.99), overruns_recent=recent.overruns,
             inside_geofence=pose is None or all(lo <= v <= hi for v, lo, hi in zip(
-                pose.position_m, sf.geofence_min_m, sf.geofence_max_m)))
-        lat = self.latency.latency_s
-        if lat > sf.prearm.max_mocap_latency_s:  # NaN (not yet measured: no motion so far) compares False
-            reasons.append(f"mocap latency {lat * 1e3:.0f} ms (measured against the gyro) above "
-                           f"safety.prearm.max_mocap_latency_s ({sf.prearm.max_mocap_latency_s * 1e3:.0f} ms)")
-        return reasons
+                pose.position_m, sf.geofence_min_m, sf.geofence_max_m)),
+            mocap_latency_s=self.latency.latency_s)
 
     # ------------------------------------------------------------------------- setpoint sources' view of it
 
@@ -463,7 +460,7 @@ class Vehicle:
             self._latency_seq = pose.seq
             self.latency.add_pose(pose.t_s, pose.q_wxyz)
         self.latency.update(t)  # a few lags of the delay search per tick
-        if self.cfg.estimator.mocap_delay_compensation and self.latency.known:
+        if self._compensate_delay and self.latency.known:
             est.pose_delay_s = self.latency.latency_s
         age = t - pose.t_s if pose is not None else math.inf
         fresh = age < self.cfg.mocap.timeout_s

@@ -579,13 +579,14 @@ class PreArmLimits:
     max_mocap_tilt_error_rad: float = math.radians(5.0)
     max_mocap_yaw_rate_error_rads: float = 0.2
     max_lateness_p99_us: float = 2000.0
+    max_mocap_latency_s: float = 0.1
 
 
 def prearm_failures(lim: PreArmLimits, *, imu_ok: bool, gyro_calibrated: bool, accel: tuple[float, float, float],
                     gyro: tuple[float, float, float], est_tilt_rad: float, mocap_age_s: float,
                     mocap_rate_hz: float, mocap_tilt_rad: float | None, mocap_yaw_rate_rads: float | None,
                     lateness_p99_us: float, overruns_recent: int, failsafe: Failsafe,
-                    inside_geofence: bool) -> list[str]:
+                    inside_geofence: bool, mocap_latency_s: float = math.nan) -> list[str]:
     """Every reason the vehicle must not arm now, in words a pilot reads (empty list: clear to arm)."""
     out = []
     if not imu_ok:
@@ -618,4 +619,7 @@ def prearm_failures(lim: PreArmLimits, *, imu_ok: bool, gyro_calibrated: bool, a
         out.append(f"in failsafe {failsafe.name.lower()}")
     if not inside_geofence:
         out.append("outside the geofence")
+    if mocap_latency_s > lim.max_mocap_latency_s:  # NaN (not yet measured: no motion so far) compares False
+        out.append(f"mocap latency {mocap_latency_s * 1e3:.0f} ms (measured against the gyro) above "
+                   f"safety.prearm.max_mocap_latency_s ({lim.max_mocap_latency_s * 1e3:.0f} ms)")
     return out

@@ -107,6 +107,18 @@ class ScriptedGcs:
     def every_tick(self, script: Script) -> None:
         self.scripts.append(script)
 
+    def heartbeat_every(self, period_s: float = 0.5) -> None:
+        """A heartbeat at the first position tick at or after each `period_s` (2 Hz by default: a ground station's
+        link, as QGroundControl and MAVProxy keep it), from the next tick on, before the scripts added after it."""
+        next_t = [0.0]
+
+        def beat(g: ScriptedGcs, t: float) -> None:
+            if t >= next_t[0]:
+                next_t[0] = t + period_s
+                g.heartbeat()
+
+        self.every_tick(beat)
+
     def at(self, t_s: float, action: Script) -> None:
         """Run `action(gcs, t)` once, at the first position tick at or after t_s (simulated s)."""
         self._actions.append((t_s, action))
