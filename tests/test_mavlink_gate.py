@@ -341,7 +341,7 @@ def _read_only_messages() -> list:
 
 def _state(rig: Rig) -> tuple:
     m, ep = rig.mission, rig.endpoint
-    return (rig.vehicle.armed, m.mode, m.mode_changes, list(m.items), m.mission_current, m._ob_t, m._att_t,
+    return (rig.vehicle.armed, m.mode, m.mode_changes, list(m.items), m.mission_current, m.offboard.target_t, m.offboard.attitude_t,
             m._phase, ep._gcs_seen_s, rig.link.upload, rig.params.value(rig.params.index_of("ATT_R_KP1")),
             dict(rig.link.interval_s), rig.vehicle.supervisor.monitor.state, len(m.messages))
 

@@ -52,7 +52,7 @@ def test_client_facing_timings_are_scaled_to_wall_time():
         assert ep._gcs_link.heartbeat_timeout_s == 5.0 * cfg.mavlink.heartbeat_timeout_s
         assert gcs.time_scale == 5.0
         t = 100.0
-        gcs._ob_t = t
+        gcs.offboard.target_t = t
         assert gcs.offboard_fresh(t + 4.0 * cfg.mavlink.offboard_timeout_s)  # 0.8 of the timeout in wall time
         assert not gcs.offboard_fresh(t + 6.0 * cfg.mavlink.offboard_timeout_s)
         link = ep.links[0]

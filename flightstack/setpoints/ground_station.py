@@ -60,8 +60,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from flightstack.messages import PositionSetpoint, Vec3
+from flightstack.setpoints.fence import Fence
 from flightstack.setpoints.missions import GoTo, Hold, Land, Phase, Takeoff, VehicleView
-from flightstack.rotation import wrap_pi
+from flightstack.setpoints.offboard_follow import Brake, OffboardFollower, OffboardTarget
 
 HOLD, OFFBOARD, TAKEOFF, LAND, MISSION, RTL = "hold", "offboard", "takeoff", "land", "mission", "rtl"
 
@@ -77,52 +78,6 @@ TAKEOFF_ALTITUDE_RANGE_M = (0.1, 20.0)
 MAX_HOLD_S = 3600.0
 #: Setpoints may lie this far below the ground (m): landing and idle press the vehicle down (Land goes to -0.5 m).
 BELOW_GROUND_M = 0.5
-
-
-@dataclass(frozen=True)
-class Fence:
-    """An axis-aligned box in the world frame (NWU, m): min_m <= p <= max_m per axis."""
-
-    min_m: Vec3
-    max_m: Vec3
-
-    def __post_init__(self) -> None:
-        if not all(math.isfinite(v) for v in (*self.min_m, *self.max_m)) or any(
-                lo > hi for lo, hi in zip(self.min_m, self.max_m)):
-            raise ValueError(f"fence: finite min_m <= max_m expected, found {self.min_m}, {self.max_m}")
-
-    @classmethod
-    def from_config(cls, cfg: Any) -> Fence:
-        sf = cfg.safety
-        return cls(tuple(float(v) for v in sf.geofence_min_m), tuple(float(v) for v in sf.geofence_max_m))
-
-    def contains(self, p: Vec3) -> bool:
-        return all(lo <= v <= hi for v, lo, hi in zip(p, self.min_m, self.max_m))
-
-    def outside_axes(self, p: tuple[float | None, float | None, float | None]) -> list[int]:
-        """Axes (0 x, 1 y, 2 z) on which p lies outside; None components are not checked."""
-        return [i for i, v in enumerate(p) if v is not None and not self.min_m[i] <= v <= self.max_m[i]]
-
-    def clamp(self, p: Vec3) -> Vec3:
-        return tuple(min(max(v, lo), hi) for v, lo, hi in zip(p, self.min_m, self.max_m))  # type: ignore[return-value]
-
-    def describe(self, axis: int) -> str:
-        return f"[{self.min_m[axis]:.2f}, {self.max_m[axis]:.2f}] m"
-
-
-@dataclass(frozen=True)
-class OffboardTarget:
-    """One offboard setpoint in the stack's frame (world NWU). None = the axis (or yaw) is not commanded.
-
-    position_m: absolute target per axis (m); velocity_mps: per axis (m/s), feed-forward where a position is
-    given, else integrated into the target; accel_mps2: feed-forward (m/s^2), used once the target is reached;
-    yaw_rad: about z up; yaw_rate_rads: integrated when no yaw is given."""
-
-    position_m: tuple[float | None, float | None, float | None] = (None, None, None)
-    velocity_mps: tuple[float | None, float | None, float | None] = (None, None, None)
-    accel_mps2: Vec3 | None = None
-    yaw_rad: float | None = None
-    yaw_rate_rads: float | None = None
 
 
 #: Mission items that fly: take-off, waypoint (a loiter-time is a waypoint with a hold), land, return, and a delay
@@ -148,49 +103,6 @@ class MissionItem:
     yaw_rad: float | None = None
     altitude_m: float | None = None
     speed_mps: float | None = None
-
-
-class Brake(Phase):
-    """Bring a moving setpoint to rest along its velocity at a constant deceleration `decel_mps2`:
-
-        p(tau) = p0 + u (v0 tau - a tau^2 / 2),  v(tau) = u (v0 - a tau),  acc = -a u   for tau <= v0 / a,
-
-    then at rest at p0 + u v0^2 / (2 a) (u = v0 / |v0|). Position and velocity start equal to the setpoint it
-    takes over (`last`), so entering HOLD in motion makes no jump. A descent is not braked into the ground: z stays
-    at or above min(z0, 0) (the ground, or where a landing setpoint already was)."""
-
-    def __init__(self, decel_mps2: float):
-        super().__init__("brake")
-        self.decel = decel_mps2
-
-    def start(self, t_s, view, last):
-        super().start(t_s, view, last)
-        self.p0 = last.position_m
-        self.yaw = last.yaw_rad
-        v = last.velocity_mps
-        self.speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        self.dir = tuple(c / self.speed for c in v) if self.speed > 1e-9 else (0.0, 0.0, 0.0)
-        self.duration = self.speed / self.decel
-
-    def setpoint(self, t_s, view):
-        tau = min(max(t_s - self.t0, 0.0), self.duration)
-        s = self.speed * tau - 0.5 * self.decel * tau * tau
-        v = self.speed - self.decel * tau
-        u = self.dir
-        p = [p0 + c * s for p0, c in zip(self.p0, u)]
-        vel = [c * v for c in u]
-        floor = min(self.p0[2], 0.0)
-        if p[2] < floor:
-            p[2], vel[2] = floor, 0.0
-        return PositionSetpoint((p[0], p[1], p[2]), (vel[0], vel[1], vel[2]), yaw_rad=self.yaw)
-
-    @property
-    def stop_m(self) -> Vec3:
-        """Where the setpoint comes to rest (m, world NWU)."""
-        return self.setpoint(self.t0 + self.duration, None).position_m  # type: ignore[arg-type]
-
-    def done(self, t_s, view):
-        return t_s - self.t0 >= self.duration
 
 
 class GcsMission:
@@ -263,21 +175,10 @@ class GcsMission:
         self._ground: Vec3 = (0.0, 0.0, 0.0)
         self._idle_since = 0.0
         self._quiet_since: float | None = None
-        self._ob: OffboardTarget | None = None
-        self._ob_t = -math.inf  # time of the newest offboard setpoint
-        self._att: tuple[float, float, float] | None = None  # offboard attitude target (roll, pitch, thrust)
-        self._att_t = -math.inf
+        self.offboard = OffboardFollower()  # the newest offboard target and the carrot that flies it
         self.max_attitude_rad = math.radians(35.0)
         self.u1_max_mps2 = 16.0
         self._ob_lost_t: float | None = None
-        self._ob_prev_t: float | None = None
-        self._ob_brake: Brake | None = None  # entering offboard in motion: the setpoint is brought to rest first
-        self._carrot: list[float] = [0.0, 0.0, 0.0]
-        self._carrot_v: list[float] = [0.0, 0.0, 0.0]  # the carrot's velocity (m/s, NWU)
-        self._ob_iv: list[float] = [0.0, 0.0, 0.0]  # velocity-controlled axes: the integrated speed (m/s)
-        self._ob_des: list[float] = [0.0, 0.0, 0.0]
-        self._ob_yaw_des = 0.0
-        self._yaw_sp = 0.0
         self._landed_pending = False
         self.time_scale = 1.0  # the vehicle's clock per wall second (sitl --speedup N: N)
 
@@ -332,15 +233,9 @@ class GcsMission:
     def offboard_fresh(self, t_s: float) -> bool:
         """A setpoint arrived within offboard_timeout_s of wall time (x time_scale in the vehicle's time: a client
         streams at wall-clock rates under `sitl --speedup`)."""
-        return t_s - self._ob_t <= self.offboard_timeout_s * self.time_scale
+        return t_s - self.offboard.target_t <= self.offboard_timeout_s * self.time_scale
 
     # ------------------------------------------------------------------------------------------ bounds
-
-    @property
-    def _profile_accel(self) -> float:
-        """The deceleration the offboard carrot plans its stops with (m/s^2): 80 % of brake_accel_mps2, so that a
-        carrot limited to brake_accel_mps2 per tick can follow the plan and does not pass its stop."""
-        return 0.8 * self.brake_accel_mps2
 
     @property
     def fence_margin_m(self) -> float:
@@ -534,13 +429,7 @@ class GcsMission:
         if rate is not None:
             rate = min(max(rate, -self.max_yaw_rate_rads), self.max_yaw_rate_rads)
         target = OffboardTarget(target.position_m, vel, acc, target.yaw_rad, rate)  # type: ignore[arg-type]
-        if self._ob is not None and self.mode == OFFBOARD:
-            # an axis that leaves position control continues from where the setpoint is
-            for i in range(3):
-                if target.position_m[i] is None and self._ob.position_m[i] is not None:
-                    self._ob_des[i] = self._carrot[i]
-        self._ob = target
-        self._ob_t = t_s
+        self.offboard.accept(target, t_s, following=self.mode == OFFBOARD)
         return True, ""
 
     def attitude_setpoint(self, t_s: float, roll_rad: float, pitch_rad: float, thrust_frac: float) -> tuple[bool, str]:
@@ -554,20 +443,17 @@ class GcsMission:
         lim = self.max_attitude_rad
         roll = max(-lim, min(lim, roll_rad))
         pitch = max(-lim, min(lim, pitch_rad))
-        self._att = (roll, pitch, thrust_frac)
-        self._att_t = t_s
-        self._ob_t = t_s
+        self.offboard.accept_attitude(roll, pitch, thrust_frac, t_s)
         return True, ""
 
     def _attitude_active(self, t_s: float) -> bool:
-        return self.mode == OFFBOARD and self._att is not None and t_s - self._att_t <= (
-            self.offboard_timeout_s * self.time_scale)
+        return self.mode == OFFBOARD and self.offboard.attitude_fresh(t_s, self.offboard_timeout_s * self.time_scale)
 
     def attitude_override(self, t_s: float) -> tuple[float, ...] | None:
         """While offboard with a fresh attitude stream: (roll, pitch, 0, 0, U1) for the runtime."""
         if not self._attitude_active(t_s):
             return None
-        roll, pitch, thrust = self._att  # type: ignore[misc]
+        roll, pitch, thrust = self.offboard.attitude  # type: ignore[misc]
         return (roll, pitch, 0.0, 0.0, thrust * self.u1_max_mps2)
 
     def adopt(self, t_s: float, view: VehicleView, last: PositionSetpoint) -> None:
@@ -721,20 +607,15 @@ class GcsMission:
     def _enter_offboard(self, t_s: float, view: VehicleView) -> None:
         self._set_mode(OFFBOARD)
         start = view.position_m
-        self._ob_brake = None
+        brake = None
         if self.airborne and self._last is not None:
             start = self._last.position_m
             if _moving(self._last):  # brake first, then the carrot leaves from where the setpoint stopped
-                self._ob_brake = Brake(self.brake_accel_mps2)
-                self._ob_brake.start(self._t, view, self._last)
-                start = self._ob_brake.stop_m
-        self._carrot = list(start)
-        self._carrot_v = [0.0, 0.0, 0.0]
-        self._ob_iv = [0.0, 0.0, 0.0]
-        self._ob_des = list(start)
-        self._yaw_sp = self._last.yaw_rad if self._last is not None and view.armed else view.yaw_rad
-        self._ob_yaw_des = self._yaw_sp
-        self._ob_prev_t = t_s
+                brake = Brake(self.brake_accel_mps2)
+                brake.start(self._t, view, self._last)
+                start = brake.stop_m
+        yaw = self._last.yaw_rad if self._last is not None and view.armed else view.yaw_rad
+        self.offboard.start(t_s, start, yaw, brake)
 
     def _start_phases(self, phases: list[Phase], t_s: float, view: VehicleView) -> None:
         """Fly `phases` from the current setpoint. If that setpoint is moving, it is first brought to rest (Brake):
@@ -859,7 +740,7 @@ class GcsMission:
     def _leave_offboard(self, view: VehicleView, why: str) -> None:
         """OFFBOARD -> HOLD, braking from the setpoint (in attitude offboard the setpoint is the vehicle's own
         state: `_offboard_step`)."""
-        self._att = None
+        self.offboard.attitude = None
         self._enter_hold(view)
         self.messages.append(why)
 
@@ -938,92 +819,8 @@ class GcsMission:
         return phase.setpoint(t_s, view)
 
     def _offboard_step(self, t_s: float, view: VehicleView) -> PositionSetpoint:
-        dt = 0.0 if self._ob_prev_t is None else min(max(t_s - self._ob_prev_t, 0.0), 0.1)
-        self._ob_prev_t = t_s
-        c = self._carrot
-        des = self._ob_des
-        if self._attitude_active(t_s):
-            # The attitude loop flies the attitude target: the position setpoint follows the vehicle, so that
-            # whatever comes next (a position stream, HOLD) starts where the vehicle is.
-            self._ob_brake = None
-            for i in range(3):
-                c[i] = des[i] = view.position_m[i]
-                self._carrot_v[i] = self._ob_iv[i] = view.velocity_mps[i]
-            return PositionSetpoint(view.position_m, view.velocity_mps, yaw_rad=self._yaw_sp)
-        if self._ob_brake is not None:
-            if not self._ob_brake.done(t_s, view):
-                return self._ob_brake.setpoint(t_s, view)
-            self._ob_brake = None
-        tgt = self._ob
-        vff = [0.0, 0.0, 0.0]
-        box = self.target_box
-        cv, iv = self._carrot_v, self._ob_iv
-        a_dt = self.brake_accel_mps2 * dt
-        if tgt is not None:
-            for i in range(3):
-                p, v = tgt.position_m[i], tgt.velocity_mps[i]
-                if p is not None:
-                    des[i] = p
-                    vff[i] = v if v is not None else 0.0
-                    iv[i] = cv[i]  # an axis that turns to velocity control starts from the carrot's speed
-                elif v is not None:
-                    # The commanded velocity is reached at brake_accel_mps2 (the carrot can follow without lag),
-                    # slowed down on the way to the box (sqrt(2 a d): it stops there, not abruptly) and clamped
-                    # at it: never pushed out of it, nor pulled in from where it already is.
-                    w = iv[i] + max(-a_dt, min(a_dt, v - iv[i]))
-                    if box is not None:
-                        room = box.max_m[i] - des[i] if w > 0.0 else des[i] - box.min_m[i]
-                        w_max = math.sqrt(2.0 * self._profile_accel * max(room, 0.0))
-                        w = max(-w_max, min(w_max, w))
-                    moved = des[i] + w * dt
-                    if box is not None:
-                        if w > 0.0 and moved > box.max_m[i]:
-                            moved, w = max(box.max_m[i], des[i]), 0.0
-                        elif w < 0.0 and moved < box.min_m[i]:
-                            moved, w = min(box.min_m[i], des[i]), 0.0
-                    des[i] = moved
-                    iv[i] = vff[i] = w
-                else:
-                    iv[i] = cv[i]
-            if tgt.yaw_rad is not None:
-                self._ob_yaw_des = tgt.yaw_rad
-            elif tgt.yaw_rate_rads is not None:
-                self._ob_yaw_des = wrap_pi(self._ob_yaw_des + tgt.yaw_rate_rads * dt)
-        # The carrot: a point that chases the target with a speed limit (offboard_max_speed_mps) and an
-        # acceleration limit (brake_accel_mps2), and slows down on the way in (sqrt(2 a d)) so that it stops on the
-        # target instead of passing it. A step target or a mode change never makes its velocity jump.
-        d0, d1, d2 = des[0] - c[0], des[1] - c[1], des[2] - c[2]
-        n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-        speed = math.sqrt(cv[0] * cv[0] + cv[1] * cv[1] + cv[2] * cv[2])
-        acc: Vec3 = (0.0, 0.0, 0.0)
-        vmax = self.offboard_max_speed_mps
-        if n <= max(speed * dt, 1e-4) and all(abs(cv[i] - vff[i]) <= a_dt + 1e-9 for i in range(3)):
-            c[0], c[1], c[2] = des  # on the target (within this tick's step): follow it exactly
-            cv[0], cv[1], cv[2] = vff
-            if tgt is not None and tgt.accel_mps2 is not None:
-                acc = tgt.accel_mps2
-        else:
-            k = min(vmax, math.sqrt(2.0 * self._profile_accel * n)) / n if n > 1e-9 else 0.0
-            want = [vff[0] + d0 * k, vff[1] + d1 * k, vff[2] + d2 * k]
-            w = math.sqrt(want[0] ** 2 + want[1] ** 2 + want[2] ** 2)
-            if w > vmax:
-                want = [x * vmax / w for x in want]
-            e0, e1, e2 = want[0] - cv[0], want[1] - cv[1], want[2] - cv[2]
-            en = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-            g = min(1.0, a_dt / en) if en > 1e-12 else 0.0
-            cv[0] += e0 * g
-            cv[1] += e1 * g
-            cv[2] += e2 * g
-            for i in range(3):
-                c[i] += cv[i] * dt
-            floor = min(des[2], 0.0)  # taken over descending fast (attitude offboard): stop at the ground, not in it
-            if c[2] < floor:
-                c[2], cv[2] = floor, max(cv[2], 0.0)
-        vel: Vec3 = (cv[0], cv[1], cv[2])
-        e = wrap_pi(self._ob_yaw_des - self._yaw_sp)
-        r = self.max_yaw_rate_rads * dt
-        self._yaw_sp = wrap_pi(self._yaw_sp + (r if e > r else (max(e, -r))))
-        return PositionSetpoint((c[0], c[1], c[2]), vel, acc, yaw_rad=self._yaw_sp)
+        return self.offboard.step(t_s, view, self.target_box, self._attitude_active(t_s), self.offboard_max_speed_mps,
+                                  self.brake_accel_mps2, self.max_yaw_rate_rads)
 
 
 def _moving(sp: PositionSetpoint) -> bool:
