@@ -110,7 +110,7 @@ def test_a_mavsdk_mission_with_speeds_delay_and_gimbal_items_uploads_flies_compl
     t_done = next(t for t, seq, total, state in f.gcs.mission_currents if state == M.MISSION_STATE_COMPLETE)
     assert t_done < 18.0 and all(total == 7 for t, _, total, _ in f.gcs.mission_currents if t > 2.6)
     # the first leg at the cruise speed, the second at the DO_CHANGE_SPEED that follows the first waypoint
-    assert f.top_speed(1) == pytest.approx(f.mission.cruise_speed_mps, abs=1e-6)
+    assert f.top_speed(1) == pytest.approx(f.mission.limits.cruise_speed_mps, abs=1e-6)
     assert f.top_speed(3) == pytest.approx(0.25, abs=1e-6)
     at2 = [r for r in f.log if r[5] == 5]  # the delay: held at the second waypoint
     assert at2 and at2[-1][0] - at2[0][0] >= 1.5 - 0.01

@@ -449,7 +449,7 @@ def test_nan_means_unset_where_mavlink_says_so(rig):
     assert rig.vehicle.armed
     rig.command(M.MAV_CMD_NAV_TAKEOFF, *([NAN] * 7))
     rig.tick(int(5.0 / DT))
-    assert rig.vehicle.position_m[2] == pytest.approx(rig.mission.takeoff_altitude_m, abs=0.05)
+    assert rig.vehicle.position_m[2] == pytest.approx(rig.mission.limits.takeoff_altitude_m, abs=0.05)
     yaw = rig.setpoints[-1].yaw_rad
     rig.command(M.MAV_CMD_DO_REPOSITION, -1, 0, 0, NAN, NAN, NAN, 2.0)
     rig.tick(int(4.0 / DT))
@@ -734,17 +734,17 @@ def test_hold_in_motion_brings_the_setpoint_to_rest_where_it_is_not_where_the_ve
     m.reposition((2.0, 0.0, None), None, None, v.t, v)
     f.tick(int(2.0 / DT))
     sp0 = f.setpoints[-1]
-    assert math.hypot(*sp0.velocity_mps) == pytest.approx(m.cruise_speed_mps)
+    assert math.hypot(*sp0.velocity_mps) == pytest.approx(m.limits.cruise_speed_mps)
     v.position_m = (sp0.position_m[0] - 0.4, sp0.position_m[1], sp0.position_m[2])  # lagging behind
     assert m.set_mode(HOLD, v.t, v) == (True, "")
     f.tick(int(1.0 / DT))
     after = f.setpoints[-int(1.0 / DT) - 1:]
-    assert _jumps(after, m.brake_accel_mps2) == []
-    assert max(math.dist(a.position_m, b.position_m) for a, b in zip(after, after[1:])) <= m.cruise_speed_mps * DT + 1e-9
+    assert _jumps(after, m.limits.brake_accel_mps2) == []
+    assert max(math.dist(a.position_m, b.position_m) for a, b in zip(after, after[1:])) <= m.limits.cruise_speed_mps * DT + 1e-9
     rest = f.setpoints[-1]
     assert rest.velocity_mps == (0.0, 0.0, 0.0)
-    stop = m.cruise_speed_mps ** 2 / (2 * m.brake_accel_mps2)
-    assert rest.position_m[0] == pytest.approx(sp0.position_m[0] + stop, abs=m.cruise_speed_mps * DT)
+    stop = m.limits.cruise_speed_mps ** 2 / (2 * m.limits.brake_accel_mps2)
+    assert rest.position_m[0] == pytest.approx(sp0.position_m[0] + stop, abs=m.limits.cruise_speed_mps * DT)
 
 
 @settings(max_examples=60, deadline=None)
@@ -774,9 +774,9 @@ def test_no_sequence_of_mode_changes_makes_the_setpoint_jump(changes):
             m.set_mode(mode, v.t, v)
         f.tick(ticks, stream)
     sps = f.setpoints[start:]
-    vmax = max(m.cruise_speed_mps, m.offboard_max_speed_mps, m.takeoff_speed_mps, m.land_speed_mps)
+    vmax = max(m.limits.cruise_speed_mps, m.limits.offboard_max_speed_mps, m.limits.takeoff_speed_mps, m.limits.land_speed_mps)
     assert max(math.dist(a.position_m, b.position_m) for a, b in zip(sps, sps[1:])) <= vmax * DT * 1.001
-    assert _jumps(sps, m.brake_accel_mps2) == []
+    assert _jumps(sps, m.limits.brake_accel_mps2) == []
     assert m.guard_trips == 0
 
 

@@ -221,3 +221,33 @@ def test_mission_from_the_ground_needs_a_takeoff_first(first):
     r.arm()
     ok, reason = r.m.set_mode(MISSION, r.t, r.v)
     assert not ok and "takeoff" in reason
+
+
+def test_the_configured_takeoff_altitude_and_speeds_are_flown_and_a_parameter_change_is_taken_live(tmp_path):
+    """GIVEN mavlink.takeoff_altitude_m 1.6 and takeoff_speed_mps 0.8 in a YAML overlay WHEN a take-off with no
+    altitude is flown THEN it climbs to 1.6 m at 0.8 m/s (not the built-in 1.0 m / 0.5 m/s); WHEN the configuration
+    changes (a PARAM_SET's new Config) THEN apply_config takes the new land speed and tilt limit, and leaves what the
+    configuration does not set."""
+    from pathlib import Path
+
+    from flightstack.config import load_config
+
+    quad = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"
+    over = tmp_path / "gcs.yaml"
+    over.write_text("mavlink:\n  takeoff_altitude_m: 1.6\n  takeoff_speed_mps: 0.8\n")
+    cfg = load_config([quad, over])
+    r = Run()
+    r.m = GcsMission.from_config(cfg)
+    assert r.m.limits.max_attitude_rad == cfg.control.position.max_tilt_rad
+    r.arm()
+    assert r.m.takeoff(None, r.t, r.v) == (True, "")
+    climb = []
+    r.seconds(5.0, each=lambda run: climb.append(run.sp.velocity_mps[2] if run.sp is not None else 0.0))
+    assert max(climb) == pytest.approx(0.8, abs=1e-6)  # the shaped ramp's cruise: the configured speed
+    assert r.v.position_m[2] == pytest.approx(1.6, abs=0.05)
+    over.write_text("mavlink:\n  land_speed_mps: 0.25\ncontrol:\n  position:\n    max_tilt_deg: 20.0\n")
+    ground_idle = r.m.limits.ground_idle_depth_m
+    r.m.apply_config(load_config([quad, over]))
+    assert r.m.limits.land_speed_mps == 0.25 and r.m.limits.takeoff_altitude_m == 1.0  # back to the file's 1.0
+    assert r.m.limits.max_attitude_rad == pytest.approx(math.radians(20.0))
+    assert r.m.limits.ground_idle_depth_m == ground_idle

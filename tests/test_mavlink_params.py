@@ -12,7 +12,6 @@ import pytest
 
 from flightstack.config import ConfigError, config_to_dict, load_config
 from flightstack.mavlink.params import (
-    OPTIONAL,
     REAL32,
     ParamStore,
     Rejection,
@@ -45,7 +44,7 @@ def test_table_names_are_mavlink_safe_unique_and_cover_every_gain(cfg):
     names = [p.name for p in table]
     assert len(set(names)) == len(names)
     assert all(len(n) <= 15 and n == n.upper() and n.isascii() for n in names), [n for n in names if len(n) > 15]
-    assert all(len(p.name) <= 15 for p in OPTIONAL)  # the keys a configuration may add
+    assert {"MIS_TKO_ALT_M", "MIS_SPEED_MPS", "MIS_LND_SPD_MPS"} <= set(names)  # the GCS source's limits
     paths = {p.path for p in table}
     for loop, axes in (("attitude", ("roll", "pitch", "yaw")), ("position", ("x", "y", "z"))):
         for axis in axes:

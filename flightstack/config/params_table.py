@@ -125,11 +125,10 @@ def loader_key(path: KeyPath) -> str:
 def build_table(data: dict[str, Any]) -> tuple[ParamSpec, ...]:
     """The parameter table for a configuration (as `config_to_dict` returns it). Its order is the index order.
 
-    Entries whose key is absent from `data` are skipped, so a key the loader adds later (see OPTIONAL) appears
-    without a code change; the table for one configuration never changes while the vehicle runs."""
+    Entries whose key is absent from `data` are skipped (a vehicle with fewer motors has fewer); the table for one configuration never changes while the vehicle runs."""
     t = [*_control_params(), *_estimator_and_output_params(), *_vehicle_params(len(data.get("vehicle", {})
                                                                                     .get("motors", ()))),
-         *_sensor_params(), *_safety_params(), *_mavlink_params(), *OPTIONAL]
+         *_sensor_params(), *_safety_params(), *_mavlink_params()]
     table = tuple(p for p in t if has_path(data, p.path))
     names = [p.name for p in table]
     assert len(set(names)) == len(names), "duplicate parameter names"
@@ -247,17 +246,13 @@ def _mavlink_params() -> list[ParamSpec]:
     return [ParamSpec("MAV_SYS_ID", ("mavlink", "system_id"), "int", "restart"),
             ParamSpec("MAV_HB_TMOUT_S", ("mavlink", "heartbeat_timeout_s"), apply="live", unit="s"),
             ParamSpec("MAV_OB_TMOUT_S", ("mavlink", "offboard_timeout_s"), apply="live", unit="s"),
-            ParamSpec("MAV_MAX_MSGS", ("mavlink", "max_messages_per_tick"), "int", "live")]
-
-
-#: Keys the GCS setpoint source uses if the configuration has them (proposed `mavlink:` keys; skipped otherwise).
-OPTIONAL: tuple[ParamSpec, ...] = (
-    ParamSpec("MIS_TKO_ALT_M", ("mavlink", "takeoff_altitude_m"), apply="live", unit="m"),
-    ParamSpec("MIS_TKO_SPD_MPS", ("mavlink", "takeoff_speed_mps"), apply="live", unit="m/s"),
-    ParamSpec("MIS_LND_SPD_MPS", ("mavlink", "land_speed_mps"), apply="live", unit="m/s"),
-    ParamSpec("MIS_SPEED_MPS", ("mavlink", "cruise_speed_mps"), apply="live", unit="m/s"),
-    ParamSpec("MIS_OB_LAND_S", ("mavlink", "offboard_loss_land_s"), apply="live", unit="s"),
-)
+            ParamSpec("MAV_MAX_MSGS", ("mavlink", "max_messages_per_tick"), "int", "live"),
+            # what the ground-station setpoint source flies (GcsLimits): live, taken by apply_config
+            ParamSpec("MIS_TKO_ALT_M", ("mavlink", "takeoff_altitude_m"), apply="live", unit="m"),
+            ParamSpec("MIS_TKO_SPD_MPS", ("mavlink", "takeoff_speed_mps"), apply="live", unit="m/s"),
+            ParamSpec("MIS_LND_SPD_MPS", ("mavlink", "land_speed_mps"), apply="live", unit="m/s"),
+            ParamSpec("MIS_SPEED_MPS", ("mavlink", "cruise_speed_mps"), apply="live", unit="m/s"),
+            ParamSpec("MIS_OB_LAND_S", ("mavlink", "offboard_loss_land_s"), apply="live", unit="s")]
 
 
 # ----------------------------------------------------------------------------------------- the overlay rule

@@ -537,6 +537,14 @@ class MavlinkConfig:
     home_alt_m: float = spec(lo=-500.0, hi=9000.0)
     max_messages_per_tick: int = spec(lo=1, hi=1000)
     signing_key_file: str = spec(default="")  # MAVLink 2 signing key (64 hex chars, mode 0600); "" = off
+    # What the ground-station setpoint source flies (flightstack.setpoints.ground_station.GcsLimits), like PX4's
+    # MIS_TAKEOFF_ALT / MPC_TKO_SPEED / MPC_LAND_SPEED / MPC_XY_CRUISE / COM_OBL_ACT. Defaults: the values the source
+    # used before they were keys, so an older file flies as before.
+    takeoff_altitude_m: float = spec(lo=0.1, hi=20.0, default=1.0)  # when a command gives none (p7 NaN or <= 0)
+    takeoff_speed_mps: float = spec(lo=0.05, hi=3.0, default=0.5)  # climb of the take-off ramp
+    land_speed_mps: float = spec(lo=0.05, hi=2.0, default=0.4)  # descent of LAND / RTL / a mission's land
+    cruise_speed_mps: float = spec(lo=0.05, hi=5.0, default=0.5)  # mission legs, return, reposition
+    offboard_loss_land_s: float = spec(lo=0.0, hi=60.0, default=3.0)  # offboard lost: hold this long, then land
 
 
 @dataclass(frozen=True)

@@ -219,6 +219,12 @@ mavlink:                           # MAVLink 2 to ground stations and offboard c
   # MAVLink 2 signing: a key file from `flightstack keygen FILE` (64 hex chars, chmod 600; relative to the first
   # --config file). Set, every link signs and ignores unsigned/wrongly signed/replayed messages; "" = off.
   signing_key_file: ""
+  # What the ground-station source flies (HOLD / TAKEOFF / LAND / RTL / missions / reposition):
+  takeoff_altitude_m: 1.0          # take-off altitude above home when the command gives none
+  takeoff_speed_mps: 0.5           # climb of the take-off ramp
+  land_speed_mps: 0.4              # descent of LAND, RTL and a mission's land item
+  cruise_speed_mps: 0.5            # mission legs, return and reposition (capped at the offboard approach speed 1 m/s)
+  offboard_loss_land_s: 3.0        # offboard setpoints lost: hold this long, then land
 
 sim:                               # the simulated world (flightstack sitl); ignored on the Pi
   seed: 1

@@ -172,7 +172,7 @@ class Commands:
         assert gcs is not None
         name = v.taken_over
         sp = v.position_setpoint
-        lead = [Brake(gcs.brake_accel_mps2)] if any(abs(c) > 1e-6 for c in sp.velocity_mps) else []
+        lead = [Brake(gcs.limits.brake_accel_mps2)] if any(abs(c) > 1e-6 for c in sp.velocity_mps) else []
         reason = v.resume_scripted(gcs, now, lead)
         if reason:
             return M.MAV_RESULT_DENIED, reason, None

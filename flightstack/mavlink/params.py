@@ -35,7 +35,7 @@ import yaml
 from flightstack.config import (Config, ConfigError, config_to_dict, from_dict, load_layered, params_overlay_path,
                                 read_yaml)
 # The table describes the configuration; its names stay importable from here for existing callers.
-from flightstack.config.params_table import (APPLY_KINDS, MAX_NAME_LEN, OPTIONAL, REAL32, KeyPath,  # noqa: F401
+from flightstack.config.params_table import (APPLY_KINDS, MAX_NAME_LEN, REAL32, KeyPath,  # noqa: F401
                                              ParamSpec, build_table, check_overlay, cut_at_list, get_path,
                                              loader_key, set_path)
 from flightstack.io.atomic import write_atomic  # the overlay's writer (also importable from here)

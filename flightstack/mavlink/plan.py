@@ -132,23 +132,23 @@ def plan_mission(path: str | Path, cfg: Any) -> Mission:
         if item.command in INSTANT_COMMANDS:
             continue
         if item.command == "takeoff":
-            alt = item.altitude_m if item.altitude_m is not None and item.altitude_m > 0 else gcs.takeoff_altitude_m
-            phases.append(Takeoff(alt, gcs.takeoff_speed_mps))
+            alt = item.altitude_m if item.altitude_m is not None and item.altitude_m > 0 else gcs.limits.takeoff_altitude_m
+            phases.append(Takeoff(alt, gcs.limits.takeoff_speed_mps))
             pos[2] = alt
         elif item.command == "waypoint":
             pos = [pos[k] if item.position_m[k] is None else float(item.position_m[k]) for k in range(3)]
-            phases.append(GoTo((pos[0], pos[1], pos[2]), gcs.leg_speed_mps(i), gcs.acceptance_radius_m,
+            phases.append(GoTo((pos[0], pos[1], pos[2]), gcs.leg_speed_mps(i), gcs.limits.acceptance_radius_m,
                                yaw_rad=item.yaw_rad))
             if item.hold_s > 0.0:
                 phases.append(Hold(item.hold_s))
         elif item.command == "delay":
             phases.append(Hold(item.hold_s))
         elif item.command == "rtl":
-            phases += [GoTo((0.0, 0.0, pos[2]), gcs.cruise_speed_mps, gcs.acceptance_radius_m),
-                       Land(gcs.land_speed_mps)]
+            phases += [GoTo((0.0, 0.0, pos[2]), gcs.limits.cruise_speed_mps, gcs.limits.acceptance_radius_m),
+                       Land(gcs.limits.land_speed_mps)]
             break
         else:  # land: where the vehicle is
-            phases.append(Land(gcs.land_speed_mps))
+            phases.append(Land(gcs.limits.land_speed_mps))
             break
     if not any(isinstance(ph, Takeoff) for ph in phases):
         raise PlanError(f"{path}: the plan has no take-off item before its first waypoint (the vehicle starts "
@@ -156,5 +156,5 @@ def plan_mission(path: str | Path, cfg: Any) -> Mission:
     if not isinstance(phases[0], Takeoff):
         raise PlanError(f"{path}: the first item that flies must be the take-off, found {phases[0].name}")
     if not isinstance(phases[-1], Land):
-        phases.append(Land(gcs.land_speed_mps))
+        phases.append(Land(gcs.limits.land_speed_mps))
     return Mission(Path(path).stem, phases)

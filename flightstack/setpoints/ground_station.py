@@ -56,7 +56,7 @@ case where the vehicle was not following a position setpoint: there HOLD brakes 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from flightstack.messages import PositionSetpoint, Vec3
@@ -105,11 +105,15 @@ class MissionItem:
     speed_mps: float | None = None
 
 
-class GcsMission:
-    """The MAVLink-driven setpoint source. Build it, pass it to the FlightStack as its mission and to the endpoint.
+#: The GcsLimits fields the configuration sets (mavlink.*, same names; the others keep their defaults).
+CONFIG_LIMITS = ("offboard_timeout_s", "takeoff_altitude_m", "takeoff_speed_mps", "land_speed_mps", "cruise_speed_mps",
+                 "offboard_loss_land_s")
 
-    Parameters (units in the names)
-    ----------
+
+@dataclass(frozen=True)
+class GcsLimits:
+    """The ground-station source's speeds, timeouts and bounds (units in the names; world NWU).
+
     takeoff_altitude_m: take-off altitude above home when a command gives none (MAVLink p7 NaN or <= 0).
     takeoff_speed_mps, land_speed_mps: vertical speeds of the take-off ramp and the descent.
     cruise_speed_mps: speed along straight lines (mission waypoints, return, reposition).
@@ -121,39 +125,56 @@ class GcsMission:
     airborne_height_m: above this height (world z, m) the vehicle counts as flying.
     acceptance_radius_m: a waypoint is reached within this distance.
     land_detect_s: on the ground (z < 5 cm, |vz| < 0.15 m/s) this long with a low setpoint -> landed.
-    fence: the geofence box (world NWU); None = no fence (a tool without a vehicle configuration).
     brake_accel_mps2: deceleration of the setpoint when HOLD is entered in motion (m/s^2): well inside the position
         loop's authority (accel_limit_mps2 6, tilt 30 deg -> 5.7 m/s^2), so the vehicle follows it without lag.
     max_accel_ff_mps2: offboard acceleration feed-forward is scaled down to this magnitude (m/s^2).
+    max_attitude_rad: an offboard attitude target's tilt is limited to this (the position loop's max_tilt_rad).
+    u1_max_mps2: an offboard thrust fraction of 1 is this collective acceleration (control.position.u1_max_mps2).
     """
+
+    takeoff_altitude_m: float = 1.0
+    takeoff_speed_mps: float = 0.5
+    land_speed_mps: float = 0.4
+    cruise_speed_mps: float = 0.5
+    offboard_max_speed_mps: float = 1.0
+    max_yaw_rate_rads: float = 1.0
+    offboard_timeout_s: float = 0.5
+    offboard_loss_land_s: float = 3.0
+    idle_disarm_s: float = 10.0
+    ground_idle_depth_m: float = 0.1
+    airborne_height_m: float = 0.2
+    acceptance_radius_m: float = 0.1
+    land_detect_s: float = 1.0
+    brake_accel_mps2: float = 2.0
+    max_accel_ff_mps2: float = 3.0
+    max_attitude_rad: float = math.radians(35.0)
+    u1_max_mps2: float = 16.0
+
+    def __post_init__(self) -> None:
+        if not self.brake_accel_mps2 > 0.0:
+            raise ValueError(f"brake_accel_mps2 must be > 0, found {self.brake_accel_mps2}")
+
+    @staticmethod
+    def config_values(cfg: Any) -> dict[str, float]:
+        """The fields a Config sets: the mavlink keys of CONFIG_LIMITS, and the position loop's u1_max_mps2 and
+        max_tilt_rad."""
+        kw = {key: getattr(cfg.mavlink, key) for key in CONFIG_LIMITS}
+        kw["u1_max_mps2"] = cfg.control.position.u1_max_mps2
+        kw["max_attitude_rad"] = cfg.control.position.max_tilt_rad
+        return kw
+
+
+class GcsMission:
+    """The MAVLink-driven setpoint source. Build it, pass it to the Vehicle as its setpoint source and to the
+    endpoint. `limits` (GcsLimits) holds its speeds, timeouts and bounds; `fence` the geofence box (world NWU; None =
+    no fence, a tool without a vehicle configuration); `offboard` the OFFBOARD carrot."""
 
     finished = False  # a ground-station session never ends by itself (the runtime stops on a signal)
     resumes_after_failsafe = True  # a failsafe landing gives the vehicle back to the ground station once down
 
-    def __init__(self, *, takeoff_altitude_m: float = 1.0, takeoff_speed_mps: float = 0.5,
-                 land_speed_mps: float = 0.4, cruise_speed_mps: float = 0.5, offboard_max_speed_mps: float = 1.0,
-                 max_yaw_rate_rads: float = 1.0, offboard_timeout_s: float = 0.5,
-                 offboard_loss_land_s: float = 3.0, idle_disarm_s: float = 10.0, ground_idle_depth_m: float = 0.1,
-                 airborne_height_m: float = 0.2, acceptance_radius_m: float = 0.1, land_detect_s: float = 1.0,
-                 fence: Fence | None = None, brake_accel_mps2: float = 2.0, max_accel_ff_mps2: float = 3.0):
-        self.takeoff_altitude_m = takeoff_altitude_m
-        self.takeoff_speed_mps = takeoff_speed_mps
-        self.land_speed_mps = land_speed_mps
-        self.cruise_speed_mps = cruise_speed_mps
-        self.offboard_max_speed_mps = offboard_max_speed_mps
-        self.max_yaw_rate_rads = max_yaw_rate_rads
-        self.offboard_timeout_s = offboard_timeout_s
-        self.offboard_loss_land_s = offboard_loss_land_s
-        self.idle_disarm_s = idle_disarm_s
-        self.ground_idle_depth_m = ground_idle_depth_m
-        self.airborne_height_m = airborne_height_m
-        self.acceptance_radius_m = acceptance_radius_m
-        self.land_detect_s = land_detect_s
+    def __init__(self, *, fence: Fence | None = None, **limits: float):
+        self.limits = GcsLimits(**limits)  # the keyword arguments are GcsLimits' fields
         self.fence = fence
-        if not brake_accel_mps2 > 0.0:
-            raise ValueError(f"brake_accel_mps2 must be > 0, found {brake_accel_mps2}")
-        self.brake_accel_mps2 = brake_accel_mps2
-        self.max_accel_ff_mps2 = max_accel_ff_mps2
         self.name = "gcs"
         self.mode = HOLD
         self.want_armed: bool | None = None
@@ -176,34 +197,20 @@ class GcsMission:
         self._idle_since = 0.0
         self._quiet_since: float | None = None
         self.offboard = OffboardFollower()  # the newest offboard target and the carrot that flies it
-        self.max_attitude_rad = math.radians(35.0)
-        self.u1_max_mps2 = 16.0
         self._ob_lost_t: float | None = None
         self._landed_pending = False
         self.time_scale = 1.0  # the vehicle's clock per wall second (sitl --speedup N: N)
 
     @classmethod
     def from_config(cls, cfg: Any, **overrides: Any) -> GcsMission:
-        """Build from a Config: mavlink.offboard_timeout_s, the optional mavlink keys of params.OPTIONAL, and the
-        geofence (safety.geofence_*)."""
-        kw: dict[str, Any] = {"offboard_timeout_s": cfg.mavlink.offboard_timeout_s, "fence": Fence.from_config(cfg)}
-        for key in ("takeoff_altitude_m", "takeoff_speed_mps", "land_speed_mps", "cruise_speed_mps",
-                    "offboard_loss_land_s"):
-            if hasattr(cfg.mavlink, key):
-                kw[key] = getattr(cfg.mavlink, key)
-        kw.update(overrides)
-        mission = cls(**kw)
-        mission.u1_max_mps2 = cfg.control.position.u1_max_mps2
-        mission.max_attitude_rad = cfg.control.position.max_tilt_rad
-        return mission
+        """Build from a Config (`GcsLimits.config_values`) and the geofence (safety.geofence_*); `overrides` are
+        GcsLimits fields."""
+        kw: dict[str, Any] = {"fence": Fence.from_config(cfg), **GcsLimits.config_values(cfg), **overrides}
+        return cls(**kw)
 
     def apply_config(self, cfg: Any) -> None:
         """Take the live values of a new configuration (after a parameter set)."""
-        self.offboard_timeout_s = cfg.mavlink.offboard_timeout_s
-        for key in ("takeoff_altitude_m", "takeoff_speed_mps", "land_speed_mps", "cruise_speed_mps",
-                    "offboard_loss_land_s"):
-            if hasattr(cfg.mavlink, key):
-                setattr(self, key, getattr(cfg.mavlink, key))
+        self.limits = replace(self.limits, **GcsLimits.config_values(cfg))
 
     # ---------------------------------------------------------------------------------------- reporting
 
@@ -233,7 +240,7 @@ class GcsMission:
     def offboard_fresh(self, t_s: float) -> bool:
         """A setpoint arrived within offboard_timeout_s of wall time (x time_scale in the vehicle's time: a client
         streams at wall-clock rates under `sitl --speedup`)."""
-        return t_s - self.offboard.target_t <= self.offboard_timeout_s * self.time_scale
+        return t_s - self.offboard.target_t <= self.limits.offboard_timeout_s * self.time_scale
 
     # ------------------------------------------------------------------------------------------ bounds
 
@@ -241,8 +248,8 @@ class GcsMission:
     def fence_margin_m(self) -> float:
         """How far inside the fence targets must lie (m): the braking distance at the fastest setpoint speed,
         v^2 / (2 brake_accel_mps2), plus MOCAP_ERROR_M."""
-        v = max(self.cruise_speed_mps, self.offboard_max_speed_mps, self.takeoff_speed_mps, self.land_speed_mps)
-        return v * v / (2.0 * self.brake_accel_mps2) + MOCAP_ERROR_M
+        v = max(self.limits.cruise_speed_mps, self.limits.offboard_max_speed_mps, self.limits.takeoff_speed_mps, self.limits.land_speed_mps)
+        return v * v / (2.0 * self.limits.brake_accel_mps2) + MOCAP_ERROR_M
 
     @property
     def target_box(self) -> Fence | None:
@@ -288,7 +295,7 @@ class GcsMission:
         if not (math.isfinite(item.hold_s) and 0.0 <= item.hold_s <= MAX_HOLD_S):
             return f"hold {item.hold_s} s outside [0, {MAX_HOLD_S:g}]", -1
         if item.command == "takeoff":
-            alt = item.altitude_m if item.altitude_m is not None and item.altitude_m > 0 else self.takeoff_altitude_m
+            alt = item.altitude_m if item.altitude_m is not None and item.altitude_m > 0 else self.limits.takeoff_altitude_m
             reason = self._check_altitude(alt, "takeoff")
             if reason:
                 return reason, 2
@@ -344,7 +351,7 @@ class GcsMission:
             if not armed:
                 return False, "LAND refused: disarmed (already on the ground)"
             self._set_mode(LAND)
-            self._start_phases([Land(self.land_speed_mps)], t_s, view)
+            self._start_phases([Land(self.limits.land_speed_mps)], t_s, view)
         elif mode == RTL:
             if not (armed and self.airborne):
                 return False, "RTL refused: not flying"
@@ -368,7 +375,7 @@ class GcsMission:
         TAKEOFF_ALTITUDE_RANGE_M and inside the target box)."""
         if altitude_m is not None and not math.isfinite(altitude_m):
             return False, f"takeoff refused: altitude {altitude_m}"
-        alt = self.takeoff_altitude_m if altitude_m is None or not altitude_m > 0.0 else float(altitude_m)
+        alt = self.limits.takeoff_altitude_m if altitude_m is None or not altitude_m > 0.0 else float(altitude_m)
         if not view.armed:
             return False, "takeoff refused: disarmed"
         if self.mode == TAKEOFF and isinstance(self._phase, Takeoff):
@@ -397,11 +404,11 @@ class GcsMission:
             return False, f"reposition refused: yaw {yaw_rad} rad"
         if speed_mps is not None and not (math.isfinite(speed_mps) and speed_mps > 0.0):
             return False, f"reposition refused: speed {speed_mps} m/s"
-        speed = min(speed_mps or self.cruise_speed_mps, self.offboard_max_speed_mps)
+        speed = min(speed_mps or self.limits.cruise_speed_mps, self.limits.offboard_max_speed_mps)
         last = self._last or PositionSetpoint(view.position_m, yaw_rad=view.yaw_rad)
         target = tuple(last.position_m[i] if position_m[i] is None else float(position_m[i]) for i in range(3))
         self._set_mode(HOLD)
-        self._start_phases([GoTo(target, speed, self.acceptance_radius_m, yaw_rad=yaw_rad)], t_s, view)
+        self._start_phases([GoTo(target, speed, self.limits.acceptance_radius_m, yaw_rad=yaw_rad)], t_s, view)
         self._ob_lost_t = None
         return True, ""
 
@@ -421,13 +428,13 @@ class GcsMission:
             return False, reason
         if target.yaw_rad is not None and abs(target.yaw_rad) > 2.0 * math.pi:
             return False, f"setpoint refused: yaw {target.yaw_rad:g} rad beyond 2 pi"
-        vel = _scaled(target.velocity_mps, self.offboard_max_speed_mps)
+        vel = _scaled(target.velocity_mps, self.limits.offboard_max_speed_mps)
         acc = target.accel_mps2
         if acc is not None:
-            acc = _scaled(acc, self.max_accel_ff_mps2)  # type: ignore[assignment]
+            acc = _scaled(acc, self.limits.max_accel_ff_mps2)  # type: ignore[assignment]
         rate = target.yaw_rate_rads
         if rate is not None:
-            rate = min(max(rate, -self.max_yaw_rate_rads), self.max_yaw_rate_rads)
+            rate = min(max(rate, -self.limits.max_yaw_rate_rads), self.limits.max_yaw_rate_rads)
         target = OffboardTarget(target.position_m, vel, acc, target.yaw_rad, rate)  # type: ignore[arg-type]
         self.offboard.accept(target, t_s, following=self.mode == OFFBOARD)
         return True, ""
@@ -440,21 +447,21 @@ class GcsMission:
             return False, "attitude setpoint refused: non-finite value"
         if not 0.0 <= thrust_frac <= 1.0:
             return False, f"attitude setpoint refused: thrust {thrust_frac:g} outside [0, 1]"
-        lim = self.max_attitude_rad
+        lim = self.limits.max_attitude_rad
         roll = max(-lim, min(lim, roll_rad))
         pitch = max(-lim, min(lim, pitch_rad))
         self.offboard.accept_attitude(roll, pitch, thrust_frac, t_s)
         return True, ""
 
     def _attitude_active(self, t_s: float) -> bool:
-        return self.mode == OFFBOARD and self.offboard.attitude_fresh(t_s, self.offboard_timeout_s * self.time_scale)
+        return self.mode == OFFBOARD and self.offboard.attitude_fresh(t_s, self.limits.offboard_timeout_s * self.time_scale)
 
     def attitude_override(self, t_s: float) -> tuple[float, ...] | None:
         """While offboard with a fresh attitude stream: (roll, pitch, 0, 0, U1) for the runtime."""
         if not self._attitude_active(t_s):
             return None
         roll, pitch, thrust = self.offboard.attitude  # type: ignore[misc]
-        return (roll, pitch, 0.0, 0.0, thrust * self.u1_max_mps2)
+        return (roll, pitch, 0.0, 0.0, thrust * self.limits.u1_max_mps2)
 
     def adopt(self, t_s: float, view: VehicleView, last: PositionSetpoint) -> None:
         """Take the vehicle over from another setpoint source (a scripted mission a pilot takes over) whose last
@@ -558,11 +565,11 @@ class GcsMission:
         self._idle_since = t_s
         self._quiet_since = None
         self._landed_pending = False
-        self.airborne = view.position_m[2] > self.airborne_height_m
+        self.airborne = view.position_m[2] > self.limits.airborne_height_m
         self._last = PositionSetpoint(view.position_m, yaw_rad=view.yaw_rad)
         self._hold_sp = None
         if self.mode == TAKEOFF:
-            self._start_takeoff(self.takeoff_altitude_m, t_s, view)
+            self._start_takeoff(self.limits.takeoff_altitude_m, t_s, view)
         elif self.mode == OFFBOARD:
             self._enter_offboard(t_s, view)
         elif self.mode == MISSION:
@@ -579,7 +586,7 @@ class GcsMission:
         self._hold_sp = None
 
     def _start_takeoff(self, altitude_m: float, t_s: float, view: VehicleView) -> None:
-        self._start_phases([Takeoff(altitude_m, self.takeoff_speed_mps)], t_s, view)
+        self._start_phases([Takeoff(altitude_m, self.limits.takeoff_speed_mps)], t_s, view)
         # The vehicle is leaving the ground: from now on HOLD holds the setpoint's height (a hover), never the
         # ground idle below it, and the land detector (not a height threshold) decides when it is down again.
         self.airborne = True
@@ -595,7 +602,7 @@ class GcsMission:
         if not _moving(start):
             self._hold_at(start)
             return
-        self._phase = Brake(self.brake_accel_mps2)
+        self._phase = Brake(self.limits.brake_accel_mps2)
         self._phase.start(self._t, view, start)  # type: ignore[arg-type]
         self._hold_sp = None
 
@@ -611,7 +618,7 @@ class GcsMission:
         if self.airborne and self._last is not None:
             start = self._last.position_m
             if _moving(self._last):  # brake first, then the carrot leaves from where the setpoint stopped
-                brake = Brake(self.brake_accel_mps2)
+                brake = Brake(self.limits.brake_accel_mps2)
                 brake.start(self._t, view, self._last)
                 start = brake.stop_m
         yaw = self._last.yaw_rad if self._last is not None and view.armed else view.yaw_rad
@@ -624,14 +631,14 @@ class GcsMission:
         brake_accel_mps2 except from rest."""
         last = self._last or PositionSetpoint(view.position_m, yaw_rad=view.yaw_rad)
         if _moving(last):
-            phases = [Brake(self.brake_accel_mps2)] + list(phases)
+            phases = [Brake(self.limits.brake_accel_mps2)] + list(phases)
         self._queue = list(phases[1:])
         self._phase = phases[0]
         self._phase.start(t_s, view, last)
 
     def _rtl_phases(self, view: VehicleView) -> list[Phase]:
         z = self._last.position_m[2] if self._last is not None else view.position_m[2]
-        return [GoTo((0.0, 0.0, z), self.cruise_speed_mps, self.acceptance_radius_m), Land(self.land_speed_mps)]
+        return [GoTo((0.0, 0.0, z), self.limits.cruise_speed_mps, self.limits.acceptance_radius_m), Land(self.limits.land_speed_mps)]
 
     def _mission_can_start(self, on_ground: bool) -> bool:
         if not self.items:
@@ -650,11 +657,11 @@ class GcsMission:
     def leg_speed_mps(self, seq: int) -> float:
         """The speed of the legs at item `seq` (m/s): the last "speed" item before it, else cruise_speed_mps; never
         above offboard_max_speed_mps (the speed the fence margin is computed for)."""
-        speed = self.cruise_speed_mps
+        speed = self.limits.cruise_speed_mps
         for item in self.items[:seq]:
             if item.command == "speed":
-                speed = self.cruise_speed_mps if item.speed_mps is None else item.speed_mps
-        return min(speed, max(self.cruise_speed_mps, self.offboard_max_speed_mps))
+                speed = self.limits.cruise_speed_mps if item.speed_mps is None else item.speed_mps
+        return min(speed, max(self.limits.cruise_speed_mps, self.limits.offboard_max_speed_mps))
 
     def _start_item(self, t_s: float, view: VehicleView) -> None:
         if self.airborne or (self.mission_current < len(self.items)
@@ -677,31 +684,31 @@ class GcsMission:
             return
         self._phase = None
         last = self._last or PositionSetpoint(view.position_m, yaw_rad=view.yaw_rad)
-        alt = item.altitude_m if item.altitude_m is not None and item.altitude_m > 0 else self.takeoff_altitude_m
+        alt = item.altitude_m if item.altitude_m is not None and item.altitude_m > 0 else self.limits.takeoff_altitude_m
         if item.command == "takeoff" and not self.airborne:
             self._start_takeoff(alt, t_s, view)
             return
         if item.command == "takeoff":  # met in the air: climb (or descend) from the setpoint, not from the ground
             x, y, _ = last.position_m
-            phases: list[Phase] = [GoTo((x, y, alt), self.takeoff_speed_mps, self.acceptance_radius_m)]
+            phases: list[Phase] = [GoTo((x, y, alt), self.limits.takeoff_speed_mps, self.limits.acceptance_radius_m)]
         elif item.command == "waypoint":
             target = tuple(last.position_m[i] if item.position_m[i] is None else item.position_m[i]
                            for i in range(3))
-            phases = [GoTo(target, self.leg_speed_mps(self.mission_current), self.acceptance_radius_m,
+            phases = [GoTo(target, self.leg_speed_mps(self.mission_current), self.limits.acceptance_radius_m,
                            yaw_rad=item.yaw_rad)]
             if item.hold_s > 0.0:
                 phases.append(Hold(item.hold_s))
         elif item.command == "delay":
             phases = [Hold(item.hold_s)]
         elif item.command == "land":
-            phases = [Land(self.land_speed_mps)]
+            phases = [Land(self.limits.land_speed_mps)]
         else:  # rtl
             phases = self._rtl_phases(view)
         self._start_phases(phases, t_s, view)
 
     def _supervise(self, t_s: float, view: VehicleView) -> None:
         z = view.position_m[2]
-        if not self.airborne and z > self.airborne_height_m:
+        if not self.airborne and z > self.limits.airborne_height_m:
             self.airborne = True
         if self.mode == OFFBOARD and not self.offboard_fresh(t_s):
             self._leave_offboard(view, "offboard setpoints lost: hold")
@@ -709,12 +716,12 @@ class GcsMission:
         elif self._attitude_active(t_s) and self._stop_leaves_fence(view):
             self._leave_offboard(view, "offboard attitude would leave the fence: hold")
         if (self._ob_lost_t is not None and self.mode == HOLD
-                and t_s - self._ob_lost_t >= self.offboard_loss_land_s):
+                and t_s - self._ob_lost_t >= self.limits.offboard_loss_land_s):
             self._ob_lost_t = None
             if self.airborne:
                 self.messages.append("offboard lost: landing")
                 self._set_mode(LAND)
-                self._start_phases([Land(self.land_speed_mps)], t_s, view)
+                self._start_phases([Land(self.limits.land_speed_mps)], t_s, view)
         # land detector for hold/offboard (the land phase has its own)
         if self.airborne and self.mode in (HOLD, OFFBOARD) and self._last is not None:
             touching = z < 0.05 and abs(view.velocity_mps[2]) < 0.15 and self._last.position_m[2] <= 0.1
@@ -722,7 +729,7 @@ class GcsMission:
                 self._quiet_since = None
             elif self._quiet_since is None:
                 self._quiet_since = t_s
-            elif t_s - self._quiet_since >= self.land_detect_s:
+            elif t_s - self._quiet_since >= self.limits.land_detect_s:
                 self.airborne = False
                 self._quiet_since = None
                 self._idle_since = t_s
@@ -732,7 +739,7 @@ class GcsMission:
                 self.messages.append("landed")
         if self.airborne or self.mode not in (HOLD, OFFBOARD):
             self._idle_since = t_s
-        elif self.idle_disarm_s > 0.0 and t_s - self._idle_since >= self.idle_disarm_s:
+        elif self.limits.idle_disarm_s > 0.0 and t_s - self._idle_since >= self.limits.idle_disarm_s:
             self._idle_since = t_s
             self.want_armed = False
             self.messages.append("auto-disarm: idle on the ground")
@@ -752,7 +759,7 @@ class GcsMission:
             return False
         p, v = view.position_m, view.velocity_mps
         speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        k = speed / (2.0 * self.brake_accel_mps2)
+        k = speed / (2.0 * self.limits.brake_accel_mps2)
         stop = tuple(pi + vi * k for pi, vi in zip(p, v))
         m = MOCAP_ERROR_M
         return any(not lo + m <= s <= hi - m for s, lo, hi in zip(stop[:2], f.min_m[:2], f.max_m[:2])) or \
@@ -767,7 +774,7 @@ class GcsMission:
         if not self.airborne:
             gx, gy, gz = self._ground
             yaw = self._last.yaw_rad if self._last is not None else view.yaw_rad
-            return PositionSetpoint((gx, gy, gz - self.ground_idle_depth_m), yaw_rad=yaw)
+            return PositionSetpoint((gx, gy, gz - self.limits.ground_idle_depth_m), yaw_rad=yaw)
         if self._hold_sp is None:
             last = self._last or PositionSetpoint(view.position_m, yaw_rad=view.yaw_rad)
             self._hold_sp = PositionSetpoint(last.position_m, yaw_rad=last.yaw_rad)
@@ -819,8 +826,8 @@ class GcsMission:
         return phase.setpoint(t_s, view)
 
     def _offboard_step(self, t_s: float, view: VehicleView) -> PositionSetpoint:
-        return self.offboard.step(t_s, view, self.target_box, self._attitude_active(t_s), self.offboard_max_speed_mps,
-                                  self.brake_accel_mps2, self.max_yaw_rate_rads)
+        return self.offboard.step(t_s, view, self.target_box, self._attitude_active(t_s), self.limits.offboard_max_speed_mps,
+                                  self.limits.brake_accel_mps2, self.limits.max_yaw_rate_rads)
 
 
 def _moving(sp: PositionSetpoint) -> bool:
