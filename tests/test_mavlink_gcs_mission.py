@@ -251,3 +251,19 @@ def test_the_configured_takeoff_altitude_and_speeds_are_flown_and_a_parameter_ch
     assert r.m.limits.land_speed_mps == 0.25 and r.m.limits.takeoff_altitude_m == 1.0  # back to the file's 1.0
     assert r.m.limits.max_attitude_rad == pytest.approx(math.radians(20.0))
     assert r.m.limits.ground_idle_depth_m == ground_idle
+
+
+def test_a_default_takeoff_altitude_outside_the_fence_is_refused_by_the_configuration(tmp_path):
+    """GIVEN mavlink.takeoff_altitude_m 4 m under a 3 m fence ceiling (arming in TAKEOFF climbs there with no
+    command to refuse) WHEN the configuration loads THEN it is refused naming the key and the fence; a YAML within
+    the key's range but not the fence is no way around the fence."""
+    from pathlib import Path
+
+    from flightstack.config import ConfigError, load_config
+
+    quad = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"
+    cfg = load_config(quad)
+    over = tmp_path / "high.yaml"
+    over.write_text(f"mavlink:\n  takeoff_altitude_m: {cfg.safety.geofence_max_m[2] + 1.0}\n")
+    with pytest.raises(ConfigError, match=r"high.yaml: mavlink.takeoff_altitude_m: .*outside the fence"):
+        load_config([quad, over])

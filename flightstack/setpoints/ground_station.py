@@ -175,6 +175,10 @@ class GcsMission:
     def __init__(self, *, fence: Fence | None = None, **limits: float):
         self.limits = GcsLimits(**limits)  # the keyword arguments are GcsLimits' fields
         self.fence = fence
+        # Arming in TAKEOFF mode climbs to the default altitude unchecked by any command: it must lie in the box.
+        reason = self._check_altitude(self.limits.takeoff_altitude_m, "mavlink.takeoff_altitude_m")
+        if reason:
+            raise ValueError(reason)
         self.name = "gcs"
         self.mode = HOLD
         self.want_armed: bool | None = None
