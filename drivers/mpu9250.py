@@ -48,6 +48,13 @@ KNOWN_PARTS: dict[int, tuple[str, bool]] = {
 }
 
 _BURST = struct.Struct(">B7h")  # INT_STATUS, AX AY AZ TEMP GX GY GZ (each a big-endian int16)
+# The 200 Hz read's constants as module names (a global is one lookup; R.X is two) and the sample built by
+# tuple.__new__ (ImuSample is a NamedTuple: the same record, without the generated __new__'s extra call).
+_unpack_burst = _BURST.unpack
+_RAW_DATA_RDY = R.INT_STATUS_RAW_DATA_RDY_INT
+_TEMP_LSB_PER_C = R.TEMP_SENSITIVITY_LSB_PER_C
+_TEMP_OFFSET_C = R.TEMP_OFFSET_C
+_new_sample = tuple.__new__
 
 
 class ImuError(RuntimeError):
@@ -239,7 +246,7 @@ class Mpu9250:
         self.data_ready = False  # INT_STATUS.RAW_DATA_RDY of the last successful read
         self.stale_reads = 0  # successful reads with no new sample since the previous read
         self.repeated_reads = 0  # data-ready reads whose 14 data bytes equal the previous read (frozen?)
-        self._last_raw: tuple[int, ...] | None = None
+        self._last_raw: bytes | None = None  # the 14 data bytes of the last read
 
     # --- start-up --------------------------------------------------------------------------------------
     def open(self) -> None:
@@ -315,11 +322,13 @@ class Mpu9250:
                     raise
                 self.errors_by_errno[code] += 1
                 continue
-            status, ax, ay, az, traw, gx, gy, gz = _BURST.unpack(bytes(buf))
+            data = bytes(buf)
+            status, ax, ay, az, traw, gx, gy, gz = _unpack_burst(data)
             self.samples += 1
             self.consecutive_failures = 0
-            raw = (ax, ay, az, traw, gx, gy, gz)
-            if status & R.INT_STATUS_RAW_DATA_RDY_INT:
+            # The 14 data bytes compared as they came: equal bytes are equal readings (frozen data?).
+            raw = data[1:]
+            if status & _RAW_DATA_RDY:
                 self.data_ready = True
                 if raw == self._last_raw:
                     self.repeated_reads += 1
@@ -330,7 +339,7 @@ class Mpu9250:
             a0, a1, a2, a3, a4, a5, a6, a7, a8 = self._accel_m
             g0, g1, g2, g3, g4, g5, g6, g7, g8 = self._gyro_m
             bx, by, bz = self.gyro_bias_rads
-            return ImuSample(
+            return _new_sample(ImuSample, (
                 t_s,
                 (a0 * ax + a1 * ay + a2 * az, a3 * ax + a4 * ay + a5 * az, a6 * ax + a7 * ay + a8 * az),
                 (
@@ -338,8 +347,8 @@ class Mpu9250:
                     g3 * gx + g4 * gy + g5 * gz - by,
                     g6 * gx + g7 * gy + g8 * gz - bz,
                 ),
-                traw / R.TEMP_SENSITIVITY_LSB_PER_C + R.TEMP_OFFSET_C,
-            )
+                traw / _TEMP_LSB_PER_C + _TEMP_OFFSET_C,
+            ))
         self.total_failures += 1
         self.consecutive_failures += 1
         self.data_ready = False

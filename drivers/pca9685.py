@@ -23,6 +23,9 @@ from collections.abc import Callable, Sequence
 from drivers import pca9685_registers as P
 from drivers.bus import I2C_BLOCK_MAX, RETRYABLE_ERRNOS, I2CBus
 
+_isfinite = math.isfinite
+_MAX_COUNT = P.MAX_COUNT
+
 WAKE_WAIT_S = 2 * P.OSCILLATOR_STARTUP_S  # >= 500 us between clearing SLEEP and RESTART, with margin
 
 #: SAFETY hard limit (µs): the disarmed pulse must be shorter than this, whatever the configuration says.
@@ -102,8 +105,6 @@ class Pca9685:
         self.disarmed_pulse_us = float(disarmed_pulse_us)
         self._first_register = P.led_on_l(chans[0])
         self._attempts = 1 + retries
-        self._buf = [0] * (P.REGS_PER_CHANNEL * len(chans))  # ON_L ON_H OFF_L OFF_H per channel, reused
-        self._counts = [0] * len(chans)
         self.is_open = False
 
         # health counters
@@ -158,27 +159,21 @@ class Pca9685:
         """
         if not self.is_open:
             raise PwmError("Pca9685.write_pulses() before open()")
-        buf = self._buf
-        if len(pulses_us) * P.REGS_PER_CHANNEL != len(buf):
-            raise ValueError(f"expected {len(buf) // P.REGS_PER_CHANNEL} pulses, got {len(pulses_us)}")
+        n = len(self.channels)
+        if len(pulses_us) != n:
+            raise ValueError(f"expected {n} pulses, got {len(pulses_us)}")
         k = self._counts_per_us
-        counts = self._counts
-        i = 0
-        for j, p in enumerate(pulses_us):
-            if not math.isfinite(p):  # SAFETY: never turn a NaN into a random pulse
+        counts = []
+        for p in pulses_us:
+            if not _isfinite(p):  # SAFETY: never turn a NaN into a random pulse
                 self.invalid_pulses += 1
                 p = self.disarmed_pulse_us
-            c = int(round(p * k))
-            if c < 0:
-                c = 0
-            elif c > P.MAX_COUNT:
-                c = P.MAX_COUNT
-            buf[i] = 0  # ON_L
-            buf[i + 1] = 0  # ON_H
-            buf[i + 2] = c & 0xFF  # OFF_L
-            buf[i + 3] = c >> 8  # OFF_H (full-off bit clear)
-            counts[j] = c
-            i += 4
+            c = round(p * k)  # round() of a float is an int
+            counts.append(0 if c < 0 else (_MAX_COUNT if c > _MAX_COUNT else c))
+        # ON_L ON_H OFF_L OFF_H per channel: ON = 0, OFF = the count (full-off bit clear)
+        buf = []
+        for c in counts:
+            buf += (0, 0, c & 0xFF, c >> 8)
         bus = self._bus
         for _ in range(self._attempts):
             try:

@@ -1,4 +1,4 @@
-"""Messages passed between the stages of the stack: frozen dataclasses, SI units in the field names.
+"""Messages passed between the stages of the stack: frozen dataclasses and NamedTuples, SI units in the field names.
 
 Frames: world NWU (z up), body FLU, quaternions (w, x, y, z) body -> world
 (a vector in body components, rotated by q, gives its world components).
@@ -7,16 +7,16 @@ Frames: world NWU (z up), body FLU, quaternions (w, x, y, z) body -> world
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass
+from typing import NamedTuple
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class ImuSample:
-    """One burst read of the IMU, scaled to SI and rotated into the body frame (FLU)."""
+class ImuSample(NamedTuple):
+    """One burst read of the IMU, scaled to SI and rotated into the body frame (FLU). A NamedTuple, not a frozen
+    dataclass: the driver builds one every attitude tick (see the per-tick records below)."""
 
     t_s: float  # stack clock time of the read
     accel_mps2: Vec3  # specific force (at rest, level: (0, 0, +g))
@@ -89,8 +89,6 @@ class PositionSetpoint:
 # The per-tick records below are NamedTuples, not frozen dataclasses: one is built every tick, and a frozen
 # dataclass's __init__ (object.__setattr__ per field) costs ~5x a tuple's (measured here: 2.2 µs against 0.43 µs for
 # eight floats) — a cost the Pi pays ten times over in a 5 ms tick. They are as immutable and as typed.
-
-from typing import NamedTuple  # noqa: E402
 
 
 class AxisTrace(NamedTuple):

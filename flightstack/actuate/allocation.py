@@ -18,6 +18,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from operator import mul
+from typing import NamedTuple
 
 import numpy as np
 
@@ -37,9 +38,9 @@ class MotorGeometry:
     spin: int
 
 
-@dataclass(frozen=True, slots=True)
-class AllocationResult:
-    """Output of ``Allocator.allocate``.
+class AllocationResult(NamedTuple):
+    """Output of ``Allocator.allocate`` (a NamedTuple: one is built every attitude tick, and a frozen dataclass
+    costs ~2x a tuple to build).
 
     thrust_n: motor thrusts [N], same order as the geometry, each in [0, thrust_max_n].
     saturated: True when the requested U was not feasible (any of saturated_axes).
@@ -323,12 +324,15 @@ class Allocator:
     ) -> AllocationResult:
         fmax = self.thrust_max_n
         # The chosen t keeps every motor inside its limits up to rounding; clamp the last ulp away.
-        f = [ai * (t + wi) for ai, wi in zip(self._a, w)]
-        f = tuple([(fmax if fi > fmax else fi) if fi > 0.0 else 0.0 for fi in f])
+        f = tuple([(fmax if fi > fmax else fi) if fi > 0.0 else 0.0
+                   for fi in [ai * (t + wi) for ai, wi in zip(self._a, w)]])
         achieved = (
             sum(f) * self._inv_mass,  # (3a) row 1
             sum(map(mul, self._row2, f)),
             sum(map(mul, self._row3, f)),
             sum(map(mul, self._row4, f)),
         )
-        return AllocationResult(f, f1 or f2 or f3 or f4, (f1, f2, f3, f4), achieved)
+        return _new_result(AllocationResult, (f, f1 or f2 or f3 or f4, (f1, f2, f3, f4), achieved))
+
+
+_new_result = tuple.__new__  # AllocationResult built without its generated __new__'s extra call (hot path)

@@ -40,4 +40,7 @@ class Actuator:
         # SAFETY-CRITICAL output gate: motors get the disarmed pulse unless the vehicle is armed.
         if not armed:
             pulses = self.disarmed_pulses
-        return MotorOutput(result.achieved, result.thrust_n, pulses, result.saturated)
+        return _new(MotorOutput, (result.achieved, result.thrust_n, pulses, result.saturated))
+
+
+_new = tuple.__new__  # the NamedTuple built without its generated __new__'s extra call (once per attitude tick)

@@ -116,7 +116,19 @@ class ThrustCurve:
 
     def pulses_from_thrusts(self, thrusts_n: Sequence[float]) -> tuple[float, ...]:
         """Pulse widths [us] for a sequence of motor thrusts [N] (same order)."""
+        # command_from_thrust inlined (one call per motor per tick saved); the same expressions, the same floats.
         pmin = self.pulse_min_us
         span = self._span_us
-        f = self.command_from_thrust
-        return tuple([pmin + f(t) * span for t in thrusts_n])
+        inv, lin, lin2, four_e = self._inv_tmax, self._lin, self._lin2, self._four_e
+        sqrt = math.sqrt
+        out = []
+        for t in thrusts_n:
+            x = t * inv
+            if x >= 1.0:
+                a = 1.0
+            elif not x > 0.0:
+                a = 0.0
+            else:
+                a = 2.0 * x / (lin + sqrt(lin2 + four_e * x))
+            out.append(pmin + a * span)
+        return tuple(out)
