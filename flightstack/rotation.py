@@ -53,8 +53,19 @@ def quat_rotate(q: Quat, v: Vec3) -> Vec3:
 
 
 def quat_rotate_inv(q: Quat, v: Vec3) -> Vec3:
-    """Rotate world vector v into the body frame: R(q)^T v."""
-    return quat_rotate((q[0], -q[1], -q[2], -q[3]), v)
+    """Rotate world vector v into the body frame: R(q)^T v (`quat_rotate` by the conjugate, written out: the
+    same operations without a second call and a conjugate tuple; it runs every attitude tick)."""
+    w, x, y, z = q
+    x, y, z = -x, -y, -z
+    vx, vy, vz = v
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (
+        vx + w * tx + (y * tz - z * ty),
+        vy + w * ty + (z * tx - x * tz),
+        vz + w * tz + (x * ty - y * tx),
+    )
 
 
 def quat_to_matrix(q: Quat) -> tuple[Vec3, Vec3, Vec3]:

@@ -157,6 +157,7 @@ class Allocator:
         "_row4",
         "_inv_mass",
         "_u_lim",
+        "_motor_rows",
     )
 
     def __init__(
@@ -215,6 +216,8 @@ class Allocator:
         self._row3 = tuple(float(v) for v in lam[2])
         self._row4 = tuple(float(v) for v in lam[3])
         self._inv_mass = 1.0 / float(mass_kg)
+        # per motor: (a_i, Lambda[1, i], Lambda[2, i], Lambda[3, i]) for _finish's one pass
+        self._motor_rows = tuple(zip(self._a, self._row2, self._row3, self._row4))
         # No feasible U has a component beyond what all motors at full thrust can give; inputs beyond
         # 1e3 times that are clipped so that products cannot overflow (the result is flagged anyway).
         self._u_lim = tuple(float(1e3 * thrust_max_n * np.sum(np.abs(lam[r]))) for r in range(4))
@@ -232,12 +235,10 @@ class Allocator:
         if lo <= hi:
             # Roll, pitch and yaw fit together; only the collective may need to move.
             if u1 < lo:
-                t = lo
-            elif u1 > hi:
-                t = hi
-            else:
-                t = u1
-            return self._finish(t, w, t != u1, False, False, False)
+                return self._finish(lo, w, True, False, False, False)
+            if u1 > hi:
+                return self._finish(hi, w, True, False, False, False)
+            return self._finish(u1, w, False, False, False, False)
         return self._desaturate(u1, u2, u3, u4, False, False, False, False)
 
     # ------------------------------------------------------------------ slow paths (saturation only)
@@ -323,16 +324,21 @@ class Allocator:
         self, t: float, w: Sequence[float], f1: bool, f2: bool, f3: bool, f4: bool
     ) -> AllocationResult:
         fmax = self.thrust_max_n
-        # The chosen t keeps every motor inside its limits up to rounding; clamp the last ulp away.
-        f = tuple([(fmax if fi > fmax else fi) if fi > 0.0 else 0.0
-                   for fi in [ai * (t + wi) for ai, wi in zip(self._a, w)]])
-        achieved = (
-            sum(f) * self._inv_mass,  # (3a) row 1
-            sum(map(mul, self._row2, f)),
-            sum(map(mul, self._row3, f)),
-            sum(map(mul, self._row4, f)),
-        )
-        return _new_result(AllocationResult, (f, f1 or f2 or f3 or f4, (f1, f2, f3, f4), achieved))
+        # The chosen t keeps every motor inside its limits up to rounding; clamp the last ulp away. Lambda F of
+        # (3a) is summed motor by motor in one pass, left to right from 0.0: the same additions in the same order
+        # as sum() (Python 3.11's float sum is plain left-to-right addition), without its four passes.
+        f = []
+        s1 = s2 = s3 = s4 = 0.0
+        for (ai, r2, r3, r4), wi in zip(self._motor_rows, w):
+            fi = ai * (t + wi)
+            fi = (fmax if fi > fmax else fi) if fi > 0.0 else 0.0
+            f.append(fi)
+            s1 += fi
+            s2 += r2 * fi
+            s3 += r3 * fi
+            s4 += r4 * fi
+        return _new_result(AllocationResult, (tuple(f), f1 or f2 or f3 or f4, (f1, f2, f3, f4),
+                                              (s1 * self._inv_mass, s2, s3, s4)))
 
 
 _new_result = tuple.__new__  # AllocationResult built without its generated __new__'s extra call (hot path)

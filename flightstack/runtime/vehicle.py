@@ -60,6 +60,13 @@ EVENTS_MAX = 1000  # events kept in memory (the log and STATUSTEXT have them all
 SAFE_WRITE_ATTEMPTS = 200  # shutdown's disarmed-pulse writes while the chip refuses them: 1 s at 200 Hz
 ARM_GIVE_UP_S = 10.0  # a setpoint source that cannot arm for this long is abandoned (its pre-arm reasons were said)
 _NAN3 = (math.nan, math.nan, math.nan)
+# The trust checks of the ticks as plain ints (FailsafeMonitor.trusts takes the bits): a Source member lookup costs
+# ~0.1 µs and an IntFlag `|` ~1.4 µs here (a Pi ten times that), several per tick.
+_IMU = int(Source.IMU)
+_ESTIMATE = int(Source.ESTIMATE)
+_MOCAP = int(Source.MOCAP)
+_IMU_ACTUATORS = int(Source.IMU | Source.ACTUATORS)
+_new = tuple.__new__  # the per-tick NamedTuples built without their generated __new__'s extra call
 
 
 @dataclass
@@ -197,6 +204,10 @@ class Vehicle:
         self.loops = Loops(Scheduler(clock, [position_task, attitude_task]), attitude_task, position_task,
                            DtClamp(1.0 / cfg.loops.attitude_hz), DtClamp(1.0 / cfg.loops.position_hz))
         self.snapshot = self._first_snapshot()
+        # Read once per tick, hoisted here (fixed for the vehicle's life: the configuration is not reloaded in flight).
+        self._mocap_timeout_s = cfg.mocap.timeout_s
+        self._attitude_dt, self._position_dt = self.loops.attitude_dt, self.loops.position_dt
+        self._attitude_stats, self._position_stats = attitude_task.stats, position_task.stats
 
     # ------------------------------------------------------------------------------------------------ lifecycle
 
@@ -377,49 +388,62 @@ class Vehicle:
     # ------------------------------------------------------------------------------------------ attitude tick
 
     def attitude_tick(self, now_ns: int) -> None:
-        """sense -> estimate -> supervise -> control -> actuate -> supervise the actuation -> snapshot."""
+        """sense -> estimate -> supervise -> control -> actuate -> supervise the actuation -> snapshot.
+
+        Per-tick cost is paid 200 times a second, ten times over on a Pi: the objects are read into locals once,
+        the trust checks are the monitor's with plain-int sources (an IntFlag `|` or member lookup costs more than
+        the check), and what only matters armed is evaluated only armed (`Supervisor.flight` returns None
+        disarmed, and its arguments have no side effects)."""
         t = now_ns * 1e-9
-        st, sup, est = self.state, self.supervisor, self.estimate
-        sample = self.hw.imu.read(t)  # sense
-        imu = self.sense.update(sample, self.hw.imu.consecutive_failures)
-        if sample is not None and imu.finite:
-            self.latency.add_gyro(sample.t_s, sample.gyro_rads)
-        dt = self.loops.attitude_dt.step(sample.t_s if sample is not None else t)
-        est.imu(sample, imu.finite, sup.trusts(Source.IMU), sup.trusts(Source.ESTIMATE), dt)  # estimate
+        st, sup, est, ctrl = self.state, self.supervisor, self.estimate, self.control
+        trusts = sup.monitor.trusts
+        imu_dev = self.hw.imu
+        sample = imu_dev.read(t)  # sense
+        imu = self.sense.update(sample, imu_dev.consecutive_failures)
+        finite = imu.finite
+        if sample is not None:
+            if finite:
+                self.latency.add_gyro(sample.t_s, sample.gyro_rads)
+            dt = self._attitude_dt.step(sample.t_s)
+        else:
+            dt = self._attitude_dt.step(t)
+        est.imu(sample, finite, trusts(_IMU), trusts(_ESTIMATE), dt)  # estimate
         pose = self.mocap.latest
-        fresh = (t - pose.t_s if pose is not None else math.inf) < self.cfg.mocap.timeout_s
-        mocap_q = est.heading(pose, fresh, sup.trusts(Source.MOCAP), dt)
+        fresh = (t - pose.t_s if pose is not None else math.inf) < self._mocap_timeout_s
+        mocap_q = est.heading(pose, fresh, trusts(_MOCAP), dt)
         if sup.sensors(t, st.armed, imu, fresh):  # supervise
             # The estimate just stopped being trusted: the attitude loop starts afresh on the mocap attitude
             # (its integrals were built on the wrong angles).
-            self.control.reset_attitude()
+            ctrl.reset_attitude()
             est.restart_fallback()
         self._apply_tilt_limit()
-        stats_a, stats_p = self.loops.attitude_task.stats, self.loops.position_task.stats
-        reason = sup.flight(t, st.armed, est.ahrs.q, mocap_q, est.observer.innovation_m,
-                            stats_a.overruns + stats_p.overruns, self.control.sliding_s())
-        if reason is not None:
-            self.disarm(reason)
-            st.aborted = True
-        imu_ok = sample is not None and imu.finite and sup.trusts(Source.IMU)
+        if st.armed:
+            reason = sup.flight(t, True, est.ahrs.q, mocap_q, est.observer.innovation_m,
+                                self._attitude_stats.overruns + self._position_stats.overruns, ctrl.sliding_s())
+            if reason is not None:
+                self.disarm(reason)
+                st.aborted = True
+        imu_ok = sample is not None and finite and trusts(_IMU)
         rates = est.attitude(sup.attitude_from_mocap, sample, imu_ok, mocap_q, pose)  # control, on what is trusted
-        u2, u3, u4 = self.control.attitude(est.euler, rates, dt, sup.yaw_released)
-        out = self.actuate.update(self.control.mailbox.value.u1_mps2, u2, u3, u4, st.armed)  # actuate
-        if not st.armed:
-            self.control.reset_attitude()
+        u2, u3, u4 = ctrl.attitude(est.euler, rates, dt, sup.yaw_released)
+        armed = st.armed
+        out = self.actuate.update(ctrl.mailbox.value.u1_mps2, u2, u3, u4, armed)  # actuate
+        if not armed:
+            ctrl.reset_attitude()
         write_ok = self.hw.pwm.write_pulses(out.pulses_us)
-        self._supervise_actuation(t, sample, imu.finite, write_ok, out, u2, u3, dt)
-        self._recheck_imu(t)
+        self._supervise_actuation(t, sample, finite, write_ok, out, u2, u3, dt)
+        if t >= st.next_recheck_s:
+            self._recheck_imu(t)
         self._attitude_snapshot(sample, imu, out)
 
     def _supervise_actuation(self, t: float, sample: Any, finite: bool, write_ok: bool, out: MotorOutput,
                              u2: float, u3: float, dt: float) -> None:
         sup, st = self.supervisor, self.state
         sup.output(t, st.armed, write_ok)
-        if st.armed and sample is not None and finite and sup.trusts(Source.IMU | Source.ACTUATORS):
+        if st.armed and sample is not None and finite and sup.monitor.trusts(_IMU_ACTUATORS):
             # body rates: the estimator's (bias-corrected gyro) while trusted, else the gyro less the bias learned
             # against mocap (estimate/mocap_attitude.py)
-            if sup.trusts(Source.ESTIMATE):
+            if sup.monitor.trusts(_ESTIMATE):
                 body = self.estimate.ahrs.rates_rads
             else:
                 g, b = sample.gyro_rads, self.estimate.fallback.bias
@@ -450,46 +474,52 @@ class Vehicle:
     # ------------------------------------------------------------------------------------------ position tick
 
     def position_tick(self, now_ns: int) -> None:
-        """estimate -> supervise -> setpoints -> control (position loop, or the blind descent) -> snapshot."""
+        """estimate -> supervise -> setpoints -> control (position loop, or the blind descent) -> snapshot.
+
+        The trusted position is read once, after the estimate and the pose checks: nothing later in the tick moves
+        the observer or the pose it is made of."""
         t = now_ns * 1e-9
-        dt = self.loops.position_dt.step(t)
-        st, sup, est, mocap = self.state, self.supervisor, self.estimate, self.mocap
+        dt = self._position_dt.step(t)
+        st, sup, est, mocap, ctrl = self.state, self.supervisor, self.estimate, self.mocap, self.control
         mocap.service(t)  # NatNet: CONNECT until Motive answers, then KEEPALIVE (the MAVLink input: nothing)
         pose = mocap.latest
+        latency = self.latency
         if pose is not None and pose.seq != self._latency_seq:
             self._latency_seq = pose.seq
-            self.latency.add_pose(pose.t_s, pose.q_wxyz)
-        self.latency.update(t)  # a few lags of the delay search per tick
-        if self._compensate_delay and self.latency.known:
-            est.pose_delay_s = self.latency.latency_s
+            latency.add_pose(pose.t_s, pose.q_wxyz)
+        latency.update(t)  # a few lags of the delay search per tick
+        if self._compensate_delay and latency.known:
+            est.pose_delay_s = latency.latency_s
         age = t - pose.t_s if pose is not None else math.inf
-        fresh = age < self.cfg.mocap.timeout_s
+        fresh = age < self._mocap_timeout_s
         if est.position(pose, fresh, st.armed, mocap.velocity_mps, mocap.velocity_valid, dt):  # estimate
             sup.pose(t, st.armed, pose, est.observer.innovation_m)  # supervise
-        sup.position(t, st.armed, age, pose is not None, self.position_m)
-        self.setpoints.on_action(sup.action, st.armed)
-        source = self.setpoints.active  # setpoints
+        position_m = self.position_m
+        sup.position(t, st.armed, age, pose is not None, position_m)
+        setpoints = self.setpoints
+        setpoints.on_action(sup.action, st.armed)
+        source = setpoints.active  # setpoints
         sp = source.update(t, self)
         self._arming(t, source)
         yaw = est.euler[2]  # control
         if not st.armed:
-            if sup.failsafe != Failsafe.NONE and (pose is None or self.position_m[2] < 0.1):
+            if sup.failsafe != Failsafe.NONE and (pose is None or position_m[2] < 0.1):
                 sup.ground_reset()  # disarmed on the ground
                 self._apply_tilt_limit()
-            self.control.idle(t, yaw)
+            ctrl.idle(t, yaw)
         elif sup.action == Action.BLIND_DESCENT:
             obs = est.observer
             att_sp, touchdown = sup.descend(t, obs.p[2], obs.velocity_mps, est.last_accel, yaw)
             if touchdown:
                 self.disarm("failsafe: touchdown in blind descent")
                 st.aborted = True
-            self.control.post(att_sp)
+            ctrl.post(att_sp)
         elif pose is None:
-            self.control.idle(t, yaw)
+            ctrl.idle(t, yaw)
         else:
             # A short mocap gap, or a pose outside the observer's gate, is ridden through on the prediction.
-            self.control.position(t, dt, self.position_m, est.observer.velocity_mps, sp, source.attitude_override(t))
-        self._position_snapshot(sp, pose, t, source.phase)
+            ctrl.position(t, dt, position_m, est.observer.velocity_mps, sp, source.attitude_override(t))
+        self._position_snapshot(sp, pose, t, source.phase, position_m)
 
     def _arming(self, t: float, source: SetpointSource) -> None:
         """The setpoint source's request: True = arm, False = disarm, None = no opinion (the GCS decides)."""
@@ -509,28 +539,31 @@ class Vehicle:
     # --------------------------------------------------------------------------------------------- snapshot
 
     def _attitude_snapshot(self, sample: Any, imu: Any, out: MotorOutput) -> None:
-        est, prev = self.estimate, self.snapshot
+        est, prev, ctrl = self.estimate, self.snapshot, self.control
         ahrs = est.ahrs
-        a = AttitudeTick(self.loops.attitude_dt.last_t_s, est.euler, ahrs.rates_rads, ahrs.q, self.control.mailbox.value,
-                         self.control.attitude_traces(), out.u, out.thrust_n, out.pulses_us, out.saturated,
-                         est.last_accel, sample.gyro_rads if sample is not None else prev.attitude.gyro_rads,
-                         imu.consecutive_failures, imu.failures, int(self.supervisor.monitor.attitude_source))
         mon = self.supervisor.monitor
-        self.snapshot = Snapshot("attitude", a.t_s, self.state.armed, int(mon.state), int(mon.action), a,
-                                 prev.position)
+        t_s = self._attitude_dt.last_t_s
+        a = _new(AttitudeTick, (t_s, est.euler, ahrs.rates_rads, ahrs.q, ctrl.mailbox.value, ctrl.attitude_traces(),
+                                out.u, out.thrust_n, out.pulses_us, out.saturated, est.last_accel,
+                                sample.gyro_rads if sample is not None else prev.attitude.gyro_rads,
+                                imu.consecutive_failures, imu.failures, int(mon.attitude_source)))
+        self.snapshot = _new(Snapshot, ("attitude", t_s, self.state.armed, int(mon.state), int(mon.action), a,
+                                        prev.position))
 
-    def _position_snapshot(self, sp: PositionSetpoint, pose: Any, t: float, phase: str) -> None:
-        est, pc = self.estimate, self.control.position_ctrl
+    def _position_snapshot(self, sp: PositionSetpoint, pose: Any, t: float, phase: str, position_m: Vec3) -> None:
+        est, ctrl = self.estimate, self.control
+        pc = ctrl.position_ctrl
+        t_s = self._position_dt.last_t_s
         if pose is None:
             pose_p, age = _NAN3, math.nan
         else:
-            pose_p, age = pose.position_m, self.loops.position_dt.last_t_s - pose.t_s
-        p = PositionTick(self.loops.position_dt.last_t_s, pose_p, age, self.position_m, est.observer.velocity_mps,
-                         sp, self.control.position_traces(), pc.u_virtual, self.control.mailbox.value.u1_mps2,
-                         pc.tilt_limited, pc.thrust_limited, phase, self.latency.latency_s)
+            pose_p, age = pose.position_m, t_s - pose.t_s
+        p = _new(PositionTick, (t_s, pose_p, age, position_m, est.observer.velocity_mps, sp, ctrl.position_traces(),
+                                pc.u_virtual, ctrl.mailbox.value.u1_mps2, pc.tilt_limited, pc.thrust_limited, phase,
+                                self.latency.latency_s))
         mon = self.supervisor.monitor
-        self.snapshot = Snapshot("position", t, self.state.armed, int(mon.state), int(mon.action),
-                                 self.snapshot.attitude, p)
+        self.snapshot = _new(Snapshot, ("position", t, self.state.armed, int(mon.state), int(mon.action),
+                                        self.snapshot.attitude, p))
 
     def _first_snapshot(self) -> Snapshot:
         g = self.cfg.vehicle.gravity_mps2
