@@ -90,26 +90,29 @@ class StateEstimator:
         """The IMU part of an attitude tick: the filter and the observer on a trusted, finite sample."""
         both = trust_imu and trust_estimate
         if sample is not None:
-            ax, ay, az = sample.accel_mps2
+            accel = sample.accel_mps2
             if finite and both:
                 ahrs = self.ahrs
+                ax, ay, az = accel
                 # remove the linear acceleration seen by mocap, so the tilt correction sees gravity alone
                 lx, ly, lz = quat_rotate_inv(ahrs.q, self._accel_world)
                 ref = self._ref  # valid at the time of the estimate before this step
-                p0 = ahrs.rates_rads
+                p0x, p0y, p0z = ahrs.rates_rads
                 ahrs.update(sample.gyro_rads, (ax - lx, ay - ly, az - lz), dt, ref)
-                p1 = ahrs.rates_rads
+                p1x, p1y, p1z = ahrs.rates_rads
                 # the increment the filter integrated (its trapezoidal mean rate) carries the reference forward
-                mean = (0.5 * (p0[0] + p1[0]), 0.5 * (p0[1] + p1[1]), 0.5 * (p0[2] + p1[2]))
+                mean = (0.5 * (p0x + p1x), 0.5 * (p0y + p1y), 0.5 * (p0z + p1z))
                 self._gyro_hist.append((sample.t_s, mean, dt))
                 if ref is not None:
                     self._ref = quat_mul(ref, _rotation(mean, dt))
-                self.observer.predict(sample.accel_mps2, ahrs.q, dt)
+                self.observer.predict(accel, ahrs.q, dt)
+                self.last_accel = accel
+                return
             if finite and trust_imu:
-                self.last_accel = sample.accel_mps2
-        if sample is None or not both or not finite:
-            self._ref = None  # nothing to carry the reference forward with
-            self._gyro_hist.clear()
+                self.last_accel = accel
+        # no sample, or not trusted, or not finite
+        self._ref = None  # nothing to carry the reference forward with
+        self._gyro_hist.clear()
         if sample is None or not both:
             self.observer.coast(dt)
 
