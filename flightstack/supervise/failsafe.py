@@ -101,6 +101,10 @@ ALL_SOURCES = Source.IMU | Source.ESTIMATE | Source.MOCAP | Source.ACTUATORS
 _ATTITUDE_INPUTS = int(Source.ESTIMATE | Source.MOCAP | Source.IMU)
 #: int's own `&` on Source values: the same bits as Source.__and__, without building an enum member (hot checks).
 _AND = int.__and__
+#: Sources as module names for the per-tick checks (a global is one lookup; Source.X goes through the enum class,
+#: ~0.1 µs here): the bits, and the members `attitude_source` returns.
+_ESTIMATE, _MOCAP, _ACTUATORS = int(Source.ESTIMATE), int(Source.MOCAP), int(Source.ACTUATORS)
+_SRC_NONE, _SRC_ESTIMATE, _SRC_MOCAP = Source.NONE, Source.ESTIMATE, Source.MOCAP
 
 #: failsafe kind -> (the action it asks for, the sources it declares bad)
 POLICY: dict[Failsafe, tuple[Action, Source]] = {
@@ -287,9 +291,15 @@ class AuthorityMonitor:
             lp[0] = lp[4] = lag[0]
             lp[1] = lp[5] = lag[1]
         self._prev_w[0], self._prev_w[1] = rate_x, rate_y
-        for i, x in enumerate((lag[0], lag[1], ax, ay)):
-            lp[i] += kf * (x - lp[i])
-            lp[4 + i] += kf * (lp[i] - lp[4 + i])
+        # two first-order stages on (command roll, pitch, rate roll, pitch), written out (every attitude tick)
+        lp[0] += kf * (lag[0] - lp[0])
+        lp[4] += kf * (lp[0] - lp[4])
+        lp[1] += kf * (lag[1] - lp[1])
+        lp[5] += kf * (lp[1] - lp[5])
+        lp[2] += kf * (ax - lp[2])
+        lp[6] += kf * (lp[2] - lp[6])
+        lp[3] += kf * (ay - lp[3])
+        lp[7] += kf * (lp[3] - lp[7])
         rx, ry = lp[4] - lp[6], lp[5] - lp[7]
         self.residual = (rx, ry)
         r2 = rx * rx + ry * ry
@@ -354,20 +364,21 @@ class FailsafeMonitor:
         """What the attitude loop flies on now: Source.ESTIMATE while it is trusted, else Source.MOCAP (the mocap
         attitude, trusted and fresh), else Source.NONE (nothing: the resolution disarms)."""
         d = self.distrusted
-        if not _AND(d, Source.ESTIMATE):
-            return Source.ESTIMATE
-        if not _AND(d, Source.MOCAP) and self._mocap_fresh:
-            return Source.MOCAP
-        return Source.NONE
+        if not _AND(d, _ESTIMATE):
+            return _SRC_ESTIMATE
+        if not _AND(d, _MOCAP) and self._mocap_fresh:
+            return _SRC_MOCAP
+        return _SRC_NONE
 
     @property
     def attitude_from_mocap(self) -> bool:
-        return self.attitude_source == Source.MOCAP
+        d = self.distrusted
+        return bool(_AND(d, _ESTIMATE)) and not _AND(d, _MOCAP) and self._mocap_fresh
 
     @property
     def yaw_released(self) -> bool:
         """Control authority lost: the allocation gives yaw up so that roll, pitch and thrust keep every motor."""
-        return bool(_AND(self.distrusted, Source.ACTUATORS))
+        return bool(_AND(self.distrusted, _ACTUATORS))
 
     def _can_run(self, action: Action) -> bool:
         d = self.distrusted
@@ -520,6 +531,8 @@ class FailsafeMonitor:
 
     def check_overruns(self, t_s: float, new_overruns: int) -> None:
         times = self._overrun_times
+        if not new_overruns and not times:  # the common tick: nothing to count, nothing to age out
+            return
         for _ in range(new_overruns):
             times.append(t_s)
         w = self.p.overrun_window_s

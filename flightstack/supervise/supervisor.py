@@ -32,6 +32,11 @@ from flightstack.supervise.descent import BlindDescent
 from flightstack.supervise.failsafe import (Action, AuthorityMonitor, Failsafe, FailsafeMonitor, PreArmLimits, Source,
                                             prearm_failures)
 
+# Enum members as module names for the per-tick checks (Source.X / Action.X go through the enum class, ~0.1 µs).
+_SRC_NONE, _SRC_MOCAP, _MOCAP, _IMU = Source.NONE, Source.MOCAP, int(Source.MOCAP), int(Source.IMU)
+_DISARM = Action.DISARM
+
+
 class Supervisor:
     """See the module docstring."""
 
@@ -83,7 +88,7 @@ class Supervisor:
     def sensors(self, t_s: float, armed: bool, imu: ImuHealth, mocap_fresh: bool) -> bool:
         """The IMU's health. True once, on the tick the attitude loop must restart on the mocap attitude."""
         m = self.monitor
-        if armed and m.trusts(Source.IMU):
+        if armed and m.trusts(_IMU):
             m.check_imu(t_s, imu.consecutive_failures, imu.same_samples, imu.finite, mocap_fresh)
         if m.attitude_from_mocap and not self._on_mocap:
             self._on_mocap = True
@@ -98,15 +103,17 @@ class Supervisor:
             return None
         m = self.monitor
         # tilt from the attitude the loop flies on (the estimate may be the thing that failed)
-        tilt = tilt_of(mocap_q) if m.attitude_from_mocap and mocap_q is not None else tilt_of(estimate_q)
-        if m.attitude_source == Source.NONE:
+        source = m.attitude_source
+        if source == _SRC_NONE:
             tilt = 0.0  # nothing to measure it with; the monitor is disarming anyway
+        else:
+            tilt = tilt_of(mocap_q) if source == _SRC_MOCAP and mocap_q is not None else tilt_of(estimate_q)
         m.check_attitude(t_s, tilt, tilt_between(estimate_q, mocap_q) if mocap_q is not None else None, innovation_m)
         m.check_overruns(t_s, overruns_total - self._overruns_seen)
         self._overruns_seen = overruns_total
         if sliding_s:
             m.check_sliding(t_s, sliding_s)
-        if m.action == Action.DISARM:
+        if m.action == _DISARM:
             return f"failsafe {m.state.name.lower()}"
         return None
 
@@ -138,7 +145,7 @@ class Supervisor:
     def pose(self, t_s: float, armed: bool, pose: Pose, innovation_m: float) -> None:
         """A pose that corrected the observer: positions the accelerometer cannot explain, attitude jumps."""
         m = self.monitor
-        if not (armed and m.trusts(Source.MOCAP)):
+        if not (armed and m.trusts(_MOCAP)):
             return
         m.check_mocap_consistency(t_s, innovation_m)
         q = pose.q_wxyz
@@ -150,9 +157,9 @@ class Supervisor:
     def position(self, t_s: float, armed: bool, mocap_age_s: float, have_pose: bool, position_m: Vec3) -> None:
         """The mocap age and the geofence, on the trusted (filtered) position, never the raw pose."""
         m = self.monitor
-        if armed and m.trusts(Source.MOCAP):
+        if armed and m.trusts(_MOCAP):
             m.check_mocap(t_s, mocap_age_s)
-            if have_pose and m.trusts(Source.MOCAP):
+            if have_pose and m.trusts(_MOCAP):
                 m.check_geofence(t_s, position_m)
 
     def descend(self, t_s: float, height_m: float, velocity_mps: Vec3, accel_mps2: Vec3,
