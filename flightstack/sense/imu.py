@@ -41,12 +41,18 @@ class ImuSense:
         if sample is None:
             self.failures += 1
             return ImuHealth(False, True, consecutive_failures, self.same_samples, self.failures)
-        ax, ay, az = sample.accel_mps2
-        finite = math.isfinite(ax + ay + az + sum(sample.gyro_rads))
-        if sample.accel_mps2 == self._last_accel and sample.gyro_rads == self._last_gyro:
+        accel, gyro = sample.accel_mps2, sample.gyro_rads
+        ax, ay, az = accel
+        gx, gy, gz = gyro
+        finite = _isfinite(ax + ay + az + (gx + gy + gz))  # NaN or inf anywhere makes the sum non-finite
+        if accel == self._last_accel and gyro == self._last_gyro:
             self.same_samples += 1
         else:
             self.same_samples = 0
-        self._last_gyro = sample.gyro_rads
-        self._last_accel = sample.accel_mps2
-        return ImuHealth(True, finite, consecutive_failures, self.same_samples, self.failures)
+        self._last_gyro = gyro
+        self._last_accel = accel
+        return _new(ImuHealth, (True, finite, consecutive_failures, self.same_samples, self.failures))
+
+
+_isfinite = math.isfinite
+_new = tuple.__new__  # the NamedTuple built without its generated __new__'s extra call (once per attitude tick)
