@@ -73,6 +73,7 @@ class MahonyEstimator:
         "_qx",
         "_qy",
         "_qz",
+        "q",  # (w, x, y, z), body FLU -> world NWU: kept beside the components (read several times a tick)
         "_bx",
         "_by",
         "_bz",
@@ -122,6 +123,7 @@ class MahonyEstimator:
     def reset(self) -> None:
         """Identity attitude, zero bias, zero rates, gated count 0."""
         self._qw, self._qx, self._qy, self._qz = 1.0, 0.0, 0.0, 0.0
+        self.q: Quat = (1.0, 0.0, 0.0, 0.0)
         self._bx = self._by = self._bz = 0.0
         self.rates_rads: Vec3 = (0.0, 0.0, 0.0)
         self.accel_gated_count = 0
@@ -138,7 +140,8 @@ class MahonyEstimator:
             raise ValueError("MahonyEstimator.initialize: zero accelerometer vector")
         roll = math.atan2(ay, az)
         pitch = math.atan2(-ax, math.sqrt(ay * ay + az * az))
-        self._qw, self._qx, self._qy, self._qz = euler_to_quat(roll, pitch, yaw_rad)
+        self.q = euler_to_quat(roll, pitch, yaw_rad)
+        self._qw, self._qx, self._qy, self._qz = self.q
         self._bx = self._by = self._bz = 0.0
         self.rates_rads = (0.0, 0.0, 0.0)
 
@@ -200,10 +203,11 @@ class MahonyEstimator:
             nz = w * dz + x * dy - y * dx + z * dw
             # renormalise against rounding drift
             inv = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-            self._qw = nw * inv
-            self._qx = nx * inv
-            self._qy = ny * inv
-            self._qz = nz * inv
+            self._qw = nw = nw * inv
+            self._qx = nx = nx * inv
+            self._qy = ny = ny * inv
+            self._qz = nz = nz * inv
+            self.q = (nw, nx, ny, nz)
 
     def _accel_correction(self, accel_mps2: Vec3, px: float, py: float, pz: float) -> Vec3:
         """kp w_norm w_rate (a/|a| x R^T e_z) [rad/s] for the bias-corrected body rate (px, py, pz), or zero
@@ -274,15 +278,12 @@ class MahonyEstimator:
         c = math.cos(0.5 * delta)
         s = math.sin(0.5 * delta)
         # (c, 0, 0, s) (x) (w, x, y, z)
-        self._qw = c * w - s * z
-        self._qx = c * x - s * y
-        self._qy = c * y + s * x
-        self._qz = c * z + s * w
+        self._qw = nw = c * w - s * z
+        self._qx = nx = c * x - s * y
+        self._qy = ny = c * y + s * x
+        self._qz = nz = c * z + s * w
+        self.q = (nw, nx, ny, nz)
 
-    @property
-    def q(self) -> Quat:
-        """Attitude quaternion (w, x, y, z), body FLU -> world NWU."""
-        return (self._qw, self._qx, self._qy, self._qz)
 
     @property
     def gyro_bias_rads(self) -> Vec3:
@@ -291,7 +292,7 @@ class MahonyEstimator:
 
     def euler(self) -> Vec3:
         """ZYX Euler angles (roll, pitch, yaw) [rad] of the estimate, as in the paper's (2)."""
-        return quat_to_euler((self._qw, self._qx, self._qy, self._qz))
+        return quat_to_euler(self.q)
 
     def estimate(self, t_s: float) -> AttitudeEstimate:
         """Snapshot of the estimate stamped with t_s [s] (stack clock)."""

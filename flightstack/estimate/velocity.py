@@ -88,16 +88,20 @@ class VelocityObserver:
             ref = (p[0] - v[0] * delay_s, p[1] - v[1] * delay_s, p[2] - v[2] * delay_s)
         else:
             ref = p
-        self.innovation_m = math.sqrt(sum((position_m[i] - ref[i]) ** 2 for i in range(3)))
+        # per axis, written out (once per pose): the same operations as a loop over the axes
+        ex, ey, ez = position_m[0] - ref[0], position_m[1] - ref[1], position_m[2] - ref[2]
+        self.innovation_m = math.sqrt(ex ** 2 + ey ** 2 + ez ** 2)
         if self.innovation_m > self.gate_m:
             self.rejected += 1
             self.last_rejected = True
             return False
         self.last_rejected = False
-        for i in range(3):
-            e = position_m[i] - ref[i]
-            p[i] += alpha * e
-            v[i] += beta * e
+        p[0] += alpha * ex
+        v[0] += beta * ex
+        p[1] += alpha * ey
+        v[1] += beta * ey
+        p[2] += alpha * ez
+        v[2] += beta * ez
         self.corrections += 1
         return True
 
