@@ -142,10 +142,18 @@ class StateEstimator:
         hist = self._gyro_hist
         if not hist or hist[0][0] - hist[0][2] > t_capture_s:
             return None
-        for t_end, rate, dt in hist:
+        # The steps' end times are the stack's monotonic clock, so the steps that end after the capture are the
+        # newest few: found from the newest end, then applied oldest first (the history holds MAX_LATENCY_S of
+        # steps, the pose delay is a fraction of it).
+        n = k = len(hist)
+        for entry in reversed(hist):
+            if not entry[0] - t_capture_s > 0.0:
+                break
+            k -= 1
+        for i in range(k, n):
+            t_end, rate, dt = hist[i]
             h = t_end - t_capture_s
-            if h > 0.0:
-                q = quat_mul(q, _rotation(rate, h if h < dt else dt))
+            q = quat_mul(q, _rotation(rate, h if h < dt else dt))
         return q
 
     def attitude(self, from_mocap: bool, sample: ImuSample | None, imu_ok: bool, mocap_q: Quat | None,
