@@ -192,7 +192,7 @@ class PoseLatencyEstimator:
         if len(poses) < 20 or len(gyro) < 20:
             return None
         a = poses[:, 0]
-        spacing = float(np.median(np.diff(a)))
+        spacing = _median(np.diff(a))
         if not spacing > 0.0:
             return None
         m = max(1, int(round(self._baseline_s / spacing)))
@@ -209,6 +209,15 @@ class PoseLatencyEstimator:
             return None
         lags = np.arange(0.0, self._max_lag_s + 0.5 * _GRID_S, _GRID_S)
         return [t0, t1, d, gyro[:, 0].copy(), gyro[:, 1:].copy(), lags, np.empty(len(lags)), 0]
+
+
+def _median(x: np.ndarray) -> float:
+    """np.median of a non-empty finite 1-D array, the same value (the middle element, or the mean of the two middle
+    ones: (a + b) / 2, as np.mean computes it), without np.median: its first call imports numpy.ma (~20 ms here, far
+    more on a Pi), and the first call comes inside a position tick in flight."""
+    s = np.sort(x)
+    mid = len(s) // 2
+    return float(s[mid]) if len(s) % 2 else float((s[mid - 1] + s[mid]) / 2.0)
 
 
 def _minimum(lags: np.ndarray, cost: np.ndarray) -> float:
