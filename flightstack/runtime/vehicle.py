@@ -67,6 +67,9 @@ _ESTIMATE = int(Source.ESTIMATE)
 _MOCAP = int(Source.MOCAP)
 _IMU_ACTUATORS = int(Source.IMU | Source.ACTUATORS)
 _new = tuple.__new__  # the per-tick NamedTuples built without their generated __new__'s extra call
+#: `FailsafeMonitor.trusts(bits)` written out where the ticks check trust: int's own `&` on the monitor's
+#: `distrusted` flags (the same bits; an IntFlag `&` would build an enum member) without the method call.
+_AND = int.__and__
 
 
 @dataclass
@@ -396,7 +399,7 @@ class Vehicle:
         disarmed, and its arguments have no side effects)."""
         t = now_ns * 1e-9
         st, sup, est, ctrl = self.state, self.supervisor, self.estimate, self.control
-        trusts = sup.monitor.trusts
+        mon = sup.monitor  # its `distrusted` bits change inside the tick: read where each check is made
         imu_dev = self.hw.imu
         sample = imu_dev.read(t)  # sense
         imu = self.sense.update(sample, imu_dev.consecutive_failures)
@@ -407,10 +410,11 @@ class Vehicle:
             dt = self._attitude_dt.step(sample.t_s)
         else:
             dt = self._attitude_dt.step(t)
-        est.imu(sample, finite, trusts(_IMU), trusts(_ESTIMATE), dt)  # estimate
+        d = mon.distrusted
+        est.imu(sample, finite, not _AND(d, _IMU), not _AND(d, _ESTIMATE), dt)  # estimate
         pose = self.mocap.latest
         fresh = (t - pose.t_s if pose is not None else math.inf) < self._mocap_timeout_s
-        mocap_q = est.heading(pose, fresh, trusts(_MOCAP), dt)
+        mocap_q = est.heading(pose, fresh, not _AND(mon.distrusted, _MOCAP), dt)
         if sup.sensors(t, st.armed, imu, fresh):  # supervise
             # The estimate just stopped being trusted: the attitude loop starts afresh on the mocap attitude
             # (its integrals were built on the wrong angles).
@@ -423,9 +427,9 @@ class Vehicle:
             if reason is not None:
                 self.disarm(reason)
                 st.aborted = True
-        imu_ok = sample is not None and finite and trusts(_IMU)
-        rates = est.attitude(sup.attitude_from_mocap, sample, imu_ok, mocap_q, pose)  # control, on what is trusted
-        u2, u3, u4 = ctrl.attitude(est.euler, rates, dt, sup.yaw_released)
+        imu_ok = sample is not None and finite and not _AND(mon.distrusted, _IMU)
+        rates = est.attitude(mon.attitude_from_mocap, sample, imu_ok, mocap_q, pose)  # control, on what is trusted
+        u2, u3, u4 = ctrl.attitude(est.euler, rates, dt, mon.yaw_released)
         armed = st.armed
         out = self.actuate.update(ctrl.mailbox.value.u1_mps2, u2, u3, u4, armed)  # actuate
         if not armed:
@@ -440,10 +444,10 @@ class Vehicle:
                              u2: float, u3: float, dt: float) -> None:
         sup, st = self.supervisor, self.state
         sup.output(t, st.armed, write_ok)
-        if st.armed and sample is not None and finite and sup.monitor.trusts(_IMU_ACTUATORS):
+        if st.armed and sample is not None and finite and not _AND(sup.monitor.distrusted, _IMU_ACTUATORS):
             # body rates: the estimator's (bias-corrected gyro) while trusted, else the gyro less the bias learned
             # against mocap (estimate/mocap_attitude.py)
-            if sup.monitor.trusts(_ESTIMATE):
+            if not _AND(sup.monitor.distrusted, _ESTIMATE):
                 body = self.estimate.ahrs.rates_rads
             else:
                 g, b = sample.gyro_rads, self.estimate.fallback.bias
