@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from fractions import Fraction
 from typing import Callable, Protocol
 
+_perf_ns = time.perf_counter_ns
+
 # Histogram bin edges in microseconds: 1 µs resolution to 100 µs, then coarser up to 1 s.
 _EDGES_US: list[float] = (
     [float(x) for x in range(0, 100)]
@@ -170,6 +172,9 @@ class Task:
     def __init__(self, name: str, rate_hz: float, tick: Callable[[int], None], phase_ns: int = 0):
         self.name = name
         self.rate = Fraction(rate_hz).limit_denominator(1000)
+        # deadline k = start + k * 1e9 * den / num: the Fraction's parts as ints (its properties cost per tick)
+        self._ns_num = 1_000_000_000 * self.rate.denominator
+        self._rate_num = self.rate.numerator
         self.tick = tick
         self.phase_ns = phase_ns
         self.k = 0
@@ -184,7 +189,7 @@ class Task:
         return int(round(1e9 / float(self.rate)))
 
     def deadline(self, k: int) -> int:
-        return self.start_ns + (k * 1_000_000_000 * self.rate.denominator) // self.rate.numerator
+        return self.start_ns + (k * self._ns_num) // self._rate_num
 
     def arm(self, start_ns: int) -> None:
         self.start_ns = start_ns + self.phase_ns
@@ -223,24 +228,29 @@ class Scheduler:
         self.running = True
 
     def step(self) -> Task:
-        """Wait for the earliest deadline and run that task once."""
-        task = min(self.tasks, key=_next_ns)
+        """Wait for the earliest deadline and run that task once (the first task listed wins a shared deadline)."""
+        tasks = self.tasks
+        task = tasks[0]
+        for other in tasks:
+            if other.next_ns < task.next_ns:
+                task = other
         deadline = task.next_ns
-        self.clock.wait_until(deadline, self.poll)
-        start = self.clock.now_ns()
-        c0 = time.perf_counter_ns()
+        clock = self.clock
+        clock.wait_until(deadline, self.poll)
+        start = clock.now_ns()
+        c0 = _perf_ns()
         task.tick(start)
-        compute_ns = time.perf_counter_ns() - c0
+        compute_ns = _perf_ns() - c0
         st = task.stats
         st.ticks += 1
-        task.last_lateness_us = (start - deadline) * 1e-3
-        task.last_compute_us = compute_ns * 1e-3
-        st.lateness.add(task.last_lateness_us)
-        st.recent.add_lateness(start, task.last_lateness_us)
-        st.compute.add(task.last_compute_us)
+        task.last_lateness_us = lateness_us = (start - deadline) * 1e-3
+        task.last_compute_us = compute_us = compute_ns * 1e-3
+        st.lateness.add(lateness_us)
+        st.recent.add_lateness(start, lateness_us)
+        st.compute.add(compute_us)
         task.k += 1
         task.next_ns = task.deadline(task.k)
-        end = self.clock.now_ns()
+        end = clock.now_ns()
         if end > task.next_ns:
             st.overruns += 1
             st.recent.add_overrun(end)
@@ -262,7 +272,3 @@ class Scheduler:
 
     def close(self) -> None:
         self.selector.close()
-
-
-def _next_ns(task: Task) -> int:
-    return task.next_ns
