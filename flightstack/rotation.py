@@ -126,6 +126,12 @@ def quat_to_euler(q: Quat) -> Vec3:
     return (roll, pitch, yaw)
 
 
+def yaw_of(q: Quat) -> float:
+    """The ZYX yaw (rad) of q: `quat_to_euler(q)[2]`, the same expression, without the roll and pitch."""
+    w, x, y, z = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 def euler_rates_from_body(roll: float, pitch: float, omega: Vec3) -> Vec3:
     """Body rates (p, q, r) -> ZYX Euler angle rates (phi_dot, theta_dot, psi_dot)."""
     p, q, r = omega

@@ -28,6 +28,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+_isfinite = math.isfinite  # a module name: add_gyro runs every attitude tick
 _GRID_S = 0.002  # lag grid step (s); the parabola refines below it
 _CAPACITY = 4096  # rows kept per signal: 3 s of poses and 3.3 s of gyro at up to 1 kHz
 
@@ -42,7 +43,8 @@ class _Ring:
         self.n = 0  # rows appended since the last clear
 
     def append(self, row: tuple[float, ...]) -> None:
-        self.a[self.n % len(self.a)] = row
+        a = self.a
+        a[self.n % len(a)] = row
         self.n += 1
 
     def clear(self) -> None:
@@ -120,7 +122,7 @@ class PoseLatencyEstimator:
     def add_gyro(self, t_s: float, rates_rads: Sequence[float]) -> None:
         """One gyro sample: stack-clock time (s) and body rates (rad/s). Non-finite samples are skipped."""
         gx, gy, gz = rates_rads
-        if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gz) and math.isfinite(t_s)):
+        if not (_isfinite(gx) and _isfinite(gy) and _isfinite(gz) and _isfinite(t_s)):
             return
         prev = self._last_gyro
         if prev is None or not t_s > prev[0]:
@@ -129,12 +131,13 @@ class PoseLatencyEstimator:
                 self._gyro.append((t_s, 0.0, 0.0, 0.0))
             self._last_gyro = (t_s, gx, gy, gz)
             return
-        dt = t_s - prev[0]
+        t0, px, py, pz = prev
+        dt = t_s - t0
         ix, iy, iz = self._integral
         # Trapezoidal: the integral of the sampled rate, with no half-sample shift.
-        ix += 0.5 * (prev[1] + gx) * dt
-        iy += 0.5 * (prev[2] + gy) * dt
-        iz += 0.5 * (prev[3] + gz) * dt
+        ix += 0.5 * (px + gx) * dt
+        iy += 0.5 * (py + gy) * dt
+        iz += 0.5 * (pz + gz) * dt
         self._integral = (ix, iy, iz)
         self._gyro.append((t_s, ix, iy, iz))
         self._last_gyro = (t_s, gx, gy, gz)

@@ -41,7 +41,7 @@ from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.estimate.velocity import VelocityObserver
 from flightstack.messages import ImuSample, Pose, Quat, Vec3
-from flightstack.rotation import euler_rates_from_body, quat_mul, quat_rotate_inv, quat_to_euler, wrap_pi
+from flightstack.rotation import euler_rates_from_body, quat_mul, quat_rotate_inv, wrap_pi, yaw_of
 
 MAX_LATENCY_S = 0.1  # the gyro history kept to carry a pose forward (a later pose is not fused, see heading())
 _YAW_RATE_BASELINE_S = 0.25  # the pre-arm yaw rate: heading change over this much sender time (noise / 0.25 s)
@@ -126,14 +126,14 @@ class StateEstimator:
             return None
         q = pose.q_wxyz  # type: ignore[union-attr]
         if not self.yaw_initialized:
-            self.ahrs.initialize(self.last_accel, quat_to_euler(q)[2])
+            self.ahrs.initialize(self.last_accel, yaw_of(q))
             self.yaw_initialized = True
         elif self.ahrs.mocap_tilt_gain > 0.0:
             if pose.seq != self._ref_seq:  # type: ignore[union-attr]
                 self._ref_seq = pose.seq  # type: ignore[union-attr]
                 self._ref = self._carry_forward(q, pose.t_s - self.latency_s)  # type: ignore[union-attr]
         else:
-            self.ahrs.correct_yaw(quat_to_euler(q)[2], dt)
+            self.ahrs.correct_yaw(yaw_of(q), dt)
         return q
 
     def _carry_forward(self, q: Quat, t_capture_s: float) -> Quat | None:
@@ -219,7 +219,7 @@ class StateEstimator:
         """The yaw rate the poses show (rad/s): the heading change over >= _YAW_RATE_BASELINE_S of sender time (a
         longer baseline than one pose period: 2 mrad of attitude noise over 8 ms would be 0.3 rad/s of rate noise,
         over 0.25 s it is 0.01 rad/s). A gap or a new time base restarts the window."""
-        yaw = quat_to_euler(pose.q_wxyz)[2]
+        yaw = yaw_of(pose.q_wxyz)
         start = self._yaw
         if start is None or not 0.0 < pose.sender_t_s - start[2] < self.timeout_s + _YAW_RATE_BASELINE_S:
             self._yaw = (pose.seq, yaw, pose.sender_t_s)
