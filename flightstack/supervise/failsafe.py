@@ -460,7 +460,8 @@ class FailsafeMonitor:
             if self.active and not self.distrusted & Source.MOCAP:
                 self._resolve(t_s, None, "")  # flying on the mocap attitude depends on fresh poses
         if fresh:
-            self._clear(Failsafe.MOCAP_GAP, t_s, "mocap back: failsafe cleared")
+            if self.active:  # (the common tick: nothing active, nothing to clear)
+                self._clear(Failsafe.MOCAP_GAP, t_s, "mocap back: failsafe cleared")
             return
         if age_s <= self.p.mocap_ride_through_s:
             if Failsafe.MOCAP_GAP not in self.active and not self.distrusted & Source.MOCAP:
@@ -523,6 +524,9 @@ class FailsafeMonitor:
 
     def check_geofence(self, t_s: float, position_m: tuple[float, float, float]) -> None:
         lo, hi = self.p.geofence_min_m, self.p.geofence_max_m
+        x, y, z = position_m
+        if lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]:  # inside (every position tick)
+            return
         for i in range(3):
             if not lo[i] <= position_m[i] <= hi[i]:
                 self._enter(Failsafe.GEOFENCE, t_s, f"{'xyz'[i]} = {position_m[i]:.2f} m outside "
