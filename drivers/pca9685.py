@@ -18,6 +18,7 @@ from __future__ import annotations
 import errno as _errno
 import math
 import os
+import struct
 from collections.abc import Callable, Sequence
 
 from drivers import pca9685_registers as P
@@ -104,6 +105,7 @@ class Pca9685:
             )
         self.disarmed_pulse_us = float(disarmed_pulse_us)
         self._first_register = P.led_on_l(chans[0])
+        self._block = struct.Struct("<" + "2xH" * len(chans))  # per channel: ON = 0, OFF = the count
         self._attempts = 1 + retries
         self.is_open = False
 
@@ -170,10 +172,9 @@ class Pca9685:
                 p = self.disarmed_pulse_us
             c = round(p * k)  # round() of a float is an int
             counts.append(0 if c < 0 else (_MAX_COUNT if c > _MAX_COUNT else c))
-        # ON_L ON_H OFF_L OFF_H per channel: ON = 0, OFF = the count (full-off bit clear)
-        buf = []
-        for c in counts:
-            buf += (0, 0, c & 0xFF, c >> 8)
+        # ON_L ON_H OFF_L OFF_H per channel: ON = 0 (two zero bytes), OFF = the count, little-endian, full-off
+        # bit clear (a count is at most 4095): the block in one precompiled struct
+        buf = list(self._block.pack(*counts))
         bus = self._bus
         for _ in range(self._attempts):
             try:
