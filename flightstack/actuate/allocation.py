@@ -228,7 +228,9 @@ class Allocator:
         if not (-l1 <= u1 <= l1 and -l2 <= u2 <= l2 and -l3 <= u3 <= l3 and -l4 <= u4 <= l4):
             return self._allocate_clipped(u1, u2, u3, u4)
         # (3b) without U1, in collective units: w_i = (P2 U2 + P3 U3 + P4 U4)_i / a_i
-        w = [u2 * c2 + u3 * c3 + u4 * c4 for c2, c3, c4 in self._cols]
+        w = []  # a loop, not a comprehension: in Python 3.11 a comprehension is a function call (~0.2 µs)
+        for c2, c3, c4 in self._cols:
+            w.append(u2 * c2 + u3 * c3 + u4 * c4)
         lo = -min(w)
         mu = self._m_uniform
         hi = mu - max(w) if mu is not None else min([m - wi for m, wi in zip(self._m, w)])
