@@ -207,10 +207,8 @@ class Vehicle:
         self.loops = Loops(Scheduler(clock, [position_task, attitude_task]), attitude_task, position_task,
                            DtClamp(1.0 / cfg.loops.attitude_hz), DtClamp(1.0 / cfg.loops.position_hz))
         self.snapshot = self._first_snapshot()
-        # Read once per tick, hoisted here (fixed for the vehicle's life: the configuration is not reloaded in flight).
+        # Read by both ticks, hoisted here (fixed for the vehicle's life: the configuration is not reloaded in flight).
         self._mocap_timeout_s = cfg.mocap.timeout_s
-        self._attitude_dt, self._position_dt = self.loops.attitude_dt, self.loops.position_dt
-        self._attitude_stats, self._position_stats = attitude_task.stats, position_task.stats
 
     # ------------------------------------------------------------------------------------------------ lifecycle
 
@@ -407,9 +405,9 @@ class Vehicle:
         if sample is not None:
             if finite:
                 self.latency.add_gyro(sample.t_s, sample.gyro_rads)
-            dt = self._attitude_dt.step(sample.t_s)
+            dt = self.loops.attitude_dt.step(sample.t_s)
         else:
-            dt = self._attitude_dt.step(t)
+            dt = self.loops.attitude_dt.step(t)
         d = mon.distrusted
         est.imu(sample, finite, not _AND(d, _IMU), not _AND(d, _ESTIMATE), dt)  # estimate
         pose = self.mocap.latest
@@ -422,8 +420,9 @@ class Vehicle:
             est.restart_fallback()
         self._apply_tilt_limit()
         if st.armed:
-            reason = sup.flight(t, True, est.ahrs.q, mocap_q, est.observer.innovation_m,
-                                self._attitude_stats.overruns + self._position_stats.overruns, ctrl.sliding_s())
+            loops = self.loops
+            overruns = loops.attitude_task.stats.overruns + loops.position_task.stats.overruns
+            reason = sup.flight(t, True, est.ahrs.q, mocap_q, est.observer.innovation_m, overruns, ctrl.sliding_s())
             if reason is not None:
                 self.disarm(reason)
                 st.aborted = True
@@ -483,7 +482,7 @@ class Vehicle:
         The trusted position is read once, after the estimate and the pose checks: nothing later in the tick moves
         the observer or the pose it is made of."""
         t = now_ns * 1e-9
-        dt = self._position_dt.step(t)
+        dt = self.loops.position_dt.step(t)
         st, sup, est, mocap, ctrl = self.state, self.supervisor, self.estimate, self.mocap, self.control
         mocap.service(t)  # NatNet: CONNECT until Motive answers, then KEEPALIVE (the MAVLink input: nothing)
         pose = mocap.latest
@@ -546,7 +545,7 @@ class Vehicle:
         est, prev, ctrl = self.estimate, self.snapshot, self.control
         ahrs = est.ahrs
         mon = self.supervisor.monitor
-        t_s = self._attitude_dt.last_t_s
+        t_s = self.loops.attitude_dt.last_t_s
         a = _new(AttitudeTick, (t_s, est.euler, ahrs.rates_rads, ahrs.q, ctrl.mailbox.value, ctrl.attitude_traces(),
                                 out.u, out.thrust_n, out.pulses_us, out.saturated, est.last_accel,
                                 sample.gyro_rads if sample is not None else prev.attitude.gyro_rads,
@@ -557,7 +556,7 @@ class Vehicle:
     def _position_snapshot(self, sp: PositionSetpoint, pose: Any, t: float, phase: str, position_m: Vec3) -> None:
         est, ctrl = self.estimate, self.control
         pc = ctrl.position_ctrl
-        t_s = self._position_dt.last_t_s
+        t_s = self.loops.position_dt.last_t_s
         if pose is None:
             pose_p, age = _NAN3, math.nan
         else:
