@@ -24,6 +24,7 @@ and calls `update(now_s)`. Bounded memory (the window) and bounded work (an eval
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Sequence
 
 import numpy as np
@@ -34,28 +35,38 @@ _CAPACITY = 4096  # rows kept per signal: 3 s of poses and 3.3 s of gyro at up t
 
 
 class _Ring:
-    """The newest `capacity` rows of a signal, in a preallocated array."""
+    """The newest `capacity` rows of a signal, in a preallocated flat float64 buffer.
 
-    __slots__ = ("a", "n")
+    `append` stores a row's floats into a stdlib `array` item by item (a NumPy row assignment goes through NumPy's
+    general indexing machinery, paid every attitude tick); `a` is the same memory seen as a (capacity, width) ndarray,
+    so `rows` copies nothing until the buffer has wrapped. The buffer is never resized (the view holds it)."""
+
+    __slots__ = ("buf", "a", "n", "capacity", "width")
 
     def __init__(self, capacity: int, width: int) -> None:
-        self.a = np.empty((capacity, width))
+        self.buf = array("d", bytes(8 * capacity * width))
+        self.a = np.frombuffer(self.buf, dtype=np.float64).reshape(capacity, width)
+        self.capacity = capacity
+        self.width = width
         self.n = 0  # rows appended since the last clear
 
     def append(self, row: tuple[float, ...]) -> None:
-        a = self.a
-        a[self.n % len(a)] = row
+        buf = self.buf
+        i = (self.n % self.capacity) * self.width
+        for v in row:
+            buf[i] = v
+            i += 1
         self.n += 1
 
     def clear(self) -> None:
         self.n = 0
 
     def __len__(self) -> int:
-        return min(self.n, len(self.a))
+        return min(self.n, self.capacity)
 
     def rows(self) -> np.ndarray:
         """The rows, oldest first (a copy when the buffer has wrapped)."""
-        cap = len(self.a)
+        cap = self.capacity
         if self.n <= cap:
             return self.a[:self.n]
         i = self.n % cap
