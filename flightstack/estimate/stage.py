@@ -41,7 +41,7 @@ from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.estimate.velocity import VelocityObserver
 from flightstack.messages import ImuSample, Pose, Quat, Vec3
-from flightstack.rotation import euler_rates_from_body, quat_mul, quat_rotate_inv, wrap_pi, yaw_of
+from flightstack.rotation import euler_rates_from_body, quat_mul, quat_rotate_inv, quat_to_euler, wrap_pi, yaw_of
 
 MAX_LATENCY_S = 0.1  # the gyro history kept to carry a pose forward (a later pose is not fused, see heading())
 _YAW_RATE_BASELINE_S = 0.25  # the pre-arm yaw rate: heading change over this much sender time (noise / 0.25 s)
@@ -170,9 +170,9 @@ class StateEstimator:
             if fb.euler is not None:
                 self.euler = fb.euler
             return fb.rates(imu_ok)
-        roll, pitch, yaw = self.ahrs.euler()
-        self.euler = (roll, pitch, yaw)
-        return euler_rates_from_body(roll, pitch, self.ahrs.rates_rads)
+        ahrs = self.ahrs
+        self.euler = euler = quat_to_euler(ahrs.q)  # MahonyEstimator.euler(), without its extra call
+        return euler_rates_from_body(euler[0], euler[1], ahrs.rates_rads)
 
     # ------------------------------------------------------------------------------------------ position tick
 
