@@ -254,10 +254,11 @@ class AuthorityMonitor:
     motor whose thrust deficit best explains the residual, for the log."""
 
     __slots__ = ("p", "motor_columns", "_lag", "_lp", "_prev_w", "_primed", "_score", "_ms", "residual",
-                 "threshold")
+                 "threshold", "_filter_tau_s")
 
     def __init__(self, params: AuthorityParams, motor_columns: Sequence[tuple[float, float]] = ()):
         self.p = params
+        self._filter_tau_s = 1.0 / (2.0 * math.pi * params.filter_hz)  # of the low-pass (s), once, not per tick
         self.motor_columns = tuple(motor_columns)
         self.reset()
 
@@ -279,7 +280,7 @@ class AuthorityMonitor:
         p = self.p
         lag, lp = self._lag, self._lp
         km = dt / (p.motor_time_constant_s + dt)
-        kf = dt / (1.0 / (2.0 * math.pi * p.filter_hz) + dt)
+        kf = dt / (self._filter_tau_s + dt)
         lag[0] += km * (u_roll - lag[0])
         lag[1] += km * (u_pitch - lag[1])
         if self._primed:
@@ -303,13 +304,17 @@ class AuthorityMonitor:
         rx, ry = lp[4] - lp[6], lp[5] - lp[7]
         self.residual = (rx, ry)
         r2 = rx * rx + ry * ry
-        thr = max(p.residual_rads2, p.noise_factor * math.sqrt(self._ms))
+        # max()/min() written as the comparisons they make (the first argument wins a tie or a NaN)
+        floor, noisy = p.residual_rads2, p.noise_factor * math.sqrt(self._ms)
+        thr = noisy if noisy > floor else floor
         self.threshold = thr
         if saturated and r2 > thr * thr:
             self._score += dt
         else:
-            self._score = max(0.0, self._score - dt)
-            self._ms += min(1.0, dt / p.noise_window_s) * (r2 - self._ms)
+            drained = self._score - dt
+            self._score = drained if drained > 0.0 else 0.0
+            w = dt / p.noise_window_s
+            self._ms += (w if w < 1.0 else 1.0) * (r2 - self._ms)
         return self._score >= p.time_s
 
     def suspect_motor(self) -> int | None:
