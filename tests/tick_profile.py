@@ -10,6 +10,35 @@ gives the bare tick median of an unprofiled flight of the same seed (`TaskStats.
 
     PYTHONPATH=. python tests/tick_profile.py [--seconds S] [--pure]
 
+Measured (issue 14 part A; this 2-core shared machine, load ~5, compiled world, two interleaved flights each of the
+round's base and of the optimised flight code; profiled medians, µs, wrappers included; bare = unprofiled
+`TaskStats.compute` median):
+
+    attitude tick          base    now   |  position tick           base    now
+    bare tick median        130  93-97   |  bare tick median       86-92  64-78
+    imu.read (driver+bus)    13     13   |  dt clamp (first call)      2      2
+      emulated MPU-9250       5      5   |  latency.add_pose         3.3    2.5
+    sense.update            2.7    1.8   |  estimate.position         12    8.3
+    latency.add_gyro        5.0    3.6   |  supervisor.pose          4.5    4.0
+    estimate.imu             14     14   |  supervisor.position      3.3    2.3
+    estimate.heading        5.1    5.2   |  trusted position         1.5    0.6
+    supervisor.sensors      2.9    2.2   |  source.update (setpoints) 8.5    9.5
+    supervisor.flight        10    8.6   |  control.position          13     14
+    estimate.attitude       3.4    3.2   |  snapshot (+traces 2.3)   8.7    7.0
+    control.attitude        8.6    9.0   |
+    actuate.update           16     11   |
+      allocator.allocate     11    6.4   |
+      thrust curve          3.1    2.3   |
+    pwm.write (driver+bus)   17     16   |
+      emulated PCA9685       10     10   |
+    supervise actuation      13    9.3   |
+    snapshot (+traces 2.0) 8.6    7.2   |
+
+Where the rest goes: each stage is a few Python calls, and in flight it costs ~2.5x its isolated cost (the world
+runs between ticks and evicts the caches; the first call of a tick pays most). The emulated chips' bus calls (~15
+µs, sim/), the controllers and their traces (~11 µs attitude, ~17 µs position, flightstack/control/) and the
+setpoint source (~9 µs, flightstack/setpoints/) are outside the flight code this profile's round changed.
+
 A tool, not a test: nothing here runs in the suite. The world is whatever build `sim.world` loads (the compiled one
 when built; FLIGHTSTACK_PURE_SIM=1 or --pure for the .py files).
 """
