@@ -24,36 +24,49 @@ and calls `update(now_s)`. Bounded memory (the window) and bounded work (an eval
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Sequence
 
 import numpy as np
 
+_isfinite = math.isfinite  # a module name: add_gyro runs every attitude tick
 _GRID_S = 0.002  # lag grid step (s); the parabola refines below it
 _CAPACITY = 4096  # rows kept per signal: 3 s of poses and 3.3 s of gyro at up to 1 kHz
 
 
 class _Ring:
-    """The newest `capacity` rows of a signal, in a preallocated array."""
+    """The newest `capacity` rows of a signal, in a preallocated flat float64 buffer.
 
-    __slots__ = ("a", "n")
+    `append` stores a row's floats into a stdlib `array` item by item (a NumPy row assignment goes through NumPy's
+    general indexing machinery, paid every attitude tick); `a` is the same memory seen as a (capacity, width) ndarray,
+    so `rows` copies nothing until the buffer has wrapped. The buffer is never resized (the view holds it)."""
+
+    __slots__ = ("buf", "a", "n", "capacity", "width")
 
     def __init__(self, capacity: int, width: int) -> None:
-        self.a = np.empty((capacity, width))
+        self.buf = array("d", bytes(8 * capacity * width))
+        self.a = np.frombuffer(self.buf, dtype=np.float64).reshape(capacity, width)
+        self.capacity = capacity
+        self.width = width
         self.n = 0  # rows appended since the last clear
 
     def append(self, row: tuple[float, ...]) -> None:
-        self.a[self.n % len(self.a)] = row
+        buf = self.buf
+        i = (self.n % self.capacity) * self.width
+        for v in row:
+            buf[i] = v
+            i += 1
         self.n += 1
 
     def clear(self) -> None:
         self.n = 0
 
     def __len__(self) -> int:
-        return min(self.n, len(self.a))
+        return min(self.n, self.capacity)
 
     def rows(self) -> np.ndarray:
         """The rows, oldest first (a copy when the buffer has wrapped)."""
-        cap = len(self.a)
+        cap = self.capacity
         if self.n <= cap:
             return self.a[:self.n]
         i = self.n % cap
@@ -120,7 +133,7 @@ class PoseLatencyEstimator:
     def add_gyro(self, t_s: float, rates_rads: Sequence[float]) -> None:
         """One gyro sample: stack-clock time (s) and body rates (rad/s). Non-finite samples are skipped."""
         gx, gy, gz = rates_rads
-        if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gz) and math.isfinite(t_s)):
+        if not (_isfinite(gx) and _isfinite(gy) and _isfinite(gz) and _isfinite(t_s)):
             return
         prev = self._last_gyro
         if prev is None or not t_s > prev[0]:
@@ -129,12 +142,13 @@ class PoseLatencyEstimator:
                 self._gyro.append((t_s, 0.0, 0.0, 0.0))
             self._last_gyro = (t_s, gx, gy, gz)
             return
-        dt = t_s - prev[0]
+        t0, px, py, pz = prev
+        dt = t_s - t0
         ix, iy, iz = self._integral
         # Trapezoidal: the integral of the sampled rate, with no half-sample shift.
-        ix += 0.5 * (prev[1] + gx) * dt
-        iy += 0.5 * (prev[2] + gy) * dt
-        iz += 0.5 * (prev[3] + gz) * dt
+        ix += 0.5 * (px + gx) * dt
+        iy += 0.5 * (py + gy) * dt
+        iz += 0.5 * (pz + gz) * dt
         self._integral = (ix, iy, iz)
         self._gyro.append((t_s, ix, iy, iz))
         self._last_gyro = (t_s, gx, gy, gz)
@@ -192,7 +206,7 @@ class PoseLatencyEstimator:
         if len(poses) < 20 or len(gyro) < 20:
             return None
         a = poses[:, 0]
-        spacing = float(np.median(np.diff(a)))
+        spacing = _median(np.diff(a))
         if not spacing > 0.0:
             return None
         m = max(1, int(round(self._baseline_s / spacing)))
@@ -209,6 +223,15 @@ class PoseLatencyEstimator:
             return None
         lags = np.arange(0.0, self._max_lag_s + 0.5 * _GRID_S, _GRID_S)
         return [t0, t1, d, gyro[:, 0].copy(), gyro[:, 1:].copy(), lags, np.empty(len(lags)), 0]
+
+
+def _median(x: np.ndarray) -> float:
+    """np.median of a non-empty finite 1-D array, the same value (the middle element, or the mean of the two middle
+    ones: (a + b) / 2, as np.mean computes it), without np.median: its first call imports numpy.ma (~20 ms here, far
+    more on a Pi), and the first call comes inside a position tick in flight."""
+    s = np.sort(x)
+    mid = len(s) // 2
+    return float(s[mid]) if len(s) % 2 else float((s[mid - 1] + s[mid]) / 2.0)
 
 
 def _minimum(lags: np.ndarray, cost: np.ndarray) -> float:

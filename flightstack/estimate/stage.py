@@ -41,7 +41,7 @@ from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.estimate.velocity import VelocityObserver
 from flightstack.messages import ImuSample, Pose, Quat, Vec3
-from flightstack.rotation import euler_rates_from_body, quat_mul, quat_rotate_inv, quat_to_euler, wrap_pi
+from flightstack.rotation import euler_rates_from_body, quat_mul, quat_rotate_inv, quat_to_euler, wrap_pi, yaw_of
 
 MAX_LATENCY_S = 0.1  # the gyro history kept to carry a pose forward (a later pose is not fused, see heading())
 _YAW_RATE_BASELINE_S = 0.25  # the pre-arm yaw rate: heading change over this much sender time (noise / 0.25 s)
@@ -90,26 +90,29 @@ class StateEstimator:
         """The IMU part of an attitude tick: the filter and the observer on a trusted, finite sample."""
         both = trust_imu and trust_estimate
         if sample is not None:
-            ax, ay, az = sample.accel_mps2
+            accel = sample.accel_mps2
             if finite and both:
                 ahrs = self.ahrs
+                ax, ay, az = accel
                 # remove the linear acceleration seen by mocap, so the tilt correction sees gravity alone
                 lx, ly, lz = quat_rotate_inv(ahrs.q, self._accel_world)
                 ref = self._ref  # valid at the time of the estimate before this step
-                p0 = ahrs.rates_rads
+                p0x, p0y, p0z = ahrs.rates_rads
                 ahrs.update(sample.gyro_rads, (ax - lx, ay - ly, az - lz), dt, ref)
-                p1 = ahrs.rates_rads
+                p1x, p1y, p1z = ahrs.rates_rads
                 # the increment the filter integrated (its trapezoidal mean rate) carries the reference forward
-                mean = (0.5 * (p0[0] + p1[0]), 0.5 * (p0[1] + p1[1]), 0.5 * (p0[2] + p1[2]))
+                mean = (0.5 * (p0x + p1x), 0.5 * (p0y + p1y), 0.5 * (p0z + p1z))
                 self._gyro_hist.append((sample.t_s, mean, dt))
                 if ref is not None:
                     self._ref = quat_mul(ref, _rotation(mean, dt))
-                self.observer.predict(sample.accel_mps2, ahrs.q, dt)
+                self.observer.predict(accel, ahrs.q, dt)
+                self.last_accel = accel
+                return
             if finite and trust_imu:
-                self.last_accel = sample.accel_mps2
-        if sample is None or not both or not finite:
-            self._ref = None  # nothing to carry the reference forward with
-            self._gyro_hist.clear()
+                self.last_accel = accel
+        # no sample, or not trusted, or not finite
+        self._ref = None  # nothing to carry the reference forward with
+        self._gyro_hist.clear()
         if sample is None or not both:
             self.observer.coast(dt)
 
@@ -123,14 +126,14 @@ class StateEstimator:
             return None
         q = pose.q_wxyz  # type: ignore[union-attr]
         if not self.yaw_initialized:
-            self.ahrs.initialize(self.last_accel, quat_to_euler(q)[2])
+            self.ahrs.initialize(self.last_accel, yaw_of(q))
             self.yaw_initialized = True
         elif self.ahrs.mocap_tilt_gain > 0.0:
             if pose.seq != self._ref_seq:  # type: ignore[union-attr]
                 self._ref_seq = pose.seq  # type: ignore[union-attr]
                 self._ref = self._carry_forward(q, pose.t_s - self.latency_s)  # type: ignore[union-attr]
         else:
-            self.ahrs.correct_yaw(quat_to_euler(q)[2], dt)
+            self.ahrs.correct_yaw(yaw_of(q), dt)
         return q
 
     def _carry_forward(self, q: Quat, t_capture_s: float) -> Quat | None:
@@ -139,10 +142,18 @@ class StateEstimator:
         hist = self._gyro_hist
         if not hist or hist[0][0] - hist[0][2] > t_capture_s:
             return None
-        for t_end, rate, dt in hist:
+        # The steps' end times are the stack's monotonic clock, so the steps that end after the capture are the
+        # newest few: found from the newest end, then applied oldest first (the history holds MAX_LATENCY_S of
+        # steps, the pose delay is a fraction of it).
+        n = k = len(hist)
+        for entry in reversed(hist):
+            if not entry[0] - t_capture_s > 0.0:
+                break
+            k -= 1
+        for i in range(k, n):
+            t_end, rate, dt = hist[i]
             h = t_end - t_capture_s
-            if h > 0.0:
-                q = quat_mul(q, _rotation(rate, h if h < dt else dt))
+            q = quat_mul(q, _rotation(rate, h if h < dt else dt))
         return q
 
     def attitude(self, from_mocap: bool, sample: ImuSample | None, imu_ok: bool, mocap_q: Quat | None,
@@ -159,9 +170,9 @@ class StateEstimator:
             if fb.euler is not None:
                 self.euler = fb.euler
             return fb.rates(imu_ok)
-        roll, pitch, yaw = self.ahrs.euler()
-        self.euler = (roll, pitch, yaw)
-        return euler_rates_from_body(roll, pitch, self.ahrs.rates_rads)
+        ahrs = self.ahrs
+        self.euler = euler = quat_to_euler(ahrs.q)  # MahonyEstimator.euler(), without its extra call
+        return euler_rates_from_body(euler[0], euler[1], ahrs.rates_rads)
 
     # ------------------------------------------------------------------------------------------ position tick
 
@@ -208,7 +219,7 @@ class StateEstimator:
         """The yaw rate the poses show (rad/s): the heading change over >= _YAW_RATE_BASELINE_S of sender time (a
         longer baseline than one pose period: 2 mrad of attitude noise over 8 ms would be 0.3 rad/s of rate noise,
         over 0.25 s it is 0.01 rad/s). A gap or a new time base restarts the window."""
-        yaw = quat_to_euler(pose.q_wxyz)[2]
+        yaw = yaw_of(pose.q_wxyz)
         start = self._yaw
         if start is None or not 0.0 < pose.sender_t_s - start[2] < self.timeout_s + _YAW_RATE_BASELINE_S:
             self._yaw = (pose.seq, yaw, pose.sender_t_s)

@@ -101,6 +101,10 @@ ALL_SOURCES = Source.IMU | Source.ESTIMATE | Source.MOCAP | Source.ACTUATORS
 _ATTITUDE_INPUTS = int(Source.ESTIMATE | Source.MOCAP | Source.IMU)
 #: int's own `&` on Source values: the same bits as Source.__and__, without building an enum member (hot checks).
 _AND = int.__and__
+#: Sources as module names for the per-tick checks (a global is one lookup; Source.X goes through the enum class,
+#: ~0.1 µs here): the bits, and the members `attitude_source` returns.
+_ESTIMATE, _MOCAP, _ACTUATORS = int(Source.ESTIMATE), int(Source.MOCAP), int(Source.ACTUATORS)
+_SRC_NONE, _SRC_ESTIMATE, _SRC_MOCAP = Source.NONE, Source.ESTIMATE, Source.MOCAP
 
 #: failsafe kind -> (the action it asks for, the sources it declares bad)
 POLICY: dict[Failsafe, tuple[Action, Source]] = {
@@ -250,10 +254,11 @@ class AuthorityMonitor:
     motor whose thrust deficit best explains the residual, for the log."""
 
     __slots__ = ("p", "motor_columns", "_lag", "_lp", "_prev_w", "_primed", "_score", "_ms", "residual",
-                 "threshold")
+                 "threshold", "_filter_tau_s")
 
     def __init__(self, params: AuthorityParams, motor_columns: Sequence[tuple[float, float]] = ()):
         self.p = params
+        self._filter_tau_s = 1.0 / (2.0 * math.pi * params.filter_hz)  # of the low-pass (s), once, not per tick
         self.motor_columns = tuple(motor_columns)
         self.reset()
 
@@ -275,7 +280,7 @@ class AuthorityMonitor:
         p = self.p
         lag, lp = self._lag, self._lp
         km = dt / (p.motor_time_constant_s + dt)
-        kf = dt / (1.0 / (2.0 * math.pi * p.filter_hz) + dt)
+        kf = dt / (self._filter_tau_s + dt)
         lag[0] += km * (u_roll - lag[0])
         lag[1] += km * (u_pitch - lag[1])
         if self._primed:
@@ -287,19 +292,29 @@ class AuthorityMonitor:
             lp[0] = lp[4] = lag[0]
             lp[1] = lp[5] = lag[1]
         self._prev_w[0], self._prev_w[1] = rate_x, rate_y
-        for i, x in enumerate((lag[0], lag[1], ax, ay)):
-            lp[i] += kf * (x - lp[i])
-            lp[4 + i] += kf * (lp[i] - lp[4 + i])
+        # two first-order stages on (command roll, pitch, rate roll, pitch), written out (every attitude tick)
+        lp[0] += kf * (lag[0] - lp[0])
+        lp[4] += kf * (lp[0] - lp[4])
+        lp[1] += kf * (lag[1] - lp[1])
+        lp[5] += kf * (lp[1] - lp[5])
+        lp[2] += kf * (ax - lp[2])
+        lp[6] += kf * (lp[2] - lp[6])
+        lp[3] += kf * (ay - lp[3])
+        lp[7] += kf * (lp[3] - lp[7])
         rx, ry = lp[4] - lp[6], lp[5] - lp[7]
         self.residual = (rx, ry)
         r2 = rx * rx + ry * ry
-        thr = max(p.residual_rads2, p.noise_factor * math.sqrt(self._ms))
+        # max()/min() written as the comparisons they make (the first argument wins a tie or a NaN)
+        floor, noisy = p.residual_rads2, p.noise_factor * math.sqrt(self._ms)
+        thr = noisy if noisy > floor else floor
         self.threshold = thr
         if saturated and r2 > thr * thr:
             self._score += dt
         else:
-            self._score = max(0.0, self._score - dt)
-            self._ms += min(1.0, dt / p.noise_window_s) * (r2 - self._ms)
+            drained = self._score - dt
+            self._score = drained if drained > 0.0 else 0.0
+            w = dt / p.noise_window_s
+            self._ms += (w if w < 1.0 else 1.0) * (r2 - self._ms)
         return self._score >= p.time_s
 
     def suspect_motor(self) -> int | None:
@@ -354,20 +369,21 @@ class FailsafeMonitor:
         """What the attitude loop flies on now: Source.ESTIMATE while it is trusted, else Source.MOCAP (the mocap
         attitude, trusted and fresh), else Source.NONE (nothing: the resolution disarms)."""
         d = self.distrusted
-        if not _AND(d, Source.ESTIMATE):
-            return Source.ESTIMATE
-        if not _AND(d, Source.MOCAP) and self._mocap_fresh:
-            return Source.MOCAP
-        return Source.NONE
+        if not _AND(d, _ESTIMATE):
+            return _SRC_ESTIMATE
+        if not _AND(d, _MOCAP) and self._mocap_fresh:
+            return _SRC_MOCAP
+        return _SRC_NONE
 
     @property
     def attitude_from_mocap(self) -> bool:
-        return self.attitude_source == Source.MOCAP
+        d = self.distrusted
+        return bool(_AND(d, _ESTIMATE)) and not _AND(d, _MOCAP) and self._mocap_fresh
 
     @property
     def yaw_released(self) -> bool:
         """Control authority lost: the allocation gives yaw up so that roll, pitch and thrust keep every motor."""
-        return bool(_AND(self.distrusted, Source.ACTUATORS))
+        return bool(_AND(self.distrusted, _ACTUATORS))
 
     def _can_run(self, action: Action) -> bool:
         d = self.distrusted
@@ -449,7 +465,8 @@ class FailsafeMonitor:
             if self.active and not self.distrusted & Source.MOCAP:
                 self._resolve(t_s, None, "")  # flying on the mocap attitude depends on fresh poses
         if fresh:
-            self._clear(Failsafe.MOCAP_GAP, t_s, "mocap back: failsafe cleared")
+            if self.active:  # (the common tick: nothing active, nothing to clear)
+                self._clear(Failsafe.MOCAP_GAP, t_s, "mocap back: failsafe cleared")
             return
         if age_s <= self.p.mocap_ride_through_s:
             if Failsafe.MOCAP_GAP not in self.active and not self.distrusted & Source.MOCAP:
@@ -512,6 +529,9 @@ class FailsafeMonitor:
 
     def check_geofence(self, t_s: float, position_m: tuple[float, float, float]) -> None:
         lo, hi = self.p.geofence_min_m, self.p.geofence_max_m
+        x, y, z = position_m
+        if lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]:  # inside (every position tick)
+            return
         for i in range(3):
             if not lo[i] <= position_m[i] <= hi[i]:
                 self._enter(Failsafe.GEOFENCE, t_s, f"{'xyz'[i]} = {position_m[i]:.2f} m outside "
@@ -520,6 +540,8 @@ class FailsafeMonitor:
 
     def check_overruns(self, t_s: float, new_overruns: int) -> None:
         times = self._overrun_times
+        if not new_overruns and not times:  # the common tick: nothing to count, nothing to age out
+            return
         for _ in range(new_overruns):
             times.append(t_s)
         w = self.p.overrun_window_s
