@@ -5,3 +5,5 @@ sim:
     com_roll_y: 0.0
     com_pitch_z: 0.0
     com_pitch_x: 0.0
+vehicle:
+  com_torque_rads2: [0.0, 0.0, 0.0, 0.0]   # what the stack knows of it (the reach-time bound (15))

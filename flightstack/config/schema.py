@@ -151,6 +151,10 @@ class VehicleConfig:
     thrust_max_n: per motor, 0.05–500 N; the motors together must lift more than the weight.
     drag_per_s: K1..K6 of (2), each 0–10 1/s (10 1/s is a 0.1 s velocity time constant: a parachute).
     motors: 4–8 (the allocation needs 4; one PCA9685 block write holds 8), on contiguous channels.
+    com_torque_rads2: the centre-of-mass offset h from the centre of rotation as the angular accelerations of (3c),
+        m g h / I [rad/s^2], in the order (roll h_z, roll h_y, pitch h_z, pitch h_x) (Table 1: 12.28, -0.35, 12.56,
+        -0.16), each within ±100. Only the reach-time bound (15) uses it (its delta and the reaching condition
+        (21), flightstack/control/gains.py): the sliding-variable failsafe and `gains reach-time --delta auto`.
     """
 
     name: str = spec()
@@ -161,6 +165,8 @@ class VehicleConfig:
     thrust_max_n: float = spec(lo=0.05, hi=500.0)
     drag_per_s: tuple[float, float, float, float, float, float] = spec(lo=0.0, hi=10.0, length=6)
     motors: tuple[MotorConfig, ...] = spec()
+    com_torque_rads2: tuple[float, float, float, float] = spec(lo=-100.0, hi=100.0, length=4,
+                                                               default=(0.0, 0.0, 0.0, 0.0))
 
 
 @dataclass(frozen=True)

@@ -162,3 +162,87 @@ def reach_time_bound(g: FtsmcGains, s0: float, delta: float = 0.0) -> float:
     if v0 < w:
         return k * (w**n - (w - v0) ** n)  # (14)
     return k * ((v0 - w) ** n + w**n)  # (15)
+
+
+# ------------------------------------------------------------------------------ the bound with the CoM torque
+#
+# The centre-of-mass offset h (body frame) of (3c) gives the roll axis the angular acceleration
+#     G(phi) = (m g / Ixx) (h_z sin(phi) - h_y cos(phi))  [rad/s^2]  (roll phi, pitch 0; (20))
+# and pitch the same with (h_z, -h_x) / Iyy. A vehicle configures the two coefficients of each axis as
+# z = m g h_z / I and y = m g h_y / I (Table 1 gives 12.28 and -0.35 rad/s^2 for roll): `vehicle.com_torque_rads2`.
+#
+# The bound (15) takes delta >= |int s dt - m g h_y / (c I)| of (19), the distance of the integral of s from
+# the value that cancels the CoM torque at level attitude. At the onset of a transient the integral is (taken
+# as) 0, so delta = |y| / c [rad] (the unit of int s dt: s is rad/s). This is the paper's own delta; it linearises
+# the h_z sin(phi) term away near phi = 0 (22). That term is what (21) is about: the reaching law d |s|^e
+# overcomes the CoM torque only where d |s|^e > G_max = max |G(phi)| + |y| over the tilts flown ((20)), i.e. for
+# |s| above the floor (G_max / d)^(1/e) [rad/s]. If the transient starts at or below that floor, nothing makes s
+# decrease until the tilt (and with it the torque) has come down by other means: (15) cannot hold, and
+# `com_reach_bound` says so (time inf, `holds` False, the reason in one line).
+#
+# (14) (the branch V0 < c delta^2 / 2) is not used with the CoM delta: its derivation (13) bounds |s|^2 below
+# by |2V - c delta^2| / (1 + K_D), which is false when 2V < c delta^2; taking delta = G_max / c (the tilt's torque)
+# put every 30 deg recovery in that branch and gave 0.01 s against 0.5 s measured. With delta = |y| / c the
+# 30 deg recoveries are in (15) (V0 >= c delta^2 / 2), and a case in (14) is reported as not holding.
+
+
+def com_torque_max(z: float, y: float, tilt_rad: float) -> float:
+    """max |z sin(phi) - y cos(phi)| [rad/s^2] over |phi| <= tilt_rad: the largest CoM angular acceleration of one
+    axis (z = m g h_z / I, y = m g h_y / I, rad/s^2) over the tilt envelope."""
+    t = abs(tilt_rad)
+    candidates = [t, -t]
+    if z != 0.0 or y != 0.0:
+        stationary = math.atan2(-z, y)  # d/dphi (z sin - y cos) = 0
+        for phi in (stationary, stationary - math.pi, stationary + math.pi):
+            if abs(phi) <= t:
+                candidates.append(phi)
+    return max(abs(z * math.sin(p) - y * math.cos(p)) for p in candidates)
+
+
+def com_delta(g: FtsmcGains, y: float) -> float:
+    """delta of (19) [rad] at a transient's onset (int s dt = 0): |y| / c, y = m g h_y / I [rad/s^2] the CoM
+    torque at level attitude. 0 without a level torque; inf when y != 0 and c = 0 (nothing cancels it)."""
+    if y == 0.0:
+        return 0.0
+    return abs(y) / g.ki if g.ki > 0.0 else math.inf
+
+
+@dataclass(frozen=True, slots=True)
+class ReachBound:
+    """The reach-time bound of one transient with the CoM torque. time_s: (15) with `delta` [s], inf when it cannot
+    hold; delta [rad]; floor_rads: |s| [rad/s] above which the reaching law dominates the CoM torque (21);
+    torque_max_rads2: G_max of (20) over the tilt envelope [rad/s^2]; holds; reason: why not (one line)."""
+
+    time_s: float
+    delta: float
+    floor_rads: float
+    torque_max_rads2: float
+    holds: bool
+    reason: str = ""
+
+
+def com_reach_bound(g: FtsmcGains, s0: float, z: float, y: float, tilt_rad: float) -> ReachBound:
+    """(15) from |s0| [rad/s] with delta = `com_delta` and the reaching condition (21) over |phi| <= tilt_rad.
+
+    z, y: the axis' CoM coefficients m g h_z / I and m g h_y / I [rad/s^2] (0, 0: the bound of section IV-B,
+    delta = 0). The one bound `gains reach-time --delta auto`, the sliding-variable failsafe and the experiments
+    use."""
+    a = abs(s0)
+    delta = com_delta(g, y)
+    torque = com_torque_max(z, y, tilt_rad) + abs(y)  # (20): the tilt's torque plus the level offset of (19)
+    floor = (torque / g.kp2) ** (1.0 / g.beta) if torque > 0.0 else 0.0
+    if g.beta >= 1.0:
+        return ReachBound(math.inf, delta, floor, torque, False, "beta >= 1: no finite-time guarantee (15)")
+    if not math.isfinite(delta):
+        return ReachBound(math.inf, delta, floor, torque, False,
+                          f"K_I (c) = 0 cancels no CoM torque ({abs(y):.3g} rad/s^2 at level): delta unbounded (19)")
+    if a <= floor:
+        return ReachBound(math.inf, delta, floor, torque, False,
+                          f"(21): the reaching law d |s0|^e = {g.kp2 * a ** g.beta:.3g} rad/s^2 does not exceed the "
+                          f"CoM torque {torque:.3g} rad/s^2 (|s0| = {a:.3g} <= {floor:.3g} rad/s)")
+    v0 = 0.5 * (1.0 + g.kd) * a * a
+    if v0 < 0.5 * g.ki * delta * delta:
+        return ReachBound(math.inf, delta, floor, torque, False,
+                          f"V0 = {v0:.3g} < c delta^2 / 2 = {0.5 * g.ki * delta * delta:.3g}: only (14), whose "
+                          f"derivation does not hold there")
+    return ReachBound(reach_time_bound(g, a, delta), delta, floor, torque, True)

@@ -27,6 +27,10 @@ vehicle:
     - {position_m: [0.0, 0.275], spin: cw, channel: 1}     # left
     - {position_m: [-0.275, 0.0], spin: ccw, channel: 2}   # back
     - {position_m: [0.0, -0.275], spin: cw, channel: 3}    # right
+  # Table 1: the centre of mass above the centre of rotation, as m g h / I (rad/s²): roll h_z, roll h_y, pitch h_z,
+  # pitch h_x. The world flies the same offsets (sim.plant.com_*); the stack uses them only for the reach-time
+  # bound (15) of the sliding-variable failsafe (its delta and the reaching condition (21)).
+  com_torque_rads2: [12.28, -0.35, 12.56, -0.16]
 
 output:
   # ESC pulse widths. The thrust curve is ArduPilot's MOT_THST_EXPO model: T = Fmax((1-e)a + e a²),

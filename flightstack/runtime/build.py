@@ -35,7 +35,7 @@ from flightstack.setpoints.selector import SetpointSelector
 from flightstack.setpoints.source import SetpointSource
 from flightstack.supervise.descent import BlindDescent, DescentParams
 from flightstack.supervise.failsafe import (AuthorityMonitor, AuthorityParams, FailsafeMonitor, PreArmLimits,
-                                            SafetyParams, SlidingHealth)
+                                            SafetyParams, sliding_checks)
 from flightstack.supervise.supervisor import Supervisor
 
 
@@ -53,22 +53,29 @@ def build_estimator(cfg: Config) -> StateEstimator:
                           e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g, e.mocap_latency_s, cfg.loops.attitude_hz)
 
 
+#: SafetyParams fields that are not keys of `safety:` (set from elsewhere in the configuration)
+_NOT_SAFETY = frozenset({"mocap_fresh_s", "sliding_com_rads2", "sliding_tilt_max_rad"})
+
+
 def safety_params(cfg: Config, **overrides: Any) -> SafetyParams:
     """The failsafe thresholds of `cfg.safety` (each field by its name; `mocap_fresh_s` is `mocap.timeout_s`),
     with `overrides` (tests) on top."""
     sf = cfg.safety
-    values = {f.name: getattr(sf, f.name) for f in dataclasses.fields(SafetyParams) if f.name != "mocap_fresh_s"}
+    values = {f.name: getattr(sf, f.name) for f in dataclasses.fields(SafetyParams) if f.name not in _NOT_SAFETY}
     values["mocap_fresh_s"] = cfg.mocap.timeout_s
+    c = cfg.vehicle.com_torque_rads2
+    values["sliding_com_rads2"] = ((c[0], c[1]), (c[2], c[3]))
+    values["sliding_tilt_max_rad"] = cfg.control.position.max_tilt_rad
     values.update(overrides)
     return SafetyParams(**values)
 
 
 def build_supervisor(cfg: Config, allocator: Allocator, say: Callable[[str], None]) -> Supervisor:
     sf, g = cfg.safety, cfg.vehicle.gravity_mps2
+    params = safety_params(cfg)
     monitor = FailsafeMonitor(
-        safety_params(cfg),
-        sliding=[SlidingHealth(g_, sf.sliding_trigger, sf.sliding_band, sf.sliding_slack_s)
-                 for g_ in sliding_gains(cfg)],
+        params,
+        sliding=sliding_checks(sliding_gains(cfg), params),
         on_event=say)
     au = sf.authority
     lam = allocator.effectiveness

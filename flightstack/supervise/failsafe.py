@@ -53,7 +53,7 @@ from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from typing import Callable
 
-from flightstack.control.gains import FtsmcGains, reach_time_bound
+from flightstack.control.gains import FtsmcGains, com_reach_bound
 
 
 class Action(IntEnum):
@@ -154,6 +154,10 @@ class SafetyParams:
     mocap_innovation_m: float
     mocap_innovation_time_s: float
     mocap_max_rate_rads: float
+    # The reach-time bound's CoM torque (not under `safety:`: vehicle.com_torque_rads2 and the position loop's tilt
+    # limit): ((m g h_z / Ixx, m g h_y / Ixx), (m g h_z / Iyy, m g h_x / Iyy)) [rad/s^2] for roll and pitch.
+    sliding_com_rads2: tuple[tuple[float, float], ...] = ()
+    sliding_tilt_max_rad: float = 0.0
 
 
 class Detector:
@@ -181,35 +185,72 @@ class SlidingHealth:
     """The paper's reach-time bound (15) as a fault detector for one finite-time axis.
 
     When |s| rises above `trigger`, the bound T(s0) of (15) says when |s| must be back in the band; if it is not
-    back by T + slack, the axis has lost authority (actuator loss, saturation, model mismatch)."""
+    back by T + slack, the axis has lost authority (actuator loss, saturation, model mismatch). The bound is
+    `com_reach_bound` (flightstack/control/gains.py), the one `gains reach-time --delta auto` prints: delta from
+    the vehicle's CoM torque `com` = (m g h_z / I, m g h_y / I) [rad/s^2] (19), and the reaching condition (21)
+    over |tilt| <= tilt_max_rad (the position loop's tilt limit).
 
-    __slots__ = ("gains", "trigger", "band", "slack_s", "deadline_s", "s0", "bound_s")
+    Where the bound cannot hold for an onset (|s0| at or below the floor of (21): the CoM torque can hold s
+    there whatever the reaching law does; or delta unbounded), no deadline is set for it: a deadline the theory
+    does not give would land a healthy vehicle on a heavy centre of mass. The onset is counted in `unbounded`
+    and told once per flight by the monitor (event log, STATUSTEXT); loss of authority there is the authority
+    monitor's and the tip-over's to catch. With Table 2's gains and Table 1's CoM the floor is 0.65 rad/s (roll,
+    30 deg tilt limit), below the shipped trigger of 1 rad/s: every onset is covered."""
 
-    def __init__(self, gains: FtsmcGains, trigger: float, band: float, slack_s: float):
+    __slots__ = ("gains", "trigger", "band", "slack_s", "deadline_s", "s0", "bound_s", "com", "tilt_max_rad",
+                 "unbounded", "reason")
+
+    def __init__(self, gains: FtsmcGains, trigger: float, band: float, slack_s: float,
+                 com: tuple[float, float] = (0.0, 0.0), tilt_max_rad: float = 0.0):
         self.gains, self.trigger, self.band, self.slack_s = gains, trigger, band, slack_s
+        self.com, self.tilt_max_rad = com, tilt_max_rad
         self.deadline_s: float | None = None
         self.s0 = 0.0
         self.bound_s = math.inf
+        self.unbounded = 0  # onsets the bound could not be set for
+        self.reason = ""  # why, for the last of them
+
+    def _arm(self, a: float, t_s: float) -> None:
+        self.s0 = a
+        b = com_reach_bound(self.gains, a, self.com[0], self.com[1], self.tilt_max_rad)
+        self.bound_s = b.time_s
+        if b.holds:
+            self.deadline_s = t_s + b.time_s + self.slack_s
+        else:
+            self.deadline_s = None
+            self.unbounded += 1
+            self.reason = b.reason
 
     def update(self, s: float, t_s: float) -> bool:
         a = abs(s)
         if self.deadline_s is None:
-            if a > self.trigger:
-                self.s0 = a
-                self.bound_s = reach_time_bound(self.gains, a)
-                self.deadline_s = t_s + self.bound_s + self.slack_s if math.isfinite(self.bound_s) else None
+            if a > self.trigger and a > self.s0:
+                self._arm(a, t_s)
+            elif a < self.band:
+                self.s0 = 0.0  # back in the band: the next excursion is a new onset
             return False
         if a < self.band:
             self.deadline_s = None
+            self.s0 = 0.0
             return False
         if a > self.s0:  # a bigger disturbance: the bound restarts from it
-            self.s0 = a
-            self.bound_s = reach_time_bound(self.gains, a)
-            self.deadline_s = t_s + self.bound_s + self.slack_s
+            self._arm(a, t_s)
+            if self.deadline_s is None:
+                return False
         return t_s > self.deadline_s
 
     def reset(self) -> None:
         self.deadline_s = None
+        self.s0 = 0.0
+
+
+def sliding_checks(gains: Sequence[FtsmcGains], p: SafetyParams) -> list[SlidingHealth]:
+    """One SlidingHealth per finite-time axis flying (roll, pitch), with its CoM coefficients of p.sliding_com_rads2
+    ((0, 0) past their end) and the tilt envelope p.sliding_tilt_max_rad."""
+    com = p.sliding_com_rads2
+    return [SlidingHealth(g, p.sliding_trigger, p.sliding_band, p.sliding_slack_s,
+                          com[i] if i < len(com) else (0.0, 0.0), p.sliding_tilt_max_rad)
+            for i, g in enumerate(gains)]
 
 
 @dataclass(frozen=True)
@@ -530,7 +571,11 @@ class FailsafeMonitor:
 
     def check_sliding(self, t_s: float, s_values: tuple[float, ...]) -> None:
         for det, s in zip(self.sliding, s_values):
-            if det.update(s, t_s):
+            told = det.unbounded
+            fired = det.update(s, t_s)
+            if det.unbounded != told and told == 0:  # the first onset the bound cannot cover: said once
+                self.say(f"sliding check: no reach-time bound for |s| = {abs(s):.2f}: {det.reason}")
+            if fired:
                 self._enter(Failsafe.SLIDING_FAULT, t_s,
                             f"|s| = {abs(s):.2f} not in band {t_s - det.deadline_s + det.bound_s + det.slack_s:.2f} s"
                             f" after onset; bound (15) {det.bound_s:.2f} s")
@@ -544,8 +589,7 @@ class FailsafeMonitor:
     def set_sliding_gains(self, gains: Sequence[FtsmcGains]) -> None:
         """The reach-time bound (15) of the finite-time gains that fly now (roll, pitch); [] when the attitude
         controller flying is not the finite-time one."""
-        p = self.p
-        self.sliding = [SlidingHealth(g, p.sliding_trigger, p.sliding_band, p.sliding_slack_s) for g in gains]
+        self.sliding = sliding_checks(gains, self.p)
 
     def check_link(self, t_s: float, lost: bool) -> None:
         if not lost:

@@ -51,8 +51,30 @@ def cmd_check_config(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------------------------------------- gains
 
 
+def _parse_delta(text: str) -> float | None:
+    """--delta: a number >= 0 [rad], or 'auto' (None): derived from the configured CoM torque."""
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0 or 'auto', found {text!r}") from None
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0 or 'auto', found {text}")
+    return value
+
+
+def com_axis(cfg: Config, loop: str, axis: str) -> tuple[float, float]:
+    """The CoM coefficients (m g h_z / I, m g h_y / I) [rad/s^2] of `vehicle.com_torque_rads2` for one attitude axis
+    (pitch: h_z and h_x); (0, 0) for yaw and the position loop (the CoM torque is an attitude disturbance)."""
+    c = cfg.vehicle.com_torque_rads2
+    if loop != "attitude" or axis == "yaw":
+        return 0.0, 0.0
+    return (c[0], c[1]) if axis == "roll" else (c[2], c[3])
+
+
 def cmd_gains_reach_time(args: argparse.Namespace, cfg: Config) -> int:
-    from flightstack.control.gains import initial_sliding_variable, reach_time_bound
+    from flightstack.control.gains import com_reach_bound, initial_sliding_variable, reach_time_bound
 
     section = getattr(cfg.control, args.loop)
     axes = ("roll", "pitch", "yaw") if args.loop == "attitude" else ("x", "y", "z")
@@ -65,9 +87,6 @@ def cmd_gains_reach_time(args: argparse.Namespace, cfg: Config) -> int:
         if value is not None and not math.isfinite(value):
             print(f"error: --{name.replace('_', '-')}: expected a finite number, found {value}", file=sys.stderr)
             return EXIT_CONFIG
-    if not (math.isfinite(args.delta) and args.delta >= 0.0):
-        print(f"error: --delta: expected a finite number >= 0, found {args.delta}", file=sys.stderr)
-        return EXIT_CONFIG
     if args.loop == "attitude":
         if args.error_deg is None:
             print("error: --error-deg is required for the attitude loop", file=sys.stderr)
@@ -79,15 +98,33 @@ def cmd_gains_reach_time(args: argparse.Namespace, cfg: Config) -> int:
             return EXIT_CONFIG
         eps0, unit = args.error_m, f"{args.error_m:g} m"
     s0 = initial_sliding_variable(gains, eps0, 0.0)
-    t = reach_time_bound(gains, s0, args.delta)
+    bound = None
+    if args.delta is None:  # auto: the CoM torque over the tilts of this transient (|phi| <= the initial error)
+        z, y = com_axis(cfg, args.loop, args.axis)
+        bound = com_reach_bound(gains, s0, z, y, abs(eps0) if args.loop == "attitude" else 0.0)
+        t, delta = bound.time_s, bound.delta
+    else:
+        t, delta = reach_time_bound(gains, s0, args.delta), args.delta
     if args.json:
-        print(json.dumps({"loop": args.loop, "axis": args.axis, "initial_error": eps0, "s0": s0,
-                          "delta": args.delta, "reach_time_s": t if math.isfinite(t) else None}))
+        doc = {"loop": args.loop, "axis": args.axis, "initial_error": eps0, "s0": s0, "delta": delta,
+               "reach_time_s": t if math.isfinite(t) else None}
+        if bound is not None:
+            doc.update(delta_source="com", floor_rads=bound.floor_rads, torque_max_rads2=bound.torque_max_rads2,
+                       holds=bound.holds, reason=bound.reason or None)
+        print(json.dumps(doc))
+        return 0
+    if bound is not None and not bound.holds:
+        shown = f"cannot hold: {bound.reason}"
     else:
         shown = f"{t:.2f} s" if math.isfinite(t) else "unbounded (beta >= 1: no finite-time guarantee)"
-        print(f"reach-time bound (15) for {args.loop}.{args.axis}, initial error {unit}: {shown}")
-        print(f"  s0 = {s0:.4g}, delta = {args.delta:g}, beta = {gains.beta:g}, K_D = {gains.kd:g}, "
-              f"K_P2 (d) = {gains.kp2:g}")
+    print(f"reach-time bound (15) for {args.loop}.{args.axis}, initial error {unit}: {shown}")
+    source = "" if bound is None else " rad (|m g h_y / I| / K_I of (19), vehicle.com_torque_rads2)"
+    print(f"  s0 = {s0:.4g}, delta = {delta:.4g}{source}, beta = {gains.beta:g}, K_D = {gains.kd:g}, "
+          f"K_P2 (d) = {gains.kp2:g}")
+    if bound is not None and bound.torque_max_rads2 > 0.0:
+        print(f"  (21): the reaching law dominates the CoM torque ({bound.torque_max_rads2:.3g} rad/s^2 at most "
+              f"over |tilt| <= {unit}) while |s| > {bound.floor_rads:.3g} rad/s; below that the bound assumes "
+              f"the tilt has come down (22)")
     return 0
 
 
@@ -257,7 +294,9 @@ def _add_gains(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--axis", required=True, help="roll|pitch|yaw or x|y|z")
     g.add_argument("--error-deg", type=float, help="initial attitude error (deg)")
     g.add_argument("--error-m", type=float, help="initial position error (m)")
-    g.add_argument("--delta", type=float, default=0.0, help="bound delta on |int s + sigma/c| (default 0)")
+    g.add_argument("--delta", type=_parse_delta, default=0.0, metavar="DELTA|auto",
+                   help="bound delta [rad] on |int s + sigma/c| of (13)/(19) (default 0, as section IV-B); 'auto': "
+                        "from vehicle.com_torque_rads2 (attitude roll/pitch), with the reaching condition (21)")
     g.add_argument("--json", action="store_true")
     g.set_defaults(func=cmd_gains_reach_time)
     g = gsub.add_parser("from-pid", help="print finite-time gains (YAML overlay) renamed from PID gains by (25)")

@@ -129,6 +129,8 @@ def case_config(base: Config, case: Case) -> Config:
     sim = dataclasses.replace(
         base.sim, plant=_plant(base.sim.plant, case), disturbance=_disturbance(base, case)
     )
+    if not case.com:  # what the stack knows of the vehicle follows the world (its reach-time bound's delta)
+        cfg = dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle, com_torque_rads2=(0.0, 0.0, 0.0, 0.0)))
     cfg = dataclasses.replace(cfg, sim=sim)
     if case.loop == "attitude":
         cfg = _wide_geofence(cfg)

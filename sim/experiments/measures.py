@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from flightstack.config import Config
-from flightstack.control.gains import reach_time_bound
+from flightstack.control.gains import com_reach_bound, reach_time_bound
 from flightstack.setpoints.missions import AttitudeSine, AttitudeStep, Circle, Mission, Step
 from flightstack.tools.metrics import mean_tracking_error, overshoot_pct, phase_delay_rad, rms, settling_time
 from sim.experiments.cases import (
@@ -28,6 +28,7 @@ from sim.experiments.cases import (
     NOISE_HOLD_S,
     POS_AFTER_S,
     ROLL_AFTER_S,
+    ROLL_STEP_DEG,
     SINE_HZ,
     SINE_S,
     CaseResult,
@@ -100,7 +101,12 @@ def measure_roll_step(res: CaseResult, run: Flown) -> None:
     if cfg.control.attitude.controller == "ftsmc":
         s = arr["att_s_roll"][w]
         s0 = float(s[0])
-        m["reach_time_bound_s"] = reach_time_bound(cfg.control.attitude.ftsmc.roll, s0)  # (15), delta = 0 (IV-B)
+        # (15) with the delta of the vehicle's CoM torque (19) over the step's tilt (gains.com_reach_bound: what the
+        # sliding-variable failsafe and `gains reach-time --delta auto` use); delta = 0 (IV-B) beside it
+        c = cfg.vehicle.com_torque_rads2
+        bound = com_reach_bound(cfg.control.attitude.ftsmc.roll, s0, c[0], c[1], abs(math.radians(ROLL_STEP_DEG)))
+        m["reach_time_bound_s"] = bound.time_s
+        m["reach_time_bound_delta0_s"] = reach_time_bound(cfg.control.attitude.ftsmc.roll, s0)
         m["reach_time_s"] = reach_time(tt, s, s0)
     traces = thin(tt - t_step, np.degrees(est), np.degrees(arr["att_sp_roll"][w]), np.degrees(roll))
     res.trace = dict(zip(("t", "roll_deg", "sp_deg", "true_roll_deg"), traces))

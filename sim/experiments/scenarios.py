@@ -90,6 +90,7 @@ ROLL_METRICS = _same(
     "overshoot_est_pct",
     "est_tilt_error_max_deg",
     "reach_time_bound_s",
+    "reach_time_bound_delta0_s",
     "reach_time_s",
 )
 STEP_METRICS = _same("settling_s", "overshoot_pct", "reach_time_bound_s", "reach_time_s")
@@ -237,10 +238,11 @@ PAPER: dict[tuple[str, str, str], float] = {
     ("roll-com", "settling_growth_pct", "pid"): 147.0,
     ("roll-com", "settling_growth_pct", "ftsmc"): 16.0,
     ("roll-com", "settling_growth_pct", "asmc"): 29.0,
-    ("roll-com", "reach_time_bound_s", "ftsmc"): 1.3,
+    ("roll-nominal", "reach_time_bound_delta0_s", "ftsmc"): 1.3,
+    ("roll-com", "reach_time_bound_delta0_s", "ftsmc"): 1.3,  # the paper's delta = 0; ours takes the CoM's
     ("beta-sweep", "settling_s", "ftsmc beta=0.9"): 0.93,
     ("beta-sweep", "overshoot_pct", "ftsmc beta=0.9"): 1.67,
-    ("beta-sweep", "reach_time_bound_s", "ftsmc beta=0.9"): 1.3,
+    ("beta-sweep", "reach_time_bound_delta0_s", "ftsmc beta=0.9"): 1.3,
     ("noise", "u2_rms_nm", "ftsmc"): 0.065,
     ("noise", "u2_rms_nm", "pid"): 0.096,
     ("noise", "u2_rms_nm", "asmc"): 1.17,
@@ -272,6 +274,7 @@ UNITS = {
     "est_tilt_error_max_deg": "deg",
     "overshoot_pct": "%",
     "reach_time_bound_s": "s",
+    "reach_time_bound_delta0_s": "s",
     "reach_time_s": "s",
     "settling_growth_pct": "%",
     "u2_rms_tail_noise_nm": "N m",
