@@ -261,8 +261,14 @@ sim:                               # the simulated world (flightstack sitl); ign
   disturbance:
     wind_mps: [0.0, 0.0, 0.0]
     gusts: []                      # e.g. [{start_s: 10, duration_s: 3, wind_mps: [5, 0, 0]}]
-    random_force_max_n: 0.0        # Fig. 6c: up to 12 N
-    random_force_period_s: 0.05
+    random_force_max_n: 0.0        # Fig. 6c: up to 12 N (the experiment's wind sets 12)
+    # The random force's spectrum (sim/world/disturbances.py): a new draw every period (white through a
+    # zero-order hold, flat to 0.443 / period Hz), uniform in the ball |F| <= max ("ball") or per axis ("box").
+    # Fig. 6c gives only the bound; 1/120 s is the one sample period the paper gives for the position
+    # dynamics (its position loop), and the ball keeps |F| within the stated bound. The sweep of the PID /
+    # finite-time ratio over both: sim/experiments/__init__.py.
+    random_force_period_s: 0.0083333333
+    random_force_shape: ball
     random_force_axes: [true, true, false]   # world axes that get it (horizontal: "windy weather")
     torque_nm: [0.0, 0.0, 0.0]
   ground:

@@ -6,6 +6,7 @@ whole reproduction (`experiment all`) is marked slow."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -153,6 +154,15 @@ def test_case_config_builds_the_worlds(cfg):
     # Fig. 6c: random horizontal force bounded by 12 N; Fig. 9: a 5 m/s gust
     w = ex.case_config(cfg, ex.Case("hold", "ftsmc", wind="random")).sim.disturbance
     assert w.random_force_max_n == 12.0 and w.random_force_axes == (True, True, False)
+    # ... with the configuration's spectrum (sim.disturbance.random_force_period_s / _shape), which an overlay sweeps
+    assert (w.random_force_period_s, w.random_force_shape) == (cfg.sim.disturbance.random_force_period_s, "ball")
+    swept = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, disturbance=dataclasses.replace(
+        cfg.sim.disturbance, random_force_period_s=0.05, random_force_shape="box")))
+    ws = ex.case_config(swept, ex.Case("hold", "pid", wind="random")).sim.disturbance
+    assert (ws.random_force_period_s, ws.random_force_shape, ws.random_force_max_n) == (0.05, "box", 12.0)
+    from sim.world.world import disturbances_from_config
+    assert disturbances_from_config(ex.case_config(swept, ex.Case("hold", "pid", wind="random"))).random_force_shape \
+        == "box"
     g = ex.case_config(cfg, ex.Case("hold", "ftsmc", com=True, wind="gust")).sim.disturbance.gusts
     assert len(g) == 1 and g[0].wind_mps == (5.0, 0.0, 0.0)
 

@@ -554,3 +554,20 @@ def test_bench_plant_reports_step_cost():
     assert r["plant_step_us_median"] > 0.0
     assert r["plant_realtime_factor"] > 1.0
     assert r["steps"] == 200
+
+
+def test_random_force_variance_per_axis_is_the_documented_one():
+    # GIVEN the two amplitude distributions of DisturbanceParams over the horizontal plane WHEN drawn many times
+    # THEN the per-axis variance is r^2 / (n + 2) = r^2 / 4 for the disc ('ball', n = 2) and r^2 / 3 for the box:
+    # with the redraw period, what fixes the spectrum S(f) = 2 var T sinc^2(f T) the docstring gives
+    from sim.world.disturbances import DisturbanceSchedule
+
+    for shape, expected in (("ball", 12.0**2 / 4.0), ("box", 12.0**2 / 3.0)):
+        d = DisturbanceParams(random_force_max_n=12.0, random_force_period_s=0.001, random_force_shape=shape,
+                              random_force_axes=(True, True, False))
+        sched = DisturbanceSchedule(d, rng(11))
+        xs = []
+        for k in range(20000):
+            sched.advance(k * 0.001)
+            xs.append(sched.random_force_n[0])
+        assert float(np.var(xs)) == pytest.approx(expected, rel=0.05)

@@ -607,15 +607,18 @@ class GustConfig:
 
 @dataclass(frozen=True)
 class SimDisturbanceConfig:
-    """wind within ±50 m/s, random force 0–100 N redrawn every 0.01–60 s (each draw is an event of the simulated
-    clock: a vanishing period would never let it advance), torque within ±50 N·m."""
+    """wind within ±50 m/s, random force 0–100 N redrawn every 0.1 ms–60 s (each draw is an event of the simulated
+    clock: a vanishing period would never let it advance), its amplitude distribution 'ball' (uniform in the
+    ball |F| <= max) or 'box' (uniform per axis), torque within ±50 N·m. The spectrum the period and shape give is
+    in sim/world/disturbances.py (DisturbanceParams)."""
 
     wind_mps: tuple[float, float, float] = spec(length=3, lo=-50.0, hi=50.0)
     gusts: tuple[GustConfig, ...] = spec()
     random_force_max_n: float = spec(lo=0.0, hi=100.0)
-    random_force_period_s: float = spec(lo=0.01, hi=60.0)
+    random_force_period_s: float = spec(lo=1e-4, hi=60.0)
     random_force_axes: tuple[bool, bool, bool] = spec(length=3)
     torque_nm: tuple[float, float, float] = spec(length=3, lo=-50.0, hi=50.0)
+    random_force_shape: Literal["ball", "box"] = spec(default="ball")
 
 
 @dataclass(frozen=True)

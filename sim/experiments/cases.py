@@ -39,7 +39,6 @@ POS_AFTER_S = 10.0  # the PID creeps back into the 1 cm band late
 NOISE_GYRO_RADS = 0.469  # sqrt(0.22): Fig. 6b rate-noise variance 0.22 (rad/s)^2; see the package docstring
 NOISE_HOLD_S = 8.0
 WIND_FORCE_N = 12.0  # Fig. 6c: random disturbance bounded by 12 N
-WIND_PERIOD_S = 0.001  # ASSUMPTION: a new random force every plant step (1 ms); see the package docstring
 WIND_HOLD_S = 20.0
 GUST_MPS = 5.0  # Fig. 9
 GUST_DURATION_S = 4.0
@@ -132,6 +131,8 @@ def case_config(base: Config, case: Case) -> Config:
     if not case.com:  # what the stack knows of the vehicle follows the world (its reach-time bound's delta)
         cfg = dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle, com_torque_rads2=(0.0, 0.0, 0.0, 0.0)))
     cfg = dataclasses.replace(cfg, sim=sim)
+    if not case.com:  # what the stack knows of the vehicle follows the world (its reach-time bound's delta)
+        cfg = dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle, com_torque_rads2=(0.0, 0.0, 0.0, 0.0)))
     if case.loop == "attitude":
         cfg = _wide_geofence(cfg)
     return cfg
@@ -160,15 +161,13 @@ def _plant(plant: SimPlantConfig, case: Case) -> SimPlantConfig:
 
 
 def _disturbance(base: Config, case: Case) -> SimDisturbanceConfig:
-    """The random wind of Fig. 6c or the gust of Fig. 9 on top of the base configuration's disturbances."""
+    """The random wind of Fig. 6c or the gust of Fig. 9 on top of the base configuration's disturbances.
+
+    The random wind is Fig. 6c's bound (WIND_FORCE_N, horizontal) with the base configuration's spectrum
+    (sim.disturbance.random_force_period_s and random_force_shape), so an overlay sweeps it."""
     dist = base.sim.disturbance
     if case.wind == "random":
-        return dataclasses.replace(
-            dist,
-            random_force_max_n=WIND_FORCE_N,
-            random_force_period_s=WIND_PERIOD_S,
-            random_force_axes=(True, True, False),
-        )
+        return dataclasses.replace(dist, random_force_max_n=WIND_FORCE_N, random_force_axes=(True, True, False))
     if case.wind == "gust":
         wind = (GUST_MPS, 0.0, 0.0)
         gust = GustConfig(start_s=gust_start_s(base), duration_s=GUST_DURATION_S, wind_mps=wind)

@@ -40,6 +40,21 @@ class DisturbanceParams:
     random_force_axes, is drawn at t = k·random_force_period_s for k = 0, 1, 2, ... The draws are made in
     order of k from a private stream, so the force at a given time does not depend on how the plant is
     advanced.
+
+    Its spectrum is set by two parameters (both in the YAML, sim.disturbance.*):
+
+    - random_force_period_s T: independent draws held for T are white noise through a zero-order hold, with the
+      one-sided power spectral density per axis S(f) = 2 var T sinc^2(f T) [N^2/Hz] (sinc(x) = sin(pi x)/(pi x)):
+      flat up to its -3 dB bandwidth 0.443 / T Hz, zero at 1/T, 2/T, ... and the same variance for every T. A
+      longer T puts the same power at lower frequencies, where the position loop's gain is lower: the error grows
+      with T. 1 ms: 443 Hz; 8.3 ms (1/120 s): 53 Hz; 50 ms: 8.9 Hz; 200 ms: 2.2 Hz.
+    - random_force_shape, the amplitude distribution of one draw with bound r = random_force_max_n over n axes:
+      'ball' is uniform in the n-ball |F| <= r (the bound holds for the vector; per-axis variance r^2/(n + 2),
+      r^2/4 for the horizontal disc), 'box' is uniform per axis |F_i| <= r (variance r^2/3 per axis, |F| up to
+      r sqrt(n)).
+
+    The paper gives neither; sim/experiments/__init__.py gives the shipped choice (config/quad.yaml), the reason
+    and the sweep of the PID / finite-time error ratio over both.
     """
 
     wind_mps: Vec3 = _ZERO3  # m/s, world NWU, constant wind

@@ -50,7 +50,8 @@ def disturbances_from_config(cfg: Config) -> DisturbanceParams:
     return DisturbanceParams(
         wind_mps=d.wind_mps, gusts=tuple(Gust(g.start_s, g.duration_s, g.wind_mps) for g in d.gusts),
         random_force_max_n=d.random_force_max_n, random_force_period_s=d.random_force_period_s,
-        random_force_axes=d.random_force_axes, torque_nm=d.torque_nm)
+        random_force_axes=d.random_force_axes, random_force_shape=d.random_force_shape,
+        torque_nm=d.torque_nm)
 
 
 @dataclass(frozen=True)
