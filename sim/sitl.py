@@ -603,7 +603,10 @@ class Sitl:
         out["mocap"] = dataclasses.asdict(report.mocap_counters)
         lat = self.stack.latency
         out["mocap_latency"] = {"ms": None if not lat.known else round(lat.latency_s * 1e3, 2),
-                                "estimates": lat.estimates, "emitted_ms": round(self.cfg.sim.mocap.latency_s * 1e3, 2)}
+                                "estimates": lat.estimates, "emitted_ms": round(self.cfg.sim.mocap.latency_s * 1e3, 2),
+                                # the one latency the fusion (and a compensating observer) flew on at the end
+                                "used_ms": round(self.stack.estimate.latency_s * 1e3, 2),
+                                "used": "measured" if self.stack.estimate.latency_measured else "configured"}
         out["imu"] = {"failures": report.imu_failures, "consecutive_failures": report.imu_consecutive_failures}
         out["dt_clamps"] = dict(report.dt_clamps)
         out["final_tilt_deg"] = round(math.degrees(tilt_of(plant.q_wxyz)), 2)
@@ -733,7 +736,8 @@ def format_summary(s: dict[str, Any]) -> str:
     if ml is not None:
         lines.append(f"  mocap latency measured against the gyro: "
                      + ("not yet (no motion)" if ml["ms"] is None else f"{ml['ms']:.1f} ms")
-                     + f" (the emulated mocap's {ml['emitted_ms']:.1f} ms)")
+                     + f" (the emulated mocap's {ml['emitted_ms']:.1f} ms); the fusion flew on {ml['used_ms']:.1f} ms, "
+                     + ("the measurement" if ml["used"] == "measured" else "estimator.mocap_latency_s"))
     lines.append(f"  landed: {s['landed']}, armed at end: {s['armed_at_end']}; motor outputs at exit "
                  f"{s['outputs_at_exit_us']} µs")
     return "\n".join(lines)

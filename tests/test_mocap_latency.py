@@ -107,13 +107,27 @@ def test_sitl_latency_measured_within_2_ms(latency_s):
     assert sitl.stack.snapshot.position.mocap_latency_s == pytest.approx(latency_s, abs=0.002)
 
 
-def test_a_fusion_told_the_wrong_latency_is_caught_by_the_divergence_check():
+def test_a_50_ms_link_is_flown_on_the_measured_latency_and_does_not_trip_the_divergence_check():
     """GIVEN a real 50 ms mocap latency and the shipped estimator.mocap_latency_s (4 ms) in a 2 Hz roll sine THEN
-    the estimate and the mocap attitude disagree and ESTIMATOR_DIVERGED lands the vehicle; the measured delay
-    (what the lab should configure) is still right."""
-    _, s = _flight(0.05)
-    assert [f["failsafe"] for f in s["failsafes"]] == ["ESTIMATOR_DIVERGED"] and not s["crashed"]
-    assert s["mocap_latency"]["ms"] == pytest.approx(50.0, abs=2.0)
+    the measurement is trusted once three estimates agree (in the take-off hover, before the sine), the fusion flies
+    on it plus the gyro's own delay (within 2 ms of 50) instead of the configured 4 ms, and ESTIMATOR_DIVERGED no
+    longer lands the vehicle (it did on the configured 4 ms: 1.29 deg RMS roll error; now 0.44 deg over the
+    flight, most of it before the switch)."""
+    sitl, s = _flight(0.05)
+    assert s["failsafes"] == [] and not s["crashed"], s["failsafes"]
+    ml = s["mocap_latency"]
+    assert ml["used"] == "measured" and ml["used_ms"] == pytest.approx(50.0, abs=2.0)
+    assert s["estimator_rms_deg"]["roll"] < 0.65
+    assert any("mocap latency: flying on" in text and "measured" in text for _, text in sitl.stack.event.items)
+
+
+def test_a_measurement_that_agrees_with_the_configured_latency_leaves_it():
+    """GIVEN the shipped 4 ms, emulated 4 ms, in the demo THEN the trusted measurement (2-3 ms behind the gyro,
+    ~4 ms with its delay) agrees with it within 5 ms: the fusion keeps estimator.mocap_latency_s (the flight is the
+    reference digest's), and says so in the summary."""
+    _, s = _flight(0.004, "demo")
+    assert s["failsafes"] == [] and s["mocap_latency"]["used"] == "configured"
+    assert s["mocap_latency"]["used_ms"] == 4.0 and s["mocap_latency"]["estimates"] >= 3
 
 
 def test_prearm_refuses_a_measured_latency_above_the_limit():
@@ -148,4 +162,32 @@ def test_compensation_brings_a_50_ms_flight_near_the_zero_latency_one():
     err = {k: s["tracking_error"]["circle"]["mean_m"] for k, s in (("zero", zero), ("late", late), ("comp", comp))}
     assert err["comp"] < err["late"] - 0.03, err
     assert err["comp"] <= err["zero"] + 0.05, err
-    assert comp["mocap_latency"]["ms"] == pytest.approx(50.0, abs=2.0)
+    assert comp["mocap_latency"]["used"] == "measured"
+    assert comp["mocap_latency"]["used_ms"] == pytest.approx(50.0, abs=2.0)
+
+
+def test_the_measurement_is_trusted_only_when_consecutive_estimates_agree():
+    # GIVEN a 50 ms delay with motion WHEN three estimates have been made THEN they agree and trusted_s holds their
+    # median; GIVEN no motion THEN nothing is estimated and nothing trusted (the configured latency flies)
+    est = PoseLatencyEstimator()
+    _feed(est, 0.05, amp=0.15, seconds=6.5)
+    assert est.estimates >= 3
+    assert est.trusted_s == pytest.approx(0.05, abs=0.002)
+    still = PoseLatencyEstimator()
+    _feed(still, 0.05, amp=0.0, seconds=6.5)
+    assert still.estimates == 0 and math.isnan(still.trusted_s)
+
+
+def test_one_latency_for_the_fusion_and_the_observer():
+    from flightstack.runtime.build import build_estimator, gyro_delay_s
+
+    cfg = load_config(ROOT / "config" / "quad.yaml")
+    est = build_estimator(cfg)
+    d = gyro_delay_s(cfg)
+    assert d == pytest.approx(1.0 / (2 * math.pi * 92.0))  # DLPF_CFG 2: 92 Hz
+    assert not est.use_latency(math.nan, False) and est.latency_s == 0.004 and est.pose_delay_s == 0.0
+    assert not est.use_latency(0.0025, False) and not est.latency_measured  # agrees with the configured 4 ms
+    assert est.use_latency(0.0486, True)  # contradicts it: the measurement plus the gyro's delay, for both
+    assert est.latency_measured and est.latency_s == pytest.approx(0.0486 + d) and est.pose_delay_s == est.latency_s
+    assert not est.use_latency(0.0486, True)  # unchanged: nothing to say
+    assert est.use_latency(0.0486, False) and est.pose_delay_s == 0.0  # the observer's compensation off

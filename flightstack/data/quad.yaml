@@ -107,7 +107,11 @@ estimator:
   accel_rate_ref_rads: 3.0         # its weight is halved at this body rate ASSUMPTION
   mocap_tilt_gain: 5.0             # tilt correction towards the mocap attitude (1/s) ASSUMPTION
   mocap_yaw_gain: 0.5              # heading correction towards the mocap attitude (1/s)
-  mocap_latency_s: 0.004           # capture to arrival of a pose (PX4's EKF2_EV_DELAY); measure it on the rig
+  # Capture to arrival of a pose (PX4's EKF2_EV_DELAY). The stack also measures it against the gyro in flight
+  # (flightstack/estimate/latency.py); once three estimates agree and the measurement (plus the gyro's own delay)
+  # differs from this value by more than 5 ms, the fusion and the compensating observer fly on the measurement
+  # (the flight summary says which).
+  mocap_latency_s: 0.004
   # A multirotor's accelerometer reads thrust, not gravity: in a turn it points away from "down". While poses
   # are fresh, the linear acceleration (derivative of the mocap velocity, low-passed here) is removed from the
   # accelerometer before the tilt correction.

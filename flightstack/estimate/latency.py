@@ -17,6 +17,15 @@ It needs motion: while the poses' rotation over the window has an RMS rate (afte
 `min_excitation_rads`, no new estimate is made (`latency_s` keeps the last one, NaN before the first): on the
 ground, turn the vehicle by hand for a few seconds before arming; in flight every manoeuvre refreshes it.
 
+When to believe it (`trusted_s`): an estimate is made only on a window with enough motion (above); a single one can
+still be off (the gentle demo's last window, 0.17 rad/s, gave 0 ms among 2-3 ms ones). The measurement is trusted
+once TRUST_COUNT consecutive raw estimates agree within TRUST_SPREAD_S and lie inside [0, TRUST_MAX_S) (the gyro
+history the fusion carries a pose forward with); `trusted_s` is then their median, and moves only when another
+such run of estimates agrees. Until then it is NaN and the fusion uses the configured `estimator.mocap_latency_s`
+(flightstack/estimate/stage.py). Measured (lockstep SITL, seed 1): a 50 ms emulated delay gives raw estimates
+47.2-49.3 ms from the first window (7.9 s, in the take-off hover), trusted at the third (9.9 s); the 4 ms demo gives
+2.0-2.9 ms (the delay behind the gyro, whose own low-pass is ~1.4 ms), trusted at 12.9 s.
+
 Pure: no I/O, no clock of its own; the Vehicle feeds it gyro samples (attitude tick) and new poses (position tick)
 and calls `update(now_s)`. Bounded memory (the window) and bounded work (an evaluation per `update_period_s`, spread over ticks a few lags at a time).
 """
@@ -30,6 +39,9 @@ import numpy as np
 
 _GRID_S = 0.002  # lag grid step (s); the parabola refines below it
 _CAPACITY = 4096  # rows kept per signal: 3 s of poses and 3.3 s of gyro at up to 1 kHz
+TRUST_COUNT = 3  # consecutive raw estimates that must agree before the measurement is used
+TRUST_SPREAD_S = 0.003  # ... within this (max - min, s): 1.5 grid steps, well above the 0.5-1 ms seen in flight
+TRUST_MAX_S = 0.1  # ... and lie below this (s): the gyro history the fusion keeps (stage.MAX_LATENCY_S)
 
 
 class _Ring:
@@ -112,6 +124,8 @@ class PoseLatencyEstimator:
         self.last_raw_s = math.nan  # the newest single estimate (s), before smoothing
         self.excitation_rads = 0.0  # RMS rotation rate of the last evaluated window (rad/s)
         self.estimates = 0  # estimates made
+        self.trusted_s = math.nan  # the measurement to fly on (s), NaN until TRUST_COUNT estimates agree
+        self._recent: list[float] = []  # the last raw estimates (s), at most TRUST_COUNT
 
     @property
     def known(self) -> bool:
@@ -149,6 +163,7 @@ class PoseLatencyEstimator:
         self._poses.clear()
         self._last_gyro = None
         self._job = None
+        self._recent.clear()
 
     def update(self, now_s: float) -> bool:
         """Advance the evaluation by at most `lags_per_update` lags; a new one starts `update_period_s` after the
@@ -179,7 +194,18 @@ class PoseLatencyEstimator:
         self.last_raw_s = lag
         self.latency_s = lag if not self.known else self.latency_s + self._alpha * (lag - self.latency_s)
         self.estimates += 1
+        self._trust(lag)
         return True
+
+    def _trust(self, lag: float) -> None:
+        """Keep the last TRUST_COUNT raw estimates; when they agree (and are in range) trust their median."""
+        recent = self._recent
+        recent.append(lag)
+        if len(recent) > TRUST_COUNT:
+            del recent[0]
+        if len(recent) == TRUST_COUNT and max(recent) - min(recent) <= TRUST_SPREAD_S and \
+                0.0 <= min(recent) and max(recent) < TRUST_MAX_S:
+            self.trusted_s = sorted(recent)[TRUST_COUNT // 2]
 
     def _prepare(self) -> list | None:
         """The arrays of one evaluation (the window as it is now), or None (too little data or motion)."""

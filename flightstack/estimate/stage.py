@@ -4,8 +4,9 @@ Per attitude tick (`imu`, `heading`, `attitude`):
 
 - the Mahony filter (estimate/attitude.py) integrates the gyro and corrects it, while a trusted pose is fresh, with
   the whole mocap attitude (gains `estimator.mocap_tilt_gain`, `estimator.mocap_yaw_gain`), as PX4 fuses an
-  external-vision attitude and the Crazyflie its extpose. The pose describes the vehicle `estimator.mocap_latency_s`
-  before it arrived: it is carried forward to the present with the gyro increments of the ticks since (a ring of
+  external-vision attitude and the Crazyflie its extpose. The pose describes the vehicle `latency_s` before it
+  arrived (the delay measured against the gyro once it is trusted, estimate/latency.py; until then the configured
+  `estimator.mocap_latency_s`; `use_latency`): it is carried forward to the present with the gyro increments of the ticks since (a ring of
   the last MAX_LATENCY_S), and then forward tick by tick until the next pose. Without mocap (lost, not trusted,
   `mocap_tilt_gain` 0) the tilt is corrected with the accelerometer less the linear acceleration mocap saw (a
   multirotor's accelerometer reads thrust, not gravity: in a turn it points away from "down"; the derivative of
@@ -43,6 +44,7 @@ from flightstack.estimate.velocity import VelocityObserver
 from flightstack.messages import ImuSample, Pose, Quat, Vec3
 from flightstack.rotation import euler_rates_from_body, quat_mul, quat_rotate_inv, quat_to_euler, wrap_pi
 
+LATENCY_AGREE_S = 0.005  # a measured pose latency this close to the configured one does not replace it (s)
 MAX_LATENCY_S = 0.1  # the gyro history kept to carry a pose forward (a later pose is not fused, see heading())
 _YAW_RATE_BASELINE_S = 0.25  # the pre-arm yaw rate: heading change over this much sender time (noise / 0.25 s)
 
@@ -52,11 +54,11 @@ class StateEstimator:
 
     __slots__ = ("ahrs", "observer", "fallback", "timeout_s", "pose_delay_s", "euler", "last_accel", "yaw_initialized",
                  "_accel_filters", "_accel_world", "_last_seq", "_last_sender_t", "_yaw", "mocap_yaw_rate_rads",
-                 "latency_s", "_gyro_hist", "_ref", "_ref_seq")
+                 "latency_s", "configured_latency_s", "latency_measured", "gyro_delay_s", "_gyro_hist", "_ref", "_ref_seq")
 
     def __init__(self, ahrs: MahonyEstimator, observer: VelocityObserver, fallback: MocapAttitude,
                  mocap_accel_cutoff_hz: float, mocap_timeout_s: float, gravity_mps2: float,
-                 mocap_latency_s: float = 0.0, attitude_hz: float = 200.0):
+                 mocap_latency_s: float = 0.0, attitude_hz: float = 200.0, gyro_delay_s: float = 0.0):
         self.ahrs = ahrs
         self.observer = observer
         self.fallback = fallback
@@ -73,11 +75,40 @@ class StateEstimator:
         self._last_sender_t = 0.0
         self._yaw: tuple[int, float, float] | None = None  # (seq, yaw, sender t) of the last pose, for the yaw rate
         self.mocap_yaw_rate_rads = 0.0
+        # The pose latency both the attitude fusion and (compensation on) the observer use: the configured one
+        # until `use_latency` is given a trusted measurement (estimate/latency.py).
         self.latency_s = mocap_latency_s
+        self.configured_latency_s = mocap_latency_s
+        self.latency_measured = False  # True once latency_s is the trusted measurement
+        self.gyro_delay_s = gyro_delay_s  # the gyro's own low-pass delay (s): the measurement is behind the gyro
         # (t_end s, bias-corrected body rate rad/s, dt s) of each filter step, newest last
         self._gyro_hist: deque[tuple[float, Vec3, float]] = deque(maxlen=int(MAX_LATENCY_S * attitude_hz) + 2)
         self._ref: Quat | None = None  # the mocap attitude carried forward to the present, or None
         self._ref_seq = -1
+
+    def use_latency(self, measured_s: float, compensate: bool) -> bool:
+        """The one pose latency (s) for the attitude fusion's carry-forward and, with `compensate`
+        (estimator.mocap_delay_compensation), the velocity observer's correction. True when it changed (the
+        caller says so in the event log).
+
+        measured_s is the trusted delay measured *behind the gyro* (estimate/latency.py; NaN while not trusted):
+        the capture-to-arrival delay less the gyro's own low-pass delay. Adding `gyro_delay_s` (the first-order
+        delay 1/(2 pi f) of the configured gyro bandwidth: 1.7 ms at 92 Hz) gives the delay the fusion needs
+        (measured in SITL, 2 Hz roll sine at 50 ms, estimate - truth roll RMS: told 48.6 ms, the raw measurement,
+        0.44 deg; told 50 ms 0.075 deg). The configured estimator.mocap_latency_s is kept while the measurement
+        agrees with it within LATENCY_AGREE_S (the real chip's filter delays more than a first-order one: 3.9 ms
+        at 92 Hz by its datasheet, so a measurement cannot pin the delay closer than that); a configured value the
+        measurement contradicts is replaced by it."""
+        measured = measured_s == measured_s and \
+            abs(measured_s + self.gyro_delay_s - self.configured_latency_s) > LATENCY_AGREE_S  # NaN: not trusted
+        use = measured_s + self.gyro_delay_s if measured else self.configured_latency_s
+        delay = use if compensate else 0.0
+        if use == self.latency_s and delay == self.pose_delay_s and measured == self.latency_measured:
+            return False
+        self.latency_s = use
+        self.pose_delay_s = delay
+        self.latency_measured = measured
+        return True
 
     def initialize(self, sample: ImuSample) -> None:
         """Level from the accelerometer at start-up (yaw 0 until the first pose)."""

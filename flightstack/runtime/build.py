@@ -11,10 +11,12 @@ order — sense (sense/imu.py), estimate (estimate/stage.py), supervise (supervi
 from __future__ import annotations
 
 import dataclasses
+import math
 import sys
 from typing import Any, Callable
 
 from drivers.mpu9250 import Mpu9250
+from drivers.mpu9250_registers import GYRO_DLPF_BW_HZ
 from drivers.pca9685 import Pca9685
 from flightstack.actuate.allocation import Allocator
 from flightstack.actuate.stage import Actuator
@@ -50,7 +52,14 @@ def build_estimator(cfg: Config) -> StateEstimator:
     ahrs = build_ahrs(cfg)
     observer = VelocityObserver(e.velocity_bandwidth_hz, g, gate_m=cfg.safety.mocap_innovation_m)
     return StateEstimator(ahrs, observer, MocapAttitude(e.mocap_rate_cutoff_hz, e.mocap_gyro_bias_tau_s),
-                          e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g, e.mocap_latency_s, cfg.loops.attitude_hz)
+                          e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g, e.mocap_latency_s, cfg.loops.attitude_hz,
+                          gyro_delay_s(cfg))
+
+
+def gyro_delay_s(cfg: Config) -> float:
+    """The gyro's own low-pass delay (s) as the first-order delay 1/(2 pi f) of the configured DLPF bandwidth
+    (imu.dlpf_cfg): what the pose latency measured against the gyro lacks (flightstack/estimate/stage.py)."""
+    return 1.0 / (2.0 * math.pi * GYRO_DLPF_BW_HZ[cfg.imu.dlpf_cfg])
 
 
 #: SafetyParams fields that are not keys of `safety:` (set from elsewhere in the configuration)

@@ -460,8 +460,9 @@ class Vehicle:
             self._latency_seq = pose.seq
             self.latency.add_pose(pose.t_s, pose.q_wxyz)
         self.latency.update(t)  # a few lags of the delay search per tick
-        if self._compensate_delay and self.latency.known:
-            est.pose_delay_s = self.latency.latency_s
+        if est.use_latency(self.latency.trusted_s, self._compensate_delay):  # one latency: measured or configured
+            self.event(f"mocap latency: flying on {est.latency_s * 1e3:.1f} ms "
+                       f"({'measured against the gyro' if est.latency_measured else 'estimator.mocap_latency_s'})")
         age = t - pose.t_s if pose is not None else math.inf
         fresh = age < self.cfg.mocap.timeout_s
         if est.position(pose, fresh, st.armed, mocap.velocity_mps, mocap.velocity_valid, dt):  # estimate
