@@ -242,3 +242,17 @@ def test_experiment_all_reproduces(tmp_path):
     assert v[("roll-com", "settling_growth_pct", "pid")] >= 100.0
     assert v[("roll-com", "settling_growth_pct", "ftsmc")] <= 20.0  # on the true roll
     assert np.isfinite(v[("roll-nominal", "settling_s", "ftsmc")])
+
+
+def test_a_phase_the_flight_never_reached_is_a_note_not_a_traceback():
+    # GIVEN a case's mission whose measured phase never began (the flight crashed before it: a 17 N box force held
+    # 0.2 s did, and measure_hold raised AttributeError through `experiment wind`) THEN flown_phase raises LookupError,
+    # which the runner turns into the case's note (phase_of itself serves the unflown mission: the takeover)
+    from flightstack.setpoints.missions import Hold
+    from sim.experiments.cases import Measure, flown_phase, phase_of
+
+    mission = ex.case_mission(ex.Case("hold", "ftsmc", wind="random"))
+    assert isinstance(phase_of(mission, Measure), Measure)
+    with pytest.raises(LookupError, match="the flight ended before its"):
+        flown_phase(mission, Measure)
+    assert isinstance(Measure, type) and issubclass(Measure, Hold)

@@ -297,3 +297,15 @@ def test_a_mocap_yaw_rate_the_gyro_does_not_see_refuses_arming_with_the_reason()
     assert "mocap yaw rate +0.5" in refusal and "gyro" in refusal
     assert not s["crashed"] and s["failsafes"] == [] and all(not d["airborne"] for d in s["disarms"])
     assert not any(text == "armed" for _, text in sitl.stack.report().events)
+
+
+@pytest.mark.slow
+def test_no_failsafe_false_alarm_over_30_seeds_of_the_demo(tmp_path):
+    # Issue 13, item 2: the shipped configuration, no fault, no wind: no failsafe, no pre-arm refusal and no crash in
+    # any of seeds 1-30 (measured: 0 of 30; estimator RMS error 0.019-0.025 deg roll, 0.025-0.029 deg pitch).
+    bad = []
+    for seed in range(1, 31):
+        _, s = fly(mission="demo", seed=seed)
+        if s["failsafes"] or s["prearm_refusals"] or s["crashed"] or not s["ok"]:
+            bad.append((seed, s["failsafes"], s["prearm_refusals"], s["crashed"]))
+    assert bad == []

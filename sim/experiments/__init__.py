@@ -47,13 +47,18 @@ Choices the paper leaves open, stated once here (each is a constant of cases.py 
   NOISE_GYRO_RADS = sqrt(0.22) = 0.469 rad/s matches the paper's rate variance; with the mocap tilt gain of 5 /s
   the angle variance is ~1.1e-4 rad^2, below the paper's 5e-4. The scenario reports both variances as measured
   (estimate - truth in the window).
-- Random wind (Fig. 6c: "random disturbance bounded by the maximum of 12 N"): a horizontal force uniform in
-  the disc of radius 12 N, redrawn every WIND_PERIOD_S = 1 ms (every plant step, as a random source in a
-  fixed-step simulation). The paper gives no spectrum, and the result depends on it strongly. Sweep of the
-  redraw period (seeds 1-2, h = 0, mean error finite-time / PID, ratio): 1 ms 0.037 / 0.050 m, 1.35; 5 ms
-  0.061 / 0.105 m, 1.70; 20 ms 0.158 / 0.213 m, 1.34; 50 ms 0.303 / 0.354 m, 1.17 (a held force of period T has
-  its power below ~1/T, where the loops cannot reject it). 1 ms is kept: it is the only period whose finite-time
-  error is the paper's 0.04 m; no period gives the paper's ratio of 2.75.
+- Random wind (Fig. 6c: "random disturbance bounded by the maximum of 12 N ... to simulate windy weather"): a
+  horizontal force of bound WIND_FORCE_N with the base configuration's spectrum (sim.disturbance.
+  random_force_period_s and random_force_shape; sim/world/disturbances.py gives the spectrum they make). The paper
+  gives no spectrum. Shipped (config/quad.yaml): a draw every 1/120 s, the only sample period the paper gives for the
+  position dynamics (its position loop), uniform in the disc |F| <= 12 N (the stated bound holds for the vector; a
+  per-axis box reaches 17 N). Sweep (seeds 1-5, h = 0, mean error finite-time / PID, ratio PID / finite-time):
+  disc 1 ms 0.036 / 0.053 m, 1.46 +- 0.12; 5 ms 0.057 / 0.093 m, 1.62 +- 0.11; 8.3 ms 0.083 / 0.126 m, 1.52 +- 0.13;
+  20 ms 0.160 / 0.215 m, 1.36 +- 0.10; 50 ms 0.291 / 0.330 m, 1.13 +- 0.04; 200 ms 1.27 / 1.08 m, 0.86 +- 0.09
+  (4 of 15 flights crash or do not finish). Box 1 ms 1.47; 5 ms 1.55; 8.3 ms 1.38; 20 ms 1.20; 50 ms 1.11; 200 ms
+  0.85 (9 of 15). A held force of period T has its power below ~0.44 / T Hz; the ratio peaks near 5 ms and falls
+  towards 1 as the power moves to low frequencies, where both loops have high gain. No spectrum gives the paper's
+  2.75; only a ~1 ms (white) force gives its 0.04 m.
 - Gust (Fig. 9): GUST_MPS along x for GUST_DURATION_S, through the plant's drag (sigma_i = K_i wind_i of (2));
   the error is averaged from the onset to GUST_AFTER_S after the gust.
 - 2 Hz roll tracking (Fig. 8): a SINE_AMPLITUDE_DEG sinusoid; the phase delay is the lag of the true roll

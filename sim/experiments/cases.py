@@ -266,6 +266,15 @@ def phase_of(mission: Mission, cls: type, name: str | None = None) -> Phase:
     raise LookupError(f"no {cls.__name__} phase")
 
 
+def flown_phase(mission: Mission, cls: type, name: str | None = None) -> Phase:
+    """`phase_of` for a flown mission: LookupError also if the flight ended before the phase began (a crash or a
+    failsafe landing: the phase has no start time), which the runner reports as the case's note."""
+    p = phase_of(mission, cls, name)
+    if not hasattr(p, "t0"):
+        raise LookupError(f"the flight ended before its {p.name or cls.__name__} phase")
+    return p
+
+
 def duration_guess(case: Case) -> float:
     """About how long the case's manoeuvre flies [s]: the pool starts the longest flights first."""
     return {

@@ -33,7 +33,7 @@ from sim.experiments.cases import (
     SINE_S,
     CaseResult,
     Measure,
-    phase_of,
+    flown_phase,
 )
 
 SETTLE_BAND = 0.02  # Table 3: 2 % settling band
@@ -115,7 +115,7 @@ def measure_roll_step(res: CaseResult, run: Flown) -> None:
 def measure_roll_hold(res: CaseResult, run: Flown) -> None:
     """Figs. 6a / 6b: level attitude under sensor noise (effort, estimator noise, ASMC gain growth)."""
     cfg, arr = run.cfg, run.arr
-    phase = phase_of(run.mission, AttitudeStep, "attitude")
+    phase = flown_phase(run.mission, AttitudeStep, "attitude")
     t = arr["att_t"]
     w = window(t, phase.t0 + NOISE_SKIP_S, phase.t0 + NOISE_HOLD_S)
     if w.sum() < 100:
@@ -142,7 +142,7 @@ def measure_roll_hold(res: CaseResult, run: Flown) -> None:
 def measure_roll_sine(res: CaseResult, run: Flown) -> None:
     """Fig. 8: phase delay of the true roll behind the commanded 2 Hz sine, and the amplitude ratio."""
     arr = run.arr
-    phase = phase_of(run.mission, AttitudeSine)
+    phase = flown_phase(run.mission, AttitudeSine)
     t = arr["att_t"]
     w = window(t, phase.t0 + SINE_SKIP_S, phase.t0 + SINE_S)
     if w.sum() < 100:
@@ -158,7 +158,7 @@ def measure_roll_sine(res: CaseResult, run: Flown) -> None:
 def measure_pos_step(res: CaseResult, run: Flown) -> None:
     """Table 3 / Fig. 5b: the 0.5 m step in x (settling, overshoot, reach time of the position loop)."""
     cfg, arr = run.cfg, run.arr
-    phase = phase_of(run.mission, Step)
+    phase = flown_phase(run.mission, Step)
     t = arr["pos_t"]
     w = window(t, phase.t0, phase.t0 + POS_AFTER_S)
     if w.sum() < 100 or t[w][-1] - phase.t0 < POS_AFTER_S - 0.1:
@@ -178,7 +178,7 @@ def measure_pos_step(res: CaseResult, run: Flown) -> None:
 def measure_hold(res: CaseResult, run: Flown) -> None:
     """Figs. 6c / 9: the position error of a hold in random wind or through the gust and its aftermath."""
     cfg, arr = run.cfg, run.arr
-    phase = phase_of(run.mission, Measure)
+    phase = flown_phase(run.mission, Measure)
     if res.case.wind == "gust" and phase.t0 > cfg.sim.disturbance.gusts[0].start_s + 0.05:
         raise ValueError("the gust began before the measured hold (take-off took longer than planned)")
     t = arr["pos_t"]
@@ -198,7 +198,7 @@ def measure_hold(res: CaseResult, run: Flown) -> None:
 def measure_circle(res: CaseResult, run: Flown) -> None:
     """Fig. 10: tracking error on the circle after the entry turn (and over all turns), radius error."""
     arr = run.arr
-    phase = phase_of(run.mission, Circle)
+    phase = flown_phase(run.mission, Circle)
     t = arr["pos_t"]
     # The setpoint spins up to full speed and down again at the missions' SHAPE_ACCEL_MPS2 (r w / a = 1.04 s each);
     # the turns at full speed are CIRCLE_TURNS / CIRCLE_HZ long. "All turns": the whole phase, spin-up and
