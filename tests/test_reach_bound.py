@@ -129,3 +129,6 @@ def test_measured_reach_time_is_under_the_com_bound_with_the_high_com():
     m = r.metrics
     assert m["reach_time_s"] <= m["reach_time_bound_s"]
     assert m["reach_time_bound_delta0_s"] < m["reach_time_s"]
+    # the shipped beta = 0.9 (Fig. 7a's roll-com case) is under it too
+    r9 = ex.run_case(cfg, ex.Case("roll-step", "ftsmc", com=True), seed=1)
+    assert not r9.note and r9.metrics["reach_time_s"] <= r9.metrics["reach_time_bound_s"]
