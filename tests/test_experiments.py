@@ -6,6 +6,7 @@ whole reproduction (`experiment all`) is marked slow."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -153,6 +154,15 @@ def test_case_config_builds_the_worlds(cfg):
     # Fig. 6c: random horizontal force bounded by 12 N; Fig. 9: a 5 m/s gust
     w = ex.case_config(cfg, ex.Case("hold", "ftsmc", wind="random")).sim.disturbance
     assert w.random_force_max_n == 12.0 and w.random_force_axes == (True, True, False)
+    # ... with the configuration's spectrum (sim.disturbance.random_force_period_s / _shape), which an overlay sweeps
+    assert (w.random_force_period_s, w.random_force_shape) == (cfg.sim.disturbance.random_force_period_s, "ball")
+    swept = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, disturbance=dataclasses.replace(
+        cfg.sim.disturbance, random_force_period_s=0.05, random_force_shape="box")))
+    ws = ex.case_config(swept, ex.Case("hold", "pid", wind="random")).sim.disturbance
+    assert (ws.random_force_period_s, ws.random_force_shape, ws.random_force_max_n) == (0.05, "box", 12.0)
+    from sim.world.world import disturbances_from_config
+    assert disturbances_from_config(ex.case_config(swept, ex.Case("hold", "pid", wind="random"))).random_force_shape \
+        == "box"
     g = ex.case_config(cfg, ex.Case("hold", "ftsmc", com=True, wind="gust")).sim.disturbance.gusts
     assert len(g) == 1 and g[0].wind_mps == (5.0, 0.0, 0.0)
 
@@ -232,3 +242,17 @@ def test_experiment_all_reproduces(tmp_path):
     assert v[("roll-com", "settling_growth_pct", "pid")] >= 100.0
     assert v[("roll-com", "settling_growth_pct", "ftsmc")] <= 20.0  # on the true roll
     assert np.isfinite(v[("roll-nominal", "settling_s", "ftsmc")])
+
+
+def test_a_phase_the_flight_never_reached_is_a_note_not_a_traceback():
+    # GIVEN a case's mission whose measured phase never began (the flight crashed before it: a 17 N box force held
+    # 0.2 s did, and measure_hold raised AttributeError through `experiment wind`) THEN flown_phase raises LookupError,
+    # which the runner turns into the case's note (phase_of itself serves the unflown mission: the takeover)
+    from flightstack.setpoints.missions import Hold
+    from sim.experiments.cases import Measure, flown_phase, phase_of
+
+    mission = ex.case_mission(ex.Case("hold", "ftsmc", wind="random"))
+    assert isinstance(phase_of(mission, Measure), Measure)
+    with pytest.raises(LookupError, match="the flight ended before its"):
+        flown_phase(mission, Measure)
+    assert isinstance(Measure, type) and issubclass(Measure, Hold)

@@ -151,6 +151,10 @@ class VehicleConfig:
     thrust_max_n: per motor, 0.05–500 N; the motors together must lift more than the weight.
     drag_per_s: K1..K6 of (2), each 0–10 1/s (10 1/s is a 0.1 s velocity time constant: a parachute).
     motors: 4–8 (the allocation needs 4; one PCA9685 block write holds 8), on contiguous channels.
+    com_torque_rads2: the centre-of-mass offset h from the centre of rotation as the angular accelerations of (3c),
+        m g h / I [rad/s^2], in the order (roll h_z, roll h_y, pitch h_z, pitch h_x) (Table 1: 12.28, -0.35, 12.56,
+        -0.16), each within ±100. Only the reach-time bound (15) uses it (its delta and the reaching condition
+        (21), flightstack/control/gains.py): the sliding-variable failsafe and `gains reach-time --delta auto`.
     """
 
     name: str = spec()
@@ -161,6 +165,8 @@ class VehicleConfig:
     thrust_max_n: float = spec(lo=0.05, hi=500.0)
     drag_per_s: tuple[float, float, float, float, float, float] = spec(lo=0.0, hi=10.0, length=6)
     motors: tuple[MotorConfig, ...] = spec()
+    com_torque_rads2: tuple[float, float, float, float] = spec(lo=-100.0, hi=100.0, length=4,
+                                                               default=(0.0, 0.0, 0.0, 0.0))
 
 
 @dataclass(frozen=True)
@@ -609,15 +615,18 @@ class GustConfig:
 
 @dataclass(frozen=True)
 class SimDisturbanceConfig:
-    """wind within ±50 m/s, random force 0–100 N redrawn every 0.01–60 s (each draw is an event of the simulated
-    clock: a vanishing period would never let it advance), torque within ±50 N·m."""
+    """wind within ±50 m/s, random force 0–100 N redrawn every 0.1 ms–60 s (each draw is an event of the simulated
+    clock: a vanishing period would never let it advance), its amplitude distribution 'ball' (uniform in the
+    ball |F| <= max) or 'box' (uniform per axis), torque within ±50 N·m. The spectrum the period and shape give is
+    in sim/world/disturbances.py (DisturbanceParams)."""
 
     wind_mps: tuple[float, float, float] = spec(length=3, lo=-50.0, hi=50.0)
     gusts: tuple[GustConfig, ...] = spec()
     random_force_max_n: float = spec(lo=0.0, hi=100.0)
-    random_force_period_s: float = spec(lo=0.01, hi=60.0)
+    random_force_period_s: float = spec(lo=1e-4, hi=60.0)
     random_force_axes: tuple[bool, bool, bool] = spec(length=3)
     torque_nm: tuple[float, float, float] = spec(length=3, lo=-50.0, hi=50.0)
+    random_force_shape: Literal["ball", "box"] = spec(default="ball")
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,10 @@ vehicle:
     - {position_m: [0.0, 0.275], spin: cw, channel: 1}     # left
     - {position_m: [-0.275, 0.0], spin: ccw, channel: 2}   # back
     - {position_m: [0.0, -0.275], spin: cw, channel: 3}    # right
+  # Table 1: the centre of mass above the centre of rotation, as m g h / I (rad/s²): roll h_z, roll h_y, pitch h_z,
+  # pitch h_x. The world flies the same offsets (sim.plant.com_*); the stack uses them only for the reach-time
+  # bound (15) of the sliding-variable failsafe (its delta and the reaching condition (21)).
+  com_torque_rads2: [12.28, -0.35, 12.56, -0.16]
 
 output:
   # ESC pulse widths. The thrust curve is ArduPilot's MOT_THST_EXPO model: T = Fmax((1-e)a + e a²),
@@ -103,7 +107,11 @@ estimator:
   accel_rate_ref_rads: 3.0         # its weight is halved at this body rate ASSUMPTION
   mocap_tilt_gain: 5.0             # tilt correction towards the mocap attitude (1/s) ASSUMPTION
   mocap_yaw_gain: 0.5              # heading correction towards the mocap attitude (1/s)
-  mocap_latency_s: 0.004           # capture to arrival of a pose (PX4's EKF2_EV_DELAY); measure it on the rig
+  # Capture to arrival of a pose (PX4's EKF2_EV_DELAY). The stack also measures it against the gyro in flight
+  # (flightstack/estimate/latency.py); once three estimates agree and the measurement (plus the gyro's own delay)
+  # differs from this value by more than 5 ms, the fusion and the compensating observer fly on the measurement
+  # (the flight summary says which).
+  mocap_latency_s: 0.004
   # A multirotor's accelerometer reads thrust, not gravity: in a turn it points away from "down". While poses
   # are fresh, the linear acceleration (derivative of the mocap velocity, low-passed here) is removed from the
   # accelerometer before the tilt correction.
@@ -263,8 +271,14 @@ sim:                               # the simulated world (flightstack sitl); ign
   disturbance:
     wind_mps: [0.0, 0.0, 0.0]
     gusts: []                      # e.g. [{start_s: 10, duration_s: 3, wind_mps: [5, 0, 0]}]
-    random_force_max_n: 0.0        # Fig. 6c: up to 12 N
-    random_force_period_s: 0.05
+    random_force_max_n: 0.0        # Fig. 6c: up to 12 N (the experiment's wind sets 12)
+    # The random force's spectrum (sim/world/disturbances.py): a new draw every period (white through a
+    # zero-order hold, flat to 0.443 / period Hz), uniform in the ball |F| <= max ("ball") or per axis ("box").
+    # Fig. 6c gives only the bound; 1/120 s is the one sample period the paper gives for the position
+    # dynamics (its position loop), and the ball keeps |F| within the stated bound. The sweep of the PID /
+    # finite-time ratio over both: sim/experiments/__init__.py.
+    random_force_period_s: 0.0083333333
+    random_force_shape: ball
     random_force_axes: [true, true, false]   # world axes that get it (horizontal: "windy weather")
     torque_nm: [0.0, 0.0, 0.0]
   ground:

@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from flightstack.config import Config
-from flightstack.control.gains import reach_time_bound
+from flightstack.control.gains import com_reach_bound, reach_time_bound
 from flightstack.setpoints.missions import AttitudeSine, AttitudeStep, Circle, Mission, Step
 from flightstack.tools.metrics import mean_tracking_error, overshoot_pct, phase_delay_rad, rms, settling_time
 from sim.experiments.cases import (
@@ -28,11 +28,12 @@ from sim.experiments.cases import (
     NOISE_HOLD_S,
     POS_AFTER_S,
     ROLL_AFTER_S,
+    ROLL_STEP_DEG,
     SINE_HZ,
     SINE_S,
     CaseResult,
     Measure,
-    phase_of,
+    flown_phase,
 )
 
 SETTLE_BAND = 0.02  # Table 3: 2 % settling band
@@ -100,7 +101,12 @@ def measure_roll_step(res: CaseResult, run: Flown) -> None:
     if cfg.control.attitude.controller == "ftsmc":
         s = arr["att_s_roll"][w]
         s0 = float(s[0])
-        m["reach_time_bound_s"] = reach_time_bound(cfg.control.attitude.ftsmc.roll, s0)  # (15), delta = 0 (IV-B)
+        # (15) with the delta of the vehicle's CoM torque (19) over the step's tilt (gains.com_reach_bound: what the
+        # sliding-variable failsafe and `gains reach-time --delta auto` use); delta = 0 (IV-B) beside it
+        c = cfg.vehicle.com_torque_rads2
+        bound = com_reach_bound(cfg.control.attitude.ftsmc.roll, s0, c[0], c[1], abs(math.radians(ROLL_STEP_DEG)))
+        m["reach_time_bound_s"] = bound.time_s
+        m["reach_time_bound_delta0_s"] = reach_time_bound(cfg.control.attitude.ftsmc.roll, s0)
         m["reach_time_s"] = reach_time(tt, s, s0)
     traces = thin(tt - t_step, np.degrees(est), np.degrees(arr["att_sp_roll"][w]), np.degrees(roll))
     res.trace = dict(zip(("t", "roll_deg", "sp_deg", "true_roll_deg"), traces))
@@ -109,7 +115,7 @@ def measure_roll_step(res: CaseResult, run: Flown) -> None:
 def measure_roll_hold(res: CaseResult, run: Flown) -> None:
     """Figs. 6a / 6b: level attitude under sensor noise (effort, estimator noise, ASMC gain growth)."""
     cfg, arr = run.cfg, run.arr
-    phase = phase_of(run.mission, AttitudeStep, "attitude")
+    phase = flown_phase(run.mission, AttitudeStep, "attitude")
     t = arr["att_t"]
     w = window(t, phase.t0 + NOISE_SKIP_S, phase.t0 + NOISE_HOLD_S)
     if w.sum() < 100:
@@ -136,7 +142,7 @@ def measure_roll_hold(res: CaseResult, run: Flown) -> None:
 def measure_roll_sine(res: CaseResult, run: Flown) -> None:
     """Fig. 8: phase delay of the true roll behind the commanded 2 Hz sine, and the amplitude ratio."""
     arr = run.arr
-    phase = phase_of(run.mission, AttitudeSine)
+    phase = flown_phase(run.mission, AttitudeSine)
     t = arr["att_t"]
     w = window(t, phase.t0 + SINE_SKIP_S, phase.t0 + SINE_S)
     if w.sum() < 100:
@@ -152,7 +158,7 @@ def measure_roll_sine(res: CaseResult, run: Flown) -> None:
 def measure_pos_step(res: CaseResult, run: Flown) -> None:
     """Table 3 / Fig. 5b: the 0.5 m step in x (settling, overshoot, reach time of the position loop)."""
     cfg, arr = run.cfg, run.arr
-    phase = phase_of(run.mission, Step)
+    phase = flown_phase(run.mission, Step)
     t = arr["pos_t"]
     w = window(t, phase.t0, phase.t0 + POS_AFTER_S)
     if w.sum() < 100 or t[w][-1] - phase.t0 < POS_AFTER_S - 0.1:
@@ -172,7 +178,7 @@ def measure_pos_step(res: CaseResult, run: Flown) -> None:
 def measure_hold(res: CaseResult, run: Flown) -> None:
     """Figs. 6c / 9: the position error of a hold in random wind or through the gust and its aftermath."""
     cfg, arr = run.cfg, run.arr
-    phase = phase_of(run.mission, Measure)
+    phase = flown_phase(run.mission, Measure)
     if res.case.wind == "gust" and phase.t0 > cfg.sim.disturbance.gusts[0].start_s + 0.05:
         raise ValueError("the gust began before the measured hold (take-off took longer than planned)")
     t = arr["pos_t"]
@@ -192,7 +198,7 @@ def measure_hold(res: CaseResult, run: Flown) -> None:
 def measure_circle(res: CaseResult, run: Flown) -> None:
     """Fig. 10: tracking error on the circle after the entry turn (and over all turns), radius error."""
     arr = run.arr
-    phase = phase_of(run.mission, Circle)
+    phase = flown_phase(run.mission, Circle)
     t = arr["pos_t"]
     # The setpoint spins up to full speed and down again at the missions' SHAPE_ACCEL_MPS2 (r w / a = 1.04 s each);
     # the turns at full speed are CIRCLE_TURNS / CIRCLE_HZ long. "All turns": the whole phase, spin-up and
