@@ -4,6 +4,7 @@ is a median over many repetitions, and ratios are measured side by side in one r
 from __future__ import annotations
 
 import math
+import os
 import statistics
 import time
 from typing import Any, Callable
@@ -60,7 +61,6 @@ def bench_plant(cfg, seconds: float | None, runs: int = 5) -> dict[str, Any]:
     """The plant's RK4 step alone, the compiled world's beside the pure-Python one's: `runs` interleaved runs of
     each, each in its own process; medians."""
     import json
-    import os
     import subprocess
     import sys
 
@@ -68,6 +68,7 @@ def bench_plant(cfg, seconds: float | None, runs: int = 5) -> dict[str, Any]:
             "r = bench_plant(seconds=float(sys.argv[1]), step_s=float(sys.argv[2])); r['build'] = sim.world.build(); "
             "print(json.dumps(r))")
     rows: dict[str, list[dict[str, Any]]] = {"compiled": [], "python": []}
+    load0 = os.getloadavg()[0]
     for _ in range(runs):
         for build in rows:
             env = {k: v for k, v in os.environ.items() if k != "FLIGHTSTACK_PURE_SIM"}
@@ -76,13 +77,20 @@ def bench_plant(cfg, seconds: float | None, runs: int = 5) -> dict[str, Any]:
             out = subprocess.run([sys.executable, "-c", code, str(seconds or 5.0), str(cfg.sim.step_s)], env=env,
                                  capture_output=True, text=True, check=True)
             rows[build].append(json.loads(out.stdout.splitlines()[-1]))
+    return summarise_plant(rows, cfg.sim.step_s, seconds or 5.0, runs, load0)
+
+
+def summarise_plant(rows: dict[str, list[dict[str, Any]]], step_s: float, seconds: float, runs: int,
+                    load0: float) -> dict[str, Any]:
+    """The plant benchmark's result from its runs per build (each a `sim.world.bench_plant.bench_plant` result
+    with its "build"): medians per build; load0 the 1-minute load average before the runs."""
     result: dict[str, Any] = {}
     for build, rs in rows.items():
         result[build] = {"loaded_build": sorted({r["build"] for r in rs}),
                          "plant_step_us_median": round(statistics.median(r["plant_step_us_median"] for r in rs), 3),
                          "plant_realtime_factor": round(statistics.median(r["plant_realtime_factor"] for r in rs), 1)}
-    result.update(step_s=cfg.sim.step_s, seconds=seconds or 5.0, target_step_us=1.0,
-                  met=result["compiled"]["plant_step_us_median"] <= 1.0,
+    result.update(step_s=step_s, seconds=seconds, target_step_us=1.0,
+                  met=result["compiled"]["plant_step_us_median"] <= 1.0, load_avg_1min=_load(load0),
                   method=f"medians of {runs} interleaved runs per build, each its own process")
     return result
 
@@ -145,7 +153,6 @@ def stack_run(sources: list[str], seconds: float | None, mavlink_log: bool) -> d
 def _stack_run_in_subprocess(sources: list[str], seconds: float | None, mavlink_log: bool,
                              pure: bool) -> dict[str, Any]:
     import json
-    import os
     import subprocess
     import sys
 
@@ -164,7 +171,6 @@ def import_ms(pure: bool, runs: int = STACK_RUNS) -> float:
     """Median (ms) of the time a fresh interpreter takes to import `flightstack run`'s modules (the runtime's
     run entry, which imports the drivers, the stages, the mocap receiver and the flight log), minus a bare
     interpreter's start (measured interleaved)."""
-    import os
     import subprocess
     import sys
 
@@ -193,10 +199,20 @@ def bench_stack(cfg, seconds: float | None, runs: int = STACK_RUNS) -> dict[str,
     sources = [str(s) for s in cfg.sources]
     builds = {"compiled": False, "python": True}
     raw: dict[str, dict[str, list[dict[str, Any]]]] = {b: {"bare": [], "mavlink_log": []} for b in builds}
+    load0 = os.getloadavg()[0]
     for _ in range(runs):
         for build, pure in builds.items():
             for variant in ("bare", "mavlink_log"):
                 raw[build][variant].append(_stack_run_in_subprocess(sources, seconds, variant == "mavlink_log", pure))
+    imports = {"compiled": import_ms(pure=False, runs=runs), "python": import_ms(pure=True, runs=runs)}
+    return summarise_stack(raw, imports, runs, load0)
+
+
+def summarise_stack(raw: dict[str, dict[str, list[dict[str, Any]]]], imports: dict[str, float], runs: int,
+                    load0: float) -> dict[str, Any]:
+    """The stack benchmark's result from its runs: raw[build][variant] lists `stack_run` results (variant "bare"
+    or "mavlink_log"), imports[build] the import time (ms); medians per build; load0 the 1-minute load average
+    before the runs."""
 
     def med(rows: list[dict[str, Any]], key: str) -> float:
         return round(statistics.median(r[key] for r in rows), 3)
@@ -218,8 +234,7 @@ def bench_stack(cfg, seconds: float | None, runs: int = STACK_RUNS) -> dict[str,
             "telemetry_ms_per_sim_s": med(full, "telemetry_ms_per_sim_s"),
             "mission_ok": all(r["mission_ok"] for r in bare + full),
         }
-    out["compiled"]["import_ms"] = import_ms(pure=False, runs=runs)
-    out["python"]["import_ms"] = import_ms(pure=True, runs=runs)
+        out[build]["import_ms"] = imports[build]
     fast = out["compiled"]
     out["speedup_compiled_over_python"] = round(
         fast["sitl_realtime_factor"] / out["python"]["sitl_realtime_factor"], 2)
@@ -227,6 +242,7 @@ def bench_stack(cfg, seconds: float | None, runs: int = STACK_RUNS) -> dict[str,
         fast["sitl_cpu_realtime_factor"] / out["python"]["sitl_cpu_realtime_factor"], 2)
     out["sim_time_s"] = raw["compiled"]["bare"][0]["sim_time_s"]
     out["targets"] = STACK_TARGETS
+    out["load_avg_1min"] = _load(load0)
     out["met"] = {k: (fast[k] >= v if k.startswith("sitl") else fast[k] <= v) for k, v in STACK_TARGETS.items()}
     out["method"] = (f"medians of {runs} interleaved runs per build and variant, each its own process; "
                      "tick medians are histogram bin edges (1 µs bins below 100 µs); telemetry = the MAVLink "
@@ -234,20 +250,25 @@ def bench_stack(cfg, seconds: float | None, runs: int = STACK_RUNS) -> dict[str,
     return out
 
 
+def _load(before: float) -> str:
+    """The 1-minute load average before and after a benchmark, as printed beside its figures."""
+
+    return f"{before:.2f} before, {os.getloadavg()[0]:.2f} after"
+
+
 def _rss_mb() -> float:
     """This process's resident set (MB) after a full collection (Linux /proc)."""
     import gc
-    import os
 
     gc.collect()
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def bench_memory(cfg, seconds: float | None, warm_s: float = 120.0) -> dict[str, Any]:
+def bench_memory(cfg, seconds: float | None, warm_s: float = 120.0, every_s: float = 60.0) -> dict[str, Any]:
     """RSS growth of a `--mission gcs` session in lockstep: the MAVLink endpoint streaming telemetry at the
     default rates to a silent ground station, the flight log on, idle on the ground for `seconds` simulated
-    (default 900), the RSS read every 60 s of simulated time after `warm_s` of warm-up."""
+    (default 900), the RSS read every `every_s` of simulated time after `warm_s` of warm-up."""
     import socket
     import tempfile
 
@@ -265,7 +286,7 @@ def bench_memory(cfg, seconds: float | None, warm_s: float = 120.0) -> dict[str,
 
         def probe(task: Any) -> None:
             t = sitl.world.t_ns * 1e-9
-            if task is position_task and t >= warm_s and (not samples or t - samples[-1][0] >= 60.0):
+            if task is position_task and t >= warm_s and (not samples or t - samples[-1][0] >= every_s):
                 samples.append((t, _rss_mb()))
 
         sitl.hooks.append(probe)
@@ -275,7 +296,8 @@ def bench_memory(cfg, seconds: float | None, warm_s: float = 120.0) -> dict[str,
             sitl.close_mavlink()
             sink.close()
     if len(samples) < 2:
-        return {"error": f"run longer than warm_s + 60 s (got {seconds:g} s)"}
+        return {"error": f"--seconds: expected a run longer than the {warm_s:g} s warm-up + {every_s:g} s, "
+                         f"found {seconds:g} s"}
     growth = max(r for _, r in samples) - samples[0][1]
     span_h = (samples[-1][0] - samples[0][0]) / 3600.0
     return {"rss_after_warmup_mb": round(samples[0][1], 1), "rss_growth_mb": round(growth, 2),
@@ -283,7 +305,8 @@ def bench_memory(cfg, seconds: float | None, warm_s: float = 120.0) -> dict[str,
             "growth_mb_per_hour": round(growth / span_h, 2), "target_mb_per_hour": 5.0,
             "met": growth / span_h < 5.0,
             "method": "lockstep --mission gcs with the endpoint and the flight log; RSS (/proc/self/statm) after "
-                      "gc.collect every 60 s simulated after the warm-up; growth = the largest minus the first"}
+                      f"gc.collect every {every_s:g} s simulated after {warm_s:g} s of warm-up; growth = the "
+                      "largest minus the first"}
 
 
 def run(what: str, args, cfg: Config) -> dict[str, Any]:

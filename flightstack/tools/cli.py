@@ -129,14 +129,16 @@ def cmd_bench(args: argparse.Namespace, cfg: Config) -> int:
     if args.seconds is not None and not (math.isfinite(args.seconds) and args.seconds > 0.0):
         print(f"error: --seconds: expected a run length > 0 s, found {args.seconds:g}", file=sys.stderr)
         return EXIT_CONFIG
-    from flightstack.tools.report_table import as_json, checks, format_table
+    from flightstack.tools.report_table import as_json, checks, format_table, notes
 
     result = bench.run(args.what, args, cfg)
+    if "error" in result:  # nothing measured (e.g. a memory run shorter than its warm-up)
+        print(f"error: bench {args.what}: {result['error']}", file=sys.stderr)
+        return EXIT_CONFIG
     if args.json:
         print(json.dumps(as_json(args.what, result), indent=2))
     else:
-        notes = [str(result[k]) for k in ("method", "note") if result.get(k)]
-        print(format_table(checks(args.what, result), notes))
+        print(format_table(checks(args.what, result), notes(args.what, result)))
     return 0
 
 

@@ -31,7 +31,7 @@ base: {base}
 mission: {mission}
 sweep:
   grid:
-    control.attitude.controller: [ftsmc, pid]
+    control.attitude.controller: [ftsmc, asmc]
 seeds: {seeds}
 """
 MISSION = """\
@@ -53,7 +53,8 @@ def bench_campaign(cfg: Any, flights: int = 8, repeats: int = 3) -> dict[str, An
     campaign's base)."""
     from sim.campaign.executors import DaskExecutor, Failure, LocalExecutor
 
-    base = cfg.sources[0] if cfg.sources else str(Path(__file__).resolve().parents[2] / "config" / "quad.yaml")
+    # absolute: the campaign file lives in a temporary folder, and a relative base is read relative to it
+    base = str(Path(cfg.sources[0]).resolve()) if cfg.sources else str(Path(__file__).resolve().parents[2] / "config" / "quad.yaml")
     with tempfile.TemporaryDirectory() as d:
         (Path(d) / "m.yaml").write_text(MISSION)
         path = Path(d) / "bench.yaml"
