@@ -34,6 +34,8 @@ def test_each_target_is_passed_or_missed_in_its_direction() -> None:
     stack = {"compiled": {"attitude_tick_us": 52.0, "position_tick_us": 10.0, "sitl_realtime_factor": 27.0,
                           "sitl_realtime_factor_mavlink_log": 61.0, "sitl_cpu_realtime_factor": 30.0,
                           "sitl_cpu_realtime_factor_mavlink_log": 62.0, "telemetry_ms_per_sim_s": 2.0,
+                          "telemetry_wall_ms_per_sim_s": 2.5, "link_relays_ms_per_sim_s": 1.0,
+                          "sitl_realtime_factor_ticks_at_target": 50.0, "ticks_share_of_wall": 0.4,
                           "import_ms": 151.0, "loaded_build": ["compiled"]},
              "targets": bench.STACK_TARGETS, "method": "m"}
     stack["python"] = dict(stack["compiled"], attitude_tick_us=20.0, loaded_build=["python"])
@@ -61,7 +63,9 @@ def test_stack_table_from_real_lockstep_flights_shows_both_builds(cfg) -> None:
     for key, target in bench.STACK_TARGETS.items():
         assert any(c.target == target and c.passed is not None and c.pure is not None for c in rows.values()), key
     assert rows["import of `flightstack run`'s modules"].pure == 110.0
-    assert rows["telemetry per simulated second"].value == round(full["telemetry_ms_per_sim_s"], 3)
+    assert rows["telemetry per simulated second (CPU)"].value == round(full["telemetry_ms_per_sim_s"], 3)
+    assert 0.0 < rows["flight ticks' share of the bare wall time"].value < 1.0
+    assert rows["SITL real-time factor, ticks at target (estimate)"].value > 0.0
     text = _table("stack", result)
     assert "load average" in text
     if bare["build"] == "python":  # the 'compiled' column ran the pure world: the table says so
@@ -131,7 +135,7 @@ def test_bench_cli_prints_a_table_not_a_traceback(capsys) -> None:
 def test_bench_stack_and_campaign_cli_end_to_end(capsys) -> None:
     assert main(["bench", "stack", "--config", QUAD, "--runs", "1", "--seconds", "0.5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert {c["name"] for c in out["checks"]} >= {"attitude tick (median)", "telemetry per simulated second"}
+    assert {c["name"] for c in out["checks"]} >= {"attitude tick (median)", "telemetry per simulated second (CPU)"}
     assert main(["bench", "stack", "--config", QUAD, "--runs", "1", "--seconds", "0.5"]) == 0
     assert "pure Python" in capsys.readouterr().out
     assert main(["bench", "campaign", "--config", os.path.relpath(QUAD)]) == 0  # a relative base config

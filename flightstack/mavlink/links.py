@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import math
+import select
 import socket
 import struct
 import time
@@ -28,6 +29,7 @@ from typing import Any
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink import mavutil
 from flightstack.mavlink.common import SEV_WARNING, EndpointCounters
+from flightstack.mavlink.fastpack import Framer
 from flightstack.mavlink.signing import SigningState, is_signed_frame
 from flightstack.mavlink.sockfilter import FloodGuard
 from flightstack.mavlink.tlog import TlogWriter
@@ -91,6 +93,12 @@ class Link:
         port_out = getattr(conn, "port_out", None)  # mavmcast sends from its own socket and hears itself on it
         self.own_port = port_out.getsockname()[1] if port_out is not None else -1
         self.flood = FloodGuard(conn.port, url, allowed_ids, tick_hz) if datagram else None
+        # a datagram socket is read only when a poll(0) says something (or an error) waits: most position ticks
+        # find nothing, and a poll is cheaper than a recvfrom that raises BlockingIOError
+        self.poller: Any = None
+        if datagram:
+            self.poller = select.poll()
+            self.poller.register(conn.port.fileno(), select.POLLIN)
         self.streams = StreamSchedule()
         self.param_next: int | None = None  # the parameter list being sent: next index (None: not sending)
         self.param_credit = 0.0
@@ -148,6 +156,7 @@ class Links:
         self._rr = 0  # which link reads first this tick
         self._statustext_id = 0
         self._next_flush_s = 0.0
+        self._framer = Framer()  # pymavlink's framing, byte for byte, in a fraction of its time (fastpack)
 
     def connect(self, dispatch: Dispatch) -> None:
         """Where decoded messages go (the sender gate)."""
@@ -302,6 +311,8 @@ class Links:
         own_port = link.own_port
         flood = link.flood
         assert flood is not None
+        if not link.poller.poll(0):
+            return
         for _ in range(READ_BATCH):
             try:
                 data, addr = sock.recvfrom(MAX_DATAGRAM_BYTES + 1)  # longer ones are cut, then dropped
@@ -358,7 +369,7 @@ class Links:
 
     def send(self, link: Link, msg: Any) -> None:
         try:
-            link.mav.send(msg)
+            self._framer.send(link.mav, msg)
         except (OSError, struct.error, ValueError, TypeError):
             self.counters.send_errors += 1
             return

@@ -119,18 +119,21 @@ def stack_run(sources: list[str], seconds: float | None, mavlink_log: bool) -> d
     with tempfile.TemporaryDirectory() as tmp:
         sitl = Sitl(cfg, builtin_mission("demo"), lockstep=True, mocap_port=0, log_dir=tmp if mavlink_log else None)
         sink = None
-        spent = [0]
+        # ns spent in the endpoint's after-tick hook and in the world's link relays: wall, and this thread's CPU
+        spent = {"endpoint": [0, 0], "relays": [0, 0]}
         if mavlink_log:
             sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sink.bind(("127.0.0.1", 0))
-            sitl.attach_mavlink([f"udpout:127.0.0.1:{sink.getsockname()[1]}"], overlay_path=None)
-            hooks = list(sitl.hooks)
+            endpoint = sitl.attach_mavlink([f"udpout:127.0.0.1:{sink.getsockname()[1]}"], overlay_path=None)
+            hooks = [(hook, spent["endpoint" if hook == endpoint.on_tick else "relays"]) for hook in sitl.hooks]
+            wall_ns, cpu_ns = time.perf_counter_ns, time.thread_time_ns
 
-            def timed(task: Any) -> None:  # the MAVLink hooks (relays, endpoint), timed as one
-                t0 = time.perf_counter_ns()
-                for hook in hooks:
+            def timed(task: Any) -> None:  # each MAVLink hook timed, in the order attach_mavlink set them
+                for hook, acc in hooks:
+                    t0, c0 = wall_ns(), cpu_ns()
                     hook(task)
-                spent[0] += time.perf_counter_ns() - t0
+                    acc[0] += wall_ns() - t0
+                    acc[1] += cpu_ns() - c0
 
             sitl.hooks[:] = [timed]
         try:
@@ -147,7 +150,15 @@ def stack_run(sources: list[str], seconds: float | None, mavlink_log: bool) -> d
             "mission_ok": summary["ok"],
             "attitude_tick_us": loops["attitude"]["compute"]["p50_us"],
             "position_tick_us": loops["position"]["compute"]["p50_us"],
-            "telemetry_ms_per_sim_s": spent[0] / 1e6 / sim_s if mavlink_log else None}
+            "attitude_ticks": loops["attitude"]["ticks"], "position_ticks": loops["position"]["ticks"],
+            "attitude_tick_mean_us": loops["attitude"]["compute"]["mean_us"],
+            "position_tick_mean_us": loops["position"]["compute"]["mean_us"],
+            # the vehicle's side: the endpoint's after-tick hook (what a Pi runs), CPU time of this thread (a
+            # shared machine's other processes do not count) and wall time
+            "telemetry_ms_per_sim_s": spent["endpoint"][1] / 1e6 / sim_s if mavlink_log else None,
+            "telemetry_wall_ms_per_sim_s": spent["endpoint"][0] / 1e6 / sim_s if mavlink_log else None,
+            # the world's side: the SITL's UDP relays between the link and the ground station (no Pi has them)
+            "link_relays_ms_per_sim_s": spent["relays"][1] / 1e6 / sim_s if mavlink_log else None}
 
 
 def _stack_run_in_subprocess(sources: list[str], seconds: float | None, mavlink_log: bool,
@@ -208,6 +219,14 @@ def bench_stack(cfg, seconds: float | None, runs: int = STACK_RUNS) -> dict[str,
     return summarise_stack(raw, imports, runs, load0)
 
 
+def _ticks_s(r: dict[str, Any], at_target: bool = False) -> float:
+    """The flight code's tick time of a stack run (s): ticks x mean compute, or ticks x the target medians."""
+    if at_target:
+        return (r["attitude_ticks"] * STACK_TARGETS["attitude_tick_us"]
+                + r["position_ticks"] * STACK_TARGETS["position_tick_us"]) * 1e-6
+    return (r["attitude_ticks"] * r["attitude_tick_mean_us"] + r["position_ticks"] * r["position_tick_mean_us"]) * 1e-6
+
+
 def summarise_stack(raw: dict[str, dict[str, list[dict[str, Any]]]], imports: dict[str, float], runs: int,
                     load0: float) -> dict[str, Any]:
     """The stack benchmark's result from its runs: raw[build][variant] lists `stack_run` results (variant "bare"
@@ -231,7 +250,15 @@ def summarise_stack(raw: dict[str, dict[str, list[dict[str, Any]]]], imports: di
             "sitl_cpu_realtime_factor_mavlink_log": round(
                 statistics.median(r["sim_time_s"] / r["cpu_s"] for r in full), 2),
             "attitude_tick_us": med(bare, "attitude_tick_us"), "position_tick_us": med(bare, "position_tick_us"),
+            # the flight code's ticks' share of the bare run's wall time (the rest: the simulated world, the
+            # lockstep clock, the scheduler's select glue, the mocap socket, the SITL recorder)
+            "ticks_share_of_wall": round(statistics.median(_ticks_s(r) / r["wall_s"] for r in bare), 3),
+            # the bare factor if every tick cost its target (the rest as measured): what the world allows
+            "sitl_realtime_factor_ticks_at_target": round(statistics.median(
+                r["sim_time_s"] / (r["wall_s"] - _ticks_s(r) + _ticks_s(r, at_target=True)) for r in bare), 2),
             "telemetry_ms_per_sim_s": med(full, "telemetry_ms_per_sim_s"),
+            "telemetry_wall_ms_per_sim_s": med(full, "telemetry_wall_ms_per_sim_s"),
+            "link_relays_ms_per_sim_s": med(full, "link_relays_ms_per_sim_s"),
             "mission_ok": all(r["mission_ok"] for r in bare + full),
         }
         out[build]["import_ms"] = imports[build]
@@ -246,7 +273,9 @@ def summarise_stack(raw: dict[str, dict[str, list[dict[str, Any]]]], imports: di
     out["met"] = {k: (fast[k] >= v if k.startswith("sitl") else fast[k] <= v) for k, v in STACK_TARGETS.items()}
     out["method"] = (f"medians of {runs} interleaved runs per build and variant, each its own process; "
                      "tick medians are histogram bin edges (1 µs bins below 100 µs); telemetry = the MAVLink "
-                     "endpoint's and the link relays' after-tick hooks; import = fresh interpreter minus a bare one")
+                     "endpoint's after-tick hook, CPU time of the loop's thread (wall time beside it; the SITL's "
+                     "link relays apart: world side); import = fresh interpreter minus a bare one; ticks at "
+                     "target = the bare wall time with every tick's mean compute replaced by its target median")
     return out
 
 

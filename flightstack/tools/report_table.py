@@ -69,7 +69,13 @@ def _stack(r: Mapping[str, Any]) -> list[Check]:
         ("SITL CPU real-time factor, endpoint + log", "sitl_cpu_realtime_factor_mavlink_log", "x", None, ">="),
         ("attitude tick (median)", "attitude_tick_us", "µs", t.get("attitude_tick_us"), "<="),
         ("position tick (median)", "position_tick_us", "µs", t.get("position_tick_us"), "<="),
-        ("telemetry per simulated second", "telemetry_ms_per_sim_s", "ms", t.get("telemetry_ms_per_sim_s"), "<="),
+        ("SITL real-time factor, ticks at target (estimate)", "sitl_realtime_factor_ticks_at_target", "x", None,
+         ">="),
+        ("flight ticks' share of the bare wall time", "ticks_share_of_wall", "", None, "<="),
+        ("telemetry per simulated second (CPU)", "telemetry_ms_per_sim_s", "ms", t.get("telemetry_ms_per_sim_s"),
+         "<="),
+        ("telemetry per simulated second (wall)", "telemetry_wall_ms_per_sim_s", "ms", None, "<="),
+        ("SITL link relays per simulated second", "link_relays_ms_per_sim_s", "ms", None, "<="),
         ("import of `flightstack run`'s modules", "import_ms", "ms", t.get("import_ms"), "<="),
     ])
 

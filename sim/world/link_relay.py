@@ -13,6 +13,7 @@ bounded time per tick instead of all of it.
 
 from __future__ import annotations
 
+import select
 import socket
 
 MAX_PER_SERVICE = 64  # datagrams per direction per service() call (see the module docstring)
@@ -32,13 +33,31 @@ class UdpRelay:
         self.blocked = False
         self.forwarded = 0
         self.dropped = 0
+        self._vehicle_fd = self.vehicle_side.fileno()
+        self._gcs_fd = self.gcs_side.fileno()
+        self._poll = select.poll()
+        self._poll.register(self._vehicle_fd, select.POLLIN)
+        self._poll.register(self._gcs_fd, select.POLLIN)
 
     @property
     def port(self) -> int:
         return self.vehicle_side.getsockname()[1]
 
     def service(self) -> None:
-        """Forward what is waiting, both ways, at most max_per_service datagrams each (dropped while blocked)."""
+        """Forward what is waiting, both ways, at most max_per_service datagrams each (dropped while blocked).
+
+        One poll(0) first: served after every tick, the relay mostly finds nothing, and a poll is one cheap
+        system call where two failing recvfrom are two raised exceptions."""
+        ready = self._poll.poll(0)
+        if not ready:
+            return
+        fds = [fd for fd, _ in ready]
+        if self._vehicle_fd in fds:
+            self._from_vehicle()
+        if self._gcs_fd in fds:
+            self._from_gcs()
+
+    def _from_vehicle(self) -> None:
         for _ in range(self.max_per_service):
             try:
                 data, addr = self.vehicle_side.recvfrom(65536)
@@ -46,6 +65,8 @@ class UdpRelay:
                 break
             self.vehicle_addr = addr
             self._pass(self.gcs_side, data, self.target)
+
+    def _from_gcs(self) -> None:
         for _ in range(self.max_per_service):
             try:
                 data, _ = self.gcs_side.recvfrom(65536)

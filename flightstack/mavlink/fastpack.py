@@ -1,0 +1,126 @@
+"""A fast path for framing and sending the vehicle's own unsigned MAVLink 2 messages, byte-identical to pymavlink's.
+
+pymavlink's `MAVLink.send(msg)` packs every message through generic code (a header object per frame, the wire
+version parsed from a string, a bytearray grown three times, a CRC object): ~10 µs of a ~15 µs send here, most of
+the telemetry's cost at the default stream rates (~120 messages per simulated second). `send` below frames the same
+message with one precompiled struct and one CRC call:
+
+- the payload is the message class's struct over its fields in pymavlink's wire order (`payload_packer`, the
+  expression of the class's generated `pack`, built once per class), extension fields included;
+- MAVLink 2 framing: trailing zero bytes of the payload stripped (at least one byte kept), the 10-byte header
+  (0xFD, length, incompat 0, compat 0, sequence, system, component, 24-bit message id), the payload, then the
+  CRC-16/MCRF4XX of everything after the magic byte plus the message's CRC_EXTRA, little-endian;
+- the frame goes out through the connection's own `write` (udpin clients, broadcast address learning unchanged),
+  and the MAVLink object's sequence and counters advance as pymavlink's `send` advances them; the message keeps
+  its `_payload`, `_msgbuf` (bytes) and `_crc` (what the .tlog and `get_msgbuf()` read).
+
+Anything else takes pymavlink's own path: a signed link (the signature needs pymavlink's signing state), a send
+callback, MAVLink 1 framing, a message class the dialect did not generate (a hand-written one packs itself). `tests/test_mavlink_fastpack.py` holds every streamed message to pymavlink's bytes.
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+from collections.abc import Callable
+from typing import Any
+
+from flightstack.mavlink import mavlink as M
+
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_V2 = float(M.WIRE_PROTOCOL_VERSION) == 2.0
+_mcrf4xx = getattr(M, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX, as pymavlink uses it when installed
+_FORMAT_ITEM = re.compile(r"(\d*)([xcbB?hHiIlLqQnNefdspP])")
+
+
+def _crc16(data: bytes, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX (the MAVLink X.25 checksum) of data, continued from crc (0xFFFF: a new one)."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(data, crc)
+    x = M.x25crc()
+    x.crc = crc
+    x.accumulate(data)
+    return x.crc
+
+
+def payload_packer(cls: type) -> Callable[[Any], bytes]:
+    """A function msg -> the full (unstripped) payload of a pymavlink message class, the same expression its
+    generated `pack` evaluates: the class's struct over its fields in wire order (`ordered_fieldnames`), a
+    numeric array field element by element (`array_lengths`), a char array (format "Ns") as the one bytes value
+    pymavlink keeps in `_<name>_raw`."""
+    items = _FORMAT_ITEM.findall(cls.unpacker.format)
+    if len(items) != len(cls.ordered_fieldnames):
+        raise ValueError(f"{cls.__name__}: {len(items)} format items for {len(cls.ordered_fieldnames)} fields")
+    parts = []
+    for name, n, (_, kind) in zip(cls.ordered_fieldnames, cls.array_lengths, items):
+        if not name.isidentifier():
+            raise ValueError(f"{cls.__name__}: field {name!r}")
+        if kind == "s":  # pymavlink keeps a char array's bytes as given in _<name>_raw (<name> is its text)
+            parts.append(f"m._{name}_raw")
+        elif n:
+            parts += [f"m.{name}[{i}]" for i in range(n)]
+        else:
+            parts.append(f"m.{name}")
+    # evaluated once per message class, from pymavlink's own field names (checked identifiers above)
+    return eval(f"lambda m, _pack=_pack: _pack({', '.join(parts)})", {"_pack": cls.unpacker.pack})  # noqa: S307
+
+
+class Framer:
+    """Frames and sends unsigned MAVLink 2 messages as pymavlink does (module docstring); one per endpoint, with
+    its cache of payload packers per message class."""
+
+    def __init__(self) -> None:
+        # per message class: its payload packer, or None for a class the dialect did not generate (a hand-written
+        # message with its own `pack`, e.g. ftp.ComponentMetadataMessage: pymavlink's path)
+        self._packers: dict[type, Callable[[Any], bytes] | None] = {}
+
+    def packer(self, cls: type) -> Callable[[Any], bytes] | None:
+        """The payload packer of a message class (None: not one the dialect generated)."""
+        try:
+            return self._packers[cls]
+        except KeyError:
+            pack = payload_packer(cls) if cls.__module__ == M.__name__ else None
+            self._packers[cls] = pack
+            return pack
+
+    def frame_v2(self, msg: Any, seq: int, system: int, component: int) -> bytes:
+        """The unsigned MAVLink 2 frame of `msg` (what pymavlink's `msg.pack(mav)` returns for a MAVLink object
+        with that sequence and ids and signing off); sets msg._payload, _msgbuf, _crc and the header's fields as
+        pymavlink does."""
+        pack = self.packer(type(msg))
+        if pack is None:
+            raise TypeError(f"{type(msg).__name__}: not a message class of the dialect")
+        payload = pack(msg)
+        plen = len(payload)
+        while plen > 1 and payload[plen - 1] == 0:
+            plen -= 1
+        if plen != len(payload):
+            payload = payload[:plen]
+        h = msg._header
+        mid = h.msgId
+        body = _HEADER.pack(253, plen, 0, 0, seq, system, component, mid & 0xFFFF, mid >> 16) + payload
+        crc = _crc16(bytes((msg.crc_extra,)), _crc16(body[1:]))
+        frame = body + _CRC.pack(crc)
+        h.mlen, h.seq, h.srcSystem, h.srcComponent, h.incompat_flags, h.compat_flags = plen, seq, system, component, 0, 0
+        msg._payload = payload
+        msg._crc = crc
+        msg._msgbuf = frame
+        return frame
+
+    def send(self, mav: Any, msg: Any) -> None:
+        """What `mav.send(msg)` does, through the fast framing when it applies (see the module docstring)."""
+        if not fast_path_applies(mav) or self.packer(type(msg)) is None:
+            mav.send(msg)
+            return
+        buf = self.frame_v2(msg, mav.seq, mav.srcSystem, mav.srcComponent)
+        mav.file.write(buf)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+
+
+def fast_path_applies(mav: Any) -> bool:
+    """The fast path frames exactly what pymavlink would on this MAVLink object: MAVLink 2, unsigned, no send
+    callback."""
+    return _V2 and not mav.signing.sign_outgoing and mav.send_callback is None
