@@ -88,11 +88,24 @@ def tick_outputs(rec: Any) -> tuple[float, ...]:
 
 
 def _flatten(v: Any, out: list[float]) -> None:
-    if isinstance(v, (bool, int, float)):
+    if isinstance(v, tuple):
+        _flatten_items(v, out)
+    elif isinstance(v, (bool, int, float)):
         out.append(float(v))
-    elif isinstance(v, tuple):
-        for x in v:
-            _flatten(x, out)
+
+
+def _flatten_items(v: tuple, out: list[float]) -> None:
+    """The items of a tuple, depth first: a float leaf (most of them) appended here instead of in a call per
+    leaf (this runs after every tick of a recorded flight)."""
+    append = out.append
+    for x in v:
+        t = type(x)
+        if t is float or t is int or t is bool:
+            append(float(x))
+        elif isinstance(x, tuple):
+            _flatten_items(x, out)
+        elif isinstance(x, (bool, int, float)):  # a subclass (numpy.float64, an IntEnum)
+            append(float(x))
 
 
 class InputRecorder:
