@@ -75,8 +75,22 @@ def test_the_streams_of_a_real_flight_are_byte_identical_to_pymavlink() -> None:
     sink.bind(("127.0.0.1", 0))
     sitl = Sitl(cfg, builtin_mission("demo"), lockstep=True, mocap_port=0)
     endpoint = sitl.attach_mavlink([f"udpout:127.0.0.1:{sink.getsockname()[1]}"], overlay_path=None)
+    sink.setblocking(False)
+    datagrams: list[bytes] = []
+
+    def drain(task: object) -> None:  # the ground station reads as it goes (its socket buffer is small)
+        while True:
+            try:
+                datagrams.append(sink.recv(4096))
+            except BlockingIOError:
+                return
+
+    sitl.hooks.append(drain)
     try:
         sitl.run(duration_s=4.0)
+        for relay in sitl.world.link_relays:  # what the last tick sent
+            relay.service()
+        drain(None)
         builder = endpoint._telemetry._builder
         now = sitl.world.t_ns * 1e-9
         ref, fast = _pair(1, 1)
@@ -96,21 +110,36 @@ def test_the_streams_of_a_real_flight_are_byte_identical_to_pymavlink() -> None:
         # THEN every frame is pymavlink's, byte for byte
         assert sent > 30 and fast.file.frames == ref.file.frames
         # AND what the vehicle put on the wire during the flight parses back cleanly (a real socket)
-        sink.setblocking(False)
         parser = M.MAVLink(None)
-        got = 0
-        while True:
-            try:
-                data = sink.recv(4096)
-            except BlockingIOError:
-                break
-            for msg in parser.parse_buffer(data) or []:
+        got, multi = 0, 0
+        for data in datagrams:
+            msgs = parser.parse_buffer(data) or []
+            multi += len(msgs) > 1  # a tick's telemetry shares a datagram
+            for msg in msgs:
                 assert msg.get_type() != "BAD_DATA"
                 got += 1
-        assert got > 20
+        assert got > 20 and multi > 0
+        # AND nothing was lost on the way: every message the endpoint counted as sent arrived
+        assert got == endpoint._links.counters.sent
     finally:
         sitl.close_mavlink()
         sink.close()
+
+
+def test_a_batch_is_pymavlinks_frames_back_to_back_in_one_write() -> None:
+    ref, fast = _pair()
+    ref.seq = fast.seq = 254  # the batch's sequence numbers wrap
+    msgs = [ref.attitude_encode(1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0), ref.vfr_hud_encode(1.0, 1.0, 90, 40, 489.0, 0.1),
+            ref.debug_vect_encode(b"ATT_S", 12345, 0.1, 0.0, -0.2)]
+    for msg in msgs:
+        ref.send(msg)
+    fastpack.Framer().send_many(fast, msgs)
+    assert fast.file.frames == [b"".join(ref.file.frames)]  # one write
+    assert (fast.seq, fast.total_packets_sent, fast.total_bytes_sent) == (
+        ref.seq, ref.total_packets_sent, ref.total_bytes_sent) and fast.seq == 1
+    parsed = M.MAVLink(None).parse_buffer(fast.file.frames[0])
+    assert [m.get_type() for m in parsed] == ["ATTITUDE", "VFR_HUD", "DEBUG_VECT"]
+    assert [m.get_seq() for m in parsed] == [254, 255, 0]
 
 
 def test_a_hand_written_message_class_keeps_its_own_pack() -> None:

@@ -120,6 +120,27 @@ class Framer:
         mav.total_bytes_sent += len(buf)
 
 
+    def send_many(self, mav: Any, msgs: list[Any]) -> None:
+        """What `mav.send(msg)` for each of msgs does, as one write: the frames (consecutive sequence numbers)
+        concatenated in one datagram, so a tick's few telemetry messages cost one system call (MAVLink readers
+        parse every frame of a datagram; mavlink-router and MAVProxy pack them so). One message, or anything
+        the fast path does not frame: one `send` each."""
+        if len(msgs) < 2 or not fast_path_applies(mav) or any(self.packer(type(m)) is None for m in msgs):
+            for msg in msgs:
+                self.send(mav, msg)
+            return
+        seq, system, component = mav.seq, mav.srcSystem, mav.srcComponent
+        frames = []
+        for msg in msgs:
+            frames.append(self.frame_v2(msg, seq, system, component))
+            seq = (seq + 1) % 256
+        buf = b"".join(frames)
+        mav.file.write(buf)
+        mav.seq = seq
+        mav.total_packets_sent += len(msgs)
+        mav.total_bytes_sent += len(buf)
+
+
 def fast_path_applies(mav: Any) -> bool:
     """The fast path frames exactly what pymavlink would on this MAVLink object: MAVLink 2, unsigned, no send
     callback."""

@@ -375,13 +375,29 @@ class Links:
             return
         self.counters.sent += 1
         if self.tlog is not None:
-            # One record per message, whatever the number of links: the same message (id and payload) sent on
-            # several links in one tick (send_all, the per-link streams of the same rate) is logged once, as the
-            # vehicle's own log of what it said; what differs between links (an ACK to one sender) has its own.
-            key = (msg.get_msgId(), bytes(msg.get_payload() or b""))
-            if key not in self._logged:
-                self._logged.add(key)
-                self.tlog.write(msg.get_msgbuf())
+            self._log_sent(msg)
+
+    def send_many(self, link: Link, msgs: list[Any]) -> None:
+        """Several messages to one link in one datagram (`fastpack.Framer.send_many`): a tick's telemetry."""
+        try:
+            self._framer.send_many(link.mav, msgs)
+        except (OSError, struct.error, ValueError, TypeError):
+            self.counters.send_errors += len(msgs)
+            return
+        self.counters.sent += len(msgs)
+        if self.tlog is not None:
+            for msg in msgs:
+                self._log_sent(msg)
+
+    def _log_sent(self, msg: Any) -> None:
+        # One record per message, whatever the number of links: the same message (id and payload) sent on
+        # several links in one tick (send_all, the per-link streams of the same rate) is logged once, as the
+        # vehicle's own log of what it said; what differs between links (an ACK to one sender) has its own.
+        assert self.tlog is not None
+        key = (msg.get_msgId(), bytes(msg.get_payload() or b""))
+        if key not in self._logged:
+            self._logged.add(key)
+            self.tlog.write(msg.get_msgbuf())
 
     def send_all(self, msg: Any) -> None:
         for link in self.links:

@@ -7,7 +7,8 @@ DEFAULT_STREAMS_HZ, which SET_MESSAGE_INTERVAL changes per link (interval in µs
 
 Bounded: streams that fall due are queued (at most _OUTQ_MAX per link) and at most max_stream_sends_per_tick of
 them are sent per link and position tick, so a tick where many fall due spreads them over the next ticks instead of
-taking one long slot. A message built in a tick is shared by every link (pymavlink packs it per link).
+taking one long slot; a tick's share goes out in one datagram (frames concatenated, as routers pack them: one system
+call instead of one per message). A message built in a tick is shared by every link (framed per link).
 """
 
 from __future__ import annotations
@@ -145,10 +146,9 @@ class Telemetry:
                     q.extend(out)
                 else:
                     q.append(out)
-        n = self.max_stream_sends_per_tick
-        while q and n > 0:
-            self._links.send(link, q.popleft())
-            n -= 1
+        n = min(self.max_stream_sends_per_tick, len(q))
+        if n > 0:  # this tick's share in one datagram (Links.send_many)
+            self._links.send_many(link, [q.popleft() for _ in range(n)])
 
     # ----------------------------------------------------------------------- requests (commands.py)
 

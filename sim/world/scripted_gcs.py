@@ -4,8 +4,8 @@ simulated times so that a run stays repeatable for its seed.
 The vehicle's endpoint is given a `udpout:127.0.0.1:<ScriptedGcs.port>` link. `attach(sitl, endpoint)` puts the
 station's `hook` after the endpoint in the SITL's tick hooks and ties both directions to the lockstep clock:
 
-- vehicle -> station: before acting, the hook receives until it has every datagram the endpoint says it sent
-  (`endpoint.counters.sent`; one message per datagram on a UDP link), with a real-time timeout;
+- vehicle -> station: before acting, the hook receives until it has every message the endpoint says it sent
+  (`endpoint.counters.sent`; counted as frames: a datagram may carry a few), with a real-time timeout;
 - station -> vehicle: the clock does not pass an instant until the endpoint has decoded every frame the station
   sent (`endpoint.counters.received`), the same rule the world's mocap stream obeys (sim/world/lockstep.py).
 
@@ -45,7 +45,7 @@ class ScriptedGcs:
     """A ground station driven from the SITL's tick hook.
 
     sysid, compid: the default identity (QGroundControl's 255/190 by default).
-    sync_timeout_s: wall-clock bound on waiting for the vehicle's datagrams (a lockstep run fails loudly past it).
+    sync_timeout_s: wall-clock bound on waiting for the vehicle's messages (a lockstep run fails loudly past it).
     """
 
     def __init__(self, sysid: int = 255, compid: int = 190, sync_timeout_s: float = 10.0):
@@ -61,6 +61,7 @@ class ScriptedGcs:
         self.sent = 0  # datagrams sent to the vehicle
         self.sent_by: dict[int, int] = {}  # ... by source system id
         self.datagrams_received = 0
+        self.frames_received = 0  # MAVLink frames in them (a tick's telemetry shares one datagram)
         self.messages: dict[str, int] = {}  # message counts by type
         self.last: dict[str, Any] = {}  # newest message by type
         self.acks: list[tuple[float, int, int]] = []  # (t_s, command, result)
@@ -207,16 +208,17 @@ class ScriptedGcs:
             try:
                 data, addr = self.sock.recvfrom(65536)
             except BlockingIOError:
-                if self.datagrams_received >= want:
+                if self.frames_received >= want:
                     return
                 if time.monotonic() > deadline:
-                    raise TimeoutError(f"scripted GCS: the vehicle sent {want} datagrams, "
-                                       f"{self.datagrams_received} arrived") from None
+                    raise TimeoutError(f"scripted GCS: the vehicle sent {want} messages, "
+                                       f"{self.frames_received} arrived") from None
                 select.select([self.sock], [], [], 0.05)  # the kernel has not delivered the rest yet
                 continue
             self.vehicle = addr
             self.datagrams_received += 1
             for msg in self._parser.parse_buffer(data) or ():
+                self.frames_received += 1
                 self._on_message(msg)
 
     def _on_message(self, msg: Any) -> None:
