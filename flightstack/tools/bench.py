@@ -188,16 +188,22 @@ def import_ms(pure: bool, runs: int = STACK_RUNS) -> float:
     env = dict(os.environ)
     if pure:
         env["FLIGHTSTACK_PURE_SIM"] = "1"
+    # Measured as a user's start-up is: from the bytecode cache (pip writes it at install; an editable checkout
+    # writes it at the first import). With PYTHONDONTWRITEBYTECODE set, every start would recompile the sources
+    # (~30 ms more here), which is not what a vehicle's start costs. One warm-up import writes the cache.
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
 
     def timed(code: str) -> float:
         t0 = time.perf_counter()
         subprocess.run([sys.executable, "-c", code], env=env, check=True)
         return time.perf_counter() - t0
 
+    code = "import flightstack.tools.run, flightstack.tools.cli"
+    timed(code)  # the warm-up: writes the bytecode cache
     diffs = []
     for _ in range(runs):
         bare = timed("pass")
-        full = timed("import flightstack.tools.run, flightstack.tools.cli")
+        full = timed(code)
         diffs.append((full - bare) * 1000.0)
     return round(statistics.median(diffs), 1)
 
@@ -274,7 +280,8 @@ def summarise_stack(raw: dict[str, dict[str, list[dict[str, Any]]]], imports: di
     out["method"] = (f"medians of {runs} interleaved runs per build and variant, each its own process; "
                      "tick medians are histogram bin edges (1 µs bins below 100 µs); telemetry = the MAVLink "
                      "endpoint's after-tick hook, CPU time of the loop's thread (wall time beside it; the SITL's "
-                     "link relays apart: world side); import = fresh interpreter minus a bare one; ticks at "
+                     "link relays apart: world side); import = fresh interpreter (bytecode cached, as after an "
+                     "install) minus a bare one; ticks at "
                      "target = the bare wall time with every tick's mean compute replaced by its target median")
     return out
 
