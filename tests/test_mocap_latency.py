@@ -118,7 +118,9 @@ def test_a_50_ms_link_is_flown_on_the_measured_latency_and_does_not_trip_the_div
     ml = s["mocap_latency"]
     assert ml["used"] == "measured" and ml["used_ms"] == pytest.approx(50.0, abs=2.0)
     assert s["estimator_rms_deg"]["roll"] < 0.65
-    assert any("mocap latency: flying on" in text and "measured" in text for _, text in sitl.stack.event.items)
+    said = [text for _, text in sitl.stack.event.items if "mocap latency: flying on" in text]
+    assert said and "measured" in said[0]
+    assert len(said) <= 2  # the measurement's wander (50.9, 50.5, 50.4 ... ms, each second) is flown, not said
 
 
 def test_a_measurement_that_agrees_with_the_configured_latency_leaves_it():
@@ -190,4 +192,7 @@ def test_one_latency_for_the_fusion_and_the_observer():
     assert est.use_latency(0.0486, True)  # contradicts it: the measurement plus the gyro's delay, for both
     assert est.latency_measured and est.latency_s == pytest.approx(0.0486 + d) and est.pose_delay_s == est.latency_s
     assert not est.use_latency(0.0486, True)  # unchanged: nothing to say
-    assert est.use_latency(0.0486, False) and est.pose_delay_s == 0.0  # the observer's compensation off
+    assert not est.use_latency(0.0486, False) and est.pose_delay_s == 0.0  # compensation off: same latency flown
+    assert not est.use_latency(0.0496, False) and est.latency_s == pytest.approx(0.0496 + d)  # 1 ms wander: flown
+    assert est.use_latency(0.0530, False) and est.latency_s == pytest.approx(0.0530 + d)  # 4.4 ms from what was said
+    assert est.use_latency(math.nan, False) and not est.latency_measured  # back to the configured: said

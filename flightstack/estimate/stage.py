@@ -45,6 +45,7 @@ from flightstack.messages import ImuSample, Pose, Quat, Vec3
 from flightstack.rotation import euler_rates_from_body, quat_mul, quat_rotate_inv, quat_to_euler, wrap_pi, yaw_of
 
 LATENCY_AGREE_S = 0.005  # a measured pose latency this close to the configured one does not replace it (s)
+LATENCY_REPORT_S = 0.002  # a flown latency that moved less than this since it was last said is not said again (s)
 MAX_LATENCY_S = 0.1  # the gyro history kept to carry a pose forward (a later pose is not fused, see heading())
 _YAW_RATE_BASELINE_S = 0.25  # the pre-arm yaw rate: heading change over this much sender time (noise / 0.25 s)
 
@@ -54,7 +55,7 @@ class StateEstimator:
 
     __slots__ = ("ahrs", "observer", "fallback", "timeout_s", "pose_delay_s", "euler", "last_accel", "yaw_initialized",
                  "_accel_filters", "_accel_world", "_last_seq", "_last_sender_t", "_yaw", "mocap_yaw_rate_rads",
-                 "latency_s", "configured_latency_s", "latency_measured", "gyro_delay_s", "_gyro_hist", "_ref", "_ref_seq")
+                 "latency_s", "configured_latency_s", "latency_measured", "_latency_said", "gyro_delay_s", "_gyro_hist", "_ref", "_ref_seq")
 
     def __init__(self, ahrs: MahonyEstimator, observer: VelocityObserver, fallback: MocapAttitude,
                  mocap_accel_cutoff_hz: float, mocap_timeout_s: float, gravity_mps2: float,
@@ -80,6 +81,7 @@ class StateEstimator:
         self.latency_s = mocap_latency_s
         self.configured_latency_s = mocap_latency_s
         self.latency_measured = False  # True once latency_s is the trusted measurement
+        self._latency_said = (mocap_latency_s, False)  # the latency and its source the caller last said
         self.gyro_delay_s = gyro_delay_s  # the gyro's own low-pass delay (s): the measurement is behind the gyro
         # (t_end s, bias-corrected body rate rad/s, dt s) of each filter step, newest last
         self._gyro_hist: deque[tuple[float, Vec3, float]] = deque(maxlen=int(MAX_LATENCY_S * attitude_hz) + 2)
@@ -88,8 +90,8 @@ class StateEstimator:
 
     def use_latency(self, measured_s: float, compensate: bool) -> bool:
         """The one pose latency (s) for the attitude fusion's carry-forward and, with `compensate`
-        (estimator.mocap_delay_compensation), the velocity observer's correction. True when it changed (the
-        caller says so in the event log).
+        (estimator.mocap_delay_compensation), the velocity observer's correction. True when it changed its source
+        or moved by LATENCY_REPORT_S since last said (the caller says so in the event log).
 
         measured_s is the trusted delay measured *behind the gyro* (estimate/latency.py; NaN while not trusted):
         the capture-to-arrival delay less the gyro's own low-pass delay. Adding `gyro_delay_s` (the first-order
@@ -108,6 +110,10 @@ class StateEstimator:
         self.latency_s = use
         self.pose_delay_s = delay
         self.latency_measured = measured
+        said, said_measured = self._latency_said
+        if measured == said_measured and abs(use - said) < LATENCY_REPORT_S:
+            return False  # the measurement's tick-to-tick wander: flown, not said (one STATUSTEXT a second otherwise)
+        self._latency_said = (use, measured)
         return True
 
     def initialize(self, sample: ImuSample) -> None:
