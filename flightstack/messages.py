@@ -63,7 +63,10 @@ class AxisSetpoint:
 
 @dataclass(frozen=True, slots=True)
 class AttitudeSetpoint:
-    """Output of the position loop, input of the attitude loop (latest-value mailbox)."""
+    """Output of the position loop, input of the attitude loop (latest-value mailbox).
+
+    ZYX Euler angles [rad], their rates x_dot_d [rad/s] and accelerations x_ddot_d [rad/s^2] (the feed-forward
+    x_ddot_d of (6)/(18)); a source that does not know a derivative leaves it 0 (the position loop does)."""
 
     t_s: float
     roll_rad: float
@@ -73,6 +76,9 @@ class AttitudeSetpoint:
     roll_rate_rads: float = 0.0
     pitch_rate_rads: float = 0.0
     yaw_rate_rads: float = 0.0
+    roll_accel_rads2: float = 0.0
+    pitch_accel_rads2: float = 0.0
+    yaw_accel_rads2: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

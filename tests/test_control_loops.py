@@ -395,3 +395,67 @@ def test_position_loop_flies_a_point_mass_to_the_setpoint(kind: str) -> None:
                 p[i] += v[i] * h
     err = math.dist(p, target)
     assert err < 0.02
+
+
+@pytest.mark.parametrize("kind, fed", [("ftsmc", True), ("asmc", True), ("pid", False)])
+def test_attitude_feeds_the_setpoint_acceleration_where_the_law_has_it(kind: str, fed: bool) -> None:
+    """GIVEN the same state and setpoint but for the setpoint's angular accelerations x_ddot_d (roll, pitch, yaw)
+    WHEN the attitude controller runs THEN the finite-time law (18) and the ASMC add x_ddot_d to U2..U4 exactly;
+    the P-PID of Fig. 3 / (24), which has no such term, ignores it."""
+    acc = (7.0, -3.0, 1.5)
+    outs = []
+    for a in ((0.0, 0.0, 0.0), acc):
+        ctl = make_attitude(kind)
+        sp = AttitudeSetpoint(0.0, 0.02, -0.01, 0.0, G, 0.1, 0.0, 0.0, *a)
+        outs.append(ctl.update((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), sp, ATT_DT))
+    diff = tuple(b - a for a, b in zip(*outs))
+    assert diff == pytest.approx(acc if fed else (0.0, 0.0, 0.0), abs=1e-12)
+
+
+def test_feedforward_of_the_setpoint_acceleration_removes_tracking_lag() -> None:
+    """GIVEN the roll axis of the attitude model x_ddot = U behind a 30 ms first-order actuator lag, commanded a
+    10 deg, 2 Hz sine with its analytic rate WHEN the finite-time controller flies it with and without the
+    sine's acceleration x_ddot_d = -A w^2 sin(wt) of (18) (27.6 rad/s^2 amplitude) THEN with it the phase delay
+    of the roll behind the command (last second, from the fundamental) is less than 2/3 of the delay without."""
+    amp, w, tau = math.radians(10.0), 2.0 * math.pi * 2.0, 0.03
+    delays = []
+    for feed in (False, True):
+        ctl = make_attitude("ftsmc")
+        x = v = act = 0.0
+        ts, xs = [], []
+        for k in range(800):
+            t = k * ATT_DT
+            acc = -amp * w * w * math.sin(w * t) if feed else 0.0
+            sp = AttitudeSetpoint(t, amp * math.sin(w * t), 0.0, 0.0, G, amp * w * math.cos(w * t), 0.0, 0.0,
+                                  acc, 0.0)
+            u = ctl.update((x, 0.0, 0.0), (v, 0.0, 0.0), sp, ATT_DT)[0]
+            for _ in range(10):
+                h = ATT_DT / 10.0
+                act += (u - act) * h / tau
+                v += act * h
+                x += v * h
+            ts.append(t + ATT_DT)
+            xs.append(x)
+        t_a, x_a = np.array(ts[-200:]), np.array(xs[-200:])
+        # phase of the fundamental: x ~ c sin(wt) + d cos(wt) -> delay = -atan2(d, c)
+        c = 2.0 * np.mean(x_a * np.sin(w * t_a))
+        d = 2.0 * np.mean(x_a * np.cos(w * t_a))
+        delays.append(-math.atan2(d, c))
+    assert delays[0] > 0.05
+    assert delays[1] < (2.0 / 3.0) * delays[0]
+
+
+def test_roll_sine_gives_its_acceleration_analytically() -> None:
+    """GIVEN the roll-sine phase THEN its attitude override is A sin(wt), its rate and its acceleration
+    -A w^2 sin(wt) (27.6 rad/s^2 amplitude for 10 deg at 2 Hz), with U1 left to the altitude loop (NaN)."""
+    from flightstack.setpoints.missions import AttitudeSine
+
+    ph = AttitudeSine(10.0, 2.0, 5.0)
+    ph.t0 = 0.0
+    a, w = math.radians(10.0), 4.0 * math.pi
+    assert a * w * w == pytest.approx(27.56, abs=0.01)
+    for t in (0.0, 0.0625, 0.1, 0.37):
+        roll, pitch, rr, pr, u1, ra, pa = ph.attitude(t)
+        assert (roll, rr, ra) == pytest.approx((a * math.sin(w * t), a * w * math.cos(w * t),
+                                                -a * w * w * math.sin(w * t)))
+        assert pitch == pr == pa == 0.0 and math.isnan(u1)

@@ -58,7 +58,9 @@ class AttitudeController:
     rates: zeta4 = (Iyy - Izz) x11 x12 / Ixx, zeta5 = (Izz - Ixx) x10 x12 / Iyy,
     zeta6 = (Ixx - Iyy) x10 x11 / Izz.
     The PID and ASMC baselines get no model feedforward. The yaw error is wrapped to [-pi, pi).
-    Setpoint rates come from sp.*_rate_rads (x_dot_d); x_ddot_d = 0.
+    Setpoint rates come from sp.*_rate_rads (x_dot_d), accelerations from sp.*_accel_rads2 (x_ddot_d of (18)):
+    the finite-time law (18) and the ASMC's law add x_ddot_d; the P-PID of Fig. 3 / (24) has no such term and
+    flies without it (PidAxis.accel_feedforward stays off: the baseline is the paper's).
     """
 
     __slots__ = ("kind", "axes", "_roll", "_pitch", "_yaw", "_gyro", "_z4", "_z5", "_z6")
@@ -109,9 +111,9 @@ class AttitudeController:
             f6 = -self._z6 * p * q  # -zeta6
         else:
             f4 = f5 = f6 = 0.0
-        u2 = self._roll.update_error(sp.roll_rad - phi, sp.roll_rate_rads - p, p, 0.0, dt, f4)
-        u3 = self._pitch.update_error(sp.pitch_rad - theta, sp.pitch_rate_rads - q, q, 0.0, dt, f5)
-        u4 = self._yaw.update_error(wrap_pi(sp.yaw_rad - psi), sp.yaw_rate_rads - r, r, 0.0, dt, f6)
+        u2 = self._roll.update_error(sp.roll_rad - phi, sp.roll_rate_rads - p, p, sp.roll_accel_rads2, dt, f4)
+        u3 = self._pitch.update_error(sp.pitch_rad - theta, sp.pitch_rate_rads - q, q, sp.pitch_accel_rads2, dt, f5)
+        u4 = self._yaw.update_error(wrap_pi(sp.yaw_rad - psi), sp.yaw_rate_rads - r, r, sp.yaw_accel_rads2, dt, f6)
         return (u2, u3, u4)
 
     def reset(self) -> None:

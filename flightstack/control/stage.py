@@ -4,7 +4,8 @@ Position tick: the setpoint source's `PositionSetpoint` and the trusted position
 controller ((6), (16), (17)) -> an `AttitudeSetpoint` (roll_d, pitch_d, yaw_d, U1) posted to the mailbox. A setpoint
 source may command the attitude itself (`attitude_override`: the paper's roll-step and roll-sine experiments, an
 offboard attitude target); the position loop then keeps only the altitude (U1 from u_z of (6) and (2):
-u_z + g = cos(phi) cos(theta) U1), or the source gives U1 too.
+u_z + g = cos(phi) cos(theta) U1), or the source gives U1 too. A source that knows the attitude's acceleration
+(the roll sine, analytically) gives it as the x_ddot_d of (18); the position loop's setpoints carry none.
 
 Attitude tick: the newest attitude setpoint and the attitude the supervisor trusts -> the attitude controller (18)
 -> (U2, U3, U4). With control authority lost (flightstack.supervise.failsafe: AUTHORITY_LOST) U4 is dropped, so
@@ -62,13 +63,14 @@ class Control:
         """Post the attitude setpoint of this position tick."""
         out = self.position_ctrl.update(position_m, velocity_mps, sp, dt, t_s)
         if override is not None:
+            # (roll, pitch, roll_rate, pitch_rate[, U1[, roll_accel, pitch_accel]]); U1 NaN: the altitude's
             roll, pitch, roll_rate, pitch_rate = override[:4]
-            if len(override) > 4:  # the source commands the collective thrust too (offboard attitude)
-                u1 = override[4]
-            else:
+            u1 = override[4] if len(override) > 4 else math.nan
+            if u1 != u1:  # the position loop keeps the altitude: u_z + g = cos(phi) cos(theta) U1 of (2)
                 c = max(0.5, math.cos(roll) * math.cos(pitch))
                 u1 = (self.position_ctrl.u_virtual[2] + self.gravity_mps2) / c
-            out = AttitudeSetpoint(t_s, roll, pitch, sp.yaw_rad, u1, roll_rate, pitch_rate, 0.0)
+            roll_acc, pitch_acc = (override[5], override[6]) if len(override) > 6 else (0.0, 0.0)
+            out = AttitudeSetpoint(t_s, roll, pitch, sp.yaw_rad, u1, roll_rate, pitch_rate, 0.0, roll_acc, pitch_acc)
         self.mailbox.put(out)
 
     def idle(self, t_s: float, yaw_rad: float, reset_position: bool = True) -> None:

@@ -323,8 +323,8 @@ class AttitudeStep(Phase):
         vx, vy, _ = view.velocity_mps
         return PositionSetpoint((x, y, self.alt), (vx, vy, 0.0), yaw_rad=self.yaw)
 
-    def attitude(self, t_s: float) -> tuple[float, float, float, float]:
-        """(roll, pitch, roll_rate, pitch_rate) setpoint."""
+    def attitude(self, t_s: float) -> tuple[float, ...]:
+        """(roll, pitch, roll_rate, pitch_rate) setpoint [rad, rad/s] (a step: its derivatives are 0)."""
         if t_s < self.step_time_s:
             return (self.r0, self.p0, 0.0, 0.0)
         return (0.0, 0.0, 0.0, 0.0)
@@ -344,9 +344,14 @@ class AttitudeSine(AttitudeStep):
                                f"{amplitude_deg}, {frequency_hz}")
         self.amp, self.w = math.radians(amplitude_deg), 2.0 * math.pi * frequency_hz
 
-    def attitude(self, t_s: float) -> tuple[float, float, float, float]:
+    def attitude(self, t_s: float) -> tuple[float, ...]:
+        """(roll, pitch, roll_rate, pitch_rate, U1 = NaN (the altitude is held), roll_accel, pitch_accel)
+        [rad, rad/s, rad/s^2]: A sin(wt) and its two derivatives, analytically (the x_ddot_d of (18); for the
+        10 deg, 2 Hz sine its amplitude is A w^2 = 27.6 rad/s^2)."""
         tau = t_s - self.t0
-        return (self.amp * math.sin(self.w * tau), 0.0, self.amp * self.w * math.cos(self.w * tau), 0.0)
+        a, w = self.amp, self.w
+        s, c = math.sin(w * tau), math.cos(w * tau)
+        return (a * s, 0.0, a * w * c, 0.0, math.nan, -a * w * w * s, 0.0)
 
 
 class Mission:
@@ -371,8 +376,9 @@ class Mission:
             return "done"
         return self.phases[self.index].name if self.index >= 0 else "init"
 
-    def attitude_override(self, t_s: float) -> tuple[float, float, float, float] | None:
-        """(roll, pitch, roll_rate, pitch_rate) when the current phase commands the attitude directly."""
+    def attitude_override(self, t_s: float) -> tuple[float, ...] | None:
+        """The phase's attitude setpoint (AttitudeStep.attitude, setpoints/source.py gives the layout) when the
+        current phase commands the attitude directly."""
         if self.finished or self.index < 0:
             return None
         phase = self.phases[self.index]

@@ -3,7 +3,8 @@
 
 The runtime asks the active source, once per position tick, for the position setpoint (`update`), reads whether it
 wants the vehicle armed (`want_armed`: True arm, False disarm, None no opinion), whether it commands the attitude
-itself (`attitude_override`: roll, pitch, their rates [, U1]), and whether it is done (`finished`). A source that
+itself (`attitude_override`: roll, pitch, their rates [, U1 (NaN: the position loop keeps the altitude) [, the
+roll and pitch accelerations, x_ddot_d of (18)]]), and whether it is done (`finished`). A source that
 `resumes_after_failsafe` (the ground station) gets the vehicle back once a failsafe landing is down and disarmed;
 a scripted mission ends there. A source reads the vehicle only through `VehicleView` (setpoints/missions.py): the
 stack's own estimates, never the simulator's truth.
