@@ -459,3 +459,27 @@ def test_roll_sine_gives_its_acceleration_analytically() -> None:
         assert (roll, rr, ra) == pytest.approx((a * math.sin(w * t), a * w * math.cos(w * t),
                                                 -a * w * w * math.sin(w * t)))
         assert pitch == pr == pa == 0.0 and math.isnan(u1)
+
+
+def test_second_order_derivative_filter_keeps_the_slope_and_cuts_the_noise() -> None:
+    """GIVEN a ramp of slope 2 /s plus white noise (sigma 1e-3) sampled at 200 Hz WHEN differentiated through
+    FilteredDerivative with a 30 Hz cutoff of order 1 and of order 2 THEN both settle on the slope within 2 %
+    (noise-free ramp), and order 2 leaves less than 0.6 x order 1's output noise (the difference of white noise
+    rises with frequency, where the second stage cuts it)."""
+    from flightstack.control.filters import FilteredDerivative
+
+    rng = np.random.default_rng(3)
+    dt = 1.0 / 200.0
+    noise = rng.normal(0.0, 1e-3, 4000)
+    spread = {}
+    for order in (1, 2):
+        clean, noisy = FilteredDerivative(30.0, order), FilteredDerivative(30.0, order)
+        ys = []
+        for k in range(4000):
+            y_clean = clean.update(2.0 * k * dt, dt)
+            ys.append(noisy.update(noise[k], dt))
+        assert y_clean == pytest.approx(2.0, rel=0.02)
+        spread[order] = float(np.std(ys[100:]))
+    assert spread[2] < 0.6 * spread[1]
+    with pytest.raises(ValueError, match="order"):
+        FilteredDerivative(30.0, 3)

@@ -52,6 +52,33 @@ def test_windless_hover_with_the_high_com_is_steady_and_quiet() -> None:
     assert a["att_u1"][air].min() >= 0.8 * 9.81
 
 
+def pulse_std_us(a: dict[str, np.ndarray]) -> float:
+    """Mean over the motors of the pulse std [us], over the window of hold_std_deg."""
+    t, z = a["att_t"], a["att_z"]
+    t0 = t[np.flatnonzero(z > 0.95)[0]] + 3.0
+    w = (t >= t0) & (t < t0 + 6.0)
+    return float(a["att_pulses_us"][w].std(axis=0).mean())
+
+
+def test_second_order_derivative_filter_quiets_the_motors() -> None:
+    """GIVEN the windless high-CoM hover of the shipped configuration (finite-time in both loops) WHEN the s_dot
+    low-pass of both loops is of order 2 (shipped) rather than 1, at the same cutoffs THEN the mean motor pulse
+    std over the hold is at most 10 us and below 0.75 x order 1's (seed 1: 9.3 against 14.8 us), and the hover
+    stays within 0.2 deg. The 5 us target is not met: the README ("Reproducing the paper") shows why."""
+    import dataclasses
+
+    cfg = load_config([ROOT / "config" / "quad.yaml"])
+    assert cfg.control.attitude.derivative_filter_order == cfg.control.position.derivative_filter_order == 2
+    ctl = cfg.control
+    first = dataclasses.replace(cfg, control=dataclasses.replace(
+        ctl, attitude=dataclasses.replace(ctl.attitude, derivative_filter_order=1),
+        position=dataclasses.replace(ctl.position, derivative_filter_order=1)))
+    shipped, order1 = fly("hover", cfg=cfg), fly("hover", cfg=first)
+    assert pulse_std_us(shipped) <= 10.0
+    assert pulse_std_us(shipped) < 0.75 * pulse_std_us(order1)
+    assert max(hold_std_deg(shipped)) <= 0.2
+
+
 def test_demo_attitude_setpoints_are_continuous_and_clear_of_the_tilt_limit() -> None:
     """GIVEN the demo (take-off, hold, goto, circle, goto, land) WHEN flown THEN the roll/pitch setpoint never moves
     by more than 3 deg in one attitude tick while airborne (32.8 deg before the ramps) and the tilt setpoint stays

@@ -251,6 +251,7 @@ class AttitudeConfig:
     ftsmc: AttitudeFtsmc = spec()
     pid: AttitudePid = spec()
     asmc: AttitudeAsmc = spec()
+    derivative_filter_order: int = spec(default=1, lo=1, hi=2)  # of the s_dot low-pass (control/filters.py)
 
 
 @dataclass(frozen=True)
@@ -308,6 +309,7 @@ class PositionConfig:
     ftsmc: PositionFtsmc = spec()
     pid: PositionPid = spec()
     asmc: PositionAsmc = spec()
+    derivative_filter_order: int = spec(default=1, lo=1, hi=2)  # of the s_dot low-pass (control/filters.py)
 
 
 #: Keys of an earlier layout -> where they are now (the loader names the new key instead of "an unknown key").

@@ -46,9 +46,10 @@ class AsmcAxis(AxisBase):
     )
 
     def __init__(
-        self, gains: AsmcGains, derivative_cutoff_hz: float, out_limit: float, drag: float = 0.0
+        self, gains: AsmcGains, derivative_cutoff_hz: float, out_limit: float, drag: float = 0.0,
+        derivative_order: int = 1,
     ) -> None:
-        super().__init__(gains, derivative_cutoff_hz, out_limit, drag)
+        super().__init__(gains, derivative_cutoff_hz, out_limit, drag, derivative_order)
 
     def _load_gains(self, g: AsmcGains) -> None:
         self.gains = g

@@ -30,15 +30,18 @@ def check_gains(kind: str, gains: AxisGains) -> None:
 
 
 def make_axis(
-    kind: str, gains: AxisGains, derivative_cutoff_hz: float, out_limit: float, drag: float
+    kind: str, gains: AxisGains, derivative_cutoff_hz: float, out_limit: float, drag: float,
+    derivative_order: int = 1,
 ) -> AxisController:
-    """Build one axis controller of `kind` ('ftsmc' | 'pid' | 'asmc') with gains of the matching type."""
+    """Build one axis controller of `kind` ('ftsmc' | 'pid' | 'asmc') with gains of the matching type; its
+    derivative filter has cutoff `derivative_cutoff_hz` [Hz] and order `derivative_order` (1 or 2)."""
     check_gains(kind, gains)
+    n = derivative_order
     if kind == "ftsmc":
-        return FtsmcAxis(gains, derivative_cutoff_hz, out_limit, drag)  # type: ignore[arg-type]
+        return FtsmcAxis(gains, derivative_cutoff_hz, out_limit, drag, n)  # type: ignore[arg-type]
     if kind == "pid":
-        return PidAxis(gains, derivative_cutoff_hz, out_limit, drag)  # type: ignore[arg-type]
-    return AsmcAxis(gains, derivative_cutoff_hz, out_limit, drag)  # type: ignore[arg-type]
+        return PidAxis(gains, derivative_cutoff_hz, out_limit, drag, derivative_order=n)  # type: ignore[arg-type]
+    return AsmcAxis(gains, derivative_cutoff_hz, out_limit, drag, n)  # type: ignore[arg-type]
 
 
 class AttitudeController:
@@ -51,7 +54,7 @@ class AttitudeController:
     inertia_kgm2: (Ixx, Iyy, Izz) [kg m^2], used for zeta of (3d) only.
     drag: (K4, K5, K6) of (2) [1/s].
     out_limit_rads2: (U2, U3, U4) limits [rad/s^2] (e.g. torque limit / inertia).
-    derivative_cutoff_hz: cutoff of the filtered s_dot (or de_r/dt) [Hz].
+    derivative_cutoff_hz: cutoff of the filtered s_dot (or de_r/dt) [Hz]; derivative_order: its order (1 or 2).
 
     For 'ftsmc' the feedforward is -zeta of (3d) with the paper's typo corrected (the printed zeta4 uses
     x10 x12; Euler's equations give x11 x12, theta' psi'), from the measured Euler
@@ -75,14 +78,18 @@ class AttitudeController:
         drag: Vec3,
         out_limit_rads2: Vec3,
         derivative_cutoff_hz: float,
+        derivative_order: int = 1,
     ) -> None:
         ixx, iyy, izz = (float(v) for v in inertia_kgm2)
         if not (ixx > 0.0 and iyy > 0.0 and izz > 0.0):
             raise ValueError(f"inertia_kgm2 = {inertia_kgm2!r}: must be > 0")
         self.kind = kind
-        self._roll = make_axis(kind, gains_roll, derivative_cutoff_hz, out_limit_rads2[0], drag[0])
-        self._pitch = make_axis(kind, gains_pitch, derivative_cutoff_hz, out_limit_rads2[1], drag[1])
-        self._yaw = make_axis(kind, gains_yaw, derivative_cutoff_hz, out_limit_rads2[2], drag[2])
+        self._roll = make_axis(kind, gains_roll, derivative_cutoff_hz, out_limit_rads2[0], drag[0],
+                               derivative_order)
+        self._pitch = make_axis(kind, gains_pitch, derivative_cutoff_hz, out_limit_rads2[1], drag[1],
+                               derivative_order)
+        self._yaw = make_axis(kind, gains_yaw, derivative_cutoff_hz, out_limit_rads2[2], drag[2],
+                               derivative_order)
         self.axes: tuple[AxisController, AxisController, AxisController] = (
             self._roll,
             self._pitch,

@@ -15,12 +15,13 @@ class AxisBase:
     __slots__ = ("gains", "out_limit", "drag", "_deriv", "_igain", "_i_max", "eps", "eps_dot", "s", "s_int", "s_dot",
                  "u", "saturated")
 
-    def __init__(self, gains: Any, derivative_cutoff_hz: float, out_limit: float, drag: float) -> None:
+    def __init__(self, gains: Any, derivative_cutoff_hz: float, out_limit: float, drag: float,
+                 derivative_order: int = 1) -> None:
         if not (out_limit > 0.0):
             raise ValueError(f"out_limit = {out_limit!r}: must be > 0")
         self.out_limit = float(out_limit)
         self.drag = float(drag)
-        self._deriv = FilteredDerivative(derivative_cutoff_hz)
+        self._deriv = FilteredDerivative(derivative_cutoff_hz, derivative_order)
         self.s_int = 0.0
         self._load_gains(gains)
         self.reset()

@@ -28,6 +28,7 @@ class FtsmcAxis(AxisBase):
     ----------
     gains: FtsmcGains of this axis (units of the axis: rad or m).
     derivative_cutoff_hz: cutoff of the s_dot low-pass [Hz] (math.inf: raw backward difference).
+    derivative_order: 1 or 2, the order of that low-pass (filters.FilteredDerivative).
     out_limit: symmetric output limit [rad/s^2 for attitude (U2..U4), m/s^2 for position (u_x, u_y, u_z)].
     drag: K_i of (2) [1/s]; the term K x_dot of (6) cancels the modelled drag.
 
@@ -50,9 +51,10 @@ class FtsmcAxis(AxisBase):
     )
 
     def __init__(
-        self, gains: FtsmcGains, derivative_cutoff_hz: float, out_limit: float, drag: float = 0.0
+        self, gains: FtsmcGains, derivative_cutoff_hz: float, out_limit: float, drag: float = 0.0,
+        derivative_order: int = 1,
     ) -> None:
-        super().__init__(gains, derivative_cutoff_hz, out_limit, drag)
+        super().__init__(gains, derivative_cutoff_hz, out_limit, drag, derivative_order)
 
     def _load_gains(self, g: FtsmcGains) -> None:
         self.gains = g

@@ -48,9 +48,10 @@ class PidAxis(AxisBase):
         out_limit: float,
         drag: float = 0.0,
         accel_feedforward: bool = False,
+        derivative_order: int = 1,
     ) -> None:
         self.accel_feedforward = bool(accel_feedforward)
-        super().__init__(gains, derivative_cutoff_hz, out_limit, drag)
+        super().__init__(gains, derivative_cutoff_hz, out_limit, drag, derivative_order)
 
     def _load_gains(self, g: PidGains) -> None:
         self.gains = g

@@ -40,7 +40,7 @@ class PositionController:
     max_tilt_rad: tilt limit of the thrust vector, in (0, pi/2) [rad].
     u1_min_mps2, u1_max_mps2: limits of U1 [m/s^2] (e.g. n F_min / m, n F_max / m).
     accel_limit_mps2: (x, y, z) limits of the virtual controls u_x, u_y, u_z [m/s^2].
-    derivative_cutoff_hz: cutoff of the filtered s_dot (or de_r/dt) [Hz].
+    derivative_cutoff_hz: cutoff of the filtered s_dot (or de_r/dt) [Hz]; derivative_order: its order (1 or 2).
 
     Attributes after update(): u_virtual (u_x, u_y, u_z) as computed by (6) [m/s^2], tilt_limited and
     thrust_limited (bool), u1_mps2.
@@ -75,6 +75,7 @@ class PositionController:
         u1_max_mps2: float,
         accel_limit_mps2: Vec3,
         derivative_cutoff_hz: float,
+        derivative_order: int = 1,
     ) -> None:
         if not (gravity_mps2 > 0.0):
             raise ValueError("gravity_mps2 must be > 0")
@@ -85,9 +86,12 @@ class PositionController:
         if not (u1_max_mps2 > gravity_mps2):
             raise ValueError("u1_max_mps2 must exceed gravity_mps2 (or the vehicle cannot hover)")
         self.kind = kind
-        self._x = make_axis(kind, gains_x, derivative_cutoff_hz, accel_limit_mps2[0], drag[0])
-        self._y = make_axis(kind, gains_y, derivative_cutoff_hz, accel_limit_mps2[1], drag[1])
-        self._z = make_axis(kind, gains_z, derivative_cutoff_hz, accel_limit_mps2[2], drag[2])
+        self._x = make_axis(kind, gains_x, derivative_cutoff_hz, accel_limit_mps2[0], drag[0],
+                            derivative_order)
+        self._y = make_axis(kind, gains_y, derivative_cutoff_hz, accel_limit_mps2[1], drag[1],
+                            derivative_order)
+        self._z = make_axis(kind, gains_z, derivative_cutoff_hz, accel_limit_mps2[2], drag[2],
+                            derivative_order)
         self.axes: tuple[AxisController, AxisController, AxisController] = (self._x, self._y, self._z)
         self._g = float(gravity_mps2)
         self._tan_tilt = math.tan(max_tilt_rad)
