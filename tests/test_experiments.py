@@ -232,3 +232,22 @@ def test_experiment_all_reproduces(tmp_path):
     assert v[("roll-com", "settling_growth_pct", "pid")] >= 100.0
     assert v[("roll-com", "settling_growth_pct", "ftsmc")] <= 20.0  # on the true roll
     assert np.isfinite(v[("roll-nominal", "settling_s", "ftsmc")])
+
+
+def test_output_noise_stands_beside_the_tracking_figures(cfg):
+    # GIVEN the windless high-CoM hover with each controller in both loops WHEN the output-noise case flies
+    # THEN it reports the motor pulse std and U2..U4 RMS (as torques) on the true state of the world; the PID of
+    # Table 2 is the quiet one (seed 1: 1.8 us), the finite-time law stays within 10 us (9.2 us with the second-
+    # order s_dot filter, 14.8 us with the first-order one) and above the 5 us target, which --check shows
+    # as DEPARTS, not as a pass
+    res = {c: ex.run_case(cfg, ex.Case("hover", c, com=True), seed=1) for c in ("ftsmc", "pid")}
+    for r in res.values():
+        assert not r.note, r.note
+        assert {"pulse_std_us", "u2_rms_nm", "u3_rms_nm", "u4_rms_nm", "roll_std_deg", "pitch_std_deg"} <= set(r.metrics)
+    f, p = res["ftsmc"].metrics, res["pid"].metrics
+    assert p["pulse_std_us"] < 3.0 and f["pulse_std_us"] <= 10.0
+    assert p["u2_rms_nm"] < f["u2_rms_nm"]
+    assert max(f["roll_std_deg"], f["pitch_std_deg"]) <= 0.2
+    rows = [ex.make_row("output-noise", "pulse_std_us", "ftsmc", [f["pulse_std_us"]], [1])]
+    (check,) = [c for c in ex.check_targets(rows) if "hover output noise" in c[0]]
+    assert check[1] == "DEPARTS"

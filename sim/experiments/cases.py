@@ -51,6 +51,7 @@ SINE_S = 4.0
 CIRCLE_RADIUS_M = 0.5  # Fig. 10
 CIRCLE_HZ = 0.33
 CIRCLE_TURNS = 3.0
+HOVER_S = 6.0  # the output-noise window of the windless hover (after a 1 s settling hold)
 # The -30 deg hold before the roll step is flown by this stiff P-PID (a test fixture, not a controller under
 # test): its integral on the angle (K_P1 K_I) removes the centre-of-mass torque's offset within ~1 s, so every
 # controller starts the level command from -30 deg at rest.
@@ -68,8 +69,8 @@ class Case:
     """One SITL flight.
 
     mission: 'roll-step' | 'roll-hold' | 'roll-sine' (attitude loop varied) | 'pos-step' | 'hold' | 'circle'
-             (position loop varied).
-    controller: 'ftsmc' | 'pid' | 'asmc' for the varied loop.
+             (position loop varied) | 'hover' (both loops: the windless hover of the output-noise rows).
+    controller: 'ftsmc' | 'pid' | 'asmc' for the varied loop (both loops for 'hover').
     com: True = the base configuration's centre-of-mass offsets (Table 1), False = h = 0.
     beta: roll/pitch beta (e) of the attitude FTSMC, None = the configuration's.
     noise: the Fig. 6b gyro noise (NOISE_GYRO_RADS) instead of the configuration's, from arming on.
@@ -85,6 +86,9 @@ class Case:
 
     @property
     def loop(self) -> str:
+        """The loop the case varies: 'attitude', 'position' or 'both' (the hover)."""
+        if self.mission == "hover":
+            return "both"
         return "attitude" if self.mission.startswith("roll") else "position"
 
     @property
@@ -138,9 +142,9 @@ def case_config(base: Config, case: Case) -> Config:
 def _with_controller(base: Config, case: Case) -> Config:
     """base with the case's controller on the varied loop and, for the beta sweep, its roll/pitch beta."""
     att, pos = base.control.attitude, base.control.position
-    if case.loop == "attitude":
+    if case.loop in ("attitude", "both"):
         att = dataclasses.replace(att, controller=case.controller)
-    else:
+    if case.loop in ("position", "both"):
         pos = dataclasses.replace(pos, controller=case.controller)
     if case.beta is not None:
         ftsmc = att.ftsmc
@@ -244,6 +248,8 @@ def case_mission(case: Case, gust_at_s: float | None = None) -> Mission:
         return Mission(m, up + [HoldUntil(until), Measure(GUST_DURATION_S + GUST_AFTER_S)])
     if m == "hold":
         return Mission(m, up + [Hold(1.0), Measure(WIND_HOLD_S)])
+    if m == "hover":
+        return Mission(m, up + [Hold(1.0), Measure(HOVER_S)])
     if m == "circle":
         circle = Circle(CIRCLE_RADIUS_M, CIRCLE_HZ, CIRCLE_TURNS, center_m=(0.0, 0.0, ALTITUDE_M))
         return Mission(m, up + [GoTo((CIRCLE_RADIUS_M, 0.0, ALTITUDE_M), 0.5), Hold(1.0), circle])
@@ -273,5 +279,6 @@ def duration_guess(case: Case) -> float:
         "roll-sine": SINE_S,
         "pos-step": 1.0 + POS_AFTER_S,
         "hold": WIND_HOLD_S if case.wind == "random" else 12.0,
+        "hover": HOVER_S,
         "circle": 3.0 + CIRCLE_TURNS / CIRCLE_HZ,
     }[case.mission]

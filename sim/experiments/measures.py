@@ -189,6 +189,26 @@ def measure_hold(res: CaseResult, run: Flown) -> None:
     res.trace = dict(zip(("t", "error_m", "x_m", "y_m"), traces))
 
 
+def measure_hover(res: CaseResult, run: Flown) -> None:
+    """Output noise of a windless hover, each controller in both loops: the motors' pulse std (mean over the
+    motors) [us], the RMS of U2..U4 about their means as torques (I U) [N m], the true roll and pitch std [deg]."""
+    cfg, arr = run.cfg, run.arr
+    phase = phase_of(run.mission, Measure)
+    t = arr["att_t"]
+    w = window(t, phase.t0, phase.t0 + phase.duration_s)
+    if w.sum() < 100:
+        raise ValueError("flight ended before the hover window")
+    m = res.metrics
+    m["pulse_std_us"] = float(arr["att_pulses_us"][w].std(axis=0).mean())
+    for name, inertia in zip(("u2", "u3", "u4"), cfg.vehicle.inertia_kgm2):
+        u = arr[f"att_{name}"][w]
+        m[f"{name}_rms_nm"] = inertia * rms(u - u.mean())
+    m["roll_std_deg"] = math.degrees(float(np.std(arr["att_roll"][w])))
+    m["pitch_std_deg"] = math.degrees(float(np.std(arr["att_pitch"][w])))
+    traces = thin(t[w] - phase.t0, arr["att_pulses_us"][w][:, 0], cfg.vehicle.inertia_kgm2[0] * arr["att_u2"][w])
+    res.trace = dict(zip(("t", "pulse_us", "u2_nm"), traces))
+
+
 def measure_circle(res: CaseResult, run: Flown) -> None:
     """Fig. 10: tracking error on the circle after the entry turn (and over all turns), radius error."""
     arr = run.arr
@@ -223,4 +243,5 @@ MEASURES: dict[str, Callable[[CaseResult, Flown], None]] = {
     "pos-step": measure_pos_step,
     "hold": measure_hold,
     "circle": measure_circle,
+    "hover": measure_hover,
 }

@@ -62,9 +62,9 @@ def value_of(rows: Sequence[Row], scenario: str, metric: str, controller: str) -
 
 # The reproduction targets: (description, the rows (scenario, metric, controller) they read, the test on their
 # values, the detail shown with them, checked). `--check` fails on a checked target that is missed. Two of the
-# paper's claims do not hold in this plant, for reasons the README's "Reproducing the paper" section measures (the
-# random force's spectrum, which the paper does not give; the finite-time law's gain on rate noise): they are
-# shown, not checked.
+# paper's claims and the hover-noise target do not hold in this plant, for reasons the README's
+# "Reproducing the paper" section measures (the random force's spectrum, which the paper does not give; the
+# finite-time law's gain on rate and setpoint noise): they are shown, not checked.
 TARGETS: tuple[tuple[str, tuple[tuple[str, str, str], ...], Callable[..., bool], str, bool], ...] = (
     (
         "high-CoM settling growth on the true roll: finite-time <= 20 %, PID >= 100 %",
@@ -106,6 +106,13 @@ TARGETS: tuple[tuple[str, tuple[tuple[str, str, str], ...], Callable[..., bool],
         (("wind", "mean_error_m", "ftsmc"), ("wind", "mean_error_m", "pid")),
         lambda f, p: f <= 0.05 and p / f >= 2.0,
         "ftsmc {:.3f} m, pid {:.3f} m",
+        False,
+    ),
+    (
+        "windless hover output noise: finite-time motor pulse std <= 5 us",
+        (("output-noise", "pulse_std_us", "ftsmc"),),
+        lambda f: f <= 5.0,
+        "ftsmc {:.1f} us",
         False,
     ),
     (

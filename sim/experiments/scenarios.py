@@ -211,8 +211,21 @@ def _tracking_scenarios() -> list[Scenario]:
     ]
 
 
+def _output_noise_scenario() -> Scenario:
+    """Output noise beside the tracking figures: a windless hover with the high CoM, each controller flying both
+    loops (the issue's target: motor pulse std <= 5 us with the finite-time controller)."""
+    return Scenario(
+        "output-noise",
+        "windless hover at 1 m, high CoM, each controller in both loops: output noise",
+        tuple((c, _same("pulse_std_us", "u2_rms_nm", "u3_rms_nm", "u4_rms_nm", "roll_std_deg", "pitch_std_deg"))
+              for c in _by_controller("hover", com=True)),
+        plot=("t", "pulse_us", "motor 1 pulse [us]"),
+    )
+
+
 def _scenarios() -> dict[str, Scenario]:
-    scen = [*_roll_step_scenarios(), _noise_scenario(), *_position_scenarios(), *_tracking_scenarios()]
+    scen = [*_roll_step_scenarios(), _noise_scenario(), *_position_scenarios(), *_tracking_scenarios(),
+            _output_noise_scenario()]
     return {s.name: s for s in scen}
 
 
@@ -292,6 +305,11 @@ UNITS = {
     "mean_error_m_ratio": "-",
     "phase_delay_rad": "rad",
     "amplitude_ratio": "-",
+    "pulse_std_us": "us",
+    "u3_rms_nm": "N m",
+    "u4_rms_nm": "N m",
+    "roll_std_deg": "deg",
+    "pitch_std_deg": "deg",
 }
 
 
