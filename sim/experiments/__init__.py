@@ -56,8 +56,12 @@ Choices the paper leaves open, stated once here (each is a constant of cases.py 
   error is the paper's 0.04 m; no period gives the paper's ratio of 2.75.
 - Gust (Fig. 9): GUST_MPS along x for GUST_DURATION_S, through the plant's drag (sigma_i = K_i wind_i of (2));
   the error is averaged from the onset to GUST_AFTER_S after the gust.
-- 2 Hz roll tracking (Fig. 8): a SINE_AMPLITUDE_DEG sinusoid; the phase delay is the lag of the true roll
-  behind the commanded roll (cross-correlation), after the first SINE_SKIP_S.
+- 2 Hz roll tracking (Fig. 8): a SINE_AMPLITUDE_DEG sinusoid with its rate and acceleration given analytically
+  (the x_ddot_d of (18), fed by the finite-time law and the ASMC; the P-PID of (24) has no such term); the phase
+  delay is the lag of the true roll behind the commanded roll (cross-correlation), after the first SINE_SKIP_S.
+- Output noise (the `output-noise` rows): a windless hover at 1 m with the high CoM, each controller flying both
+  loops, over HOVER_S after a 1 s settling hold: the motors' pulse std (mean over the motors), the RMS of U2..U4
+  about their means as torques, the true roll and pitch std.
 - Circle (Fig. 10): CIRCLE_TURNS turns at full speed, spun up and down at the missions' SHAPE_ACCEL_MPS2
   (flightstack/setpoints/missions.py); `mean_error_m` is over turns 2 and 3 (the first is the entry transient),
   `mean_error_all_turns_m` over the whole phase, spin-up and spin-down included.
@@ -67,7 +71,9 @@ Where this SITL departs from the paper's figures, and why (measured, see the row
 - Fig. 6b (U2 RMS under noise: F-time below PID). With white rate noise in the feedback the finite-time law of
   Table 2 passes it with a larger gain: the eps_dot coefficient of (25) is a + d + a K_D = 17.2 against K_P1
   K_D + K_P2 = 9.5 for the PID of (24), and K_D s_dot adds the filtered derivative of the noise. Even with K_D
-  = 0 the finite-time RMS is ~1.7x the PID's, so the ordering of Fig. 6b is not reproduced.
+  = 0 the finite-time RMS is ~1.7x the PID's, so the ordering of Fig. 6b is not reproduced. A s_dot from the
+  model (x_ddot from the previous output, no differencing) brings it to 0.44 N m (PID 0.24) but costs 14 % on
+  the circle; the README's ablation has every variant.
 - Fig. 7a (F-time settling +16 % with the high CoM) is reproduced on the true roll (+11 %); the PID's growth is
   larger than the paper's (+370 % against +147 %) with the same overshoot (7.4 % against 7.9 %). Measured (seed 1,
   true roll after the takeover): -0.61 deg at 1.0 s, +1.95 at 1.5 s, +2.11 at 2.0 s, +1.24 at 3.0 s, +0.60 at 4.0
