@@ -83,12 +83,15 @@ class AttitudeSetpoint:
 
 @dataclass(frozen=True, slots=True)
 class PositionSetpoint:
-    """Desired position, velocity, acceleration (world NWU) and yaw."""
+    """Desired position, velocity, acceleration (world NWU) and yaw; a shaped setpoint also gives the jerk and
+    snap of its shaping (the position loop turns them into the attitude setpoint's rate and acceleration)."""
 
     position_m: Vec3
     velocity_mps: Vec3 = (0.0, 0.0, 0.0)
     accel_mps2: Vec3 = (0.0, 0.0, 0.0)
     yaw_rad: float = 0.0
+    jerk_mps3: Vec3 = (0.0, 0.0, 0.0)
+    snap_mps4: Vec3 = (0.0, 0.0, 0.0)
 
 
 # ------------------------------------------------------------------------------------------------ the snapshot

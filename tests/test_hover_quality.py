@@ -165,3 +165,21 @@ def test_every_pairing_the_check_accepts_hovers(att: str, pos: str, com: bool) -
         position=dataclasses.replace(c.position, controller=pos)))
     roll_std, pitch_std = hold_std_deg(fly("hover", cfg=cfg))
     assert roll_std <= 0.2 and pitch_std <= 0.2, (att, pos, com, roll_std, pitch_std)
+
+
+@pytest.mark.parametrize("distance", [0.3, 1.0, 4.0])
+def test_ramp_jerk_and_snap_are_the_derivatives_of_its_acceleration(distance: float) -> None:
+    """GIVEN a rest-to-rest ramp (triangle or trapezoid) THEN trapezoid_jerk_snap is the first and second time
+    derivative of trapezoid's acceleration (central differences, away from the snap's steps at the ramp ends)."""
+    from flightstack.setpoints.missions import trapezoid_jerk_snap
+
+    speed, accel, h = 0.5, 0.5, 1e-4
+    total = trapezoid_duration(distance, speed, accel)
+    acc = lambda t: trapezoid(distance, speed, accel, t)[2]  # noqa: E731
+    for t in np.linspace(0.013, total - 0.013, 157):
+        j, s = trapezoid_jerk_snap(distance, speed, accel, float(t))
+        if min(abs(t - e) for e in (0.0, 0.5 * total, speed / accel, total - speed / accel, total)) > 1e-3:
+            assert j == pytest.approx((acc(t + h) - acc(t - h)) / (2 * h), abs=1e-4)
+            assert s == pytest.approx((acc(t + h) - 2 * acc(t) + acc(t - h)) / h**2, abs=1e-2)
+    assert trapezoid_jerk_snap(distance, speed, accel, -1.0) == trapezoid_jerk_snap(distance, speed, accel, total + 1) \
+        == (0.0, 0.0)

@@ -44,6 +44,11 @@ class PositionController:
 
     Attributes after update(): u_virtual (u_x, u_y, u_z) as computed by (6) [m/s^2], tilt_limited and
     thrust_limited (bool), u1_mps2.
+
+    The attitude setpoint carries the rate and acceleration of (17) along the setpoint's shaping (its jerk and
+    snap, `_attitude_derivatives`) for the laws with the feed-forward x_ddot_d of (6), while no limit is active:
+    the attitude loop then feeds them as the x_dot_d and x_ddot_d of (18) (a circle's tilt turns at the circle's
+    rate) instead of finding them by differencing a setpoint it samples as a 120 Hz staircase.
     """
 
     __slots__ = (
@@ -60,6 +65,7 @@ class PositionController:
         "tilt_limited",
         "thrust_limited",
         "u1_mps2",
+        "_shaped",
     )
 
     def __init__(
@@ -101,6 +107,10 @@ class PositionController:
         self.tilt_limited = False
         self.thrust_limited = False
         self.u1_mps2 = self._g
+        # The laws with the feed-forward x_ddot_d of (6) (finite-time, ASMC) carry the setpoint's shaping into the
+        # attitude setpoint's rate and acceleration; the P-PID of (24) has no x_ddot_d, so its tilt does not follow
+        # the shaping and gets none.
+        self._shaped = kind != "pid"
 
     def update(
         self, position_m: Vec3, velocity_mps: Vec3, sp: PositionSetpoint, dt: float, t_s: float
@@ -163,7 +173,42 @@ class PositionController:
         self.tilt_limited = tilt_limited
         self.thrust_limited = thrust_limited
         self.u1_mps2 = u1
+        if self._shaped and not (tilt_limited or thrust_limited) and n > 0.0:
+            rr, pr, ra, pa = self._attitude_derivatives(ux, uy, tz, n, roll, psi, sp)
+            return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0, ra, pa)
         return AttitudeSetpoint(t_s, roll, pitch, psi, u1)
+
+    @staticmethod
+    def _attitude_derivatives(ux: float, uy: float, tz: float, n: float, roll: float, psi: float,
+                              sp: PositionSetpoint) -> tuple[float, float, float, float]:
+        """(roll_rate, pitch_rate, roll_accel, pitch_accel) of (17) [rad/s, rad/s^2] along the setpoint's shaping:
+        the virtual controls move with the feed-forward x_ddot_d of (6), so their derivatives are taken as the
+        setpoint's jerk and snap (the feedback part's are unknown, and differencing it would pass the measurement
+        noise); yaw held. pitch = atan2(X, Z), roll = asin(Y / n) with X = ux cos psi + uy sin psi,
+        Y = ux sin psi - uy cos psi, Z = uz + g, n = |(X, Y, Z)|, differentiated twice."""
+        jx, jy, jz = sp.jerk_mps3
+        kx, ky, kz = sp.snap_mps4
+        if not (jx or jy or jz or kx or ky or kz):
+            return (0.0, 0.0, 0.0, 0.0)
+        sn, cs = math.sin(psi), math.cos(psi)
+        x, y, z = ux * cs + uy * sn, ux * sn - uy * cs, tz
+        xd, yd, zd = jx * cs + jy * sn, jx * sn - jy * cs, jz
+        xdd, ydd, zdd = kx * cs + ky * sn, kx * sn - ky * cs, kz
+        # pitch = atan2(x, z): rate N / D, acceleration (N' D - N D') / D^2
+        d = x * x + z * z
+        num = xd * z - x * zd
+        pitch_rate = num / d
+        pitch_acc = ((xdd * z - x * zdd) * d - num * 2.0 * (x * xd + z * zd)) / (d * d)
+        # roll = asin(q), q = y / n
+        nd = (x * xd + y * yd + z * zd) / n
+        ndd = (xd * xd + yd * yd + zd * zd + x * xdd + y * ydd + z * zdd - nd * nd) / n
+        q = y / n
+        qd = (yd - q * nd) / n
+        qdd = (ydd - 2.0 * qd * nd - q * ndd) / n
+        c = math.cos(roll)
+        roll_rate = qd / c
+        roll_acc = qdd / c + roll_rate * roll_rate * math.tan(roll)
+        return (roll_rate, pitch_rate, roll_acc, pitch_acc)
 
     def set_max_tilt(self, max_tilt_rad: float) -> None:
         """Change the tilt limit of (17) (a degraded failsafe landing flies gentler than normal flight)."""

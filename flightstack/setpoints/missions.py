@@ -96,6 +96,35 @@ def _ramp(speed: float, period: float, t: float) -> tuple[float, float, float]:
             speed / period * (1.0 - c))
 
 
+def trapezoid_jerk_snap(distance: float, speed: float, accel: float, t: float) -> tuple[float, float]:
+    """(jerk, snap) at time t of the `trapezoid` move: the first and second derivatives of its raised-cosine
+    acceleration, accel (1 - cos(k t)) -> accel k sin(k t), accel k^2 cos(k t) with k = 2 pi / ramp time (0 while
+    cruising or at rest). The position loop turns them into the attitude setpoint's rate and acceleration."""
+    if t <= 0.0 or not distance > 0.0:
+        return (0.0, 0.0)
+    t_acc = speed / accel
+    if distance < speed * t_acc:
+        t_acc = math.sqrt(distance / accel)
+        speed = accel * t_acc
+    t_cruise_end = distance / speed if math.isfinite(distance) else math.inf
+    if t < t_acc:
+        return _ramp_jerk_snap(speed, t_acc, t)
+    if t < t_cruise_end:
+        return (0.0, 0.0)
+    left = t_cruise_end + t_acc - t
+    if left <= 0.0:
+        return (0.0, 0.0)
+    j, s = _ramp_jerk_snap(speed, t_acc, left)
+    return (j, -s)  # a(t) = -a_ramp(left), left' = -1
+
+
+def _ramp_jerk_snap(speed: float, period: float, t: float) -> tuple[float, float]:
+    """(jerk, snap) at 0 <= t <= period of `_ramp`."""
+    k = 2.0 * math.pi / period
+    a = speed / period
+    return (a * k * math.sin(k * t), a * k * k * math.cos(k * t))
+
+
 def trapezoid_duration(distance: float, speed: float, accel: float) -> float:
     """How long `trapezoid` takes [s] to cover `distance`."""
     t_acc = speed / accel
@@ -158,8 +187,9 @@ class Takeoff(Phase):
     def setpoint(self, t_s, view):
         dist = max(0.0, self.altitude_m - self.z0)
         h, vz, az = trapezoid(dist, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0)
+        jz, sz = trapezoid_jerk_snap(dist, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0)
         return PositionSetpoint((self.xy[0], self.xy[1], self.z0 + h), (0.0, 0.0, vz), (0.0, 0.0, az),
-                                yaw_rad=self.yaw)
+                                yaw_rad=self.yaw, jerk_mps3=(0.0, 0.0, jz), snap_mps4=(0.0, 0.0, sz))
 
     def done(self, t_s, view):
         dist = max(0.0, self.altitude_m - self.z0)
@@ -197,9 +227,11 @@ class GoTo(Phase):
 
     def setpoint(self, t_s, view):
         s, v, a = trapezoid(self.dist, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0)
+        j, sn = trapezoid_jerk_snap(self.dist, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0)
         p = tuple(p0 + c * s for p0, c in zip(self.p0, self.dir))
         return PositionSetpoint(p, tuple(c * v for c in self.dir), tuple(c * a for c in self.dir),
-                                yaw_rad=self.yaw_sp)
+                                yaw_rad=self.yaw_sp, jerk_mps3=tuple(c * j for c in self.dir),
+                                snap_mps4=tuple(c * sn for c in self.dir))
 
     def done(self, t_s, view):
         if t_s - self.t0 < self.duration:
@@ -251,12 +283,19 @@ class Circle(Phase):
 
     def setpoint(self, t_s, view):
         th, w, dw = self._angle(t_s - self.t0)
+        ddw, dddw = trapezoid_jerk_snap(2.0 * math.pi * self.turns, self.w, SHAPE_ACCEL_MPS2 / self.r, t_s - self.t0)
         r = self.r
         c, s = math.cos(th), math.sin(th)
         v = (-r * w * s, r * w * c, 0.0)
-        # tangential r dw plus centripetal r w^2
+        # with e1 = (cos, sin), e2 = (-sin, cos): a = r dw e2 - r w^2 e1 (tangential plus centripetal), and
+        # j = r (ddw - w^3) e2 - 3 r w dw e1, snap = r (dddw - 6 w^2 dw) e2 - r (4 w ddw + 3 dw^2 - w^4) e1
         a = (-r * dw * s - r * w * w * c, r * dw * c - r * w * w * s, 0.0)
-        return PositionSetpoint((self.c[0] + r * c, self.c[1] + r * s, self.c[2]), v, a, yaw_rad=self.yaw)
+        j2, j1 = r * (ddw - w ** 3), -3.0 * r * w * dw
+        s2, s1 = r * (dddw - 6.0 * w * w * dw), -r * (4.0 * w * ddw + 3.0 * dw * dw - w ** 4)
+        jerk = (j1 * c - j2 * s, j1 * s + j2 * c, 0.0)
+        snap = (s1 * c - s2 * s, s1 * s + s2 * c, 0.0)
+        return PositionSetpoint((self.c[0] + r * c, self.c[1] + r * s, self.c[2]), v, a, yaw_rad=self.yaw,
+                                jerk_mps3=jerk, snap_mps4=snap)
 
     @property
     def duration_s(self) -> float:
@@ -284,8 +323,10 @@ class Land(Phase):
         # down to 0.5 m below the start's ground level (the ground stops the vehicle first), from rest
         d, v, a = trapezoid(self.p0[2] + 0.5, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0) if self.p0[2] > -0.5 \
             else (0.0, 0.0, 0.0)
+        j, sn = trapezoid_jerk_snap(self.p0[2] + 0.5, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0) \
+            if self.p0[2] > -0.5 else (0.0, 0.0)
         return PositionSetpoint((self.p0[0], self.p0[1], self.p0[2] - d), (0.0, 0.0, -v), (0.0, 0.0, -a),
-                                yaw_rad=self.yaw)
+                                yaw_rad=self.yaw, jerk_mps3=(0.0, 0.0, -j), snap_mps4=(0.0, 0.0, -sn))
 
     def done(self, t_s, view):
         touching = view.position_m[2] < 0.05 and abs(view.velocity_mps[2]) < 0.15
