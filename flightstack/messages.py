@@ -66,7 +66,8 @@ class AttitudeSetpoint:
     """Output of the position loop, input of the attitude loop (latest-value mailbox).
 
     ZYX Euler angles [rad], their rates x_dot_d [rad/s] and accelerations x_ddot_d [rad/s^2] (the feed-forward
-    x_ddot_d of (6)/(18)); a source that does not know a derivative leaves it 0 (the position loop does)."""
+    x_ddot_d of (6)/(18)); a source that does not know a derivative leaves it 0 (the position loop gives those of
+    the setpoint's shaping, 0 for the P-PID and while a limit is active)."""
 
     t_s: float
     roll_rad: float
