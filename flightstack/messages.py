@@ -63,7 +63,11 @@ class AxisSetpoint:
 
 @dataclass(frozen=True, slots=True)
 class AttitudeSetpoint:
-    """Output of the position loop, input of the attitude loop (latest-value mailbox)."""
+    """Output of the position loop, input of the attitude loop (latest-value mailbox).
+
+    ZYX Euler angles [rad], their rates x_dot_d [rad/s] and accelerations x_ddot_d [rad/s^2] (the feed-forward
+    x_ddot_d of (6)/(18)); a source that does not know a derivative leaves it 0 (the position loop gives those of
+    the setpoint's shaping, 0 for the P-PID and while a limit is active)."""
 
     t_s: float
     roll_rad: float
@@ -73,16 +77,22 @@ class AttitudeSetpoint:
     roll_rate_rads: float = 0.0
     pitch_rate_rads: float = 0.0
     yaw_rate_rads: float = 0.0
+    roll_accel_rads2: float = 0.0
+    pitch_accel_rads2: float = 0.0
+    yaw_accel_rads2: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
 class PositionSetpoint:
-    """Desired position, velocity, acceleration (world NWU) and yaw."""
+    """Desired position, velocity, acceleration (world NWU) and yaw; a shaped setpoint also gives the jerk and
+    snap of its shaping (the position loop turns them into the attitude setpoint's rate and acceleration)."""
 
     position_m: Vec3
     velocity_mps: Vec3 = (0.0, 0.0, 0.0)
     accel_mps2: Vec3 = (0.0, 0.0, 0.0)
     yaw_rad: float = 0.0
+    jerk_mps3: Vec3 = (0.0, 0.0, 0.0)
+    snap_mps4: Vec3 = (0.0, 0.0, 0.0)
 
 
 # ------------------------------------------------------------------------------------------------ the snapshot

@@ -395,3 +395,127 @@ def test_position_loop_flies_a_point_mass_to_the_setpoint(kind: str) -> None:
                 p[i] += v[i] * h
     err = math.dist(p, target)
     assert err < 0.02
+
+
+@pytest.mark.parametrize("kind, fed", [("ftsmc", True), ("asmc", True), ("pid", False)])
+def test_attitude_feeds_the_setpoint_acceleration_where_the_law_has_it(kind: str, fed: bool) -> None:
+    """GIVEN the same state and setpoint but for the setpoint's angular accelerations x_ddot_d (roll, pitch, yaw)
+    WHEN the attitude controller runs THEN the finite-time law (18) and the ASMC add x_ddot_d to U2..U4 exactly;
+    the P-PID of Fig. 3 / (24), which has no such term, ignores it."""
+    acc = (7.0, -3.0, 1.5)
+    outs = []
+    for a in ((0.0, 0.0, 0.0), acc):
+        ctl = make_attitude(kind)
+        sp = AttitudeSetpoint(0.0, 0.02, -0.01, 0.0, G, 0.1, 0.0, 0.0, *a)
+        outs.append(ctl.update((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), sp, ATT_DT))
+    diff = tuple(b - a for a, b in zip(*outs))
+    assert diff == pytest.approx(acc if fed else (0.0, 0.0, 0.0), abs=1e-12)
+
+
+def test_feedforward_of_the_setpoint_acceleration_removes_tracking_lag() -> None:
+    """GIVEN the roll axis of the attitude model x_ddot = U behind a 30 ms first-order actuator lag, commanded a
+    10 deg, 2 Hz sine with its analytic rate WHEN the finite-time controller flies it with and without the
+    sine's acceleration x_ddot_d = -A w^2 sin(wt) of (18) (27.6 rad/s^2 amplitude) THEN with it the phase delay
+    of the roll behind the command (last second, from the fundamental) is less than 2/3 of the delay without."""
+    amp, w, tau = math.radians(10.0), 2.0 * math.pi * 2.0, 0.03
+    delays = []
+    for feed in (False, True):
+        ctl = make_attitude("ftsmc")
+        x = v = act = 0.0
+        ts, xs = [], []
+        for k in range(800):
+            t = k * ATT_DT
+            acc = -amp * w * w * math.sin(w * t) if feed else 0.0
+            sp = AttitudeSetpoint(t, amp * math.sin(w * t), 0.0, 0.0, G, amp * w * math.cos(w * t), 0.0, 0.0,
+                                  acc, 0.0)
+            u = ctl.update((x, 0.0, 0.0), (v, 0.0, 0.0), sp, ATT_DT)[0]
+            for _ in range(10):
+                h = ATT_DT / 10.0
+                act += (u - act) * h / tau
+                v += act * h
+                x += v * h
+            ts.append(t + ATT_DT)
+            xs.append(x)
+        t_a, x_a = np.array(ts[-200:]), np.array(xs[-200:])
+        # phase of the fundamental: x ~ c sin(wt) + d cos(wt) -> delay = -atan2(d, c)
+        c = 2.0 * np.mean(x_a * np.sin(w * t_a))
+        d = 2.0 * np.mean(x_a * np.cos(w * t_a))
+        delays.append(-math.atan2(d, c))
+    assert delays[0] > 0.05
+    assert delays[1] < (2.0 / 3.0) * delays[0]
+
+
+def test_roll_sine_gives_its_acceleration_analytically() -> None:
+    """GIVEN the roll-sine phase THEN its attitude override is A sin(wt), its rate and its acceleration
+    -A w^2 sin(wt) (27.6 rad/s^2 amplitude for 10 deg at 2 Hz), with U1 left to the altitude loop (NaN)."""
+    from flightstack.setpoints.missions import AttitudeSine
+
+    ph = AttitudeSine(10.0, 2.0, 5.0)
+    ph.t0 = 0.0
+    a, w = math.radians(10.0), 4.0 * math.pi
+    assert a * w * w == pytest.approx(27.56, abs=0.01)
+    for t in (0.0, 0.0625, 0.1, 0.37):
+        roll, pitch, rr, pr, u1, ra, pa = ph.attitude(t)
+        assert (roll, rr, ra) == pytest.approx((a * math.sin(w * t), a * w * math.cos(w * t),
+                                                -a * w * w * math.sin(w * t)))
+        assert pitch == pr == pa == 0.0 and math.isnan(u1)
+
+
+def test_second_order_derivative_filter_keeps_the_slope_and_cuts_the_noise() -> None:
+    """GIVEN a ramp of slope 2 /s plus white noise (sigma 1e-3) sampled at 200 Hz WHEN differentiated through
+    FilteredDerivative with a 30 Hz cutoff of order 1 and of order 2 THEN both settle on the slope within 2 %
+    (noise-free ramp), and order 2 leaves less than 0.6 x order 1's output noise (the difference of white noise
+    rises with frequency, where the second stage cuts it)."""
+    from flightstack.control.filters import FilteredDerivative
+
+    rng = np.random.default_rng(3)
+    dt = 1.0 / 200.0
+    noise = rng.normal(0.0, 1e-3, 4000)
+    spread = {}
+    for order in (1, 2):
+        clean, noisy = FilteredDerivative(30.0, order), FilteredDerivative(30.0, order)
+        ys = []
+        for k in range(4000):
+            y_clean = clean.update(2.0 * k * dt, dt)
+            ys.append(noisy.update(noise[k], dt))
+        assert y_clean == pytest.approx(2.0, rel=0.02)
+        spread[order] = float(np.std(ys[100:]))
+    assert spread[2] < 0.6 * spread[1]
+    with pytest.raises(ValueError, match="order"):
+        FilteredDerivative(30.0, 3)
+
+
+def _fly_shaped(kind: str, phase, psi: float = 0.3):
+    """The position controller on a shaped setpoint with zero tracking error (u = x_ddot_d): its attitude setpoints."""
+    g = POS_GAINS[kind]
+    pc = PositionController(kind, g, g, g, G, (0.0, 0.0, 0.0), math.radians(30.0), 2.0, 16.0, (6.0, 6.0, 6.0), 10.0)
+    phase.start(0.0, None, PositionSetpoint((0.5, 0.0, 1.0), yaw_rad=psi))
+    out = []
+    for i in range(1, 1200):
+        t = i * POS_DT
+        sp = phase.setpoint(t, None)
+        out.append(pc.update(sp.position_m, sp.velocity_mps, sp, POS_DT, t))
+    return out
+
+
+def test_position_loop_gives_the_attitude_rate_and_acceleration_of_the_setpoints_shaping() -> None:
+    """GIVEN the circle of the demo (spun up, 3 turns at 0.33 Hz, yaw 0.3 rad) tracked with zero error, so that
+    the finite-time position law's output is the setpoint's acceleration WHEN the position loop turns it into roll
+    and pitch by (17) THEN the attitude setpoint's rates and accelerations are the derivatives of its roll and
+    pitch (central differences; rate within 1e-3 rad/s, acceleration within 2e-2 rad/s^2 on the turns at full
+    speed); the P-PID of (24), which has no x_ddot_d, posts none."""
+    from flightstack.setpoints.missions import Circle
+
+    out = _fly_shaped("ftsmc", Circle(0.5, 0.33, 3.0, center_m=(0.0, 0.0, 1.0)))
+    h = POS_DT
+    steady = range(260, 1080)  # the turns at full speed: the spin-up ends at r w / a = 2.07 s (248 ticks)
+    for k in steady:
+        a0, a1, a2 = out[k - 1], out[k], out[k + 1]
+        assert a1.roll_rate_rads == pytest.approx((a2.roll_rad - a0.roll_rad) / (2 * h), abs=1e-3)
+        assert a1.pitch_rate_rads == pytest.approx((a2.pitch_rad - a0.pitch_rad) / (2 * h), abs=1e-3)
+        assert a1.roll_accel_rads2 == pytest.approx((a2.roll_rad - 2 * a1.roll_rad + a0.roll_rad) / h**2, abs=2e-2)
+        assert a1.pitch_accel_rads2 == pytest.approx((a2.pitch_rad - 2 * a1.pitch_rad + a0.pitch_rad) / h**2,
+                                                     abs=2e-2)
+    assert max(abs(a.roll_rate_rads) for a in out) > 0.3  # r w^3 / g ~ 0.45 rad/s: not a vacuous check
+    pid = _fly_shaped("pid", Circle(0.5, 0.33, 3.0, center_m=(0.0, 0.0, 1.0)))
+    assert all(a.roll_rate_rads == a.pitch_rate_rads == a.roll_accel_rads2 == 0.0 for a in pid)

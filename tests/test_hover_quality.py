@@ -52,6 +52,33 @@ def test_windless_hover_with_the_high_com_is_steady_and_quiet() -> None:
     assert a["att_u1"][air].min() >= 0.8 * 9.81
 
 
+def pulse_std_us(a: dict[str, np.ndarray]) -> float:
+    """Mean over the motors of the pulse std [us], over the window of hold_std_deg."""
+    t, z = a["att_t"], a["att_z"]
+    t0 = t[np.flatnonzero(z > 0.95)[0]] + 3.0
+    w = (t >= t0) & (t < t0 + 6.0)
+    return float(a["att_pulses_us"][w].std(axis=0).mean())
+
+
+def test_second_order_derivative_filter_quiets_the_motors() -> None:
+    """GIVEN the windless high-CoM hover of the shipped configuration (finite-time in both loops) WHEN the s_dot
+    low-pass of both loops is of order 2 (shipped) rather than 1, at the same cutoffs THEN the mean motor pulse
+    std over the hold is at most 10 us and below 0.75 x order 1's (seed 1: 9.3 against 14.8 us), and the hover
+    stays within 0.2 deg. The 5 us target is not met: the README ("Reproducing the paper") shows why."""
+    import dataclasses
+
+    cfg = load_config([ROOT / "config" / "quad.yaml"])
+    assert cfg.control.attitude.derivative_filter_order == cfg.control.position.derivative_filter_order == 2
+    ctl = cfg.control
+    first = dataclasses.replace(cfg, control=dataclasses.replace(
+        ctl, attitude=dataclasses.replace(ctl.attitude, derivative_filter_order=1),
+        position=dataclasses.replace(ctl.position, derivative_filter_order=1)))
+    shipped, order1 = fly("hover", cfg=cfg), fly("hover", cfg=first)
+    assert pulse_std_us(shipped) <= 10.0
+    assert pulse_std_us(shipped) < 0.75 * pulse_std_us(order1)
+    assert max(hold_std_deg(shipped)) <= 0.2
+
+
 def test_demo_attitude_setpoints_are_continuous_and_clear_of_the_tilt_limit() -> None:
     """GIVEN the demo (take-off, hold, goto, circle, goto, land) WHEN flown THEN the roll/pitch setpoint never moves
     by more than 3 deg in one attitude tick while airborne (32.8 deg before the ramps) and the tilt setpoint stays
@@ -138,3 +165,21 @@ def test_every_pairing_the_check_accepts_hovers(att: str, pos: str, com: bool) -
         position=dataclasses.replace(c.position, controller=pos)))
     roll_std, pitch_std = hold_std_deg(fly("hover", cfg=cfg))
     assert roll_std <= 0.2 and pitch_std <= 0.2, (att, pos, com, roll_std, pitch_std)
+
+
+@pytest.mark.parametrize("distance", [0.3, 1.0, 4.0])
+def test_ramp_jerk_and_snap_are_the_derivatives_of_its_acceleration(distance: float) -> None:
+    """GIVEN a rest-to-rest ramp (triangle or trapezoid) THEN trapezoid_jerk_snap is the first and second time
+    derivative of trapezoid's acceleration (central differences, away from the snap's steps at the ramp ends)."""
+    from flightstack.setpoints.missions import trapezoid_jerk_snap
+
+    speed, accel, h = 0.5, 0.5, 1e-4
+    total = trapezoid_duration(distance, speed, accel)
+    acc = lambda t: trapezoid(distance, speed, accel, t)[2]  # noqa: E731
+    for t in np.linspace(0.013, total - 0.013, 157):
+        j, s = trapezoid_jerk_snap(distance, speed, accel, float(t))
+        if min(abs(t - e) for e in (0.0, 0.5 * total, speed / accel, total - speed / accel, total)) > 1e-3:
+            assert j == pytest.approx((acc(t + h) - acc(t - h)) / (2 * h), abs=1e-4)
+            assert s == pytest.approx((acc(t + h) - 2 * acc(t) + acc(t - h)) / h**2, abs=1e-2)
+    assert trapezoid_jerk_snap(distance, speed, accel, -1.0) == trapezoid_jerk_snap(distance, speed, accel, total + 1) \
+        == (0.0, 0.0)

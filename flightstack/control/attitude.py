@@ -30,15 +30,18 @@ def check_gains(kind: str, gains: AxisGains) -> None:
 
 
 def make_axis(
-    kind: str, gains: AxisGains, derivative_cutoff_hz: float, out_limit: float, drag: float
+    kind: str, gains: AxisGains, derivative_cutoff_hz: float, out_limit: float, drag: float,
+    derivative_order: int = 1,
 ) -> AxisController:
-    """Build one axis controller of `kind` ('ftsmc' | 'pid' | 'asmc') with gains of the matching type."""
+    """Build one axis controller of `kind` ('ftsmc' | 'pid' | 'asmc') with gains of the matching type; its
+    derivative filter has cutoff `derivative_cutoff_hz` [Hz] and order `derivative_order` (1 or 2)."""
     check_gains(kind, gains)
+    n = derivative_order
     if kind == "ftsmc":
-        return FtsmcAxis(gains, derivative_cutoff_hz, out_limit, drag)  # type: ignore[arg-type]
+        return FtsmcAxis(gains, derivative_cutoff_hz, out_limit, drag, n)  # type: ignore[arg-type]
     if kind == "pid":
-        return PidAxis(gains, derivative_cutoff_hz, out_limit, drag)  # type: ignore[arg-type]
-    return AsmcAxis(gains, derivative_cutoff_hz, out_limit, drag)  # type: ignore[arg-type]
+        return PidAxis(gains, derivative_cutoff_hz, out_limit, drag, derivative_order=n)  # type: ignore[arg-type]
+    return AsmcAxis(gains, derivative_cutoff_hz, out_limit, drag, n)  # type: ignore[arg-type]
 
 
 class AttitudeController:
@@ -51,14 +54,16 @@ class AttitudeController:
     inertia_kgm2: (Ixx, Iyy, Izz) [kg m^2], used for zeta of (3d) only.
     drag: (K4, K5, K6) of (2) [1/s].
     out_limit_rads2: (U2, U3, U4) limits [rad/s^2] (e.g. torque limit / inertia).
-    derivative_cutoff_hz: cutoff of the filtered s_dot (or de_r/dt) [Hz].
+    derivative_cutoff_hz: cutoff of the filtered s_dot (or de_r/dt) [Hz]; derivative_order: its order (1 or 2).
 
     For 'ftsmc' the feedforward is -zeta of (3d) with the paper's typo corrected (the printed zeta4 uses
     x10 x12; Euler's equations give x11 x12, theta' psi'), from the measured Euler
     rates: zeta4 = (Iyy - Izz) x11 x12 / Ixx, zeta5 = (Izz - Ixx) x10 x12 / Iyy,
     zeta6 = (Ixx - Iyy) x10 x11 / Izz.
     The PID and ASMC baselines get no model feedforward. The yaw error is wrapped to [-pi, pi).
-    Setpoint rates come from sp.*_rate_rads (x_dot_d); x_ddot_d = 0.
+    Setpoint rates come from sp.*_rate_rads (x_dot_d), accelerations from sp.*_accel_rads2 (x_ddot_d of (18)):
+    the finite-time law (18) and the ASMC's law add x_ddot_d; the P-PID of Fig. 3 / (24) has no such term and
+    flies without it (PidAxis.accel_feedforward stays off: the baseline is the paper's).
     """
 
     __slots__ = ("kind", "axes", "_roll", "_pitch", "_yaw", "_gyro", "_z4", "_z5", "_z6")
@@ -73,14 +78,18 @@ class AttitudeController:
         drag: Vec3,
         out_limit_rads2: Vec3,
         derivative_cutoff_hz: float,
+        derivative_order: int = 1,
     ) -> None:
         ixx, iyy, izz = (float(v) for v in inertia_kgm2)
         if not (ixx > 0.0 and iyy > 0.0 and izz > 0.0):
             raise ValueError(f"inertia_kgm2 = {inertia_kgm2!r}: must be > 0")
         self.kind = kind
-        self._roll = make_axis(kind, gains_roll, derivative_cutoff_hz, out_limit_rads2[0], drag[0])
-        self._pitch = make_axis(kind, gains_pitch, derivative_cutoff_hz, out_limit_rads2[1], drag[1])
-        self._yaw = make_axis(kind, gains_yaw, derivative_cutoff_hz, out_limit_rads2[2], drag[2])
+        self._roll = make_axis(kind, gains_roll, derivative_cutoff_hz, out_limit_rads2[0], drag[0],
+                               derivative_order)
+        self._pitch = make_axis(kind, gains_pitch, derivative_cutoff_hz, out_limit_rads2[1], drag[1],
+                               derivative_order)
+        self._yaw = make_axis(kind, gains_yaw, derivative_cutoff_hz, out_limit_rads2[2], drag[2],
+                               derivative_order)
         self.axes: tuple[AxisController, AxisController, AxisController] = (
             self._roll,
             self._pitch,
@@ -109,9 +118,9 @@ class AttitudeController:
             f6 = -self._z6 * p * q  # -zeta6
         else:
             f4 = f5 = f6 = 0.0
-        u2 = self._roll.update_error(sp.roll_rad - phi, sp.roll_rate_rads - p, p, 0.0, dt, f4)
-        u3 = self._pitch.update_error(sp.pitch_rad - theta, sp.pitch_rate_rads - q, q, 0.0, dt, f5)
-        u4 = self._yaw.update_error(wrap_pi(sp.yaw_rad - psi), sp.yaw_rate_rads - r, r, 0.0, dt, f6)
+        u2 = self._roll.update_error(sp.roll_rad - phi, sp.roll_rate_rads - p, p, sp.roll_accel_rads2, dt, f4)
+        u3 = self._pitch.update_error(sp.pitch_rad - theta, sp.pitch_rate_rads - q, q, sp.pitch_accel_rads2, dt, f5)
+        u4 = self._yaw.update_error(wrap_pi(sp.yaw_rad - psi), sp.yaw_rate_rads - r, r, sp.yaw_accel_rads2, dt, f6)
         return (u2, u3, u4)
 
     def reset(self) -> None:
