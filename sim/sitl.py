@@ -734,7 +734,7 @@ def format_summary(s: dict[str, Any]) -> str:
                     else ""))
     ml = s.get("mocap_latency")
     if ml is not None:
-        lines.append(f"  mocap latency measured against the gyro: "
+        lines.append("  mocap latency measured against the gyro: "
                      + ("not yet (no motion)" if ml["ms"] is None else f"{ml['ms']:.1f} ms")
                      + f" (the emulated mocap's {ml['emitted_ms']:.1f} ms); the fusion flew on {ml['used_ms']:.1f} ms, "
                      + ("the measurement" if ml["used"] == "measured" else "estimator.mocap_latency_s"))

@@ -199,7 +199,7 @@ def measure_hover(res: CaseResult, run: Flown) -> None:
     """Output noise of a windless hover, each controller in both loops: the motors' pulse std (mean over the
     motors) [us], the RMS of U2..U4 about their means as torques (I U) [N m], the true roll and pitch std [deg]."""
     cfg, arr = run.cfg, run.arr
-    phase = phase_of(run.mission, Measure)
+    phase = flown_phase(run.mission, Measure)
     t = arr["att_t"]
     w = window(t, phase.t0, phase.t0 + phase.duration_s)
     if w.sum() < 100:
