@@ -203,7 +203,6 @@ def test_attack_9_geofence_1e300_is_refused_in_yaml_and_over_mavlink(tmp_path, c
 def test_geofence_is_a_lab_sized_box_around_the_take_off_point(cfg, lo, hi, ok):
     data = C.config_to_dict(cfg)
     data["safety"].update(geofence_min_m=list(lo), geofence_max_m=list(hi))
-    data["mavlink"]["takeoff_altitude_m"] = 0.2  # inside every fence here (the smallest one's box is z = 0.2 m only)
     if ok:
         assert C.from_dict(data).safety.geofence_max_m == hi
     else:

@@ -253,17 +253,25 @@ def test_the_configured_takeoff_altitude_and_speeds_are_flown_and_a_parameter_ch
     assert r.m.limits.ground_idle_depth_m == ground_idle
 
 
-def test_a_default_takeoff_altitude_outside_the_fence_is_refused_by_the_configuration(tmp_path):
-    """GIVEN mavlink.takeoff_altitude_m 4 m under a 3 m fence ceiling (arming in TAKEOFF climbs there with no
-    command to refuse) WHEN the configuration loads THEN it is refused naming the key and the fence; a YAML within
-    the key's range but not the fence is no way around the fence."""
+def test_arming_in_takeoff_with_a_default_altitude_outside_the_fence_is_refused(tmp_path):
+    """GIVEN mavlink.takeoff_altitude_m 1 m above the fence's ceiling (a scripted mission may fly such a fence: the
+    key only matters to the ground station) WHEN the ground station arms in TAKEOFF mode (which climbs to the
+    default with no command to refuse) THEN arming is refused naming the key and the fence; a take-off command
+    with an altitude inside the fence is still flown."""
     from pathlib import Path
 
-    from flightstack.config import ConfigError, load_config
+    from flightstack.config import load_config
 
     quad = Path(__file__).resolve().parents[1] / "config" / "quad.yaml"
-    cfg = load_config(quad)
+    ceiling = load_config(quad).safety.geofence_max_m[2]
     over = tmp_path / "high.yaml"
-    over.write_text(f"mavlink:\n  takeoff_altitude_m: {cfg.safety.geofence_max_m[2] + 1.0}\n")
-    with pytest.raises(ConfigError, match=r"high.yaml: mavlink.takeoff_altitude_m: .*outside the fence"):
-        load_config([quad, over])
+    over.write_text(f"mavlink:\n  takeoff_altitude_m: {ceiling + 1.0}\n")
+    r = Run()
+    r.m = GcsMission.from_config(load_config([quad, over]))  # loads: a scripted mission would fly this fence
+    assert r.m.set_mode(TAKEOFF, r.t, r.v)[0] is False  # disarmed: a take-off is refused anyway
+    r.m.mode = TAKEOFF
+    ok, reason = r.m.can_arm(r.t)
+    assert not ok and "mavlink.takeoff_altitude_m" in reason and "outside the fence" in reason
+    r.m.mode = HOLD
+    r.arm()
+    assert r.m.takeoff(1.0, r.t, r.v) == (True, "")

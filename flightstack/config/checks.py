@@ -353,7 +353,6 @@ def _runtime_builds(cfg: Config) -> tuple[tuple[str, str, Any], ...]:
     from flightstack.estimate.velocity import VelocityObserver
     from flightstack.config import build as rt
     from flightstack.io.mocap import MocapReceiver
-    from flightstack.setpoints.ground_station import GcsMission
 
     e, m, g = cfg.estimator, cfg.mocap, cfg.vehicle.gravity_mps2
     return (
@@ -373,8 +372,6 @@ def _runtime_builds(cfg: Config) -> tuple[tuple[str, str, Any], ...]:
             None, cfg.imu.address, sleep_s=_no_sleep, now_s=_zero_time, dlpf_cfg=cfg.imu.dlpf_cfg,
             gyro_fs_dps=cfg.imu.gyro_fs_dps, accel_fs_g=cfg.imu.accel_fs_g,
             sample_rate_hz=int(round(cfg.loops.attitude_hz)), mounting=rt.mounting_matrix(cfg.imu.mounting_rpy_rad))),
-        ("mavlink.takeoff_altitude_m", "the ground-station setpoint source (inside the fence)",
-         lambda: GcsMission.from_config(cfg)),
         ("mocap", "the mocap receiver", lambda: MocapReceiver(
             m.port, bind_address=m.bind_address, allowlist=m.allowlist, axes=m.axes,
             velocity_cutoff_hz=m.velocity_cutoff_hz)),

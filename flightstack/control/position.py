@@ -12,6 +12,13 @@ from flightstack.control.attitude import AxisController, AxisGains, check_gains,
 from flightstack.messages import AttitudeSetpoint, PositionSetpoint, Vec3
 
 
+#: Largest tilt rate / acceleration feed-forward the position loop hands the attitude loop (rad/s, rad/s^2); above
+#: it (or NaN) the feed-forward is dropped for that tick. The shaped setpoints stay far inside (missions.MIN_RAMP_S:
+#: ~8 rad/s^2 at most; the Fig. 10 circle 0.45 rad/s and 0.9 rad/s^2).
+FF_MAX_RATE_RADS = 3.0
+FF_MAX_ACCEL_RADS2 = 30.0
+
+
 class PositionController:
     """Three decoupled axis controllers of one kind (6), then (16) (corrected) and (17).
 
@@ -175,7 +182,11 @@ class PositionController:
         self.u1_mps2 = u1
         if self._shaped and not (tilt_limited or thrust_limited) and n > 0.0:
             rr, pr, ra, pa = self._attitude_derivatives(ux, uy, tz, n, roll, psi, sp)
-            return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0, ra, pa)
+            # SAFETY: a feed-forward beyond what any shaped setpoint gives (or not finite) is dropped, not flown:
+            # the attitude loop adds it to its torque as it is.
+            if (abs(rr) <= FF_MAX_RATE_RADS and abs(pr) <= FF_MAX_RATE_RADS and abs(ra) <= FF_MAX_ACCEL_RADS2
+                    and abs(pa) <= FF_MAX_ACCEL_RADS2):
+                return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0, ra, pa)
         return AttitudeSetpoint(t_s, roll, pitch, psi, u1)
 
     @staticmethod

@@ -175,10 +175,6 @@ class GcsMission:
     def __init__(self, *, fence: Fence | None = None, **limits: float):
         self.limits = GcsLimits(**limits)  # the keyword arguments are GcsLimits' fields
         self.fence = fence
-        # Arming in TAKEOFF mode climbs to the default altitude unchecked by any command: it must lie in the box.
-        reason = self._check_altitude(self.limits.takeoff_altitude_m, "mavlink.takeoff_altitude_m")
-        if reason:
-            raise ValueError(reason)
         self.name = "gcs"
         self.mode = HOLD
         self.want_armed: bool | None = None
@@ -322,6 +318,10 @@ class GcsMission:
         """Whether the current mode allows arming (the stack's own readiness is checked by stack.arm())."""
         if self.mode == OFFBOARD and not self.offboard_fresh(t_s):
             return False, "arming in OFFBOARD needs a setpoint stream"
+        if self.mode == TAKEOFF:  # arming climbs to the default altitude with no command to refuse: check it here
+            reason = self._check_altitude(self.limits.takeoff_altitude_m, "arming in TAKEOFF (mavlink.takeoff_altitude_m)")
+            if reason:
+                return False, reason
         if self.mode in (LAND, RTL):
             return False, f"cannot arm in {self.mode.upper()}: switch to HOLD"
         if self.mode == MISSION and not self._mission_can_start(on_ground=True):

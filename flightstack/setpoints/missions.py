@@ -62,6 +62,27 @@ class MissionError(ValueError):
 SHAPE_ACCEL_MPS2 = 0.5
 
 
+#: Shortest velocity ramp of a shaped move (s). A short move's triangle profile ramps in sqrt(distance / accel),
+#: and its jerk and snap (2 pi a / T, 4 pi^2 a / T^2 at ramp time T, which the position loop feeds to the attitude
+#: loop as the tilt's rate and acceleration) grow without bound as the distance shrinks: a 1 mm goto (a HOLD <-> RTL
+#: flood next to home) gave 10^4 m/s^4 and tipped the vehicle over. Below this ramp time the move is slowed instead:
+#: at SHAPE_ACCEL_MPS2 the jerk stays under 6.3 m/s^3 and the snap under 79 m/s^4 (a tilt acceleration of ~8 rad/s^2).
+MIN_RAMP_S = 0.5
+
+
+def _ramp_time(distance: float, speed: float, accel: float) -> tuple[float, float]:
+    """(ramp time [s], top speed) of a rest-to-rest move: speed / accel at most `accel`, a triangle when the distance
+    is short, and never shorter than MIN_RAMP_S (a shorter move flies slower)."""
+    t_acc = speed / accel
+    if distance < speed * t_acc:  # triangle: the top speed is never reached
+        t_acc = math.sqrt(distance / accel)
+        speed = accel * t_acc
+    if t_acc < MIN_RAMP_S:
+        t_acc = MIN_RAMP_S
+        speed = min(speed, distance / MIN_RAMP_S)
+    return t_acc, speed
+
+
 def trapezoid(distance: float, speed: float, accel: float, t: float) -> tuple[float, float, float]:
     """(s, s_dot, s_ddot) at time t [s] of a rest-to-rest move over `distance` (>= 0, math.inf: no stop) at most
     `speed` (> 0): accelerate, cruise, decelerate (a triangle when the distance is short). The units are the
@@ -72,10 +93,7 @@ def trapezoid(distance: float, speed: float, accel: float, t: float) -> tuple[fl
     feed-forward into tilt (atan(a / g)), and a step of 1 m/s^2 was a 5.8 deg step of the attitude setpoint."""
     if t <= 0.0 or not distance > 0.0:  # not started, or nowhere to go (a goto to where the vehicle is)
         return (0.0, 0.0, 0.0)
-    t_acc = speed / accel
-    if distance < speed * t_acc:  # triangle: the top speed is never reached
-        t_acc = math.sqrt(distance / accel)
-        speed = accel * t_acc
+    t_acc, speed = _ramp_time(distance, speed, accel)
     t_cruise_end = distance / speed if math.isfinite(distance) else math.inf  # start of the deceleration
     if t < t_acc:
         return _ramp(speed, t_acc, t)
@@ -102,10 +120,7 @@ def trapezoid_jerk_snap(distance: float, speed: float, accel: float, t: float) -
     cruising or at rest). The position loop turns them into the attitude setpoint's rate and acceleration."""
     if t <= 0.0 or not distance > 0.0:
         return (0.0, 0.0)
-    t_acc = speed / accel
-    if distance < speed * t_acc:
-        t_acc = math.sqrt(distance / accel)
-        speed = accel * t_acc
+    t_acc, speed = _ramp_time(distance, speed, accel)
     t_cruise_end = distance / speed if math.isfinite(distance) else math.inf
     if t < t_acc:
         return _ramp_jerk_snap(speed, t_acc, t)
@@ -127,9 +142,16 @@ def _ramp_jerk_snap(speed: float, period: float, t: float) -> tuple[float, float
 
 def trapezoid_duration(distance: float, speed: float, accel: float) -> float:
     """How long `trapezoid` takes [s] to cover `distance`."""
+    if not distance > 0.0:
+        return 0.0
     t_acc = speed / accel
     if distance < speed * t_acc:
-        return 2.0 * math.sqrt(distance / accel)
+        t_tri = math.sqrt(distance / accel)
+        if t_tri >= MIN_RAMP_S:
+            return 2.0 * t_tri
+    elif t_acc >= MIN_RAMP_S:
+        return distance / speed + t_acc
+    t_acc, speed = _ramp_time(distance, speed, accel)  # a move slowed to MIN_RAMP_S
     return distance / speed + t_acc
 
 
