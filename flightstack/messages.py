@@ -67,7 +67,7 @@ class AttitudeSetpoint:
 
     ZYX Euler angles [rad], their rates x_dot_d [rad/s] and accelerations x_ddot_d [rad/s^2] (the feed-forward
     x_ddot_d of (6)/(18)); a source that does not know a derivative leaves it 0 (the position loop gives those of
-    the setpoint's shaping, 0 for the P-PID and while a limit is active)."""
+    the setpoint's shaping as rates, 0 for the P-PID and while a limit is active)."""
 
     t_s: float
     roll_rad: float

@@ -255,10 +255,10 @@ def test_output_noise_stands_beside_the_tracking_figures(cfg):
 
 def test_circle_follows_the_shaping_of_its_setpoint(cfg):
     # GIVEN the Fig. 10 circle (high CoM) WHEN the finite-time position loop turns the setpoint's jerk and snap into
-    # the attitude setpoint's rate and acceleration (fed as x_dot_d, x_ddot_d of (18)) THEN the mean error over
-    # turns 2-3 is <= 0.04 m (seed 1: 0.022 m; 0.083 m when the attitude loop got the tilt alone) and over the
-    # whole phase <= 0.035 m (0.018; before 0.074)
+    # the attitude setpoint's rate (fed as the x_dot_d of (18)) THEN the mean error over turns 2-3 is <= 0.045 m
+    # (seed 1: 0.029 m; 0.083 m when the attitude loop got the tilt alone) and over the whole phase <= 0.04 m
+    # (0.025; before 0.074)
     r = ex.run_case(cfg, ex.Case("circle", "ftsmc", com=True), seed=1)
     assert not r.note, r.note
-    assert r.metrics["mean_error_m"] <= 0.04
-    assert r.metrics["mean_error_all_turns_m"] <= 0.035
+    assert r.metrics["mean_error_m"] <= 0.045
+    assert r.metrics["mean_error_all_turns_m"] <= 0.04

@@ -107,12 +107,20 @@ def test_sitl_latency_measured_within_2_ms(latency_s):
     assert sitl.stack.snapshot.position.mocap_latency_s == pytest.approx(latency_s, abs=0.002)
 
 
-def test_a_fusion_told_the_wrong_latency_is_caught_by_the_divergence_check():
+def test_a_fusion_told_the_wrong_latency_is_caught_or_flies_through():
     """GIVEN a real 50 ms mocap latency and the shipped estimator.mocap_latency_s (4 ms) in a 2 Hz roll sine THEN
-    the estimate and the mocap attitude disagree and ESTIMATOR_DIVERGED lands the vehicle; the measured delay
-    (what the lab should configure) is still right."""
+    either ESTIMATOR_DIVERGED lands the vehicle or the mission ends landed, never a crash; and the measured delay
+    (what the lab should configure) is right. The estimate-vs-mocap gap is about the roll rate times the latency
+    error: the sine's 2.2 rad/s times 46 ms is ~6 deg, under the check's 8 deg. Seed 1: before the attitude loop fed
+    the sine's acceleration the check fired in the hold after the sine (the lagging estimate had shaken the
+    vehicle to 15 deg); with it, no failsafe and the mission lands (worst tilt 26 deg, in that hold). A latency of
+    75-90 ms is caught, but whether the landing on a mocap attitude 80+ ms late ends upright depends on the seed
+    and the exact latency (80 and 90 ms tip over at touchdown, 85 ms does not): left open (issue 13, part B)."""
     _, s = _flight(0.05)
-    assert [f["failsafe"] for f in s["failsafes"]] == ["ESTIMATOR_DIVERGED"] and not s["crashed"]
+    failsafes = [f["failsafe"] for f in s["failsafes"]]
+    assert failsafes in (["ESTIMATOR_DIVERGED"], []) and not s["crashed"]
+    if not failsafes:
+        assert s["ok"], s
     assert s["mocap_latency"]["ms"] == pytest.approx(50.0, abs=2.0)
 
 

@@ -45,10 +45,11 @@ class PositionController:
     Attributes after update(): u_virtual (u_x, u_y, u_z) as computed by (6) [m/s^2], tilt_limited and
     thrust_limited (bool), u1_mps2.
 
-    The attitude setpoint carries the rate and acceleration of (17) along the setpoint's shaping (its jerk and
-    snap, `_attitude_derivatives`) for the laws with the feed-forward x_ddot_d of (6), while no limit is active:
-    the attitude loop then feeds them as the x_dot_d and x_ddot_d of (18) (a circle's tilt turns at the circle's
-    rate) instead of finding them by differencing a setpoint it samples as a 120 Hz staircase.
+    The attitude setpoint carries the rate of (17) along the setpoint's shaping (from its jerk,
+    `_attitude_derivatives`) for the laws with the feed-forward x_ddot_d of (6), while no limit is active: the
+    attitude loop then feeds it as the x_dot_d of (18) (a circle's tilt turns at the circle's rate) instead of
+    finding it by differencing a setpoint it samples as a 120 Hz staircase. The acceleration is computed (from the
+    snap) but not fed (the reason is at the call).
     """
 
     __slots__ = (
@@ -174,8 +175,13 @@ class PositionController:
         self.thrust_limited = thrust_limited
         self.u1_mps2 = u1
         if self._shaped and not (tilt_limited or thrust_limited) and n > 0.0:
-            rr, pr, ra, pa = self._attitude_derivatives(ux, uy, tz, n, roll, psi, sp)
-            return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0, ra, pa)
+            # The rate only: the acceleration (from the snap) is not fed. The raised-cosine ramps' snap steps at every
+            # ramp start, and a ground station flooding HOLD <-> RTL restarts a ramp every tick: fed as x_ddot_d, those
+            # steps pushed the vehicle 0.95 m off its hold (tests/test_mavlink_attacks_sitl.py; 0.3 m allowed). The
+            # jerk is continuous, so the rate cannot be pumped that way. Circle, seed 1: 0.083 m with neither, 0.029 m
+            # with the rate, 0.022 m with both.
+            rr, pr, _, _ = self._attitude_derivatives(ux, uy, tz, n, roll, psi, sp)
+            return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0)
         return AttitudeSetpoint(t_s, roll, pitch, psi, u1)
 
     @staticmethod

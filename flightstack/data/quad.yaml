@@ -47,6 +47,11 @@ control:
   attitude:
     controller: ftsmc              # ftsmc (the paper's finite-time SMC) | pid (Fig. 3, (24)) | asmc
     derivative_cutoff_hz: 30.0     # filtered s_dot for the K_D term of (18) ASSUMPTION
+    # Order of the s_dot low-pass (1 or 2; both loops; control/filters.py). ASSUMPTION. The output noise of a windless
+    # high-CoM hover (finite-time in both loops, seed 1, mean motor pulse std) comes from the mocap position noise
+    # through the position loop and the attitude loop's differenced setpoint: order 1 14.8 us, order 2 at the same
+    # cutoffs 9.3 us, with the step, sine, gust and circle figures within 1 % (README, "Reproducing the paper").
+    derivative_filter_order: 2
     torque_limit_nm: 1.2           # Table 1 / section IV-B: control-torque limit (roll, pitch)
     yaw_torque_limit_nm: 0.6       # ASSUMPTION
     # Each controller's gains under its own key; `controller` selects the one flown.
@@ -67,6 +72,7 @@ control:
   position:
     controller: ftsmc
     derivative_cutoff_hz: 10.0     # ASSUMPTION
+    derivative_filter_order: 2     # as control.attitude.derivative_filter_order
     max_tilt_deg: 30.0             # ASSUMPTION
     accel_limit_mps2: 6.0          # per-axis limit on the virtual controls u_x, u_y, u_z ASSUMPTION
     u1_min_mps2: 2.0               # collective thrust per unit mass, ASSUMPTION
