@@ -5,8 +5,8 @@ controller ((6), (16), (17)) -> an `AttitudeSetpoint` (roll_d, pitch_d, yaw_d, U
 source may command the attitude itself (`attitude_override`: the paper's roll-step and roll-sine experiments, an
 offboard attitude target); the position loop then keeps only the altitude (U1 from u_z of (6) and (2):
 u_z + g = cos(phi) cos(theta) U1), or the source gives U1 too. A source that knows the attitude's acceleration
-(the roll sine, analytically) gives it as the x_ddot_d of (18); the position loop's carry the rate and acceleration
-of the setpoint's shaping (PositionController).
+(the roll sine, analytically) gives it as the x_ddot_d of (18); the position loop's carry the rate of the
+setpoint's shaping (PositionController).
 
 Attitude tick: the newest attitude setpoint and the attitude the supervisor trusts -> the attitude controller (18)
 -> (U2, U3, U4). With control authority lost (flightstack.supervise.failsafe: AUTHORITY_LOST) U4 is dropped, so
