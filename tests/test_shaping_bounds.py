@@ -46,6 +46,6 @@ def test_the_position_loop_drops_a_feed_forward_no_shaped_setpoint_gives():
     wild = PositionSetpoint(p, (0.1, 0.0, 0.0), (0.2, 0.0, 0.0), yaw_rad=0.0, jerk_mps3=(50.0, 90.0, 0.0),
                             snap_mps4=(1e4, -2e4, 0.0))
     sp = ctrl.update(p, (0.1, 0.0, 0.0), calm, 1 / 120, 0.0)
-    assert sp.pitch_accel_rads2 != 0.0  # the shaping's feed-forward is flown
+    assert sp.pitch_rate_rads != 0.0  # the shaping's feed-forward (the rate of (17)) is flown
     sp = ctrl.update(p, (0.1, 0.0, 0.0), wild, 1 / 120, 1 / 120)
-    assert (sp.roll_rate_rads, sp.pitch_rate_rads, sp.roll_accel_rads2, sp.pitch_accel_rads2) == (0.0,) * 4
+    assert (sp.roll_rate_rads, sp.pitch_rate_rads) == (0.0, 0.0)
