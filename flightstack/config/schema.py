@@ -442,8 +442,10 @@ class PreArmConfig:
     max_mocap_yaw_rate_error_rads: float = spec(lo=0.0, hi=2.0, lo_open=True)
     max_lateness_p99_us: float = spec(lo=0.0, hi=100_000.0, lo_open=True)
     # The measured pose delay behind the gyro (flightstack.estimate.latency) may not exceed this (s): (0, 0.15]
-    # (0.15 s is the most the estimator searches; mocap systems warn above 0.1 s).
-    max_mocap_latency_s: float = spec(default=0.1, lo=0.0, hi=0.15, lo_open=True, unit="s")
+    # (0.15 s is the most the estimator searches). Default 0.05 s: in lockstep SITL (seed 1, shipped gains, the
+    # fusion flying on the measured delay) a hover holds at 50 and 60 ms, and ESTIMATOR_DIVERGED lands it at 70 and
+    # 80 ms (the demo crashes at 90 ms): the position loop's delay margin, not the estimator's history (100 ms).
+    max_mocap_latency_s: float = spec(default=0.05, lo=0.0, hi=0.15, lo_open=True, unit="s")
 
 
 @dataclass(frozen=True)

@@ -172,7 +172,8 @@ safety:                            # pre-arm checks and failsafes (flightstack/s
     max_mocap_tilt_error_deg: 5.0  # mocap tilt vs accelerometer tilt: catches a wrong axis mapping
     max_mocap_yaw_rate_error_rads: 0.2
     max_lateness_p99_us: 2000.0    # attitude-loop lateness over the last seconds
-    max_mocap_latency_s: 0.1       # the pose delay measured against the gyro (once the vehicle has moved)
+    max_mocap_latency_s: 0.05      # the pose delay measured against the gyro (once the vehicle has moved);
+                                   # a hover holds at 60 ms and fails at 70 ms in SITL (schema.py says how)
   mocap_ride_through_s: 0.5        # pose gaps up to this are flown on the velocity observer; then blind descent
   blind_descent_mps: 0.5
   imu_max_consecutive_failures: 10 # 50 ms of failed reads -> IMU failed
