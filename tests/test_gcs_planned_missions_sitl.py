@@ -17,7 +17,6 @@ import pytest
 from flightstack.config import load_config
 from flightstack.mavlink import frames
 from flightstack.mavlink import mavlink as M
-from flightstack.mavlink.endpoint import attach_endpoint
 from flightstack.mavlink.plan import PlanError, plan_mission, read_plan
 from flightstack.setpoints.ground_station import GcsMission
 from sim.sitl import Sitl
@@ -43,14 +42,9 @@ class GcsFlight:
         self.cfg = load_config(QUAD)
         self.mission = GcsMission.from_config(self.cfg)
         self.sitl = Sitl(self.cfg, self.mission, seed=1)
-        self.gcs = ScriptedGcs()
-        self.endpoint = attach_endpoint(self.sitl.stack, self.cfg, links=[f"udpout:127.0.0.1:{self.gcs.port}"],
-                                        overlay_path=None, param_worker="inline")
-        self.sitl.hooks.append(self.endpoint.on_tick)
-        self.gcs.attach(self.sitl, self.endpoint)
+        self.gcs, self.endpoint = ScriptedGcs.connected(self.sitl, self.cfg)
         self.log: list[tuple] = []
         self.sitl.hooks.append(self._record)
-        self.gcs.heartbeat_every(0.5)
 
     def _record(self, task) -> None:
         st = self.sitl.stack

@@ -19,7 +19,6 @@ import pytest
 
 from flightstack.config import load_config
 from flightstack.mavlink import mavlink as M
-from flightstack.mavlink.endpoint import attach_endpoint
 from flightstack.setpoints.ground_station import HOLD, LAND, MISSION, OFFBOARD, RTL, GcsMission
 from sim.world.scripted_gcs import ScriptedGcs
 from sim.sitl import Sitl
@@ -38,11 +37,7 @@ class Flight:
         self.cfg = load_config(QUAD)
         self.mission = GcsMission.from_config(self.cfg)
         self.sitl = Sitl(self.cfg, self.mission, seed=seed)
-        self.gcs = ScriptedGcs()
-        self.endpoint = attach_endpoint(self.sitl.stack, self.cfg, links=[f"udpout:127.0.0.1:{self.gcs.port}"],
-                                        overlay_path=None, param_worker="inline")
-        self.sitl.hooks.append(self.endpoint.on_tick)
-        self.gcs.attach(self.sitl, self.endpoint)
+        self.gcs, self.endpoint = ScriptedGcs.connected(self.sitl, self.cfg, heartbeat_s=None)  # it beats itself
         self.stranger = self.gcs.identity(STRANGER, 1)
         self.log: list[tuple] = []
         self.sitl.hooks.append(self._record)

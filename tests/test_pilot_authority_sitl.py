@@ -19,7 +19,6 @@ import pytest
 
 from flightstack.config import load_config
 from flightstack.mavlink import mavlink as M
-from flightstack.mavlink.endpoint import attach_endpoint
 from flightstack.setpoints.missions import load_mission
 from sim.sitl import exit_code, format_summary
 from sim.sitl import Sitl
@@ -37,14 +36,9 @@ class DemoFlight:
     def __init__(self, faults: tuple[str, ...] = ()):
         self.cfg = load_config(QUAD)
         self.sitl = Sitl(self.cfg, load_mission("demo"), seed=1, faults=[parse_fault(f) for f in faults])
-        self.gcs = ScriptedGcs()
-        self.endpoint = attach_endpoint(self.sitl.stack, self.cfg, links=[f"udpout:127.0.0.1:{self.gcs.port}"],
-                                        overlay_path=None, param_worker="inline")
-        self.sitl.hooks.append(self.endpoint.on_tick)
-        self.gcs.attach(self.sitl, self.endpoint)
+        self.gcs, self.endpoint = ScriptedGcs.connected(self.sitl, self.cfg)
         self.log: list[tuple] = []
         self.sitl.hooks.append(self._record)
-        self.gcs.heartbeat_every(0.5)
 
     def _record(self, task) -> None:
         st = self.sitl.stack

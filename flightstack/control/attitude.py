@@ -44,6 +44,16 @@ def make_axis(
     return AsmcAxis(gains, derivative_cutoff_hz, out_limit, drag, n)  # type: ignore[arg-type]
 
 
+def make_axes(
+    kind: str, gains: tuple[AxisGains, AxisGains, AxisGains], derivative_cutoff_hz: float,
+    out_limits: tuple[float, float, float], drag: tuple[float, float, float], derivative_order: int = 1,
+) -> tuple[AxisController, AxisController, AxisController]:
+    """The three axis controllers of one loop (`make_axis` per axis, same kind, cutoff and filter order)."""
+    a, b, c = (make_axis(kind, g, derivative_cutoff_hz, lim, k, derivative_order)
+               for g, lim, k in zip(gains, out_limits, drag))
+    return a, b, c
+
+
 class AttitudeController:
     """Three decoupled axis controllers of one kind, with the gyroscopic feedforward of (18) for 'ftsmc'.
 
@@ -84,12 +94,8 @@ class AttitudeController:
         if not (ixx > 0.0 and iyy > 0.0 and izz > 0.0):
             raise ValueError(f"inertia_kgm2 = {inertia_kgm2!r}: must be > 0")
         self.kind = kind
-        self._roll = make_axis(kind, gains_roll, derivative_cutoff_hz, out_limit_rads2[0], drag[0],
-                               derivative_order)
-        self._pitch = make_axis(kind, gains_pitch, derivative_cutoff_hz, out_limit_rads2[1], drag[1],
-                               derivative_order)
-        self._yaw = make_axis(kind, gains_yaw, derivative_cutoff_hz, out_limit_rads2[2], drag[2],
-                               derivative_order)
+        self._roll, self._pitch, self._yaw = make_axes(kind, (gains_roll, gains_pitch, gains_yaw), derivative_cutoff_hz,
+                                                       out_limit_rads2, drag, derivative_order)
         self.axes: tuple[AxisController, AxisController, AxisController] = (
             self._roll,
             self._pitch,

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from flightstack.control.attitude import AxisController, AxisGains, check_gains, make_axis
+from flightstack.control.attitude import AxisController, AxisGains, check_gains, make_axes
 from flightstack.messages import AttitudeSetpoint, PositionSetpoint, Vec3
 
 
@@ -100,12 +100,8 @@ class PositionController:
         if not (u1_max_mps2 > gravity_mps2):
             raise ValueError("u1_max_mps2 must exceed gravity_mps2 (or the vehicle cannot hover)")
         self.kind = kind
-        self._x = make_axis(kind, gains_x, derivative_cutoff_hz, accel_limit_mps2[0], drag[0],
-                            derivative_order)
-        self._y = make_axis(kind, gains_y, derivative_cutoff_hz, accel_limit_mps2[1], drag[1],
-                            derivative_order)
-        self._z = make_axis(kind, gains_z, derivative_cutoff_hz, accel_limit_mps2[2], drag[2],
-                            derivative_order)
+        self._x, self._y, self._z = make_axes(kind, (gains_x, gains_y, gains_z), derivative_cutoff_hz,
+                                              accel_limit_mps2, drag, derivative_order)
         self.axes: tuple[AxisController, AxisController, AxisController] = (self._x, self._y, self._z)
         self._g = float(gravity_mps2)
         self._tan_tilt = math.tan(max_tilt_rad)

@@ -96,6 +96,21 @@ class ScriptedGcs:
         sitl.clock.attach(lambda: self.sent, lambda: c.received + c.prefiltered + c.backlog_dropped)
         sitl.hooks.append(self.hook)
 
+    @classmethod
+    def connected(cls, sitl: Any, cfg: Any, heartbeat_s: float | None = 0.5) -> tuple[ScriptedGcs, Any]:
+        """A station and the vehicle's MAVLink endpoint for `sitl`, wired in lockstep (the endpoint runs on every
+        tick, then the station), the station beating every `heartbeat_s` (None: no heartbeat script)."""
+        from flightstack.mavlink.endpoint import attach_endpoint
+
+        gcs = cls()
+        endpoint = attach_endpoint(sitl.stack, cfg, links=[f"udpout:127.0.0.1:{gcs.port}"], overlay_path=None,
+                                   param_worker="inline")
+        sitl.hooks.append(endpoint.on_tick)
+        gcs.attach(sitl, endpoint)
+        if heartbeat_s is not None:
+            gcs.heartbeat_every(heartbeat_s)
+        return gcs, endpoint
+
     def identity(self, sysid: int, compid: int = 190) -> Any:
         """A pymavlink encoder that frames as (sysid, compid) (MAVLink 2)."""
         return M.MAVLink(None, srcSystem=sysid, srcComponent=compid)
