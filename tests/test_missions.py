@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from flightstack.setpoints.missions import BUILTIN, Circle, MissionError, builtin_mission, load_mission
+from flightstack.setpoints.missions import BUILTIN, Circle, MissionError, Takeoff, builtin_mission, load_mission
 
 
 @dataclass
@@ -115,3 +115,19 @@ def test_every_phase_kind_is_documented():
     assert set(PHASE_DOC) == set(_PHASES)
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     assert all(f"| `{kind}` |" in readme for kind in _PHASES)
+
+
+def test_a_builtin_name_stays_the_builtin_where_the_directory_holds_that_name(tmp_path, monkeypatch):
+    """A project with a `demo/` folder (or a file called `hover`) next to where `flightstack sitl` runs must still
+    fly the built-in mission; the file is reachable as ./NAME."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "demo").mkdir()
+    (tmp_path / "hover").write_text("mission:\n  - takeoff: {altitude_m: 2.0}\n  - hold: {duration_s: 1.0}\n")
+    def takeoff_altitudes(mission):
+        return [p.altitude_m for p in mission.phases if isinstance(p, Takeoff)]
+
+    assert load_mission("demo").name == "demo" and len(load_mission("demo").phases) == len(builtin_mission("demo").phases)
+    assert takeoff_altitudes(load_mission("hover")) == takeoff_altitudes(builtin_mission("hover")) == [1.0]
+    assert takeoff_altitudes(load_mission("./hover")) == [2.0]
+    with pytest.raises(MissionError, match="not a regular file"):
+        load_mission("./demo")

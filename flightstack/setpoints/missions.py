@@ -587,9 +587,13 @@ def _phase_problems(where: str, kind: str, kwargs: object) -> list[str]:
 def load_mission(spec: str, cfg: object = None) -> Mission:
     """A built-in mission name or the path of a mission YAML file. Every problem of a file is reported at once
     (one MissionError, one line per problem: file, phase index and kind, key). With `cfg` the mission is also
-    checked against the vehicle (`mission_limit_problems`: the geofence, the position loop's acceleration)."""
+    checked against the vehicle (`mission_limit_problems`: the geofence, the position loop's acceleration).
+
+    A built-in name is the built-in mission even where the working directory holds a file or folder of that name
+    (a project's `demo/` folder must not turn `flightstack sitl` into "not a regular file"); a file named like a
+    built-in mission is flown as `./demo`."""
     path = Path(spec)
-    if not (spec.endswith((".yaml", ".yml")) or path.exists()):
+    if spec in BUILTIN or not (spec.endswith((".yaml", ".yml")) or path.exists()):
         mission = builtin_mission(spec)
     else:
         mission = _load_mission_file(spec, path)

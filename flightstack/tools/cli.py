@@ -64,6 +64,17 @@ def _parse_delta(text: str) -> float | None:
     return value
 
 
+def _parse_runs(text: str) -> int:
+    """--runs: a whole number of runs, 1..1000 (0 or a negative count once ran the default 5 without a word)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number of runs 1..1000, found {text!r}") from None
+    if not 1 <= value <= 1000:
+        raise argparse.ArgumentTypeError(f"expected a whole number of runs 1..1000, found {value}")
+    return value
+
+
 def com_axis(cfg: Config, loop: str, axis: str) -> tuple[float, float]:
     """The CoM coefficients (m g h_z / I, m g h_y / I) [rad/s^2] of `vehicle.com_torque_rads2` for one attitude axis
     (pitch: h_z and h_x); (0, 0) for yaw and the position loop (the CoM torque is an attitude disturbance)."""
@@ -321,7 +332,7 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     add_config_options(p)
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument("--seconds", type=float, default=None, help="simulated seconds / run length")
-    p.add_argument("--runs", type=int, default=5, help="runs per build for stack and plant (medians; default 5)")
+    p.add_argument("--runs", type=_parse_runs, default=5, help="runs per build for stack and plant (medians; default 5)")
     p.set_defaults(func=cmd_bench)
 
 
