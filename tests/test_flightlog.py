@@ -17,8 +17,10 @@ import pytest
 
 from flightstack.io.flightlog import (
     FlightLogWriter,
+    LogError,
     attitude_columns,
     base_path,
+    load_events,
     load_log,
     position_columns,
     read_header,
@@ -316,3 +318,43 @@ def test_logs_a_real_flightstack_in_sitl(tmp_path: Path) -> None:
     header = read_header(tmp_path / "sitl")
     assert from_dict(header["meta"]["config"]) == cfg
     json.dumps(header)  # no NaN or non-JSON values in the header
+
+
+def _edit_header(tmp_path: Path, edit) -> Path:
+    with FlightLogWriter(tmp_path / "run", 4) as w:
+        write_ticks(w, 0.1)
+    hp = tmp_path / "run.json"
+    header = json.loads(hp.read_text())
+    edit(header)
+    hp.write_text(json.dumps(header))
+    return tmp_path / "run"
+
+
+@pytest.mark.parametrize("make, fragment", [
+    (lambda hp: os.mkfifo(hp), "it is a FIFO"),  # reading it blocked `log info` for ever
+    (lambda hp: hp.symlink_to("/dev/zero"), "it is a character device"),  # read without end
+    (lambda hp: hp.write_text("[" * 100_000 + "]" * 100_000), "invalid JSON"),  # was a RecursionError traceback
+])
+def test_a_hostile_header_file_is_refused_at_once(tmp_path: Path, make, fragment) -> None:
+    make(tmp_path / "run.json")
+    with pytest.raises(LogError, match=fragment):
+        read_header(tmp_path / "run")
+
+
+@pytest.mark.parametrize("edit, fragment", [
+    (lambda h: h["streams"]["attitude"].update(file="/dev/zero"), "streams.attitude.file"),
+    (lambda h: h["streams"]["position"].update(file="../run.position.bin"), "streams.position.file"),
+    (lambda h: h.update(events={"file": "/etc/passwd"}), "events.file"),
+    (lambda h: h.update(events="run.events.jsonl"), "events: expected"),
+])
+def test_a_header_naming_files_elsewhere_is_refused(tmp_path: Path, edit, fragment) -> None:
+    base = _edit_header(tmp_path, edit)
+    with pytest.raises(LogError, match=fragment):
+        read_header(base)
+
+
+def test_an_events_file_that_is_a_fifo_is_refused(tmp_path: Path) -> None:
+    base = _edit_header(tmp_path, lambda h: h.update(events={"file": "run.fifo"}))
+    os.mkfifo(tmp_path / "run.fifo")
+    with pytest.raises(LogError, match="run.fifo"):
+        load_events(base)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -17,7 +18,8 @@ import pytest
 from flightstack.config import load_config
 from flightstack.mavlink import frames
 from flightstack.mavlink import mavlink as M
-from flightstack.mavlink.plan import PlanError, plan_mission, read_plan
+from flightstack.mavlink.mission_items import MAX_MISSION_ITEMS
+from flightstack.mavlink.plan import MAX_PLAN_BYTES, PlanError, plan_mission, read_plan
 from flightstack.setpoints.ground_station import GcsMission
 from sim.sitl import Sitl
 from sim.world.scripted_gcs import ScriptedGcs
@@ -188,3 +190,28 @@ def test_a_bad_plan_file_is_one_clear_error(tmp_path, edit, fragment):
                           "--mission", str(path), "--mocap-port", "0"], capture_output=True, text=True, timeout=60,
                          cwd=tmp_path)
     assert out.returncode == 2 and "Traceback" not in out.stderr and fragment in out.stderr
+
+
+@pytest.mark.parametrize("make, fragment", [
+    (lambda p: os.mkfifo(p), "not a regular file (it is a FIFO"),  # reading it blocked the command for ever
+    (lambda p: p.symlink_to("/dev/zero"), "not a regular file (it is a character device"),  # read without end
+    (lambda p: p.write_text("[" * 100_000 + "]" * 100_000), "cannot read the plan (RecursionError"),  # a traceback
+    (lambda p: p.write_text(" " * (MAX_PLAN_BYTES + 1)), "more than the"),
+    (lambda p: p.write_bytes(b'{"fileType": "Plan", "mission": \xff}'), "cannot read the plan"),
+])
+def test_a_hostile_plan_file_is_refused_at_once(tmp_path, make, fragment):
+    path = tmp_path / "hostile.plan"
+    make(path)
+    with pytest.raises(PlanError) as exc:
+        read_plan(path)
+    assert fragment in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_a_plan_with_more_items_than_the_vehicle_holds_is_refused(tmp_path):
+    doc = json.loads(PLAN.read_text())
+    item = doc["mission"]["items"][2]
+    doc["mission"]["items"] += [dict(item, doJumpId=1000 + i) for i in range(MAX_MISSION_ITEMS)]
+    path = tmp_path / "long.plan"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(PlanError, match=f"more than the {MAX_MISSION_ITEMS} the vehicle holds"):
+        read_plan(path)

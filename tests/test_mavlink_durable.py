@@ -220,6 +220,13 @@ def test_a_corrupt_signing_state_file_is_refused_by_name(tmp_path):
             read_state(bad)
         assert len(err.value.problems) == 1 and err.value.problems[0].startswith(f"{bad}: timestamp: expected")
     assert read_state(tmp_path / "none.json") is None
+    bad.write_text("[" * 1500 + "]" * 1500)  # nested past the decoder's recursion: was a RecursionError traceback
+    with pytest.raises(ConfigError, match="timestamp: expected"):
+        read_state(bad)
+    bad.unlink()
+    os.mkfifo(bad)  # reading it blocked the vehicle's start for ever
+    with pytest.raises(ConfigError, match="it is a FIFO"):
+        read_state(bad)
 
 
 def test_checkpoints_follow_the_timestamp_and_links_share_one_stream_table(tmp_path):

@@ -3,12 +3,14 @@ reproduce every tick's outputs bit for bit; a changed configuration changes them
 
 from __future__ import annotations
 
+import os
+import struct
 from pathlib import Path
 
 import pytest
 
 from flightstack.config.loader import load_docs, read_yaml
-from flightstack.io.inputs import RecordingError, load_inputs
+from flightstack.io.inputs import MAGIC, RecordingError, load_inputs
 from flightstack.setpoints.missions import builtin_mission
 from flightstack.tools.cli import main
 from flightstack.tools.replay_cli import replay
@@ -94,3 +96,22 @@ def test_a_file_that_is_not_a_recording_is_refused(tmp_path):
     p.write_bytes(b"hello")
     with pytest.raises(RecordingError, match="not an inputs recording"):
         load_inputs(p)
+
+
+def _with_header(raw: bytes) -> bytes:
+    return MAGIC + struct.pack("<I", len(raw)) + raw
+
+
+@pytest.mark.parametrize("make, fragment", [
+    (lambda p: os.mkfifo(p), "it is a FIFO"),  # reading it blocked `flightstack replay` for ever
+    (lambda p: p.symlink_to("/dev/zero"), "it is a character device"),
+    (lambda p: p.write_bytes(_with_header(b"[" * 100_000 + b"]" * 100_000)), "header at byte"),  # a traceback
+    (lambda p: p.write_bytes(_with_header(b"[1, 2]")), "recorded configuration"),  # KeyError in replay
+    (lambda p: p.write_bytes(_with_header(b'{"config": 3}')), "recorded configuration"),
+])
+def test_a_hostile_recording_is_one_clear_error(tmp_path, make, fragment):
+    p = tmp_path / "x.inputs.bin"
+    make(p)
+    with pytest.raises(RecordingError, match=fragment) as exc:
+        load_inputs(p)
+    assert "\n" not in str(exc.value)

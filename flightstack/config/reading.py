@@ -138,8 +138,9 @@ def _kind(mode: int) -> str:
     return "not a regular file"
 
 
-def read_regular_file(path: str | Path, max_bytes: int = MAX_FILE_BYTES) -> bytes:
+def read_regular_file(path: str | Path, max_bytes: int = MAX_FILE_BYTES, kind: str = "YAML file") -> bytes:
     """The bytes of a regular file of at most `max_bytes`; OSError/ValueError become a one-line ConfigError.
+    `kind` names what the file should be in the messages ("YAML file", "QGroundControl .plan file").
 
     A FIFO, device, socket or directory is refused from its `stat` before it is opened (opening a FIFO for reading
     blocks until a writer comes), and the descriptor is opened non-blocking and checked again (the path may have
@@ -148,14 +149,14 @@ def read_regular_file(path: str | Path, max_bytes: int = MAX_FILE_BYTES) -> byte
     try:
         st = os.stat(p)
         if not stat.S_ISREG(st.st_mode):
-            raise ConfigError([f"{p}: not a regular file (it is {_kind(st.st_mode)}): give a YAML file"])
+            raise ConfigError([f"{p}: not a regular file (it is {_kind(st.st_mode)}): give a {kind}"])
         if st.st_size > max_bytes:
-            raise ConfigError([f"{p}: file of {st.st_size} bytes, more than the {max_bytes} a configuration may have"])
+            raise ConfigError([f"{p}: file of {st.st_size} bytes, more than the {max_bytes} a {kind} may have"])
         fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY | getattr(os, "O_CLOEXEC", 0))
         try:
             st = os.fstat(fd)
             if not stat.S_ISREG(st.st_mode):
-                raise ConfigError([f"{p}: not a regular file (it is {_kind(st.st_mode)}): give a YAML file"])
+                raise ConfigError([f"{p}: not a regular file (it is {_kind(st.st_mode)}): give a {kind}"])
             chunks, total = [], 0
             while total <= max_bytes:
                 chunk = os.read(fd, max_bytes + 1 - total)
@@ -171,7 +172,7 @@ def read_regular_file(path: str | Path, max_bytes: int = MAX_FILE_BYTES) -> byte
         raise ConfigError([f"{p!r}: not a usable file name ({exc})"]) from None
     data = b"".join(chunks)
     if len(data) > max_bytes:
-        raise ConfigError([f"{p}: more than the {max_bytes} bytes a configuration may have"])
+        raise ConfigError([f"{p}: more than the {max_bytes} bytes a {kind} may have"])
     return data
 
 

@@ -76,6 +76,9 @@ from flightstack.messages import Snapshot
 
 FORMAT = "flightstack-log"
 VERSION = 1
+#: Read limits [bytes]: a header is a few kB; the events file of the longest flight a few MB.
+MAX_HEADER_BYTES = 1024 * 1024
+MAX_EVENTS_BYTES = 64 * 1024 * 1024
 STREAMS = ("attitude", "position")
 
 _ATT_AXES = ("roll", "pitch", "yaw")
@@ -430,16 +433,21 @@ def _not_open(*args: object) -> None:
 
 def read_header(path: str | Path) -> dict[str, Any]:
     """The JSON header of a log (path: BASE, BASE.json or a stream file); checks format and version."""
+    from flightstack.config.errors import ConfigError
+    from flightstack.config.reading import read_regular_file
+
     base = base_path(path)
     hp = base.with_name(base.name + ".json")
-    try:
-        header = json.loads(hp.read_text(encoding="utf-8"))
-    except FileNotFoundError:
+    if not (hp.exists() or hp.is_symlink()):
         raise LogError(f"{hp}: no such flight log (expected BASE.json with BASE.attitude.bin, BASE.position.bin)")
-    except (OSError, UnicodeDecodeError) as exc:
+    try:  # a regular file of bounded size: a FIFO or /dev/zero under the name must not hang `log info`
+        header = json.loads(read_regular_file(hp, MAX_HEADER_BYTES, "flight log header").decode("utf-8"))
+    except ConfigError as exc:
+        raise LogError("; ".join(exc.problems)) from None
+    except UnicodeDecodeError as exc:
         raise LogError(f"{hp}: cannot read the flight log header ({exc})") from None
-    except ValueError as exc:
-        raise LogError(f"{hp}: not a {FORMAT} header (invalid JSON: {exc})") from None
+    except (ValueError, RecursionError) as exc:  # invalid JSON, or nested deeper than the decoder recurses
+        raise LogError(f"{hp}: not a {FORMAT} header (invalid JSON: {str(exc)[:120]})") from None
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         found = header.get("format") if isinstance(header, dict) else type(header).__name__
         raise LogError(f"{hp}: not a {FORMAT} header (format = {found!r})")
@@ -453,9 +461,26 @@ def read_header(path: str | Path) -> dict[str, Any]:
               and isinstance(s.get("units"), list) and len(s["units"]) == len(s["columns"]) and s.get("dtype") == "<f8")
         if not ok:
             raise LogError(f"{hp}: streams.{stream}: expected file, columns, units (as many) and dtype <f8")
+        _check_sibling(hp, f"streams.{stream}.file", s["file"])
     if not isinstance(header.get("n_motors"), int):
         raise LogError(f"{hp}: n_motors: expected an integer, found {header.get('n_motors')!r}")
+    events = header.get("events")
+    if events is not None:
+        if not (isinstance(events, dict) and isinstance(events.get("file", ""), str)):
+            raise LogError(f"{hp}: events: expected {{file: NAME}}, found {str(events)[:80]}")
+        if "file" in events:
+            _check_sibling(hp, "events.file", events["file"])
     return header
+
+
+def _check_sibling(hp: Path, key: str, name: str) -> None:
+    """A file the header names is a plain file name beside the header: a header that names /dev/zero, a FIFO or
+    ../elsewhere is refused (the reader would read without end, block, or read another file)."""
+    if not name or name != Path(name).name or name in (".", ".."):
+        raise LogError(f"{hp}: {key}: expected a file name beside the header, found {name!r}")
+    p = hp.parent / name
+    if p.exists() and not p.is_file():
+        raise LogError(f"{hp}: {key}: {name!r} is not a regular file")
 
 
 def stream_dtype(header: Mapping[str, Any], stream: str) -> np.dtype:
@@ -488,8 +513,15 @@ def load_events(path: str | Path) -> list[tuple[float, str]]:
     p = base.parent / name
     if not p.exists():
         return []
+    from flightstack.config.errors import ConfigError
+    from flightstack.config.reading import read_regular_file
+
+    try:
+        text = read_regular_file(p, MAX_EVENTS_BYTES, "flight log events file").decode("utf-8", errors="replace")
+    except ConfigError as exc:
+        raise LogError("; ".join(exc.problems)) from None
     out = []
-    for line in p.read_text(encoding="utf-8", errors="replace").splitlines():
+    for line in text.splitlines():
         try:
             item = json.loads(line)
             out.append((float(item["t"]), str(item["text"])))

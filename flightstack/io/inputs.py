@@ -224,16 +224,31 @@ class RecordingError(ValueError):
     """A file that is not a complete inputs recording (one line: what and where)."""
 
 
+#: The largest recording read [bytes] (an hour of flight is of the order of 100 MB).
+MAX_RECORDING_BYTES = 1024 ** 3
+
+
 def load_inputs(path: str | Path) -> Recording:
-    data = Path(path).read_bytes()
+    """The recording at `path`. RecordingError (one line) for anything that is not a complete recording: a FIFO or
+    device under the name, a file over MAX_RECORDING_BYTES, a bad header (not JSON, nested past the decoder's
+    recursion, not an object with the recorded configuration), a torn record."""
+    from flightstack.config.errors import ConfigError
+    from flightstack.config.reading import read_regular_file
+
+    try:
+        data = read_regular_file(path, MAX_RECORDING_BYTES, "inputs recording")
+    except ConfigError as exc:
+        raise RecordingError("; ".join(exc.problems)) from None
     if not data.startswith(MAGIC) or len(data) < len(MAGIC) + 4:
         raise RecordingError(f"{path}: not an inputs recording (no {MAGIC[:-1].decode()!r} header)")
     (n,) = struct.unpack_from("<I", data, len(MAGIC))
     off = len(MAGIC) + 4
     try:
         header = json.loads(data[off:off + n])
-    except ValueError as exc:
-        raise RecordingError(f"{path}: header at byte {off}: {exc}") from None
+    except (ValueError, RecursionError) as exc:
+        raise RecordingError(f"{path}: header at byte {off}: {str(exc)[:120]}") from None
+    if not (isinstance(header, dict) and isinstance(header.get("config"), dict)):
+        raise RecordingError(f"{path}: header at byte {off}: expected an object with the recorded configuration")
     rec = Recording(header)
     off += n
     try:

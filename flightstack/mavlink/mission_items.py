@@ -28,6 +28,10 @@ from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.common import GLOBAL_FRAMES, INT32_MAX
 from flightstack.setpoints.ground_station import MAX_HOLD_S, MissionItem
 
+#: The most mission items the vehicle holds, uploaded over MAVLink or read from a plan file (a QGC plan of 512
+#: pretty-printed items is ~180 kB).
+MAX_MISSION_ITEMS = 512
+
 WAYPOINT_COMMANDS = (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME)
 MISSION_COMMANDS = WAYPOINT_COMMANDS + (M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND, M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
 #: Camera and gimbal commands: no camera or gimbal here, and skipping them changes no flight path (no-ops).

@@ -20,11 +20,10 @@ from flightstack.mavlink.builders import TelemetryBuilder
 from flightstack.mavlink.common import (GLOBAL_FRAMES, SEV_INFO, SEV_WARNING, Access, EndpointCounters,
                                         Route, i32)
 from flightstack.mavlink.links import Link, Links, Upload
-from flightstack.mavlink.mission_items import ItemConverter
+from flightstack.mavlink.mission_items import MAX_MISSION_ITEMS, ItemConverter
 from flightstack.mavlink.vehicle_view import VehicleView
 from flightstack.setpoints.ground_station import INSTANT_COMMANDS, GcsMission, MissionItem
 
-_MAX_ITEMS = 512
 _RETRY_S = 1.5  # an item not received this long after its request is asked for again ...
 _RETRIES = 5  # ... this many times, then the upload is given up
 
@@ -110,7 +109,7 @@ class MissionProtocol:
             self._gcs.set_items([])
             self._ack(link, partner, M.MAV_MISSION_ACCEPTED, mtype)
             return
-        if msg.count > _MAX_ITEMS:
+        if msg.count > MAX_MISSION_ITEMS:
             self._ack(link, partner, M.MAV_MISSION_NO_SPACE, mtype)
             return
         up = Upload(partner, msg.count)

@@ -25,7 +25,7 @@ from typing import Any
 
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.common import GLOBAL_FRAMES
-from flightstack.mavlink.mission_items import ItemConverter
+from flightstack.mavlink.mission_items import MAX_MISSION_ITEMS, ItemConverter
 from flightstack.setpoints.ground_station import INSTANT_COMMANDS, GcsMission, MissionItem
 from flightstack.setpoints.missions import GoTo, Hold, Land, Mission, MissionError, Phase, Takeoff
 
@@ -56,6 +56,10 @@ class PlanItem:
         return (self.frame, self.command, *self.params, x, y, self.z)
 
 
+#: A plan file's size limit [bytes]: MAX_MISSION_ITEMS pretty-printed items with room to spare.
+MAX_PLAN_BYTES = 4 * 1024 * 1024
+
+
 def _num(v: Any, where: str) -> float:
     if v is None:
         return math.nan
@@ -67,18 +71,25 @@ def _num(v: Any, where: str) -> float:
 def read_plan(path: str | Path) -> tuple[list[PlanItem], tuple[float, float, float] | None]:
     """The plan's items in order and its planned home (lat, lon, alt AMSL; None if absent). PlanError if the file
     is not a QGC plan, or an item is complex or malformed."""
+    from flightstack.config.errors import ConfigError
+    from flightstack.config.reading import read_regular_file
+
     p = Path(path)
-    try:
-        doc = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise PlanError(f"{p}: cannot read the plan ({exc})") from None
+    try:  # a regular file of bounded size: a FIFO or /dev/zero behind the name must not hang the command
+        doc = json.loads(read_regular_file(p, MAX_PLAN_BYTES, "QGroundControl .plan file").decode("utf-8"))
+    except ConfigError as exc:
+        raise PlanError("; ".join(exc.problems)) from None
+    except (ValueError, RecursionError) as exc:  # not UTF-8 / not JSON / nested deeper than the decoder recurses
+        raise PlanError(f"{p}: cannot read the plan ({type(exc).__name__}: {str(exc)[:120]})") from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise PlanError(f"{p}: fileType: expected \"Plan\" (a QGroundControl plan), found "
                         f"{doc.get('fileType') if isinstance(doc, dict) else type(doc).__name__!r}")
     mission = doc.get("mission")
     items = mission.get("items") if isinstance(mission, dict) else None
     if not isinstance(items, list) or not items:
-        raise PlanError(f"{p}: mission.items: expected a non-empty list, found {items!r}")
+        raise PlanError(f"{p}: mission.items: expected a non-empty list, found {str(items)[:80]}")
+    if len(items) > MAX_MISSION_ITEMS:
+        raise PlanError(f"{p}: mission.items: {len(items)} items, more than the {MAX_MISSION_ITEMS} the vehicle holds")
     home = mission.get("plannedHomePosition")
     planned = None
     if isinstance(home, list) and len(home) == 3:

@@ -146,16 +146,16 @@ def state_path_for(overlay_path: str | Path | None) -> Path | None:
 def read_state(path: str | Path) -> tuple[int, bool] | None:
     """(stored timestamp, written by a clean stop) from the state file; None if there is none yet.
     A file that exists but cannot be used raises ConfigError naming it (never a silent fallback to the clock)."""
+    from flightstack.config.reading import read_regular_file
+
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
+    if not (p.exists() or p.is_symlink()):
         return None
-    except OSError as exc:
-        raise ConfigError([f"{p}: cannot read the signing state ({exc.strerror or exc})"]) from None
+    # a regular file of at most 4 kB (the state is ~150 bytes): a FIFO there must not hang the start
+    text = read_regular_file(p, 4096, "signing state file").decode("utf-8", errors="replace")
     try:
         doc = json.loads(text)
-    except ValueError:
+    except (ValueError, RecursionError):
         doc = None
     ts = doc.get("timestamp") if isinstance(doc, dict) else None
     clean = doc.get("clean") if isinstance(doc, dict) else None

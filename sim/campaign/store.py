@@ -59,7 +59,7 @@ class ResultStore:
         lines = self.path.read_text(encoding="utf-8").splitlines()
         try:
             header = json.loads(lines[0])
-        except (ValueError, IndexError):
+        except (ValueError, IndexError, RecursionError):
             header = None
         if not isinstance(header, dict) or "fingerprint" not in header:
             raise StoreError(f"{self.path}: not a campaign results file (no header line); use another --out")
@@ -70,7 +70,7 @@ class ResultStore:
             try:
                 rec = json.loads(line)
                 self.records.setdefault(rec["run_id"], rec)
-            except (ValueError, KeyError, TypeError):
+            except (ValueError, KeyError, TypeError, RecursionError):
                 self.torn += 1
 
     def _repair(self) -> None:
