@@ -10,6 +10,7 @@ the start of the flight loops.
 | mocap-axes | the bridge sends another axis convention for DURATION | convention (default yup) |
 | mocap-jump | the poses jump ARG metres along +x for DURATION (a reflection, a swapped marker) | metres (default 5) |
 | mocap-spin | the poses' heading turns at ARG rad/s for DURATION while the vehicle does not (a wrong rigid body) | rad/s (default 0.5) |
+| mocap-delay | the poses' capture-to-send delay becomes ARG ms for DURATION (default: for good), then the configured one again | ms (default 100) |
 | mocap-restart | the mocap bridge restarts at T: silent for DURATION (default 0), then its timestamps count from ARG s (a new time base) | seconds (default 0) |
 | i2c-nack | the MPU-9250 NACKs (errno 121) for DURATION | |
 | pwm-nack | the PCA9685 NACKs (errno 121) for DURATION: the motor writes fail | |
@@ -30,7 +31,8 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-restart", "i2c-nack", "pwm-nack", "imu-stuck",
+KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-restart", "mocap-delay", "i2c-nack",
+         "pwm-nack", "imu-stuck",
          "motor-efficiency", "wind-gust", "loop-stall", "torque", "gcs-loss", "gyro-bias")
 
 
@@ -66,13 +68,15 @@ def parse_fault(spec: str) -> Fault:
         raise FaultSpecError(f"--fault {spec!r}: expected T >= 0 and DURATION > 0")
     arg = parts[2] if len(parts) > 2 and parts[2] != "" else None
     if kind in ("motor-efficiency", "wind-gust", "loop-stall", "torque", "gyro-bias", "mocap-restart",
-                "mocap-jump", "mocap-spin") and arg is not None:
+                "mocap-jump", "mocap-spin", "mocap-delay") and arg is not None:
         try:
             value = float(arg)
         except ValueError:
             raise FaultSpecError(f"--fault {spec!r}: ARG must be a number") from None
         if kind == "mocap-restart" and not value >= 0.0:
             raise FaultSpecError(f"--fault {spec!r}: ARG is the new time base in seconds, >= 0")
+        if kind == "mocap-delay" and not 0.0 <= value <= 5000.0:
+            raise FaultSpecError(f"--fault {spec!r}: ARG is the mocap delay in milliseconds, 0 to 5000")
     if kind == "mocap-axes" and arg is not None and arg not in ("ned", "nwu", "zup", "yup"):
         raise FaultSpecError(f"--fault {spec!r}: ARG is an axis convention: ned, nwu, zup or yup")
     return Fault(kind, t, duration, arg)
@@ -90,6 +94,7 @@ class FaultInjector:
         self.pwm_address = pwm_address
         self._axes_before: str | None = None
         self._bias_before = (0.0, 0.0, 0.0)
+        self._delay_before_s: float | None = None
 
     def step(self, world, t0_s: float) -> None:
         t = world.t_ns * 1e-9 - t0_s
@@ -115,6 +120,10 @@ class FaultInjector:
             world.emitter.offset_m = (float(f.arg or 5.0), 0.0, 0.0)
         elif f.kind == "mocap-spin":
             world.emitter.spin = (float(f.arg or 0.5), world.t_ns * 1e-9)
+        elif f.kind == "mocap-delay":
+            if self._delay_before_s is None:
+                self._delay_before_s = world.emitter.latency_s
+            world.emitter.set_latency(float(f.arg or 100.0) * 1e-3)
         elif f.kind == "mocap-restart":
             now = world.t_ns * 1e-9
             gap = f.duration_s or 0.0
@@ -163,6 +172,9 @@ class FaultInjector:
             world.emitter.offset_m = (0.0, 0.0, 0.0)
         elif f.kind == "mocap-spin":
             world.emitter.spin = None
+        elif f.kind == "mocap-delay" and self._delay_before_s is not None:
+            world.emitter.set_latency(self._delay_before_s)
+            self._delay_before_s = None
         elif f.kind == "i2c-nack":
             bus.clear_faults(self.imu_address)
         elif f.kind == "pwm-nack":

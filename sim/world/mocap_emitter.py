@@ -168,6 +168,19 @@ class MocapEmitter:
         """Fault hook: send later captures in another axis convention (e.g. a misconfigured bridge)."""
         self._axes = axis_map(axes)
 
+    @property
+    def latency_s(self) -> float:
+        """The capture-to-send delay (s) of the captures from now on."""
+        return self._latency_s
+
+    def set_latency(self, latency_s: float) -> None:
+        """Fault hook: later captures wait latency_s (s) before they are sent (a network or a mocap solve that
+        slows down). Poses already captured keep their send times, and the queue stays first in, first out: a
+        delay that drops back holds the newer poses behind the older ones, then delivers them in a burst."""
+        if not latency_s >= 0.0:
+            raise ValueError("latency_s must be >= 0")
+        self._latency_s = latency_s
+
     def pause(self, until_s: float) -> None:
         """Fault hook: lose tracking; captures before until_s (s) are not sent (poses in flight still are)."""
         self._paused_until_s = until_s
