@@ -26,6 +26,18 @@ such run of estimates agrees. Until then it is NaN and the fusion uses the confi
 47.2-49.3 ms from the first window (7.9 s, in the take-off hover), trusted at the third (9.9 s); the 4 ms demo gives
 2.0-2.9 ms (the delay behind the gyro, whose own low-pass is ~1.4 ms), trusted at 12.9 s.
 
+In flight, for the failsafe (`flight_s`, flightstack/supervise/failsafe.py MOCAP_LATENCY), two measurements:
+
+- `measured_s`: the same agreement rule as `trusted_s` without its TRUST_MAX_S cap (a delay the fusion cannot
+  carry a pose over is still a measured delay), up to `max_lag_s` (an estimate at the edge of the search means
+  "at least max_lag_s").
+- `stamped`: the delay followed by the sender's time stamps (StampLatency below), anchored to the last measurement
+  (or, before the first, to the configured latency): no motion needed. A quiet hover makes no gyro estimate at
+  all (lockstep SITL, seed 1, the 4 ms hover: 0 estimates in 20 s), so without it a delay that grows in a still
+  hover would only be seen once the vehicle already oscillates.
+
+`flight_s` is the stamped delay where the source stamps its poses, else `measured_s`.
+
 Pure: no I/O, no clock of its own; the Vehicle feeds it gyro samples (attitude tick) and new poses (position tick)
 and calls `update(now_s)`. Bounded memory (the window) and bounded work (an evaluation per `update_period_s`, spread over ticks a few lags at a time).
 """
@@ -44,6 +56,87 @@ _CAPACITY = 4096  # rows kept per signal: 3 s of poses and 3.3 s of gyro at up t
 TRUST_COUNT = 3  # consecutive raw estimates that must agree before the measurement is used
 TRUST_SPREAD_S = 0.003  # ... within this (max - min, s): 1.5 grid steps, well above the 0.5-1 ms seen in flight
 TRUST_MAX_S = 0.1  # ... and lie below this (s): the gyro history the fusion keeps (stage.MAX_LATENCY_S)
+
+
+STAMP_FLOOR_S = 0.1  # StampLatency: the transit floor is the least transit over the last 0.1-0.2 s of poses
+STAMP_GAP_S = 1.0  # ... and sender stamps further apart than this (or not advancing) start a new time base
+
+
+class StampLatency:
+    """The pose delay followed by the sender's capture stamps, O(1) per pose, no motion needed.
+
+    transit = arrival (stack clock) - capture stamp (sender clock) = the delay + the clocks' unknown offset. The
+    offset cancels in a difference, so the delay now is the delay at an anchor plus how much the transit *floor*
+    (its least value over the last STAMP_FLOOR_S-2 STAMP_FLOOR_S of poses: network jitter only ever adds) moved
+    since: `latency_s` = anchor delay + floor - floor at the anchor (s). `anchor(delay_s)` is called with each
+    new gyro measurement (and once at the start with the configured delay). Sender stamps that do not advance,
+    or jump by more than STAMP_GAP_S (a source without stamps, a restarted bridge's new time base, a long gap),
+    start a new time base: the delay carries on from its last value. The two clocks' drift is not modelled: a
+    sender crystal 50 ppm off adds 3 ms a minute between anchors."""
+
+    __slots__ = ("_ref_s", "_ref_floor", "_ref_until", "_floor_prev", "_floor_cur", "_block_end", "_last_sender",
+                 "latency_s", "stamped", "restarts")
+
+    def __init__(self, anchor_s: float = math.nan) -> None:
+        self._ref_s = anchor_s
+        self._ref_floor = math.inf  # the floor at the anchor: the least transit of the poses until _ref_until
+        self._ref_until = math.nan  # NaN: set by the next stamped pose (2 STAMP_FLOOR_S after it)
+        self._floor_prev = math.inf
+        self._floor_cur = math.inf
+        self._block_end = -math.inf
+        self._last_sender = math.nan
+        self.latency_s = math.nan  # NaN until anchored and fed
+        self.stamped = False  # the sender's stamps advance with its poses
+        self.restarts = 0  # new time bases so far (an anchor's transit is valid only on the base it came from)
+
+    def add(self, arrival_s: float, sender_s: float) -> None:
+        """One pose: arrival on the stack clock and capture stamp on the sender's clock (s)."""
+        step = sender_s - self._last_sender
+        self._last_sender = sender_s
+        transit = arrival_s - sender_s
+        if not 0.0 < step < STAMP_GAP_S:  # no stamps, a new time base, a gap (NaN: the first pose)
+            self.stamped = False
+            self.restarts += 1
+            if self.latency_s == self.latency_s:
+                self._ref_s = self.latency_s  # carry on from the last delay on the new time base
+            self._ref_floor, self._ref_until = math.inf, math.nan
+            self._floor_prev = self._floor_cur = math.inf
+            self._block_end = -math.inf
+            return
+        self.stamped = True
+        if arrival_s >= self._block_end:  # two blocks of STAMP_FLOOR_S: the floor forgets in 0.1-0.2 s
+            self._block_end = arrival_s + STAMP_FLOOR_S
+            self._floor_prev, self._floor_cur = self._floor_cur, transit
+        elif transit < self._floor_cur:
+            self._floor_cur = transit
+        fp = self._floor_prev
+        floor = fp if fp < self._floor_cur else self._floor_cur
+        until = self._ref_until
+        if not arrival_s < until:  # NaN (just anchored) or settled
+            if until != until:
+                self._ref_until = arrival_s + 2.0 * STAMP_FLOOR_S
+            else:
+                self.latency_s = self._ref_s + floor - self._ref_floor
+                return
+        if transit < self._ref_floor:  # settling: the anchor's floor from a full floor window of poses
+            self._ref_floor = transit
+        self.latency_s = self._ref_s
+
+    def anchor(self, delay_s: float, transit_s: float = math.nan, restarts: int = -1) -> None:
+        """A measurement of the delay (s): the stamps' delay is taken from it from here on. transit_s: the least
+        transit of the poses the measurement was made on (s), on the time base counted `restarts`; then the delay
+        now is delay_s plus how far the floor moved since those poses (a measurement made on the seconds before a
+        step does not hide the step). Without it (NaN, or another time base) the floor of the next poses is the
+        reference."""
+        self._ref_s = delay_s
+        if transit_s == transit_s and restarts == self.restarts:
+            self._ref_floor, self._ref_until = transit_s, -math.inf
+            fp, fc = self._floor_prev, self._floor_cur
+            floor = fp if fp < fc else fc
+            self.latency_s = delay_s + floor - transit_s if self.stamped and floor < math.inf else delay_s
+            return
+        self._ref_floor, self._ref_until = math.inf, math.nan
+        self.latency_s = delay_s if self.stamped else math.nan
 
 
 class _Ring:
@@ -114,7 +207,7 @@ class PoseLatencyEstimator:
 
     def __init__(self, window_s: float = 3.0, max_lag_s: float = 0.15, baseline_s: float = 0.05,
                  update_period_s: float = 1.0, min_excitation_rads: float = 0.15, smoothing: float = 0.5,
-                 lags_per_update: int = 1) -> None:
+                 lags_per_update: int = 1, assumed_s: float = math.nan) -> None:
         if not (window_s > 0.0 and 0.0 < max_lag_s < window_s and baseline_s > 0.0 and update_period_s > 0.0):
             raise ValueError("window_s > max_lag_s > 0, baseline_s > 0 and update_period_s > 0 are required")
         if not (min_excitation_rads >= 0.0 and 0.0 < smoothing <= 1.0):
@@ -129,7 +222,7 @@ class PoseLatencyEstimator:
         self._job: list | None = None  # an evaluation in progress: arrays, lags, costs so far, next lag index
         # Ring buffers (numpy rows: no conversion per evaluation); the window is cut by time when evaluating.
         self._gyro = _Ring(_CAPACITY, 4)  # (t s, integral x y z rad)
-        self._poses = _Ring(_CAPACITY, 5)  # (arrival s, w x y z)
+        self._poses = _Ring(_CAPACITY, 6)  # (arrival s, w x y z, sender stamp s)
         self._last_gyro: tuple[float, float, float, float] | None = None  # (t, rates) of the previous sample
         self._integral = (0.0, 0.0, 0.0)
         self._next_update_s = -math.inf
@@ -138,7 +231,11 @@ class PoseLatencyEstimator:
         self.excitation_rads = 0.0  # RMS rotation rate of the last evaluated window (rad/s)
         self.estimates = 0  # estimates made
         self.trusted_s = math.nan  # the measurement to fly on (s), NaN until TRUST_COUNT estimates agree
-        self._recent: list[float] = []  # the last raw estimates (s), at most TRUST_COUNT
+        # the last raw estimates (s), at most TRUST_COUNT, each with its window's least transit (s) and time base
+        self._recent: list[tuple[float, float, int]] = []
+        self.measured_s = math.nan  # trusted_s without its cap (s): for the failsafe, NaN until estimates agree
+        # the delay followed by the sender's stamps, anchored to `assumed_s` (the configured delay) until measured
+        self.stamps = StampLatency(assumed_s)
 
     @property
     def known(self) -> bool:
@@ -167,9 +264,18 @@ class PoseLatencyEstimator:
         self._gyro.append((t_s, ix, iy, iz))
         self._last_gyro = (t_s, gx, gy, gz)
 
-    def add_pose(self, arrival_s: float, q_wxyz: Sequence[float]) -> None:
-        """One new pose: its arrival time on the stack clock (s) and attitude (w, x, y, z, body -> world)."""
-        self._poses.append((arrival_s, q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3]))
+    def add_pose(self, arrival_s: float, q_wxyz: Sequence[float], sender_t_s: float = math.nan) -> None:
+        """One new pose: its arrival time on the stack clock (s), attitude (w, x, y, z, body -> world) and the
+        sender's capture stamp (s, its own clock; NaN: none)."""
+        self._poses.append((arrival_s, q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3], sender_t_s))
+        self.stamps.add(arrival_s, sender_t_s)
+
+    @property
+    def flight_s(self) -> float:
+        """The pose delay the in-flight failsafe judges (s): followed by the sender's stamps where the source
+        stamps its poses, else the last measurement against the gyro (NaN: none yet)."""
+        st = self.stamps
+        return st.latency_s if st.stamped else self.measured_s
 
     def reset(self) -> None:
         """Forget the history (a time-base change, a new mocap source); the last estimate stays."""
@@ -190,7 +296,7 @@ class PoseLatencyEstimator:
             job = self._job = self._prepare()
             if job is None:
                 return False
-        t0, t1, d, tg, gyro, lags, cost, k = job
+        t0, t1, d, tg, gyro, lags, cost, k, transit, base = job
         stop = min(len(lags), k + self._lags_per_update)
         for j in range(k, stop):  # J(L) for the next few lags (bounded work per tick)
             total = 0.0
@@ -208,18 +314,23 @@ class PoseLatencyEstimator:
         self.last_raw_s = lag
         self.latency_s = lag if not self.known else self.latency_s + self._alpha * (lag - self.latency_s)
         self.estimates += 1
-        self._trust(lag)
+        self._trust(lag, transit, base)
         return True
 
-    def _trust(self, lag: float) -> None:
-        """Keep the last TRUST_COUNT raw estimates; when they agree (and are in range) trust their median."""
+    def _trust(self, lag: float, transit_s: float = math.nan, base: int = -1) -> None:
+        """Keep the last TRUST_COUNT raw estimates; when they agree (and are in range) trust their median (and
+        anchor the stamped delay to it, with the transit of the window it came from)."""
         recent = self._recent
-        recent.append(lag)
+        recent.append((lag, transit_s, base))
         if len(recent) > TRUST_COUNT:
             del recent[0]
-        if len(recent) == TRUST_COUNT and max(recent) - min(recent) <= TRUST_SPREAD_S and \
-                0.0 <= min(recent) and max(recent) < TRUST_MAX_S:
-            self.trusted_s = sorted(recent)[TRUST_COUNT // 2]
+        lags = [r[0] for r in recent]
+        if len(recent) == TRUST_COUNT and max(lags) - min(lags) <= TRUST_SPREAD_S and 0.0 <= min(lags):
+            median = sorted(recent)[TRUST_COUNT // 2]
+            self.measured_s = median[0]
+            self.stamps.anchor(median[0], median[1], median[2])
+            if max(lags) < TRUST_MAX_S:
+                self.trusted_s = self.measured_s
 
     def _prepare(self) -> list | None:
         """The arrays of one evaluation (the window as it is now), or None (too little data or motion)."""
@@ -241,14 +352,19 @@ class PoseLatencyEstimator:
         if int(ok.sum()) < 10:
             return None
         t0, t1 = a[:-m][ok], a[m:][ok]
-        d = _rotvec_between(poses[:-m, 1:][ok], poses[m:, 1:][ok])
+        d = _rotvec_between(poses[:-m, 1:5][ok], poses[m:, 1:5][ok])
         d -= d.mean(axis=0)
         span = float(np.mean(t1 - t0))
         self.excitation_rads = float(np.sqrt(np.mean(np.sum(d * d, axis=1)))) / span
         if self.excitation_rads < self._min_exc:
             return None
         lags = np.arange(0.0, self._max_lag_s + 0.5 * _GRID_S, _GRID_S)
-        return [t0, t1, d, gyro[:, 0].copy(), gyro[:, 1:].copy(), lags, np.empty(len(lags)), 0]
+        # the window's least transit (arrival - sender stamp), if its stamps advance on one time base throughout
+        steps = np.diff(poses[:, 5])
+        transit = float(np.min(a - poses[:, 5])) if bool(np.all((steps > 0.0) & (steps < STAMP_GAP_S))) \
+            else math.nan
+        return [t0, t1, d, gyro[:, 0].copy(), gyro[:, 1:].copy(), lags, np.empty(len(lags)), 0, transit,
+                self.stamps.restarts]
 
 
 def _median(x: np.ndarray) -> float:

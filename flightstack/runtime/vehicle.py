@@ -489,7 +489,7 @@ class Vehicle:
         latency = self.latency
         if pose is not None and pose.seq != self._latency_seq:
             self._latency_seq = pose.seq
-            latency.add_pose(pose.t_s, pose.q_wxyz)
+            latency.add_pose(pose.t_s, pose.q_wxyz, pose.sender_t_s)
         latency.update(t)  # a few lags of the delay search per tick
         if est.use_latency(latency.trusted_s, self._compensate_delay):  # one latency: measured or configured
             self.event(f"mocap latency: flying on {est.latency_s * 1e3:.1f} ms "
