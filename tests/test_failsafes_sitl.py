@@ -205,11 +205,9 @@ class HeartbeatGcs:
             self.sock.sendto(hb, self.peer)
 
 
-def test_gcs_link_loss_holds_then_lands(tmp_path):
-    # GIVEN a ground station heard over the (relayed) MAVLink link WHEN the link drops for good in flight
-    # THEN after mavlink.heartbeat_timeout_s (3 s) the vehicle holds, and after safety.link_hold_s (2 s) it lands.
-    cfg = load_config([QUAD])
-    sitl = Sitl(cfg, builtin_mission("hover"), faults=[parse_fault("gcs-loss@6")])
+def fly_with_gcs(faults, tmp_path):
+    """The hover with a HeartbeatGcs heard over the world's relayed MAVLink link (a gcs-loss fault cuts it)."""
+    sitl = Sitl(load_config([QUAD]), builtin_mission("hover"), faults=[parse_fault(f) for f in faults])
     gcs = HeartbeatGcs()
     endpoint = sitl.attach_mavlink([f"udpout:127.0.0.1:{gcs.port}"], overlay_path=tmp_path / "p.yaml")
     sitl.hooks.append(gcs.hook)
@@ -220,6 +218,13 @@ def test_gcs_link_loss_holds_then_lands(tmp_path):
         gcs.sock.close()
         for relay in sitl.world.link_relays:
             relay.close()
+    return sitl, s
+
+
+def test_gcs_link_loss_holds_then_lands(tmp_path):
+    # GIVEN a ground station heard over the (relayed) MAVLink link WHEN the link drops for good in flight
+    # THEN after mavlink.heartbeat_timeout_s (3 s) the vehicle holds, and after safety.link_hold_s (2 s) it lands.
+    sitl, s = fly_with_gcs(["gcs-loss@6"], tmp_path)
     t0 = fault_time(s, "gcs-loss")
     link = [f for f in fired(s) if f[0] == "LINK_LOST"]
     assert link and link[0][1] == "HOLD" and 2.9 <= link[0][2] - t0 <= 3.5

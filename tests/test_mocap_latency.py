@@ -146,7 +146,8 @@ def test_prearm_refuses_a_measured_latency_above_the_limit():
         ev.stack.latency = est
         reasons = [r for r in ev.stack.prearm_reasons() if "mocap latency" in r]
         assert reasons == [f"mocap latency 130 ms (measured against the gyro) above "
-                           f"safety.prearm.max_mocap_latency_s ({lim * 1e3:.0f} ms)"]
+                           f"safety.prearm.max_mocap_latency_s ({lim * 1e3:.0f} ms): shorten the mocap link (wired, "
+                           "less processing), then turn the vehicle by hand for a few seconds to re-measure"]
     finally:
         ev.world.close()
 

@@ -231,7 +231,8 @@ _SAFETY = (("mocap_ride_through_s", "SAF_MOC_RIDE_S", "float", "s"),
            ("sliding_band", "SAF_SMC_BAND", "float", "rad/s"),
            ("sliding_slack_s", "SAF_SMC_SLACK_S", "float", "s"),
            ("link_hold_s", "SAF_LINK_HOLD_S", "float", "s"),
-           ("mocap_innovation_m", "SAF_MOC_INNOV_M", "float", "m"))
+           ("mocap_innovation_m", "SAF_MOC_INNOV_M", "float", "m"),
+           ("mocap_latency_max_s", "SAF_MOC_LAT_S", "float", "s"))
 
 
 def _safety_params() -> list[ParamSpec]:

@@ -518,6 +518,10 @@ class SafetyConfig:
     link_hold_s: float = spec(lo=0.0, hi=30.0)
     mocap_innovation_m: float = spec(lo=0.01, hi=5.0)
     mocap_innovation_time_s: float = spec(default=0.3, lo=0.0, hi=5.0)
+    # The pose delay in flight (flightstack.estimate.latency `flight_s`: followed by the poses' sender stamps,
+    # anchored to the measurement against the gyro) above this for MOCAP_LATENCY_HOLD_S -> MOCAP_LATENCY (s):
+    # (0, 1]. README "Failsafes" gives the flights behind the default.
+    mocap_latency_max_s: float = spec(default=0.05, lo=0.0, hi=1.0, lo_open=True, unit="s")
     output_max_consecutive_failures: int = spec(default=10, lo=1, hi=100)
     mocap_max_rate_rads: float = spec(default=20.0, lo=5.0, hi=500.0, unit="rad/s")
     degraded_max_tilt_rad: float = spec(default=15.0 * DEG, yaml_key="degraded_max_tilt_deg", scale=DEG,

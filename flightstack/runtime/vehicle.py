@@ -499,7 +499,7 @@ class Vehicle:
         if est.position(pose, fresh, st.armed, mocap.velocity_mps, mocap.velocity_valid, dt):  # estimate
             sup.pose(t, st.armed, pose, est.observer.innovation_m)  # supervise
         position_m = self.position_m
-        sup.position(t, st.armed, age, pose is not None, position_m)
+        sup.position(t, st.armed, age, pose is not None, position_m, latency.flight_s, latency.stamps.stamped)
         setpoints = self.setpoints
         setpoints.on_action(sup.action, st.armed)
         source = setpoints.active  # setpoints

@@ -12,7 +12,7 @@ NONE < HOLD < LAND < BLIND_DESCENT < DISARM
   link before its hold time runs out).
 - LAND: land on the position loop (geofence, sustained loop overruns, sliding-variable fault, loss of control
   authority, IMU failure or estimator divergence with mocap to fly on, GCS link lost after the hold time).
-- BLIND_DESCENT: no position (mocap lost or not trusted): level attitude, descend at a set rate on the
+- BLIND_DESCENT: no position (mocap lost, not trusted, or its poses too late to fly on): level attitude, descend at a set rate on the
   accelerometer-integrated vertical speed; disarm on touchdown (thrust below hover and the accelerometer at 1 g).
 - DISARM: motors to the disarmed pulse now (tip-over, kill switch, or no attitude source left to fly on).
 
@@ -24,6 +24,7 @@ is disarmed on the ground (`reset`), and no action is ever flown on a bad source
 | MOCAP_GAP (pose older than `mocap_fresh_s`, up to the ride-through) | HOLD (clears when poses return) | — |
 | MOCAP_LOST (no pose beyond the ride-through) | BLIND_DESCENT | MOCAP |
 | MOCAP_INCONSISTENT (positions the accelerometer cannot explain, or an attitude jump no vehicle can make) | BLIND_DESCENT | MOCAP |
+| MOCAP_LATENCY (pose delay above `mocap_latency_max_s` for MOCAP_LATENCY_HOLD_S; or the estimate pulled off the mocap attitude while it is) | BLIND_DESCENT | MOCAP |
 | IMU_FAILED (I2C failures, stuck or non-finite data) | LAND | IMU, ESTIMATE |
 | ESTIMATOR_DIVERGED (estimate far from the mocap attitude, mocap consistent) | LAND | ESTIMATE |
 | AUTHORITY_LOST (commanded vs measured angular acceleration while saturated) | LAND, yaw released | ACTUATORS |
@@ -40,6 +41,11 @@ damage when nothing can tell the vehicle which way is up (a multirotor with a wr
 ground with its motors on). The attitude loop flies on the estimate while it is trusted, else on the mocap
 attitude; touchdown detection uses only what the action trusts (the position loop's height on LAND, the
 accelerometer in the blind descent).
+
+MOCAP_LATENCY descends blind rather than landing on the position loop because the position loop cannot fly on
+late poses: a 4 ms -> 150 ms step mid-hover landed by LAND on the late poses crashes at 300 ms (2.3 m/s) where the
+blind descent lands at 0.43-0.45 m/s from every step of 60-300 ms (lockstep SITL, seed 1; README "Failsafes").
+Like every landing it latches: a delay that falls back under the limit is said, and the descent goes on.
 
 Every transition is reported through `on_event(text)` (log + STATUSTEXT) and recorded in `history`.
 """
@@ -82,6 +88,7 @@ class Failsafe(IntEnum):
     AUTHORITY_LOST = 12
     NO_ATTITUDE = 13  # the action asked for cannot run on the trusted sources: disarm (see the module docstring)
     OUTPUT_FAILED = 14  # the PWM writes keep failing: the outputs are not what the loop commands
+    MOCAP_LATENCY = 15  # the poses arrive too late for the position loop (safety.mocap_latency_max_s)
 
 
 class Source(IntFlag):
@@ -122,10 +129,15 @@ POLICY: dict[Failsafe, tuple[Action, Source]] = {
     Failsafe.KILL: (Action.DISARM, Source.NONE),
     Failsafe.NO_ATTITUDE: (Action.DISARM, Source.NONE),
     Failsafe.OUTPUT_FAILED: (Action.DISARM, Source.ACTUATORS),
+    Failsafe.MOCAP_LATENCY: (Action.BLIND_DESCENT, Source.MOCAP),
 }
 
 #: failsafe transitions kept in `FailsafeMonitor.history` (the oldest go first; a flight has a handful)
 HISTORY_MAX = 1000
+
+#: the pose delay must stay above safety.mocap_latency_max_s this long (s) before MOCAP_LATENCY (a stamped delay is
+#: already the floor of 0.1-0.2 s of poses, flightstack/estimate/latency.py: a burst of late poses is not a delay)
+MOCAP_LATENCY_HOLD_S = 0.2
 
 #: failsafes that end by themselves when their condition clears (all others latch until disarmed on the ground)
 CLEARS_BY_ITSELF = frozenset({Failsafe.MOCAP_GAP, Failsafe.LINK_LOST})
@@ -158,6 +170,7 @@ class SafetyParams:
     mocap_innovation_m: float
     mocap_innovation_time_s: float
     mocap_max_rate_rads: float
+    mocap_latency_max_s: float = 0.05
     # The reach-time bound's CoM torque (not under `safety:`: vehicle.com_torque_rads2 and the position loop's tilt
     # limit): ((m g h_z / Ixx, m g h_y / Ixx), (m g h_z / Iyy, m g h_x / Iyy)) [rad/s^2] for roll and pitch.
     sliding_com_rads2: tuple[tuple[float, float], ...] = ()
@@ -371,6 +384,23 @@ class AuthorityMonitor:
         return best_i
 
 
+class _LateState:
+    """The monitor's MOCAP_LATENCY state: the hold over the limit, the last delay checked (s) and whether it was
+    followed by the sender's stamps, and whether a delay back under the limit was said."""
+
+    __slots__ = ("above", "latency_s", "stamped", "back_said")
+
+    def __init__(self) -> None:
+        self.above = Detector(MOCAP_LATENCY_HOLD_S)
+        self.reset()
+
+    def reset(self) -> None:
+        self.above.reset()
+        self.latency_s = math.nan
+        self.stamped = False
+        self.back_said = False
+
+
 _ESCALATION = (Action.HOLD, Action.LAND, Action.BLIND_DESCENT, Action.DISARM)
 
 
@@ -395,6 +425,7 @@ class FailsafeMonitor:
         self._innovation = Detector(params.mocap_innovation_time_s)
         self._overrun_times: deque[float] = deque()
         self._link_lost_since: float | None = None
+        self._late = _LateState()
 
     # ------------------------------------------------------------------------------------------------ trust
 
@@ -491,6 +522,7 @@ class FailsafeMonitor:
         self._innovation.reset()
         self._overrun_times.clear()
         self._link_lost_since = None
+        self._late.reset()
         for s in self.sliding:
             s.reset()
 
@@ -533,7 +565,8 @@ class FailsafeMonitor:
     def check_attitude(self, t_s: float, tilt_rad: float, est_vs_mocap_rad: float | None,
                        mocap_innovation_m: float = 0.0) -> None:
         """Tip-over, and the estimate disagreeing with the mocap attitude. Which one is wrong? Mocap positions
-        that the accelerometer cannot explain blame mocap (descend blind on the estimator); otherwise the
+        that the accelerometer cannot explain, or poses arriving later than `mocap_latency_max_s` (the last delay
+        `check_latency` was given, before its hold ran out), blame mocap (descend blind on the estimator); otherwise the
         estimator is blamed and the attitude loop flies on the mocap attitude while landing. Once either is
         distrusted there is nothing left to compare."""
         if self._tip.update(tilt_rad > self.p.tipover_tilt_rad, t_s):
@@ -543,7 +576,9 @@ class FailsafeMonitor:
             return
         if self._diverged.update(est_vs_mocap_rad > self.p.estimator_divergence_rad, t_s):
             detail = f"estimate {math.degrees(est_vs_mocap_rad):.0f} deg from mocap"
-            if mocap_innovation_m > 0.5 * self.p.mocap_innovation_m:
+            if self._late.latency_s > self.p.mocap_latency_max_s:  # late poses pulled the estimate: mocap blamed
+                self._enter_late(t_s, "; " + detail)
+            elif mocap_innovation_m > 0.5 * self.p.mocap_innovation_m:
                 self._enter(Failsafe.MOCAP_INCONSISTENT, t_s, detail + f", mocap {mocap_innovation_m:.2f} m from "
                                                                        "the inertial prediction: mocap blamed")
             else:
@@ -567,6 +602,27 @@ class FailsafeMonitor:
         if lost:
             self._enter(Failsafe.AUTHORITY_LOST, t_s, detail or "commanded and measured angular acceleration "
                                                                  "disagree while saturated")
+
+    def check_latency(self, t_s: float, latency_s: float, stamped: bool) -> None:
+        """The pose delay in flight (s; NaN: not known): above `mocap_latency_max_s` for MOCAP_LATENCY_HOLD_S the
+        position loop flies on poses too late for it. Latched like every landing (PX4 does not un-trigger a land):
+        a delay that falls back under the limit is said once, and the descent goes on."""
+        late = self._late
+        late.latency_s, late.stamped = latency_s, stamped
+        if Failsafe.MOCAP_LATENCY in self.active:
+            if not latency_s > self.p.mocap_latency_max_s and latency_s == latency_s and not late.back_said:
+                late.back_said = True
+                self.say(f"mocap latency back to {latency_s * 1e3:.0f} ms: the failsafe descent goes on")
+            return
+        if late.above.update(latency_s > self.p.mocap_latency_max_s, t_s):  # NaN compares False
+            self._enter_late(t_s, "")
+
+    def _enter_late(self, t_s: float, detail: str) -> None:
+        latency_s, stamped = self._late.latency_s, self._late.stamped
+        how = "by the poses' sender stamps" if stamped else "against the gyro"
+        self._enter(Failsafe.MOCAP_LATENCY, t_s,
+                    f"mocap latency {latency_s * 1e3:.0f} ms ({how}) above safety.mocap_latency_max_s "
+                    f"({self.p.mocap_latency_max_s * 1e3:.0f} ms){detail}: descending without mocap")
 
     def check_geofence(self, t_s: float, position_m: tuple[float, float, float]) -> None:
         lo, hi = self.p.geofence_min_m, self.p.geofence_max_m
@@ -687,5 +743,6 @@ def prearm_failures(lim: PreArmLimits, *, imu_ok: bool, gyro_calibrated: bool, a
         out.append("outside the geofence")
     if mocap_latency_s > lim.max_mocap_latency_s:  # NaN (not yet measured: no motion so far) compares False
         out.append(f"mocap latency {mocap_latency_s * 1e3:.0f} ms (measured against the gyro) above "
-                   f"safety.prearm.max_mocap_latency_s ({lim.max_mocap_latency_s * 1e3:.0f} ms)")
+                   f"safety.prearm.max_mocap_latency_s ({lim.max_mocap_latency_s * 1e3:.0f} ms): shorten the mocap "
+                   "link (wired, less processing), then turn the vehicle by hand for a few seconds to re-measure")
     return out

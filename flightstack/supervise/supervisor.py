@@ -35,6 +35,7 @@ from flightstack.supervise.failsafe import (Action, AuthorityMonitor, Failsafe, 
 # Enum members as module names for the per-tick checks (Source.X / Action.X go through the enum class, ~0.1 µs).
 _SRC_NONE, _SRC_MOCAP, _MOCAP, _IMU = Source.NONE, Source.MOCAP, int(Source.MOCAP), int(Source.IMU)
 _DISARM = Action.DISARM
+_LATENCY = Failsafe.MOCAP_LATENCY
 
 
 class Supervisor:
@@ -154,13 +155,18 @@ class Supervisor:
             m.check_mocap_rate(t_s, angle_between(prev[0], q) / (pose.sender_t_s - prev[1]))
         self._rate_prev = (q, pose.sender_t_s)
 
-    def position(self, t_s: float, armed: bool, mocap_age_s: float, have_pose: bool, position_m: Vec3) -> None:
-        """The mocap age and the geofence, on the trusted (filtered) position, never the raw pose."""
+    def position(self, t_s: float, armed: bool, mocap_age_s: float, have_pose: bool, position_m: Vec3,
+                 latency_s: float = math.nan, latency_stamped: bool = False) -> None:
+        """The mocap age, the pose delay (s, estimate/latency.py `flight_s`; stamped: followed by the sender's
+        stamps) and the geofence, on the trusted (filtered) position, never the raw pose."""
         m = self.monitor
         if armed and m.trusts(_MOCAP):
             m.check_mocap(t_s, mocap_age_s)
+            m.check_latency(t_s, latency_s, latency_stamped)
             if have_pose and m.trusts(_MOCAP):
                 m.check_geofence(t_s, position_m)
+        elif armed and _LATENCY in m.active:  # descending without mocap: a delay back under the limit is said
+            m.check_latency(t_s, latency_s, latency_stamped)
 
     def descend(self, t_s: float, height_m: float, velocity_mps: Vec3, accel_mps2: Vec3,
                 yaw_rad: float) -> tuple[AttitudeSetpoint, bool]:
