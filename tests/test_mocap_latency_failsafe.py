@@ -153,13 +153,15 @@ def test_the_latency_failsafe_preempts_a_position_landing_and_yields_to_a_disarm
     assert (m.state, m.action) == (Failsafe.MOCAP_LATENCY, Action.BLIND_DESCENT)  # the stronger action wins
     m.kill(1.0)
     assert m.action == Action.DISARM
-    # the estimate already distrusted (flying on the mocap attitude): taking mocap away leaves no attitude
+    # the estimate already distrusted (flying on the mocap attitude): taking mocap away too would leave no attitude
+    # (NO_ATTITUDE, motors off in the air), so the landing goes on on the late mocap
     m2, said = _monitor()
     m2.check_attitude(0.0, 0.1, math.radians(20.0))
     m2.check_attitude(0.2, 0.1, math.radians(20.0))
     assert m2.state == Failsafe.ESTIMATOR_DIVERGED
     _late(m2, 1.0, 2.0, 0.2)
-    assert (m2.state, m2.action) == (Failsafe.NO_ATTITUDE, Action.DISARM)
+    assert (m2.state, m2.action) == (Failsafe.MOCAP_LATENCY, Action.LAND) and m2.trusts(Source.MOCAP)
+    assert "landing on the late mocap (the estimate is not trusted either)" in said[-1]
 
 
 # ----------------------------------------------------------------------------------------- flights
@@ -237,6 +239,15 @@ def test_latency_during_the_missions_landing_still_comes_down():
     _, s = fly("mocap-delay@14.5::300")  # the hover mission lands from 16.3 s (14 s after the loops start)
     assert fired(s)[-1][:2] == ("MOCAP_LATENCY", "BLIND_DESCENT")
     landed_softly(s, 1.0)
+
+
+def test_latency_while_landing_on_the_mocap_attitude_lands_on_it():
+    """A gyro drifting 1 rad/s: ESTIMATOR_DIVERGED lands on the mocap attitude; then the delay steps to 80 ms. Taking
+    mocap away as well would disarm in the air (measured: NO_ATTITUDE, a 4.1 m/s impact from 0.9 m); landing on the
+    late mocap touches down at 0.86 m/s (at 150 ms it still crashes, 2.36 m/s, against 4.05 m/s disarmed)."""
+    _, s = fly("gyro-bias@4::1.0", "mocap-delay@4.5::80")
+    assert [k[:2] for k in fired(s)] == [("ESTIMATOR_DIVERGED", "LAND"), ("MOCAP_LATENCY", "LAND")]
+    landed_softly(s, 1.2)
 
 
 def test_latency_and_the_ground_station_lost_lands(tmp_path):

@@ -24,7 +24,7 @@ is disarmed on the ground (`reset`), and no action is ever flown on a bad source
 | MOCAP_GAP (pose older than `mocap_fresh_s`, up to the ride-through) | HOLD (clears when poses return) | — |
 | MOCAP_LOST (no pose beyond the ride-through) | BLIND_DESCENT | MOCAP |
 | MOCAP_INCONSISTENT (positions the accelerometer cannot explain, or an attitude jump no vehicle can make) | BLIND_DESCENT | MOCAP |
-| MOCAP_LATENCY (pose delay above `mocap_latency_max_s` for MOCAP_LATENCY_HOLD_S; or the estimate pulled off the mocap attitude while it is) | BLIND_DESCENT | MOCAP |
+| MOCAP_LATENCY (pose delay above `mocap_latency_max_s` for MOCAP_LATENCY_HOLD_S; or the estimate pulled off the mocap attitude while it is) | BLIND_DESCENT; LAND if the estimate is already not trusted | MOCAP; none if the estimate is already not trusted |
 | IMU_FAILED (I2C failures, stuck or non-finite data) | LAND | IMU, ESTIMATE |
 | ESTIMATOR_DIVERGED (estimate far from the mocap attitude, mocap consistent) | LAND | ESTIMATE |
 | AUTHORITY_LOST (commanded vs measured angular acceleration while saturated) | LAND, yaw released | ACTUATORS |
@@ -45,7 +45,9 @@ accelerometer in the blind descent).
 MOCAP_LATENCY descends blind rather than landing on the position loop because the position loop cannot fly on
 late poses: a 4 ms -> 150 ms step mid-hover landed by LAND on the late poses crashes at 300 ms (2.3 m/s) where the
 blind descent lands at 0.43-0.45 m/s from every step of 60-300 ms (lockstep SITL, seed 1; README "Failsafes").
-Like every landing it latches: a delay that falls back under the limit is said, and the descent goes on.
+Like every landing it latches: a delay that falls back under the limit is said, and the descent goes on. With the
+estimate already not trusted (flying on the mocap attitude) the late mocap is the last attitude source: it lands on
+it (a gyro drifting 1 rad/s, then an 80 ms delay: 0.86 m/s; distrusting mocap there disarmed at 0.9 m, 4.1 m/s).
 
 Every transition is reported through `on_event(text)` (log + STATUSTEXT) and recorded in `history`.
 """
@@ -468,11 +470,15 @@ class FailsafeMonitor:
 
     # ------------------------------------------------------------------------------------------ transitions
 
-    def _enter(self, kind: Failsafe, t_s: float, detail: str, action: Action | None = None) -> None:
-        """Activate (or update) a failsafe kind and recompute the action from every active kind."""
-        want, bad = POLICY[kind]
+    def _enter(self, kind: Failsafe, t_s: float, detail: str, action: Action | None = None,
+               bad: Source | None = None) -> None:
+        """Activate (or update) a failsafe kind and recompute the action from every active kind (`action`, `bad`:
+        instead of the kind's POLICY entry)."""
+        want, declared = POLICY[kind]
         if action is not None:
             want = action
+        if bad is None:
+            bad = declared
         new = kind not in self.active or self.active[kind] != want
         self.active[kind] = want
         newly_bad = bad & ~self.distrusted
@@ -620,9 +626,16 @@ class FailsafeMonitor:
     def _enter_late(self, t_s: float, detail: str) -> None:
         latency_s, stamped = self._late.latency_s, self._late.stamped
         how = "by the poses' sender stamps" if stamped else "against the gyro"
-        self._enter(Failsafe.MOCAP_LATENCY, t_s,
-                    f"mocap latency {latency_s * 1e3:.0f} ms ({how}) above safety.mocap_latency_max_s "
-                    f"({self.p.mocap_latency_max_s * 1e3:.0f} ms){detail}: descending without mocap")
+        text = (f"mocap latency {latency_s * 1e3:.0f} ms ({how}) above safety.mocap_latency_max_s "
+                f"({self.p.mocap_latency_max_s * 1e3:.0f} ms){detail}")
+        if _AND(self.distrusted, _ESTIMATE):
+            # Already flying on the mocap attitude (the estimate is not trusted): taking mocap away too would leave
+            # no attitude (NO_ATTITUDE: motors off in the air). The late mocap is the least bad source left: land
+            # on it, now, with the degraded tilt limit.
+            self._enter(Failsafe.MOCAP_LATENCY, t_s, text + ": landing on the late mocap (the estimate is not "
+                        "trusted either)", Action.LAND, Source.NONE)
+            return
+        self._enter(Failsafe.MOCAP_LATENCY, t_s, text + ": descending without mocap")
 
     def check_geofence(self, t_s: float, position_m: tuple[float, float, float]) -> None:
         lo, hi = self.p.geofence_min_m, self.p.geofence_max_m
