@@ -16,6 +16,7 @@ import pytest
 from flightstack.config import load_config
 from flightstack.estimate.latency import PoseLatencyEstimator, StampLatency
 from flightstack.runtime.build import safety_params
+from flightstack.setpoints.missions import builtin_mission
 from flightstack.supervise.failsafe import MOCAP_LATENCY_HOLD_S, Action, Failsafe, FailsafeMonitor, Source
 from sim.world.faults import FaultSpecError, parse_fault
 
@@ -268,3 +269,17 @@ def test_a_delay_step_in_the_demos_circle_lands(ms):
     _, s = fly(f"mocap-delay@11::{ms}", mission="demo")
     assert fired(s)[-1][:2] == ("MOCAP_LATENCY", "BLIND_DESCENT")
     landed_softly(s, 2.0)
+
+
+def test_on_natnet_the_stamped_delay_is_the_cameras_mid_exposure():
+    """Motive's frames carry the mid-exposure time: the same failsafe, on NatNet 4.1."""
+    from sim.sitl import Sitl
+    from test_natnet import _natnet_cfg
+
+    sitl = Sitl(_natnet_cfg("4.1", rigid_body_id=0, rigid_body_name="quad"), builtin_mission("hover"), seed=1,
+                faults=[parse_fault("mocap-delay@5::150")])
+    s = sitl.run(timeout_s=90.0)
+    kinds = fired(s)
+    assert kinds[0][:2] == ("MOCAP_LATENCY", "BLIND_DESCENT") and kinds[0][2] - onset(s, "mocap-delay") < 0.7
+    assert any("by the poses' sender stamps" in m for m in sitl.messages)
+    landed_softly(s, 0.6)
