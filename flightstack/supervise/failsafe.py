@@ -114,6 +114,7 @@ _AND = int.__and__
 #: ~0.1 µs here): the bits, and the members `attitude_source` returns.
 _ESTIMATE, _MOCAP, _ACTUATORS = int(Source.ESTIMATE), int(Source.MOCAP), int(Source.ACTUATORS)
 _SRC_NONE, _SRC_ESTIMATE, _SRC_MOCAP = Source.NONE, Source.ESTIMATE, Source.MOCAP
+_LATE = Failsafe.MOCAP_LATENCY  # (checked every position tick)
 
 #: failsafe kind -> (the action it asks for, the sources it declares bad)
 POLICY: dict[Failsafe, tuple[Action, Source]] = {
@@ -615,12 +616,14 @@ class FailsafeMonitor:
         a delay that falls back under the limit is said once, and the descent goes on."""
         late = self._late
         late.latency_s, late.stamped = latency_s, stamped
-        if Failsafe.MOCAP_LATENCY in self.active:
-            if not latency_s > self.p.mocap_latency_max_s and latency_s == latency_s and not late.back_said:
+        over = latency_s > self.p.mocap_latency_max_s  # NaN compares False
+        if self.active and _LATE in self.active:  # (the common tick: nothing active)
+            if not over and latency_s == latency_s and not late.back_said:
                 late.back_said = True
                 self.say(f"mocap latency back to {latency_s * 1e3:.0f} ms: the failsafe descent goes on")
             return
-        if late.above.update(latency_s > self.p.mocap_latency_max_s, t_s):  # NaN compares False
+        above = late.above
+        if (over or above.since is not None) and above.update(over, t_s):  # the common tick: neither
             self._enter_late(t_s, "")
 
     def _enter_late(self, t_s: float, detail: str) -> None:
