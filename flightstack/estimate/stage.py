@@ -20,10 +20,11 @@ Per attitude tick (`imu`, `heading`, `attitude`):
 - the attitude the attitude loop flies on comes from the source the supervisor trusts: the estimate (ZYX angles,
   Euler rates from the body rates), or the mocap attitude (estimate/mocap_attitude.py).
 
-Per position tick (`position`): a new fresh pose corrects the observer (or restarts it after a gap or a new time
-base); the mocap linear acceleration for the next attitude ticks is updated. `trusted_position` is the position every
-consumer of "where the vehicle is" reads: the newest pose while fresh and inside the observer's gate, else the
-observer's prediction.
+Per position tick (`position`): the mean world acceleration the observer integrated since the previous tick
+(`accel_world_mps2`, NaN when the IMU was not trusted) is taken for the position loop's s_dot; a new fresh pose
+corrects the observer (or restarts it after a gap or a new time base); the mocap linear acceleration for the next
+attitude ticks is updated. `trusted_position` is the position every consumer of "where the vehicle is" reads: the
+newest pose while fresh and inside the observer's gate, else the observer's prediction.
 
 Before arming (`mocap_yaw_rate`): the yaw rate that consecutive poses show, low-passed, for the pre-arm check that
 compares it with the gyro (a mocap axis mapping that turns the vehicle's yaw into another axis shows up when the
@@ -55,7 +56,7 @@ class StateEstimator:
 
     __slots__ = ("ahrs", "observer", "fallback", "timeout_s", "pose_delay_s", "euler", "last_accel", "yaw_initialized",
                  "_accel_filters", "_accel_world", "_last_seq", "_last_sender_t", "_yaw", "mocap_yaw_rate_rads",
-                 "latency_s", "configured_latency_s", "latency_measured", "_latency_said", "gyro_delay_s", "_gyro_hist", "_ref", "_ref_seq")
+                 "latency_s", "configured_latency_s", "latency_measured", "_latency_said", "gyro_delay_s", "_gyro_hist", "_ref", "_ref_seq", "accel_world_mps2")
 
     def __init__(self, ahrs: MahonyEstimator, observer: VelocityObserver, fallback: MocapAttitude,
                  mocap_accel_cutoff_hz: float, mocap_timeout_s: float, gravity_mps2: float,
@@ -87,6 +88,8 @@ class StateEstimator:
         self._gyro_hist: deque[tuple[float, Vec3, float]] = deque(maxlen=int(MAX_LATENCY_S * attitude_hz) + 2)
         self._ref: Quat | None = None  # the mocap attitude carried forward to the present, or None
         self._ref_seq = -1
+        # the measured world acceleration of the last position tick (NWU, m/s^2; NaN: none), `position`
+        self.accel_world_mps2: Vec3 = (math.nan, math.nan, math.nan)
 
     def use_latency(self, measured_s: float, compensate: bool) -> bool:
         """The one pose latency (s) for the attitude fusion's carry-forward and, with `compensate`
@@ -219,6 +222,7 @@ class StateEstimator:
         restarts it (the first pose, a gap, a new time base); then the mocap linear acceleration is updated."""
         corrected = False
         obs = self.observer
+        self.accel_world_mps2 = obs.take_mean_accel()  # the position loop's s_dot source (control/position.py)
         if fresh and pose.seq != self._last_seq:  # type: ignore[union-attr]
             interval = pose.sender_t_s - self._last_sender_t  # type: ignore[union-attr]
             if self._last_seq < 0 or not 0.0 < interval < self.timeout_s:

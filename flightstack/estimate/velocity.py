@@ -24,7 +24,7 @@ class VelocityObserver:
     """
 
     __slots__ = ("_w", "_zeta", "g", "p", "v", "initialized", "corrections", "innovation_m", "gate_m", "rejected",
-                 "last_rejected")
+                 "last_rejected", "_dv", "_dv_t")
 
     def __init__(self, bandwidth_hz: float, gravity_mps2: float, damping: float = 0.8, gate_m: float = math.inf):
         if not bandwidth_hz > 0.0:
@@ -40,6 +40,9 @@ class VelocityObserver:
         self.gate_m = gate_m  # innovation gate: a pose further than this from the prediction is not used
         self.rejected = 0
         self.last_rejected = False
+        # the world acceleration integrated since the last take_mean_accel(): velocity increment (m/s) and time (s)
+        self._dv = [0.0, 0.0, 0.0]
+        self._dv_t = 0.0
 
     def reset(self, position_m: Vec3, velocity_mps: Vec3 = (0.0, 0.0, 0.0)) -> None:
         self.p = list(position_m)
@@ -61,6 +64,26 @@ class VelocityObserver:
         v[0] += ax * dt
         v[1] += ay * dt
         v[2] += az * dt
+        dv = self._dv
+        dv[0] += ax * dt
+        dv[1] += ay * dt
+        dv[2] += az * dt
+        self._dv_t += dt
+
+    def take_mean_accel(self) -> Vec3:
+        """The mean world acceleration R f - g e_z (NWU, m/s^2) the predictions integrated since the previous call
+        (the IMU samples of one position tick: their mean is the true acceleration's over that interval, with the
+        accelerometer noise averaged), then start a new interval. NaN when nothing was integrated (the IMU not
+        trusted: the observer coasted)."""
+        t = self._dv_t
+        dv = self._dv
+        if t > 0.0:
+            out = (dv[0] / t, dv[1] / t, dv[2] / t)
+        else:
+            out = (math.nan, math.nan, math.nan)
+        dv[0] = dv[1] = dv[2] = 0.0
+        self._dv_t = 0.0
+        return out
 
     def coast(self, dt: float) -> None:
         """No accelerometer (IMU failed): propagate at constant velocity."""
