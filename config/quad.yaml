@@ -56,6 +56,12 @@ control:
     # through the position loop and the attitude loop's differenced setpoint: order 1 14.8 us, order 2 at the same
     # cutoffs 9.3 us, with the step, sine, gust and circle figures within 1 % (README, "Reproducing the paper").
     derivative_filter_order: 2
+    # Where the finite-time s_dot comes from: difference (the filtered difference of s) | rate (the setpoint's
+    # acceleration x_ddot_d less the differenced measured rate, plus a p'(eps) eps_dot: the setpoint, a 120 Hz
+    # staircase, is not differenced). Measured (README, "Reproducing the paper"; windless high-CoM hover, 5 seeds):
+    # rate 5.19 +- 0.14 us motor pulse std against difference's 6.43 +- 0.12, but true roll/pitch std 0.14 / 0.15
+    # deg against 0.10 / 0.12 and the position step and gust 2-3 % slower: a trade, not shipped.
+    sdot_source: difference
     torque_limit_nm: 1.2           # Table 1 / section IV-B: control-torque limit (roll, pitch)
     yaw_torque_limit_nm: 0.6       # ASSUMPTION
     # Each controller's gains under its own key; `controller` selects the one flown.
@@ -77,6 +83,14 @@ control:
     controller: ftsmc
     derivative_cutoff_hz: 10.0     # ASSUMPTION
     derivative_filter_order: 2     # as control.attitude.derivative_filter_order
+    # Where the finite-time s_dot comes from: accel (s_dot = x_ddot_d - a + a p'(eps) eps_dot with a the measured
+    # world acceleration, the accelerometer's specific force rotated by the attitude estimate less g, averaged
+    # over the IMU samples of the position tick; the same low-pass) | difference (the filtered difference of s,
+    # i.e. of the velocity estimate, which each 120 Hz mocap correction kicks by beta x the 0.5 mm noise). The
+    # accelerometer feels the disturbance (wind, gust, CoM), so unlike a model-based s_dot the rejection is kept.
+    # Windless high-CoM hover, 5 seeds: motor pulse std 6.43 +- 0.12 us against 9.48 +- 0.22, step, gust, circle,
+    # sine unchanged (README). With the IMU not trusted (no accelerometer) the loop falls back to difference.
+    sdot_source: accel
     max_tilt_deg: 30.0             # ASSUMPTION
     accel_limit_mps2: 6.0          # per-axis limit on the virtual controls u_x, u_y, u_z ASSUMPTION
     u1_min_mps2: 2.0               # collective thrust per unit mass, ASSUMPTION

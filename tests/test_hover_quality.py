@@ -52,6 +52,17 @@ def test_windless_hover_with_the_high_com_is_steady_and_quiet() -> None:
     assert a["att_u1"][air].min() >= 0.8 * 9.81
 
 
+def with_position(cfg, attitude_derivative_filter_order: int | None = None, **position):
+    """cfg with control.position's fields replaced (and the attitude filter order, if given)."""
+    import dataclasses
+
+    ctl = cfg.control
+    att = ctl.attitude if attitude_derivative_filter_order is None else dataclasses.replace(
+        ctl.attitude, derivative_filter_order=attitude_derivative_filter_order)
+    return dataclasses.replace(cfg, control=dataclasses.replace(
+        ctl, attitude=att, position=dataclasses.replace(ctl.position, **position)))
+
+
 def pulse_std_us(a: dict[str, np.ndarray]) -> float:
     """Mean over the motors of the pulse std [us], over the window of hold_std_deg."""
     t, z = a["att_t"], a["att_z"]
@@ -63,16 +74,11 @@ def pulse_std_us(a: dict[str, np.ndarray]) -> float:
 def test_second_order_derivative_filter_quiets_the_motors() -> None:
     """GIVEN the windless high-CoM hover of the shipped configuration (finite-time in both loops) WHEN the s_dot
     low-pass of both loops is of order 2 (shipped) rather than 1, at the same cutoffs THEN the mean motor pulse
-    std over the hold is at most 10 us and below 0.75 x order 1's (seed 1: 9.3 against 14.8 us), and the hover
-    stays within 0.2 deg. The 5 us target is not met: the README ("Reproducing the paper") shows why."""
-    import dataclasses
-
-    cfg = load_config([ROOT / "config" / "quad.yaml"])
+    std over the hold is at most 10 us and below 0.75 x order 1's (seed 1: 9.3 against 14.8 us, both with the
+    position s_dot differenced), and the hover stays within 0.2 deg."""
+    cfg = with_position(load_config([ROOT / "config" / "quad.yaml"]), sdot_source="difference")
     assert cfg.control.attitude.derivative_filter_order == cfg.control.position.derivative_filter_order == 2
-    ctl = cfg.control
-    first = dataclasses.replace(cfg, control=dataclasses.replace(
-        ctl, attitude=dataclasses.replace(ctl.attitude, derivative_filter_order=1),
-        position=dataclasses.replace(ctl.position, derivative_filter_order=1)))
+    first = with_position(cfg, derivative_filter_order=1, attitude_derivative_filter_order=1)
     shipped, order1 = fly("hover", cfg=cfg), fly("hover", cfg=first)
     assert pulse_std_us(shipped) <= 10.0
     assert pulse_std_us(shipped) < 0.75 * pulse_std_us(order1)
@@ -183,3 +189,58 @@ def test_ramp_jerk_and_snap_are_the_derivatives_of_its_acceleration(distance: fl
             assert s == pytest.approx((acc(t + h) - 2 * acc(t) + acc(t - h)) / h**2, abs=1e-2)
     assert trapezoid_jerk_snap(distance, speed, accel, -1.0) == trapezoid_jerk_snap(distance, speed, accel, total + 1) \
         == (0.0, 0.0)
+
+
+def test_accelerometer_s_dot_quiets_the_hover_and_keeps_the_gust_rejection() -> None:
+    """GIVEN the windless high-CoM hover (finite-time in both loops) WHEN the position loop's s_dot comes from the
+    accelerometer (shipped) instead of differencing the velocity estimate THEN the mean motor pulse std is at most
+    7.5 us and below 0.8 x the differenced one's (seed 1: 6.3 against 9.3 us), the hover stays within 0.2 deg,
+    AND in the 5 m/s gust (Fig. 9) the mean position error is within 10 % of the differenced one's: the
+    accelerometer feels the disturbance, so the rejection a model-based s_dot lost (gust x1.8) is kept."""
+    from sim.experiments.cases import Case
+    from sim.experiments.runner import run_case
+
+    cfg = load_config([ROOT / "config" / "quad.yaml"])
+    assert cfg.control.position.sdot_source == "accel"
+    diff = with_position(cfg, sdot_source="difference")
+    shipped, differenced = fly("hover", cfg=cfg), fly("hover", cfg=diff)
+    assert pulse_std_us(shipped) <= 7.5
+    assert pulse_std_us(shipped) < 0.8 * pulse_std_us(differenced)
+    assert max(hold_std_deg(shipped)) <= 0.2
+    gust = Case("hold", "ftsmc", com=True, wind="gust")
+    e_acc = run_case(cfg, gust, 1).metrics["mean_error_m"]
+    e_diff = run_case(diff, gust, 1).metrics["mean_error_m"]
+    assert e_acc <= 1.1 * e_diff, (e_acc, e_diff)
+
+
+def _hover_offset_mm(cfg, hold_s: float = 22.0) -> np.ndarray:
+    """Mean true position - setpoint (x, y, z mm) over the last 5 s of a hold_s hover at 1 m, seed 1."""
+    from flightstack.setpoints.missions import Hold, Mission, Takeoff
+
+    sitl = Sitl(cfg, Mission("hold", [Takeoff(1.0, 0.5), Hold(hold_s)]), seed=1, lockstep=True, mocap_port=0)
+    sitl.recorder = Recorder(max_rows=None)
+    summary = sitl.run(timeout_s=hold_s + 10.0)
+    assert not summary["failsafes"], summary["failsafes"]
+    a = sitl.recorder.arrays()
+    w = a["att_t"] >= a["att_t"][-1] - 5.0
+    return 1e3 * np.array([a["att_x"][w].mean(), a["att_y"][w].mean(), a["att_z"][w].mean() - 1.0])
+
+
+def test_an_accelerometer_bias_costs_the_accelerometer_s_dot_no_hover_offset(monkeypatch) -> None:
+    """GIVEN an accelerometer bias of 0.2 m/s^2 per axis (near the world's limit of 0.25) WHEN the vehicle hovers
+    THEN the shipped accelerometer s_dot holds the same offset as differencing (within 1.5 mm; the offset itself,
+    ~15 mm, is the velocity observer's: a bias b shifts its velocity by 2 zeta b / w), because below
+    ACCEL_SDOT_TRIM_HZ s_dot is the difference's; without the trim the bias enters s_dot as -b and adds ~6 mm."""
+    import dataclasses
+
+    import flightstack.control.position as position
+
+    cfg = load_config([ROOT / "config" / "quad.yaml"])
+    cfg = dataclasses.replace(cfg, sim=dataclasses.replace(
+        cfg.sim, imu=dataclasses.replace(cfg.sim.imu, accel_bias_mps2=(0.2, -0.2, 0.2))))
+    shipped = _hover_offset_mm(cfg)
+    differenced = _hover_offset_mm(with_position(cfg, sdot_source="difference"))
+    assert np.abs(shipped - differenced).max() < 1.5, (shipped, differenced)
+    monkeypatch.setattr(position, "ACCEL_SDOT_TRIM_HZ", 0.0)
+    untrimmed = _hover_offset_mm(cfg)
+    assert np.abs(untrimmed - differenced).max() > 4.0, (untrimmed, differenced)

@@ -26,7 +26,7 @@ def build_attitude_controller(cfg: Config) -> AttitudeController:
     limits = (att.torque_limit_nm / ixx, att.torque_limit_nm / iyy, att.yaw_torque_limit_nm / izz)
     return AttitudeController(att.controller, *gains, inertia_kgm2=v.inertia_kgm2, drag=v.drag_per_s[3:],
                               out_limit_rads2=limits, derivative_cutoff_hz=att.derivative_cutoff_hz,
-                              derivative_order=att.derivative_filter_order)
+                              derivative_order=att.derivative_filter_order, sdot_source=att.sdot_source)
 
 
 def build_position_controller(cfg: Config) -> PositionController:
@@ -38,7 +38,7 @@ def build_position_controller(cfg: Config) -> PositionController:
                               max_tilt_rad=pos.max_tilt_rad, u1_min_mps2=pos.u1_min_mps2,
                               u1_max_mps2=pos.u1_max_mps2, accel_limit_mps2=(a, a, a),
                               derivative_cutoff_hz=pos.derivative_cutoff_hz,
-                              derivative_order=pos.derivative_filter_order)
+                              derivative_order=pos.derivative_filter_order, sdot_source=pos.sdot_source)
 
 
 def build_allocator(cfg: Config) -> Allocator:

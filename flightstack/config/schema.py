@@ -258,6 +258,8 @@ class AttitudeConfig:
     pid: AttitudePid = spec()
     asmc: AttitudeAsmc = spec()
     derivative_filter_order: int = spec(default=1, lo=1, hi=2)  # of the s_dot low-pass (control/filters.py)
+    # where the finite-time axes take s_dot from (control/attitude.py ATTITUDE_SDOT_SOURCES)
+    sdot_source: Literal["difference", "rate"] = spec(default="difference")
 
 
 @dataclass(frozen=True)
@@ -316,6 +318,8 @@ class PositionConfig:
     pid: PositionPid = spec()
     asmc: PositionAsmc = spec()
     derivative_filter_order: int = spec(default=1, lo=1, hi=2)  # of the s_dot low-pass (control/filters.py)
+    # where the finite-time axes take s_dot from (control/position.py SDOT_SOURCES)
+    sdot_source: Literal["difference", "accel"] = spec(default="accel")
 
 
 #: Keys of an earlier layout -> where they are now (the loader names the new key instead of "an unknown key").

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from flightstack.control.axis import AxisBase
 from flightstack.control.gains import AsmcGains
 
@@ -72,8 +74,10 @@ class AsmcAxis(AxisBase):
         x_ddot_d: float,
         dt: float,
         feedforward: float = 0.0,
+        x_ddot: float = math.nan,
     ) -> float:
-        """Same as update() from eps = x_d - x, eps_dot = x_dot_d - x_dot, x_dot, x_ddot_d (plain floats)."""
+        """Same as update() from eps = x_d - x, eps_dot = x_dot_d - x_dot, x_dot, x_ddot_d (plain floats).
+        x_ddot (the measured acceleration, FtsmcAxis) is not used by this law."""
         lam = self._lam
         s = eps_dot + lam * eps
         self.s_dot = self._deriv.update(s, dt)

@@ -7,6 +7,8 @@ torques by the inertias, so the allocation multiplies back.
 
 from __future__ import annotations
 
+import math
+
 from flightstack.control.asmc import AsmcAxis
 from flightstack.control.ftsmc import FtsmcAxis
 from flightstack.control.gains import AsmcGains, FtsmcGains, PidGains
@@ -54,6 +56,11 @@ def make_axes(
     return a, b, c
 
 
+#: Where the finite-time attitude axes take s_dot from (control.attitude.sdot_source): 'difference' differences s;
+#: 'rate' differences the measured rate only, s_dot = x_ddot_d - d/dt(x_dot) + a p'(eps) eps_dot.
+ATTITUDE_SDOT_SOURCES = ("difference", "rate")
+
+
 class AttitudeController:
     """Three decoupled axis controllers of one kind, with the gyroscopic feedforward of (18) for 'ftsmc'.
 
@@ -76,7 +83,7 @@ class AttitudeController:
     flies without it (PidAxis.accel_feedforward stays off: the baseline is the paper's).
     """
 
-    __slots__ = ("kind", "axes", "_roll", "_pitch", "_yaw", "_gyro", "_z4", "_z5", "_z6")
+    __slots__ = ("kind", "axes", "_roll", "_pitch", "_yaw", "_gyro", "_z4", "_z5", "_z6", "_rate_sdot", "_prev_rates")
 
     def __init__(
         self,
@@ -89,7 +96,10 @@ class AttitudeController:
         out_limit_rads2: Vec3,
         derivative_cutoff_hz: float,
         derivative_order: int = 1,
+        sdot_source: str = "difference",
     ) -> None:
+        if sdot_source not in ATTITUDE_SDOT_SOURCES:
+            raise ValueError(f"sdot_source = {sdot_source!r}: expected one of {ATTITUDE_SDOT_SOURCES}")
         ixx, iyy, izz = (float(v) for v in inertia_kgm2)
         if not (ixx > 0.0 and iyy > 0.0 and izz > 0.0):
             raise ValueError(f"inertia_kgm2 = {inertia_kgm2!r}: must be > 0")
@@ -106,6 +116,10 @@ class AttitudeController:
         self._z4 = (iyy - izz) / ixx
         self._z5 = (izz - ixx) / iyy
         self._z6 = (ixx - iyy) / izz
+        # 'rate': the finite-time axes' s_dot differences the measured rate only (x_ddot_d of the setpoint given):
+        # the setpoint's own rate, a 120 Hz staircase sampled at 200 Hz, is not differenced
+        self._rate_sdot = sdot_source == "rate" and kind == "ftsmc"
+        self._prev_rates: Vec3 | None = None
 
     def zeta(self, euler_rate_rads: Vec3) -> Vec3:
         """(zeta4, zeta5, zeta6) of (3d), corrected, [rad/s^2]."""
@@ -124,12 +138,21 @@ class AttitudeController:
             f6 = -self._z6 * p * q  # -zeta6
         else:
             f4 = f5 = f6 = 0.0
-        u2 = self._roll.update_error(sp.roll_rad - phi, sp.roll_rate_rads - p, p, sp.roll_accel_rads2, dt, f4)
-        u3 = self._pitch.update_error(sp.pitch_rad - theta, sp.pitch_rate_rads - q, q, sp.pitch_accel_rads2, dt, f5)
-        u4 = self._yaw.update_error(wrap_pi(sp.yaw_rad - psi), sp.yaw_rate_rads - r, r, sp.yaw_accel_rads2, dt, f6)
+        mp = mq = mr = math.nan
+        if self._rate_sdot:
+            prev = self._prev_rates
+            if prev is not None and dt > 0.0:
+                mp, mq, mr = (p - prev[0]) / dt, (q - prev[1]) / dt, (r - prev[2]) / dt
+            self._prev_rates = euler_rate_rads
+        u2 = self._roll.update_error(sp.roll_rad - phi, sp.roll_rate_rads - p, p, sp.roll_accel_rads2, dt, f4, mp)
+        u3 = self._pitch.update_error(sp.pitch_rad - theta, sp.pitch_rate_rads - q, q, sp.pitch_accel_rads2, dt, f5,
+                                      mq)
+        u4 = self._yaw.update_error(wrap_pi(sp.yaw_rad - psi), sp.yaw_rate_rads - r, r, sp.yaw_accel_rads2, dt, f6,
+                                    mr)
         return (u2, u3, u4)
 
     def reset(self) -> None:
+        self._prev_rates = None
         for ax in self.axes:
             ax.reset()
 

@@ -3,6 +3,7 @@ that telemetry and the failsafes read, `reset()`, the message-based `update()` a
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from flightstack.control.filters import FilteredDerivative
@@ -36,6 +37,11 @@ class AxisBase:
         self._load_gains(gains)
         self._rescale_integral(old, self._igain, self._i_max)
 
+    def set_derivative_trim(self, trim_hz: float) -> None:
+        """A measured s_dot (update_error's x_ddot) keeps its content below trim_hz [Hz] from the difference
+        (FilteredDerivative.set_trim)."""
+        self._deriv.set_trim(trim_hz)
+
     def reset(self) -> None:
         """Forget the integral and the derivative filter (e.g. on arming)."""
         self._deriv.reset()
@@ -52,7 +58,7 @@ class AxisBase:
         return self.update_error(sp.x - meas.x, sp.x_dot - meas.x_dot, meas.x_dot, sp.x_ddot, dt, feedforward)
 
     def update_error(self, eps: float, eps_dot: float, x_dot: float, x_ddot_d: float, dt: float,
-                     feedforward: float = 0.0) -> float:
+                     feedforward: float = 0.0, x_ddot: float = math.nan) -> float:
         raise NotImplementedError
 
     def _integrate_and_clamp(self, base: float, gain: float, integrand: float, i_max: float, dt: float) -> float:

@@ -17,7 +17,7 @@ class FilteredDerivative:
     derivative kick. A call with dt <= 0 returns the previous output.
     """
 
-    __slots__ = ("cutoff_hz", "order", "_tau", "_prev", "_y", "_z", "_primed")
+    __slots__ = ("cutoff_hz", "order", "_tau", "_prev", "_y", "_z", "_primed", "_tau_trim", "trim")
 
     def __init__(self, cutoff_hz: float, order: int = 1) -> None:
         if not (cutoff_hz > 0.0):
@@ -31,6 +31,17 @@ class FilteredDerivative:
         self._y = 0.0
         self._z = 0.0  # the first stage's output (order 2)
         self._primed = False
+        self._tau_trim = math.inf  # update_known's trim: off
+        self.trim = 0.0  # update_known: the low-passed (difference - known derivative) added to it
+
+    def set_trim(self, trim_hz: float) -> None:
+        """Let update_known() take the low frequencies from the difference: below trim_hz [Hz] (0: off) the known
+        derivative is corrected by the low-passed (difference - known), so a constant offset of the known
+        derivative (an accelerometer bias) is removed while above trim_hz the known derivative's lower noise is
+        kept: a complementary split of the two."""
+        if not (trim_hz >= 0.0 and math.isfinite(trim_hz)):
+            raise ValueError(f"trim_hz = {trim_hz!r}: must be finite and >= 0")
+        self._tau_trim = 1.0 / (2.0 * math.pi * trim_hz) if trim_hz > 0.0 else math.inf
 
     @property
     def value(self) -> float:
@@ -56,7 +67,32 @@ class FilteredDerivative:
         self._y = y
         return y
 
+    def update_known(self, x: float, dx: float, dt: float) -> float:
+        """Feed sample x whose derivative dx [unit of x per s] is known (measured, not differenced): the same
+        low-pass of dx, no difference taken (with set_trim, the low frequencies of dx are the difference's). x is
+        stored, so a later update() differences from it without a kick."""
+        if dt <= 0.0:
+            self._prev = x
+            self._primed = True
+            return self._y
+        if self._tau_trim != math.inf and self._primed:
+            b = self.trim
+            b += dt / (self._tau_trim + dt) * ((x - self._prev) / dt - dx - b)
+            self.trim = b
+            dx += b
+        self._prev = x
+        self._primed = True
+        k = dt / (self._tau + dt)
+        if self.order == 2:
+            z = self._z + k * (dx - self._z)
+            self._z = z
+            dx = z
+        y = self._y + k * (dx - self._y)
+        self._y = y
+        return y
+
     def reset(self) -> None:
+        self.trim = 0.0
         self._prev = 0.0
         self._y = 0.0
         self._z = 0.0

@@ -5,6 +5,8 @@ Plant of one axis (2): x_ddot = u - K x_dot + (disturbance). Error eps = x_d - x
 
 from __future__ import annotations
 
+import math
+
 from flightstack.control.axis import AxisBase
 from flightstack.control.gains import FtsmcGains
 
@@ -17,7 +19,8 @@ class FtsmcAxis(AxisBase):
             + d |s|^e sgn(s) + c int(s) dt + K_D s_dot + feedforward                     (6)/(18)
 
     with the renaming (25) a = kp1, b = alpha, d = kp2, c = ki, K_D = kd, e = beta, B = band. s_dot is the
-    filtered derivative of s (filters.FilteredDerivative). The attitude loop passes -zeta of (3d) as
+    filtered derivative of s (filters.FilteredDerivative), or, given the measured acceleration, the derivative of (4)
+    written out with it (`update_error`'s x_ddot). The attitude loop passes -zeta of (3d) as
     `feedforward` (18). The output is clamped to +-out_limit.
 
     Anti-windup, "conditional integration (clamping)": the integral of s is not advanced on a tick where the
@@ -80,8 +83,14 @@ class FtsmcAxis(AxisBase):
         x_ddot_d: float,
         dt: float,
         feedforward: float = 0.0,
+        x_ddot: float = math.nan,
     ) -> float:
         """Same as update() from eps = x_d - x, eps_dot = x_dot_d - x_dot, x_dot and x_ddot_d (plain floats).
+
+        x_ddot: the measured acceleration of the axis [unit/s^2] (the position loop's accelerometer-derived world
+        acceleration), or NaN. Given, s_dot is taken from it, s_dot = x_ddot_d - x_ddot + a p'(eps) eps_dot (the
+        derivative of (4), the disturbance included since the accelerometer feels it), low-passed by the same
+        filter; NaN: s_dot is the filtered difference of s.
 
         The fast path of the attitude and position loops (no message objects; the caller may wrap eps).
         """
@@ -100,7 +109,10 @@ class FtsmcAxis(AxisBase):
             p = k * ((b - 1.0) * e2 + (3.0 - b) * bb) * eps  # (4a)
             pd = k * (3.0 * (b - 1.0) * e2 + (3.0 - b) * bb)  # (4b)
         s = eps_dot + a * p  # (4)
-        s_dot = self._deriv.update(s, dt)
+        if x_ddot == x_ddot:  # measured (not NaN)
+            s_dot = self._deriv.update_known(s, x_ddot_d - x_ddot + a * pd * eps_dot, dt)
+        else:
+            s_dot = self._deriv.update(s, dt)
         e = self._e
         rb = self._rband
         if (s if s >= 0.0 else -s) >= rb:

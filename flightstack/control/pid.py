@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 from flightstack.control.axis import AxisBase
 from flightstack.control.gains import PidGains
 
@@ -70,8 +72,10 @@ class PidAxis(AxisBase):
         x_ddot_d: float,
         dt: float,
         feedforward: float = 0.0,
+        x_ddot: float = math.nan,
     ) -> float:
-        """Same as update() from eps = x_d - x, eps_dot = x_dot_d - x_dot, x_dot, x_ddot_d (plain floats)."""
+        """Same as update() from eps = x_d - x, eps_dot = x_dot_d - x_dot, x_dot, x_ddot_d (plain floats).
+        x_ddot (the measured acceleration, FtsmcAxis) is not used by this law."""
         e_r = self._kp1 * eps + eps_dot  # inner-loop rate error, Fig. 3
         de_r = self._deriv.update(e_r, dt)
         base = self._kp2 * e_r + self._kd * de_r + self.drag * x_dot + feedforward

@@ -18,6 +18,22 @@ from flightstack.messages import AttitudeSetpoint, PositionSetpoint, Vec3
 #: before that bound gave ~100 m/s^3, ~10 rad/s.
 FF_MAX_RATE_RADS = 3.0
 
+#: Where the finite-time position axes take s_dot from (control.position.sdot_source): 'difference' differences s
+#: (the velocity estimate) and low-passes it; 'accel' writes s_dot = x_ddot_d - a_meas + a p'(eps) eps_dot with the
+#: measured world acceleration, low-passed by the same filter.
+SDOT_SOURCES = ("difference", "accel")
+
+#: Below this [Hz] the accelerometer's s_dot takes its content from the difference (FilteredDerivative.set_trim):
+#: an accelerometer bias b (the MPU-9250's zero-g offset, up to 60 mg uncalibrated) otherwise enters s_dot as -b, a
+#: constant K_D b on u that the slow integral (K_I 0.1) hardly absorbs (x offset -21.5 mm at 15 s, -19.3 at 35 s).
+#: Sweep (seed 1, high-CoM hover with a 0.2 m/s^2 bias, mean offset 15-20 s, x / z mm; windless pulse std; position
+#: step): no trim -21.5 / -16.9, 6.31 us, 3.30 s; 0.1 Hz -14.7 / -11.4, 6.35 us, 3.18 s; 0.3 Hz -14.8 / -11.4,
+#: 6.41 us, 3.23 s; 1 Hz -14.8 / -11.4, 6.65 us, 3.25 s; differencing -14.8 / -11.4 (the velocity observer's own
+#: offset), 9.23 us, 3.29 s. The lowest is shipped: the offsets are the same, and it passes the least of the
+#: differenced noise.
+ACCEL_SDOT_TRIM_HZ = 0.1
+NO_ACCEL: Vec3 = (math.nan, math.nan, math.nan)  # no measured acceleration: the differenced s_dot
+
 
 class PositionController:
     """Three decoupled axis controllers of one kind (6), then (16) (corrected) and (17).
@@ -48,6 +64,7 @@ class PositionController:
     u1_min_mps2, u1_max_mps2: limits of U1 [m/s^2] (e.g. n F_min / m, n F_max / m).
     accel_limit_mps2: (x, y, z) limits of the virtual controls u_x, u_y, u_z [m/s^2].
     derivative_cutoff_hz: cutoff of the filtered s_dot (or de_r/dt) [Hz]; derivative_order: its order (1 or 2).
+    sdot_source: 'difference' or 'accel' (SDOT_SOURCES; the finite-time law only).
 
     Attributes after update(): u_virtual (u_x, u_y, u_z) as computed by (6) [m/s^2], tilt_limited and
     thrust_limited (bool), u1_mps2.
@@ -57,6 +74,10 @@ class PositionController:
     attitude loop then feeds it as the x_dot_d of (18) (a circle's tilt turns at the circle's rate) instead of
     finding it by differencing a setpoint it samples as a 120 Hz staircase. The acceleration is computed (from the
     snap) but not fed (the reason is at the call).
+
+    s_dot of the finite-time axes: `sdot_source` 'accel' takes it from the measured world acceleration given to
+    update() (FtsmcAxis.update_error's x_ddot), with its content below ACCEL_SDOT_TRIM_HZ from the difference;
+    'difference' (or a tick without a measurement) differences s.
     """
 
     __slots__ = (
@@ -74,6 +95,7 @@ class PositionController:
         "thrust_limited",
         "u1_mps2",
         "_shaped",
+        "_accel_sdot",
     )
 
     def __init__(
@@ -90,6 +112,7 @@ class PositionController:
         accel_limit_mps2: Vec3,
         derivative_cutoff_hz: float,
         derivative_order: int = 1,
+        sdot_source: str = "difference",
     ) -> None:
         if not (gravity_mps2 > 0.0):
             raise ValueError("gravity_mps2 must be > 0")
@@ -97,6 +120,8 @@ class PositionController:
             raise ValueError(f"max_tilt_rad = {max_tilt_rad!r}: must be in (0, pi/2)")
         if not (0.0 <= u1_min_mps2 < u1_max_mps2):
             raise ValueError("need 0 <= u1_min_mps2 < u1_max_mps2")
+        if sdot_source not in SDOT_SOURCES:
+            raise ValueError(f"sdot_source = {sdot_source!r}: expected one of {SDOT_SOURCES}")
         if not (u1_max_mps2 > gravity_mps2):
             raise ValueError("u1_max_mps2 must exceed gravity_mps2 (or the vehicle cannot hover)")
         self.kind = kind
@@ -115,20 +140,33 @@ class PositionController:
         # attitude setpoint's rate and acceleration; the P-PID of (24) has no x_ddot_d, so its tilt does not follow
         # the shaping and gets none.
         self._shaped = kind != "pid"
+        # The finite-time law's s_dot from the measured acceleration (update's accel_mps2) instead of differencing
+        # the velocity estimate; the other laws have no s_dot term of their own and ignore it.
+        self._accel_sdot = sdot_source == "accel" and kind == "ftsmc"
+        if self._accel_sdot:
+            for ax in self.axes:
+                ax.set_derivative_trim(ACCEL_SDOT_TRIM_HZ)
 
     def update(
-        self, position_m: Vec3, velocity_mps: Vec3, sp: PositionSetpoint, dt: float, t_s: float
+        self, position_m: Vec3, velocity_mps: Vec3, sp: PositionSetpoint, dt: float, t_s: float,
+        accel_mps2: Vec3 = NO_ACCEL,
     ) -> AttitudeSetpoint:
-        """Attitude setpoint (roll_d, pitch_d, yaw_d = sp.yaw_rad, U1) from position/velocity (world NWU)."""
+        """Attitude setpoint (roll_d, pitch_d, yaw_d = sp.yaw_rad, U1) from position/velocity (world NWU).
+
+        accel_mps2: the measured world acceleration (NWU, m/s^2: the accelerometer's specific force rotated by the
+        attitude estimate, less gravity; estimate/stage.py `accel_world_mps2`), NaN where there is none (the IMU
+        not trusted). With sdot_source 'accel' the finite-time axes take s_dot from it; a NaN component falls back
+        to the differenced s_dot for that tick."""
         px, py, pz = position_m
         vx, vy, vz = velocity_mps
         rx, ry, rz = sp.position_m
         wx, wy, wz = sp.velocity_mps
         ax, ay, az = sp.accel_mps2
+        mx, my, mz = accel_mps2 if self._accel_sdot else NO_ACCEL
         # (6), x_ddot_d = sp.accel_mps2
-        ux = self._x.update_error(rx - px, wx - vx, vx, ax, dt)
-        uy = self._y.update_error(ry - py, wy - vy, vy, ay, dt)
-        uz = self._z.update_error(rz - pz, wz - vz, vz, az, dt)
+        ux = self._x.update_error(rx - px, wx - vx, vx, ax, dt, 0.0, mx)
+        uy = self._y.update_error(ry - py, wy - vy, vy, ay, dt, 0.0, my)
+        uz = self._z.update_error(rz - pz, wz - vz, vz, az, dt, 0.0, mz)
         self.u_virtual = (ux, uy, uz)
 
         tz = uz + self._g  # = cos(phi) cos(theta) U1 by (2)

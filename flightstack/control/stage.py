@@ -23,7 +23,7 @@ import math
 from typing import Any, Sequence
 
 from flightstack.control.attitude import AttitudeController
-from flightstack.control.position import PositionController
+from flightstack.control.position import NO_ACCEL, PositionController
 from flightstack.messages import AttitudeSetpoint, AxisTrace, PositionSetpoint, Vec3
 
 
@@ -60,9 +60,10 @@ class Control:
     # -------------------------------------------------------------------------------------------- position
 
     def position(self, t_s: float, dt: float, position_m: Vec3, velocity_mps: Vec3, sp: PositionSetpoint,
-                 override: Sequence[float] | None) -> None:
-        """Post the attitude setpoint of this position tick."""
-        out = self.position_ctrl.update(position_m, velocity_mps, sp, dt, t_s)
+                 override: Sequence[float] | None, accel_mps2: Vec3 = NO_ACCEL) -> None:
+        """Post the attitude setpoint of this position tick (accel_mps2: the measured world acceleration, NWU
+        m/s^2, NaN for none: PositionController.update)."""
+        out = self.position_ctrl.update(position_m, velocity_mps, sp, dt, t_s, accel_mps2)
         if override is not None:
             # (roll, pitch, roll_rate, pitch_rate[, U1[, roll_accel, pitch_accel]]); U1 NaN: the altitude's
             roll, pitch, roll_rate, pitch_rate = override[:4]

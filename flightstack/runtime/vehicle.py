@@ -522,7 +522,8 @@ class Vehicle:
             ctrl.idle(t, yaw)
         else:
             # A short mocap gap, or a pose outside the observer's gate, is ridden through on the prediction.
-            ctrl.position(t, dt, position_m, est.observer.velocity_mps, sp, source.attitude_override(t))
+            ctrl.position(t, dt, position_m, est.observer.velocity_mps, sp, source.attitude_override(t),
+                          est.accel_world_mps2)
         self._position_snapshot(sp, pose, t, source.phase, position_m)
 
     def _arming(self, t: float, source: SetpointSource) -> None:
