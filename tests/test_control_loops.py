@@ -502,9 +502,8 @@ def test_position_loop_gives_the_attitude_rate_and_acceleration_of_the_setpoints
     """GIVEN the circle of the demo (spun up, 3 turns at 0.33 Hz, yaw 0.3 rad) tracked with zero error, so that
     the finite-time position law's output is the setpoint's acceleration WHEN the position loop turns it into roll
     and pitch by (17) THEN the attitude setpoint's rates are the derivatives of its roll and pitch (central
-    differences, within 1e-3 rad/s), the accelerations of (17) along the shaping (computed, not fed) are their second
-    derivatives (within 2e-2 rad/s^2 on the turns at full speed), no acceleration is posted; the P-PID of (24),
-    which has no x_ddot_d, posts no rate either."""
+    differences, within 1e-3 rad/s) and its accelerations (from the snap) their second derivatives (within 2e-2
+    rad/s^2 on the turns at full speed); the P-PID of (24), which has no x_ddot_d, posts neither."""
     from flightstack.setpoints.missions import Circle
 
     out = _fly_shaped("ftsmc", Circle(0.5, 0.33, 3.0, center_m=(0.0, 0.0, 1.0)))
@@ -516,13 +515,10 @@ def test_position_loop_gives_the_attitude_rate_and_acceleration_of_the_setpoints
         a0, a1, a2 = out[k - 1], out[k], out[k + 1]
         assert a1.roll_rate_rads == pytest.approx((a2.roll_rad - a0.roll_rad) / (2 * h), abs=1e-3)
         assert a1.pitch_rate_rads == pytest.approx((a2.pitch_rad - a0.pitch_rad) / (2 * h), abs=1e-3)
-        assert a1.roll_accel_rads2 == a1.pitch_accel_rads2 == 0.0
-        sp = circle.setpoint((k + 1) * h, None)
-        ux, uy, uz = sp.accel_mps2
-        n = math.sqrt(ux * ux + uy * uy + (uz + G) ** 2)
-        _, _, ra, pa = PositionController._attitude_derivatives(ux, uy, uz + G, n, a1.roll_rad, 0.3, sp)
-        assert ra == pytest.approx((a2.roll_rad - 2 * a1.roll_rad + a0.roll_rad) / h**2, abs=2e-2)
-        assert pa == pytest.approx((a2.pitch_rad - 2 * a1.pitch_rad + a0.pitch_rad) / h**2, abs=2e-2)
+        assert a1.roll_accel_rads2 == pytest.approx((a2.roll_rad - 2 * a1.roll_rad + a0.roll_rad) / h**2, abs=2e-2)
+        assert a1.pitch_accel_rads2 == pytest.approx((a2.pitch_rad - 2 * a1.pitch_rad + a0.pitch_rad) / h**2,
+                                                     abs=2e-2)
     assert max(abs(a.roll_rate_rads) for a in out) > 0.3  # r w^3 / g ~ 0.45 rad/s: not a vacuous check
+    assert max(abs(a.roll_accel_rads2) for a in out) > 0.5  # r w^4 / g ~ 0.95 rad/s^2
     pid = _fly_shaped("pid", Circle(0.5, 0.33, 3.0, center_m=(0.0, 0.0, 1.0)))
-    assert all(a.roll_rate_rads == a.pitch_rate_rads == 0.0 for a in pid)
+    assert all(a.roll_rate_rads == a.pitch_rate_rads == a.roll_accel_rads2 == 0.0 for a in pid)

@@ -47,5 +47,34 @@ def test_the_position_loop_drops_a_feed_forward_no_shaped_setpoint_gives():
                             snap_mps4=(1e4, -2e4, 0.0))
     sp = ctrl.update(p, (0.1, 0.0, 0.0), calm, 1 / 120, 0.0)
     assert sp.pitch_rate_rads != 0.0  # the shaping's feed-forward (the rate of (17)) is flown
+    assert sp.pitch_accel_rads2 != 0.0  # and its acceleration (from the snap)
     sp = ctrl.update(p, (0.1, 0.0, 0.0), wild, 1 / 120, 1 / 120)
     assert (sp.roll_rate_rads, sp.pitch_rate_rads) == (0.0, 0.0)
+    assert (sp.roll_accel_rads2, sp.pitch_accel_rads2) == (0.0, 0.0)
+
+
+def test_the_position_loop_drops_an_acceleration_feed_forward_no_shaped_setpoint_gives():
+    """GIVEN a setpoint with a calm jerk (a tilt rate of ~0.05 rad/s, flown) but a snap of 1e4 m/s^4 (a tilt
+    acceleration of ~1000 rad/s^2; the shaped ramps give at most 79 m/s^4, ~8 rad/s^2) or a NaN snap WHEN the position
+    loop turns it into an attitude setpoint THEN the rate is fed and the acceleration is dropped: the attitude loop
+    would add it to the torque as it is. Without FF_MAX_ACCEL_RADS2 the 1000 rad/s^2 would be posted."""
+    import math
+
+    from flightstack.config import load_config
+    from flightstack.config.build import build_position_controller
+    from flightstack.control.position import FF_MAX_ACCEL_RADS2
+    from flightstack.messages import PositionSetpoint
+    from pathlib import Path
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "quad.yaml")
+    p = (0.0, 0.0, 1.0)
+    for snap in ((1e4, -2e4, 0.0), (math.nan, 0.0, 0.0)):
+        ctrl = build_position_controller(cfg)
+        sp = PositionSetpoint(p, (0.1, 0.0, 0.0), (0.2, 0.0, 0.0), yaw_rad=0.0, jerk_mps3=(0.5, 0.0, 0.0),
+                              snap_mps4=snap)
+        out = ctrl.update(p, (0.1, 0.0, 0.0), sp, 1 / 120, 0.0)
+        assert 0.0 < abs(out.pitch_rate_rads) < 0.1
+        assert (out.roll_accel_rads2, out.pitch_accel_rads2) == (0.0, 0.0)
+        _, _, ra, pa = ctrl._attitude_derivatives(*ctrl.u_virtual[:2], ctrl.u_virtual[2] + 9.81, ctrl.u1_mps2,
+                                                  out.roll_rad, 0.0, sp)
+        assert not (abs(ra) <= FF_MAX_ACCEL_RADS2 and abs(pa) <= FF_MAX_ACCEL_RADS2)  # what the bound refused

@@ -18,6 +18,10 @@ from flightstack.messages import AttitudeSetpoint, PositionSetpoint, Vec3
 #: before that bound gave ~100 m/s^3, ~10 rad/s.
 FF_MAX_RATE_RADS = 3.0
 
+#: Largest tilt-acceleration feed-forward (rad/s^2), dropped above it (or NaN) like the rate's. missions.MIN_RAMP_S
+#: bounds the shaped snap to 79 m/s^4, a tilt acceleration of ~8 rad/s^2.
+FF_MAX_ACCEL_RADS2 = 30.0
+
 #: Where the finite-time position axes take s_dot from (control.position.sdot_source): 'difference' differences s
 #: (the velocity estimate) and low-passes it; 'accel' writes s_dot = x_ddot_d - a_meas + a p'(eps) eps_dot with the
 #: measured world acceleration, low-passed by the same filter.
@@ -69,11 +73,12 @@ class PositionController:
     Attributes after update(): u_virtual (u_x, u_y, u_z) as computed by (6) [m/s^2], tilt_limited and
     thrust_limited (bool), u1_mps2.
 
-    The attitude setpoint carries the rate of (17) along the setpoint's shaping (from its jerk,
-    `_attitude_derivatives`) for the laws with the feed-forward x_ddot_d of (6), while no limit is active: the
-    attitude loop then feeds it as the x_dot_d of (18) (a circle's tilt turns at the circle's rate) instead of
-    finding it by differencing a setpoint it samples as a 120 Hz staircase. The acceleration is computed (from the
-    snap) but not fed (the reason is at the call).
+    The attitude setpoint carries the rate and the acceleration of (17) along the setpoint's shaping (from its jerk
+    and snap, `_attitude_derivatives`) for the laws with the feed-forward x_ddot_d of (6), while no limit is active:
+    the attitude loop then feeds them as the x_dot_d and x_ddot_d of (18) (a circle's tilt turns at the circle's
+    rate) instead of finding them by differencing a setpoint it samples as a 120 Hz staircase. Each is dropped above
+    FF_MAX_RATE_RADS / FF_MAX_ACCEL_RADS2 or when not finite. Circle (Fig. 10), seed 1, turns 2-3: 0.083 m with
+    neither, 0.029 m with the rate, 0.022 m with both.
 
     s_dot of the finite-time axes: `sdot_source` 'accel' takes it from the measured world acceleration given to
     update() (FtsmcAxis.update_error's x_ddot), with its content below ACCEL_SDOT_TRIM_HZ from the difference;
@@ -216,15 +221,15 @@ class PositionController:
         self.thrust_limited = thrust_limited
         self.u1_mps2 = u1
         if self._shaped and not (tilt_limited or thrust_limited) and n > 0.0:
-            # The rate only: the acceleration (from the snap) is not fed. The raised-cosine ramps' snap steps at every
-            # ramp start, and a ground station flooding HOLD <-> RTL restarts a ramp every tick: fed as x_ddot_d, those
-            # steps pushed the vehicle 0.95 m off its hold (tests/test_mavlink_attacks_sitl.py; 0.3 m allowed). The
-            # jerk is continuous, so the rate cannot be pumped that way. Circle, seed 1: 0.083 m with neither, 0.029 m
-            # with the rate, 0.022 m with both.
-            rr, pr, _, _ = self._attitude_derivatives(ux, uy, tz, n, roll, psi, sp)
-            # SAFETY: a rate beyond what any shaped setpoint gives (or not finite) is dropped, not flown: the
-            # attitude loop adds its gain times it to the torque as it is.
+            rr, pr, ra, pa = self._attitude_derivatives(ux, uy, tz, n, roll, psi, sp)
+            # SAFETY: a rate or an acceleration beyond what any shaped setpoint gives (or not finite) is dropped, not
+            # flown: the attitude loop adds it (times its gain, for the rate) to the torque as it is. The acceleration
+            # (from the snap) was once not fed at all: before every ramp lasted MIN_RAMP_S, a ground station flooding
+            # HOLD <-> RTL restarted a ramp every tick and the snap steps at each ramp start, fed, pushed the vehicle
+            # 0.95 m off its hold (tests/test_mavlink_attacks_sitl.py).
             if abs(rr) <= FF_MAX_RATE_RADS and abs(pr) <= FF_MAX_RATE_RADS:
+                if abs(ra) <= FF_MAX_ACCEL_RADS2 and abs(pa) <= FF_MAX_ACCEL_RADS2:
+                    return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0, ra, pa)
                 return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0)
         return AttitudeSetpoint(t_s, roll, pitch, psi, u1)
 
