@@ -221,17 +221,26 @@ class PositionController:
         self.thrust_limited = thrust_limited
         self.u1_mps2 = u1
         if self._shaped and not (tilt_limited or thrust_limited) and n > 0.0:
-            rr, pr, ra, pa = self._attitude_derivatives(ux, uy, tz, n, roll, psi, sp)
-            # SAFETY: a rate or an acceleration beyond what any shaped setpoint gives (or not finite) is dropped, not
-            # flown: the attitude loop adds it (times its gain, for the rate) to the torque as it is. The acceleration
-            # (from the snap) was once not fed at all: before every ramp lasted MIN_RAMP_S, a ground station flooding
-            # HOLD <-> RTL restarted a ramp every tick and the snap steps at each ramp start, fed, pushed the vehicle
-            # 0.95 m off its hold (tests/test_mavlink_attacks_sitl.py).
-            if abs(rr) <= FF_MAX_RATE_RADS and abs(pr) <= FF_MAX_RATE_RADS:
-                if abs(ra) <= FF_MAX_ACCEL_RADS2 and abs(pa) <= FF_MAX_ACCEL_RADS2:
-                    return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0, ra, pa)
-                return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0)
+            rr, pr, ra, pa = self._feedforward(ux, uy, tz, n, roll, psi, sp)
+            return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0, ra, pa)
         return AttitudeSetpoint(t_s, roll, pitch, psi, u1)
+
+    def _feedforward(self, ux: float, uy: float, tz: float, n: float, roll: float, psi: float,
+                     sp: PositionSetpoint) -> tuple[float, float, float, float]:
+        """(roll_rate, pitch_rate, roll_accel, pitch_accel) of (17) along the setpoint's shaping to feed [rad/s,
+        rad/s^2] (`_attitude_derivatives`), zero where dropped.
+
+        SAFETY: a rate or an acceleration beyond what any shaped setpoint gives (or not finite) is dropped, not
+        flown: the attitude loop adds it (times its gain, for the rate) to the torque as it is. The acceleration (from
+        the snap) was once not fed at all: before every ramp lasted MIN_RAMP_S, a ground station flooding HOLD <-> RTL
+        restarted a ramp every tick and the snap steps at each ramp start, fed, pushed the vehicle 0.95 m off its
+        hold (tests/test_mavlink_attacks_sitl.py)."""
+        rr, pr, ra, pa = self._attitude_derivatives(ux, uy, tz, n, roll, psi, sp)
+        if not (abs(rr) <= FF_MAX_RATE_RADS and abs(pr) <= FF_MAX_RATE_RADS):
+            return (0.0, 0.0, 0.0, 0.0)
+        if not (abs(ra) <= FF_MAX_ACCEL_RADS2 and abs(pa) <= FF_MAX_ACCEL_RADS2):
+            return (rr, pr, 0.0, 0.0)
+        return (rr, pr, ra, pa)
 
     @staticmethod
     def _attitude_derivatives(ux: float, uy: float, tz: float, n: float, roll: float, psi: float,

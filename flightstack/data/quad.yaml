@@ -53,13 +53,14 @@ control:
     derivative_cutoff_hz: 30.0     # filtered s_dot for the K_D term of (18) ASSUMPTION
     # Order of the s_dot low-pass (1 or 2; both loops; control/filters.py). ASSUMPTION. The output noise of a windless
     # high-CoM hover (finite-time in both loops, seed 1, mean motor pulse std) comes from the mocap position noise
-    # through the position loop and the attitude loop's differenced setpoint: order 1 14.8 us, order 2 at the same
-    # cutoffs 9.3 us, with the step, sine, gust and circle figures within 1 % (README, "Reproducing the paper").
+    # through the position loop and the attitude loop's differenced setpoint (position s_dot differenced): order 1
+    # 14.8 us, order 2 at the same cutoffs 9.3 us, with the step, sine, gust and circle figures within 1 % (README,
+    # "Reproducing the paper").
     derivative_filter_order: 2
     # Where the finite-time s_dot comes from: difference (the filtered difference of s) | rate (the setpoint's
     # acceleration x_ddot_d less the differenced measured rate, plus a p'(eps) eps_dot: the setpoint, a 120 Hz
     # staircase, is not differenced). Measured (README, "Reproducing the paper"; windless high-CoM hover, 5 seeds):
-    # rate 5.19 +- 0.14 us motor pulse std against difference's 6.43 +- 0.12, but true roll/pitch std 0.14 / 0.15
+    # rate 5.23 +- 0.14 us motor pulse std against difference's 6.47 +- 0.12, but true roll/pitch std 0.14 / 0.16
     # deg against 0.10 / 0.12 and the position step and gust 2-3 % slower: a trade, not shipped.
     sdot_source: difference
     torque_limit_nm: 1.2           # Table 1 / section IV-B: control-torque limit (roll, pitch)
@@ -88,8 +89,9 @@ control:
     # over the IMU samples of the position tick; the same low-pass) | difference (the filtered difference of s,
     # i.e. of the velocity estimate, which each 120 Hz mocap correction kicks by beta x the 0.5 mm noise). The
     # accelerometer feels the disturbance (wind, gust, CoM), so unlike a model-based s_dot the rejection is kept.
-    # Windless high-CoM hover, 5 seeds: motor pulse std 6.43 +- 0.12 us against 9.48 +- 0.22, step, gust, circle,
-    # sine unchanged (README). With the IMU not trusted (no accelerometer) the loop falls back to difference.
+    # Below 0.1 Hz s_dot is the difference's (an accelerometer bias adds no offset). Windless high-CoM hover, 5
+    # seeds: motor pulse std 6.47 +- 0.12 us against 9.48 +- 0.22; position step 3.29 -> 3.18 s; gust, circle, sine
+    # unchanged (README). With the IMU not trusted (no accelerometer) the loop falls back to difference.
     sdot_source: accel
     max_tilt_deg: 30.0             # ASSUMPTION
     accel_limit_mps2: 6.0          # per-axis limit on the virtual controls u_x, u_y, u_z ASSUMPTION
