@@ -259,15 +259,15 @@ def test_a_phase_the_flight_never_reached_is_a_note_not_a_traceback():
 def test_output_noise_stands_beside_the_tracking_figures(cfg):
     # GIVEN the windless high-CoM hover with each controller in both loops WHEN the output-noise case flies
     # THEN it reports the motor pulse std and U2..U4 RMS (as torques) on the true state of the world; the PID of
-    # Table 2 is the quiet one (seed 1: 1.8 us), the finite-time law stays within 10 us (9.2 us with the second-
-    # order s_dot filter, 14.8 us with the first-order one) and above the 5 us target, which --check shows
-    # as DEPARTS, not as a pass
+    # Table 2 is the quiet one (seed 1: 1.8 us), the finite-time law stays within 7.5 us (6.3 us with the position
+    # s_dot from the accelerometer, 9.2 us differenced, 14.8 us with the first-order filter) and above the issue's
+    # 5 us target, which --check shows as DEPARTS, not as a pass
     res = {c: ex.run_case(cfg, ex.Case("hover", c, com=True), seed=1) for c in ("ftsmc", "pid")}
     for r in res.values():
         assert not r.note, r.note
         assert {"pulse_std_us", "u2_rms_nm", "u3_rms_nm", "u4_rms_nm", "roll_std_deg", "pitch_std_deg"} <= set(r.metrics)
     f, p = res["ftsmc"].metrics, res["pid"].metrics
-    assert p["pulse_std_us"] < 3.0 and f["pulse_std_us"] <= 10.0
+    assert p["pulse_std_us"] < 3.0 and f["pulse_std_us"] <= 7.5
     assert p["u2_rms_nm"] < f["u2_rms_nm"]
     assert max(f["roll_std_deg"], f["pitch_std_deg"]) <= 0.2
     rows = [ex.make_row("output-noise", "pulse_std_us", "ftsmc", [f["pulse_std_us"]], [1])]
@@ -277,10 +277,10 @@ def test_output_noise_stands_beside_the_tracking_figures(cfg):
 
 def test_circle_follows_the_shaping_of_its_setpoint(cfg):
     # GIVEN the Fig. 10 circle (high CoM) WHEN the finite-time position loop turns the setpoint's jerk and snap into
-    # the attitude setpoint's rate (fed as the x_dot_d of (18)) THEN the mean error over turns 2-3 is <= 0.045 m
-    # (seed 1: 0.029 m; 0.083 m when the attitude loop got the tilt alone) and over the whole phase <= 0.04 m
-    # (0.025; before 0.074)
+    # the attitude setpoint's rate and acceleration (fed as the x_dot_d and x_ddot_d of (18)) THEN the mean error
+    # over turns 2-3 is <= 0.026 m (seed 1: 0.022 m; 0.029 m with the rate alone, 0.083 m with the tilt alone) and
+    # over the whole phase <= 0.022 m (0.018; 0.025 with the rate alone, before 0.074)
     r = ex.run_case(cfg, ex.Case("circle", "ftsmc", com=True), seed=1)
     assert not r.note, r.note
-    assert r.metrics["mean_error_m"] <= 0.045
-    assert r.metrics["mean_error_all_turns_m"] <= 0.04
+    assert r.metrics["mean_error_m"] <= 0.026
+    assert r.metrics["mean_error_all_turns_m"] <= 0.022
