@@ -245,10 +245,13 @@ def test_latency_during_the_missions_landing_still_comes_down():
 def test_latency_while_landing_on_the_mocap_attitude_lands_on_it():
     """A gyro drifting 1 rad/s: ESTIMATOR_DIVERGED lands on the mocap attitude; then the delay steps to 80 ms. Taking
     mocap away as well would disarm in the air (measured: NO_ATTITUDE, a 4.1 m/s impact from 0.9 m); landing on the
-    late mocap touches down at 0.86 m/s (at 150 ms it still crashes, 2.36 m/s, against 4.05 m/s disarmed)."""
+    late mocap touches down at 0.95 m/s (at 150 ms it still crashes, 2.36 m/s, against 4.05 m/s disarmed)."""
     _, s = fly("gyro-bias@4::1.0", "mocap-delay@4.5::80")
-    assert [k[:2] for k in fired(s)] == [("ESTIMATOR_DIVERGED", "LAND"), ("MOCAP_LATENCY", "LAND")]
+    assert [k[:2] for k in fired(s)][:2] == [("ESTIMATOR_DIVERGED", "LAND"), ("MOCAP_LATENCY", "LAND")]
     landed_softly(s, 1.2)
+    # a later failsafe (with the accelerometer s_dot: NO_ATTITUDE, the vehicle rocking on the ground after the
+    # touchdown at 0.95 m/s) may only disarm a vehicle that is already down
+    assert all(t > s["touchdowns"][0]["t_s"] for _, _, t in fired(s)[2:]), (fired(s), s["touchdowns"])
 
 
 def test_latency_and_the_ground_station_lost_lands(tmp_path):

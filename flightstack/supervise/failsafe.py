@@ -47,7 +47,7 @@ late poses: a 4 ms -> 150 ms step mid-hover landed by LAND on the late poses cra
 blind descent lands at 0.43-0.45 m/s from every step of 60-300 ms (lockstep SITL, seed 1; README "Failsafes").
 Like every landing it latches: a delay that falls back under the limit is said, and the descent goes on. With the
 estimate already not trusted (flying on the mocap attitude) the late mocap is the last attitude source: it lands on
-it (a gyro drifting 1 rad/s, then an 80 ms delay: 0.86 m/s; distrusting mocap there disarmed at 0.9 m, 4.1 m/s).
+it (a gyro drifting 1 rad/s, then an 80 ms delay: 0.95 m/s; distrusting mocap there disarmed at 0.9 m, 4.1 m/s).
 
 Every transition is reported through `on_event(text)` (log + STATUSTEXT) and recorded in `history`.
 """
