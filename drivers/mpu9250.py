@@ -24,7 +24,7 @@ import errno as _errno
 import math
 import os
 import struct
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -162,26 +162,8 @@ class Mpu9250:
         mounting: Sequence[Sequence[float]] = IDENTITY_MOUNTING,
         retries: int = 1,
     ) -> None:
-        if not 1 <= dlpf_cfg <= 6:
-            raise ValueError("dlpf_cfg must be 1..6 (SMPLRT_DIV only acts when 0 < DLPF_CFG < 7)")
-        if accel_dlpf_cfg is None:
-            accel_dlpf_cfg = dlpf_cfg
-        if not 0 <= accel_dlpf_cfg <= 7:
-            raise ValueError("accel_dlpf_cfg must be 0..7")
-        if gyro_fs_dps not in R.GYRO_FS_SEL_BY_DPS:
-            raise ValueError(f"gyro_fs_dps must be one of {sorted(R.GYRO_FS_SEL_BY_DPS)}")
-        if accel_fs_g not in R.ACCEL_FS_SEL_BY_G:
-            raise ValueError(f"accel_fs_g must be one of {sorted(R.ACCEL_FS_SEL_BY_G)}")
-        if not sample_rate_hz > 0.0:
-            raise ValueError("sample_rate_hz must be > 0")
-        div = int(round(R.INTERNAL_RATE_HZ / sample_rate_hz)) - 1
-        achieved_hz = R.INTERNAL_RATE_HZ / (1 + div) if div >= 0 else math.inf
-        if not 0 <= div <= 255 or abs(achieved_hz - sample_rate_hz) > 1e-6 * sample_rate_hz:
-            raise ValueError(
-                f"sample_rate_hz {sample_rate_hz} is not 1000/(1+n) Hz for an integer n in 0..255"
-            )
-        if retries < 0:
-            raise ValueError("retries must be >= 0")
+        accel_dlpf_cfg = dlpf_cfg if accel_dlpf_cfg is None else accel_dlpf_cfg
+        div = _check_settings(dlpf_cfg, accel_dlpf_cfg, gyro_fs_dps, accel_fs_g, sample_rate_hz, retries)
 
         self._bus = bus
         self.address = address
@@ -200,35 +182,16 @@ class Mpu9250:
         gyro_sel = R.GYRO_FS_SEL_BY_DPS[gyro_fs_dps]
         accel_sel = R.ACCEL_FS_SEL_BY_G[accel_fs_g]
         # The configuration table, in the order open() writes it (PX4's and kriswiner's init sequence).
-        self.config_table: tuple[ConfigEntry, ...] = (
-            ConfigEntry("PWR_MGMT_1", R.PWR_MGMT_1, R.PWR_MGMT_1_CLKSEL_PLL),
-            ConfigEntry("PWR_MGMT_2", R.PWR_MGMT_2, 0x00),
-            ConfigEntry("CONFIG", R.CONFIG, dlpf_cfg, 0x7F, True),
-            ConfigEntry("SMPLRT_DIV", R.SMPLRT_DIV, div),
-            # self-test off, FS_SEL, FCHOICE_B = 00 (DLPF on); bit 2 reserved, kept
-            ConfigEntry("GYRO_CONFIG", R.GYRO_CONFIG, gyro_sel << R.GYRO_CONFIG_FS_SEL_SHIFT, 0xFB, True),
-            ConfigEntry("ACCEL_CONFIG", R.ACCEL_CONFIG, accel_sel << R.ACCEL_CONFIG_FS_SEL_SHIFT, 0xF8, True),
-            ConfigEntry("ACCEL_CONFIG2", R.ACCEL_CONFIG2, accel_dlpf_cfg, 0x0F, True),  # ACCEL_FCHOICE_B = 0
-            ConfigEntry("USER_CTRL", R.USER_CTRL, 0x00),  # I2C_MST_EN = 0, needed for bypass
-            ConfigEntry("INT_PIN_CFG", R.INT_PIN_CFG, R.INT_PIN_CFG_BYPASS_EN),
-            ConfigEntry("INT_ENABLE", R.INT_ENABLE, R.INT_ENABLE_RAW_RDY_EN),
-        )
-
+        self.config_table: tuple[ConfigEntry, ...] = _config_table(dlpf_cfg, accel_dlpf_cfg, div, gyro_sel,
+                                                                   accel_sel)
         # check_config() reads contiguous registers as one block each (3 transfers instead of 10).
-        runs: list[list[int]] = []
-        for reg in sorted(e.register for e in self.config_table):
-            if runs and reg == runs[-1][0] + runs[-1][1]:
-                runs[-1][1] += 1
-            else:
-                runs.append([reg, 1])
-        self._check_runs: tuple[tuple[int, int], ...] = tuple((a, n) for a, n in runs)
+        self._check_runs: tuple[tuple[int, int], ...] = _contiguous_runs(e.register for e in self.config_table)
 
         # body = M^T (scale * counts): fold the scale into the transposed matrix once.
         ka = R.STANDARD_GRAVITY_MPS2 / R.ACCEL_LSB_PER_G[accel_sel]
         kg = math.radians(1.0) / R.GYRO_LSB_PER_DPS[gyro_sel]
-        m = self.mounting
-        self._accel_m = tuple(m[j][i] * ka for i in range(3) for j in range(3))
-        self._gyro_m = tuple(m[j][i] * kg for i in range(3) for j in range(3))
+        self._accel_m = _scaled_transpose(self.mounting, ka)
+        self._gyro_m = _scaled_transpose(self.mounting, kg)
         self.accel_lsb_mps2 = ka
         self.gyro_lsb_rads = kg
 
@@ -237,8 +200,10 @@ class Mpu9250:
         self.part_name: str | None = None
         self.has_magnetometer = False
         self.is_open = False
+        self._init_counters()
 
-        # health counters
+    def _init_counters(self) -> None:
+        """The health counters, all zero (at construction)."""
         self.errors_by_errno: dict[int, int] = {code: 0 for code in sorted(RETRYABLE_ERRNOS)}
         self.consecutive_failures = 0  # read() calls in a row that returned None
         self.total_failures = 0  # read() calls that returned None
@@ -470,3 +435,61 @@ class Mpu9250:
             f"(errno {code} {_errno.errorcode.get(code or 0, '')}: {reason})",
             code,
         ) from last
+
+
+def _check_settings(dlpf_cfg: int, accel_dlpf_cfg: int, gyro_fs_dps: int, accel_fs_g: int, sample_rate_hz: float,
+                    retries: int) -> int:
+    """Validate the constructor's chip settings (ValueError naming the one that is wrong); returns SMPLRT_DIV."""
+    if not 1 <= dlpf_cfg <= 6:
+        raise ValueError("dlpf_cfg must be 1..6 (SMPLRT_DIV only acts when 0 < DLPF_CFG < 7)")
+    if not 0 <= accel_dlpf_cfg <= 7:
+        raise ValueError("accel_dlpf_cfg must be 0..7")
+    if gyro_fs_dps not in R.GYRO_FS_SEL_BY_DPS:
+        raise ValueError(f"gyro_fs_dps must be one of {sorted(R.GYRO_FS_SEL_BY_DPS)}")
+    if accel_fs_g not in R.ACCEL_FS_SEL_BY_G:
+        raise ValueError(f"accel_fs_g must be one of {sorted(R.ACCEL_FS_SEL_BY_G)}")
+    if not sample_rate_hz > 0.0:
+        raise ValueError("sample_rate_hz must be > 0")
+    div = int(round(R.INTERNAL_RATE_HZ / sample_rate_hz)) - 1
+    achieved_hz = R.INTERNAL_RATE_HZ / (1 + div) if div >= 0 else math.inf
+    if not 0 <= div <= 255 or abs(achieved_hz - sample_rate_hz) > 1e-6 * sample_rate_hz:
+        raise ValueError(
+            f"sample_rate_hz {sample_rate_hz} is not 1000/(1+n) Hz for an integer n in 0..255"
+        )
+    if retries < 0:
+        raise ValueError("retries must be >= 0")
+    return div
+
+
+def _config_table(dlpf_cfg: int, accel_dlpf_cfg: int, div: int, gyro_sel: int,
+                  accel_sel: int) -> tuple[ConfigEntry, ...]:
+    """The configuration registers in the order open() writes them (PX4's and kriswiner's init sequence)."""
+    return (
+        ConfigEntry("PWR_MGMT_1", R.PWR_MGMT_1, R.PWR_MGMT_1_CLKSEL_PLL),
+        ConfigEntry("PWR_MGMT_2", R.PWR_MGMT_2, 0x00),
+        ConfigEntry("CONFIG", R.CONFIG, dlpf_cfg, 0x7F, True),
+        ConfigEntry("SMPLRT_DIV", R.SMPLRT_DIV, div),
+        # self-test off, FS_SEL, FCHOICE_B = 00 (DLPF on); bit 2 reserved, kept
+        ConfigEntry("GYRO_CONFIG", R.GYRO_CONFIG, gyro_sel << R.GYRO_CONFIG_FS_SEL_SHIFT, 0xFB, True),
+        ConfigEntry("ACCEL_CONFIG", R.ACCEL_CONFIG, accel_sel << R.ACCEL_CONFIG_FS_SEL_SHIFT, 0xF8, True),
+        ConfigEntry("ACCEL_CONFIG2", R.ACCEL_CONFIG2, accel_dlpf_cfg, 0x0F, True),  # ACCEL_FCHOICE_B = 0
+        ConfigEntry("USER_CTRL", R.USER_CTRL, 0x00),  # I2C_MST_EN = 0, needed for bypass
+        ConfigEntry("INT_PIN_CFG", R.INT_PIN_CFG, R.INT_PIN_CFG_BYPASS_EN),
+        ConfigEntry("INT_ENABLE", R.INT_ENABLE, R.INT_ENABLE_RAW_RDY_EN),
+    )
+
+
+def _contiguous_runs(registers: Iterable[int]) -> tuple[tuple[int, int], ...]:
+    """(first register, count) of each run of consecutive register addresses, ascending."""
+    runs: list[list[int]] = []
+    for reg in sorted(registers):
+        if runs and reg == runs[-1][0] + runs[-1][1]:
+            runs[-1][1] += 1
+        else:
+            runs.append([reg, 1])
+    return tuple((a, n) for a, n in runs)
+
+
+def _scaled_transpose(m: Mat3, k: float) -> tuple[float, ...]:
+    """M^T times k, row-major as 9 floats: body = M^T (k counts) (sensor = M body)."""
+    return tuple(m[j][i] * k for i in range(3) for j in range(3))
