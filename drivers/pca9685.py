@@ -173,8 +173,10 @@ class Pca9685:
             c = round(p * k)  # round() of a float is an int
             counts.append(0 if c < 0 else (_MAX_COUNT if c > _MAX_COUNT else c))
         # ON_L ON_H OFF_L OFF_H per channel: ON = 0 (two zero bytes), OFF = the count, little-endian, full-off
-        # bit clear (a count is at most 4095): the block in one precompiled struct
-        buf = list(self._block.pack(*counts))
+        # bit clear (a count is at most 4095): the block in one precompiled struct, handed over as the bytes it is
+        # (smbus2 copies any sequence of ints into its ioctl block; a bytes object holds 0..255 by construction, so
+        # no per-byte range check or list copy is needed on either side of the bus call)
+        buf = self._block.pack(*counts)
         bus = self._bus
         for _ in range(self._attempts):
             try:

@@ -202,3 +202,33 @@ def test_reopen_while_running_resumes_the_outputs():
     assert rig.pca.frequency_hz == pytest.approx(406.9, abs=0.05)
     assert rig.bus.read_byte_data(ADDR, 0x00) == 0x20
     assert rig.outputs_after_next_period()[:4] == pytest.approx((1000.0,) * 4, abs=0.6)
+
+
+def test_the_per_tick_block_reaches_smbus2s_ioctl_byte_for_byte(monkeypatch):
+    """The Pi's path: the driver hands write_i2c_block_data the packed bytes (not a list); smbus2 must put exactly
+    those bytes, after the length, into the I2C_SMBUS ioctl's block, as it would from a list of ints."""
+    smbus2 = pytest.importorskip("smbus2")
+    import smbus2.smbus2 as impl
+
+    sent: list[tuple[int, list[int]]] = []
+
+    def fake_ioctl(fd, request, arg=0):  # I2C_SLAVE (an int address) or I2C_SMBUS (the message struct)
+        if request == impl.I2C_SMBUS:
+            block = arg.data.contents.block
+            sent.append((arg.command, list(block[1:block[0] + 1])))
+
+    monkeypatch.setattr(impl, "ioctl", fake_ioctl)
+    bus = smbus2.SMBus()  # no device opened: fd None, every transfer goes to fake_ioctl
+    rig = Rig()
+    pwm = rig.driver()
+    pwm.open()
+    pwm._bus = bus  # the configured driver, now on smbus2
+    assert pwm.write_pulses((1100.0, 1300.5, 1500.0, 1900.0))
+    (register, data), = sent
+    expected = []
+    for count in pwm.last_counts:  # ON = 0, OFF = the count, little-endian
+        expected += [0, 0, count & 0xFF, count >> 8]
+    assert register == 0x06 and data == expected  # LED0_ON_L, 16 bytes
+    # and the same call with a list (what the driver passed before) sends the same bytes
+    bus.write_i2c_block_data(0x40, 0x06, list(pwm._block.pack(*pwm.last_counts)))
+    assert sent[1] == sent[0]
