@@ -262,3 +262,28 @@ def test_bad_parameters_rejected(kw: dict) -> None:
     """GIVEN a non-physical gain or constant WHEN constructing THEN ValueError."""
     with pytest.raises(ValueError):
         make(**kw)
+
+
+def _exp_rotation(rate, dt):
+    """exp(rate dt / 2) as the estimate stage computed it before `_rotate_by` fused it with the product."""
+    x, y, z = rate
+    n = math.sqrt(x * x + y * y + z * z)
+    if n < 1e-12:
+        return (1.0, 0.5 * x * dt, 0.5 * y * dt, 0.5 * z * dt)
+    half = 0.5 * n * dt
+    s = math.sin(half) / n
+    return (math.cos(half), x * s, y * s, z * s)
+
+
+def test_rotate_by_is_bit_identical_to_the_product_of_two_steps():
+    """The stage's fused carry-forward step gives exactly quat_mul(q, exp(rate dt / 2)), float for float (the
+    flights must not change), for large, small and zero rates (the small-angle branch) and any attitude."""
+    from flightstack.estimate.stage import _rotate_by
+
+    rng = np.random.default_rng(7)
+    for k in range(2000):
+        q = quat_normalize(tuple(rng.standard_normal(4)))
+        scale = (10.0, 1e-3, 1e-13, 0.0)[k % 4]
+        rate = tuple(float(v) * scale for v in rng.standard_normal(3))
+        dt = float(rng.uniform(0.0, 0.02))
+        assert _rotate_by(q, rate, dt) == quat_mul(q, _exp_rotation(rate, dt))

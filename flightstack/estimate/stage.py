@@ -42,7 +42,7 @@ from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.estimate.velocity import VelocityObserver
 from flightstack.messages import ImuSample, Pose, Quat, Vec3
-from flightstack.rotation import euler_rates_from_body, quat_mul, quat_rotate_inv, quat_to_euler, wrap_pi, yaw_of
+from flightstack.rotation import euler_rates_from_body, quat_rotate_inv, quat_to_euler, wrap_pi, yaw_of
 
 LATENCY_AGREE_S = 0.005  # a measured pose latency this close to the configured one does not replace it (s)
 LATENCY_REPORT_S = 0.002  # a flown latency that moved less than this since it was last said is not said again (s)
@@ -141,7 +141,7 @@ class StateEstimator:
                 mean = (0.5 * (p0x + p1x), 0.5 * (p0y + p1y), 0.5 * (p0z + p1z))
                 self._gyro_hist.append((sample.t_s, mean, dt))
                 if ref is not None:
-                    self._ref = quat_mul(ref, _rotation(mean, dt))
+                    self._ref = _rotate_by(ref, mean, dt)
                 self.observer.predict(accel, ahrs.q, dt)
                 self.last_accel = accel
                 return
@@ -190,7 +190,7 @@ class StateEstimator:
         for i in range(k, n):
             t_end, rate, dt = hist[i]
             h = t_end - t_capture_s
-            q = quat_mul(q, _rotation(rate, h if h < dt else dt))
+            q = _rotate_by(q, rate, h if h < dt else dt)
         return q
 
     def attitude(self, from_mocap: bool, sample: ImuSample | None, imu_ok: bool, mocap_q: Quat | None,
@@ -271,12 +271,24 @@ class StateEstimator:
         self.fallback.reset()
 
 
-def _rotation(rate: Vec3, dt: float) -> Quat:
-    """exp(rate dt / 2): the rotation of a constant body rate [rad/s] over dt [s], as a unit quaternion."""
+def _rotate_by(q: Quat, rate: Vec3, dt: float) -> Quat:
+    """q (x) exp(rate dt / 2): q turned by a constant body rate [rad/s] over dt [s], exp(rate dt / 2) being the unit
+    quaternion of that rotation. One function, not `quat_mul(q, exp(...))` (the same operations in the same order,
+    so the same floats, tests/test_estimator.py), without the second call and its tuple: it runs every attitude
+    tick, and once per history step when a new pose is carried forward."""
     x, y, z = rate
     n = math.sqrt(x * x + y * y + z * z)
     if n < 1e-12:
-        return (1.0, 0.5 * x * dt, 0.5 * y * dt, 0.5 * z * dt)
-    half = 0.5 * n * dt
-    s = math.sin(half) / n
-    return (math.cos(half), x * s, y * s, z * s)
+        bw, bx, by, bz = 1.0, 0.5 * x * dt, 0.5 * y * dt, 0.5 * z * dt
+    else:
+        half = 0.5 * n * dt
+        s = math.sin(half) / n
+        bw, bx, by, bz = math.cos(half), x * s, y * s, z * s
+    aw, ax, ay, az = q
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
