@@ -150,6 +150,7 @@ class FlightState:
     next_recheck_s: float = 0.0
     recheck_failures: int = 0
     max_tilt_rad: float = math.nan  # the position loop's tilt limit last applied
+    tilt_degraded: bool | None = None  # `Supervisor.degraded` when it was applied (None: never)
 
 
 class Loops(NamedTuple):
@@ -418,7 +419,8 @@ class Vehicle:
             # (its integrals were built on the wrong angles).
             ctrl.reset_attitude()
             est.restart_fallback()
-        self._apply_tilt_limit()
+        if sup.degraded is not st.tilt_degraded:  # `_apply_tilt_limit`'s change test, without its call per tick
+            self._apply_tilt_limit()
         if st.armed:
             loops = self.loops
             overruns = loops.attitude_task.stats.overruns + loops.position_task.stats.overruns
@@ -451,8 +453,12 @@ class Vehicle:
             else:
                 g, b = sample.gyro_rads, self.estimate.fallback.bias
                 body = (g[0] - b[0], g[1] - b[1], g[2] - b[2])
-            sup.authority_check(t, out.u, u2, u3, out.saturated, body, self.position_m[2], dt)
-            self._apply_tilt_limit()
+            # the trusted height at the tick's time t (the `position_m` property reads the clock again: on the Pi a
+            # few µs later, in SITL the same instant)
+            height = self.estimate.trusted_position(self.mocap.latest, t)[2]
+            sup.authority_check(t, out.u, u2, u3, out.saturated, body, height, dt)
+            if sup.degraded is not st.tilt_degraded:
+                self._apply_tilt_limit()
 
     def _recheck_imu(self, t: float) -> None:
         """Sense, every imu.recheck_period_s: the MPU-9250's configuration registers read back."""
@@ -468,8 +474,11 @@ class Vehicle:
                     self.event(f"IMU re-configuration failed: {exc}")
 
     def _apply_tilt_limit(self) -> None:
-        """The position loop's tilt limit: gentler while a failsafe lands on a degraded source."""
-        tilt = self.supervisor.max_tilt_rad
+        """The position loop's tilt limit: gentler while a failsafe lands on a degraded source (the limit is a
+        function of `Supervisor.degraded` alone, so the ticks call this only when that flag changed)."""
+        sup = self.supervisor
+        self.state.tilt_degraded = sup.degraded
+        tilt = sup.max_tilt_rad
         if tilt != self.state.max_tilt_rad:
             self.state.max_tilt_rad = tilt
             self.control.set_max_tilt(tilt)
@@ -498,7 +507,7 @@ class Vehicle:
         fresh = age < self._mocap_timeout_s
         if est.position(pose, fresh, st.armed, mocap.velocity_mps, mocap.velocity_valid, dt):  # estimate
             sup.pose(t, st.armed, pose, est.observer.innovation_m)  # supervise
-        position_m = self.position_m
+        position_m = est.trusted_position(mocap.latest, t)  # the `position_m` property at the tick's time t
         sup.position(t, st.armed, age, pose is not None, position_m)
         setpoints = self.setpoints
         setpoints.on_action(sup.action, st.armed)
