@@ -35,6 +35,8 @@ from flightstack.supervise.failsafe import (Action, AuthorityMonitor, Failsafe, 
 # Enum members as module names for the per-tick checks (Source.X / Action.X go through the enum class, ~0.1 µs).
 _SRC_NONE, _SRC_MOCAP, _MOCAP, _IMU = Source.NONE, Source.MOCAP, int(Source.MOCAP), int(Source.IMU)
 _DISARM = Action.DISARM
+#: `FailsafeMonitor.trusts(bits)` written out in the per-tick checks: int's `&` on the monitor's `distrusted` flags.
+_AND = int.__and__
 
 
 class Supervisor:
@@ -88,7 +90,7 @@ class Supervisor:
     def sensors(self, t_s: float, armed: bool, imu: ImuHealth, mocap_fresh: bool) -> bool:
         """The IMU's health. True once, on the tick the attitude loop must restart on the mocap attitude."""
         m = self.monitor
-        if armed and m.trusts(_IMU):
+        if armed and not _AND(m.distrusted, _IMU):  # m.trusts(_IMU) without the call (every attitude tick)
             m.check_imu(t_s, imu.consecutive_failures, imu.same_samples, imu.finite, mocap_fresh)
         if m.attitude_from_mocap and not self._on_mocap:
             self._on_mocap = True
@@ -157,9 +159,9 @@ class Supervisor:
     def position(self, t_s: float, armed: bool, mocap_age_s: float, have_pose: bool, position_m: Vec3) -> None:
         """The mocap age and the geofence, on the trusted (filtered) position, never the raw pose."""
         m = self.monitor
-        if armed and m.trusts(_MOCAP):
+        if armed and not _AND(m.distrusted, _MOCAP):  # m.trusts(_MOCAP) without the call (every position tick)
             m.check_mocap(t_s, mocap_age_s)
-            if have_pose and m.trusts(_MOCAP):
+            if have_pose and not _AND(m.distrusted, _MOCAP):  # check_mocap may just have distrusted it
                 m.check_geofence(t_s, position_m)
 
     def descend(self, t_s: float, height_m: float, velocity_mps: Vec3, accel_mps2: Vec3,
