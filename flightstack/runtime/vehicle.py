@@ -66,6 +66,7 @@ _IMU = int(Source.IMU)
 _ESTIMATE = int(Source.ESTIMATE)
 _MOCAP = int(Source.MOCAP)
 _IMU_ACTUATORS = int(Source.IMU | Source.ACTUATORS)
+_BLIND_DESCENT = Action.BLIND_DESCENT
 _new = tuple.__new__  # the per-tick NamedTuples built without their generated __new__'s extra call
 #: `FailsafeMonitor.trusts(bits)` written out where the ticks check trust: int's own `&` on the monitor's
 #: `distrusted` flags (the same bits; an IntFlag `&` would build an enum member) without the method call.
@@ -510,7 +511,8 @@ class Vehicle:
         position_m = est.trusted_position(mocap.latest, t)  # the `position_m` property at the tick's time t
         sup.position(t, st.armed, age, pose is not None, position_m)
         setpoints = self.setpoints
-        setpoints.on_action(sup.action, st.armed)
+        mon = sup.monitor
+        setpoints.on_action(mon.action, st.armed)
         source = setpoints.active  # setpoints
         sp = source.update(t, self)
         self._arming(t, source)
@@ -520,7 +522,7 @@ class Vehicle:
                 sup.ground_reset()  # disarmed on the ground
                 self._apply_tilt_limit()
             ctrl.idle(t, yaw)
-        elif sup.action == Action.BLIND_DESCENT:
+        elif mon.action == _BLIND_DESCENT:
             obs = est.observer
             att_sp, touchdown = sup.descend(t, obs.p[2], obs.velocity_mps, est.last_accel, yaw)
             if touchdown:

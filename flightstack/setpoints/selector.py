@@ -24,6 +24,8 @@ from flightstack.setpoints.source import SetpointSource
 from flightstack.supervise.failsafe import Action
 
 
+_LAND = Action.LAND  # a module name for the per-tick check (Action.LAND goes through the enum class, ~0.1 µs)
+
 class SetpointSelector:
     __slots__ = ("user", "active", "land_speed_mps", "landing", "_set_aside", "scripted", "pilot", "_pilot_armed",
                  "pilot_landed", "takeovers")
@@ -42,7 +44,7 @@ class SetpointSelector:
 
     def on_action(self, action: Action, armed: bool) -> None:
         """Switch the setpoint source when a failsafe asks for a landing (once), and back after it (see above)."""
-        if action == Action.LAND and not self.landing:
+        if action == _LAND and not self.landing:
             self._land("failsafe-land")
         elif self.landing and self.active.finished and not armed and self._resumes():
             # Landed and disarmed by the failsafe: a vehicle flown from a ground station stays up and listening
