@@ -4,6 +4,7 @@ motion, and SITL flights with the emulated mocap's latency at 5, 20 and 50 ms (t
 from __future__ import annotations
 
 import math
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -196,3 +197,20 @@ def test_one_latency_for_the_fusion_and_the_observer():
     assert not est.use_latency(0.0496, False) and est.latency_s == pytest.approx(0.0496 + d)  # 1 ms wander: flown
     assert est.use_latency(0.0530, False) and est.latency_s == pytest.approx(0.0530 + d)  # 4.4 ms from what was said
     assert est.use_latency(math.nan, False) and not est.latency_measured  # back to the configured: said
+
+
+def test_the_history_ring_keeps_the_newest_rows_exactly_across_the_wrap():
+    """The gyro/pose history (one packed row per tick) holds the last `capacity` rows, oldest first, float for
+    float, before and after the buffer wraps; a row of the wrong width is refused, not spread over two rows."""
+    from flightstack.estimate.latency import _Ring
+
+    ring = _Ring(5, 3)
+    rows = [(0.1 * k, -1.0 / (k + 1), 1e300 * k) for k in range(13)]
+    for k, row in enumerate(rows):
+        ring.append(row)
+        kept = rows[max(0, k - 4):k + 1]
+        assert len(ring) == len(kept)
+        assert [tuple(r) for r in ring.rows().tolist()] == kept
+    with pytest.raises(struct.error):
+        ring.append((1.0, 2.0))
+    assert [tuple(r) for r in ring.rows().tolist()] == rows[-5:]

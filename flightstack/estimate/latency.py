@@ -33,6 +33,7 @@ and calls `update(now_s)`. Bounded memory (the window) and bounded work (an eval
 from __future__ import annotations
 
 import math
+import struct
 from array import array
 from collections.abc import Sequence
 
@@ -49,11 +50,13 @@ TRUST_MAX_S = 0.1  # ... and lie below this (s): the gyro history the fusion kee
 class _Ring:
     """The newest `capacity` rows of a signal, in a preallocated flat float64 buffer.
 
-    `append` stores a row's floats into a stdlib `array` item by item (a NumPy row assignment goes through NumPy's
-    general indexing machinery, paid every attitude tick); `a` is the same memory seen as a (capacity, width) ndarray,
+    `append` packs a row's floats into a stdlib `array` with one precompiled `struct` (native float64, the array's
+    own layout: one C call per row; a NumPy row assignment goes through NumPy's general indexing machinery, and a
+    Python loop over the items costs a store per float, paid every attitude tick); `a` is the same memory seen as a
+    (capacity, width) ndarray,
     so `rows` copies nothing until the buffer has wrapped. The buffer is never resized (the view holds it)."""
 
-    __slots__ = ("buf", "a", "n", "capacity", "width")
+    __slots__ = ("buf", "a", "n", "capacity", "width", "_pack_into")
 
     def __init__(self, capacity: int, width: int) -> None:
         self.buf = array("d", bytes(8 * capacity * width))
@@ -61,13 +64,10 @@ class _Ring:
         self.capacity = capacity
         self.width = width
         self.n = 0  # rows appended since the last clear
+        self._pack_into = struct.Struct(f"{width}d").pack_into  # a row at a byte offset (ValueError if not width)
 
     def append(self, row: tuple[float, ...]) -> None:
-        buf = self.buf
-        i = (self.n % self.capacity) * self.width
-        for v in row:
-            buf[i] = v
-            i += 1
+        self._pack_into(self.buf, (self.n % self.capacity) * self.width * 8, *row)
         self.n += 1
 
     def clear(self) -> None:
