@@ -55,6 +55,8 @@ _RAW_DATA_RDY = R.INT_STATUS_RAW_DATA_RDY_INT
 _TEMP_LSB_PER_C = R.TEMP_SENSITIVITY_LSB_PER_C
 _TEMP_OFFSET_C = R.TEMP_OFFSET_C
 _new_sample = tuple.__new__
+_INT_STATUS = R.INT_STATUS
+_BURST_LENGTH = R.BURST_LENGTH
 
 
 class ImuError(RuntimeError):
@@ -170,6 +172,7 @@ class Mpu9250:
         self._sleep_s = sleep_s
         self._now_s = now_s
         self._attempts = 1 + retries
+        self._tries = range(self._attempts)  # read()'s attempts (a range iterates afresh each time: built once)
         self.dlpf_cfg = dlpf_cfg
         self.accel_dlpf_cfg = accel_dlpf_cfg
         self.gyro_fs_dps = gyro_fs_dps
@@ -278,9 +281,9 @@ class Mpu9250:
         if not self.is_open:
             raise ImuError("Mpu9250.read() before open()")
         bus = self._bus
-        for _ in range(self._attempts):
+        for _ in self._tries:
             try:
-                buf = bus.read_i2c_block_data(self.address, R.INT_STATUS, R.BURST_LENGTH)
+                buf = bus.read_i2c_block_data(self.address, _INT_STATUS, _BURST_LENGTH)
             except OSError as exc:
                 code = exc.errno
                 if code not in RETRYABLE_ERRNOS:

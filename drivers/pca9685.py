@@ -107,6 +107,7 @@ class Pca9685:
         self._first_register = P.led_on_l(chans[0])
         self._block = struct.Struct("<" + "2xH" * len(chans))  # per channel: ON = 0, OFF = the count
         self._attempts = 1 + retries
+        self._tries = range(self._attempts)  # write_pulses()'s attempts (a range iterates afresh: built once)
         self.is_open = False
 
         # health counters
@@ -178,7 +179,7 @@ class Pca9685:
         # no per-byte range check or list copy is needed on either side of the bus call)
         buf = self._block.pack(*counts)
         bus = self._bus
-        for _ in range(self._attempts):
+        for _ in self._tries:
             try:
                 bus.write_i2c_block_data(self.address, self._first_register, buf)
             except OSError as exc:
