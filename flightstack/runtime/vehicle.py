@@ -73,7 +73,7 @@ _new = tuple.__new__  # the per-tick NamedTuples built without their generated _
 _AND = int.__and__
 
 
-@dataclass
+@dataclass(slots=True)  # slots: step() reads five attributes every tick
 class DtClamp:
     """dt from sample timestamps, clamped to [lo, hi] x nominal; every clamp is counted."""
 
@@ -135,7 +135,7 @@ class EventLog:
         return True
 
 
-@dataclass
+@dataclass(slots=True)  # slots: both ticks read and set its flags several times
 class FlightState:
     """The shell's own flags."""
 
