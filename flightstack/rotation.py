@@ -154,22 +154,31 @@ def mounting_matrix(rpy_rad: Vec3) -> tuple[Vec3, Vec3, Vec3]:
     return tuple(tuple(r[j][i] for j in range(3)) for i in range(3))  # type: ignore[return-value]  # rows of rᵀ
 
 
+# The clamps below are `max(-1.0, min(1.0, c))` written as the comparisons those builtins make (the first argument
+# wins a tie, and a NaN: min(1.0, nan) is 1.0), so the same floats come out without two calls; the supervisor runs
+# these every tick.
+
+
 def tilt_of(q: Quat) -> float:
     """Angle between body z and world z (rad)."""
     w, x, y, z = q
     c = 1.0 - 2.0 * (x * x + y * y)
-    return math.acos(max(-1.0, min(1.0, c)))
+    c = c if c < 1.0 else 1.0
+    return math.acos(c if c > -1.0 else -1.0)
 
 
 def tilt_between(a: Quat, b: Quat) -> float:
     """Angle (rad) between the body z axes of two attitudes: how far apart they say "up" is (yaw left out)."""
-    ax = 2.0 * (a[1] * a[3] + a[0] * a[2]), 2.0 * (a[2] * a[3] - a[0] * a[1]), 1.0 - 2.0 * (a[1] ** 2 + a[2] ** 2)
-    bx = 2.0 * (b[1] * b[3] + b[0] * b[2]), 2.0 * (b[2] * b[3] - b[0] * b[1]), 1.0 - 2.0 * (b[1] ** 2 + b[2] ** 2)
-    c = ax[0] * bx[0] + ax[1] * bx[1] + ax[2] * bx[2]
-    return math.acos(max(-1.0, min(1.0, c)))
+    a0, a1, a2, a3 = a
+    b0, b1, b2, b3 = b
+    c = (2.0 * (a1 * a3 + a0 * a2) * (2.0 * (b1 * b3 + b0 * b2))
+         + 2.0 * (a2 * a3 - a0 * a1) * (2.0 * (b2 * b3 - b0 * b1))
+         + (1.0 - 2.0 * (a1 ** 2 + a2 ** 2)) * (1.0 - 2.0 * (b1 ** 2 + b2 ** 2)))
+    c = c if c < 1.0 else 1.0
+    return math.acos(c if c > -1.0 else -1.0)
 
 
 def angle_between(a: Quat, b: Quat) -> float:
     """The rotation angle (rad) from one attitude to the other."""
     d = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
-    return 2.0 * math.acos(min(1.0, d))
+    return 2.0 * math.acos(d if d < 1.0 else 1.0)

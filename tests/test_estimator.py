@@ -287,3 +287,35 @@ def test_rotate_by_is_bit_identical_to_the_product_of_two_steps():
         rate = tuple(float(v) * scale for v in rng.standard_normal(3))
         dt = float(rng.uniform(0.0, 0.02))
         assert _rotate_by(q, rate, dt) == quat_mul(q, _exp_rotation(rate, dt))
+
+
+def _reference_tilts(a, b):
+    """tilt_of(a), tilt_between(a, b), angle_between(a, b) as rotation.py computed them with min()/max() and
+    tuples, before the clamps were written as comparisons."""
+    c = 1.0 - 2.0 * (a[1] * a[1] + a[2] * a[2])
+    tilt = math.acos(max(-1.0, min(1.0, c)))
+    ax = 2.0 * (a[1] * a[3] + a[0] * a[2]), 2.0 * (a[2] * a[3] - a[0] * a[1]), 1.0 - 2.0 * (a[1] ** 2 + a[2] ** 2)
+    bx = 2.0 * (b[1] * b[3] + b[0] * b[2]), 2.0 * (b[2] * b[3] - b[0] * b[1]), 1.0 - 2.0 * (b[1] ** 2 + b[2] ** 2)
+    c = ax[0] * bx[0] + ax[1] * bx[1] + ax[2] * bx[2]
+    between = math.acos(max(-1.0, min(1.0, c)))
+    d = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
+    return tilt, between, 2.0 * math.acos(min(1.0, d))
+
+
+def test_the_supervisors_tilt_angles_are_the_same_floats_as_with_min_and_max():
+    """The tip-over and divergence checks' angles: unit and slightly non-unit quaternions (|c| a hair above 1, the
+    clamp's edge), opposite attitudes, and a NaN (which the clamp turns into 0 tilt), float for float."""
+    from flightstack.rotation import angle_between, tilt_between, tilt_of
+
+    rng = np.random.default_rng(11)
+    cases = [((1.0, 0.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0)), ((0.0, 1.0, 0.0, 0.0), (0.0, 1.0, 0.0, 0.0)),
+             ((math.nan, 0.0, 0.0, 0.0), (1.0, math.nan, 0.0, 0.0)), ((1.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))]
+    for k in range(3000):
+        a = quat_normalize(tuple(rng.standard_normal(4)))
+        b = quat_normalize(tuple(rng.standard_normal(4))) if k % 3 else a
+        stretch = 1.0 + float(rng.uniform(-1e-15, 1e-15)) if k % 2 else 1.0
+        cases.append((tuple(v * stretch for v in a), b))
+    for a, b in cases:
+        got = (tilt_of(a), tilt_between(a, b), angle_between(a, b))
+        want = _reference_tilts(a, b)
+        assert [repr(v) for v in got] == [repr(v) for v in want]  # repr: NaN == NaN, and -0.0 apart from 0.0
