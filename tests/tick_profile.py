@@ -10,34 +10,47 @@ gives the bare tick median of an unprofiled flight of the same seed (`TaskStats.
 
     PYTHONPATH=. python tests/tick_profile.py [--seconds S] [--pure]
 
-Measured (issue 14 part A; this 2-core shared machine, load ~5, compiled world, two interleaved flights each of the
-round's base and of the optimised flight code; profiled medians, µs, wrappers included; bare = unprofiled
-`TaskStats.compute` median):
+Measured (issue 14 part A, second round; this 2-core shared machine at load 6-7 from other jobs, compiled world, two
+interleaved flights each of the round's base (6353b4d) and of e6ea015 (the round's tree before its last commit, the
+rotation clamps); profiled medians, µs, wrappers included):
 
-    attitude tick          base    now   |  position tick           base    now
-    bare tick median        130  93-97   |  bare tick median       86-92  64-78
-    imu.read (driver+bus)    13     13   |  dt clamp (first call)      2      2
-      emulated MPU-9250       5      5   |  latency.add_pose         3.3    2.5
-    sense.update            2.7    1.8   |  estimate.position         12    8.3
-    latency.add_gyro        5.0    3.6   |  supervisor.pose          4.5    4.0
-    estimate.imu             14     14   |  supervisor.position      3.3    2.3
-    estimate.heading        5.1    5.2   |  trusted position         1.5    0.6
-    supervisor.sensors      2.9    2.2   |  source.update (setpoints) 8.5    9.5
-    supervisor.flight        10    8.6   |  control.position          13     14
-    estimate.attitude       3.4    3.2   |  snapshot (+traces 2.3)   8.7    7.0
-    control.attitude        8.6    9.0   |
-    actuate.update           16     11   |
-      allocator.allocate     11    6.4   |
-      thrust curve          3.1    2.3   |
-    pwm.write (driver+bus)   17     16   |
-      emulated PCA9685       10     10   |
-    supervise actuation      13    9.3   |
-    snapshot (+traces 2.0) 8.6    7.2   |
+    attitude tick          base       now      |  position tick           base       now
+    tick (profiled)       108-118   105-105    |  tick (profiled)        109-123    99-106
+    imu.read (driver+bus) 11.2-12.0 10.4-10.7  |  latency.add_pose      2.1-2.3    2.0
+    latency.add_gyro      3.2-3.4   2.9-3.0    |  estimate.position     6.9-7.7    7.1-7.2
+    estimate.imu          12.2-12.8 12.1       |  supervisor.position   1.9-2.3    1.8-1.9
+    supervisor.flight     7.8-8.3   7.8-7.9    |  setpoints.on_action   1.3-1.5    0.6
+    actuate.update        9.8-10.6  9.7        |  source.update (setpoints) 10.7-11.9 11.0
+    pwm.write (driver+bus) 13.6-15.1 12.9-13.0 |  control.position      15.7-17.5  16.0-16.5
+    supervise actuation   7.3-7.6   6.2-6.3    |  snapshot (+traces 2.1) 6.0-6.6   5.9-6.0
+    snapshot (+traces 2.0) 6.2-6.6  6.1-6.2    |
 
-Where the rest goes: each stage is a few Python calls, and in flight it costs ~2.5x its isolated cost (the world
-runs between ticks and evicts the caches; the first call of a tick pays most). The emulated chips' bus calls (~15
-µs, sim/), the controllers and their traces (~11 µs attitude, ~17 µs position, flightstack/control/) and the
-setpoint source (~9 µs, flightstack/setpoints/) are outside the flight code this profile's round changed.
+At this load a stage's figure moves by 5-10 % between two runs of the same code, more than most of this round's
+changes, so they were also counted where load cannot reach: callgrind's instruction count (and its simulated caches:
+32 KB L1, a 512 KB L2 as the last level) of the attitude ticks alone, 3 simulated s of the demo (1110 ticks), the
+compiled world: base 305 k instructions, 3129 L1-i / 3788 L1-d / 1393 L2 misses per tick; now 289 k, 2967 / 3539 /
+1284 (-5.1 % instructions, -7 % L1-d misses). The position ticks (667): base 176 k instructions, e6ea015 169 k
+(-3.9 %). The count runs each tick inside a C entry point callgrind can key on:
+
+    task.tick = functools.partial(task.tick)      # then, with the flight as the program:
+    valgrind --tool=callgrind --cache-sim=yes --LL=524288,8,64 --toggle-collect=partial_vectorcall python FLIGHT.py
+
+The compiled world does not slow the tick down. The same count for both worlds on one tree: compiled 300 k
+instructions, 3101 / 3656 / 1347 misses per tick; pure-Python 361 k, 3076 / 4037 / 1098. The compiled emulated chips
+save 17 % of the tick's instructions (the bus calls are native); its native code between the ticks costs the
+interpreted tick ~250 more L2 misses (330 against 157 on the instruction side: the world's machine code evicts the
+interpreter's), worth a few µs. Net the compiled tick is the faster one: 84 against 89 µs (loaded, interleaved),
+83 against 89 µs in the last round's quiet bench, whose README row listed "compiled (attitude / position); pure
+(attitude / position)" as "83 / 52 µs; 89 / 50 µs" — read across as "83 µs compiled against 52 µs pure", it
+suggested a 30 µs penalty that no run shows.
+
+Where the rest goes: ~290 k instructions per attitude tick (~160 Python and C calls, counted with sys.setprofile;
+a dozen tuples) and ~6500 L1 misses (at ~12 cycles per L2 hit, an estimate, about half the tick's time). The
+emulated chips' bus calls (~12 µs, sim/), the controllers and their traces (~10 µs attitude, ~18 µs position,
+flightstack/control/), the setpoint source (~11 µs: the shaped phases' trapezoid and its jerk/snap each re-derive
+the ramp, GoTo builds five tuples from generators per tick, flightstack/setpoints/missions.py) and the estimator's
+arithmetic (~12 µs) are the largest parts; each remaining stage is a few calls whose cost is mostly the first touch
+of its code and data after the world ran.
 
 A tool, not a test: nothing here runs in the suite. The world is whatever build `sim.world` loads (the compiled one
 when built; FLIGHTSTACK_PURE_SIM=1 or --pure for the .py files).
