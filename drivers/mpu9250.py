@@ -171,8 +171,9 @@ class Mpu9250:
         self.address = address
         self._sleep_s = sleep_s
         self._now_s = now_s
-        self._attempts = 1 + retries
-        self._tries = range(self._attempts)  # read()'s attempts (a range iterates afresh each time: built once)
+        # the attempts per transfer (1 + retries) as a range: it iterates afresh each time, so the per-tick
+        # transfer does not build one per call; len() is the count
+        self._tries = range(1 + retries)
         self.dlpf_cfg = dlpf_cfg
         self.accel_dlpf_cfg = accel_dlpf_cfg
         self.gyro_fs_dps = gyro_fs_dps
@@ -423,7 +424,7 @@ class Mpu9250:
 
     def _retrying(self, what: str, fn: Callable[..., object], *args: int) -> Any:
         last: OSError | None = None
-        for _ in range(self._attempts):
+        for _ in self._tries:
             try:
                 return fn(self.address, *args)
             except OSError as exc:
@@ -434,7 +435,7 @@ class Mpu9250:
         code = last.errno if last is not None else None
         reason = os.strerror(code) if code is not None else "?"
         raise ImuBusError(
-            f"MPU-9250 at 0x{self.address:02X}: {what} failed {self._attempts} times "
+            f"MPU-9250 at 0x{self.address:02X}: {what} failed {len(self._tries)} times "
             f"(errno {code} {_errno.errorcode.get(code or 0, '')}: {reason})",
             code,
         ) from last

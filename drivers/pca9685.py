@@ -106,8 +106,9 @@ class Pca9685:
         self.disarmed_pulse_us = float(disarmed_pulse_us)
         self._first_register = P.led_on_l(chans[0])
         self._block = struct.Struct("<" + "2xH" * len(chans))  # per channel: ON = 0, OFF = the count
-        self._attempts = 1 + retries
-        self._tries = range(self._attempts)  # write_pulses()'s attempts (a range iterates afresh: built once)
+        # the attempts per transfer (1 + retries) as a range: it iterates afresh each time, so the per-tick
+        # transfer does not build one per call; len() is the count
+        self._tries = range(1 + retries)
         self.is_open = False
 
         # health counters
@@ -214,7 +215,7 @@ class Pca9685:
 
     def _retrying(self, fn: Callable[..., int | None], *args: int) -> int | None:
         last: OSError | None = None
-        for _ in range(self._attempts):
+        for _ in self._tries:
             try:
                 return fn(self.address, *args)
             except OSError as exc:
