@@ -106,7 +106,9 @@ class Pca9685:
         self.disarmed_pulse_us = float(disarmed_pulse_us)
         self._first_register = P.led_on_l(chans[0])
         self._block = struct.Struct("<" + "2xH" * len(chans))  # per channel: ON = 0, OFF = the count
-        self._attempts = 1 + retries
+        # the attempts per transfer (1 + retries) as a range: it iterates afresh each time, so the per-tick
+        # transfer does not build one per call; len() is the count
+        self._tries = range(1 + retries)
         self.is_open = False
 
         # health counters
@@ -173,10 +175,12 @@ class Pca9685:
             c = round(p * k)  # round() of a float is an int
             counts.append(0 if c < 0 else (_MAX_COUNT if c > _MAX_COUNT else c))
         # ON_L ON_H OFF_L OFF_H per channel: ON = 0 (two zero bytes), OFF = the count, little-endian, full-off
-        # bit clear (a count is at most 4095): the block in one precompiled struct
-        buf = list(self._block.pack(*counts))
+        # bit clear (a count is at most 4095): the block in one precompiled struct, handed over as the bytes it is
+        # (smbus2 copies any sequence of ints into its ioctl block; a bytes object holds 0..255 by construction, so
+        # no per-byte range check or list copy is needed on either side of the bus call)
+        buf = self._block.pack(*counts)
         bus = self._bus
-        for _ in range(self._attempts):
+        for _ in self._tries:
             try:
                 bus.write_i2c_block_data(self.address, self._first_register, buf)
             except OSError as exc:
@@ -211,7 +215,7 @@ class Pca9685:
 
     def _retrying(self, fn: Callable[..., int | None], *args: int) -> int | None:
         last: OSError | None = None
-        for _ in range(self._attempts):
+        for _ in self._tries:
             try:
                 return fn(self.address, *args)
             except OSError as exc:

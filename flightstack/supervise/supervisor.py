@@ -36,6 +36,8 @@ from flightstack.supervise.failsafe import (Action, AuthorityMonitor, Failsafe, 
 _SRC_NONE, _SRC_MOCAP, _MOCAP, _IMU = Source.NONE, Source.MOCAP, int(Source.MOCAP), int(Source.IMU)
 _DISARM = Action.DISARM
 _LATENCY = Failsafe.MOCAP_LATENCY
+#: `FailsafeMonitor.trusts(bits)` written out in the per-tick checks: int's `&` on the monitor's `distrusted` flags.
+_AND = int.__and__
 
 
 class Supervisor:
@@ -89,7 +91,7 @@ class Supervisor:
     def sensors(self, t_s: float, armed: bool, imu: ImuHealth, mocap_fresh: bool) -> bool:
         """The IMU's health. True once, on the tick the attitude loop must restart on the mocap attitude."""
         m = self.monitor
-        if armed and m.trusts(_IMU):
+        if armed and not _AND(m.distrusted, _IMU):  # m.trusts(_IMU) without the call (every attitude tick)
             m.check_imu(t_s, imu.consecutive_failures, imu.same_samples, imu.finite, mocap_fresh)
         if m.attitude_from_mocap and not self._on_mocap:
             self._on_mocap = True
@@ -160,10 +162,10 @@ class Supervisor:
         """The mocap age, the pose delay (s, estimate/latency.py `flight_s`; stamped: followed by the sender's
         stamps) and the geofence, on the trusted (filtered) position, never the raw pose."""
         m = self.monitor
-        if armed and m.trusts(_MOCAP):
+        if armed and not _AND(m.distrusted, _MOCAP):  # m.trusts(_MOCAP) without the call (every position tick)
             m.check_mocap(t_s, mocap_age_s)
             m.check_latency(t_s, latency_s, latency_stamped)
-            if have_pose and m.trusts(_MOCAP):
+            if have_pose and not _AND(m.distrusted, _MOCAP):  # check_mocap / check_latency may just have distrusted it
                 m.check_geofence(t_s, position_m)
         elif armed and _LATENCY in m.active:  # descending without mocap: a delay back under the limit is said
             m.check_latency(t_s, latency_s, latency_stamped)
