@@ -90,15 +90,20 @@ class SimClock:
             self._wait_until_wall(deadline_ns, poll)
             return
         world = self.world
+        # max(): after a stall the world may already be past this deadline (advance_to then handles the events
+        # due at the current instant)
+        target = max(deadline_ns, world.t_ns)
+        if not self._senders:
+            world.advance_to(target)
+            return
         while True:
-            # max(): after a stall the world may already be past this deadline
-            target = max(min(world.next_event_ns(), deadline_ns), world.t_ns)
-            world.advance_to(target)  # also handles events due at the current instant
-            if self._senders:
-                self._sync(poll)
+            # The world stops right after each instant at which it sent a mocap datagram: the clock waits there
+            # until the receiver has read it (so it is stamped with that instant). The IMU samples and PWM latches
+            # between are handled inside advance_to, each at its own time, with no wake-up of their own.
+            world.advance_to(target, world.datagrams_sent())
+            self._sync(poll)
             if world.t_ns >= deadline_ns:
-                if self._senders:
-                    poll(0.0)  # serve whatever else has arrived (other senders), as the real clock's select would
+                poll(0.0)  # serve whatever else has arrived (other senders), as the real clock's select would
                 return
 
     def _wait_until_wall(self, deadline_ns: int, poll: Callable[[float], None]) -> None:

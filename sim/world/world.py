@@ -144,8 +144,14 @@ class World:
             a = b
         return c if c < a else a
 
-    def advance_to(self, t_ns: int) -> None:
-        """Integrate the plant to t_ns, then handle every event due at or before t_ns."""
+    def advance_to(self, t_ns: int, until_sent: int = -1) -> None:
+        """Integrate the plant to t_ns, then handle every event due at or before t_ns.
+
+        until_sent >= 0: stop early, at the first instant after which more than until_sent mocap datagrams have
+        been sent (every event of that instant handled; the plant is not integrated past it). The lockstep clock
+        passes the count it has seen, so that it wakes once per datagram sent rather than once per event (the
+        IMU samples and PWM latches in between need no socket service). The events and the plant's steps are
+        the same either way."""
         if t_ns < self.t_ns:
             raise ValueError("the world cannot go back in time")
         if self.pca.writes != self._pca_writes_seen:
@@ -153,6 +159,8 @@ class World:
             self._schedule_pwm()
         while True:
             ev = self.next_event_ns()
+            if until_sent >= 0 and ev > self.t_ns and self.datagrams_sent() > until_sent:
+                return
             target = min(ev, t_ns)
             if target > self.t_ns:
                 self.plant.advance_to(target * 1e-9)
