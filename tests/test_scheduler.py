@@ -104,3 +104,36 @@ def test_recent_window_forgets_a_start_up_hiccup():
     # read at a later time without new samples (a check between ticks): what aged out is gone
     w.add_overrun(5_000_000_000)
     assert w.at(5_100_000_000).overruns == 1 and w.at(9_000_000_000).overruns == 0
+
+
+def test_poll_runs_the_handler_of_each_readable_socket_only_and_waits_after_close():
+    import socket
+
+    a, b = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for s in (a, b):
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+        sched = Scheduler(FakeClock(), [])
+        seen: list[str] = []
+        sched.add_reader(a, lambda: seen.append(a.recv(64).decode()))
+        sched.add_reader(b, lambda: seen.append(b.recv(64).decode()))
+        try:
+            sched.add_reader(a, lambda: None)
+        except KeyError:
+            pass
+        else:
+            raise AssertionError("a socket registered twice must be refused")
+        sched.poll(0.0)
+        assert seen == []  # nothing readable: no handler runs
+        tx.sendto(b"to-b", b.getsockname())
+        sched.poll(1.0)  # returns as soon as b is readable
+        assert seen == ["to-b"]
+        sched.close()
+        tx.sendto(b"to-a", a.getsockname())
+        sched.poll(0.01)  # closed: waits, serves nothing, does not raise
+        assert seen == ["to-b"]
+    finally:
+        for s in (a, b, tx):
+            s.close()

@@ -1,4 +1,5 @@
-"""One-thread fixed-rate scheduler: tasks on absolute deadlines, I/O dispatched from a `selectors` wait.
+"""One-thread fixed-rate scheduler: tasks on absolute deadlines, I/O dispatched from an epoll wait (`selectors`
+where there is no epoll).
 
 Each task has a period in integer nanoseconds computed from its rate as a fraction, so deadline k is
 start + k * 1e9 / rate exactly (no drift, no accumulated rounding). The scheduler always runs the task with the
@@ -16,6 +17,8 @@ except under a simulated stall).
 from __future__ import annotations
 
 import bisect
+import math
+import select
 import selectors
 import time
 from dataclasses import dataclass
@@ -203,23 +206,41 @@ class Scheduler:
     def __init__(self, clock: Clock, tasks: list[Task]):
         self.clock = clock
         self.tasks = tasks
-        self.selector = selectors.DefaultSelector()
         self.running = False
+        # fd -> handler, dispatched from one epoll wait (Linux: the Pi and SITL) without the selectors module's
+        # per-call key objects and lists: the loop waits at every deadline and between (~400 times per simulated
+        # second in lockstep SITL). Where there is no epoll, the selectors module does it.
         self._handlers: dict[int, Callable[[], None]] = {}
+        self._epoll = select.epoll() if hasattr(select, "epoll") else None
+        self.selector = selectors.DefaultSelector() if self._epoll is None else None
 
     def add_reader(self, fileobj, handler: Callable[[], None]) -> None:
-        self.selector.register(fileobj, selectors.EVENT_READ, handler)
+        fd = fileobj if isinstance(fileobj, int) else fileobj.fileno()
+        if fd in self._handlers:
+            raise KeyError(f"{fileobj!r} (FD {fd}) is already registered")
+        if self._epoll is not None:
+            self._epoll.register(fd, select.EPOLLIN)
+        else:
+            self.selector.register(fd, selectors.EVENT_READ, handler)
+        self._handlers[fd] = handler
 
     def poll(self, timeout_s: float) -> None:
         """Wait up to timeout_s for readable sockets and run their handlers."""
         if timeout_s < 0.0:
             timeout_s = 0.0
-        if not self.selector.get_map():
+        handlers = self._handlers
+        if not handlers:
             if timeout_s > 0.0:
                 time.sleep(timeout_s)
             return
-        for key, _ in self.selector.select(timeout_s):
-            key.data()
+        epoll = self._epoll
+        if epoll is None:
+            for key, _ in self.selector.select(timeout_s):
+                key.data()
+            return
+        # epoll's timeout is whole milliseconds, rounded up (as the selectors module rounds it)
+        for fd, _ in epoll.poll(math.ceil(timeout_s * 1e3) * 1e-3 if timeout_s else 0.0):
+            handlers[fd]()
 
     def start(self) -> None:
         now = self.clock.now_ns()
@@ -271,4 +292,8 @@ class Scheduler:
         self.running = False
 
     def close(self) -> None:
-        self.selector.close()
+        self._handlers.clear()  # a poll after close only waits (as a closed selector's did)
+        if self._epoll is not None:
+            self._epoll.close()
+        else:
+            self.selector.close()
