@@ -1,18 +1,18 @@
-"""`flightstack sitl`: the unmodified runtime against the simulated world.
+"""SITL: the unmodified runtime against the simulated world.
 
 `emulated_vehicle` is the one place the simulator wires a vehicle: the world and the `Vehicle` (built by the
 composition root, flightstack.runtime.build) on its emulated bus. `Sitl` adds the simulated clock and flies it:
-`Sitl.run` is the one place a SITL flight starts and ends (the command, the experiments, the benchmarks and the MAVLink test harness `sim/sitl_mavlink.py` all fly through it).
-It records the truth beside what the stack saw (the recorder reads both after each tick; the stack never sees the
-truth), lets the world run on after the flight code stops, and summarises the flight. `run_sitl(args, cfg)` is the
-command (the command line loads `cfg`); it hands the flight log's path back, and the command line plots it (--plot).
+`Sitl.run` is the one place a SITL flight starts and ends (the command, the experiments, the benchmarks and the
+MAVLink test harness `sim/sitl_mavlink.py` all fly through it). It records the truth beside what the stack saw
+(`sim/recorder.py`: the recorder reads both after each tick; the stack never sees the truth), lets the world run on
+after the flight code stops, and summarises the flight (`sim/sitl_report.py` prints it). The command
+`flightstack sitl` around it is `sim/sitl_command.py`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import gc
-import json
 import math
 import sys
 import time
@@ -24,168 +24,24 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from flightstack.config import Config
-from flightstack.setpoints.missions import Mission, load_mission
-from flightstack.rotation import quat_to_euler, wrap_pi
+from flightstack.setpoints.missions import Mission
+from flightstack.rotation import quat_to_euler
 from flightstack.rotation import tilt_of
 from flightstack.runtime.build import build_vehicle
 from flightstack.runtime.scheduler import Clock, Task
 from flightstack.runtime.vehicle import Vehicle
+from sim.recorder import ATT_COLUMNS, DEFAULT_MAX_ROWS, POS_COLUMNS, ExactSum, Recorder
+from sim.sitl_report import EXIT_FAILED, EXIT_FAILSAFE, EXIT_OK, EXIT_USAGE, exit_code, format_summary
 from sim.world.faults import Fault, FaultInjector
 from sim.world.lockstep import SimClock
 from sim.world.world import InitialState, World
 
-ATT_COLUMNS = ("t", "armed", "x", "y", "z", "roll", "pitch", "yaw", "est_roll", "est_pitch", "est_yaw",
-               "sp_roll", "sp_pitch", "sp_yaw", "u1", "u2", "u3", "u4", "saturated")
-POS_COLUMNS = ("t", "phase", "x", "y", "z", "vx", "vy", "vz", "sp_x", "sp_y", "sp_z", "mocap_x", "mocap_y",
-               "mocap_z")
+# The recorder's and the summary's names, where the experiments, the campaign and the tests import them from
+__all__ = ["ATT_COLUMNS", "DEFAULT_MAX_ROWS", "EXIT_FAILED", "EXIT_FAILSAFE", "EXIT_OK", "EXIT_USAGE",
+           "POS_COLUMNS", "EmulatedVehicle", "ExactSum", "Recorder", "Sitl", "emulated_vehicle", "exit_code",
+           "format_summary"]
 
-
-#: Raw rows the default recorder keeps per loop: the last 60 s of the 200 Hz attitude loop (100 s of the 120 Hz
-#: position loop); about 15 MB. The summary does not need them (it streams into accumulators).
-DEFAULT_MAX_ROWS = 12_000
 _SWITCH_INTERVAL_S = 0.0002  # GIL switch interval in real time (see Sitl.__init__)
-
-
-class ExactSum:
-    """A running float sum without rounding error (Shewchuk's partials, as math.fsum): a mean over a 45-minute
-    flight is the same number as the mean of the whole array would be, with a handful of floats of state."""
-
-    __slots__ = ("partials", "n")
-
-    def __init__(self) -> None:
-        self.partials: list[float] = []
-        self.n = 0
-
-    def add(self, x: float) -> None:
-        self.n += 1
-        partials = self.partials
-        i = 0
-        for y in partials:
-            if abs(x) < abs(y):
-                x, y = y, x
-            hi = x + y
-            lo = y - (hi - x)
-            if lo:
-                partials[i] = lo
-                i += 1
-            x = hi
-        partials[i:] = [x]
-
-    def mean(self) -> float:
-        return math.fsum(self.partials) / self.n if self.n else math.nan
-
-
-class _Track:
-    """Tracking error |p - p_sp| (m) during one phase: exact sum, max, count."""
-
-    __slots__ = ("sum", "max")
-
-    def __init__(self) -> None:
-        self.sum = ExactSum()
-        self.max = 0.0
-
-
-class Recorder:
-    """Truth beside the stack's view after every tick, in bounded memory.
-
-    What the summary needs is streamed into running accumulators: the tracking error per phase (exact sum, max),
-    the airborne estimator error (exact sums of squares) and the largest airborne tilt. The raw rows (ATT_COLUMNS,
-    POS_COLUMNS, pulses) are kept for `arrays()` in rings of the last `max_rows` ticks of each loop; `max_rows=None`
-    keeps every row (short runs that want whole arrays: the experiments). The full record of a long flight goes to
-    the flight log (`--log`).
-    """
-
-    def __init__(self, max_rows: int | None = DEFAULT_MAX_ROWS):
-        self.max_rows = max_rows
-        self.att_rows: deque[tuple] = deque(maxlen=max_rows)
-        self.pos_rows: deque[tuple] = deque(maxlen=max_rows)
-        self.pulse_rows: deque[tuple] = deque(maxlen=max_rows)
-        self.phases: dict[str, int] = {}
-        self.phase_changes: deque[tuple[str, float]] = deque(maxlen=1000)  # (phase, t_s) at each change
-        self.ticks = {"attitude": 0, "position": 0}
-        self.tracking: dict[str, _Track] = {}  # by phase name, in the order the phases were first seen
-        self.est_sq = (ExactSum(), ExactSum())  # airborne (est - true)² of roll and pitch, deg²
-        self.max_tilt: tuple[float, float] | None = None  # (roll, pitch) of the largest airborne tilt, rad
-        self._max_tilt_h = -1.0
-        self._phase = ""
-
-    def phase_id(self, name: str) -> int:
-        return self.phases.setdefault(name, len(self.phases))
-
-    def on_tick(self, task: Task, stack: Vehicle, world: World) -> None:
-        """After each tick: the truth from the world beside the vehicle's snapshot (nothing else of the stack)."""
-        plant = world.plant
-        t = world.t_ns * 1e-9
-        snap = stack.snapshot
-        if snap.loop == "attitude":
-            self.ticks["attitude"] += 1
-            a = snap.attitude
-            roll, pitch, yaw = quat_to_euler(plant.q_wxyz)
-            er, ep, ey = a.euler_rad
-            sp = a.setpoint
-            u = a.u
-            x, y, z = plant.position_m
-            armed = snap.armed
-            self.att_rows.append((t, float(armed), x, y, z, roll, pitch, yaw, er, ep, ey, sp.roll_rad,
-                                  sp.pitch_rad, sp.yaw_rad, u[0], u[1], u[2], u[3], float(a.saturated)))
-            self.pulse_rows.append(a.pulses_us)
-            # Airborne samples only: at touchdown the ground, not the controller, moves the vehicle.
-            if armed and z > 0.05:
-                e_roll = math.degrees(wrap_pi(er - roll))
-                e_pitch = math.degrees(ep - pitch)
-                self.est_sq[0].add(e_roll * e_roll)
-                self.est_sq[1].add(e_pitch * e_pitch)
-                h = math.hypot(roll, pitch)
-                if h > self._max_tilt_h:
-                    self._max_tilt_h = h
-                    self.max_tilt = (roll, pitch)
-        else:
-            self.ticks["position"] += 1
-            ps = snap.position
-            x, y, z = plant.position_m
-            vx, vy, vz = plant.velocity_mps
-            sp = ps.setpoint.position_m
-            m = ps.position_m
-            phase = ps.phase
-            if phase != self._phase:
-                self._phase = phase
-                self.phase_changes.append((phase, t))
-            self.pos_rows.append((t, float(self.phase_id(phase)), x, y, z, vx, vy, vz, sp[0], sp[1],
-                                  sp[2], m[0], m[1], m[2]))
-            dx, dy, dz = x - sp[0], y - sp[1], z - sp[2]
-            err = math.sqrt(dx * dx + dy * dy + dz * dz)
-            track = self.tracking.get(phase)
-            if track is None:
-                track = self.tracking[phase] = _Track()
-            track.sum.add(err)
-            if err > track.max:
-                track.max = err
-
-    def tracking_error(self, phases: tuple[str, ...] = ("circle", "hold", "goto", "step")) -> dict[str, dict]:
-        """Mean and max tracking error (m) during each of these phases that was flown."""
-        return {name: {"mean_m": round(tr.sum.mean(), 4), "max_m": round(tr.max, 4)}
-                for name, tr in self.tracking.items() if name in phases and tr.sum.n}
-
-    def estimator_rms_deg(self) -> dict[str, float] | None:
-        """RMS of the estimator's roll and pitch error (deg) over the airborne attitude ticks; None if none."""
-        r, p = self.est_sq
-        if not r.n:
-            return None
-        return {"roll": round(math.sqrt(r.mean()), 3), "pitch": round(math.sqrt(p.mean()), 3)}
-
-    def max_tilt_deg(self) -> float | None:
-        if self.max_tilt is None:
-            return None
-        return round(float(np.degrees(np.hypot(*self.max_tilt))), 2)
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        """The rows held (all of them with max_rows=None, else the last max_rows per loop) as arrays."""
-        att = np.array(self.att_rows, dtype=float).reshape(-1, len(ATT_COLUMNS))
-        pos = np.array(self.pos_rows, dtype=float).reshape(-1, len(POS_COLUMNS))
-        out = {f"att_{c}": att[:, i] for i, c in enumerate(ATT_COLUMNS)}
-        out.update({f"pos_{c}": pos[:, i] for i, c in enumerate(POS_COLUMNS)})
-        out["att_pulses_us"] = np.array(self.pulse_rows, dtype=float)
-        return out
 
 
 class EmulatedVehicle(NamedTuple):
@@ -650,267 +506,3 @@ class Sitl:
         path = d / f"{name}.truth.npz"
         np.savez_compressed(path, **self.recorder.arrays())
         return path
-
-
-_LIST_MAX = 20  # lines per list (failsafes, faults, touchdowns) in the printed summary; the JSON has them all
-
-
-def _tail(items: list, label: str, lines: list[str]) -> list:
-    if len(items) > _LIST_MAX:
-        lines.append(f"  ... {len(items) - _LIST_MAX} earlier {label} not shown (--json has them)")
-        return items[-_LIST_MAX:]
-    return items
-
-
-def _verdict(s: dict[str, Any]) -> str:
-    """The first words of the summary: how the flight ended, checked in this order."""
-    if s.get("error"):
-        verdict = "FAILED (error in the flight code)"
-    elif s.get("stopped_by_signal"):
-        verdict = "STOPPED (signal)"
-    elif s["ok"] and s.get("pilot_landed"):
-        verdict = "LANDED BY GROUND STATION"
-    elif s["ok"]:
-        verdict = "OK"
-    elif s.get("failsafe_landed"):
-        verdict = "LANDED BY FAILSAFE"
-    elif s.get("stopped_at_duration") and not s["crashed"]:
-        verdict = "STOPPED (--duration)"
-    else:
-        verdict = "FAILED"
-    if s["crashed"] and not verdict.startswith("FAILED"):
-        verdict += ", CRASHED"
-    return verdict
-
-
-def format_summary(s: dict[str, Any]) -> str:
-    """The summary as the text `flightstack sitl` prints: a verdict line, then one line per fact."""
-    verdict = _verdict(s)
-    lines = [f"mission {s['mission']} (seed {s['seed']}): {verdict} after {s['sim_time_s']:.2f} s simulated"]
-    stop = s.get("stop") or {}
-    if stop:
-        lines.append(f"  run ended at {stop['t_s']:.2f} s ({stop['reason']})"
-                     + (f"; the world ran on {s['run_on_s']:.2f} s until the vehicle was at rest"
-                        if s.get("run_on_s") else ""))
-    if s.get("error"):
-        lines.append(f"  ERROR: {s['error']}")
-    if s["crashed"]:
-        lines.append(f"  CRASHED: {s['crash_reason']}")
-    if "landing_at_end_t_s" in s:
-        lines.append(f"  still flying when the time was up ({s['landing_at_end_t_s']:.2f} s): landed first")
-    if s.get("timed_out"):
-        lines.append("  mission did not finish before the time-out")
-    for d in s.get("disarmed_in_air", []):
-        line = f"  disarmed in the air at {d['t_s']:.2f} s ({d['how']}), {d['height_m']:.2f} m up"
-        if "impact_speed_mps" in d:
-            line += (f": fell, impact {d['impact_speed_mps']:.2f} m/s, tilt {d['impact_tilt_deg']:.1f} deg"
-                     + (" (crash)" if d["crash"] else ""))
-        lines.append(line)
-    for name, e in s["tracking_error"].items():
-        lines.append(f"  tracking error during {name:<6}: mean {e['mean_m']:.3f} m, max {e['max_m']:.3f} m")
-    if "estimator_rms_deg" in s:
-        e = s["estimator_rms_deg"]
-        lines.append(f"  estimator RMS error: roll {e['roll']:.3f} deg, pitch {e['pitch']:.3f} deg")
-    for f in _tail(s.get("failsafes", []), "failsafes", lines):
-        lines.append(f"  failsafe at {f['t_s']:.2f} s: {f['failsafe'].lower()} -> {f['action'].lower()}")
-    for f in _tail(s.get("faults", []), "fault events", lines):
-        lines.append(f"  fault at {f['t_s']:.2f} s: {f['event']}")
-    for spec in s.get("faults_never_fired", []):
-        lines.append(f"  fault {spec}: never fired (scheduled after the end of the run)")
-    for td in _tail(s["touchdowns"], "touchdowns", lines):
-        lines.append(f"  touchdown at {td['t_s']:.2f} s: {td['speed_mps']:.2f} m/s, tilt {td['tilt_deg']:.1f} deg")
-    for name, st in s["loops"].items():
-        lat, comp = st["lateness"], st["compute"]
-        if isinstance(lat, dict):
-            timing = (f"overruns {st['overruns']}, lateness p99 {lat['p99_us']:.0f} µs / max "
-                      f"{lat['max_us'] / 1000:.1f} ms (wall clock)")
-        else:
-            timing = f"overruns {st['overruns']} (simulated stalls only), lateness {lat}"
-        lines.append(f"  {name} loop: {st['ticks']} ticks, {timing}, compute p50 {comp['p50_us']:.0f} µs / p99 "
-                     f"{comp['p99_us']:.0f} µs")
-    m = s["mocap"]
-    lines.append(f"  mocap: {m.get('accepted', 0)} poses accepted, {m.get('datagrams_read', 0)} datagrams read"
-                 + (f", {m['time_base_resyncs']} time-base re-synchronisations" if m.get("time_base_resyncs")
-                    else ""))
-    ml = s.get("mocap_latency")
-    if ml is not None:
-        lines.append("  mocap latency measured against the gyro: "
-                     + ("not yet (no motion)" if ml["ms"] is None else f"{ml['ms']:.1f} ms")
-                     + f" (the emulated mocap's {ml['emitted_ms']:.1f} ms); the fusion flew on {ml['used_ms']:.1f} ms, "
-                     + ("the measurement" if ml["used"] == "measured" else "estimator.mocap_latency_s"))
-    lines.append(f"  landed: {s['landed']}, armed at end: {s['armed_at_end']}; motor outputs at exit "
-                 f"{s['outputs_at_exit_us']} µs")
-    return "\n".join(lines)
-
-
-def _mission(cfg: Config, name: str) -> Mission:
-    """`gcs`: the vehicle waits for a ground station (MAVLink); otherwise a built-in mission, a YAML file or a
-    QGroundControl `.plan` file."""
-    if name == "gcs":
-        from flightstack.setpoints.ground_station import GcsMission
-
-        return GcsMission.from_config(cfg)
-    if name.endswith(".plan"):  # a QGroundControl plan, through the fixed home (flightstack/mavlink/plan.py)
-        from flightstack.mavlink.plan import plan_mission
-
-        return plan_mission(name, cfg)
-    return load_mission(name, cfg)
-
-
-#: `flightstack sitl` exit codes (README, "Commands").
-EXIT_OK = 0  # the mission flown and landed (or taken over and landed by a ground station); or stopped by a
-# signal or --duration without a crash
-EXIT_FAILED = 1  # crashed, the mission did not complete (time-out, arming abandoned), or the flight code raised
-EXIT_USAGE = 2  # a bad configuration, mission file or --fault spec (nothing flew)
-EXIT_FAILSAFE = 3  # a failsafe ended the flight and the vehicle landed under control
-
-
-def exit_code(summary: dict[str, Any]) -> int:
-    """The exit code of a flight from its summary (EXIT_* above, checked in this order)."""
-    if summary["crashed"] or summary.get("error"):
-        return EXIT_FAILED
-    if summary["stopped_by_signal"]:
-        return EXIT_OK
-    if summary["failsafe_landed"]:
-        return EXIT_FAILSAFE
-    if summary.get("stopped_at_duration"):
-        return EXIT_OK
-    return EXIT_OK if summary["ok"] else EXIT_FAILED
-
-
-class SitlOutcome(NamedTuple):
-    """What `flightstack sitl` hands back to the command line: the exit code, the flight log's base path (None
-    without --log, or when nothing flew), the configuration flown, and the flight code's error (one line) if it
-    raised."""
-
-    code: int
-    log_path: Path | None = None
-    cfg: Config | None = None
-    error: str | None = None
-
-
-def run_sitl(args: Any, cfg: Config) -> SitlOutcome:
-    """`flightstack sitl`: fly, print the summary on every exit path (end of mission, failsafe, crash, time-out,
-    --duration, SIGINT, SIGTERM, an exception in the flight code); the outcome's code is exit_code(summary).
-    Plotting the log (--plot) is the command's, after this returns (flightstack/tools/cli.py)."""
-    from flightstack.mavlink.signing import KeyFileError
-    from flightstack.setpoints.missions import MissionError
-    from sim.world.faults import FaultSpecError, parse_fault
-
-    try:
-        mission = _mission(cfg, args.mission)
-        faults = [parse_fault(f) for f in (args.fault or ())]
-    except (MissionError, FaultSpecError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return SitlOutcome(EXIT_USAGE)
-    if getattr(args, "plot", None) and not args.log:
-        print("error: --plot needs --log DIR", file=sys.stderr)
-        return SitlOutcome(EXIT_USAGE)
-    port, problems = _command_line_problems(args, cfg)
-    if problems:
-        for line in problems:
-            print(f"error: {line}", file=sys.stderr)
-        return SitlOutcome(EXIT_USAGE)
-    try:
-        sitl = Sitl(cfg, mission, seed=args.seed, lockstep=args.lockstep, mocap_port=port, quiet=args.quiet,
-                    faults=faults, log_dir=args.log, fault_clock="stack", speedup=getattr(args, "speedup", 1.0))
-    except (KeyFileError, ValueError) as exc:  # the key file changed since the check, or the world refused a value
-        print(f"error: {exc}", file=sys.stderr)
-        return SitlOutcome(EXIT_USAGE)
-    import signal
-
-    def on_signal(signum: int, frame: Any) -> None:  # SIGTERM / SIGINT: disarmed pulses, summary, exit 0
-        sitl.request_stop("signal")
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    flown = _fly(sitl, args, cfg)
-    if isinstance(flown, int):  # the start-up failed: said in one line, nothing flew
-        return SitlOutcome(flown, cfg=cfg)
-    summary, error = flown
-    print(format_summary(summary))
-    log_path = None
-    if args.log:
-        held = "" if sitl.recorder.max_rows is None else f" (the last {sitl.recorder.max_rows} ticks of each loop)"
-        log_path = sitl.flight_log.base
-        print(f"flight log: {log_path}.json (+ .attitude.bin, .position.bin, .events.jsonl); "
-              f"truth{held}: {sitl.save_recording(args.log)}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(summary, indent=2))
-    return SitlOutcome(exit_code(summary), log_path, cfg, error)
-
-
-def _command_line_problems(args: Any, cfg: Config) -> tuple[int, list[str]]:
-    """The mocap port the command flies with, and what is wrong with the command-line values that reach the world
-    and the stack: refused here with the option, not deep inside."""
-    from flightstack.config import link_url_problem
-
-    port = cfg.mocap.port if getattr(args, "mocap_port", None) is None else args.mocap_port
-    problems = []
-    if not 0 <= port <= 65535:
-        problems.append(f"--mocap-port: expected 0..65535, found {port}")
-    if args.seed is not None and not 0 <= args.seed <= 2**32 - 1:
-        problems.append(f"--seed: expected 0..{2**32 - 1}, found {args.seed}")
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= 0.0):
-        problems.append(f"--duration: expected a finite number of seconds >= 0, found {args.duration}")
-    speedup = getattr(args, "speedup", 1.0)
-    if not (math.isfinite(speedup) and 1.0 <= speedup <= 20.0):
-        problems.append(f"--speedup: expected 1..20 (times the wall clock), found {speedup:g}")
-    elif speedup != 1.0 and args.lockstep:
-        problems.append(f"--speedup: real time only (--lockstep already runs as fast as it can), found {speedup:g}")
-    for url in args.mavlink or ():
-        reason = link_url_problem(url)
-        if reason:
-            problems.append(f"--mavlink: expected {reason}, found {url!r}")
-    if cfg.mocap.source == "natnet" and cfg.sim.mocap.protocol != "natnet":
-        problems.append(f"sim.mocap.protocol: expected natnet (mocap.source is natnet), found {cfg.sim.mocap.protocol}")
-    if args.log and Path(args.log).exists() and not Path(args.log).is_dir():
-        problems.append(f"--log: expected a directory, found a file: {args.log}")
-    for opt, value in (("--json", args.json), ("--tlog", args.tlog), ("--plot", getattr(args, "plot", None))):
-        if value and not Path(value).parent.is_dir():  # refused now, not after the flight
-            problems.append(f"{opt}: expected a file in an existing directory, found {value} "
-                            f"({Path(value).parent} does not exist)")
-        elif value and Path(value).is_dir():
-            problems.append(f"{opt}: expected a file, found a directory: {value}")
-    return port, problems
-
-
-def _fly(sitl: Sitl, args: Any, cfg: Config) -> tuple[dict[str, Any], str | None] | int:
-    """The flight of `flightstack sitl`, with the MAVLink links it opens: (summary, the flight code's error or
-    None), or the exit code of a start-up that failed (outputs disarmed, everything closed)."""
-    from drivers.mpu9250 import ImuError
-    from drivers.pca9685 import PwmError
-    from flightstack.config import BindError
-    from flightstack.tools.cli_common import params_choice, startup_failure
-
-    try:
-        if args.mission == "gcs" or args.mavlink or not args.lockstep or args.log or args.tlog:
-            # MAVLink links: the YAML's (QGroundControl/MAVProxy on 14550, MAVSDK on 14540) or --mavlink URL ...;
-            # in lockstep too when a log is asked for: the .tlog is part of it (each message once, however many links)
-            tlog = args.tlog or (str(Path(args.log) / "mavlink.tlog") if args.log else None)
-            # PARAM_SETs persist where the configuration's overlay was read from (--params FILE, --no-params)
-            sitl.attach_mavlink(args.mavlink or list(cfg.mavlink.links), tlog_path=tlog,
-                                overlay_path=params_choice(args) or None)
-        summary = sitl.run(duration_s=args.duration, timeout_s=math.inf if args.mission == "gcs" else 300.0)
-        return summary, None
-    except (BindError, ImuError, PwmError) as exc:
-        # Start-up failed (a socket the configuration names; the IMU calibration at rest refused): Sitl.run has
-        # left the outputs at the disarmed pulse and closed the world. In SITL the world is configuration too.
-        hint = ("" if isinstance(exc, BindError) else
-                " (in SITL, sim.imu noise and biases and sim.disturbance decide how still the vehicle is at rest)")
-        code = startup_failure(exc, hint)
-        return code if isinstance(exc, BindError) else EXIT_USAGE
-    except Exception as exc:  # noqa: BLE001 -- a bug in the flight code: said in one line, the summary follows
-        tb = exc.__traceback__
-        while tb is not None and tb.tb_next is not None:
-            tb = tb.tb_next
-        where = f" at {Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno}" if tb is not None else ""
-        error = f"{type(exc).__name__}: {exc}{where}"
-        print(f"error: the flight stopped on an exception in the flight code ({error}); motors disarmed",
-              file=sys.stderr)
-        sitl.run_on_s = sitl.world.run_on_until_rest()
-        summary = sitl.summary()
-        summary["error"] = error
-        return summary, error
-    finally:
-        sitl.close_mavlink()

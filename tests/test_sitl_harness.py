@@ -19,7 +19,8 @@ from flightstack.config import load_config
 from flightstack.setpoints.missions import builtin_mission
 from flightstack.tools.cli import build_parser, main
 from flightstack.tools.cli_common import config_from_args
-from sim.sitl import Sitl, run_sitl
+from sim.sitl import Sitl
+from sim.sitl_command import run_sitl
 from sim.sitl_mavlink import HARNESS_STOP, GcsClient, SitlMavlink
 
 ROOT = Path(__file__).resolve().parents[1]

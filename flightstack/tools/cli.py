@@ -187,7 +187,7 @@ def cmd_sitl(args: argparse.Namespace, cfg: Config) -> int:
     the plotter). A flight that ended on an error in the flight code is not plotted."""
     from pathlib import Path
 
-    from sim.sitl import run_sitl
+    from sim.sitl_command import run_sitl
 
     if getattr(args, "plot", None):  # refused before the flight, not after it
         from flightstack.tools.plot import PlotError, output_format
