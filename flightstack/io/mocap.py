@@ -133,18 +133,10 @@ class MocapReceiver:
         self._bind_address = bind_address
         self._allow: frozenset[str] | None = None if allowlist is None else frozenset(allowlist)
         self._axes = axis_map(axes)
-        self._tau_s = 1.0 / (2.0 * math.pi * velocity_cutoff_hz)
-        self._source_system = source_system
         self._max_drain = max_datagrams_per_drain
-        # Compare |q|^2 against (1 +- e)^2 to avoid a sqrt per pose.
-        self._n2_lo = (1.0 - max_quat_norm_error) ** 2
-        self._n2_hi = (1.0 + max_quat_norm_error) ** 2
-        self._gap_s = velocity_reset_gap_s
-        self._max_range2 = max_range_m * max_range_m
-        self._max_jump_s = max_time_jump_s
-        self._resync_after_s = resync_after_s
-        self._resync_poses = resync_poses
-        self._resync_tol_s = resync_tolerance_s
+        self._checks = _PoseChecks(source_system, max_quat_norm_error, max_range_m)
+        self._time = _TimeBase(max_time_jump_s, resync_after_s, resync_poses, resync_tolerance_s)
+        self._vel = _VelocityFilter(velocity_cutoff_hz, velocity_reset_gap_s)
 
         self.counters = MocapCounters()
         self._parser = MocapParser(self.counters, signing_key=signing_key)
@@ -213,15 +205,9 @@ class MocapReceiver:
     # ---------------------------------------------------------------------------------------------- state
 
     def _reset_state(self) -> None:
-        self._last_t_us: int | None = None  # sender time of the last accepted pose
-        self._last_arrival_s = -math.inf  # arrival (stack clock) of the last accepted pose
-        # Candidate time bases: [offset s (sender - arrival), last sender time us, last arrival s, poses].
-        self._tracks: list[list] = []
-        self._prev_p: Vec3 = (0.0, 0.0, 0.0)
-        self._vx = self._vy = self._vz = 0.0
-        self._vel_start_t_us = 0  # first pose of the current continuous segment
-        self._vel_diffs = 0
-        self._mean_dt_s = 0.0  # EMA of sender intervals, 0 = unknown
+        """A new time base: no sender time yet, no candidate tracks, the velocity filter and rate restarted."""
+        self._time.reset()
+        self._vel.reset()
 
     def reset(self) -> None:
         """Forget the pose, velocity, rate, the last sender timestamp and the candidate time bases (the next
@@ -233,19 +219,19 @@ class MocapReceiver:
     @property
     def velocity_mps(self) -> Vec3:
         """Low-passed velocity (m/s, world NWU) from consecutive accepted poses over sender time."""
-        return (self._vx, self._vy, self._vz)
+        v = self._vel
+        return (v.vx, v.vy, v.vz)
 
     @property
     def velocity_valid(self) -> bool:
         """True once the velocity filter has run for 5 time constants of sender time since its last reset."""
-        if self._last_t_us is None or self._vel_diffs == 0:
-            return False
-        return (self._last_t_us - self._vel_start_t_us) * 1e-6 >= _SETTLE_TIME_CONSTANTS * self._tau_s
+        return self._vel.valid(self._time.last_t_us)
 
     @property
     def rate_hz(self) -> float:
         """Pose rate (Hz): exponential average of sender intervals (dropouts lower it); 0 if unknown."""
-        return 1.0 / self._mean_dt_s if self._mean_dt_s > 0.0 else 0.0
+        mean_dt = self._vel.mean_dt_s
+        return 1.0 / mean_dt if mean_dt > 0.0 else 0.0
 
     def age_s(self, now_s: float) -> float:
         """Seconds since the latest accepted pose arrived (stack clock); inf if none."""
@@ -305,81 +291,121 @@ class MocapReceiver:
         self, now_s: float, sysid: int, t_us: int, pos: Vec3, q: tuple[float, float, float, float]
     ) -> None:
         c = self.counters
-        if self._source_system is not None and sysid != self._source_system:
-            c.wrong_system += 1
+        n2 = self._checks.quat_norm2(c, sysid, pos, q)  # None: rejected (and counted)
+        if n2 is None:
             return
+        tb = self._time
+        verdict = tb.judge(now_s, t_us)
+        if verdict == _BACKWARDS:
+            c.time_backwards += 1
+            return
+        if verdict == _JUMP:
+            c.time_jump += 1
+            return
+        if verdict == _RESYNC:
+            c.time_base_resyncs += 1
+            self._vel.reset()  # velocity and rate belong to the old time base
+
+        inv_n = 1.0 / math.sqrt(n2)
+        qw, qx, qy, qz = q
+        p_s, q_s = to_stack(self._axes, pos, (qw * inv_n, qx * inv_n, qy * inv_n, qz * inv_n))
+        if self._vel.update(tb.last_t_us, t_us, p_s):  # None again after a re-synchronisation
+            c.velocity_resets += 1
+        tb.accepted(now_s, t_us)
+        c.accepted += 1
+        self.latest = Pose(t_s=now_s, sender_t_s=t_us * 1e-6, seq=c.accepted, position_m=p_s, q_wxyz=q_s)
+
+
+class _PoseChecks:
+    """What a pose must be to be worth its time stamp: from the right MAVLink system, finite, a unit quaternion
+    within tolerance, within range of the origin."""
+
+    __slots__ = ("source_system", "n2_lo", "n2_hi", "max_range2")
+
+    def __init__(self, source_system: int | None, max_quat_norm_error: float, max_range_m: float) -> None:
+        self.source_system = source_system
+        # Compare |q|^2 against (1 +- e)^2 to avoid a sqrt per pose.
+        self.n2_lo = (1.0 - max_quat_norm_error) ** 2
+        self.n2_hi = (1.0 + max_quat_norm_error) ** 2
+        self.max_range2 = max_range_m * max_range_m
+
+    def quat_norm2(self, c: MocapCounters, sysid: int, pos: Vec3, q: tuple[float, float, float, float]
+                   ) -> float | None:
+        """|q|^2 of a pose that passes every check; None (and the reason counted in c) for one that does not."""
+        if self.source_system is not None and sysid != self.source_system:
+            c.wrong_system += 1
+            return None
         px, py, pz = pos
         qw, qx, qy, qz = q
         isf = math.isfinite
         if not (isf(px) and isf(py) and isf(pz) and isf(qw) and isf(qx) and isf(qy) and isf(qz)):
             c.non_finite += 1
-            return
+            return None
         n2 = qw * qw + qx * qx + qy * qy + qz * qz
-        if not self._n2_lo <= n2 <= self._n2_hi:
+        if not self.n2_lo <= n2 <= self.n2_hi:
             c.bad_quaternion += 1
-            return
-        if px * px + py * py + pz * pz > self._max_range2:
+            return None
+        if px * px + py * py + pz * pz > self.max_range2:
             c.out_of_range += 1
-            return
-        last = self._last_t_us
-        if last is not None:
-            if t_us <= last:
-                if not self._candidate(now_s, t_us):
-                    c.time_backwards += 1
-                    return
-            elif (t_us - last) * 1e-6 - (now_s - self._last_arrival_s) > self._max_jump_s:
-                # Ahead of the arrival clock: a far-future stamp would make every genuine pose after it look
-                # "backwards". Dropped, unless it completes a new time base.
-                if not self._candidate(now_s, t_us):
-                    c.time_jump += 1
-                    return
+            return None
+        return n2
 
-        inv_n = 1.0 / math.sqrt(n2)
-        p_s, q_s = to_stack(self._axes, pos, (qw * inv_n, qx * inv_n, qy * inv_n, qz * inv_n))
 
-        last = self._last_t_us  # None again after a re-synchronisation
+# _TimeBase.judge's verdicts
+_ON_BASE, _RESYNC, _BACKWARDS, _JUMP = 0, 1, 2, 3
+
+
+class _TimeBase:
+    """The sender's time base (see "Time base" in the module docstring): the last accepted sender time and its
+    arrival, and the candidate tracks of poses off it (times in s of the stack clock, sender times in µs)."""
+
+    __slots__ = ("last_t_us", "last_arrival_s", "tracks", "max_jump_s", "resync_after_s", "resync_poses",
+                 "resync_tol_s")
+
+    def __init__(self, max_jump_s: float, resync_after_s: float, resync_poses: int, resync_tol_s: float) -> None:
+        self.max_jump_s = max_jump_s
+        self.resync_after_s = resync_after_s
+        self.resync_poses = resync_poses
+        self.resync_tol_s = resync_tol_s
+        self.reset()
+
+    def reset(self) -> None:
+        self.last_t_us: int | None = None  # sender time of the last accepted pose
+        self.last_arrival_s = -math.inf  # arrival (stack clock) of the last accepted pose
+        # Candidate time bases: [offset s (sender - arrival), last sender time us, last arrival s, poses].
+        self.tracks: list[list] = []
+
+    def judge(self, now_s: float, t_us: int) -> int:
+        """Whether a pose stamped t_us arriving at now_s is on the time base (_ON_BASE), completes a new one
+        (_RESYNC: done, the time base is reset and the pose is its first), or is dropped as going backwards
+        (_BACKWARDS) or running ahead of the arrival clock (_JUMP)."""
+        last = self.last_t_us
         if last is None:
-            self._vel_start_t_us = t_us
-        else:
-            dt = (t_us - last) * 1e-6
-            if dt > self._gap_s:
-                # A gap: the last position is too old to difference against; restart velocity and rate.
-                c.velocity_resets += 1
-                self._vx = self._vy = self._vz = 0.0
-                self._vel_start_t_us = t_us
-                self._vel_diffs = 0
-                self._mean_dt_s = 0.0
-            else:
-                # First-order low-pass of the finite difference, exact discretisation for step dt:
-                # alpha = dt / (dt + tau) <= 1, so a tiny dt cannot amplify noise.
-                ppx, ppy, ppz = self._prev_p
-                inv_dt = 1.0 / dt
-                a = dt / (dt + self._tau_s)
-                self._vx += a * ((p_s[0] - ppx) * inv_dt - self._vx)
-                self._vy += a * ((p_s[1] - ppy) * inv_dt - self._vy)
-                self._vz += a * ((p_s[2] - ppz) * inv_dt - self._vz)
-                self._vel_diffs += 1
-                if self._mean_dt_s == 0.0:
-                    self._mean_dt_s = dt
-                else:
-                    self._mean_dt_s += _RATE_AVERAGE_WEIGHT * (dt - self._mean_dt_s)
-        self._last_t_us = t_us
-        self._last_arrival_s = now_s
-        if self._tracks:
-            self._tracks.clear()
-        self._prev_p = p_s
-        c.accepted += 1
-        self.latest = Pose(t_s=now_s, sender_t_s=t_us * 1e-6, seq=c.accepted, position_m=p_s, q_wxyz=q_s)
+            return _ON_BASE
+        if t_us <= last:
+            return _RESYNC if self._candidate(now_s, t_us) else _BACKWARDS
+        if (t_us - last) * 1e-6 - (now_s - self.last_arrival_s) > self.max_jump_s:
+            # Ahead of the arrival clock: a far-future stamp would make every genuine pose after it look
+            # "backwards". Dropped, unless it completes a new time base.
+            return _RESYNC if self._candidate(now_s, t_us) else _JUMP
+        return _ON_BASE
+
+    def accepted(self, now_s: float, t_us: int) -> None:
+        """A pose stamped t_us, arrived at now_s, was accepted: it is the time base's newest."""
+        self.last_t_us = t_us
+        self.last_arrival_s = now_s
+        if self.tracks:
+            self.tracks.clear()
 
     def _candidate(self, now_s: float, t_us: int) -> bool:
         """A pose off the current time base: add it to the track it agrees with (or start one). True if it
         completes a re-synchronisation, which has then been done (the caller accepts the pose as the first of
         the new time base)."""
         off = t_us * 1e-6 - now_s
-        tracks = self._tracks
+        tracks = self.tracks
         track = None
         for tr in tracks:
-            if abs(off - tr[0]) <= self._resync_tol_s and t_us > tr[1] and now_s - tr[2] <= self._resync_after_s:
+            if abs(off - tr[0]) <= self.resync_tol_s and t_us > tr[1] and now_s - tr[2] <= self.resync_after_s:
                 track = tr
                 break
         if track is None:
@@ -389,11 +415,67 @@ class MocapReceiver:
             tracks.append(track)
         track[0], track[1], track[2] = off, t_us, now_s  # the offset follows the track (clock drift)
         track[3] += 1
-        if track[3] < self._resync_poses or now_s - self._last_arrival_s < self._resync_after_s:
+        if track[3] < self.resync_poses or now_s - self.last_arrival_s < self.resync_after_s:
             return False
-        self.counters.time_base_resyncs += 1
-        self._reset_state()  # velocity, rate and last sender time belong to the old time base
+        self.reset()  # the last sender time belongs to the old time base
         return True
+
+
+class _VelocityFilter:
+    """Velocity (m/s, world NWU) from consecutive accepted poses over sender time: a first-order low-pass of the
+    finite difference (cutoff in Hz), and the exponential average of the sender intervals (s) the rate is."""
+
+    __slots__ = ("tau_s", "gap_s", "prev_p", "vx", "vy", "vz", "start_t_us", "diffs", "mean_dt_s")
+
+    def __init__(self, cutoff_hz: float, reset_gap_s: float) -> None:
+        self.tau_s = 1.0 / (2.0 * math.pi * cutoff_hz)
+        self.gap_s = reset_gap_s
+        self.reset()
+
+    def reset(self) -> None:
+        self.prev_p: Vec3 = (0.0, 0.0, 0.0)
+        self.vx = self.vy = self.vz = 0.0
+        self.start_t_us = 0  # first pose of the current continuous segment
+        self.diffs = 0
+        self.mean_dt_s = 0.0  # EMA of sender intervals, 0 = unknown
+
+    def valid(self, last_t_us: int | None) -> bool:
+        """Run for 5 time constants of sender time since the last reset (last_t_us: the newest sender time)."""
+        if last_t_us is None or self.diffs == 0:
+            return False
+        return (last_t_us - self.start_t_us) * 1e-6 >= _SETTLE_TIME_CONSTANTS * self.tau_s
+
+    def update(self, last_t_us: int | None, t_us: int, p_s: Vec3) -> bool:
+        """The pose p_s (stack frame, m) stamped t_us after one stamped last_t_us (None: the first of a time
+        base). True if the gap since the last one was too long and the filter restarted."""
+        gap = False
+        if last_t_us is None:
+            self.start_t_us = t_us
+        else:
+            dt = (t_us - last_t_us) * 1e-6
+            if dt > self.gap_s:
+                # A gap: the last position is too old to difference against; restart velocity and rate.
+                gap = True
+                self.vx = self.vy = self.vz = 0.0
+                self.start_t_us = t_us
+                self.diffs = 0
+                self.mean_dt_s = 0.0
+            else:
+                # First-order low-pass of the finite difference, exact discretisation for step dt:
+                # alpha = dt / (dt + tau) <= 1, so a tiny dt cannot amplify noise.
+                ppx, ppy, ppz = self.prev_p
+                inv_dt = 1.0 / dt
+                a = dt / (dt + self.tau_s)
+                self.vx += a * ((p_s[0] - ppx) * inv_dt - self.vx)
+                self.vy += a * ((p_s[1] - ppy) * inv_dt - self.vy)
+                self.vz += a * ((p_s[2] - ppz) * inv_dt - self.vz)
+                self.diffs += 1
+                if self.mean_dt_s == 0.0:
+                    self.mean_dt_s = dt
+                else:
+                    self.mean_dt_s += _RATE_AVERAGE_WEIGHT * (dt - self.mean_dt_s)
+        self.prev_p = p_s
+        return gap
 
 
 def _track_arrival(track: list) -> float:
