@@ -31,6 +31,7 @@ _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 _V2 = float(M.WIRE_PROTOCOL_VERSION) == 2.0
 _mcrf4xx = getattr(M, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX, as pymavlink uses it when installed
+_EXTRA_BYTE = tuple(bytes((i,)) for i in range(256))  # CRC_EXTRA as the one byte the CRC ends with
 _FORMAT_ITEM = re.compile(r"(\d*)([xcbB?hHiIlLqQnNefdspP])")
 
 
@@ -92,15 +93,14 @@ class Framer:
         if pack is None:
             raise TypeError(f"{type(msg).__name__}: not a message class of the dialect")
         payload = pack(msg)
+        if payload[-1] == 0:  # trailing zero bytes stripped, at least one kept
+            payload = payload.rstrip(b"\0") or payload[:1]
         plen = len(payload)
-        while plen > 1 and payload[plen - 1] == 0:
-            plen -= 1
-        if plen != len(payload):
-            payload = payload[:plen]
         h = msg._header
         mid = h.msgId
         body = _HEADER.pack(253, plen, 0, 0, seq, system, component, mid & 0xFFFF, mid >> 16) + payload
-        crc = _crc16(bytes((msg.crc_extra,)), _crc16(body[1:]))
+        # one CRC over everything after the magic byte and then the message's CRC_EXTRA byte
+        crc = _crc16(body[1:] + _EXTRA_BYTE[msg.crc_extra])
         frame = body + _CRC.pack(crc)
         h.mlen, h.seq, h.srcSystem, h.srcComponent, h.incompat_flags, h.compat_flags = plen, seq, system, component, 0, 0
         msg._payload = payload

@@ -58,6 +58,9 @@ class StreamSchedule:
     interval_s: dict[int, float | None] = field(default_factory=dict)
     next_t: dict[int, float] = field(default_factory=dict)
     outq: collections.deque = field(default_factory=collections.deque)
+    # the earliest next_t of a stream that is on (s): before it, with nothing queued, a tick has nothing to do;
+    # -inf makes the next tick look at every stream (after a change of the schedule)
+    next_due_s: float = -math.inf
 
 
 @dataclass

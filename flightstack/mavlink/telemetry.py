@@ -13,6 +13,7 @@ call instead of one per message). A message built in a tick is shared by every l
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -93,6 +94,7 @@ class Telemetry:
             for i, (mid, interval) in enumerate(self._default_interval.items()):
                 sched.interval_s[mid] = interval
                 sched.next_t[mid] = now + _FIRST_SEND_SPREAD_S * i
+            sched.next_due_s = -math.inf
 
     def forward_events(self) -> None:
         """Every stack event not said yet, as a STATUSTEXT to every link."""
@@ -128,16 +130,26 @@ class Telemetry:
         """Queue the streams that are due (absolute schedule), then send at most max_stream_sends_per_tick."""
         sched = link.streams
         q = sched.outq
+        if now < sched.next_due_s and not q:  # nothing due, nothing queued (most position ticks)
+            return
         senders = self._builder.streams
+        next_t = sched.next_t
+        earliest = math.inf
         for mid, interval in sched.interval_s.items():
             if interval is None:
                 continue
-            due = sched.next_t[mid]
+            due = next_t[mid]
             if now < due:
+                if due < earliest:
+                    earliest = due
                 continue
             # after a gap, restart from now rather than sending a burst
             nxt = due + interval
-            sched.next_t[mid] = nxt if nxt > now else now + interval
+            if nxt <= now:
+                nxt = now + interval
+            next_t[mid] = nxt
+            if nxt < earliest:
+                earliest = nxt
             if len(q) < _OUTQ_MAX:
                 out = self._built.get(mid)
                 if out is None:
@@ -146,6 +158,7 @@ class Telemetry:
                     q.extend(out)
                 else:
                     q.append(out)
+        sched.next_due_s = earliest
         n = min(self.max_stream_sends_per_tick, len(q))
         if n > 0:  # this tick's share in one datagram (Links.send_many)
             self._links.send_many(link, [q.popleft() for _ in range(n)])
@@ -179,6 +192,7 @@ class Telemetry:
         else:
             return M.MAV_RESULT_DENIED
         sched.next_t[mid] = now
+        sched.next_due_s = -math.inf
         return M.MAV_RESULT_ACCEPTED
 
     def interval_us(self, link: Link, mid: int) -> int:
