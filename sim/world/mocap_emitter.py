@@ -238,20 +238,22 @@ class MocapEmitter:
     def _measure(self, t_capture_s: float, truth_fn: TruthFn) -> tuple[Vec3, Quat]:
         """The pose the mocap system measures at t_capture_s (s): truth + noise + the faults' glitch and spin,
         in the sender's axis convention (position m, q (w, x, y, z))."""
-        n = self._rng.standard_normal(6)
+        # the six draws as Python floats at once (the same values: float64 -> float is exact), not six numpy
+        # scalar conversions
+        n: list[float] = self._rng.standard_normal(6).tolist()
         position, q = truth_fn()
         ps, qs = self._pos_sigma, self._att_sigma
         off = self.offset_m
         p_noisy = (
-            position[0] + ps * float(n[0]) + off[0],
-            position[1] + ps * float(n[1]) + off[1],
-            position[2] + ps * float(n[2]) + off[2],
+            position[0] + ps * n[0] + off[0],
+            position[1] + ps * n[1] + off[1],
+            position[2] + ps * n[2] + off[2],
         )
         # Small rotation in the body frame: q (x) exp(dtheta / 2).
         q_noisy = quat_normalize(
             quat_mul(
                 (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-                _rotvec_to_quat(qs * float(n[3]), qs * float(n[4]), qs * float(n[5])),
+                _rotvec_to_quat(qs * n[3], qs * n[4], qs * n[5]),
             )
         )
         if self.spin is not None:  # a rigid body that turns in the mocap while the vehicle does not
