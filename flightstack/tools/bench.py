@@ -163,6 +163,12 @@ def stack_run(sources: list[str], seconds: float | None, mavlink_log: bool) -> d
 
 def _stack_run_in_subprocess(sources: list[str], seconds: float | None, mavlink_log: bool,
                              pure: bool) -> dict[str, Any]:
+    return _in_subprocess("flightstack.tools.bench", "stack_run", [sources, seconds, mavlink_log], pure)
+
+
+def _in_subprocess(module: str, func: str, args: list[Any], pure: bool) -> dict[str, Any]:
+    """module.func(*args) in a fresh interpreter (the build is chosen when the world is imported: pure = the
+    pure-Python world); its JSON result."""
     import json
     import subprocess
     import sys
@@ -171,9 +177,9 @@ def _stack_run_in_subprocess(sources: list[str], seconds: float | None, mavlink_
     env.pop("FLIGHTSTACK_PURE_SIM", None)
     if pure:
         env["FLIGHTSTACK_PURE_SIM"] = "1"
-    code = ("import json, sys; from flightstack.tools.bench import stack_run; "
-            "print(json.dumps(stack_run(*json.loads(sys.argv[1]))))")
-    out = subprocess.run([sys.executable, "-c", code, json.dumps([sources, seconds, mavlink_log])], env=env,
+    code = (f"import json, sys; from {module} import {func}; "
+            f"print(json.dumps({func}(*json.loads(sys.argv[1]))))")
+    out = subprocess.run([sys.executable, "-c", code, json.dumps(args)], env=env,
                          capture_output=True, text=True, check=True)
     return json.loads(out.stdout.splitlines()[-1])
 
@@ -222,7 +228,11 @@ def bench_stack(cfg, seconds: float | None, runs: int = STACK_RUNS) -> dict[str,
             for variant in ("bare", "mavlink_log"):
                 raw[build][variant].append(_stack_run_in_subprocess(sources, seconds, variant == "mavlink_log", pure))
     imports = {"compiled": import_ms(pure=False, runs=runs), "python": import_ms(pure=True, runs=runs)}
-    return summarise_stack(raw, imports, runs, load0)
+    out = summarise_stack(raw, imports, runs, load0)
+    # one instrumented run per build: where the wall time goes (flightstack/tools/bench_breakdown.py)
+    out["breakdown"] = {build: _in_subprocess("flightstack.tools.bench_breakdown", "breakdown_run",
+                                              [sources, seconds], pure) for build, pure in builds.items()}
+    return out
 
 
 def _ticks_s(r: dict[str, Any], at_target: bool = False) -> float:

@@ -135,6 +135,10 @@ def notes(what: str, r: Mapping[str, Any]) -> list[str]:
     if isinstance(fast, Mapping) and "loaded_build" in fast and list(fast["loaded_build"]) != ["compiled"]:
         out.append(f"no compiled SITL world is built here: the {BUILDS[0]!r} column ran the "
                    f"{'/'.join(fast['loaded_build'])} world (install with `pip install -e .` and a C compiler)")
+    for build, b in (r.get("breakdown") or {}).items():  # bench stack: where the bare demo's wall time goes
+        parts = ", ".join(f"{name} {us / 1000:.2f}" for name, us in b["us_per_sim_s"].items())
+        out.append(f"{build} world, ms per simulated second (one instrumented run, factor "
+                   f"{b['instrumented_realtime_factor']:g}x): {parts}")
     for build in BUILDS:
         if isinstance(r.get(build), Mapping) and r[build].get("mission_ok") is False:
             out.append(f"the {build} build's demo did not complete its mission in the simulated time flown")
