@@ -166,9 +166,9 @@ class Sitl:
         # the loops (a full collection takes ~25 ms here: an overrun). The collection runs before the loops are
         # armed, the freeze right after (it costs nothing); nothing in the loops or the world creates reference
         # cycles, so memory stays bounded. Undone when the run ends.
-        realtime = self.clock.realtime
+        freeze_gc = self.clock.realtime
         gc_was_enabled = gc.isenabled()
-        self._start(realtime)
+        self._start(freeze_gc)
         t0 = self.world.t_ns * 1e-9
         t_end = (t0 + duration_s) if duration_s is not None else t0 + timeout_s
         self.loops_start_t_s = t0
@@ -191,7 +191,7 @@ class Sitl:
             error = exc
             raise
         finally:
-            self._end_loops(flew, gc_was_enabled, notifier, log)
+            self._end_loops(flew, freeze_gc, gc_was_enabled, notifier, log)
             self._record_stop(error, duration_s, t_end)
         # The world runs on without the flight code, motors at what the PCA9685 outputs (the disarmed pulse),
         # until the vehicle rests on the ground: a disarm in the air shows as the fall and impact it causes.
@@ -223,16 +223,17 @@ class Sitl:
         self.messages.append(text)
         print(text, file=sys.stderr)
 
-    def _end_loops(self, flew: bool, gc_was_enabled: bool, notifier: Any, log: Any) -> None:
+    def _end_loops(self, flew: bool, froze_gc: bool, gc_was_enabled: bool, notifier: Any, log: Any) -> None:
         """After the loops (or a failure between the start-up and the loops: the log directory, say): outputs
         disarmed, the collector as it was, the systemd notifier, the world's sockets and the log closed."""
         if not flew:
             self.stack.shutdown()
         if self.inputs is not None:
             self.inputs.close(self.world.t_ns * 1e-9)
-        gc.unfreeze()  # _start froze what the start-up made (both clocks)
-        if gc_was_enabled:
-            gc.enable()
+        if froze_gc:
+            gc.unfreeze()
+            if gc_was_enabled:
+                gc.enable()
         if notifier is not None:
             notifier.stopping()
             notifier.close()
@@ -240,12 +241,12 @@ class Sitl:
         if log is not None:
             log.close()
 
-    def _start(self, realtime: bool) -> None:
+    def _start(self, freeze_gc: bool) -> None:
         """Start the stack (PWM at the disarmed pulse, IMU configured and its gyro calibrated at rest, the loops
         armed), switch the mocap system on and tie the lockstep clock to its stream. A start-up that fails
         leaves the outputs disarmed and the world closed, then raises."""
         stack, world = self.stack, self.world
-        if realtime:
+        if freeze_gc:
             gc.collect()
         try:
             stack.start()
@@ -254,12 +255,8 @@ class Sitl:
                 stack.shutdown()
             world.close()
             raise
-        # Everything the start-up made (modules, configuration, the stack, the world) is set aside from the
-        # collector's generations: a collection then walks only what the loops made since (in lockstep, where the
-        # collector stays on, the full collections walked ~10 % of the demo's wall time). Real time also switches
-        # it off (see run()).
-        gc.freeze()
-        if realtime:
+        if freeze_gc:
+            gc.freeze()
             gc.disable()
         world.connect_mocap(stack.mocap.port, signing_key=stack.signing_key)
         self.clock.attach(world.datagrams_sent, lambda: stack.mocap.counters.datagrams_read)
