@@ -50,6 +50,7 @@ _IDENTITY: Mat3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 _DATA = struct.Struct(">7h")
 _RAD_TO_DEG = 180.0 / math.pi
 _TWO_PI = 2.0 * math.pi
+_NOISE_BLOCK: Final = 64  # samples of noise drawn per numpy call
 
 # Registers that are read-only in the register map: writes are ignored.
 _READ_ONLY = frozenset(
@@ -92,6 +93,11 @@ class Mpu9250Sim:
             raise ValueError("reset_nack_s must be >= 0")
         self._now_s = now_s
         self._rng = rng
+        # The noise drawn 64 samples at a time and used in order: the same numbers as six draws per sample (the
+        # generator fills an array one value after the other, and nothing else draws from this chip's stream),
+        # for one numpy call per 64 samples instead of one per sample.
+        self._noise: list[float] = []
+        self._noise_i = 0
         self.accel_noise_mps2 = float(accel_noise_mps2)
         self.gyro_noise_rads = float(gyro_noise_rads)
         self.accel_bias_mps2: Vec3 = tuple(float(v) for v in accel_bias_mps2)  # type: ignore[assignment]
@@ -185,14 +191,19 @@ class Mpu9250Sim:
         gy = m10 * wx + m11 * wy + m12 * wz + gb[1]
         gz = m20 * wx + m21 * wy + m22 * wz + gb[2]
         if self.accel_noise_mps2 > 0.0 or self.gyro_noise_rads > 0.0:
-            n = self._rng.standard_normal(6).tolist()
+            n = self._noise
+            i = self._noise_i
+            if i + 6 > len(n):
+                n = self._noise = self._rng.standard_normal(6 * _NOISE_BLOCK).tolist()
+                i = 0
+            self._noise_i = i + 6
             sa, sg = self.accel_noise_mps2, self.gyro_noise_rads
-            ax += sa * n[0]
-            ay += sa * n[1]
-            az += sa * n[2]
-            gx += sg * n[3]
-            gy += sg * n[4]
-            gz += sg * n[5]
+            ax += sa * n[i]
+            ay += sa * n[i + 1]
+            az += sa * n[i + 2]
+            gx += sg * n[i + 3]
+            gy += sg * n[i + 4]
+            gz += sg * n[i + 5]
 
         # DLPF, first order, exact for a piecewise-constant input over dt.
         last = self._last_sample_t_s
