@@ -1,5 +1,28 @@
 """`flightstack bench ...`: benchmarks (medians, not timed tests). Machines are shared and noisy, so every figure
-is a median over many repetitions, and ratios are measured side by side in one run."""
+is a median over many repetitions, and ratios are measured side by side in one run.
+
+Where the lockstep demo's wall time goes (`bench stack`'s breakdown, flightstack/tools/bench_breakdown.py), ms per
+simulated second, one instrumented run per build on the development machine (2 cores, load ~1.5; the
+instrumented runs' factors 18.0x compiled / 13.5x pure against 22.0x / 16.2x uninstrumented in the same bench):
+
+    component                                          compiled world   pure-Python world
+    flight code: attitude ticks (IMU read -> PWM)            17.9              18.4
+    flight code: position ticks                              12.4              12.1
+    world + lockstep clock (wait_until, polls apart)         11.7              31.2 = plant 14.1, mocap emitter
+                                                                                  4.5, PCA9685 latches 2.8,
+                                                                                  MPU-9250 2.1, sync 1.1, rest 6.6
+    mocap receiver (recv, parse, checks, pose)                4.0               3.7
+    scheduler bookkeeping (deadlines, histograms)             2.8               2.6
+    SITL recorder                                             2.3               1.9
+    scheduler socket wait (epoll)                             2.0               1.7
+    SITL after-tick glue                                      0.9               0.9
+    the rest (run loop, start-up, run-on)                     1.6               1.6
+
+At 80x the whole budget is 12.5 ms per simulated second. Uninstrumented, the compiled demo takes 45 ms per
+simulated second (22.0x), 26 ms of it the flight code's ticks (58 %) and 19 ms the world and its glue: even with
+every tick at its target the factor would be 39.7x (`sitl_realtime_factor_ticks_at_target`, same bench), the world
+and glue alone 1.5x over the whole 80x budget.
+"""
 
 from __future__ import annotations
 
