@@ -1,5 +1,28 @@
 """`flightstack bench ...`: benchmarks (medians, not timed tests). Machines are shared and noisy, so every figure
-is a median over many repetitions, and ratios are measured side by side in one run."""
+is a median over many repetitions, and ratios are measured side by side in one run.
+
+Where the lockstep demo's wall time goes (`bench stack`'s breakdown, flightstack/tools/bench_breakdown.py), ms per
+simulated second, one instrumented run per build on the development machine (2 cores, load ~1.5; the
+instrumented runs' factors 18.0x compiled / 13.5x pure against 22.0x / 16.2x uninstrumented in the same bench):
+
+    component                                          compiled world   pure-Python world
+    flight code: attitude ticks (IMU read -> PWM)            17.9              18.4
+    flight code: position ticks                              12.4              12.1
+    world + lockstep clock (wait_until, polls apart)         11.7              31.2 = plant 14.1, mocap emitter
+                                                                                  4.5, PCA9685 latches 2.8,
+                                                                                  MPU-9250 2.1, sync 1.1, rest 6.6
+    mocap receiver (recv, parse, checks, pose)                4.0               3.7
+    scheduler bookkeeping (deadlines, histograms)             2.8               2.6
+    SITL recorder                                             2.3               1.9
+    scheduler socket wait (epoll)                             2.0               1.7
+    SITL after-tick glue                                      0.9               0.9
+    the rest (run loop, start-up, run-on)                     1.6               1.6
+
+At 80x the whole budget is 12.5 ms per simulated second. Uninstrumented, the compiled demo takes 45 ms per
+simulated second (22.0x), 26 ms of it the flight code's ticks (58 %) and 19 ms the world and its glue: even with
+every tick at its target the factor would be 39.7x (`sitl_realtime_factor_ticks_at_target`, same bench), the world
+and glue alone 1.5x over the whole 80x budget.
+"""
 
 from __future__ import annotations
 
@@ -163,6 +186,12 @@ def stack_run(sources: list[str], seconds: float | None, mavlink_log: bool) -> d
 
 def _stack_run_in_subprocess(sources: list[str], seconds: float | None, mavlink_log: bool,
                              pure: bool) -> dict[str, Any]:
+    return _in_subprocess("flightstack.tools.bench", "stack_run", [sources, seconds, mavlink_log], pure)
+
+
+def _in_subprocess(module: str, func: str, args: list[Any], pure: bool) -> dict[str, Any]:
+    """module.func(*args) in a fresh interpreter (the build is chosen when the world is imported: pure = the
+    pure-Python world); its JSON result."""
     import json
     import subprocess
     import sys
@@ -171,9 +200,9 @@ def _stack_run_in_subprocess(sources: list[str], seconds: float | None, mavlink_
     env.pop("FLIGHTSTACK_PURE_SIM", None)
     if pure:
         env["FLIGHTSTACK_PURE_SIM"] = "1"
-    code = ("import json, sys; from flightstack.tools.bench import stack_run; "
-            "print(json.dumps(stack_run(*json.loads(sys.argv[1]))))")
-    out = subprocess.run([sys.executable, "-c", code, json.dumps([sources, seconds, mavlink_log])], env=env,
+    code = (f"import json, sys; from {module} import {func}; "
+            f"print(json.dumps({func}(*json.loads(sys.argv[1]))))")
+    out = subprocess.run([sys.executable, "-c", code, json.dumps(args)], env=env,
                          capture_output=True, text=True, check=True)
     return json.loads(out.stdout.splitlines()[-1])
 
@@ -222,7 +251,11 @@ def bench_stack(cfg, seconds: float | None, runs: int = STACK_RUNS) -> dict[str,
             for variant in ("bare", "mavlink_log"):
                 raw[build][variant].append(_stack_run_in_subprocess(sources, seconds, variant == "mavlink_log", pure))
     imports = {"compiled": import_ms(pure=False, runs=runs), "python": import_ms(pure=True, runs=runs)}
-    return summarise_stack(raw, imports, runs, load0)
+    out = summarise_stack(raw, imports, runs, load0)
+    # one instrumented run per build: where the wall time goes (flightstack/tools/bench_breakdown.py)
+    out["breakdown"] = {build: _in_subprocess("flightstack.tools.bench_breakdown", "breakdown_run",
+                                              [sources, seconds], pure) for build, pure in builds.items()}
+    return out
 
 
 def _ticks_s(r: dict[str, Any], at_target: bool = False) -> float:
