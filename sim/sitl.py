@@ -17,7 +17,7 @@ import math
 import sys
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -50,6 +50,16 @@ class EmulatedVehicle(NamedTuple):
     world: World
     clock: Clock
     stack: Vehicle
+
+
+def _failsafe_text(events: Sequence[tuple[float, str]], t_s: float, kind: str) -> str:
+    """The event the failsafe said when it fired ("FAILSAFE mocap latency: blind descent (... 148 ms ...)"), the
+    figure behind it; "" if the event log no longer holds it."""
+    head = f"FAILSAFE {kind.lower().replace('_', ' ')}"
+    for t, text in events:
+        if abs(t - t_s) < 1e-6 and text.startswith(head):
+            return text
+    return ""
 
 
 def emulated_vehicle(cfg: Config, mission: Mission, seed: int, *, initial: InitialState | None = None,
@@ -458,8 +468,14 @@ class Sitl:
                 st["lateness"] = self.clock.timing
         out["mocap"] = dataclasses.asdict(report.mocap_counters)
         lat = self.stack.latency
+        emitted_s = getattr(world.emitter, "latency_s", self.cfg.sim.mocap.latency_s)  # at the end (a fault steps it)
+        flight_s = lat.flight_s
         out["mocap_latency"] = {"ms": None if not lat.known else round(lat.latency_s * 1e3, 2),
-                                "estimates": lat.estimates, "emitted_ms": round(self.cfg.sim.mocap.latency_s * 1e3, 2),
+                                "estimates": lat.estimates, "emitted_ms": round(emitted_s * 1e3, 2),
+                                "configured_emitted_ms": round(self.cfg.sim.mocap.latency_s * 1e3, 2),
+                                # what the in-flight failsafe judged last (MOCAP_LATENCY): the stamps or the gyro
+                                "flight_ms": None if not math.isfinite(flight_s) else round(flight_s * 1e3, 2),
+                                "flight_by": "sender stamps" if lat.stamps.stamped else "gyro",
                                 # the one latency the fusion (and a compensating observer) flew on at the end
                                 "used_ms": round(self.stack.estimate.latency_s * 1e3, 2),
                                 "used": "measured" if self.stack.estimate.latency_measured else "configured"}
@@ -469,8 +485,8 @@ class Sitl:
         pwm = world.pca.pulses_us(world.t_ns * 1e-9 + 0.01)  # what the emulated PCA9685 outputs after the exit
         out["outputs_at_exit_us"] = [round(pwm[c], 1) for c in world.channels]
         out["stopped_by_signal"] = self.stop_reason == "signal"
-        out["failsafes"] = [{"t_s": round(t, 3), "failsafe": kind, "action": action}
-                            for t, kind, action in report.failsafes]
+        out["failsafes"] = [{"t_s": round(t, 3), "failsafe": kind, "action": action,
+                             "why": _failsafe_text(report.events, t, kind)} for t, kind, action in report.failsafes]
         out["faults"] = [{"t_s": round(t, 3), "event": text} for t, text in self.faults.log]
         out["faults_never_fired"] = list(self.faults_never_fired)
         if self.loops_start_t_s is not None:

@@ -65,7 +65,10 @@ def format_summary(s: dict[str, Any]) -> str:
         e = s["estimator_rms_deg"]
         lines.append(f"  estimator RMS error: roll {e['roll']:.3f} deg, pitch {e['pitch']:.3f} deg")
     for f in _tail(s.get("failsafes", []), "failsafes", lines):
-        lines.append(f"  failsafe at {f['t_s']:.2f} s: {f['failsafe'].lower()} -> {f['action'].lower()}")
+        why = f.get("why", "")
+        detail = why[why.find("(") + 1:-1] if why.endswith(")") and "(" in why else ""
+        lines.append(f"  failsafe at {f['t_s']:.2f} s: {f['failsafe'].lower()} -> {f['action'].lower()}"
+                     + (f" ({detail[:160]}{'…' if len(detail) > 160 else ''})" if detail else ""))
     for f in _tail(s.get("faults", []), "fault events", lines):
         lines.append(f"  fault at {f['t_s']:.2f} s: {f['event']}")
     for spec in s.get("faults_never_fired", []):
@@ -87,10 +90,15 @@ def format_summary(s: dict[str, Any]) -> str:
                     else ""))
     ml = s.get("mocap_latency")
     if ml is not None:
+        emitted = f"the emulated mocap's {ml['emitted_ms']:.1f} ms"
+        if ml.get("configured_emitted_ms", ml["emitted_ms"]) != ml["emitted_ms"]:
+            emitted += f" at the end, {ml['configured_emitted_ms']:.1f} ms configured"
         lines.append("  mocap latency measured against the gyro: "
                      + ("not yet (no motion)" if ml["ms"] is None else f"{ml['ms']:.1f} ms")
-                     + f" (the emulated mocap's {ml['emitted_ms']:.1f} ms); the fusion flew on {ml['used_ms']:.1f} ms, "
-                     + ("the measurement" if ml["used"] == "measured" else "estimator.mocap_latency_s"))
+                     + f" ({emitted}); the fusion flew on {ml['used_ms']:.1f} ms, "
+                     + ("the measurement" if ml["used"] == "measured" else "estimator.mocap_latency_s")
+                     + ("" if ml.get("flight_ms") is None
+                        else f"; the in-flight check's last: {ml['flight_ms']:.1f} ms ({ml['flight_by']})"))
     lines.append(f"  landed: {s['landed']}, armed at end: {s['armed_at_end']}; motor outputs at exit "
                  f"{s['outputs_at_exit_us']} µs")
     return "\n".join(lines)

@@ -18,6 +18,7 @@ from flightstack.estimate.latency import PoseLatencyEstimator, StampLatency
 from flightstack.runtime.build import safety_params
 from flightstack.setpoints.missions import builtin_mission
 from flightstack.supervise.failsafe import MOCAP_LATENCY_HOLD_S, Action, Failsafe, FailsafeMonitor, Source
+from sim.sitl_report import format_summary
 from sim.world.faults import FaultSpecError, parse_fault
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -202,6 +203,13 @@ def test_a_mocap_delay_stepping_to_150_ms_in_a_hover_descends_and_lands():
     assert s["max_tilt_deg"] < 5.0
     said = " ".join(sitl.messages)
     assert "FAILSAFE mocap latency: blind descent" in said and "by the poses' sender stamps" in said
+    # the summary says the figure: the failsafe's reason, the delay the world ended on and what the check saw
+    assert "sender stamps" in s["failsafes"][0]["why"] and "above safety.mocap_latency_max_s" in s["failsafes"][0]["why"]
+    ml = s["mocap_latency"]
+    assert ml["emitted_ms"] == 150.0 and ml["configured_emitted_ms"] == 4.0
+    assert 140.0 < ml["flight_ms"] < 160.0 and ml["flight_by"] == "sender stamps"
+    text = format_summary(s)
+    assert "mocap_latency -> blind_descent (mocap latency 14" in text and "150.0 ms at the end" in text
 
 
 def test_the_descent_goes_on_when_the_delay_drops_back():
