@@ -130,6 +130,48 @@ def check_rotation_matrix(m: Sequence[Sequence[float]], tol: float = 1e-6) -> Ma
     return rows  # type: ignore[return-value]
 
 
+@dataclass(frozen=True)
+class Mpu9250Settings:
+    """What the driver's arguments fix, checked and derived once: the filter and range settings, the sample rate
+    (SMPLRT_DIV), the mounting, the configuration table open() writes and check_config() reads back, and the
+    counts-to-SI scales folded into the mounting (body = M^T k counts; accel k = g / LSB per g, gyro k = rad per
+    LSB)."""
+
+    dlpf_cfg: int
+    accel_dlpf_cfg: int
+    gyro_fs_dps: int
+    accel_fs_g: int
+    smplrt_div: int
+    sample_rate_hz: float  # 1000 / (1 + SMPLRT_DIV)
+    sample_period_s: float
+    mounting: Mat3
+    #: in the order open() writes it (PX4's and kriswiner's init sequence)
+    config_table: tuple[ConfigEntry, ...]
+    #: check_config() reads contiguous registers as one block each (3 transfers instead of 10): (start, count)
+    check_runs: tuple[tuple[int, int], ...]
+    accel_lsb_mps2: float
+    gyro_lsb_rads: float
+    accel_m: tuple[float, ...]
+    gyro_m: tuple[float, ...]
+
+    @classmethod
+    def of(cls, dlpf_cfg: int, accel_dlpf_cfg: int | None, gyro_fs_dps: int, accel_fs_g: int,
+           sample_rate_hz: float, mounting: Sequence[Sequence[float]], retries: int) -> Mpu9250Settings:
+        """Check the arguments (ValueError naming the one that is wrong) and derive the rest."""
+        accel_dlpf_cfg = dlpf_cfg if accel_dlpf_cfg is None else accel_dlpf_cfg
+        div = _check_settings(dlpf_cfg, accel_dlpf_cfg, gyro_fs_dps, accel_fs_g, sample_rate_hz, retries)
+        m = check_rotation_matrix(mounting)
+        gyro_sel = R.GYRO_FS_SEL_BY_DPS[gyro_fs_dps]
+        accel_sel = R.ACCEL_FS_SEL_BY_G[accel_fs_g]
+        table = _config_table(dlpf_cfg, accel_dlpf_cfg, div, gyro_sel, accel_sel)
+        ka = R.STANDARD_GRAVITY_MPS2 / R.ACCEL_LSB_PER_G[accel_sel]
+        kg = math.radians(1.0) / R.GYRO_LSB_PER_DPS[gyro_sel]
+        rate = R.INTERNAL_RATE_HZ / (1 + div)
+        return cls(dlpf_cfg, accel_dlpf_cfg, gyro_fs_dps, accel_fs_g, div, rate, 1.0 / rate, m, table,
+                   _contiguous_runs(e.register for e in table), ka, kg, _scaled_transpose(m, ka),
+                   _scaled_transpose(m, kg))
+
+
 class Mpu9250:
     """MPU-9250 driver.
 
@@ -147,6 +189,9 @@ class Mpu9250:
     sample_rate_hz: output data rate (Hz); must be 1000/(1 + SMPLRT_DIV) for an integer divider 0..255.
     mounting: rows of M with sensor = M . body.
     retries: extra attempts per transfer on errno 121/110/5.
+
+    `settings` (Mpu9250Settings) holds what these fix: the checked settings, the sample rate and period, the
+    configuration table, the scales.
     """
 
     def __init__(
@@ -164,9 +209,8 @@ class Mpu9250:
         mounting: Sequence[Sequence[float]] = IDENTITY_MOUNTING,
         retries: int = 1,
     ) -> None:
-        accel_dlpf_cfg = dlpf_cfg if accel_dlpf_cfg is None else accel_dlpf_cfg
-        div = _check_settings(dlpf_cfg, accel_dlpf_cfg, gyro_fs_dps, accel_fs_g, sample_rate_hz, retries)
-
+        self.settings = Mpu9250Settings.of(dlpf_cfg, accel_dlpf_cfg, gyro_fs_dps, accel_fs_g, sample_rate_hz,
+                                           mounting, retries)
         self._bus = bus
         self.address = address
         self._sleep_s = sleep_s
@@ -174,30 +218,9 @@ class Mpu9250:
         # the attempts per transfer (1 + retries) as a range: it iterates afresh each time, so the per-tick
         # transfer does not build one per call; len() is the count
         self._tries = range(1 + retries)
-        self.dlpf_cfg = dlpf_cfg
-        self.accel_dlpf_cfg = accel_dlpf_cfg
-        self.gyro_fs_dps = gyro_fs_dps
-        self.accel_fs_g = accel_fs_g
-        self.smplrt_div = div
-        self.sample_rate_hz = R.INTERNAL_RATE_HZ / (1 + div)
-        self.sample_period_s = 1.0 / self.sample_rate_hz
-        self.mounting: Mat3 = check_rotation_matrix(mounting)
-
-        gyro_sel = R.GYRO_FS_SEL_BY_DPS[gyro_fs_dps]
-        accel_sel = R.ACCEL_FS_SEL_BY_G[accel_fs_g]
-        # The configuration table, in the order open() writes it (PX4's and kriswiner's init sequence).
-        self.config_table: tuple[ConfigEntry, ...] = _config_table(dlpf_cfg, accel_dlpf_cfg, div, gyro_sel,
-                                                                   accel_sel)
-        # check_config() reads contiguous registers as one block each (3 transfers instead of 10).
-        self._check_runs: tuple[tuple[int, int], ...] = _contiguous_runs(e.register for e in self.config_table)
-
-        # body = M^T (scale * counts): fold the scale into the transposed matrix once.
-        ka = R.STANDARD_GRAVITY_MPS2 / R.ACCEL_LSB_PER_G[accel_sel]
-        kg = math.radians(1.0) / R.GYRO_LSB_PER_DPS[gyro_sel]
-        self._accel_m = _scaled_transpose(self.mounting, ka)
-        self._gyro_m = _scaled_transpose(self.mounting, kg)
-        self.accel_lsb_mps2 = ka
-        self.gyro_lsb_rads = kg
+        # body = M^T (scale * counts), the scales folded into the transposed matrix: the per-tick read's copies
+        self._accel_m = self.settings.accel_m
+        self._gyro_m = self.settings.gyro_m
 
         self.gyro_bias_rads: Vec3 = (0.0, 0.0, 0.0)  # body frame, subtracted in read()
         self.who_am_i: int | None = None
@@ -227,7 +250,7 @@ class Mpu9250:
         self._identify()
         self._write(R.PWR_MGMT_1, R.PWR_MGMT_1_H_RESET, "PWR_MGMT_1 (H_RESET)")
         self._sleep_s(RESET_WAIT_S)
-        for entry in self.config_table:
+        for entry in self.settings.config_table:
             if entry.read_modify_write:
                 current = self._read_byte(entry.register, entry.name)
                 value = (current & ~entry.mask & 0xFF) | entry.value
@@ -250,7 +273,7 @@ class Mpu9250:
         read; an empty list means the chip is configured as intended (a brown-out reset shows up here)."""
         problems: list[str] = []
         values: dict[int, int] = {}
-        for start, n in self._check_runs:
+        for start, n in self.settings.check_runs:
             try:
                 block = self._retrying(
                     f"read of 0x{start:02X}..0x{start + n - 1:02X}", self._bus.read_i2c_block_data, start, n
@@ -259,7 +282,7 @@ class Mpu9250:
                 problems.append(f"registers 0x{start:02X}..0x{start + n - 1:02X}: read failed: {exc}")
                 continue
             values.update(zip(range(start, start + n), block))
-        for entry in self.config_table:
+        for entry in self.settings.config_table:
             found = values.get(entry.register)
             if found is None:
                 continue
@@ -359,7 +382,7 @@ class Mpu9250:
                         f"gyro calibration got {len(gyros)} of {n_samples} samples in {attempts} reads", None
                     )
                 attempts += 1
-                self._sleep_s(self.sample_period_s)
+                self._sleep_s(self.settings.sample_period_s)
                 s = self.read(self._now_s())
                 if s is None or not self.data_ready:
                     continue
