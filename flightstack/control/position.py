@@ -162,23 +162,45 @@ class PositionController:
         attitude estimate, less gravity; estimate/stage.py `accel_world_mps2`), NaN where there is none (the IMU
         not trusted). With sdot_source 'accel' the finite-time axes take s_dot from it; a NaN component falls back
         to the differenced s_dot for that tick."""
+        ux, uy, uz = self._virtual_controls(position_m, velocity_mps, sp, dt, accel_mps2)
+        tz = uz + self._g  # = cos(phi) cos(theta) U1 by (2)
+        if tz < 0.0:
+            tz = 0.0
+        ux, uy, tz, n, tilt_limited, thrust_limited = self._limit(ux, uy, tz)
+        psi = sp.yaw_rad
+        roll, pitch = _tilt_angles(ux, uy, tz, n, psi)
+        u1 = n
+        if u1 < self._u1_min:
+            u1 = self._u1_min
+            thrust_limited = True
+        self.tilt_limited = tilt_limited
+        self.thrust_limited = thrust_limited
+        self.u1_mps2 = u1
+        if self._shaped and not (tilt_limited or thrust_limited) and n > 0.0:
+            rr, pr, ra, pa = self._feedforward(ux, uy, tz, n, roll, psi, sp)
+            return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0, ra, pa)
+        return AttitudeSetpoint(t_s, roll, pitch, psi, u1)
+
+    def _virtual_controls(self, position_m: Vec3, velocity_mps: Vec3, sp: PositionSetpoint, dt: float,
+                          accel_mps2: Vec3) -> Vec3:
+        """The virtual controls (ux, uy, uz) of (6) per axis [m/s^2, world NWU] (x_ddot_d = sp.accel_mps2); also
+        kept as `u_virtual`."""
         px, py, pz = position_m
         vx, vy, vz = velocity_mps
         rx, ry, rz = sp.position_m
         wx, wy, wz = sp.velocity_mps
         ax, ay, az = sp.accel_mps2
         mx, my, mz = accel_mps2 if self._accel_sdot else NO_ACCEL
-        # (6), x_ddot_d = sp.accel_mps2
         ux = self._x.update_error(rx - px, wx - vx, vx, ax, dt, 0.0, mx)
         uy = self._y.update_error(ry - py, wy - vy, vy, ay, dt, 0.0, my)
         uz = self._z.update_error(rz - pz, wz - vz, vz, az, dt, 0.0, mz)
         self.u_virtual = (ux, uy, uz)
+        return ux, uy, uz
 
-        tz = uz + self._g  # = cos(phi) cos(theta) U1 by (2)
-        if tz < 0.0:
-            tz = 0.0
+    def _limit(self, ux: float, uy: float, tz: float) -> tuple[float, float, float, float, bool, bool]:
+        """The tilt limit, then the thrust limit, both keeping the vertical part tz first (altitude priority) [m/s^2]:
+        (ux, uy, tz, n = |(ux, uy, tz)| (16), tilt_limited, thrust_limited)."""
         h2 = ux * ux + uy * uy
-        # tilt limit, keeping tz (altitude priority)
         h_max = tz * self._tan_tilt
         tilt_limited = h2 > h_max * h_max
         if tilt_limited:
@@ -186,7 +208,6 @@ class PositionController:
             ux *= k
             uy *= k
             h2 = h_max * h_max
-        # thrust limit, keeping tz first
         n2 = h2 + tz * tz
         u1_max = self._u1_max
         thrust_limited = n2 > u1_max * u1_max
@@ -201,29 +222,7 @@ class PositionController:
             n = u1_max
         else:
             n = math.sqrt(n2)  # (16), corrected
-        psi = sp.yaw_rad
-        if n > 0.0:
-            sp_, cp_ = math.sin(psi), math.cos(psi)
-            sr = (ux * sp_ - uy * cp_) / n
-            if sr > 1.0:
-                sr = 1.0
-            elif sr < -1.0:
-                sr = -1.0
-            roll = math.asin(sr)  # (17)
-            pitch = math.atan2(ux * cp_ + uy * sp_, tz)  # (17); tz >= 0 so atan2 = atan
-        else:
-            roll = pitch = 0.0
-        u1 = n
-        if u1 < self._u1_min:
-            u1 = self._u1_min
-            thrust_limited = True
-        self.tilt_limited = tilt_limited
-        self.thrust_limited = thrust_limited
-        self.u1_mps2 = u1
-        if self._shaped and not (tilt_limited or thrust_limited) and n > 0.0:
-            rr, pr, ra, pa = self._feedforward(ux, uy, tz, n, roll, psi, sp)
-            return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0, ra, pa)
-        return AttitudeSetpoint(t_s, roll, pitch, psi, u1)
+        return ux, uy, tz, n, tilt_limited, thrust_limited
 
     def _feedforward(self, ux: float, uy: float, tz: float, n: float, roll: float, psi: float,
                      sp: PositionSetpoint) -> tuple[float, float, float, float]:
@@ -291,3 +290,18 @@ class PositionController:
             raise ValueError(f"axis_name {axis_name!r}: expected one of {names}")
         check_gains(self.kind, gains)
         self.axes[names.index(axis_name)].set_gains(gains)  # type: ignore[arg-type]
+
+
+def _tilt_angles(ux: float, uy: float, tz: float, n: float, psi: float) -> tuple[float, float]:
+    """(roll_d, pitch_d) of (17) [rad] from the limited virtual controls at yaw psi [rad]; level when n = 0."""
+    if not n > 0.0:
+        return 0.0, 0.0
+    sp_, cp_ = math.sin(psi), math.cos(psi)
+    sr = (ux * sp_ - uy * cp_) / n
+    if sr > 1.0:
+        sr = 1.0
+    elif sr < -1.0:
+        sr = -1.0
+    roll = math.asin(sr)  # (17)
+    pitch = math.atan2(ux * cp_ + uy * sp_, tz)  # (17); tz >= 0 so atan2 = atan
+    return roll, pitch
