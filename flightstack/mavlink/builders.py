@@ -20,7 +20,7 @@ from flightstack.mavlink import frames
 from flightstack.mavlink import mavlink as M
 from flightstack.mavlink.common import (STANDARD_MODES, EndpointCounters, clamp_int, custom_mode, i16, i32,
                                         standard_mode_of)
-from flightstack.mavlink.links import Links
+from flightstack.mavlink.fastpack import Encoders
 from flightstack.mavlink.vehicle_view import VehicleView
 from flightstack.rotation import euler_to_quat, quat_rotate_inv
 from flightstack.setpoints.ground_station import LAND, MISSION, GcsMission
@@ -35,14 +35,15 @@ _DEBUG_FIELDS = (("s", "S"), ("eps", "EPS"), ("s_int", "SINT"), ("s_dot", "SDOT"
 
 class TelemetryBuilder:
     """Builds each telemetry message for the time `now` (s, the vehicle's clock). `streams` maps the message ids
-    that can be streamed to their builder (one message, a list of them, or None: nothing to send).
+    that can be streamed to their builder (one message, a list of them, or None: nothing to send). Each message
+    is a `fastpack.Packed`: packed straight from its field values, no pymavlink object (the links frame it).
 
-    links: the encoder (the first link's). gcs: the ground-station setpoint source (None: a built-in mission
+    gcs: the ground-station setpoint source (None: a built-in mission
     flies). home: the local frame's origin (deg, deg, m AMSL). logging: a .tlog is kept (SYS_STATUS LOGGING)."""
 
-    def __init__(self, links: Links, view: VehicleView, gcs: GcsMission | None, counters: EndpointCounters, *,
+    def __init__(self, view: VehicleView, gcs: GcsMission | None, counters: EndpointCounters, *,
                  system_id: int, home: tuple[float, float, float], logging: bool):
-        self._links = links
+        self._enc = Encoders()
         self._view = view
         self._gcs = gcs
         self._counters = counters
@@ -112,7 +113,7 @@ class TelemetryBuilder:
             status = M.MAV_STATE_CRITICAL
         else:
             status = M.MAV_STATE_ACTIVE
-        return self._links.mav.heartbeat_encode(self._mav_type, M.MAV_AUTOPILOT_GENERIC, base, mode, status, 3)
+        return self._enc.heartbeat(self._mav_type, M.MAV_AUTOPILOT_GENERIC, base, mode, status, 3)
 
     def mode_name(self) -> str:
         """The mode HEARTBEAT and CURRENT_MODE report: LAND while a failsafe lands (or descends blind), the ground
@@ -128,12 +129,12 @@ class TelemetryBuilder:
         custom_mode (the same: a mode change here is immediate)."""
         name = self.mode_name()
         cm = custom_mode(name)
-        return self._links.mav.current_mode_encode(standard_mode_of(name), cm, cm)
+        return self._enc.current_mode(standard_mode_of(name), cm, cm)
 
     def available_mode(self, index: int) -> Any:
         """AVAILABLE_MODES for mode_index `index` (1-based, common.STANDARD_MODES)."""
         name, std, label, props = STANDARD_MODES[index - 1]
-        return self._links.mav.available_modes_encode(len(STANDARD_MODES), index, std, custom_mode(name), props,
+        return self._enc.available_modes(len(STANDARD_MODES), index, std, custom_mode(name), props,
                                                       label.encode())
 
     def health(self, now: float) -> tuple[int, int, int]:
@@ -194,7 +195,7 @@ class TelemetryBuilder:
         present, enabled, health = self.health(now)
         c = self._counters
         errors = c.bad_crc + c.garbage + c.malformed + c.truncated
-        return self._links.mav.sys_status_encode(present, enabled, health, load, 65535, -1, -1, 0,
+        return self._enc.sys_status(present, enabled, health, load, 65535, -1, -1, 0,
                                                  min(errors, 65535), min(v.imu_total_failures, 65535),
                                                  min(att.overruns, 65535), min(pos.overruns, 65535),
                                                  min(v.mocap_bad_crc, 65535))
@@ -212,11 +213,11 @@ class TelemetryBuilder:
         return M.MAV_LANDED_STATE_IN_AIR
 
     def extended_sys_state(self, now: float) -> Any:
-        return self._links.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
+        return self._enc.extended_sys_state(M.MAV_VTOL_STATE_UNDEFINED, self._landed_state())
 
     def battery(self, now: float) -> Any:
         # no battery monitor on this vehicle: every value "unknown" (cells UINT16_MAX, current -1)
-        return self._links.mav.battery_status_encode(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_UNKNOWN,
+        return self._enc.battery_status(0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_UNKNOWN,
                                                      32767, [65535] * 10, -1, -1, -1, -1)
 
     def autopilot_version(self) -> Any:
@@ -228,7 +229,7 @@ class TelemetryBuilder:
                 | M.MAV_PROTOCOL_CAPABILITY_FTP)  # the metadata server (ftp.py): how clients discover FTP
         major, minor, patch = VERSION
         sw = (major << 24) | (minor << 16) | (patch << 8) | 255  # FIRMWARE_VERSION_TYPE_OFFICIAL
-        return self._links.mav.autopilot_version_encode(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+        return self._enc.autopilot_version(caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
                                                         self._uid)
 
     # ------------------------------------------------------------------------------ attitude, position
@@ -237,20 +238,20 @@ class TelemetryBuilder:
         v = self._view
         roll, pitch, yaw = frames.euler_ned_from_nwu(v.euler)
         p, q, r = frames.frd_from_flu(v.rates_rads)
-        return self._links.mav.attitude_encode(self._boot_ms(now), roll, pitch, yaw, p, q, r)
+        return self._enc.attitude(self._boot_ms(now), roll, pitch, yaw, p, q, r)
 
     def attitude_quaternion(self, now: float) -> Any:
         q_nwu, rates = self._view.attitude()
         w, x, y, z = frames.quat_ned_from_nwu(q_nwu)
         p, q, r = frames.frd_from_flu(rates)
-        return self._links.mav.attitude_quaternion_encode(self._boot_ms(now), w, x, y, z, p, q, r,
+        return self._enc.attitude_quaternion(self._boot_ms(now), w, x, y, z, p, q, r,
                                                           [0.0, 0.0, 0.0, 0.0])
 
     def local_position(self, now: float) -> Any:
         v = self._view
         x, y, z = frames.ned_from_nwu(v.position_m)
         vx, vy, vz = frames.ned_from_nwu(v.velocity_mps)
-        return self._links.mav.local_position_ned_encode(self._boot_ms(now), x, y, z, vx, vy, vz)
+        return self._enc.local_position_ned(self._boot_ms(now), x, y, z, vx, vy, vz)
 
     def global_position(self, now: float) -> Any:
         v = self._view
@@ -258,7 +259,7 @@ class TelemetryBuilder:
         pos = v.position_m
         lat, lon, alt = frames.global_from_local(pos, lat0, lon0, alt0)
         vx, vy, vz = frames.ned_from_nwu(v.velocity_mps)
-        return self._links.mav.global_position_int_encode(
+        return self._enc.global_position_int(
             self._boot_ms(now), i32(lat * 1e7), i32(lon * 1e7), i32(alt * 1000.0), i32(pos[2] * 1000.0),
             i16(vx * 100.0), i16(vy * 100.0), i16(vz * 100.0), frames.heading_cdeg(v.yaw_rad))
 
@@ -269,12 +270,12 @@ class TelemetryBuilder:
         thrust = v.thrust_n
         t_max = v.cfg.vehicle.thrust_max_n
         throttle = clamp_int(100.0 * sum(thrust) / (len(thrust) * t_max), 0, 100) if v.armed else 0
-        return self._links.mav.vfr_hud_encode(ground, ground, frames.heading_deg(v.yaw_rad), throttle,
+        return self._enc.vfr_hud(ground, ground, frames.heading_deg(v.yaw_rad), throttle,
                                               self._home[2] + v.position_m[2], vz)
 
     def home_position(self, now: float) -> Any:
         lat0, lon0, alt0 = self._home
-        return self._links.mav.home_position_encode(i32(lat0 * 1e7), i32(lon0 * 1e7), i32(alt0 * 1000.0), 0.0, 0.0,
+        return self._enc.home_position(i32(lat0 * 1e7), i32(lon0 * 1e7), i32(alt0 * 1000.0), 0.0, 0.0,
                                                     0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(now * 1e6))
 
     def odometry(self, now: float) -> Any:
@@ -283,7 +284,7 @@ class TelemetryBuilder:
         x, y, z = frames.ned_from_nwu(v.position_m)
         v_body = frames.frd_from_flu(quat_rotate_inv(q_nwu, v.velocity_mps))
         p, q, r = frames.frd_from_flu(rates)
-        return self._links.mav.odometry_encode(int((now - self.t_boot_s) * 1e6), M.MAV_FRAME_LOCAL_NED,
+        return self._enc.odometry(int((now - self.t_boot_s) * 1e6), M.MAV_FRAME_LOCAL_NED,
                                                M.MAV_FRAME_BODY_FRD, x, y, z, list(frames.quat_ned_from_nwu(q_nwu)),
                                                v_body[0], v_body[1], v_body[2], p, q, r, _COV_UNKNOWN,
                                                _COV_UNKNOWN, 0, M.MAV_ESTIMATOR_TYPE_MOCAP, 100)
@@ -294,7 +295,7 @@ class TelemetryBuilder:
         ax, ay, az = frames.frd_from_flu(v.last_accel)
         p, q, r = frames.frd_from_flu(v.rates_rads)
         nan = math.nan
-        return self._links.mav.highres_imu_encode(int((now - self.t_boot_s) * 1e6), ax, ay, az, p, q, r, nan, nan,
+        return self._enc.highres_imu(int((now - self.t_boot_s) * 1e6), ax, ay, az, p, q, r, nan, nan,
                                                   nan, nan, nan, nan, nan, 0b111111, 0)
 
     # ------------------------------------------------------------------------------ setpoints, outputs
@@ -307,7 +308,7 @@ class TelemetryBuilder:
         p, qr, r = frames.frd_from_flu((sp.roll_rate_rads, sp.pitch_rate_rads, sp.yaw_rate_rads))
         u1_max = v.cfg.control.position.u1_max_mps2
         thrust = max(0.0, min(1.0, sp.u1_mps2 / u1_max))
-        return self._links.mav.attitude_target_encode(self._boot_ms(now), 0, list(q), p, qr, r, thrust)
+        return self._enc.attitude_target(self._boot_ms(now), 0, list(q), p, qr, r, thrust)
 
     def position_target(self, now: float) -> Any:
         """What the position loop tracks (position, velocity, acceleration feed-forward, yaw), local NED."""
@@ -316,20 +317,20 @@ class TelemetryBuilder:
         vx, vy, vz = frames.ned_from_nwu(sp.velocity_mps)
         ax, ay, az = frames.ned_from_nwu(sp.accel_mps2)
         ignore_yaw_rate = 2048
-        return self._links.mav.position_target_local_ned_encode(self._boot_ms(now), M.MAV_FRAME_LOCAL_NED,
+        return self._enc.position_target_local_ned(self._boot_ms(now), M.MAV_FRAME_LOCAL_NED,
                                                                 ignore_yaw_rate, x, y, z, vx, vy, vz, ax, ay, az,
                                                                 frames.yaw_ned_from_nwu(sp.yaw_rad), 0.0)
 
     def servo_output(self, now: float) -> Any:
         pulses = [clamp_int(p, 0, 65535) for p in self._view.pulses_us[:16]]
         pulses += [0] * (16 - len(pulses))
-        return self._links.mav.servo_output_raw_encode(int((now - self.t_boot_s) * 1e6) & 0xFFFFFFFF, 0, *pulses)
+        return self._enc.servo_output_raw(int((now - self.t_boot_s) * 1e6) & 0xFFFFFFFF, 0, *pulses)
 
     def debug_vects(self, now: float) -> list[Any]:
         """The sliding variables (4) of both loops, in MAVLink axes (frames.*_axes_*): ATT_S and POS_S (s),
         ATT_EPS/POS_EPS (eps) every time; ATT_SINT, ATT_SDOT, ATT_U, ATT_SAT and the POS_ ones every 5th time."""
         t_us = int((now - self.t_boot_s) * 1e6)
-        mav = self._links.mav
+        enc = self._enc
         out = []
         self._debug_round = (self._debug_round + 1) % 5
         groups = _DEBUG_FIELDS if self._debug_round == 0 else _DEBUG_FIELDS[:2]
@@ -340,7 +341,7 @@ class TelemetryBuilder:
                 v = tuple(float(getattr(ax, attr)) for ax in axes)  # one of the named fields of every axis
                 if attr != "saturated":
                     v = conv(v)
-                out.append(mav.debug_vect_encode(f"{tag0}_{tag}".encode(), t_us, v[0], v[1], v[2]))
+                out.append(enc.debug_vect(f"{tag0}_{tag}".encode(), t_us, v[0], v[1], v[2]))
         return out
 
     def mission_current(self, now: float) -> Any:
@@ -359,4 +360,4 @@ class TelemetryBuilder:
         else:
             state = M.MISSION_STATE_NOT_STARTED
         self.mission_current_sent = gcs.mission_current
-        return self._links.mav.mission_current_encode(gcs.mission_current, n, state, 1 if gcs.mode == MISSION else 0)
+        return self._enc.mission_current(gcs.mission_current, n, state, 1 if gcs.mode == MISSION else 0)

@@ -150,7 +150,7 @@ class MavlinkEndpoint:
                                  tlog_path=tlog_path, event=view.event)
         self._offload = Offload(param_worker, view.event)
         self._signing = SigningCheckpoint(self._offload, ln.statustext)
-        builder = TelemetryBuilder(ln, view, gcs, c, system_id=ids[0], home=home, logging=tlog_path is not None)
+        builder = TelemetryBuilder(view, gcs, c, system_id=ids[0], home=home, logging=tlog_path is not None)
         self._telemetry = Telemetry(ln, view, builder, default_interval=default_interval,
                                     min_stream_interval_s=min_stream_interval_s,
                                     max_stream_sends_per_tick=max_stream_sends_per_tick)

@@ -371,28 +371,28 @@ class Links:
     # ------------------------------------------------------------------------------------------ sending
 
     def send(self, link: Link, msg: Any) -> None:
+        """One message (a pymavlink message or a `fastpack.Packed`) to one link, and to the .tlog."""
         try:
-            self._framer.send(link.mav, msg)
+            frame = self._framer.send(link.mav, msg)
         except (OSError, struct.error, ValueError, TypeError):
             self.counters.send_errors += 1
             return
         self.counters.sent += 1
         if self.tlog is not None:
-            self._log_sent(msg)
+            self._log_sent(msg, frame)
 
     def send_many(self, link: Link, msgs: list[Any]) -> None:
         """Several messages to one link in one datagram (`fastpack.Framer.send_many`): a tick's telemetry."""
         try:
-            self._framer.send_many(link.mav, msgs)
+            frames = self._framer.send_many(link.mav, msgs)
         except (OSError, struct.error, ValueError, TypeError):
             self.counters.send_errors += len(msgs)
             return
         self.counters.sent += len(msgs)
         if self.tlog is not None:
-            for msg in msgs:
-                self._log_sent(msg)
+            self._log_sent_many(msgs, frames)
 
-    def _log_sent(self, msg: Any) -> None:
+    def _log_sent(self, msg: Any, frame: bytes) -> None:
         # One record per message, whatever the number of links: the same message (id and payload) sent on
         # several links in one tick (send_all, the per-link streams of the same rate) is logged once, as the
         # vehicle's own log of what it said; what differs between links (an ACK to one sender) has its own.
@@ -400,7 +400,18 @@ class Links:
         key = (msg.get_msgId(), bytes(msg.get_payload() or b""))
         if key not in self._logged:
             self._logged.add(key)
-            self.tlog.write(msg.get_msgbuf())
+            self.tlog.write(frame)
+
+    def _log_sent_many(self, msgs: list[Any], frames: list[bytes]) -> None:
+        # as _log_sent, the records of one datagram with one timestamp (they left together)
+        assert self.tlog is not None
+        new = []
+        for msg, frame in zip(msgs, frames):
+            key = (msg.get_msgId(), bytes(msg.get_payload() or b""))
+            if key not in self._logged:
+                self._logged.add(key)
+                new.append(frame)
+        self.tlog.write_many(new)
 
     def send_all(self, msg: Any) -> None:
         for link in self.links:

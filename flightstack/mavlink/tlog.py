@@ -53,6 +53,17 @@ class TlogWriter:
         self.records += 1
         self.bytes += 8 + len(frame)
 
+    def write_many(self, frames: list[bytes], t_us: int | None = None) -> None:
+        """One record per frame, all with one timestamp (µs since the epoch; now by default), in one buffered
+        write: the frames of one datagram."""
+        f = self._f
+        if f is None or not frames:
+            return
+        ts = _TS.pack(self._clock_us() if t_us is None else t_us)
+        f.write(b"".join(ts + bytes(frame) for frame in frames))
+        self.records += len(frames)
+        self.bytes += 8 * len(frames) + sum(len(frame) for frame in frames)
+
     def flush(self) -> None:
         if self._f is not None:
             self._f.flush()
