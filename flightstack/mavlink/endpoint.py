@@ -132,6 +132,9 @@ class MavlinkEndpoint:
             raise ValueError(f"signing_key must be 32 bytes, got {len(signing_key)}")
         self._new_signing = _signing_factory(signing_key, signing_state_path, signing_clock)
         view = self._view = VehicleView(stack)
+        # the position loop's task, compared by identity after every tick (open() sets it: attitude ticks, ~2 of 3
+        # calls, then cost one comparison)
+        self._position_task: Any = None
         self.params = params
         c = self.counters = EndpointCounters()
         ids = (int(system_id), int(component_id))
@@ -197,6 +200,7 @@ class MavlinkEndpoint:
             signing = self._signing.state = self._new_signing()
             signing.open()
         self._links.open(signing)
+        self._position_task = self._view.position_task
         self._telemetry.start(now)
         self._params.open()
         if self.params is not None or (signing is not None and signing.path is not None):
@@ -224,7 +228,7 @@ class MavlinkEndpoint:
 
     def on_tick(self, task: Any) -> None:
         """Call after every scheduler tick; does its (bounded) work after the position loop's ticks."""
-        if not self._view.is_position_tick(task):
+        if task is not self._position_task:
             return
         now = self._view.now_s()
         self._links.read_tick(now)

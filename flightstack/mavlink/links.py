@@ -263,7 +263,10 @@ class Links:
         assert dispatch is not None, "Links.connect(dispatch) first"
         handled = 0
         if datagram:
-            self._prefilter(link)
+            if link.poller.poll(0):
+                self._prefilter(link)
+            if not link.inbox and not link.strangers and mav.buf_len() == 0:
+                return 0  # nothing arrived, nothing waiting (most position ticks)
         while handled < budget:
             msg = mav.parse_char(b"") if mav.buf_len() > 0 else None
             if msg is None:
@@ -304,7 +307,7 @@ class Links:
         return handled
 
     def _prefilter(self, link: Link) -> None:
-        """Read up to READ_BATCH datagrams and sort them by the sender's system id in the raw header (MAVLink 2:
+        """(When the link's poll says something waits.) Read up to READ_BATCH datagrams and sort them by the sender's system id in the raw header (MAVLink 2:
         magic 0xFD, sysid at byte 5; MAVLink 1: magic 0xFE, sysid at byte 3) into the link's inbox (allowed ids)
         or, within the stranger budget, its strangers queue; drop the rest, counted."""
         sock = link.conn.port
@@ -314,8 +317,6 @@ class Links:
         own_port = link.own_port
         flood = link.flood
         assert flood is not None
-        if not link.poller.poll(0):
-            return
         for _ in range(READ_BATCH):
             try:
                 data, addr = sock.recvfrom(MAX_DATAGRAM_BYTES + 1)  # longer ones are cut, then dropped

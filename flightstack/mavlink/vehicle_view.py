@@ -61,9 +61,10 @@ class VehicleView:
         """Have the scheduler call `handler` when `fileobj` is readable, between deadlines."""
         self._stack.add_reader(fileobj, handler)
 
-    def is_position_tick(self, task: Any) -> bool:
-        """`task` (what the scheduler just ran) is the position loop."""
-        return task is self._stack.loop_tasks[1]
+    @property
+    def position_task(self) -> Any:
+        """The position loop's task (the one object the scheduler passes after each position tick)."""
+        return self._stack.loop_tasks[1]
 
     # ------------------------------------------------------------------------------------- arming, safety
 
