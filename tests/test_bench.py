@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from flightstack.tools.bench import stack_run
+from flightstack.tools.bench import _net_ms, _timer_bias_ns, stack_run
 
 ROOT = Path(__file__).resolve().parents[1]
 QUAD = str(ROOT / "config" / "quad.yaml")
@@ -18,11 +18,20 @@ def test_one_stack_run_with_the_endpoint_and_log_times_the_mavlink_hooks():
     assert r["sim_time_s"] >= 2.0 and r["wall_s"] > 0.0 and r["cpu_s"] > 0.0
     assert r["attitude_tick_us"] > 0.0 and r["position_tick_us"] > 0.0
     assert r["telemetry_ms_per_sim_s"] > 0.0
+    # AND the timer's own cost per call was measured and taken off, never more than the raw figure
+    assert r["telemetry_timer_bias_ns"] > 0 and r["telemetry_raw_ms_per_sim_s"] > r["telemetry_ms_per_sim_s"]
     assert r["build"] in ("compiled", "python")
     # AND without them there is nothing to time
     bare = stack_run([QUAD], 1.0, False)
     assert bare["telemetry_ms_per_sim_s"] is None and bare["sim_time_s"] >= 1.0
 
+
+def test_the_timer_bias_is_taken_off_per_call_and_never_below_zero():
+    # 1000 calls of 2 ms each over 2 simulated s, a timer costing 0.5 µs of each: 1.0 ms -> 0.75 ms per sim s
+    assert _net_ms([0, 2_000_000, 1000], 1, [0.0, 500.0], 2.0) == 0.75
+    assert _net_ms([0, 100, 1000], 1, [0.0, 500.0], 2.0) == 0.0
+    wall, cpu = _timer_bias_ns(calls=200, batches=3)
+    assert 0.0 < wall < 1e5 and 0.0 < cpu < 1e5  # a clock read pair costs ns to µs, not 0.1 ms
 
 
 def test_the_breakdown_times_every_component_and_adds_up_to_the_wall_time():

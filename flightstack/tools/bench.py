@@ -142,8 +142,9 @@ def stack_run(sources: list[str], seconds: float | None, mavlink_log: bool) -> d
     with tempfile.TemporaryDirectory() as tmp:
         sitl = Sitl(cfg, builtin_mission("demo"), lockstep=True, mocap_port=0, log_dir=tmp if mavlink_log else None)
         sink = None
-        # ns spent in the endpoint's after-tick hook and in the world's link relays: wall, and this thread's CPU
-        spent = {"endpoint": [0, 0], "relays": [0, 0]}
+        # ns spent in the endpoint's after-tick hook and in the world's link relays: wall, this thread's CPU, calls
+        spent = {"endpoint": [0, 0, 0], "relays": [0, 0, 0]}
+        timer_ns = [0.0, 0.0]  # what the timing itself adds to one timed call (wall, CPU; `_timer_bias_ns`)
         if mavlink_log:
             sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sink.bind(("127.0.0.1", 0))
@@ -157,7 +158,9 @@ def stack_run(sources: list[str], seconds: float | None, mavlink_log: bool) -> d
                     hook(task)
                     acc[0] += wall_ns() - t0
                     acc[1] += cpu_ns() - c0
+                    acc[2] += 1
 
+            timer_ns[:] = _timer_bias_ns()
             sitl.hooks[:] = [timed]
         try:
             t0, c0 = time.perf_counter(), time.process_time()
@@ -178,10 +181,40 @@ def stack_run(sources: list[str], seconds: float | None, mavlink_log: bool) -> d
             "position_tick_mean_us": loops["position"]["compute"]["mean_us"],
             # the vehicle's side: the endpoint's after-tick hook (what a Pi runs), CPU time of this thread (a
             # shared machine's other processes do not count) and wall time
-            "telemetry_ms_per_sim_s": spent["endpoint"][1] / 1e6 / sim_s if mavlink_log else None,
-            "telemetry_wall_ms_per_sim_s": spent["endpoint"][0] / 1e6 / sim_s if mavlink_log else None,
+            # minus what the clock reads themselves cost per call (a CPU-time read is a system call, ~0.5-2 µs:
+            # the hook runs after every tick, ~290 calls per simulated second, two of three a no-op)
+            "telemetry_ms_per_sim_s": _net_ms(spent["endpoint"], 1, timer_ns, sim_s) if mavlink_log else None,
+            "telemetry_wall_ms_per_sim_s": _net_ms(spent["endpoint"], 0, timer_ns, sim_s) if mavlink_log else None,
+            "telemetry_raw_ms_per_sim_s": spent["endpoint"][1] / 1e6 / sim_s if mavlink_log else None,
+            "telemetry_timer_bias_ns": round(timer_ns[1]) if mavlink_log else None,
             # the world's side: the SITL's UDP relays between the link and the ground station (no Pi has them)
             "link_relays_ms_per_sim_s": spent["relays"][1] / 1e6 / sim_s if mavlink_log else None}
+
+
+def _timer_bias_ns(calls: int = 2000, batches: int = 5) -> tuple[float, float]:
+    """What timing a call as `stack_run` times the MAVLink hooks adds to the figure of one call (ns; wall, CPU):
+    the same clock reads around a call that does nothing, the median over `batches` batches. Measured warm, it is
+    at most what the reads cost inside the flight, so subtracting it never makes the hook look cheaper than it is."""
+    wall_ns, cpu_ns = time.perf_counter_ns, time.thread_time_ns
+
+    def nothing(task: Any) -> None:
+        return None
+
+    per_batch = []
+    for _ in range(batches):
+        acc = [0, 0]
+        for _ in range(calls):
+            t0, c0 = wall_ns(), cpu_ns()
+            nothing(None)
+            acc[0] += wall_ns() - t0
+            acc[1] += cpu_ns() - c0
+        per_batch.append((acc[0] / calls, acc[1] / calls))
+    return (statistics.median(b[0] for b in per_batch), statistics.median(b[1] for b in per_batch))
+
+
+def _net_ms(acc: list[int], i: int, bias_ns: list[float], sim_s: float) -> float:
+    """A timed hook's cost (ms per simulated s): its total acc[i] (ns) minus the timing's own cost per call."""
+    return max(0.0, acc[i] - acc[2] * bias_ns[i]) / 1e6 / sim_s
 
 
 def _stack_run_in_subprocess(sources: list[str], seconds: float | None, mavlink_log: bool,
@@ -297,6 +330,7 @@ def summarise_stack(raw: dict[str, dict[str, list[dict[str, Any]]]], imports: di
                 r["sim_time_s"] / (r["wall_s"] - _ticks_s(r) + _ticks_s(r, at_target=True)) for r in bare), 2),
             "telemetry_ms_per_sim_s": med(full, "telemetry_ms_per_sim_s"),
             "telemetry_wall_ms_per_sim_s": med(full, "telemetry_wall_ms_per_sim_s"),
+            "telemetry_raw_ms_per_sim_s": med(full, "telemetry_raw_ms_per_sim_s"),
             "link_relays_ms_per_sim_s": med(full, "link_relays_ms_per_sim_s"),
             "mission_ok": all(r["mission_ok"] for r in bare + full),
         }
@@ -312,7 +346,8 @@ def summarise_stack(raw: dict[str, dict[str, list[dict[str, Any]]]], imports: di
     out["met"] = {k: (fast[k] >= v if k.startswith("sitl") else fast[k] <= v) for k, v in STACK_TARGETS.items()}
     out["method"] = (f"medians of {runs} interleaved runs per build and variant, each its own process; "
                      "tick medians are histogram bin edges (1 µs bins below 100 µs); telemetry = the MAVLink "
-                     "endpoint's after-tick hook, CPU time of the loop's thread (wall time beside it; the SITL's "
+                     "endpoint's after-tick hook, CPU time of the loop's thread minus the timer's own cost per call "
+                     "(calibrated warm in the same process; raw beside it, wall time too; the SITL's "
                      "link relays apart: world side); import = fresh interpreter (bytecode cached, as after an "
                      "install) minus a bare one; ticks at "
                      "target = the bare wall time with every tick's mean compute replaced by its target median")
