@@ -249,6 +249,9 @@ def test_the_streams_of_a_real_flight_are_byte_identical_to_pymavlink() -> None:
         assert sent > 80 and fast.file.frames == ref.file.frames
         assert {m.get_type() for m in M.MAVLink(None).parse_buffer(b''.join(fast.file.frames))} >= {
             name for name, _ in DEFAULT_STREAMS_HZ.values()} | {"HEARTBEAT"}
+        # (DEBUG_VECT: every sliding variable of both loops, by name, over its five rounds)
+        names = {m.name for m in M.MAVLink(None).parse_buffer(b"".join(fast.file.frames)) if m.get_type() == "DEBUG_VECT"}
+        assert names == {f"{loop}_{tag}" for loop in ("ATT", "POS") for tag in ("S", "EPS", "SINT", "SDOT", "U", "SAT")}
         # AND what the vehicle put on the wire during the flight parses back cleanly (a real socket)
         parser = M.MAVLink(None)
         got, multi = 0, 0
@@ -305,3 +308,18 @@ def test_a_signed_link_keeps_pymavlinks_path() -> None:
     frame = ref.file.frames[0]
     assert fast.file.frames == ref.file.frames
     assert frame[2] & M.MAVLINK_IFLAG_SIGNED and len(frame) == 10 + frame[1] + 2 + 13  # the 13-byte signature
+
+
+def test_a_batch_with_a_hand_written_message_goes_one_send_each_in_order() -> None:
+    from flightstack.mavlink.ftp import ComponentMetadataMessage
+
+    ref, fast = _pair()
+    enc = fastpack.Encoders()
+    args = (1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)
+    meta = (1000, 0xABCD, "mftp://@MAVLink/general.json")
+    ref.send(ref.attitude_encode(*args))
+    ref.send(ComponentMetadataMessage(*meta))
+    ref.send(ref.attitude_encode(*args))
+    frames = fastpack.Framer().send_many(fast, [enc.attitude(*args), ComponentMetadataMessage(*meta),
+                                                enc.attitude(*args)])
+    assert fast.file.frames == ref.file.frames == frames and fast.seq == 3

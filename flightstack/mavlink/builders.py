@@ -31,6 +31,11 @@ _LANDED = {"on_ground": M.MAV_LANDED_STATE_ON_GROUND, "takeoff": M.MAV_LANDED_ST
            "in_air": M.MAV_LANDED_STATE_IN_AIR, "landing": M.MAV_LANDED_STATE_LANDING}
 _COV_UNKNOWN = [math.nan] + [0.0] * 20
 _DEBUG_FIELDS = (("s", "S"), ("eps", "EPS"), ("s_int", "SINT"), ("s_dot", "SDOT"), ("u", "U"), ("saturated", "SAT"))
+_DEBUG_ATTRS = tuple(attr for attr, _ in _DEBUG_FIELDS)
+#: per loop: its name, the axes' conversion to MAVLink axes, the DEBUG_VECT names (bytes) in _DEBUG_FIELDS' order
+_DEBUG_LOOPS = tuple((loop, conv, tuple(f"{tag0}_{tag}".encode() for _, tag in _DEBUG_FIELDS))
+                     for loop, tag0, conv in (("attitude", "ATT", frames.attitude_axes_frd),
+                                              ("position", "POS", frames.position_axes_ned)))
 
 
 class TelemetryBuilder:
@@ -333,15 +338,15 @@ class TelemetryBuilder:
         enc = self._enc
         out = []
         self._debug_round = (self._debug_round + 1) % 5
-        groups = _DEBUG_FIELDS if self._debug_round == 0 else _DEBUG_FIELDS[:2]
-        for loop, tag0, conv in (("attitude", "ATT", frames.attitude_axes_frd),
-                                 ("position", "POS", frames.position_axes_ned)):
+        groups = _DEBUG_ATTRS if self._debug_round == 0 else _DEBUG_ATTRS[:2]
+        debug_vect = enc.debug_vect
+        for loop, conv, names in _DEBUG_LOOPS:
             axes = self._view.axes(loop)
-            for attr, tag in groups:
+            for attr, name in zip(groups, names):
                 v = tuple(float(getattr(ax, attr)) for ax in axes)  # one of the named fields of every axis
                 if attr != "saturated":
                     v = conv(v)
-                out.append(enc.debug_vect(f"{tag0}_{tag}".encode(), t_us, v[0], v[1], v[2]))
+                out.append(debug_vect(name, t_us, v[0], v[1], v[2]))
         return out
 
     def mission_current(self, now: float) -> Any:

@@ -230,16 +230,17 @@ class Framer:
         concatenated in one datagram, so a tick's few telemetry messages cost one system call (MAVLink readers
         parse every frame of a datagram; mavlink-router and MAVProxy pack them so). One message, or anything
         the fast path does not frame: one `send` each. Returns the frames, in order."""
-        if len(msgs) < 2 or not fast_path_applies(mav) or any(
-                type(m) is not Packed and self.packer(type(m)) is None for m in msgs):
+        if len(msgs) < 2 or not fast_path_applies(mav):
             return [self.send(mav, msg) for msg in msgs]
         seq, system, component = mav.seq, mav.srcSystem, mav.srcComponent
         frames = []
         for msg in msgs:
             if type(msg) is Packed:
                 frames.append(msg.frame(seq, system, component))
-            else:
+            elif self.packer(type(msg)) is not None:
                 frames.append(self.frame_v2(msg, seq, system, component))
+            else:  # a hand-written message class packs itself: the batch one `send` each (nothing written yet)
+                return [self.send(mav, m) for m in msgs]
             seq = (seq + 1) % 256
         buf = b"".join(frames)
         mav.file.write(buf)
