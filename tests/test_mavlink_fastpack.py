@@ -323,3 +323,26 @@ def test_a_batch_with_a_hand_written_message_goes_one_send_each_in_order() -> No
     frames = fastpack.Framer().send_many(fast, [enc.attitude(*args), ComponentMetadataMessage(*meta),
                                                 enc.attitude(*args)])
     assert fast.file.frames == ref.file.frames == frames and fast.seq == 3
+
+
+def test_the_tlog_records_a_datagrams_frames_with_one_timestamp_and_pymavlink_reads_them(tmp_path: Path) -> None:
+    from pymavlink import mavutil
+
+    from flightstack.mavlink.tlog import TlogWriter
+
+    enc, framer = fastpack.Encoders(), fastpack.Framer()
+    _, fast = _pair(1, 1)
+    frames = framer.send_many(fast, [enc.attitude(5, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0),
+                                     enc.vfr_hud(1.0, 1.0, 90, 40, 489.0, 0.1)])
+    tlog = TlogWriter(tmp_path / "t.tlog", clock_us=lambda: 1_700_000_000_000_000)
+    tlog.open()
+    tlog.write_many(frames)
+    tlog.write_many([])  # nothing: no record
+    tlog.close()
+    data = (tmp_path / "t.tlog").read_bytes()
+    assert data == b"".join(struct.pack(">Q", 1_700_000_000_000_000) + f for f in frames)
+    assert tlog.records == 2 and tlog.bytes == len(data)
+    log = mavutil.mavlink_connection(str(tmp_path / "t.tlog"))
+    got = [log.recv_match(), log.recv_match()]
+    assert [m.get_type() for m in got] == ["ATTITUDE", "VFR_HUD"] and got[0].time_boot_ms == 5
+    assert got[1]._timestamp == 1_700_000_000.0 and log.recv_match() is None
