@@ -168,6 +168,8 @@ class FloodGuard:
     def once_per_tick(self, now: float, counters: Any, event: Callable[[str], None]) -> None:
         """Attach or release the filter as the flood starts or ends (said as an event; `counters.floods` counts
         the starts); add new kernel drops to `counters.kernel_dropped`."""
+        if self.seen == self._mark and not self.attached and now < self._next_drops_s:
+            return  # no stranger since the last tick, no filter to release, drops not due: nothing (most ticks)
         seen = self.seen - self._mark
         self._mark = self.seen
         sock = self._sock
