@@ -155,6 +155,59 @@ def trapezoid_duration(distance: float, speed: float, accel: float) -> float:
     return distance / speed + t_acc
 
 
+_AT_REST = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+class ShapedMove:
+    """One `trapezoid` move with its ramp derived once (at a phase's start), for the position tick.
+
+    `at(t)` is `trapezoid(distance, speed, accel, t) + trapezoid_jerk_snap(distance, speed, accel, t)`, bit for bit:
+    (s, s_dot, s_ddot, jerk, snap) at time t [s] since the move began, in the caller's units (m or rad). The two
+    functions re-derive the ramp (`_ramp_time`, a sqrt on a short move), the cruise end and the raised cosine's
+    k = 2 pi / T on every call and evaluate the cosine and sine twice; here the constants are kept and each
+    product is formed in the same order as there (k * k * T is (k * k) * T, a * k * k is (a * k) * k), so the
+    floats are the same and the flights do not change (tests/test_setpoint_speed.py compares them)."""
+
+    __slots__ = ("distance", "moving", "speed", "t_acc", "t_cruise_end", "k", "k_period", "kk_period",
+                 "speed_per_t", "ak", "akk")
+
+    def __init__(self, distance: float, speed: float, accel: float) -> None:
+        self.distance = distance
+        self.moving = distance > 0.0  # False: nowhere to go (NaN included), at rest throughout
+        t_acc, top = _ramp_time(distance, speed, accel) if self.moving else (1.0, 1.0)  # unused when at rest
+        self.speed, self.t_acc = top, t_acc
+        # the start of the deceleration [s]
+        self.t_cruise_end = distance / top if self.moving and math.isfinite(distance) else math.inf
+        k = 2.0 * math.pi / t_acc
+        a = top / t_acc
+        self.k, self.k_period, self.kk_period = k, k * t_acc, k * k * t_acc
+        self.speed_per_t, self.ak, self.akk = a, a * k, a * k * k
+
+    def at(self, t: float) -> tuple[float, float, float, float, float]:
+        """(s, s_dot, s_ddot, jerk, snap) at time t [s] (see the class docstring)."""
+        if t <= 0.0 or not self.moving:
+            return _AT_REST
+        t_acc = self.t_acc
+        if t < t_acc:
+            return self._ramp(t)
+        speed = self.speed
+        if t < self.t_cruise_end:
+            return (speed * (t - 0.5 * t_acc), speed, 0.0, 0.0, 0.0)
+        left = self.t_cruise_end + t_acc - t
+        if left <= 0.0:
+            return (self.distance, 0.0, 0.0, 0.0, 0.0)
+        s, v, a, j, sn = self._ramp(left)
+        return (self.distance - s, v, -a, j, -sn)  # a(t) = -a_ramp(left), left' = -1
+
+    def _ramp(self, t: float) -> tuple[float, float, float, float, float]:
+        """`_ramp` and `_ramp_jerk_snap` at 0 <= t <= T in one, with one cosine and one sine."""
+        speed, period = self.speed, self.t_acc
+        kt = self.k * t
+        c, sn = math.cos(kt), math.sin(kt)
+        return (speed * (0.5 * t * t / period + (c - 1.0) / self.kk_period), speed * (t / period - sn / self.k_period),
+                self.speed_per_t * (1.0 - c), self.ak * sn, self.akk * c)
+
+
 @dataclass
 class Phase:
     """Base phase; `start` is called once when the phase begins."""
@@ -205,18 +258,17 @@ class Takeoff(Phase):
         self.xy = (x, y)
         self.z0 = z
         self.yaw = view.yaw_rad
+        dist = max(0.0, self.altitude_m - self.z0)
+        self.move = ShapedMove(dist, self.speed, SHAPE_ACCEL_MPS2)  # the ramp, derived once per start
+        self.duration = trapezoid_duration(dist, self.speed, SHAPE_ACCEL_MPS2)
 
     def setpoint(self, t_s, view):
-        dist = max(0.0, self.altitude_m - self.z0)
-        h, vz, az = trapezoid(dist, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0)
-        jz, sz = trapezoid_jerk_snap(dist, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0)
+        h, vz, az, jz, sz = self.move.at(t_s - self.t0)
         return PositionSetpoint((self.xy[0], self.xy[1], self.z0 + h), (0.0, 0.0, vz), (0.0, 0.0, az),
                                 yaw_rad=self.yaw, jerk_mps3=(0.0, 0.0, jz), snap_mps4=(0.0, 0.0, sz))
 
     def done(self, t_s, view):
-        dist = max(0.0, self.altitude_m - self.z0)
-        return (t_s - self.t0 >= trapezoid_duration(dist, self.speed, SHAPE_ACCEL_MPS2)
-                and abs(view.position_m[2] - self.altitude_m) < 0.1)
+        return t_s - self.t0 >= self.duration and abs(view.position_m[2] - self.altitude_m) < 0.1
 
 
 class Hold(Phase):
@@ -245,15 +297,17 @@ class GoTo(Phase):
         self.dist = math.sqrt(sum(c * c for c in d))
         self.dir = tuple(c / self.dist for c in d) if self.dist > 1e-9 else (0.0, 0.0, 0.0)
         self.duration = trapezoid_duration(self.dist, self.speed, SHAPE_ACCEL_MPS2)
+        self.move = ShapedMove(self.dist, self.speed, SHAPE_ACCEL_MPS2)  # the ramp, derived once per start
         self.yaw_sp = last.yaw_rad if self.yaw is None else self.yaw
 
     def setpoint(self, t_s, view):
-        s, v, a = trapezoid(self.dist, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0)
-        j, sn = trapezoid_jerk_snap(self.dist, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0)
-        p = tuple(p0 + c * s for p0, c in zip(self.p0, self.dir))
-        return PositionSetpoint(p, tuple(c * v for c in self.dir), tuple(c * a for c in self.dir),
-                                yaw_rad=self.yaw_sp, jerk_mps3=tuple(c * j for c in self.dir),
-                                snap_mps4=tuple(c * sn for c in self.dir))
+        s, v, a, j, sn = self.move.at(t_s - self.t0)
+        # the line's point and derivatives written out: five tuples from generators cost ~3 µs a tick
+        px, py, pz = self.p0
+        dx, dy, dz = self.dir
+        return PositionSetpoint((px + dx * s, py + dy * s, pz + dz * s), (dx * v, dy * v, dz * v),
+                                (dx * a, dy * a, dz * a), yaw_rad=self.yaw_sp, jerk_mps3=(dx * j, dy * j, dz * j),
+                                snap_mps4=(dx * sn, dy * sn, dz * sn))
 
     def done(self, t_s, view):
         if t_s - self.t0 < self.duration:
@@ -297,15 +351,13 @@ class Circle(Phase):
         self.c = self.center if self.center is not None else (x - self.r, y, z)
         self.w = 2.0 * math.pi * self.f
         self.yaw = last.yaw_rad
-
-    def _angle(self, tau: float) -> tuple[float, float, float]:
-        """The angle on the circle [rad], its rate and acceleration: spun up and down at SHAPE_ACCEL_MPS2 along
-        the circle, so the setpoint starts and ends at rest (the turns at full speed are turns / f long)."""
-        return trapezoid(2.0 * math.pi * self.turns, self.w, SHAPE_ACCEL_MPS2 / self.r, tau)
+        # The angle on the circle [rad] and its derivatives: spun up and down at SHAPE_ACCEL_MPS2 along the
+        # circle, so the setpoint starts and ends at rest (the turns at full speed are turns / f long).
+        self.move = ShapedMove(2.0 * math.pi * self.turns, self.w, SHAPE_ACCEL_MPS2 / self.r)
+        self.duration = self.duration_s
 
     def setpoint(self, t_s, view):
-        th, w, dw = self._angle(t_s - self.t0)
-        ddw, dddw = trapezoid_jerk_snap(2.0 * math.pi * self.turns, self.w, SHAPE_ACCEL_MPS2 / self.r, t_s - self.t0)
+        th, w, dw, ddw, dddw = self.move.at(t_s - self.t0)
         r = self.r
         c, s = math.cos(th), math.sin(th)
         v = (-r * w * s, r * w * c, 0.0)
@@ -325,7 +377,7 @@ class Circle(Phase):
         return trapezoid_duration(2.0 * math.pi * self.turns, 2.0 * math.pi * self.f, SHAPE_ACCEL_MPS2 / self.r)
 
     def done(self, t_s, view):
-        return t_s - self.t0 >= self.duration_s
+        return t_s - self.t0 >= self.duration
 
 
 class Land(Phase):
@@ -340,13 +392,12 @@ class Land(Phase):
         self.p0 = last.position_m
         self.yaw = last.yaw_rad
         self.quiet_since: float | None = None
+        # down to 0.5 m below the start's ground level (the ground stops the vehicle first), from rest; from
+        # below that, nowhere to go (a distance <= 0 stays at rest)
+        self.move = ShapedMove(self.p0[2] + 0.5 if self.p0[2] > -0.5 else 0.0, self.speed, SHAPE_ACCEL_MPS2)
 
     def setpoint(self, t_s, view):
-        # down to 0.5 m below the start's ground level (the ground stops the vehicle first), from rest
-        d, v, a = trapezoid(self.p0[2] + 0.5, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0) if self.p0[2] > -0.5 \
-            else (0.0, 0.0, 0.0)
-        j, sn = trapezoid_jerk_snap(self.p0[2] + 0.5, self.speed, SHAPE_ACCEL_MPS2, t_s - self.t0) \
-            if self.p0[2] > -0.5 else (0.0, 0.0)
+        d, v, a, j, sn = self.move.at(t_s - self.t0)
         return PositionSetpoint((self.p0[0], self.p0[1], self.p0[2] - d), (0.0, 0.0, -v), (0.0, 0.0, -a),
                                 yaw_rad=self.yaw, jerk_mps3=(0.0, 0.0, -j), snap_mps4=(0.0, 0.0, -sn))
 
