@@ -331,3 +331,34 @@ def test_one_drain_call_under_a_flood_costs_well_under_an_attitude_period(tx):
         assert min(costs) < 2.5e-3, costs
     finally:
         r.close()
+
+
+def test_one_drain_reads_every_queued_datagram_and_stops_when_the_queue_is_empty(tx):
+    """GIVEN 6 datagrams queued on the socket (on loopback, Linux puts a datagram in the receive queue before
+    sendto returns) THEN one drain reads all 6 (after each read the drain asks poll(0) whether another is queued,
+    instead of ending on a failing read: it must not stop early), and the next drain reads none, without
+    blocking."""
+    r = MocapReceiver(0)
+    r.open()
+    try:
+        mav = mf.make_mav(1)
+        for t in range(1, 7):
+            tx.sendto(apm(t, mav=mav), ("127.0.0.1", r.port))
+        with selectors.DefaultSelector() as sel:
+            sel.register(r.fileno(), selectors.EVENT_READ)
+            assert sel.select(timeout=POLL_TIMEOUT_S)
+        assert r.drain(1.0) == 6
+        assert r.counters.accepted == 6 and r.latest is not None and r.latest.seq == 6
+        assert r.drain(1.0) == 0
+    finally:
+        r.close()
+
+
+def test_a_pose_is_immutable_and_keeps_its_fields(rx, tx):
+    """GIVEN an accepted pose THEN its fields are the documented ones, and assigning one raises AttributeError
+    (the estimator keeps a reference to the latest pose: nothing may change it under it)."""
+    send_and_drain(rx, tx, [apm(5_000_000, p=(1.0, 2.0, 3.0))], now_s=2.5)
+    pose = rx.latest
+    assert (pose.t_s, pose.sender_t_s, pose.seq, pose.position_m) == (2.5, 5.0, 1, (1.0, -2.0, -3.0))
+    with pytest.raises(AttributeError):
+        pose.t_s = 0.0  # type: ignore[misc]

@@ -38,13 +38,14 @@ from __future__ import annotations
 
 import errno
 import math
+import select
 import socket
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Self
 
 from flightstack.messages import Pose
-from flightstack.io.mocap_format import AxisMap, MocapParser, ParseCounters, axis_map, to_stack
+from flightstack.io.mocap_format import AxisMap, MocapParser, ParseCounters, axis_map
 
 Vec3 = tuple[float, float, float]
 
@@ -133,6 +134,8 @@ class MocapReceiver:
         self._bind_address = bind_address
         self._allow: frozenset[str] | None = None if allowlist is None else frozenset(allowlist)
         self._axes = axis_map(axes)
+        # its matrix as nine floats, for `to_stack` written out in `_accept` (the same products, the same order)
+        self._c9 = tuple(v for row in self._axes.matrix for v in row)
         self._max_drain = max_datagrams_per_drain
         self._checks = _PoseChecks(source_system, max_quat_norm_error, max_range_m)
         self._time = _TimeBase(max_time_jump_s, resync_after_s, resync_poses, resync_tolerance_s)
@@ -143,6 +146,10 @@ class MocapReceiver:
         self._buf = bytearray(_RECV_BUFFER_BYTES)
         self._view = memoryview(self._buf)
         self._sock: socket.socket | None = None
+        # Asks whether another datagram is queued after one was read (poll with timeout 0, ~1 µs): a read of an
+        # empty socket raises BlockingIOError, whose exception costs ~3 µs here, and a drain would otherwise end
+        # with one every time. None (no poll(2) on this platform, or closed): drain reads until the error.
+        self._poll: select.poll | None = None
 
         self.latest: Pose | None = None
         # Sees every datagram read, (now_s, datagram, addr), before it is judged: the inputs recording
@@ -175,9 +182,13 @@ class MocapReceiver:
             raise BindError(code, f"mocap: cannot receive on UDP {self._bind_address}:{self._requested_port} "
                                   f"(mocap.bind_address, mocap.port): {reason}") from None
         self._sock = sock
+        if hasattr(select, "poll"):
+            self._poll = select.poll()
+            self._poll.register(sock.fileno(), select.POLLIN)
 
     def close(self) -> None:
         """Close the socket (idempotent)."""
+        self._poll = None
         if self._sock is not None:
             self._sock.close()
             self._sock = None
@@ -252,16 +263,19 @@ class MocapReceiver:
         sock = self._sock
         if sock is None:
             raise RuntimeError("MocapReceiver not open")
-        view = self._view
+        view, buf = self._view, self._buf
         handle = self.handle
+        poll = self._poll
         n_read = 0
         while n_read < self._max_drain:
             try:
-                nbytes, addr = sock.recvfrom_into(self._buf)
+                nbytes, addr = sock.recvfrom_into(buf)
             except (BlockingIOError, InterruptedError):
                 break
             n_read += 1
             handle(now_s, view[:nbytes], addr)
+            if poll is not None and not poll.poll(0):
+                break  # nothing more queued now (see _poll)
         return n_read
 
     def handle(self, now_s: float, datagram: memoryview | bytes, addr: tuple[str, int]) -> None:
@@ -308,12 +322,17 @@ class MocapReceiver:
 
         inv_n = 1.0 / math.sqrt(n2)
         qw, qx, qy, qz = q
-        p_s, q_s = to_stack(self._axes, pos, (qw * inv_n, qx * inv_n, qy * inv_n, qz * inv_n))
+        # to_stack(self._axes, pos, q / |q|) written out (a call and a tuple fewer per pose; the same floats)
+        a00, a01, a02, a10, a11, a12, a20, a21, a22 = self._c9
+        px, py, pz = pos
+        x, y, z = qx * inv_n, qy * inv_n, qz * inv_n
+        p_s = (a00 * px + a01 * py + a02 * pz, a10 * px + a11 * py + a12 * pz, a20 * px + a21 * py + a22 * pz)
+        q_s = (qw * inv_n, a00 * x + a01 * y + a02 * z, a10 * x + a11 * y + a12 * z, a20 * x + a21 * y + a22 * z)
         if self._vel.update(tb.last_t_us, t_us, p_s):  # None again after a re-synchronisation
             c.velocity_resets += 1
         tb.accepted(now_s, t_us)
         c.accepted += 1
-        self.latest = Pose(t_s=now_s, sender_t_s=t_us * 1e-6, seq=c.accepted, position_m=p_s, q_wxyz=q_s)
+        self.latest = Pose(now_s, t_us * 1e-6, c.accepted, p_s, q_s)  # (t_s, sender_t_s, seq, position_m, q_wxyz)
 
 
 class _PoseChecks:

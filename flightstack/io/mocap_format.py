@@ -266,6 +266,8 @@ _CRC_STRUCT = struct.Struct("<H")
 _ZEROS = bytes(_ATT_POS_MOCAP_LEN)
 #: Bit-reversal of a byte: MAVLink's CRC-16/MCRF4XX is CRC-CCITT (binascii.crc_hqx, C speed) on reflected bits.
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
+_ATT_POS_MOCAP_ID3 = _ATT_POS_MOCAP_ID.to_bytes(3, "little")  # a MAVLink 2 msgid: 3 bytes, little-endian
+_ATT_POS_MOCAP_CRC_EXTRA_REV = _ATT_POS_MOCAP_CRC_EXTRA.translate(_REV8)
 
 
 def mavlink_crc(data: bytes) -> int:
@@ -277,21 +279,25 @@ def mavlink_crc(data: bytes) -> int:
 
 def _fast_att_pos_mocap(datagram: bytes | bytearray | memoryview) -> RawPose | None:
     """The pose of a datagram that is exactly one unsigned, well-formed MAVLink 2 ATT_POS_MOCAP frame; None
-    for anything else (the caller then parses it with pymavlink, which counts what is wrong with it)."""
-    size = len(datagram)
-    if size < _MAV2_HEADER + 2 or datagram[0] != _MAV2_MAGIC:
-        return None
-    n = datagram[1]
-    if (size != _MAV2_HEADER + n + 2 or n > _ATT_POS_MOCAP_LEN or datagram[2] != 0
-            or datagram[7] | (datagram[8] << 8) | (datagram[9] << 16) != _ATT_POS_MOCAP_ID):
-        return None
+    for anything else (the caller then parses it with pymavlink, which counts what is wrong with it).
+
+    Per datagram (~1 µs here): one copy to bytes (indexing bytes is cheaper than a memoryview), the msgid compared
+    as its three bytes, the CRC over the bit-reversed frame without building the header + payload + CRC-extra
+    string (crc_hqx continues over the reversed CRC-extra byte), and the head unpacked from the frame itself."""
     frame = bytes(datagram)
-    if mavlink_crc(frame[1:_MAV2_HEADER + n] + _ATT_POS_MOCAP_CRC_EXTRA) != frame[-2] | (frame[-1] << 8):
+    size = len(frame)
+    if size < _MAV2_HEADER + 2 or frame[0] != _MAV2_MAGIC:
         return None
-    payload = frame[_MAV2_HEADER:_MAV2_HEADER + n]
-    if n < 36:
-        payload += _ZEROS[: 36 - n]
-    t_us, qw, qx, qy, qz, x, y, z = _ATT_POS_MOCAP_HEAD.unpack_from(payload)
+    n = frame[1]
+    if size != _MAV2_HEADER + n + 2 or n > _ATT_POS_MOCAP_LEN or frame[2] != 0 or frame[7:10] != _ATT_POS_MOCAP_ID3:
+        return None
+    c = binascii.crc_hqx(_ATT_POS_MOCAP_CRC_EXTRA_REV, binascii.crc_hqx(frame[1:-2].translate(_REV8), 0xFFFF))
+    if (_REV8[c & 0xFF] << 8) | _REV8[c >> 8] != frame[-2] | (frame[-1] << 8):
+        return None
+    if n < 36:  # MAVLink 2 trims the payload's trailing zeros: pad the head back
+        t_us, qw, qx, qy, qz, x, y, z = _ATT_POS_MOCAP_HEAD.unpack_from(frame[_MAV2_HEADER:-2] + _ZEROS[: 36 - n])
+    else:
+        t_us, qw, qx, qy, qz, x, y, z = _ATT_POS_MOCAP_HEAD.unpack_from(frame, _MAV2_HEADER)
     return (ATT_POS_MOCAP, frame[5], t_us, (x, y, z), (qw, qx, qy, qz))
 
 
