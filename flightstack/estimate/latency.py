@@ -52,6 +52,7 @@ from collections.abc import Sequence
 import numpy as np
 
 _isfinite = math.isfinite  # a module name: add_gyro runs every attitude tick
+_add_reduce = np.add.reduce  # np.mean's sum (see _lag_cost)
 _GRID_S = 0.002  # lag grid step (s); the parabola refines below it
 _CAPACITY = 4096  # rows kept per signal: 3 s of poses and 3.3 s of gyro at up to 1 kHz
 TRUST_COUNT = 3  # consecutive raw estimates that must agree before the measurement is used
@@ -296,18 +297,12 @@ class PoseLatencyEstimator:
             job = self._job = self._prepare()
             if job is None:
                 return False
-        t0, t1, d, tg, gyro, lags, cost, k, transit, base = job
+        a, i0, i1, d_axes, tg, g_axes, lags, cost, k, transit, base = job
         stop = min(len(lags), k + self._lags_per_update)
         for j in range(k, stop):  # J(L) for the next few lags (bounded work per tick)
-            total = 0.0
-            for axis in range(3):
-                g = gyro[:, axis]
-                inc = np.interp(t1 - lags[j], tg, g) - np.interp(t0 - lags[j], tg, g)
-                r = d[:, axis] - (inc - inc.mean())
-                total += float(r @ r)
-            cost[j] = total
+            cost[j] = _lag_cost(a - lags[j], i0, i1, d_axes, tg, g_axes)
         if stop < len(lags):
-            job[7] = stop
+            job[8] = stop  # the next lag index
             return False
         self._job = None
         lag = _minimum(lags, cost)
@@ -351,8 +346,10 @@ class PoseLatencyEstimator:
         ok = (a[:-m] - self._max_lag_s - _GRID_S >= gyro[0, 0]) & (a[m:] <= gyro[-1, 0])
         if int(ok.sum()) < 10:
             return None
-        t0, t1 = a[:-m][ok], a[m:][ok]
-        d = _rotvec_between(poses[:-m, 1:5][ok], poses[m:, 1:5][ok])
+        i0 = np.flatnonzero(ok)  # the increments' first and last poses: t0 = a[i0], t1 = a[i1]
+        i1 = i0 + m
+        t0, t1 = a[i0], a[i1]
+        d = _rotvec_between(poses[i0, 1:5], poses[i1, 1:5])
         d -= d.mean(axis=0)
         span = float(np.mean(t1 - t0))
         self.excitation_rads = float(np.sqrt(np.mean(np.sum(d * d, axis=1)))) / span
@@ -363,8 +360,32 @@ class PoseLatencyEstimator:
         steps = np.diff(poses[:, 5])
         transit = float(np.min(a - poses[:, 5])) if bool(np.all((steps > 0.0) & (steps < STAMP_GAP_S))) \
             else math.nan
-        return [t0, t1, d, gyro[:, 0].copy(), gyro[:, 1:].copy(), lags, np.empty(len(lags)), 0, transit,
-                self.stamps.restarts]
+        # the columns as contiguous rows, copied once per evaluation rather than per lag
+        return [a.copy(), i0, i1, tuple(d.T.copy()), gyro[:, 0].copy(), tuple(gyro[:, 1:].T.copy()), lags,
+                np.empty(len(lags)), 0, transit, self.stamps.restarts]
+
+
+def _lag_cost(x: np.ndarray, i0: np.ndarray, i1: np.ndarray, d_axes: Sequence[np.ndarray], tg: np.ndarray,
+              g_axes: Sequence[np.ndarray]) -> float:
+    """J(L) of the module docstring for one lag L (rad^2): x = the poses' arrival times less L (s), the increments
+    from pose i0[k] to pose i1[k], d_axes their mean-removed rotation vectors per axis (rad), tg the gyro's times
+    (s) and g_axes its integral per axis (rad).
+
+    The gyro integral is interpolated once per pose (np.interp at x) and the increments taken from it, instead of
+    interpolating at t1 - L and at t0 - L separately: the two sets are the same poses' times but m poses apart,
+    so that halves the interpolation, and np.interp is element by element, so each increment is the same float
+    (tests/test_latency_speed.py checks the cost against the two-interpolation form bit for bit). The mean and
+    the dot product stay NumPy's (its pairwise sum and BLAS order are what the stored flights were made with)."""
+    total = 0.0
+    n = len(i0)
+    for axis in range(3):
+        g_at = np.interp(x, tg, g_axes[axis])
+        inc = g_at[i1] - g_at[i0]
+        # inc.mean() is np.add.reduce(inc) / n (numpy's _mean: the same pairwise sum, then one division) without
+        # its Python-level wrapper (~2.5 of its ~3.6 µs here)
+        r = d_axes[axis] - (inc - _add_reduce(inc) / n)
+        total += float(r @ r)
+    return total
 
 
 def _median(x: np.ndarray) -> float:
