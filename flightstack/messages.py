@@ -7,7 +7,7 @@ Frames: world NWU (z up), body FLU, quaternions (w, x, y, z) body -> world
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import NamedTuple
 
 Vec3 = tuple[float, float, float]
@@ -62,7 +62,19 @@ class AxisSetpoint:
     x_ddot: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
+# AttitudeSetpoint and PositionSetpoint are built in every position tick (two or three a tick) and stay frozen
+# dataclasses (not NamedTuples: a tick record's tuples are flattened into the recorded outputs, and a setpoint inside
+# one must stay a single field). Their __init__ is written here (init=False) and stores each field through its slot's
+# descriptor, which the generated one does through object.__setattr__ per field: 1.0 against 1.5 µs for a
+# PositionSetpoint here. Same signature and defaults as the generated one would have (tests/test_messages_speed.py).
+
+
+def _slot_setters(cls: type) -> tuple:
+    """The `__set__` of each slot of a slots dataclass, in field order: what the written __init__ stores with."""
+    return tuple(cls.__dict__[f.name].__set__ for f in fields(cls))
+
+
+@dataclass(frozen=True, slots=True, init=False)
 class AttitudeSetpoint:
     """Output of the position loop, input of the attitude loop (latest-value mailbox).
 
@@ -82,8 +94,29 @@ class AttitudeSetpoint:
     pitch_accel_rads2: float = 0.0
     yaw_accel_rads2: float = 0.0
 
+    def __init__(self, t_s: float, roll_rad: float, pitch_rad: float, yaw_rad: float, u1_mps2: float,
+                 roll_rate_rads: float = 0.0, pitch_rate_rads: float = 0.0, yaw_rate_rads: float = 0.0,
+                 roll_accel_rads2: float = 0.0, pitch_accel_rads2: float = 0.0, yaw_accel_rads2: float = 0.0
+                 ) -> None:
+        st = _ATTITUDE_SETTERS
+        st[0](self, t_s)
+        st[1](self, roll_rad)
+        st[2](self, pitch_rad)
+        st[3](self, yaw_rad)
+        st[4](self, u1_mps2)
+        st[5](self, roll_rate_rads)
+        st[6](self, pitch_rate_rads)
+        st[7](self, yaw_rate_rads)
+        st[8](self, roll_accel_rads2)
+        st[9](self, pitch_accel_rads2)
+        st[10](self, yaw_accel_rads2)
 
-@dataclass(frozen=True, slots=True)
+
+_ATTITUDE_SETTERS = _slot_setters(AttitudeSetpoint)
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True, init=False)
 class PositionSetpoint:
     """Desired position, velocity, acceleration (world NWU) and yaw; a shaped setpoint also gives the jerk and
     snap of its shaping (the position loop turns them into the attitude setpoint's rate and acceleration)."""
@@ -94,6 +127,19 @@ class PositionSetpoint:
     yaw_rad: float = 0.0
     jerk_mps3: Vec3 = (0.0, 0.0, 0.0)
     snap_mps4: Vec3 = (0.0, 0.0, 0.0)
+
+    def __init__(self, position_m: Vec3, velocity_mps: Vec3 = _ZERO3, accel_mps2: Vec3 = _ZERO3,
+                 yaw_rad: float = 0.0, jerk_mps3: Vec3 = _ZERO3, snap_mps4: Vec3 = _ZERO3) -> None:
+        st = _POSITION_SETTERS
+        st[0](self, position_m)
+        st[1](self, velocity_mps)
+        st[2](self, accel_mps2)
+        st[3](self, yaw_rad)
+        st[4](self, jerk_mps3)
+        st[5](self, snap_mps4)
+
+
+_POSITION_SETTERS = _slot_setters(PositionSetpoint)
 
 
 # ------------------------------------------------------------------------------------------------ the snapshot
