@@ -268,7 +268,10 @@ class PoseLatencyEstimator:
     def add_pose(self, arrival_s: float, q_wxyz: Sequence[float], sender_t_s: float = math.nan) -> None:
         """One new pose: its arrival time on the stack clock (s), attitude (w, x, y, z, body -> world) and the
         sender's capture stamp (s, its own clock; NaN: none)."""
-        self._poses.append((arrival_s, q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3], sender_t_s))
+        ring = self._poses  # _Ring.append written out: a call and a 6-tuple fewer per pose
+        qw, qx, qy, qz = q_wxyz
+        ring._pack_into(ring.buf, (ring.n % _CAPACITY) * 48, arrival_s, qw, qx, qy, qz, sender_t_s)  # 6 float64
+        ring.n += 1
         self.stamps.add(arrival_s, sender_t_s)
 
     @property
