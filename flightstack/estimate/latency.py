@@ -202,8 +202,10 @@ class PoseLatencyEstimator:
     searched (s). baseline_s: the span of one rotation increment (s). update_period_s: how often `update` evaluates
     (s). min_excitation_rads: the RMS rotation rate (rad/s, mean removed) below which no estimate is made.
     smoothing: weight of each new estimate in `latency_s` (0-1, 1 = no smoothing). lags_per_update: lags of the
-    grid evaluated per `update` call (the work per tick is bounded: ~0.07 ms a lag here for a 3 s window, the
-    window's preparation ~0.15 ms; the 76 lags of 0-150 ms take 76 position ticks, 0.63 s at 120 Hz).
+    grid evaluated per `update` call (the work per tick is bounded: a lag is three interpolations of the gyro
+    integral at the window's poses, measured 96 µs here against 203 µs for the earlier two-interpolation form
+    (the demo's first window: 361 poses, 651 gyro samples; interleaved, load 4.6); the window's preparation
+    ~0.4 ms; the 76 lags of 0-150 ms take 76 position ticks, 0.63 s at 120 Hz).
     """
 
     def __init__(self, window_s: float = 3.0, max_lag_s: float = 0.15, baseline_s: float = 0.05,
