@@ -52,6 +52,13 @@ the ramp, GoTo builds five tuples from generators per tick, flightstack/setpoint
 arithmetic (~12 µs) are the largest parts; each remaining stage is a few calls whose cost is mostly the first touch
 of its code and data after the world ran.
 
+The position tick's setpoint source, pose-delay estimator and setpoint messages, cut in plain Python (same floats):
+five interleaved pairs of --pure flights, the tree before (4fd5aa4) and after, load 1.6-2.3, profiled medians, µs:
+tick (profiled) 67.3 -> 61.1, source.update 9.2 -> 6.2 (the shaped phases' ramp derived once per start),
+latency.add_pose 2.6 -> 2.3, control.position 15.8 -> 14.7 (the setpoint dataclasses' written __init__); the bare
+position tick 52 -> 50. Not in the median: a lag of the delay search 203 -> 96 µs (~40 % of the demo's position
+ticks run one), the mocap receiver 14.5 -> 9.6 µs per datagram (drain over loopback UDP, interleaved, load ~5).
+
 A tool, not a test: nothing here runs in the suite. The world is whatever build `sim.world` loads (the compiled one
 when built; FLIGHTSTACK_PURE_SIM=1 or --pure for the .py files).
 """
