@@ -52,6 +52,7 @@ from collections.abc import Sequence
 import numpy as np
 
 _isfinite = math.isfinite  # a module name: add_gyro runs every attitude tick
+_add_reduce = np.add.reduce  # np.mean's sum (see _lag_cost)
 _GRID_S = 0.002  # lag grid step (s); the parabola refines below it
 _CAPACITY = 4096  # rows kept per signal: 3 s of poses and 3.3 s of gyro at up to 1 kHz
 TRUST_COUNT = 3  # consecutive raw estimates that must agree before the measurement is used
@@ -201,8 +202,10 @@ class PoseLatencyEstimator:
     searched (s). baseline_s: the span of one rotation increment (s). update_period_s: how often `update` evaluates
     (s). min_excitation_rads: the RMS rotation rate (rad/s, mean removed) below which no estimate is made.
     smoothing: weight of each new estimate in `latency_s` (0-1, 1 = no smoothing). lags_per_update: lags of the
-    grid evaluated per `update` call (the work per tick is bounded: ~0.07 ms a lag here for a 3 s window, the
-    window's preparation ~0.15 ms; the 76 lags of 0-150 ms take 76 position ticks, 0.63 s at 120 Hz).
+    grid evaluated per `update` call (the work per tick is bounded: a lag is three interpolations of the gyro
+    integral at the window's poses, measured 96 µs here against 203 µs for the earlier two-interpolation form
+    (the demo's first window: 361 poses, 651 gyro samples; interleaved, load 4.6); the window's preparation
+    ~0.4 ms; the 76 lags of 0-150 ms take 76 position ticks, 0.63 s at 120 Hz).
     """
 
     def __init__(self, window_s: float = 3.0, max_lag_s: float = 0.15, baseline_s: float = 0.05,
@@ -267,7 +270,10 @@ class PoseLatencyEstimator:
     def add_pose(self, arrival_s: float, q_wxyz: Sequence[float], sender_t_s: float = math.nan) -> None:
         """One new pose: its arrival time on the stack clock (s), attitude (w, x, y, z, body -> world) and the
         sender's capture stamp (s, its own clock; NaN: none)."""
-        self._poses.append((arrival_s, q_wxyz[0], q_wxyz[1], q_wxyz[2], q_wxyz[3], sender_t_s))
+        ring = self._poses  # _Ring.append written out: a call and a 6-tuple fewer per pose
+        qw, qx, qy, qz = q_wxyz
+        ring._pack_into(ring.buf, (ring.n % _CAPACITY) * 48, arrival_s, qw, qx, qy, qz, sender_t_s)  # 6 float64
+        ring.n += 1
         self.stamps.add(arrival_s, sender_t_s)
 
     @property
@@ -296,18 +302,12 @@ class PoseLatencyEstimator:
             job = self._job = self._prepare()
             if job is None:
                 return False
-        t0, t1, d, tg, gyro, lags, cost, k, transit, base = job
+        a, i0, i1, d_axes, tg, g_axes, lags, cost, k, transit, base = job
         stop = min(len(lags), k + self._lags_per_update)
         for j in range(k, stop):  # J(L) for the next few lags (bounded work per tick)
-            total = 0.0
-            for axis in range(3):
-                g = gyro[:, axis]
-                inc = np.interp(t1 - lags[j], tg, g) - np.interp(t0 - lags[j], tg, g)
-                r = d[:, axis] - (inc - inc.mean())
-                total += float(r @ r)
-            cost[j] = total
+            cost[j] = _lag_cost(a - lags[j], i0, i1, d_axes, tg, g_axes)
         if stop < len(lags):
-            job[7] = stop
+            job[8] = stop  # the next lag index
             return False
         self._job = None
         lag = _minimum(lags, cost)
@@ -351,8 +351,10 @@ class PoseLatencyEstimator:
         ok = (a[:-m] - self._max_lag_s - _GRID_S >= gyro[0, 0]) & (a[m:] <= gyro[-1, 0])
         if int(ok.sum()) < 10:
             return None
-        t0, t1 = a[:-m][ok], a[m:][ok]
-        d = _rotvec_between(poses[:-m, 1:5][ok], poses[m:, 1:5][ok])
+        i0 = np.flatnonzero(ok)  # the increments' first and last poses: t0 = a[i0], t1 = a[i1]
+        i1 = i0 + m
+        t0, t1 = a[i0], a[i1]
+        d = _rotvec_between(poses[i0, 1:5], poses[i1, 1:5])
         d -= d.mean(axis=0)
         span = float(np.mean(t1 - t0))
         self.excitation_rads = float(np.sqrt(np.mean(np.sum(d * d, axis=1)))) / span
@@ -363,8 +365,32 @@ class PoseLatencyEstimator:
         steps = np.diff(poses[:, 5])
         transit = float(np.min(a - poses[:, 5])) if bool(np.all((steps > 0.0) & (steps < STAMP_GAP_S))) \
             else math.nan
-        return [t0, t1, d, gyro[:, 0].copy(), gyro[:, 1:].copy(), lags, np.empty(len(lags)), 0, transit,
-                self.stamps.restarts]
+        # the columns as contiguous rows, copied once per evaluation rather than per lag
+        return [a.copy(), i0, i1, tuple(d.T.copy()), gyro[:, 0].copy(), tuple(gyro[:, 1:].T.copy()), lags,
+                np.empty(len(lags)), 0, transit, self.stamps.restarts]
+
+
+def _lag_cost(x: np.ndarray, i0: np.ndarray, i1: np.ndarray, d_axes: Sequence[np.ndarray], tg: np.ndarray,
+              g_axes: Sequence[np.ndarray]) -> float:
+    """J(L) of the module docstring for one lag L (rad^2): x = the poses' arrival times less L (s), the increments
+    from pose i0[k] to pose i1[k], d_axes their mean-removed rotation vectors per axis (rad), tg the gyro's times
+    (s) and g_axes its integral per axis (rad).
+
+    The gyro integral is interpolated once per pose (np.interp at x) and the increments taken from it, instead of
+    interpolating at t1 - L and at t0 - L separately: the two sets are the same poses' times but m poses apart,
+    so that halves the interpolation, and np.interp is element by element, so each increment is the same float
+    (tests/test_latency_speed.py checks the cost against the two-interpolation form bit for bit). The mean and
+    the dot product stay NumPy's (its pairwise sum and BLAS order are what the stored flights were made with)."""
+    total = 0.0
+    n = len(i0)
+    for axis in range(3):
+        g_at = np.interp(x, tg, g_axes[axis])
+        inc = g_at[i1] - g_at[i0]
+        # inc.mean() is np.add.reduce(inc) / n (numpy's _mean: the same pairwise sum, then one division) without
+        # its Python-level wrapper (~2.5 of its ~3.6 µs here)
+        r = d_axes[axis] - (inc - _add_reduce(inc) / n)
+        total += float(r @ r)
+    return total
 
 
 def _median(x: np.ndarray) -> float:
