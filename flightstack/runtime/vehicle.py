@@ -53,24 +53,22 @@ from flightstack.runtime.scheduler import Clock, Scheduler, Task, TaskStats
 from flightstack.sense.imu import ImuSense
 from flightstack.setpoints.selector import SetpointSelector
 from flightstack.setpoints.source import SetpointSource
-from flightstack.supervise.failsafe import Action, Failsafe, Source
+from flightstack.supervise.failsafe import ACTUATORS_BIT, Action, Failsafe, Source
+from flightstack.supervise.failsafe import ESTIMATE_BIT as _ESTIMATE
+from flightstack.supervise.failsafe import IMU_BIT as _IMU
+from flightstack.supervise.failsafe import MOCAP_BIT as _MOCAP
+from flightstack.supervise.failsafe import bits_and as _AND
 from flightstack.supervise.supervisor import Supervisor
 
 EVENTS_MAX = 1000  # events kept in memory (the log and STATUSTEXT have them all)
 SAFE_WRITE_ATTEMPTS = 200  # shutdown's disarmed-pulse writes while the chip refuses them: 1 s at 200 Hz
 ARM_GIVE_UP_S = 10.0  # a setpoint source that cannot arm for this long is abandoned (its pre-arm reasons were said)
 _NAN3 = (math.nan, math.nan, math.nan)
-# The trust checks of the ticks as plain ints (FailsafeMonitor.trusts takes the bits): a Source member lookup costs
-# ~0.1 µs and an IntFlag `|` ~1.4 µs here (a Pi ten times that), several per tick.
-_IMU = int(Source.IMU)
-_ESTIMATE = int(Source.ESTIMATE)
-_MOCAP = int(Source.MOCAP)
-_IMU_ACTUATORS = int(Source.IMU | Source.ACTUATORS)
+# The ticks' trust checks use failsafe.py's plain-int bits and `bits_and` (imported above as _IMU, _AND, ...): an
+# IntFlag `|` costs ~1.4 µs here (a Pi ten times that), several per tick.
+_IMU_ACTUATORS = _IMU | ACTUATORS_BIT
 _BLIND_DESCENT = Action.BLIND_DESCENT
 _new = tuple.__new__  # the per-tick NamedTuples built without their generated __new__'s extra call
-#: `FailsafeMonitor.trusts(bits)` written out where the ticks check trust: int's own `&` on the monitor's
-#: `distrusted` flags (the same bits; an IntFlag `&` would build an enum member) without the method call.
-_AND = int.__and__
 
 
 @dataclass(slots=True)  # slots: step() reads five attributes every tick

@@ -108,11 +108,15 @@ ALL_SOURCES = Source.IMU | Source.ESTIMATE | Source.MOCAP | Source.ACTUATORS
 #: The sources the estimate-vs-mocap comparison needs, as a plain int (an IntFlag `|` or `&` builds an enum
 #: member through Python code, ~1 µs here and ~10 µs on a Pi, several per tick): see _AND.
 _ATTITUDE_INPUTS = int(Source.ESTIMATE | Source.MOCAP | Source.IMU)
-#: int's own `&` on Source values: the same bits as Source.__and__, without building an enum member (hot checks).
-_AND = int.__and__
-#: Sources as module names for the per-tick checks (a global is one lookup; Source.X goes through the enum class,
-#: ~0.1 µs here): the bits, and the members `attitude_source` returns.
-_ESTIMATE, _MOCAP, _ACTUATORS = int(Source.ESTIMATE), int(Source.MOCAP), int(Source.ACTUATORS)
+#: The per-tick trust checks (here, in the supervisor and in the vehicle's ticks), in one place: int's own `&` on
+#: Source values (the same bits as Source.__and__, without building an enum member) and the sources as plain-int
+#: module names (a global is one lookup; Source.X goes through the enum class, ~0.1 µs here). `not
+#: bits_and(monitor.distrusted, IMU_BIT)` is `monitor.trusts(Source.IMU)` without the call.
+bits_and = int.__and__
+IMU_BIT, ESTIMATE_BIT, MOCAP_BIT, ACTUATORS_BIT = (int(Source.IMU), int(Source.ESTIMATE), int(Source.MOCAP),
+                                                   int(Source.ACTUATORS))
+_AND, _ESTIMATE, _MOCAP, _ACTUATORS = bits_and, ESTIMATE_BIT, MOCAP_BIT, ACTUATORS_BIT
+#: the members `attitude_source` returns
 _SRC_NONE, _SRC_ESTIMATE, _SRC_MOCAP = Source.NONE, Source.ESTIMATE, Source.MOCAP
 _LATE = Failsafe.MOCAP_LATENCY  # (checked every position tick)
 

@@ -29,15 +29,17 @@ from flightstack.messages import AttitudeSetpoint, Pose, Quat, Vec3
 from flightstack.rotation import angle_between, tilt_between, tilt_of
 from flightstack.sense.imu import ImuHealth
 from flightstack.supervise.descent import BlindDescent
+from flightstack.supervise.failsafe import IMU_BIT as _IMU
+from flightstack.supervise.failsafe import MOCAP_BIT as _MOCAP
+from flightstack.supervise.failsafe import bits_and as _AND
 from flightstack.supervise.failsafe import (Action, AuthorityMonitor, Failsafe, FailsafeMonitor, PreArmLimits, Source,
                                             prearm_failures)
 
 # Enum members as module names for the per-tick checks (Source.X / Action.X go through the enum class, ~0.1 µs).
-_SRC_NONE, _SRC_MOCAP, _MOCAP, _IMU = Source.NONE, Source.MOCAP, int(Source.MOCAP), int(Source.IMU)
+# (the trust checks' bits and `&`: failsafe.py, bits_and)
+_SRC_NONE, _SRC_MOCAP = Source.NONE, Source.MOCAP
 _DISARM = Action.DISARM
 _LATENCY = Failsafe.MOCAP_LATENCY
-#: `FailsafeMonitor.trusts(bits)` written out in the per-tick checks: int's `&` on the monitor's `distrusted` flags.
-_AND = int.__and__
 
 
 class Supervisor:
