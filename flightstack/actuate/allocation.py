@@ -222,6 +222,13 @@ class Allocator:
         # 1e3 times that are clipped so that products cannot overflow (the result is flagged anyway).
         self._u_lim = tuple(float(1e3 * thrust_max_n * np.sum(np.abs(lam[r]))) for r in range(4))
 
+    def fast_tables(self) -> tuple:
+        """The fast path's constants, for a caller that runs it inline (flightstack/actuate/stage.py): (the input
+        limits (U1..U4), per motor (P2, P3, P4)_i / a_i, the uniform collective range M or None, per motor
+        (a_i, Lambda[1..3, i]), thrust_max_n [N], 1 / mass [1/kg]). Read-only tuples and floats fixed at
+        construction."""
+        return self._u_lim, self._cols, self._m_uniform, self._motor_rows, self.thrust_max_n, self._inv_mass
+
     def allocate(self, u1: float, u2: float, u3: float, u4: float) -> AllocationResult:
         """Motor thrusts [N] for U = (U1 [m/s^2], U2, U3, U4 [rad/s^2]) by (3b) and the policy above."""
         l1, l2, l3, l4 = self._u_lim

@@ -10,6 +10,7 @@ to the supervisor.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 from flightstack.actuate.allocation import Allocator
@@ -24,7 +25,18 @@ class MotorOutput(NamedTuple):
 
 
 class Actuator:
-    __slots__ = ("allocator", "curve", "disarmed_pulses", "idle")
+    """allocation -> thrust curve -> output gate, once per attitude tick (`update`).
+
+    The common tick (U within the input limits, roll/pitch/yaw fitting the motors together: `Allocator.allocate`'s
+    fast path, a symmetric vehicle's uniform collective range) runs as one function: the allocation's (3b), its
+    collective clamp, Lambda F of (3a) and the thrust curve in one pass over the motors, with the constants the
+    allocator and the curve fixed at construction (`Allocator.fast_tables`, `ThrustCurve.coefficients`). The same
+    expressions in the same order as `allocate` + `pulses_from_thrusts`, so the same floats (tests/test_actuate.py
+    holds the two to it); anything else (saturation, clipped inputs, an unequal collective range) goes through
+    `allocate` itself. One call and no intermediate result record per tick instead of five calls and an
+    `AllocationResult`: ~9 -> ~5 µs here, a Pi ten times that."""
+
+    __slots__ = ("allocator", "curve", "disarmed_pulses", "idle", "_alloc", "_curve")
 
     def __init__(self, allocator: Allocator, curve: ThrustCurve, disarmed_pulse_us: float, gravity_mps2: float):
         self.allocator = allocator
@@ -33,8 +45,43 @@ class Actuator:
         self.disarmed_pulses = tuple(disarmed_pulse_us for _ in range(n))
         self.idle = MotorOutput((gravity_mps2, 0.0, 0.0, 0.0), tuple(0.0 for _ in range(n)), self.disarmed_pulses,
                                 False)
+        self._alloc = allocator.fast_tables()
+        self._curve = curve.coefficients()
 
     def update(self, u1: float, u2: float, u3: float, u4: float, armed: bool) -> MotorOutput:
+        """U1 [m/s^2], U2..U4 [rad/s^2] -> the achieved U, motor thrusts [N], pulses [µs] (gated), saturation."""
+        (l1, l2, l3, l4), cols, mu, rows, fmax, inv_mass = self._alloc
+        if mu is not None and -l1 <= u1 <= l1 and -l2 <= u2 <= l2 and -l3 <= u3 <= l3 and -l4 <= u4 <= l4:
+            w = []  # (3b) without U1, in collective units (allocation.py `allocate`)
+            for c2, c3, c4 in cols:
+                w.append(u2 * c2 + u3 * c3 + u4 * c4)
+            lo = -min(w)
+            hi = mu - max(w)
+            if lo <= hi:  # roll, pitch and yaw fit together; only the collective may need to move
+                t = lo if u1 < lo else (hi if u1 > hi else u1)
+                pmin, span, inv, lin, lin2, four_e = self._curve
+                f = []
+                pulses = []
+                s1 = s2 = s3 = s4 = 0.0
+                for (ai, r2, r3, r4), wi in zip(rows, w):  # allocation.py `_finish`, then the thrust curve
+                    fi = ai * (t + wi)
+                    fi = (fmax if fi > fmax else fi) if fi > 0.0 else 0.0
+                    f.append(fi)
+                    s1 += fi
+                    s2 += r2 * fi
+                    s3 += r3 * fi
+                    s4 += r4 * fi
+                    x = fi * inv
+                    if x >= 1.0:
+                        a = 1.0
+                    elif not x > 0.0:
+                        a = 0.0
+                    else:
+                        a = 2.0 * x / (lin + _sqrt(lin2 + four_e * x))
+                    pulses.append(pmin + a * span)
+                # SAFETY-CRITICAL output gate: motors get the disarmed pulse unless the vehicle is armed.
+                return _new(MotorOutput, ((s1 * inv_mass, s2, s3, s4), tuple(f),
+                                          tuple(pulses) if armed else self.disarmed_pulses, t != u1))
         result = self.allocator.allocate(u1, u2, u3, u4)
         pulses = self.curve.pulses_from_thrusts(result.thrust_n)
         # SAFETY-CRITICAL output gate: motors get the disarmed pulse unless the vehicle is armed.
@@ -44,3 +91,4 @@ class Actuator:
 
 
 _new = tuple.__new__  # the NamedTuple built without its generated __new__'s extra call (once per attitude tick)
+_sqrt = math.sqrt

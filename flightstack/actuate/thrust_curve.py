@@ -114,6 +114,11 @@ class ThrustCurve:
             return self.thrust_max_n
         return self.thrust_max_n * (self._lin * a + self.expo * a * a)
 
+    def coefficients(self) -> tuple[float, float, float, float, float, float]:
+        """(pulse_min_us, pulse span [us], 1 / thrust_max_n [1/N], 1 - e, (1 - e)^2, 4 e): what
+        `pulses_from_thrusts` computes with, for a caller that runs it inline (flightstack/actuate/stage.py)."""
+        return self.pulse_min_us, self._span_us, self._inv_tmax, self._lin, self._lin2, self._four_e
+
     def pulses_from_thrusts(self, thrusts_n: Sequence[float]) -> tuple[float, ...]:
         """Pulse widths [us] for a sequence of motor thrusts [N] (same order)."""
         # command_from_thrust inlined (one call per motor per tick saved); the same expressions, the same floats.
