@@ -62,6 +62,8 @@ from enum import IntEnum, IntFlag
 from typing import Callable
 
 from flightstack.control.gains import FtsmcGains, com_reach_bound
+from flightstack.messages import Quat
+from flightstack.rotation import tilt_between as _tilt_between
 
 
 class Action(IntEnum):
@@ -119,6 +121,7 @@ _AND, _ESTIMATE, _MOCAP, _ACTUATORS = bits_and, ESTIMATE_BIT, MOCAP_BIT, ACTUATO
 #: the members `attitude_source` returns
 _SRC_NONE, _SRC_ESTIMATE, _SRC_MOCAP = Source.NONE, Source.ESTIMATE, Source.MOCAP
 _LATE = Failsafe.MOCAP_LATENCY  # (checked every position tick)
+_acos = math.acos
 
 #: failsafe kind -> (the action it asks for, the sources it declares bad)
 POLICY: dict[Failsafe, tuple[Action, Source]] = {
@@ -586,14 +589,62 @@ class FailsafeMonitor:
             self._diverged.reset()
             return
         if self._diverged.update(est_vs_mocap_rad > self.p.estimator_divergence_rad, t_s):
-            detail = f"estimate {math.degrees(est_vs_mocap_rad):.0f} deg from mocap"
-            if self._late.latency_s > self.p.mocap_latency_max_s:  # late poses pulled the estimate: mocap blamed
-                self._enter_late(t_s, "; " + detail)
-            elif mocap_innovation_m > 0.5 * self.p.mocap_innovation_m:
-                self._enter(Failsafe.MOCAP_INCONSISTENT, t_s, detail + f", mocap {mocap_innovation_m:.2f} m from "
-                                                                       "the inertial prediction: mocap blamed")
+            self._blame_divergence(t_s, est_vs_mocap_rad, mocap_innovation_m)
+
+    def _blame_divergence(self, t_s: float, est_vs_mocap_rad: float, mocap_innovation_m: float) -> None:
+        detail = f"estimate {math.degrees(est_vs_mocap_rad):.0f} deg from mocap"
+        if self._late.latency_s > self.p.mocap_latency_max_s:  # late poses pulled the estimate: mocap blamed
+            self._enter_late(t_s, "; " + detail)
+        elif mocap_innovation_m > 0.5 * self.p.mocap_innovation_m:
+            self._enter(Failsafe.MOCAP_INCONSISTENT, t_s, detail + f", mocap {mocap_innovation_m:.2f} m from "
+                                                                   "the inertial prediction: mocap blamed")
+        else:
+            self._enter(Failsafe.ESTIMATOR_DIVERGED, t_s, detail + ": flying on the mocap attitude")
+
+    def check_flight(self, t_s: float, estimate_q: Quat, mocap_q: Quat | None, mocap_innovation_m: float,
+                     new_overruns: int, sliding_s: Sequence[float]) -> None:
+        """One armed attitude tick's `check_attitude` (the tilt of the attitude the loop flies on, `attitude_source`:
+        rotation.py `tilt_of`; the estimate against the mocap attitude, `tilt_between`), `check_overruns` and
+        `check_sliding`, in one call: the same expressions and decisions, the detectors' common tick (nothing held,
+        nothing over its threshold) written out. It runs 200 times a second (ten times the cost on a Pi), and the
+        six calls and two detector updates it replaces were most of the supervisor's share of the tick."""
+        d, p = self.distrusted, self.p
+        if not _AND(d, _ESTIMATE):
+            q: Quat | None = estimate_q
+        elif not _AND(d, _MOCAP) and self._mocap_fresh:
+            q = mocap_q if mocap_q is not None else estimate_q
+        else:
+            q = None  # nothing to measure the tilt with; the monitor is disarming anyway
+        if q is None:
+            tilt = 0.0
+        else:
+            x, y = q[1], q[2]
+            c = 1.0 - 2.0 * (x * x + y * y)
+            c = c if c < 1.0 else 1.0
+            tilt = _acos(c if c > -1.0 else -1.0)
+        between = None if mocap_q is None else _tilt_between(estimate_q, mocap_q)
+        tip = self._tip  # Detector.update written out
+        if tilt > p.tipover_tilt_rad:
+            if tip.since is None:
+                tip.since = t_s
+            if t_s - tip.since >= tip.hold_s:
+                self._enter(Failsafe.TIPOVER, t_s, f"tilt {math.degrees(tilt):.0f} deg")
+        else:
+            tip.since = None
+        div = self._diverged
+        if between is None or _AND(self.distrusted, _ATTITUDE_INPUTS) or not between > p.estimator_divergence_rad:
+            div.since = None
+        elif div.update(True, t_s):
+            self._blame_divergence(t_s, between, mocap_innovation_m)
+        if new_overruns or self._overrun_times:
+            self.check_overruns(t_s, new_overruns)
+        for det, s in zip(self.sliding, sliding_s):
+            a = abs(s)
+            if det.deadline_s is None and not a > det.trigger:  # SlidingHealth.update's common tick
+                if a < det.band:
+                    det.s0 = 0.0
             else:
-                self._enter(Failsafe.ESTIMATOR_DIVERGED, t_s, detail + ": flying on the mocap attitude")
+                self._check_slide(det, s, t_s)
 
     def check_mocap_consistency(self, t_s: float, innovation_m: float) -> None:
         """Mocap positions that the accelerometer cannot explain (a wrong axis mapping, a swapped rigid body):
@@ -669,15 +720,18 @@ class FailsafeMonitor:
 
     def check_sliding(self, t_s: float, s_values: tuple[float, ...]) -> None:
         for det, s in zip(self.sliding, s_values):
-            told = det.unbounded
-            fired = det.update(s, t_s)
-            if det.unbounded != told and told == 0:  # the first onset the bound cannot cover: said once
-                self.say(f"sliding check: no reach-time bound for |s| = {abs(s):.2f}: {det.reason}")
-            if fired:
-                self._enter(Failsafe.SLIDING_FAULT, t_s,
-                            f"|s| = {abs(s):.2f} not in band {t_s - det.deadline_s + det.bound_s + det.slack_s:.2f} s"
-                            f" after onset; bound (15) {det.bound_s:.2f} s")
-                det.reset()
+            self._check_slide(det, s, t_s)
+
+    def _check_slide(self, det: SlidingHealth, s: float, t_s: float) -> None:
+        told = det.unbounded
+        fired = det.update(s, t_s)
+        if det.unbounded != told and told == 0:  # the first onset the bound cannot cover: said once
+            self.say(f"sliding check: no reach-time bound for |s| = {abs(s):.2f}: {det.reason}")
+        if fired:
+            self._enter(Failsafe.SLIDING_FAULT, t_s,
+                        f"|s| = {abs(s):.2f} not in band {t_s - det.deadline_s + det.bound_s + det.slack_s:.2f} s"
+                        f" after onset; bound (15) {det.bound_s:.2f} s")
+            det.reset()
 
     def check_output(self, t_s: float, consecutive_failures: int) -> None:
         """The PWM writes failed `consecutive_failures` times in a row: the motors hold whatever the PCA9685 last

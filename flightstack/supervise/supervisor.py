@@ -26,7 +26,7 @@ import math
 from typing import Sequence
 
 from flightstack.messages import AttitudeSetpoint, Pose, Quat, Vec3
-from flightstack.rotation import angle_between, tilt_between, tilt_of
+from flightstack.rotation import angle_between
 from flightstack.sense.imu import ImuHealth
 from flightstack.supervise.descent import BlindDescent
 from flightstack.supervise.failsafe import IMU_BIT as _IMU
@@ -37,7 +37,6 @@ from flightstack.supervise.failsafe import (Action, AuthorityMonitor, Failsafe, 
 
 # Enum members as module names for the per-tick checks (Source.X / Action.X go through the enum class, ~0.1 µs).
 # (the trust checks' bits and `&`: failsafe.py, bits_and)
-_SRC_NONE, _SRC_MOCAP = Source.NONE, Source.MOCAP
 _DISARM = Action.DISARM
 _LATENCY = Failsafe.MOCAP_LATENCY
 
@@ -107,17 +106,10 @@ class Supervisor:
         if not armed:
             return None
         m = self.monitor
-        # tilt from the attitude the loop flies on (the estimate may be the thing that failed)
-        source = m.attitude_source
-        if source == _SRC_NONE:
-            tilt = 0.0  # nothing to measure it with; the monitor is disarming anyway
-        else:
-            tilt = tilt_of(mocap_q) if source == _SRC_MOCAP and mocap_q is not None else tilt_of(estimate_q)
-        m.check_attitude(t_s, tilt, tilt_between(estimate_q, mocap_q) if mocap_q is not None else None, innovation_m)
-        m.check_overruns(t_s, overruns_total - self._overruns_seen)
+        # the tilt of the attitude the loop flies on (the estimate may be the thing that failed), the estimate vs
+        # mocap, the overruns, the sliding variables: one call (FailsafeMonitor.check_flight)
+        m.check_flight(t_s, estimate_q, mocap_q, innovation_m, overruns_total - self._overruns_seen, sliding_s)
         self._overruns_seen = overruns_total
-        if sliding_s:
-            m.check_sliding(t_s, sliding_s)
         if m.action == _DISARM:
             return f"failsafe {m.state.name.lower()}"
         return None
