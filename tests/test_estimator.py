@@ -319,3 +319,27 @@ def test_the_supervisors_tilt_angles_are_the_same_floats_as_with_min_and_max():
         got = (tilt_of(a), tilt_between(a, b), angle_between(a, b))
         want = _reference_tilts(a, b)
         assert [repr(v) for v in got] == [repr(v) for v in want]  # repr: NaN == NaN, and -0.0 apart from 0.0
+
+
+def test_stage_attitude_is_bit_identical_to_the_rotation_helpers():
+    """StateEstimator.attitude writes quat_to_euler and euler_rates_from_body out (one call per tick instead of
+    three): the same angles and Euler rates, float for float, for any attitude, including pitch at and past the
+    +-90 deg clamp (sin(pitch) rounding above 1) and the cos(pitch) floor."""
+    from flightstack.config import default_config_path, load_config
+    from flightstack.rotation import euler_rates_from_body, euler_to_quat, quat_to_euler
+    from flightstack.runtime.build import build_estimator
+
+    est = build_estimator(load_config([default_config_path()]))
+    rng = np.random.default_rng(11)
+    for k in range(3000):
+        if k % 3 == 0:
+            q = euler_to_quat(float(rng.uniform(-3, 3)), float(rng.choice([math.pi / 2, -math.pi / 2])) +
+                              float(rng.normal(0.0, 1e-9)), float(rng.uniform(-3, 3)))
+        else:
+            q = quat_normalize(tuple(float(v) for v in rng.standard_normal(4)))
+        rates = tuple(float(v) for v in rng.normal(0.0, 3.0, 3))
+        est.ahrs.q, est.ahrs.rates_rads = q, rates
+        got = est.attitude(False, None, True, None, None)
+        euler = quat_to_euler(q)
+        assert est.euler == euler
+        assert got == euler_rates_from_body(euler[0], euler[1], rates)

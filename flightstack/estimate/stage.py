@@ -43,7 +43,7 @@ from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.estimate.velocity import VelocityObserver
 from flightstack.messages import ImuSample, Pose, Quat, Vec3
-from flightstack.rotation import euler_rates_from_body, quat_rotate_inv, quat_to_euler, wrap_pi, yaw_of
+from flightstack.rotation import wrap_pi, yaw_of
 
 LATENCY_AGREE_S = 0.005  # a measured pose latency this close to the configured one does not replace it (s)
 LATENCY_REPORT_S = 0.002  # a flown latency that moved less than this since it was last said is not said again (s)
@@ -134,8 +134,17 @@ class StateEstimator:
             if finite and both:
                 ahrs = self.ahrs
                 ax, ay, az = accel
-                # remove the linear acceleration seen by mocap, so the tilt correction sees gravity alone
-                lx, ly, lz = quat_rotate_inv(ahrs.q, self._accel_world)
+                # remove the linear acceleration seen by mocap, so the tilt correction sees gravity alone: R(q)^T a,
+                # rotation.py `quat_rotate_inv` written out (the same operations, a call fewer per tick)
+                w, x, y, z = ahrs.q
+                x, y, z = -x, -y, -z
+                vx, vy, vz = self._accel_world
+                tx = 2.0 * (y * vz - z * vy)
+                ty = 2.0 * (z * vx - x * vz)
+                tz = 2.0 * (x * vy - y * vx)
+                lx = vx + w * tx + (y * tz - z * ty)
+                ly = vy + w * ty + (z * tx - x * tz)
+                lz = vz + w * tz + (x * ty - y * tx)
                 ref = self._ref  # valid at the time of the estimate before this step
                 p0x, p0y, p0z = ahrs.rates_rads
                 ahrs.update(sample.gyro_rads, (ax - lx, ay - ly, az - lz), dt, ref)
@@ -210,9 +219,21 @@ class StateEstimator:
             if fb.euler is not None:
                 self.euler = fb.euler
             return fb.rates(imu_ok)
+        # rotation.py `quat_to_euler` of the estimate, then `euler_rates_from_body`, written out (the same
+        # expressions in the same order: the same floats; two calls and a tuple fewer every attitude tick)
         ahrs = self.ahrs
-        self.euler = euler = quat_to_euler(ahrs.q)  # MahonyEstimator.euler(), without its extra call
-        return euler_rates_from_body(euler[0], euler[1], ahrs.rates_rads)
+        w, x, y, z = ahrs.q
+        roll = _atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        sp = 2.0 * (w * y - z * x)
+        pitch = _asin(1.0 if sp > 1.0 else (-1.0 if sp < -1.0 else sp))
+        self.euler = (roll, pitch, _atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+        p, q, r = ahrs.rates_rads
+        sr, cr = _sin(roll), _cos(roll)
+        cp = _cos(pitch)
+        if abs(cp) < 1e-6:
+            cp = 1e-6 if cp >= 0.0 else -1e-6
+        qr = q * sr + r * cr
+        return (p + qr * (_sin(pitch) / cp), q * cr - r * sr, qr / cp)
 
     # ------------------------------------------------------------------------------------------ position tick
 
@@ -296,3 +317,5 @@ def _rotate_by(q: Quat, rate: Vec3, dt: float) -> Quat:
         aw * bz + ax * by - ay * bx + az * bw,
     )
 
+
+_atan2, _asin, _sin, _cos = math.atan2, math.asin, math.sin, math.cos
