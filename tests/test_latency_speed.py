@@ -72,3 +72,20 @@ def test_add_reduce_over_n_is_numpys_mean_bit_for_bit() -> None:
         for _ in range(20):
             x = rng.normal(size=n) * 10.0 ** rng.uniform(-6, 6) + rng.normal()
             assert float(np.add.reduce(x) / n).hex() == float(x.mean()).hex(), n
+
+
+def test_add_gyro_skips_exactly_the_non_finite_samples() -> None:
+    """add_gyro tests a sample's finiteness once (its sum) and each value only when that fails: NaN and infinite
+    rates or times are skipped as before, finite ones whose sum overflows are not. The gyro integral it keeps is the
+    trapezoid of the accepted samples, written into its ring in place."""
+    est = PoseLatencyEstimator()
+    samples = [(1.000, (0.1, 0.2, 0.3)), (1.005, (math.nan, 0.0, 0.0)), (1.010, (0.0, math.inf, 0.0)),
+               (math.inf, (0.0, 0.0, 0.0)), (1.015, (1e308, 1e308, 0.0)), (1.020, (0.1, 0.2, 0.3))]
+    for t, g in samples:
+        est.add_gyro(t, g)
+    rows = est._gyro.rows()
+    assert rows[:, 0].tolist() == [1.000, 1.015, 1.020]  # the NaN, inf and inf-time samples skipped
+    dt1, dt2 = 1.015 - 1.000, 1.020 - 1.015
+    x1 = 0.5 * (0.1 + 1e308) * dt1
+    assert rows[1, 1:].tolist() == [x1, 0.5 * (0.2 + 1e308) * dt1, 0.5 * (0.3 + 0.0) * dt1]
+    assert rows[2, 1] == x1 + 0.5 * (1e308 + 0.1) * dt2

@@ -247,7 +247,10 @@ class PoseLatencyEstimator:
     def add_gyro(self, t_s: float, rates_rads: Sequence[float]) -> None:
         """One gyro sample: stack-clock time (s) and body rates (rad/s). Non-finite samples are skipped."""
         gx, gy, gz = rates_rads
-        if not (_isfinite(gx) and _isfinite(gy) and _isfinite(gz) and _isfinite(t_s)):
+        # one test for the common sample (a sum with a NaN or an infinity in it is not finite); each value only when
+        # that fails (a finite sum that overflowed): the same verdict as four tests, one call instead of four
+        if not _isfinite(gx + gy + gz + t_s) and not (_isfinite(gx) and _isfinite(gy) and _isfinite(gz)
+                                                       and _isfinite(t_s)):
             return
         prev = self._last_gyro
         if prev is None or not t_s > prev[0]:
@@ -264,7 +267,9 @@ class PoseLatencyEstimator:
         iy += 0.5 * (py + gy) * dt
         iz += 0.5 * (pz + gz) * dt
         self._integral = (ix, iy, iz)
-        self._gyro.append((t_s, ix, iy, iz))
+        ring = self._gyro  # _Ring.append written out: a call and a 4-tuple fewer per attitude tick
+        ring._pack_into(ring.buf, (ring.n % _CAPACITY) * 32, t_s, ix, iy, iz)  # 4 float64
+        ring.n += 1
         self._last_gyro = (t_s, gx, gy, gz)
 
     def add_pose(self, arrival_s: float, q_wxyz: Sequence[float], sender_t_s: float = math.nan) -> None:
