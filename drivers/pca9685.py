@@ -25,6 +25,7 @@ from drivers import pca9685_registers as P
 from drivers.bus import I2C_BLOCK_MAX, RETRYABLE_ERRNOS, I2CBus
 
 _isfinite = math.isfinite
+_sum = sum  # plain left-to-right float addition: used only for its finiteness
 _MAX_COUNT = P.MAX_COUNT
 
 WAKE_WAIT_S = 2 * P.OSCILLATOR_STARTUP_S  # >= 500 us between clearing SLEEP and RESTART, with margin
@@ -39,6 +40,49 @@ DISARMED_PULSE_MAX_US = 1100.0
 
 class PwmError(RuntimeError):
     """PCA9685 driver error (open failed, readback mismatch, used before open)."""
+
+
+def _check_channels(channels: Sequence[int]) -> tuple[int, ...]:
+    """The motor channels as ints: non-empty, on the chip, contiguous and ascending (one block write), at most what
+    one 32-byte block holds. Raises ValueError."""
+    chans = tuple(int(c) for c in channels)
+    if not chans:
+        raise ValueError("channels must not be empty")
+    if any(not 0 <= c < P.N_CHANNELS for c in chans):
+        raise ValueError(f"channels must be in 0..{P.N_CHANNELS - 1}")
+    if any(b != a + 1 for a, b in zip(chans, chans[1:])):
+        raise ValueError(f"channels must be contiguous and ascending for one block write, got {chans}")
+    if len(chans) * P.REGS_PER_CHANNEL > I2C_BLOCK_MAX:
+        raise ValueError(
+            f"at most {I2C_BLOCK_MAX // P.REGS_PER_CHANNEL} channels fit one 32-byte block write"
+        )
+    return chans
+
+
+def _check_timing(pwm_rate_hz: float, oscillator_hz: float, retries: int) -> int:
+    """The PRE_SCALE for the requested PWM rate (Hz) and oscillator (Hz), checked against the chip's 3..255; the
+    retries checked >= 0. Raises ValueError."""
+    if not pwm_rate_hz > 0.0 or not oscillator_hz > 0.0:
+        raise ValueError("pwm_rate_hz and oscillator_hz must be > 0")
+    prescale = P.prescale_for(pwm_rate_hz, oscillator_hz)
+    if not P.PRE_SCALE_MIN <= prescale <= P.PRE_SCALE_MAX:
+        raise ValueError(f"pwm_rate_hz {pwm_rate_hz} needs PRE_SCALE {prescale}, outside 3..255")
+    if retries < 0:
+        raise ValueError("retries must be >= 0")
+    return prescale
+
+
+def _check_disarmed(disarmed_pulse_us: float, period_us: float, frequency_hz: float) -> float:
+    """SAFETY: the disarmed pulse (µs) inside (0, min(period, DISARMED_PULSE_MAX_US)); NaN refused. Raises
+    ValueError."""
+    top = min(period_us, DISARMED_PULSE_MAX_US)
+    if not 0.0 < disarmed_pulse_us < top:  # SAFETY: also refuses NaN
+        raise ValueError(
+            f"disarmed_pulse_us must be in (0, {top:.1f}) us (at {frequency_hz:.1f} Hz; a disarmed pulse "
+            f"of {DISARMED_PULSE_MAX_US:g} us or more can spin an ESC calibrated to the usual 1000 us low end), "
+            f"got {disarmed_pulse_us!r}"
+        )
+    return float(disarmed_pulse_us)
 
 
 class Pca9685:
@@ -68,25 +112,8 @@ class Pca9685:
         disarmed_pulse_us: float = 1000.0,
         retries: int = 1,
     ) -> None:
-        chans = tuple(int(c) for c in channels)
-        if not chans:
-            raise ValueError("channels must not be empty")
-        if any(not 0 <= c < P.N_CHANNELS for c in chans):
-            raise ValueError(f"channels must be in 0..{P.N_CHANNELS - 1}")
-        if any(b != a + 1 for a, b in zip(chans, chans[1:])):
-            raise ValueError(f"channels must be contiguous and ascending for one block write, got {chans}")
-        if len(chans) * P.REGS_PER_CHANNEL > I2C_BLOCK_MAX:
-            raise ValueError(
-                f"at most {I2C_BLOCK_MAX // P.REGS_PER_CHANNEL} channels fit one 32-byte block write"
-            )
-        if not pwm_rate_hz > 0.0 or not oscillator_hz > 0.0:
-            raise ValueError("pwm_rate_hz and oscillator_hz must be > 0")
-        prescale = P.prescale_for(pwm_rate_hz, oscillator_hz)
-        if not P.PRE_SCALE_MIN <= prescale <= P.PRE_SCALE_MAX:
-            raise ValueError(f"pwm_rate_hz {pwm_rate_hz} needs PRE_SCALE {prescale}, outside 3..255")
-        if retries < 0:
-            raise ValueError("retries must be >= 0")
-
+        chans = _check_channels(channels)
+        prescale = _check_timing(pwm_rate_hz, oscillator_hz, retries)
         self._bus = bus
         self.address = address
         self._sleep_s = sleep_s
@@ -96,22 +123,17 @@ class Pca9685:
         self.frequency_hz = P.frequency_for(prescale, oscillator_hz)  # what the chip really runs at
         self.period_us = 1e6 / self.frequency_hz
         self._counts_per_us = P.COUNTS_PER_PERIOD * self.frequency_hz / 1e6
-        top = min(self.period_us, DISARMED_PULSE_MAX_US)
-        if not 0.0 < disarmed_pulse_us < top:  # SAFETY: also refuses NaN
-            raise ValueError(
-                f"disarmed_pulse_us must be in (0, {top:.1f}) us (at {self.frequency_hz:.1f} Hz; a disarmed pulse "
-                f"of {DISARMED_PULSE_MAX_US:g} us or more can spin an ESC calibrated to the usual 1000 us low end), "
-                f"got {disarmed_pulse_us!r}"
-            )
-        self.disarmed_pulse_us = float(disarmed_pulse_us)
+        self.disarmed_pulse_us = _check_disarmed(disarmed_pulse_us, self.period_us, self.frequency_hz)
         self._first_register = P.led_on_l(chans[0])
         self._block = struct.Struct("<" + "2xH" * len(chans))  # per channel: ON = 0, OFF = the count
         # the attempts per transfer (1 + retries) as a range: it iterates afresh each time, so the per-tick
         # transfer does not build one per call; len() is the count
         self._tries = range(1 + retries)
         self.is_open = False
+        self._init_counters()
 
-        # health counters
+    def _init_counters(self) -> None:
+        """The health counters, all zero (at construction)."""
         self.errors_by_errno: dict[int, int] = {code: 0 for code in sorted(RETRYABLE_ERRNOS)}
         self.consecutive_failures = 0  # write_pulses() calls in a row that failed
         self.total_failures = 0
@@ -168,12 +190,20 @@ class Pca9685:
             raise ValueError(f"expected {n} pulses, got {len(pulses_us)}")
         k = self._counts_per_us
         counts = []
-        for p in pulses_us:
-            if not _isfinite(p):  # SAFETY: never turn a NaN into a random pulse
-                self.invalid_pulses += 1
-                p = self.disarmed_pulse_us
-            c = round(p * k)  # round() of a float is an int
-            counts.append(0 if c < 0 else (_MAX_COUNT if c > _MAX_COUNT else c))
+        # SAFETY: never turn a NaN into a random pulse. One test for the common write: a sum with a NaN or an
+        # infinity in it is not finite (nor is one that overflows, which only absurd pulses can: they take the
+        # per-pulse path, whose verdict is the same as before); the per-pulse test runs only then.
+        if _isfinite(_sum(pulses_us)):
+            for p in pulses_us:
+                c = round(p * k)  # round() of a float is an int
+                counts.append(0 if c < 0 else (_MAX_COUNT if c > _MAX_COUNT else c))
+        else:
+            for p in pulses_us:
+                if not _isfinite(p):
+                    self.invalid_pulses += 1
+                    p = self.disarmed_pulse_us
+                c = round(p * k)
+                counts.append(0 if c < 0 else (_MAX_COUNT if c > _MAX_COUNT else c))
         # ON_L ON_H OFF_L OFF_H per channel: ON = 0 (two zero bytes), OFF = the count, little-endian, full-off
         # bit clear (a count is at most 4095): the block in one precompiled struct, handed over as the bytes it is
         # (smbus2 copies any sequence of ints into its ioctl block; a bytes object holds 0..255 by construction, so

@@ -127,6 +127,22 @@ def test_pulses_are_clamped_and_nan_becomes_the_disarmed_pulse():
     assert drv.invalid_pulses == 1
 
 
+@pytest.mark.parametrize("pulses, counts, invalid", [
+    ((math.inf, -math.inf, 1200.0, math.nan), (1667, 1667, round(1200.0 * 406.901 * 4096 / 1e6), 1667), 3),  # each non-finite one: disarmed
+    ((1e308, 1e308, -1e308, 1000.0), (4095, 4095, 0, 1667), 0),  # a sum that overflows: finite, clamped, not invalid
+    ((1e308, math.nan, 1e308, 1000.0), (4095, 1667, 4095, 1667), 1),
+])
+def test_the_one_finiteness_test_per_write_keeps_every_per_pulse_verdict(pulses, counts, invalid):
+    """write_pulses tests a whole write's finiteness once (the sum) and each pulse only when that fails: the same
+    counts and the same invalid-pulse count as a test per pulse, absurd finite pulses whose sum overflows included."""
+    rig = Rig()
+    drv = rig.driver()
+    drv.open()
+    assert drv.write_pulses(pulses)
+    assert drv.last_counts == counts
+    assert drv.invalid_pulses == invalid
+
+
 def test_nack_is_retried_once_then_counted_as_a_failure():
     rig = Rig()
     drv = rig.driver(retries=1)
