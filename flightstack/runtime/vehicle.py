@@ -428,8 +428,11 @@ class Vehicle:
                 self.disarm(reason)
                 st.aborted = True
         imu_ok = sample is not None and finite and not _AND(mon.distrusted, _IMU)
-        rates = est.attitude(mon.attitude_from_mocap, sample, imu_ok, mocap_q, pose)  # control, on what is trusted
-        u2, u3, u4 = ctrl.attitude(est.euler, rates, dt, mon.yaw_released)
+        # control, on what is trusted (the monitor's attitude_from_mocap needs the estimate distrusted, and
+        # yaw_released is the actuators' bit: tested here, the property calls only when it matters)
+        d = mon.distrusted
+        rates = est.attitude(_AND(d, _ESTIMATE) != 0 and mon.attitude_from_mocap, sample, imu_ok, mocap_q, pose)
+        u2, u3, u4 = ctrl.attitude(est.euler, rates, dt, _AND(d, ACTUATORS_BIT) != 0)
         armed = st.armed
         out = self.actuate.update(ctrl.mailbox.value.u1_mps2, u2, u3, u4, armed)  # actuate
         if not armed:

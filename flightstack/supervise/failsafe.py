@@ -345,27 +345,32 @@ class AuthorityMonitor:
         lag, lp = self._lag, self._lp
         km = dt / (p.motor_time_constant_s + dt)
         kf = dt / (self._filter_tau_s + dt)
-        lag[0] += km * (u_roll - lag[0])
-        lag[1] += km * (u_pitch - lag[1])
+        # the state in locals, stored back once: the same updates (x += k (u - x)) without a subscript per term
+        l0, l1 = lag
+        l0 += km * (u_roll - l0)
+        l1 += km * (u_pitch - l1)
+        lag[0], lag[1] = l0, l1
         if self._primed:
             ax = (rate_x - self._prev_w[0]) / dt
             ay = (rate_y - self._prev_w[1]) / dt
         else:
             ax = ay = 0.0
             self._primed = True
-            lp[0] = lp[4] = lag[0]
-            lp[1] = lp[5] = lag[1]
+            lp[0] = lp[4] = l0
+            lp[1] = lp[5] = l1
         self._prev_w[0], self._prev_w[1] = rate_x, rate_y
         # two first-order stages on (command roll, pitch, rate roll, pitch), written out (every attitude tick)
-        lp[0] += kf * (lag[0] - lp[0])
-        lp[4] += kf * (lp[0] - lp[4])
-        lp[1] += kf * (lag[1] - lp[1])
-        lp[5] += kf * (lp[1] - lp[5])
-        lp[2] += kf * (ax - lp[2])
-        lp[6] += kf * (lp[2] - lp[6])
-        lp[3] += kf * (ay - lp[3])
-        lp[7] += kf * (lp[3] - lp[7])
-        rx, ry = lp[4] - lp[6], lp[5] - lp[7]
+        c0, c1, a0, a1, c4, c5, a6, a7 = lp
+        c0 += kf * (l0 - c0)
+        c4 += kf * (c0 - c4)
+        c1 += kf * (l1 - c1)
+        c5 += kf * (c1 - c5)
+        a0 += kf * (ax - a0)
+        a6 += kf * (a0 - a6)
+        a1 += kf * (ay - a1)
+        a7 += kf * (a1 - a7)
+        lp[:] = (c0, c1, a0, a1, c4, c5, a6, a7)
+        rx, ry = c4 - a6, c5 - a7
         self.residual = (rx, ry)
         r2 = rx * rx + ry * ry
         # max()/min() written as the comparisons they make (the first argument wins a tie or a NaN)

@@ -29,6 +29,7 @@ from flightstack.messages import AttitudeSetpoint, Pose, Quat, Vec3
 from flightstack.rotation import angle_between
 from flightstack.sense.imu import ImuHealth
 from flightstack.supervise.descent import BlindDescent
+from flightstack.supervise.failsafe import ESTIMATE_BIT as _ESTIMATE
 from flightstack.supervise.failsafe import IMU_BIT as _IMU
 from flightstack.supervise.failsafe import MOCAP_BIT as _MOCAP
 from flightstack.supervise.failsafe import bits_and as _AND
@@ -93,8 +94,12 @@ class Supervisor:
         """The IMU's health. True once, on the tick the attitude loop must restart on the mocap attitude."""
         m = self.monitor
         if armed and not _AND(m.distrusted, _IMU):  # m.trusts(_IMU) without the call (every attitude tick)
-            m.check_imu(t_s, imu.consecutive_failures, imu.same_samples, imu.finite, mocap_fresh)
-        if m.attitude_from_mocap and not self._on_mocap:
+            p = m.p  # check_imu acts only on one of these (its conditions, tested here first: a call fewer per tick)
+            if (imu.consecutive_failures >= p.imu_max_consecutive_failures or imu.same_samples >= p.imu_stuck_samples
+                    or not imu.finite):
+                m.check_imu(t_s, imu.consecutive_failures, imu.same_samples, imu.finite, mocap_fresh)
+        # attitude_from_mocap needs the estimate distrusted: tested first, the property only then
+        if _AND(m.distrusted, _ESTIMATE) and not self._on_mocap and m.attitude_from_mocap:
             self._on_mocap = True
             self.degraded = True
             return True
