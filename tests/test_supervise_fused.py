@@ -108,3 +108,53 @@ def test_episodes_reach_the_checks_they_stand_for() -> None:
     for kind in (Failsafe.TIPOVER, Failsafe.LOOP_OVERRUN, Failsafe.SLIDING_FAULT):
         assert kind in seen, (kind, seen)
     assert {Failsafe.ESTIMATOR_DIVERGED, Failsafe.MOCAP_INCONSISTENT} & seen, seen
+
+
+def _supervisor():
+    from flightstack.config.build import build_allocator
+    from flightstack.runtime.build import build_supervisor
+
+    said: list[str] = []
+    return build_supervisor(CFG, build_allocator(CFG), said.append), said
+
+
+def _actuation_state(sup, said: list[str]) -> tuple:
+    a, m = sup.authority, sup.monitor
+    return (sup._output_failures, sup.degraded, m.state, m.action, int(m.distrusted), list(m.history), list(said),
+            a._score, a._ms, a.residual, a.threshold, tuple(a._lp), tuple(a._lag))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_actuation_is_output_then_the_authority_check(seed: int) -> None:
+    """The vehicle's armed tick calls Supervisor.actuation where it called output and then, if the IMU and the
+    actuators were still trusted, authority_check: the same supervisor after every tick, with failed PWM writes
+    (OUTPUT_FAILED, which distrusts the actuators in the middle of the tick), saturation and loss of authority."""
+    from flightstack.supervise.failsafe import ACTUATORS_BIT, IMU_BIT
+
+    rng = random.Random(seed)
+    (a, said_a), (b, said_b) = _supervisor(), _supervisor()
+    both = IMU_BIT | ACTUATORS_BIT
+    outcomes: set = set()
+    for i in range(3000):
+        t = 10.0 + i * 0.005
+        failing = (i // 500) % 3 == 2 and seed % 2 == 0  # even seeds: spells of (mostly) failing writes
+        write_ok = rng.random() > (0.95 if failing else 0.0)
+        weak = (i // 400) % 2 == 1 and seed % 2 == 1  # odd seeds: spells of a weak motor (rates do not follow)
+        u2, u3 = (30.0 if weak else 0.0) + rng.gauss(0.0, 5.0), rng.gauss(0.0, 5.0)
+        achieved = (9.81, u2, u3, 0.0)
+        body = (0.0, rng.gauss(0.0, 0.05), 0.0)
+        saturated = weak or rng.random() < 0.2
+        height = rng.choice((0.02,) + (1.0,) * 40)  # now and then on the ground (the check resets)
+        # reference: output, then the trust test, then the authority check
+        trusted = not (int(a.monitor.distrusted) & both)
+        a.output(t, True, write_ok)
+        if trusted and not (int(a.monitor.distrusted) & both):
+            a.authority_check(t, achieved, u2, u3, saturated, body, height, 0.005)
+        # the vehicle now: the trust test first, output + authority_check in one call
+        if not (int(b.monitor.distrusted) & both):
+            b.actuation(t, write_ok, achieved, u2, u3, saturated, body, height, 0.005)
+        else:
+            b.output(t, True, write_ok)
+        assert _actuation_state(a, said_a) == _actuation_state(b, said_b), i
+        outcomes.update(a.monitor.active)
+    assert Failsafe.OUTPUT_FAILED in outcomes or Failsafe.AUTHORITY_LOST in outcomes, outcomes

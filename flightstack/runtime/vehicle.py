@@ -446,8 +446,9 @@ class Vehicle:
     def _supervise_actuation(self, t: float, sample: Any, finite: bool, write_ok: bool, out: MotorOutput,
                              u2: float, u3: float, dt: float) -> None:
         sup, st = self.supervisor, self.state
-        sup.output(t, st.armed, write_ok)
-        if st.armed and sample is not None and finite and not _AND(sup.monitor.distrusted, _IMU_ACTUATORS):
+        if not (st.armed and sample is not None and finite and not _AND(sup.monitor.distrusted, _IMU_ACTUATORS)):
+            sup.output(t, st.armed, write_ok)
+        else:
             # body rates: the estimator's (bias-corrected gyro) while trusted, else the gyro less the bias learned
             # against mocap (estimate/mocap_attitude.py)
             if not _AND(sup.monitor.distrusted, _ESTIMATE):
@@ -458,8 +459,9 @@ class Vehicle:
             # the trusted height at the tick's time t (the `position_m` property reads the clock again: on the Pi a
             # few µs later, in SITL the same instant)
             height = self.estimate.trusted_position(self.mocap.latest, t)[2]
-            sup.authority_check(t, out.u, u2, u3, out.saturated, body, height, dt)
-            if sup.degraded is not st.tilt_degraded:
+            # output + authority_check (False: the output check just distrusted the actuators, no authority check)
+            if sup.actuation(t, write_ok, out.u, u2, u3, out.saturated, body, height, dt) and \
+                    sup.degraded is not st.tilt_degraded:
                 self._apply_tilt_limit()
 
     def _recheck_imu(self, t: float) -> None:

@@ -29,6 +29,7 @@ from flightstack.messages import AttitudeSetpoint, Pose, Quat, Vec3
 from flightstack.rotation import angle_between
 from flightstack.sense.imu import ImuHealth
 from flightstack.supervise.descent import BlindDescent
+from flightstack.supervise.failsafe import ACTUATORS_BIT
 from flightstack.supervise.failsafe import ESTIMATE_BIT as _ESTIMATE
 from flightstack.supervise.failsafe import IMU_BIT as _IMU
 from flightstack.supervise.failsafe import MOCAP_BIT as _MOCAP
@@ -39,6 +40,7 @@ from flightstack.supervise.failsafe import (Action, AuthorityMonitor, Failsafe, 
 # Enum members as module names for the per-tick checks (Source.X / Action.X go through the enum class, ~0.1 µs).
 # (the trust checks' bits and `&`: failsafe.py, bits_and)
 _DISARM = Action.DISARM
+_IMU_ACTUATORS = _IMU | ACTUATORS_BIT
 _LATENCY = Failsafe.MOCAP_LATENCY
 
 
@@ -124,6 +126,21 @@ class Supervisor:
         self._output_failures = 0 if write_ok else self._output_failures + 1
         if armed and self._output_failures >= self.output_max_failures:
             self.monitor.check_output(t_s, self._output_failures)
+
+    def actuation(self, t_s: float, write_ok: bool, achieved: Sequence[float], u2: float, u3: float,
+                  saturated: bool, body_rates_rads: Vec3, height_m: float, dt: float) -> bool:
+        """`output` (armed) and then `authority_check` of one armed attitude tick whose sample is finite and whose IMU
+        and actuators are trusted, in one call (the attitude tick's common case: the same checks in the same order,
+        a call fewer). False, and no authority check, when the output check just distrusted the IMU or the
+        actuators (as the caller's trust test made after `output` would have found)."""
+        self._output_failures = 0 if write_ok else self._output_failures + 1
+        if self._output_failures >= self.output_max_failures:
+            m = self.monitor
+            m.check_output(t_s, self._output_failures)
+            if _AND(m.distrusted, _IMU_ACTUATORS):
+                return False
+        self.authority_check(t_s, achieved, u2, u3, saturated, body_rates_rads, height_m, dt)
+        return True
 
     def authority_check(self, t_s: float, achieved: Sequence[float], u2: float, u3: float, saturated: bool,
                         body_rates_rads: Vec3, height_m: float, dt: float) -> None:
