@@ -68,6 +68,7 @@ _NAN3 = (math.nan, math.nan, math.nan)
 # IntFlag `|` costs ~1.4 µs here (a Pi ten times that), several per tick.
 _IMU_ACTUATORS = _IMU | ACTUATORS_BIT
 _BLIND_DESCENT = Action.BLIND_DESCENT
+_SOURCE_ESTIMATE = int(Source.ESTIMATE)  # what `attitude_source` says while the estimate is trusted
 _new = tuple.__new__  # the per-tick NamedTuples built without their generated __new__'s extra call
 
 
@@ -562,10 +563,14 @@ class Vehicle:
         ahrs = est.ahrs
         mon = self.supervisor.monitor
         t_s = self.loops.attitude_dt.last_t_s
+        u, thrust_n, pulses_us, saturated = out
+        # the attitude source: the estimate while it is trusted (its bit, without the property's call), else the
+        # monitor's verdict (the mocap attitude or none)
+        source = _SOURCE_ESTIMATE if not _AND(mon.distrusted, _ESTIMATE) else int(mon.attitude_source)
         a = _new(AttitudeTick, (t_s, est.euler, ahrs.rates_rads, ahrs.q, ctrl.mailbox.value, ctrl.attitude_traces(),
-                                out.u, out.thrust_n, out.pulses_us, out.saturated, est.last_accel,
+                                u, thrust_n, pulses_us, saturated, est.last_accel,
                                 sample.gyro_rads if sample is not None else prev.attitude.gyro_rads,
-                                imu.consecutive_failures, imu.failures, int(mon.attitude_source)))
+                                imu.consecutive_failures, imu.failures, source))
         self.snapshot = _new(Snapshot, ("attitude", t_s, self.state.armed, int(mon.state), int(mon.action), a,
                                         prev.position))
 
