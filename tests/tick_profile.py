@@ -59,6 +59,39 @@ latency.add_pose 2.6 -> 2.3, control.position 15.8 -> 14.7 (the setpoint datacla
 position tick 52 -> 50. Not in the median: a lag of the delay search 203 -> 96 µs (~40 % of the demo's position
 ticks run one), the mocap receiver 14.5 -> 9.6 µs per datagram (drain over loopback UDP, interleaved, load ~5).
 
+Issue 14, the attitude tick's flight code in plain Python (third round): the common tick's allocation and thrust
+curve in one pass (actuate/stage.py), the armed tick's supervisor checks in one call each (FailsafeMonitor.check_flight,
+Supervisor.actuation), the estimate's rotation helpers written out, the trust properties called only when their bits
+say they matter, one finiteness test per gyro sample and per PWM write. Three interleaved --pure flights each of the
+round's base (f8b2d67) and its last commit, this 2-core machine at load 9-11 from other jobs; medians of the runs'
+profiled medians, µs (the wrappers included; the allocation and the curve now run inside actuate.update and are
+called on their own only when saturated):
+
+    attitude tick                base    now   |  attitude tick                base    now
+    bare tick (unprofiled)       89.0   85.0   |  supervisor.flight            6.23   5.00
+    tick (profiled)             107.8  101.7   |  estimate.attitude            2.81   2.32
+    imu.read (driver + bus)     11.52  11.62   |  control.attitude (control/)  8.06   7.99
+    sense.update                 1.56   1.54   |  actuate.update               9.52   6.50
+    latency.add_gyro             3.02   2.39   |  pwm.write (driver + bus)    19.90  20.59
+    estimate.imu                11.63  11.38   |    of which the emulated PCA 15.98  16.24
+    estimate.heading             4.66   4.63   |  supervise actuation          6.31   6.43
+    supervisor.sensors           1.68   1.07   |  snapshot (+traces 1.9)       5.95   5.84
+
+Counted where load cannot reach, the pure-Python world (the shared venv's build), 3 simulated s of the demo, 1109
+attitude ticks: callgrind 341 k -> 325 k instructions per tick (-4.6 %; L1-i misses 2994 -> 2864, L1-d 4031 ->
+3786, last level 994 -> 901); sys.setprofile: 202 -> 176 Python and C calls per tick; sys.settrace opcodes: 5262 ->
+4934 bytecodes of flight code per tick (6859 -> 6530 with the emulated chips' 1600).
+
+Where the rest goes (sys.settrace opcodes per attitude tick, this tree, of ~6500): the emulated PCA9685's write and
+pulse decode and the emulated bus ~1550 (sim/, not the Pi's); the attitude controller ~1000 (control/); the Mahony
+step and its mocap correction ~620 and the rest of the estimate stage ~710 (rotations whose operation order the
+flights depend on), the velocity observer ~250 (estimate/velocity.py); the allocation and thrust curve ~600 (four
+motors' (3b), clamp, Lambda F and curve in one pass); the supervisor ~600 (the authority monitor's two-stage
+filters ~230); the tick and snapshot glue ~420; the drivers ~370; the gyro-delay history ~115; the IMU health ~60.
+At ~10 ns a bytecode here the flight code alone is ~50 µs of the tick: 25 µs is out of reach for this code in
+CPython 3.11 without removing work the Pi path does, and the figure is a MISS (the emulated chips' ~20 µs of bus
+calls are the world's, counted in the figure all the same).
+
 A tool, not a test: nothing here runs in the suite. The world is whatever build `sim.world` loads (the compiled one
 when built; FLIGHTSTACK_PURE_SIM=1 or --pure for the .py files).
 """
@@ -90,8 +123,8 @@ ATTITUDE: list[tuple[str, int, str, str]] = [
     ("estimate.attitude", 0, "estimate", "attitude"),
     ("control.attitude", 0, "control", "attitude"),
     ("actuate.update", 0, "actuate", "update"),
-    ("allocator.allocate", 1, "actuate.allocator", "allocate"),
-    ("curve.pulses_from_thrusts", 1, "actuate.curve", "pulses_from_thrusts"),
+    ("allocator.allocate (saturated only)", 1, "actuate.allocator", "allocate"),
+    ("curve.pulses_from_thrusts (sat. only)", 1, "actuate.curve", "pulses_from_thrusts"),
     ("pwm.write_pulses (driver)", 0, "hw.pwm", "write_pulses"),
     ("bus write (emulated PCA9685)", 1, "hw.pwm._bus", "write_i2c_block_data"),
     ("supervise actuation", 0, "", "_supervise_actuation"),
