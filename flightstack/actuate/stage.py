@@ -1,8 +1,10 @@
 """The actuate stage: U -> motor thrusts (allocation (3b), with its desaturation) -> pulse widths (the thrust curve)
 -> the output gate.
 
-SAFETY-CRITICAL output gate: the motors get the disarmed pulse unless the vehicle is armed. It is the last line of
-`update`, and `disarmed` is what every exit path writes (flightstack/runtime/vehicle.py `shutdown`).
+SAFETY-CRITICAL output gate: the motors get the disarmed pulse unless the vehicle is armed. It is in both of
+`update`'s returns (the one-pass common tick's and the general path's), each the last step before the `MotorOutput`
+is handed back (tests/test_actuate.py checks it disarmed on every input class), and the disarmed pulse is what
+every exit path writes (flightstack/runtime/vehicle.py `shutdown`).
 
 Pure: numbers in, a `MotorOutput` out; the runtime writes the pulses to the PCA9685 and reports the write's health
 to the supervisor.
