@@ -79,7 +79,8 @@ called on their own only when saturated):
 
 Counted where load cannot reach, the pure-Python world (the shared venv's build), 3 simulated s of the demo, 1109
 attitude ticks: callgrind 341 k -> 325 k instructions per tick (-4.6 %; L1-i misses 2994 -> 2864, L1-d 4031 ->
-3786, last level 994 -> 901); sys.setprofile: 202 -> 176 Python and C calls per tick; sys.settrace opcodes: 5262 ->
+3786, last level 994 -> 901); the compiled world (private venvs of both trees, `pip install -e .`): 293 k -> 277 k
+(-5.6 %; L1-i 3021 -> 2890, L1-d 3631 -> 3407, last level 1240 -> 1039); sys.setprofile: 202 -> 176 Python and C calls per tick; sys.settrace opcodes: 5262 ->
 4934 bytecodes of flight code per tick (6859 -> 6530 with the emulated chips' 1600).
 
 Where the rest goes (sys.settrace opcodes per attitude tick, this tree, of ~6500): the emulated PCA9685's write and
