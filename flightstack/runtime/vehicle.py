@@ -338,6 +338,10 @@ class Vehicle:
         st.last_refusal = ""
         self.control.reset_attitude()
         self.control.position_ctrl.reset()
+        loops = self.loops
+        # the overruns so far are the ground's (the pre-arm check judged the recent ones): the in-flight check
+        # counts from here, or a busy hour on the ground is a LOOP_OVERRUN at the first armed tick
+        self.supervisor.arming(loops.attitude_task.stats.overruns + loops.position_task.stats.overruns)
         st.armed = True
         self.event("armed")
         return True
@@ -370,7 +374,8 @@ class Vehicle:
             lateness_p99_us=recent.quantile(0.99), overruns_recent=recent.overruns,
             inside_geofence=pose is None or all(lo <= v <= hi for v, lo, hi in zip(
                 pose.position_m, sf.geofence_min_m, sf.geofence_max_m)),
-            mocap_latency_s=self.latency.latency_s)
+            mocap_latency_s=self.latency.latency_s,
+            mocap_stamped_latency_s=self.latency.stamps.latency_s if self.latency.stamps.stamped else math.nan)
 
     # ------------------------------------------------------------------------- setpoint sources' view of it
 

@@ -787,8 +787,14 @@ def prearm_failures(lim: PreArmLimits, *, imu_ok: bool, gyro_calibrated: bool, a
                     gyro: tuple[float, float, float], est_tilt_rad: float, mocap_age_s: float,
                     mocap_rate_hz: float, mocap_tilt_rad: float | None, mocap_yaw_rate_rads: float | None,
                     lateness_p99_us: float, overruns_recent: int, failsafe: Failsafe,
-                    inside_geofence: bool, mocap_latency_s: float = math.nan) -> list[str]:
-    """Every reason the vehicle must not arm now, in words a pilot reads (empty list: clear to arm)."""
+                    inside_geofence: bool, mocap_latency_s: float = math.nan,
+                    mocap_stamped_latency_s: float = math.nan) -> list[str]:
+    """Every reason the vehicle must not arm now, in words a pilot reads (empty list: clear to arm).
+
+    mocap_latency_s: the pose delay measured against the gyro (NaN: no motion yet); mocap_stamped_latency_s: the
+    delay followed by the poses' sender stamps (estimate/latency.py StampLatency; NaN: the source stamps nothing),
+    which sees a delay that grew on a still vehicle (a congested link, the backlog of a stalled process) that the
+    in-flight check (MOCAP_LATENCY) would otherwise meet at the first armed tick."""
     out = []
     if not imu_ok:
         out.append("IMU not healthy")
@@ -824,4 +830,7 @@ def prearm_failures(lim: PreArmLimits, *, imu_ok: bool, gyro_calibrated: bool, a
         out.append(f"mocap latency {mocap_latency_s * 1e3:.0f} ms (measured against the gyro) above "
                    f"safety.prearm.max_mocap_latency_s ({lim.max_mocap_latency_s * 1e3:.0f} ms): shorten the mocap "
                    "link (wired, less processing), then turn the vehicle by hand for a few seconds to re-measure")
+    elif mocap_stamped_latency_s > lim.max_mocap_latency_s:
+        out.append(f"mocap latency {mocap_stamped_latency_s * 1e3:.0f} ms (by the poses' sender stamps) above "
+                   f"safety.prearm.max_mocap_latency_s ({lim.max_mocap_latency_s * 1e3:.0f} ms)")
     return out

@@ -195,6 +195,11 @@ class Supervisor:
         cmd = d.update(t_s, velocity_mps, accel_mps2, yaw_rad)
         return AttitudeSetpoint(t_s, cmd.roll_rad, cmd.pitch_rad, yaw_rad, cmd.u1_mps2), cmd.touchdown
 
+    def arming(self, overruns_total: int) -> None:
+        """The vehicle arms now: the loops' overruns so far (overruns_total) happened on the ground, where the
+        pre-arm check judged them (its recent window); LOOP_OVERRUN counts the ones after this."""
+        self._overruns_seen = overruns_total
+
     def ground_reset(self) -> None:
         """Disarmed on the ground: every failsafe and detector cleared (the record stays)."""
         self.monitor.reset()
