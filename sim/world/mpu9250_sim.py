@@ -42,6 +42,18 @@ from drivers.mpu9250 import check_rotation_matrix
 _INT_STATUS: Final = R.INT_STATUS
 _INT_PIN_CFG: Final = R.INT_PIN_CFG
 _ANYRD_2CLEAR: Final = R.INT_PIN_CFG_INT_ANYRD_2CLEAR
+_PWR_MGMT_1: Final = R.PWR_MGMT_1
+_SLEEP: Final = R.PWR_MGMT_1_SLEEP
+_ACCEL_XOUT_H: Final = R.ACCEL_XOUT_H
+_RAW_DATA_RDY: Final = R.INT_STATUS_RAW_DATA_RDY_INT
+_SMPLRT_DIV: Final = R.SMPLRT_DIV
+_CONFIG: Final = R.CONFIG
+_GYRO_CONFIG: Final = R.GYRO_CONFIG
+_ACCEL_CONFIG: Final = R.ACCEL_CONFIG
+_ACCEL_CONFIG2: Final = R.ACCEL_CONFIG2
+_G: Final = R.STANDARD_GRAVITY_MPS2
+_TEMP_OFFSET_C: Final = R.TEMP_OFFSET_C
+_TEMP_LSB_PER_C: Final = R.TEMP_SENSITIVITY_LSB_PER_C
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -113,6 +125,19 @@ class Mpu9250Sim:
         self.samples_taken = 0
         self.resets = 0
         self._last_sample_t_s: float | None = None  # None: no sample since the reset (the DLPF starts there)
+        # What the configuration registers decode to (rates, bandwidths, scales), decoded again whenever one of
+        # them differs from the bytes it was decoded from (`_decoded`): the per-sample path then reads five
+        # register bytes instead of re-decoding them through the register tables every sample. The DLPF's gains
+        # are kept for the last interval (the same expression of the same floats: the same gains).
+        self._config_key = -1
+        self._period_s = 0.0
+        self._accel_bw_hz = 0.0
+        self._gyro_bw_hz = 0.0
+        self._accel_counts = 0.0  # counts per m/s^2
+        self._gyro_counts = 0.0  # counts per rad/s
+        self._dlpf_dt_s = -1.0
+        self._ka = 0.0
+        self._kg = 0.0
         self._reset_registers()
 
     # --- test hooks ------------------------------------------------------------------------------------
@@ -147,7 +172,23 @@ class Mpu9250Sim:
     @property
     def sample_period_s(self) -> float:
         """Interval (s) at which the world should call `sample()`."""
-        return 1.0 / self.sample_rate_hz
+        self._decoded()
+        return self._period_s
+
+    def _decoded(self) -> None:
+        """Decode the configuration registers again if any of them changed since they were last decoded."""
+        regs = self.regs
+        key = (regs[_SMPLRT_DIV] | regs[_CONFIG] << 8 | regs[_GYRO_CONFIG] << 16 | regs[_ACCEL_CONFIG] << 24
+               | regs[_ACCEL_CONFIG2] << 32)
+        if key == self._config_key:
+            return
+        self._config_key = key
+        self._period_s = 1.0 / self.sample_rate_hz
+        self._accel_bw_hz = self.accel_bandwidth_hz
+        self._gyro_bw_hz = self.gyro_bandwidth_hz
+        self._accel_counts = self.accel_lsb_per_g / _G
+        self._gyro_counts = self.gyro_lsb_per_dps * _RAD_TO_DEG
+        self._dlpf_dt_s = -1.0  # the gains belong to the old bandwidths
 
     @property
     def gyro_bandwidth_hz(self) -> float:
@@ -177,8 +218,9 @@ class Mpu9250Sim:
     def sample(self, t_s: float, specific_force_body: Vec3, omega_body: Vec3) -> None:
         """One internal sample at world time t_s (s) from the plant's truth in the body frame (FLU):
         specific force (m/s^2; +g on z at rest, level) and angular rate (rad/s)."""
-        if t_s < self._nack_until_s or self.regs[R.PWR_MGMT_1] & R.PWR_MGMT_1_SLEEP:
+        if t_s < self._nack_until_s or self.regs[_PWR_MGMT_1] & _SLEEP:
             return
+        self._decoded()
         (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = self.mounting
         fx, fy, fz = specific_force_body
         wx, wy, wz = omega_body
@@ -212,8 +254,12 @@ class Mpu9250Sim:
             fg = self._filt_g = [gx, gy, gz]
         else:
             dt = t_s - last
-            ka = 1.0 - math.exp(-_TWO_PI * self.accel_bandwidth_hz * dt)
-            kg = 1.0 - math.exp(-_TWO_PI * self.gyro_bandwidth_hz * dt)
+            if dt != self._dlpf_dt_s:
+                self._dlpf_dt_s = dt
+                self._ka = 1.0 - math.exp(-_TWO_PI * self._accel_bw_hz * dt)
+                self._kg = 1.0 - math.exp(-_TWO_PI * self._gyro_bw_hz * dt)
+            ka = self._ka
+            kg = self._kg
             fa = self._filt_a
             fg = self._filt_g
             fa[0] += ka * (ax - fa[0])
@@ -226,12 +272,12 @@ class Mpu9250Sim:
         self.samples_taken += 1
 
         if not self.stuck:
-            ca = self.accel_lsb_per_g / R.STANDARD_GRAVITY_MPS2
-            cg = self.gyro_lsb_per_dps * _RAD_TO_DEG
-            temp = (self.temp_c - R.TEMP_OFFSET_C) * R.TEMP_SENSITIVITY_LSB_PER_C
+            ca = self._accel_counts
+            cg = self._gyro_counts
+            temp = (self.temp_c - _TEMP_OFFSET_C) * _TEMP_LSB_PER_C
             _DATA.pack_into(
                 self.regs,
-                R.ACCEL_XOUT_H,
+                _ACCEL_XOUT_H,
                 _int16(fa[0] * ca),
                 _int16(fa[1] * ca),
                 _int16(fa[2] * ca),
@@ -240,7 +286,7 @@ class Mpu9250Sim:
                 _int16(fg[1] * cg),
                 _int16(fg[2] * cg),
             )
-        self.regs[R.INT_STATUS] |= R.INT_STATUS_RAW_DATA_RDY_INT
+        self.regs[_INT_STATUS] |= _RAW_DATA_RDY
 
     # --- the bus's side --------------------------------------------------------------------------------
     def read(self, reg: int, n: int) -> list[int]:

@@ -60,6 +60,12 @@ class Pca9685Sim:
         # (effective time, pulses of the 16 channels) latched at period boundaries, newest last
         self.writes = 0  # register writes received (the world re-plans PWM latches after one)
         self._history: deque[tuple[float, tuple[float, ...]]] = deque(maxlen=64)
+        # The PWM frequency (Hz) as decoded from the PRE_SCALE byte and oscillator it was decoded for: decoded
+        # again when either differs (a PRE_SCALE write, a power-on, another part), so the per-write path reads one
+        # register byte instead of calling the register module's formula two or three times a write.
+        self._freq_prescale = -1
+        self._freq_osc_hz = 0.0
+        self._freq_hz = 0.0
         self.power_on()
 
     def power_on(self) -> None:
@@ -91,7 +97,13 @@ class Pca9685Sim:
     @property
     def frequency_hz(self) -> float:
         """True PWM frequency (Hz): osc / (4096 (PRE_SCALE + 1))."""
-        return P.frequency_for(self.regs[P.PRE_SCALE], self.oscillator_hz)
+        prescale = self.regs[_PRE_SCALE]
+        osc = self.oscillator_hz
+        if prescale != self._freq_prescale or osc != self._freq_osc_hz:
+            self._freq_prescale = prescale
+            self._freq_osc_hz = osc
+            self._freq_hz = P.frequency_for(prescale, osc)
+        return self._freq_hz
 
     @property
     def period_s(self) -> float:
@@ -99,15 +111,15 @@ class Pca9685Sim:
 
     def next_period_start_s(self, t_s: float) -> float:
         """First PWM period boundary strictly after t_s (s); inf while asleep."""
-        if self.asleep:
+        if self.regs[_MODE1] & _MODE1_SLEEP:
             return math.inf
-        period = self.period_s
+        period = 1.0 / self.frequency_hz
         k = math.floor((t_s - self._counter_start_s) / period) + 1
         return self._counter_start_s + max(k, 0) * period
 
     def pulses_us(self, t_s: float) -> tuple[float, ...]:
         """High time (us) of each of the 16 outputs during the PWM period containing t_s (s)."""
-        if self.asleep or self._hold:
+        if self.regs[_MODE1] & _MODE1_SLEEP or self._hold:
             return _ZEROS
         for eff_t, pulses in reversed(self._history):
             if eff_t <= t_s:
@@ -141,8 +153,8 @@ class Pca9685Sim:
             for v in data:
                 regs[r] = v & _LED_H_MASK if (r - _LED0_ON_L) & 1 else v
                 r += 1
-            data = []
-            pwm_written = True
+            self._pwm_written(now)
+            return
         for v in data:
             if P.LED0_ON_L <= r <= P.LED15_OFF_H:
                 # odd offsets are ON_H / OFF_H: bits 7:5 reserved (read 0)
@@ -168,16 +180,21 @@ class Pca9685Sim:
             if self.regs[P.MODE1] & P.MODE1_AI:
                 r = _next_register(r)
         if pwm_written:
-            # Any PWM register write followed by STOP clears RESTART (datasheet §7.3.1.1, OCH = 0).
-            self._restart_flag = False
-            self.regs[P.MODE1] &= ~P.MODE1_RESTART & 0xFF
-            if not self.asleep:
-                if self._hold:
-                    self._hold = False
-                    self._history.clear()
-                    self._history.append((now, self._compute_pulses()))
-                else:
-                    self._latch(self.next_period_start_s(now))
+            self._pwm_written(now)
+
+    def _pwm_written(self, now: float) -> None:
+        """After a write transaction that wrote a PWM register (at now, s)."""
+        # Any PWM register write followed by STOP clears RESTART (datasheet §7.3.1.1, OCH = 0).
+        self._restart_flag = False
+        regs = self.regs
+        regs[_MODE1] &= ~_MODE1_RESTART & 0xFF
+        if not regs[_MODE1] & _MODE1_SLEEP:
+            if self._hold:
+                self._hold = False
+                self._history.clear()
+                self._history.append((now, self._compute_pulses()))
+            else:
+                self._latch(self.next_period_start_s(now))
 
     # --- internals -------------------------------------------------------------------------------------
     def _write_mode1(self, v: int, now: float) -> None:
@@ -234,6 +251,9 @@ _ZEROS: tuple[float, ...] = (0.0,) * P.N_CHANNELS
 # every P.NAME is an attribute lookup on the (interpreted) register module.
 _MODE1: Final = P.MODE1
 _MODE1_AI: Final = P.MODE1_AI
+_MODE1_SLEEP: Final = P.MODE1_SLEEP
+_MODE1_RESTART: Final = P.MODE1_RESTART
+_PRE_SCALE: Final = P.PRE_SCALE
 _LED0_ON_L: Final = P.LED0_ON_L
 _LED15_OFF_H: Final = P.LED15_OFF_H
 _LED_FULL: Final = P.LED_FULL
