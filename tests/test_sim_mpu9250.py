@@ -286,3 +286,21 @@ def test_noise_is_reproducible_from_the_seed_and_has_the_set_size():
     # k = 1 - exp(-2 pi 250 0.001) = 0.79, std ratio sqrt(k / (2 - k)) = 0.81)
     std_rads = float(np.std(a)) / 131.0 * math.pi / 180.0
     assert 0.02 * 0.81 * 0.9 < std_rads < 0.02 * 0.81 * 1.1
+
+
+def test_a_configuration_written_between_samples_takes_effect_at_the_next_sample():
+    # GIVEN a chip sampling at +-2000 dps / +-16 g, 1 kHz, with its configuration decoded by the samples so far
+    clock, sim, bus = make()
+    configure(bus, gyro_fs_sel=3, accel_fs_sel=3, dlpf=7, div=0)
+    w = (math.radians(100.0), 0.0, 0.0)
+    for k in range(3):
+        sim.sample(k * 1e-3, (0.0, 0.0, G), w)
+    assert data(bus)[4] == round(100.0 * 16.4)
+    assert sim.sample_period_s == pytest.approx(1 / 8000)
+    # WHEN the full scale, the DLPF and the divider are changed between two samples
+    configure(bus, gyro_fs_sel=0, accel_fs_sel=0, dlpf=1, div=4)
+    sim.sample(3e-3, (0.0, 0.0, G), w)
+    # THEN the next sample is scaled by the new sensitivities and the sample period is the new one
+    ax, ay, az, _, gx, gy, gz = data(bus)
+    assert (gx, az) == (round(100.0 * 131.0), 16384)
+    assert sim.sample_period_s == pytest.approx(5e-3)

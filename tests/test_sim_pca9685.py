@@ -197,3 +197,46 @@ def test_reserved_register_is_not_acknowledged():
     with pytest.raises(OSError) as info:
         bus.read_byte_data(ADDR, 0x50)
     assert info.value.errno == errno.EREMOTEIO
+
+
+def test_the_block_write_fast_path_does_what_the_byte_by_byte_path_does():
+    # GIVEN two chips awake at 400 Hz: one with auto-increment (a block write of LED registers takes the fast
+    # path), one without (every byte through the general per-register path, one transaction per register)
+    clock_a, fast, bus_a = make()
+    clock_b, slow, bus_b = make()
+    wake(bus_a)
+    bus_b.write_byte_data(ADDR, 0x00, 0x10)
+    bus_b.write_byte_data(ADDR, 0xFE, 14)
+    bus_b.write_byte_data(ADDR, 0x00, 0x00)  # awake, AI = 0
+    # WHEN the same bytes are written: counts, reserved bits 7:5 of the _H registers set, full-on and full-off bits
+    block = [0x00, 0xE0, 0x34, 0x06] + [0x00, 0x10, 0x00, 0x00] + [0x10, 0x00, 0x00, 0x10] + [0x55, 0xEF, 0xAA, 0xE7]
+    first = 0x06 + 4 * 5  # channels 5..8
+    for t in (0.0, 0.0123, 0.0301):
+        clock_a.t = clock_b.t = t
+        bus_a.write_i2c_block_data(ADDR, first, block)
+        for i, v in enumerate(block):
+            bus_b.write_byte_data(ADDR, first + i, v)
+        block = [(v * 7 + 3) & 0xFF for v in block]
+        # THEN the LED registers, the next boundary and the outputs latched there are the same
+        assert fast.regs[0x06:0x46] == slow.regs[0x06:0x46]
+        nxt = fast.next_period_start_s(t)
+        assert nxt == slow.next_period_start_s(t)
+        assert fast.pulses_us(nxt) == slow.pulses_us(nxt)
+        assert fast.pulses_us(nxt)[5:9] != (0.0, 0.0, 0.0, 0.0)
+
+
+def test_a_new_prescale_or_oscillator_changes_the_frequency_of_the_same_chip():
+    # GIVEN a chip running at PRE_SCALE 14 whose frequency has been read (and kept)
+    clock, pca, bus = make()
+    wake(bus, 14)
+    assert pca.frequency_hz == pytest.approx(25e6 / (4096 * 15))
+    # WHEN it is put to sleep, given PRE_SCALE 121 and woken again
+    bus.write_byte_data(ADDR, 0x00, 0x10)
+    bus.write_byte_data(ADDR, 0xFE, 121)
+    bus.write_byte_data(ADDR, 0x00, 0x20)
+    # THEN its frequency and period are the new ones
+    assert pca.frequency_hz == pytest.approx(25e6 / (4096 * 122))
+    assert pca.period_s == pytest.approx(4096 * 122 / 25e6)
+    # AND an oscillator that is another part's follows as well
+    pca.oscillator_hz = 26e6
+    assert pca.frequency_hz == pytest.approx(26e6 / (4096 * 122))
