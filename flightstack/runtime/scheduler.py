@@ -128,7 +128,9 @@ class RecentWindow:
         self.turn_ns = now_ns
 
     def add_lateness(self, now_ns: int, value_us: float) -> None:
-        self._turn(now_ns)
+        turn = self.turn_ns
+        if turn is None or now_ns - turn >= self.window_ns:  # what _turn checks first: most ticks do not turn
+            self._turn(now_ns)
         self.hists[self.cur].add(value_us)
 
     def add_overrun(self, now_ns: int) -> None:
@@ -213,6 +215,7 @@ class Scheduler:
         self._handlers: dict[int, Callable[[], None]] = {}
         self._epoll = select.epoll() if hasattr(select, "epoll") else None
         self.selector = selectors.DefaultSelector() if self._epoll is None else None
+        self._poll_fn = self.poll  # the bound method the clock calls back, made once rather than every step
 
     def add_reader(self, fileobj, handler: Callable[[], None]) -> None:
         fd = fileobj if isinstance(fileobj, int) else fileobj.fileno()
@@ -257,7 +260,7 @@ class Scheduler:
                 task = other
         deadline = task.next_ns
         clock = self.clock
-        clock.wait_until(deadline, self.poll)
+        clock.wait_until(deadline, self._poll_fn)
         start = clock.now_ns()
         c0 = _perf_ns()
         task.tick(start)
@@ -269,8 +272,8 @@ class Scheduler:
         st.lateness.add(lateness_us)
         st.recent.add_lateness(start, lateness_us)
         st.compute.add(compute_us)
-        task.k += 1
-        task.next_ns = task.deadline(task.k)
+        task.k = k = task.k + 1
+        task.next_ns = task.start_ns + (k * task._ns_num) // task._rate_num  # Task.deadline(k)
         end = clock.now_ns()
         if end > task.next_ns:
             st.overruns += 1

@@ -77,7 +77,7 @@ class EmulatedBus:
         self._devices: dict[int, I2CDevice] = {}
         self._faults: dict[int, deque[int]] = {}
         self._stuck: set[int] = set()
-        self._last_reads: dict[tuple[int, int, int], list[int]] = {}
+        self._last_reads: dict[int, list[int]] = {}  # by (address << 24 | register << 16 | length)
         self._pointer: dict[int, int] = {}  # register pointer per address, for i2c_rdwr reads
         self._closed = False
         self.record = record
@@ -218,9 +218,13 @@ class EmulatedBus:
 
     def _transfer_check(self, address: int, kind: str, register: int, data: Sequence[int]) -> I2CDevice:
         """Address phase: open bus, injected faults, device present. Returns the device."""
-        self._check_open()
-        _check_address(address)
-        _check_byte(register, "register")
+        if self._closed:
+            raise _oserror(errno.EBADF)
+        # the range checks inline for the ints every driver passes; anything else through the checks that raise
+        if type(address) is not int or not 0 <= address <= 0x7F:
+            _check_address(address)
+        if type(register) is not int or not 0 <= register <= 0xFF:
+            _check_byte(register, "register")
         self.transactions += 1
         faults = self._faults.get(address)
         if faults:
@@ -235,7 +239,8 @@ class EmulatedBus:
 
     def _read(self, address: int, register: int, n: int) -> list[int]:
         device = self._transfer_check(address, "read", register, ())
-        key = (address, register, n)
+        # (address, register, length) as one int (no tuple per read): 7 + 8 bits above a length < 2**16
+        key = (address << 24) | (register << 16) | n
         if address in self._stuck and key in self._last_reads:
             data = list(self._last_reads[key])
         else:
@@ -246,7 +251,8 @@ class EmulatedBus:
                 raise
             self._last_reads[key] = data
         self._pointer[address] = (register + n) & 0xFF
-        self._log("read", address, register, data, None)
+        if self.record:
+            self._log("read", address, register, data, None)
         return data
 
     def _write(self, address: int, register: int, data: list[int]) -> None:
@@ -257,7 +263,8 @@ class EmulatedBus:
             self._log("write", address, register, data, exc.errno)
             raise
         self._pointer[address] = (register + len(data)) & 0xFF
-        self._log("write", address, register, data, None)
+        if self.record:
+            self._log("write", address, register, data, None)
 
 
 def _check_address(address: int) -> None:

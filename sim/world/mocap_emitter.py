@@ -25,10 +25,9 @@ from flightstack.io.mocap_format import (
     axis_map,
     encode_att_pos_mocap,
     encode_vision_position_estimate,
-    from_stack,
     make_mav,
 )
-from flightstack.rotation import quat_mul, quat_normalize
+from flightstack.rotation import quat_mul
 
 try:  # the compiled world: let the NatNet emitter (plain Python, sim/world/natnet_emitter.py) subclass this one
     from mypy_extensions import mypyc_attr
@@ -263,14 +262,25 @@ class MocapEmitter:
             position[2] + ps * n[2] + off[2],
         )
         # Small rotation in the body frame: q (x) exp(dtheta / 2).
-        q_noisy = quat_normalize(
-            quat_mul(
-                (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-                _rotvec_to_quat(qs * n[3], qs * n[4], qs * n[5]),
-            )
-        )
+        # quat_normalize(quat_mul(q, dq)) (flightstack.rotation) written out: the same products in the same order,
+        # without two calls into the interpreted module per capture
+        aw, ax, ay, az = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+        bw, bx, by, bz = _rotvec_to_quat(qs * n[3], qs * n[4], qs * n[5])
+        w = aw * bw - ax * bx - ay * by - az * bz
+        x = aw * bx + ax * bw + ay * bz - az * by
+        y = aw * by - ax * bz + ay * bw + az * bx
+        z = aw * bz + ax * by - ay * bx + az * bw
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        q_noisy: Quat = (1.0, 0.0, 0.0, 0.0) if norm == 0.0 else (w / norm, x / norm, y / norm, z / norm)
         if self.spin is not None:  # a rigid body that turns in the mocap while the vehicle does not
             rate, t0 = self.spin
             half = 0.5 * rate * (t_capture_s - t0)
             q_noisy = quat_mul((math.cos(half), 0.0, 0.0, math.sin(half)), q_noisy)
-        return from_stack(self._axes, p_noisy, q_noisy)
+        # from_stack(self._axes, p_noisy, q_noisy) (flightstack.io.mocap_format) written out: C^T, the same sums
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self._axes.matrix
+        px, py, pz = p_noisy
+        w, x, y, z = q_noisy
+        return (
+            (a00 * px + a10 * py + a20 * pz, a01 * px + a11 * py + a21 * pz, a02 * px + a12 * py + a22 * pz),
+            (w, a00 * x + a10 * y + a20 * z, a01 * x + a11 * y + a21 * z, a02 * x + a12 * y + a22 * z),
+        )

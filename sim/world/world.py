@@ -188,7 +188,7 @@ class World:
 
     def _motor_pulses(self, t_s: float) -> tuple[float, ...]:
         pulses = self.pca.pulses_us(t_s)
-        return tuple(pulses[c] for c in self.channels)
+        return tuple([pulses[c] for c in self.channels])  # a list first: no generator per call
 
     def _apply_pwm(self, t_s: float) -> None:
         motor = self._motor_pulses(t_s)
