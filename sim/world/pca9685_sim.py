@@ -31,6 +31,7 @@ from __future__ import annotations
 import errno
 import math
 import os
+import struct
 from collections import deque
 from collections.abc import Callable
 from typing import Final
@@ -149,10 +150,12 @@ class Pca9685Sim:
         regs = self.regs
         if regs[_MODE1] & _MODE1_AI and _LED0_ON_L <= reg and reg + len(data) - 1 <= _LED15_OFF_H:
             # The per-tick block write (LED registers only, auto-increment on): what the loop below does for
-            # it, without the per-byte dispatch. Odd offsets are ON_H / OFF_H: bits 7:5 reserved (read 0).
-            for v in data:
-                regs[r] = v & _LED_H_MASK if (r - _LED0_ON_L) & 1 else v
-                r += 1
+            # it, as slice operations instead of a dispatch per byte. Odd offsets are ON_H / OFF_H: bits 7:5
+            # reserved (read 0), masked by a translation table.
+            block = bytearray(data)
+            h = 1 - ((reg - _LED0_ON_L) & 1)  # the index of the block's first _H byte
+            block[h::2] = block[h::2].translate(_H_MASK_TABLE)
+            regs[reg:reg + len(block)] = block
             self._pwm_written(now)
             return
         for v in data:
@@ -229,20 +232,21 @@ class Pca9685Sim:
             hist.append((eff_t, pulses))
 
     def _compute_pulses(self) -> tuple[float, ...]:
-        regs = self.regs
         period_us = 1e6 / self.frequency_hz
         us_per_count = period_us / _COUNTS
+        # The 64 LED bytes as 32 little-endian words, (ON, OFF) per channel: bits 11:0 the count, bit 12 the
+        # full-on / full-off bit (bit 4 of the _H byte); one C call instead of 64 register reads
+        words = _LED_WORDS.unpack_from(self.regs, _LED0_ON_L)
         out = []
-        for base in _LED_BASES:
-            on_l, on_h, off_l, off_h = regs[base], regs[base + 1], regs[base + 2], regs[base + 3]
-            if off_h & _LED_FULL:
+        for i in range(0, 2 * _N_CHANNELS, 2):
+            on = words[i]
+            off = words[i + 1]
+            if off & _FULL_WORD:
                 out.append(0.0)
-            elif on_h & _LED_FULL:
+            elif on & _FULL_WORD:
                 out.append(period_us)
             else:
-                on = on_l | (on_h & _LED_COUNT_H_MASK) << 8
-                off = off_l | (off_h & _LED_COUNT_H_MASK) << 8
-                out.append(((off - on) % _COUNTS) * us_per_count)
+                out.append((((off & _COUNT_WORD) - (on & _COUNT_WORD)) % _COUNTS) * us_per_count)
         return tuple(out)
 
 
@@ -258,9 +262,12 @@ _LED0_ON_L: Final = P.LED0_ON_L
 _LED15_OFF_H: Final = P.LED15_OFF_H
 _LED_FULL: Final = P.LED_FULL
 _LED_COUNT_H_MASK: Final = P.LED_COUNT_H_MASK
-_LED_H_MASK: Final = P.LED_FULL | P.LED_COUNT_H_MASK
+_H_MASK_TABLE: Final = bytes(v & (P.LED_FULL | P.LED_COUNT_H_MASK) for v in range(256))  # bytes.translate table
 _COUNTS: Final = P.COUNTS_PER_PERIOD
-_LED_BASES: Final = tuple(P.led_on_l(ch) for ch in range(P.N_CHANNELS))
+_N_CHANNELS: Final = P.N_CHANNELS
+_LED_WORDS: Final = struct.Struct(f"<{2 * P.N_CHANNELS}H")  # LED0_ON_L..LED15_OFF_H as (ON, OFF) words
+_FULL_WORD: Final = P.LED_FULL << 8  # the full-on / full-off bit of an _H register, in its 16-bit word
+_COUNT_WORD: Final = (P.LED_COUNT_H_MASK << 8) | 0xFF  # the 12-bit count of a word
 
 
 def _reserved(reg: int) -> bool:
