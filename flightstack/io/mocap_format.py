@@ -160,7 +160,11 @@ def _pack_unsigned(mav: mavlink2.MAVLink, msg_id: int, crc_extra: bytes, payload
     """An unsigned MAVLink 2 frame exactly as pymavlink's MAVLink_message._pack builds it (trailing zero bytes of
     the payload trimmed, at least one kept; header '<BBBBBBBHB'; X.25 CRC with CRC-extra), with _pack's sequence
     and counters."""
-    body = payload.rstrip(b"\x00") or payload[:1]
+    return _pack_body(mav, msg_id, crc_extra, payload.rstrip(b"\x00") or payload[:1])
+
+
+def _pack_body(mav: mavlink2.MAVLink, msg_id: int, crc_extra: bytes, body: bytes) -> bytes:
+    """`_pack_unsigned` of a payload already trimmed of its trailing zero bytes (body)."""
     header = _MAV2_HEADER_STRUCT.pack(_MAV2_MAGIC, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent,
                                       msg_id & 0xFFFF, msg_id >> 16)
     crc = mavlink_crc(header[1:] + body + crc_extra)
@@ -183,6 +187,12 @@ def encode_att_pos_mocap(
     cov = _COVARIANCE_UNKNOWN if covariance is None else list(covariance)
     if not mav.signing.sign_outgoing:  # the bytes pymavlink would build, ~5x faster (struct + crc_hqx)
         q = q_mocap
+        if covariance is None:
+            # The unknown covariance is a NaN and 20 zeros, which MAVLink 2 trims: the trimmed payload is the head
+            # (time, q, position) and the NaN, packed as such (no 120-byte pack to trim again; every SITL pose)
+            return _pack_body(mav, _ATT_POS_MOCAP_ID, _ATT_POS_MOCAP_CRC_EXTRA, _ATT_POS_MOCAP_HEAD.pack(
+                int(time_usec), float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(position_mocap[0]),
+                float(position_mocap[1]), float(position_mocap[2])) + _COVARIANCE_UNKNOWN_TRIMMED)
         return _pack_unsigned(mav, _ATT_POS_MOCAP_ID, _ATT_POS_MOCAP_CRC_EXTRA, _ATT_POS_MOCAP_STRUCT.pack(
             int(time_usec), float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(position_mocap[0]),
             float(position_mocap[1]), float(position_mocap[2]), *cov))
@@ -264,6 +274,9 @@ _ATT_POS_MOCAP_STRUCT = mavlink2.MAVLink_att_pos_mocap_message.unpacker  # '<Q4f
 _MAV2_HEADER_STRUCT = struct.Struct("<BBBBBBBHB")  # pymavlink's MAVLink_header.pack for MAVLink 2
 _CRC_STRUCT = struct.Struct("<H")
 _ZEROS = bytes(_ATT_POS_MOCAP_LEN)
+#: What is left of the unknown covariance (NaN, then 20 zeros) after MAVLink 2's trim of trailing zero bytes: the
+#: NaN (its last byte, 0x7F, is not zero)
+_COVARIANCE_UNKNOWN_TRIMMED = struct.pack("<f", _COVARIANCE_UNKNOWN[0])
 #: Bit-reversal of a byte: MAVLink's CRC-16/MCRF4XX is CRC-CCITT (binascii.crc_hqx, C speed) on reflected bits.
 _REV8 = bytes(int(f"{i:08b}"[::-1], 2) for i in range(256))
 _ATT_POS_MOCAP_ID3 = _ATT_POS_MOCAP_ID.to_bytes(3, "little")  # a MAVLink 2 msgid: 3 bytes, little-endian

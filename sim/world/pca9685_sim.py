@@ -236,11 +236,12 @@ class Pca9685Sim:
         us_per_count = period_us / _COUNTS
         # The 64 LED bytes as 32 little-endian words, (ON, OFF) per channel: bits 11:0 the count, bit 12 the
         # full-on / full-off bit (bit 4 of the _H byte); one C call instead of 64 register reads
-        words = _LED_WORDS.unpack_from(self.regs, _LED0_ON_L)
-        out = []
+        # (typed: the compiled world does the bit tests on machine ints, not on boxed objects)
+        words: tuple[int, ...] = _LED_WORDS.unpack_from(self.regs, _LED0_ON_L)
+        out: list[float] = []
         for i in range(0, 2 * _N_CHANNELS, 2):
-            on = words[i]
-            off = words[i + 1]
+            on: int = words[i]
+            off: int = words[i + 1]
             if off & _FULL_WORD:
                 out.append(0.0)
             elif on & _FULL_WORD:
