@@ -138,6 +138,13 @@ class Mpu9250Sim:
         self._dlpf_dt_s = -1.0
         self._ka = 0.0
         self._kg = 0.0
+        # the DLPF's state: accelerometer (m/s^2) and gyroscope (rad/s), sensor frame (zeroed by every reset)
+        self._fax: float = 0.0
+        self._fay: float = 0.0
+        self._faz: float = 0.0
+        self._fgx: float = 0.0
+        self._fgy: float = 0.0
+        self._fgz: float = 0.0
         self._reset_registers()
 
     # --- test hooks ------------------------------------------------------------------------------------
@@ -250,8 +257,7 @@ class Mpu9250Sim:
         # DLPF, first order, exact for a piecewise-constant input over dt.
         last = self._last_sample_t_s
         if last is None or t_s <= last:
-            fa = self._filt_a = [ax, ay, az]
-            fg = self._filt_g = [gx, gy, gz]
+            fax, fay, faz, fgx, fgy, fgz = ax, ay, az, gx, gy, gz
         else:
             dt = t_s - last
             if dt != self._dlpf_dt_s:
@@ -260,14 +266,25 @@ class Mpu9250Sim:
                 self._kg = 1.0 - math.exp(-_TWO_PI * self._gyro_bw_hz * dt)
             ka = self._ka
             kg = self._kg
-            fa = self._filt_a
-            fg = self._filt_g
-            fa[0] += ka * (ax - fa[0])
-            fa[1] += ka * (ay - fa[1])
-            fa[2] += ka * (az - fa[2])
-            fg[0] += kg * (gx - fg[0])
-            fg[1] += kg * (gy - fg[1])
-            fg[2] += kg * (gz - fg[2])
+            # the filter's state as six float attributes (unboxed doubles in the compiled world, not list items)
+            fax = self._fax
+            fay = self._fay
+            faz = self._faz
+            fgx = self._fgx
+            fgy = self._fgy
+            fgz = self._fgz
+            fax += ka * (ax - fax)
+            fay += ka * (ay - fay)
+            faz += ka * (az - faz)
+            fgx += kg * (gx - fgx)
+            fgy += kg * (gy - fgy)
+            fgz += kg * (gz - fgz)
+        self._fax = fax
+        self._fay = fay
+        self._faz = faz
+        self._fgx = fgx
+        self._fgy = fgy
+        self._fgz = fgz
         self._last_sample_t_s = t_s
         self.samples_taken += 1
 
@@ -278,13 +295,13 @@ class Mpu9250Sim:
             _DATA.pack_into(
                 self.regs,
                 _ACCEL_XOUT_H,
-                _int16(fa[0] * ca),
-                _int16(fa[1] * ca),
-                _int16(fa[2] * ca),
+                _int16(fax * ca),
+                _int16(fay * ca),
+                _int16(faz * ca),
                 _int16(temp),
-                _int16(fg[0] * cg),
-                _int16(fg[1] * cg),
-                _int16(fg[2] * cg),
+                _int16(fgx * cg),
+                _int16(fgy * cg),
+                _int16(fgz * cg),
             )
         self.regs[_INT_STATUS] |= _RAW_DATA_RDY
 
@@ -323,8 +340,8 @@ class Mpu9250Sim:
         self.regs[R.PWR_MGMT_1] = R.PWR_MGMT_1_RESET_VALUE
         self.regs[R.WHO_AM_I] = self._who_am_i
         self._last_sample_t_s = None
-        self._filt_a = [0.0, 0.0, 0.0]
-        self._filt_g = [0.0, 0.0, 0.0]
+        self._fax = self._fay = self._faz = 0.0
+        self._fgx = self._fgy = self._fgz = 0.0
 
 
 def _int16(x: float) -> int:
