@@ -198,3 +198,32 @@ def test_open_smbus_explains_a_missing_bus_device():
     with pytest.raises(BusUnavailableError) as info:
         open_smbus(250)
     assert "/dev/i2c-250" in str(info.value)
+
+
+def test_registers_out_of_range_or_not_ints_are_rejected_before_the_device_sees_them():
+    # GIVEN a bus with a device  WHEN a driver passes a register that no 8-bit register pointer can hold
+    bus, _ = make_bus()
+    for bad in (256, -1, 1.5, "0x3B"):
+        # THEN a ValueError (a TypeError from the compiled world's typed signature for a non-int), and the
+        # transaction was never counted or delivered
+        with pytest.raises((ValueError, TypeError)):
+            bus.read_byte_data(0x68, bad)
+        with pytest.raises((ValueError, TypeError)):
+            bus.write_byte_data(0x68, bad, 0)
+    assert bus.transactions == 0
+
+
+def test_stuck_reads_remember_each_register_and_length_apart():
+    # GIVEN reads of 4 and 2 bytes at 0x3B and of 2 bytes at 0x3C, then the bus stuck and the data changed
+    bus, dev = make_bus()
+    four, two, other = (bus.read_i2c_block_data(0x68, 0x3B, 4), bus.read_i2c_block_data(0x68, 0x3B, 2),
+                        bus.read_i2c_block_data(0x68, 0x3C, 2))
+    bus.set_stuck(0x68, True)
+    for r in range(0x3B, 0x3F):
+        dev.regs[r] = 0x5A
+    # WHEN the same reads repeat  THEN each returns the bytes that read returned last, not another read's
+    assert bus.read_i2c_block_data(0x68, 0x3B, 4) == four
+    assert bus.read_i2c_block_data(0x68, 0x3B, 2) == two
+    assert bus.read_i2c_block_data(0x68, 0x3C, 2) == other
+    # AND a read never made before reads the device
+    assert bus.read_i2c_block_data(0x68, 0x3D, 2) == [0x5A, 0x5A]
