@@ -31,6 +31,7 @@ from __future__ import annotations
 import errno
 import math
 import os
+import struct
 from collections import deque
 from collections.abc import Callable
 from typing import Final
@@ -60,6 +61,12 @@ class Pca9685Sim:
         # (effective time, pulses of the 16 channels) latched at period boundaries, newest last
         self.writes = 0  # register writes received (the world re-plans PWM latches after one)
         self._history: deque[tuple[float, tuple[float, ...]]] = deque(maxlen=64)
+        # The PWM frequency (Hz) as decoded from the PRE_SCALE byte and oscillator it was decoded for: decoded
+        # again when either differs (a PRE_SCALE write, a power-on, another part), so the per-write path reads one
+        # register byte instead of calling the register module's formula two or three times a write.
+        self._freq_prescale = -1
+        self._freq_osc_hz = 0.0
+        self._freq_hz = 0.0
         self.power_on()
 
     def power_on(self) -> None:
@@ -91,7 +98,13 @@ class Pca9685Sim:
     @property
     def frequency_hz(self) -> float:
         """True PWM frequency (Hz): osc / (4096 (PRE_SCALE + 1))."""
-        return P.frequency_for(self.regs[P.PRE_SCALE], self.oscillator_hz)
+        prescale = self.regs[_PRE_SCALE]
+        osc = self.oscillator_hz
+        if prescale != self._freq_prescale or osc != self._freq_osc_hz:
+            self._freq_prescale = prescale
+            self._freq_osc_hz = osc
+            self._freq_hz = P.frequency_for(prescale, osc)
+        return self._freq_hz
 
     @property
     def period_s(self) -> float:
@@ -99,15 +112,15 @@ class Pca9685Sim:
 
     def next_period_start_s(self, t_s: float) -> float:
         """First PWM period boundary strictly after t_s (s); inf while asleep."""
-        if self.asleep:
+        if self.regs[_MODE1] & _MODE1_SLEEP:
             return math.inf
-        period = self.period_s
+        period = 1.0 / self.frequency_hz
         k = math.floor((t_s - self._counter_start_s) / period) + 1
         return self._counter_start_s + max(k, 0) * period
 
     def pulses_us(self, t_s: float) -> tuple[float, ...]:
         """High time (us) of each of the 16 outputs during the PWM period containing t_s (s)."""
-        if self.asleep or self._hold:
+        if self.regs[_MODE1] & _MODE1_SLEEP or self._hold:
             return _ZEROS
         for eff_t, pulses in reversed(self._history):
             if eff_t <= t_s:
@@ -137,12 +150,14 @@ class Pca9685Sim:
         regs = self.regs
         if regs[_MODE1] & _MODE1_AI and _LED0_ON_L <= reg and reg + len(data) - 1 <= _LED15_OFF_H:
             # The per-tick block write (LED registers only, auto-increment on): what the loop below does for
-            # it, without the per-byte dispatch. Odd offsets are ON_H / OFF_H: bits 7:5 reserved (read 0).
-            for v in data:
-                regs[r] = v & _LED_H_MASK if (r - _LED0_ON_L) & 1 else v
-                r += 1
-            data = []
-            pwm_written = True
+            # it, as slice operations instead of a dispatch per byte. Odd offsets are ON_H / OFF_H: bits 7:5
+            # reserved (read 0), masked by a translation table.
+            block = bytearray(data)
+            h = 1 - ((reg - _LED0_ON_L) & 1)  # the index of the block's first _H byte
+            block[h::2] = block[h::2].translate(_H_MASK_TABLE)
+            regs[reg:reg + len(block)] = block
+            self._pwm_written(now)
+            return
         for v in data:
             if P.LED0_ON_L <= r <= P.LED15_OFF_H:
                 # odd offsets are ON_H / OFF_H: bits 7:5 reserved (read 0)
@@ -168,16 +183,21 @@ class Pca9685Sim:
             if self.regs[P.MODE1] & P.MODE1_AI:
                 r = _next_register(r)
         if pwm_written:
-            # Any PWM register write followed by STOP clears RESTART (datasheet §7.3.1.1, OCH = 0).
-            self._restart_flag = False
-            self.regs[P.MODE1] &= ~P.MODE1_RESTART & 0xFF
-            if not self.asleep:
-                if self._hold:
-                    self._hold = False
-                    self._history.clear()
-                    self._history.append((now, self._compute_pulses()))
-                else:
-                    self._latch(self.next_period_start_s(now))
+            self._pwm_written(now)
+
+    def _pwm_written(self, now: float) -> None:
+        """After a write transaction that wrote a PWM register (at now, s)."""
+        # Any PWM register write followed by STOP clears RESTART (datasheet §7.3.1.1, OCH = 0).
+        self._restart_flag = False
+        regs = self.regs
+        regs[_MODE1] &= ~_MODE1_RESTART & 0xFF
+        if not regs[_MODE1] & _MODE1_SLEEP:
+            if self._hold:
+                self._hold = False
+                self._history.clear()
+                self._history.append((now, self._compute_pulses()))
+            else:
+                self._latch(self.next_period_start_s(now))
 
     # --- internals -------------------------------------------------------------------------------------
     def _write_mode1(self, v: int, now: float) -> None:
@@ -212,20 +232,22 @@ class Pca9685Sim:
             hist.append((eff_t, pulses))
 
     def _compute_pulses(self) -> tuple[float, ...]:
-        regs = self.regs
         period_us = 1e6 / self.frequency_hz
         us_per_count = period_us / _COUNTS
-        out = []
-        for base in _LED_BASES:
-            on_l, on_h, off_l, off_h = regs[base], regs[base + 1], regs[base + 2], regs[base + 3]
-            if off_h & _LED_FULL:
+        # The 64 LED bytes as 32 little-endian words, (ON, OFF) per channel: bits 11:0 the count, bit 12 the
+        # full-on / full-off bit (bit 4 of the _H byte); one C call instead of 64 register reads
+        # (typed: the compiled world does the bit tests on machine ints, not on boxed objects)
+        words: tuple[int, ...] = _LED_WORDS.unpack_from(self.regs, _LED0_ON_L)
+        out: list[float] = []
+        for i in range(0, 2 * _N_CHANNELS, 2):
+            on: int = words[i]
+            off: int = words[i + 1]
+            if off & _FULL_WORD:
                 out.append(0.0)
-            elif on_h & _LED_FULL:
+            elif on & _FULL_WORD:
                 out.append(period_us)
             else:
-                on = on_l | (on_h & _LED_COUNT_H_MASK) << 8
-                off = off_l | (off_h & _LED_COUNT_H_MASK) << 8
-                out.append(((off - on) % _COUNTS) * us_per_count)
+                out.append((((off & _COUNT_WORD) - (on & _COUNT_WORD)) % _COUNTS) * us_per_count)
         return tuple(out)
 
 
@@ -234,13 +256,19 @@ _ZEROS: tuple[float, ...] = (0.0,) * P.N_CHANNELS
 # every P.NAME is an attribute lookup on the (interpreted) register module.
 _MODE1: Final = P.MODE1
 _MODE1_AI: Final = P.MODE1_AI
+_MODE1_SLEEP: Final = P.MODE1_SLEEP
+_MODE1_RESTART: Final = P.MODE1_RESTART
+_PRE_SCALE: Final = P.PRE_SCALE
 _LED0_ON_L: Final = P.LED0_ON_L
 _LED15_OFF_H: Final = P.LED15_OFF_H
 _LED_FULL: Final = P.LED_FULL
 _LED_COUNT_H_MASK: Final = P.LED_COUNT_H_MASK
-_LED_H_MASK: Final = P.LED_FULL | P.LED_COUNT_H_MASK
+_H_MASK_TABLE: Final = bytes(v & (P.LED_FULL | P.LED_COUNT_H_MASK) for v in range(256))  # bytes.translate table
 _COUNTS: Final = P.COUNTS_PER_PERIOD
-_LED_BASES: Final = tuple(P.led_on_l(ch) for ch in range(P.N_CHANNELS))
+_N_CHANNELS: Final = P.N_CHANNELS
+_LED_WORDS: Final = struct.Struct(f"<{2 * P.N_CHANNELS}H")  # LED0_ON_L..LED15_OFF_H as (ON, OFF) words
+_FULL_WORD: Final = P.LED_FULL << 8  # the full-on / full-off bit of an _H register, in its 16-bit word
+_COUNT_WORD: Final = (P.LED_COUNT_H_MASK << 8) | 0xFF  # the 12-bit count of a word
 
 
 def _reserved(reg: int) -> bool:
