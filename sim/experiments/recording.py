@@ -41,7 +41,8 @@ def takeover(cfg: Config, mission: Mission) -> ControllerSwap:
 class ExperimentRecorder(Recorder):
     """The SITL recorder plus what the experiments need and sim.sitl does not log: per attitude tick the roll
     axis's sliding variable s and adaptive gain k_hat (ASMC; NaN otherwise), the estimator's body roll rate
-    and the true one; per position tick the x axis's sliding variable.
+    and the true one; per position tick the x axis's sliding variable and the velocity observer's estimate
+    (world NWU, m/s: the truth beside it is the recorder's vx, vy, vz).
 
     armed_gyro_noise_rads: if given, the emulated gyro's white noise [rad/s, 1 sigma per sample] is set to it
     once the stack arms. The Fig. 6b level (0.47 rad/s) is the vibration of a flying vehicle; at rest on the
@@ -54,7 +55,7 @@ class ExperimentRecorder(Recorder):
     ) -> None:
         super().__init__(max_rows=None)  # short flights, measured on whole arrays
         self.extra_att: list[tuple[float, float, float, float]] = []
-        self.extra_pos: list[float] = []
+        self.extra_pos: list[tuple[float, float, float, float]] = []
         self.armed_gyro_noise_rads = armed_gyro_noise_rads
         self.swap = swap
         self.swap_t_s = math.nan
@@ -70,7 +71,9 @@ class ExperimentRecorder(Recorder):
                 world.mpu.gyro_noise_rads = self.armed_gyro_noise_rads
                 self.armed_gyro_noise_rads = None
         else:
-            self.extra_pos.append(snap.position.axes[0].s)
+            ps = snap.position
+            v = ps.velocity_mps
+            self.extra_pos.append((ps.axes[0].s, v[0], v[1], v[2]))
             if self.swap is not None:
                 self._maybe_swap(stack, snap.position.phase, world.t_ns * 1e-9)
 
@@ -90,5 +93,7 @@ class ExperimentRecorder(Recorder):
         extra = np.array(self.extra_att, dtype=float).reshape(-1, 4)
         for i, name in enumerate(("s_roll", "k_hat_roll", "est_p", "true_p")):
             out[f"att_{name}"] = extra[:, i]
-        out["pos_s_x"] = np.array(self.extra_pos, dtype=float)
+        extra = np.array(self.extra_pos, dtype=float).reshape(-1, 4)
+        for i, name in enumerate(("s_x", "est_vx", "est_vy", "est_vz")):
+            out[f"pos_{name}"] = extra[:, i]
         return out
