@@ -60,3 +60,28 @@ def test_position_noise_in_velocity_grows_with_bandwidth() -> None:
     # 0.5 mm of pose noise: about a millimetre per second at 3 Hz, several times that at 8 Hz
     assert 0.3e-3 < r3 < 3e-3
     assert r8 > 3.0 * r3
+
+
+def test_damping_comes_from_the_configuration_and_sets_the_bias_offset(tmp_path) -> None:
+    """estimator.velocity_damping reaches the flight's observer (runtime/build.py): the 2 zeta b / w offset of a
+    bias doubles with zeta; a damping outside 0.1-5 is refused with the file, key, expected and found."""
+    import yaml
+
+    from flightstack.config import ConfigError, load_config
+    from flightstack.runtime.build import build_estimator
+
+    quad = load_config("config/quad.yaml")
+    assert build_estimator(quad).observer.damping == quad.estimator.velocity_damping
+    b, w = 0.2, 2.0 * math.pi * 2.0
+    for zeta in (0.7, 1.4):
+        settled = sum(_at_rest(2.0, 20.0, accel_bias=b, damping=zeta)[-120:]) / 120
+        assert settled == pytest.approx(2.0 * zeta * b / w, rel=0.1)
+    over = tmp_path / "zeta.yaml"
+    over.write_text(yaml.safe_dump({"estimator": {"velocity_damping": 0.0}}))
+    with pytest.raises(ConfigError) as ei:
+        load_config(["config/quad.yaml", over])
+    (line,) = ei.value.problems
+    assert line.startswith(str(over)) and "estimator.velocity_damping" in line
+    assert "expected" in line and "found" in line
+    with pytest.raises(ValueError, match="damping"):
+        VelocityObserver(2.0, G, damping=0.0)

@@ -362,7 +362,8 @@ def _runtime_builds(cfg: Config) -> tuple[tuple[str, str, Any], ...]:
         ("control.position", "the position controller", lambda: rt.build_position_controller(cfg)),
         ("estimator", "the attitude estimator", lambda: rt.build_ahrs(cfg)),
         ("estimator", "the velocity observer", lambda: (
-            VelocityObserver(e.velocity_bandwidth_hz, g, gate_m=cfg.safety.mocap_innovation_m),
+            VelocityObserver(e.velocity_bandwidth_hz, g, damping=e.velocity_damping,
+                             gate_m=cfg.safety.mocap_innovation_m),
             FilteredDerivative(e.mocap_accel_cutoff_hz))),
         ("output", "the PCA9685 driver", lambda: Pca9685(
             None, cfg.pwm.address, sleep_s=_no_sleep, channels=[mo.channel for mo in cfg.vehicle.motors],

@@ -345,7 +345,8 @@ class EstimatorConfig:
         inside the attitude tick once). ki: gyro-bias integral gain, 0–5 1/s² (0.01–0.1 usual).
     accel_gate_frac: (0, 1]. mocap_yaw_gain: 0–10 1/s. mocap_tilt_gain: 0–50 1/s (0: tilt from the
     accelerometer only). mocap_latency_s: 0–0.1 s. accel_rate_ref_rads: 0.1–100 rad/s. mocap_accel_cutoff_hz: 0.1 Hz up to half the position rate
-    (the filter runs in the position loop). velocity_bandwidth_hz: 0.1–30 Hz.
+    (the filter runs in the position loop). velocity_bandwidth_hz: 0.1–30 Hz. velocity_damping: the observer's
+    damping ratio zeta, 0.1–5 (gains alpha = 2 zeta w T, beta = w^2 T; an accelerometer bias b offsets v by 2 zeta b/w).
     """
 
     kp: float = spec(lo=0.01, hi=10.0)
@@ -354,6 +355,7 @@ class EstimatorConfig:
     mocap_yaw_gain: float = spec(lo=0.0, hi=10.0)
     mocap_accel_cutoff_hz: float = spec(lo=0.1, hi=250.0)
     velocity_bandwidth_hz: float = spec(lo=0.1, hi=30.0)
+    velocity_damping: float = spec(default=0.8, lo=0.1, hi=5.0)
     mocap_rate_cutoff_hz: float = spec(default=15.0, lo=1.0, hi=60.0, unit="Hz")  # flightstack.estimate.mocap_attitude
     mocap_gyro_bias_tau_s: float = spec(default=0.3, lo=0.02, hi=10.0, unit="s")
     # the mocap attitude fused while fresh (flightstack.estimate.stage); 0 = yaw only, tilt from the accelerometer

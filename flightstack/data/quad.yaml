@@ -145,6 +145,7 @@ estimator:
   # velocity error to the manoeuvre's best bandwidth (1.25; 3 Hz 1.43, 2 Hz 1.51). Lower suits mocap noise
   # alone (the Kalman design from these noise levels: 1.4 Hz), higher an accelerometer bias and a fast force.
   velocity_bandwidth_hz: 2.5
+  velocity_damping: 0.8            # the observer's damping ratio zeta (alpha = 2 zeta w T, beta = w^2 T)
   mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
   mocap_gyro_bias_tau_s: 0.3       # ... with the IMU: the gyro less a bias learned against mocap (this tau)
   mocap_delay_compensation: false  # true: a pose corrects the velocity observer against its state at capture time

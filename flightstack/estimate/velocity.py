@@ -29,6 +29,8 @@ class VelocityObserver:
     def __init__(self, bandwidth_hz: float, gravity_mps2: float, damping: float = 0.8, gate_m: float = math.inf):
         if not bandwidth_hz > 0.0:
             raise ValueError("bandwidth_hz must be > 0")
+        if not damping > 0.0:
+            raise ValueError("damping must be > 0")
         self._w = 2.0 * math.pi * bandwidth_hz
         self._zeta = damping
         self.g = gravity_mps2
@@ -127,6 +129,11 @@ class VelocityObserver:
         v[2] += beta * ez
         self.corrections += 1
         return True
+
+    @property
+    def damping(self) -> float:
+        """The damping ratio zeta of the error dynamics (dimensionless)."""
+        return self._zeta
 
     @property
     def velocity_mps(self) -> Vec3:

@@ -50,7 +50,8 @@ def sliding_gains(cfg: Config) -> list:
 def build_estimator(cfg: Config) -> StateEstimator:
     e, g = cfg.estimator, cfg.vehicle.gravity_mps2
     ahrs = build_ahrs(cfg)
-    observer = VelocityObserver(e.velocity_bandwidth_hz, g, gate_m=cfg.safety.mocap_innovation_m)
+    observer = VelocityObserver(e.velocity_bandwidth_hz, g, damping=e.velocity_damping,
+                                gate_m=cfg.safety.mocap_innovation_m)
     return StateEstimator(ahrs, observer, MocapAttitude(e.mocap_rate_cutoff_hz, e.mocap_gyro_bias_tau_s),
                           e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g, e.mocap_latency_s, cfg.loops.attitude_hz,
                           gyro_delay_s(cfg))
