@@ -21,8 +21,8 @@ from sim.experiments.velocity_sweep import (
 )
 
 
-def _result(manoeuvre: str, bw: float, seed: int, err: float) -> dict:
-    return {"flight": {"manoeuvre": manoeuvre, "bandwidth_hz": bw, "seed": seed},
+def _result(manoeuvre: str, bw: float, seed: int, err: float, zeta: float = 0.8) -> dict:
+    return {"flight": {"manoeuvre": manoeuvre, "bandwidth_hz": bw, "seed": seed, "damping": zeta},
             "metrics": {"vel_err_rms_mps": err}, "note": ""}
 
 
@@ -34,18 +34,22 @@ def test_choice_is_the_smallest_worst_ratio_not_the_smallest_mean() -> None:
              ("accel-bias", 1.0): 4.0, ("accel-bias", 2.0): 1.6, ("accel-bias", 3.0): 1.0}
     results = [_result(m, bw, s, e * 1e-3 * (1.0 + 0.01 * (s - 2))) for (m, bw), e in table.items() for s in (1, 2, 3)]
     c = choose(results)
-    assert c["chosen_hz"] == 2.0
-    assert c["worst"][1.0] == pytest.approx(4.0)
-    assert c["worst"][2.0] == pytest.approx(1.6)
-    assert c["worst"][3.0] == pytest.approx(1.8)
-    assert c["ratio"]["hover"][2.0] == pytest.approx(1.2)
+    assert c["chosen"] == (2.0, 0.8)
+    assert c["worst"][(1.0, 0.8)] == pytest.approx(4.0)
+    assert c["worst"][(2.0, 0.8)] == pytest.approx(1.6)
+    assert c["worst"][(3.0, 0.8)] == pytest.approx(1.8)
+    assert c["ratio"]["hover"][(2.0, 0.8)] == pytest.approx(1.2)
     text = format_table(results, c)
     assert "**1.60**" in text and "v error RMS, accel-bias" in text
 
 
-def test_a_tie_goes_to_the_higher_bandwidth_and_a_missing_point_is_refused() -> None:
+def test_a_tie_goes_to_the_shorter_accelerometer_memory_and_a_missing_point_is_refused() -> None:
     results = [_result("hover", 1.0, 1, 1.000e-3), _result("hover", 2.0, 1, 1.005e-3)]
-    assert choose(results)["chosen_hz"] == 2.0
+    assert choose(results)["chosen"] == (2.0, 0.8)  # zeta / w smaller at 2 Hz
+    tied = [_result("hover", 2.0, 1, 1.000e-3, zeta=1.4), _result("hover", 2.0, 1, 1.005e-3, zeta=0.7)]
+    assert choose(tied)["chosen"] == (2.0, 0.7)
+    assert choose([_result("hover", 2.0, 1, 1.0e-3, zeta=1.4), _result("hover", 2.0, 1, 1.2e-3, zeta=0.7)])[
+        "chosen"] == (2.0, 1.4)
     with pytest.raises(ValueError, match="demo"):
         choose(results + [_result("demo", 1.0, 1, 1e-3)])
 
@@ -81,7 +85,9 @@ def test_the_bias_flight_biases_the_accelerometer_and_the_bandwidth_reaches_the_
     cfg, _, faults = flight_setup(base, Flight("accel-bias", 1.5, 1))
     assert cfg.sim.imu.accel_bias_mps2 == (0.2, 0.2, 0.2)
     assert cfg.estimator.velocity_bandwidth_hz == 1.5
+    assert cfg.estimator.velocity_damping == base.estimator.velocity_damping
     assert faults == []
+    assert flight_setup(base, Flight("hover", 2.0, 1, damping=1.4))[0].estimator.velocity_damping == 1.4
     cfg, mission, faults = flight_setup(base, Flight("mocap-loss", 2.0, 1))
     assert mission.name == "demo" and [f.kind for f in faults] == ["mocap-loss"]
 
@@ -89,7 +95,7 @@ def test_the_bias_flight_biases_the_accelerometer_and_the_bandwidth_reaches_the_
 def test_one_hover_flight_measures_the_observer_on_the_true_state() -> None:
     """The windless high-CoM hover at 3 Hz: the observer's velocity error is a few mm/s (the mocap noise kicks it),
     not zero (it is the estimate, not the truth), and the side figures come from the same flight."""
-    r = fly((load_config("config/quad.yaml"), Flight("hover", 3.0, 1)))
+    r = fly((load_config("config/quad.yaml"), Flight("hover", 3.0, 1, damping=0.8)))
     assert r["note"] == ""
     m = r["metrics"]
     assert 0.5e-3 < m["vel_err_rms_mps"] < 10e-3

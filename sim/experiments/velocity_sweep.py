@@ -1,5 +1,6 @@
 """The velocity observer's bandwidth, chosen by its own accuracy on the true state:
-`python -m sim.experiments.velocity_sweep [--bandwidths 1,1.5,2,2.5,3] [--seeds 5] [--jobs 2] [--json FILE]`.
+`python -m sim.experiments.velocity_sweep [--bandwidths 1,1.5,2,2.5,3] [--dampings 0.8] [--seeds 5] [--jobs 2]
+[--json FILE]`.
 
 The criterion, fixed before any output-noise figure of the sweep was looked at (the observer's job is the
 velocity, so it is judged on the velocity; the pulse std, the roll std and the tracking figures are printed beside
@@ -7,14 +8,15 @@ it and play no part in the choice):
 
 - per flight, the observer's error e = v_hat - v_true (world NWU, 3 axes) at every position tick (120 Hz) while
   the vehicle is airborne (true height > AIRBORNE_M), as an RMS of |e| (m/s);
-- per manoeuvre and bandwidth, the mean of that RMS over the seeds;
-- per manoeuvre, each bandwidth's ratio to the manoeuvre's best bandwidth (1 = the best the sweep has for it);
-- the bandwidth chosen is the one whose *worst* ratio over the manoeuvres is smallest (minimax: no manoeuvre is
-  flown on a velocity much worse than the sweep could have given it); ties within 1 % go to the higher bandwidth
-  (the shorter memory of the accelerometer). The mean ratio stands beside it.
+- per manoeuvre and point of the sweep (bandwidth, damping), the mean of that RMS over the seeds;
+- per manoeuvre, each point's ratio to the manoeuvre's best point (1 = the best the sweep has for it);
+- the point chosen is the one whose *worst* ratio over the manoeuvres is smallest (minimax: no manoeuvre is
+  flown on a velocity much worse than the sweep could have given it); ties within 1 % go to the smaller zeta / w
+  (the shorter memory of the accelerometer: an accelerometer bias b offsets v_hat by 2 zeta b / w). The mean ratio
+  stands beside it.
 
 The manoeuvres are the experiments' and the demo's, flown by the shipped configuration (finite-time in both
-loops) with only `estimator.velocity_bandwidth_hz` changed: the windless high-CoM hover, the 0.5 m position step
+loops) with only `estimator.velocity_bandwidth_hz` (and `velocity_damping`) changed: the windless high-CoM hover, the 0.5 m position step
 (h = 0), the circle (high CoM), the 5 m/s gust (high CoM), the random wind (h = 0), the demo mission, the demo with
 a MOCAP_LOSS_S mocap loss in the middle of its circle (ridden through on the observer), and the high-CoM hover
 with an ACCEL_BIAS_MPS2 accelerometer bias on every axis of the emulated MPU-9250 (what the observer's 2 zeta b / w
@@ -36,6 +38,7 @@ import json
 import math
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from dataclasses import dataclass
 from typing import Any
 
@@ -70,23 +73,30 @@ CASES: dict[str, Case | None] = {
 MANOEUVRES = tuple(CASES)
 
 
+Point = tuple[float, float]  # (bandwidth [Hz], damping ratio)
+
+
 @dataclass(frozen=True)
 class Flight:
-    """One flight of the sweep: a manoeuvre at one observer bandwidth [Hz] with one seed."""
+    """One flight of the sweep: a manoeuvre at one observer bandwidth [Hz] and damping ratio, with one seed
+    (damping None: the configuration's)."""
 
     manoeuvre: str
     bandwidth_hz: float
     seed: int
+    damping: float | None = None
 
 
-def with_bandwidth(cfg: Config, bandwidth_hz: float) -> Config:
-    """cfg with `estimator.velocity_bandwidth_hz` = bandwidth_hz, nothing else changed."""
-    return dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, velocity_bandwidth_hz=bandwidth_hz))
+def with_observer(cfg: Config, bandwidth_hz: float, damping: float | None = None) -> Config:
+    """cfg with `estimator.velocity_bandwidth_hz` (and, if given, `velocity_damping`) set, nothing else changed."""
+    zeta = cfg.estimator.velocity_damping if damping is None else damping
+    est = dataclasses.replace(cfg.estimator, velocity_bandwidth_hz=bandwidth_hz, velocity_damping=zeta)
+    return dataclasses.replace(cfg, estimator=est)
 
 
 def flight_setup(base: Config, flight: Flight) -> tuple[Config, Mission, list[Any]]:
     """The configuration, mission and faults of one flight."""
-    cfg = with_bandwidth(base, flight.bandwidth_hz)
+    cfg = with_observer(base, flight.bandwidth_hz, flight.damping)
     case = CASES[flight.manoeuvre]
     faults: list[Any] = []
     if case is None:
@@ -157,12 +167,14 @@ def _side_figures(m: dict[str, Any], flight: Flight, cfg: Config, mission: Missi
         m["loss_tracking_error_max_m"] = float(np.max(np.hypot(dx, dy)))
 
 
-def run_sweep(base: Config, bandwidths: Sequence[float], seeds: Sequence[int], jobs: int = 1,
+def run_sweep(base: Config, points: Sequence[tuple[float, float | None]], seeds: Sequence[int], jobs: int = 1,
               manoeuvres: Sequence[str] = MANOEUVRES, stream: Any = None) -> list[dict[str, Any]]:
-    """Fly every (manoeuvre, bandwidth, seed); one result dict per flight (see `fly`)."""
+    """Fly every (manoeuvre, (bandwidth, damping), seed); one result dict per flight (see `fly`)."""
     from sim.campaign.executors import Failure, LocalExecutor
 
-    flights = [Flight(m, bw, s) for m in manoeuvres for bw in bandwidths for s in seeds]
+    own = base.estimator.velocity_damping
+    flights = [Flight(m, bw, s, own if zeta is None else zeta) for m in manoeuvres for bw, zeta in points
+               for s in seeds]
     out = []
     for i, r in LocalExecutor(jobs).imap_unordered(fly, [(base, f) for f in flights]):
         if isinstance(r, Failure):
@@ -171,7 +183,8 @@ def run_sweep(base: Config, bandwidths: Sequence[float], seeds: Sequence[int], j
         if stream is not None:
             f = r["flight"]
             err = r["metrics"].get("vel_err_rms_mps", math.nan)
-            print(f"[{len(out)}/{len(flights)}] {f['manoeuvre']} {f['bandwidth_hz']:g} Hz seed {f['seed']}: "
+            print(f"[{len(out)}/{len(flights)}] {f['manoeuvre']} {f['bandwidth_hz']:g} Hz zeta {f['damping']:g} "
+                  f"seed {f['seed']}: "
                   f"{err * 1e3:.2f} mm/s {r['note']}", file=stream, flush=True)
     return out
 
@@ -179,38 +192,44 @@ def run_sweep(base: Config, bandwidths: Sequence[float], seeds: Sequence[int], j
 # ------------------------------------------------------------------------------------------------ the choice
 
 
-def per_point(results: Sequence[dict[str, Any]], metric: str) -> dict[tuple[str, float], list[float]]:
-    """{(manoeuvre, bandwidth): the metric's values over the seeds} (flights without it are left out)."""
-    out: dict[tuple[str, float], list[float]] = {}
+def point_of(flight: dict[str, Any]) -> Point:
+    """The (bandwidth, damping) of a flight record."""
+    return (float(flight["bandwidth_hz"]), float(flight["damping"]))
+
+
+def per_point(results: Sequence[dict[str, Any]], metric: str) -> dict[tuple[str, Point], list[float]]:
+    """{(manoeuvre, point): the metric's values over the seeds} (flights without it are left out)."""
+    out: dict[tuple[str, Point], list[float]] = {}
     for r in results:
         f = r["flight"]
         if metric in r["metrics"]:
-            out.setdefault((f["manoeuvre"], f["bandwidth_hz"]), []).append(float(r["metrics"][metric]))
+            out.setdefault((f["manoeuvre"], point_of(f)), []).append(float(r["metrics"][metric]))
     return out
 
 
 def choose(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
-    """The criterion (module docstring): per manoeuvre the seed-mean RMS velocity error of each bandwidth, its
-    ratio to the manoeuvre's best, and the bandwidth with the smallest worst ratio.
+    """The criterion (module docstring): per manoeuvre the seed-mean RMS velocity error of each point (bandwidth,
+    damping), its ratio to the manoeuvre's best, and the point with the smallest worst ratio.
 
-    Returns {'error': {manoeuvre: {bw: mean}}, 'ratio': {manoeuvre: {bw: ratio}}, 'worst': {bw: worst ratio},
-    'mean_ratio': {bw: ...}, 'chosen_hz': bw}. Raises ValueError if a bandwidth misses a manoeuvre."""
+    Returns {'error': {manoeuvre: {point: mean}}, 'ratio': {manoeuvre: {point: ratio}}, 'worst': {point: worst
+    ratio}, 'mean_ratio': {point: ...}, 'chosen': point}. Raises ValueError if a point misses a manoeuvre."""
     vals = per_point(results, "vel_err_rms_mps")
     manoeuvres = sorted({m for m, _ in vals}, key=lambda m: MANOEUVRES.index(m) if m in MANOEUVRES else 99)
-    bws = sorted({bw for _, bw in vals})
-    error: dict[str, dict[float, float]] = {}
-    ratio: dict[str, dict[float, float]] = {}
+    pts = sorted({pt for _, pt in vals})
+    error: dict[str, dict[Point, float]] = {}
+    ratio: dict[str, dict[Point, float]] = {}
     for man in manoeuvres:
-        if any((man, bw) not in vals for bw in bws):
-            raise ValueError(f"manoeuvre {man!r} was not measured at every bandwidth")
-        error[man] = {bw: float(np.mean(vals[(man, bw)])) for bw in bws}
+        if any((man, pt) not in vals for pt in pts):
+            raise ValueError(f"manoeuvre {man!r} was not measured at every point of the sweep")
+        error[man] = {pt: float(np.mean(vals[(man, pt)])) for pt in pts}
         best = min(error[man].values())
-        ratio[man] = {bw: e / best for bw, e in error[man].items()}
-    worst = {bw: max(ratio[m][bw] for m in manoeuvres) for bw in bws}
-    mean_ratio = {bw: float(np.mean([ratio[m][bw] for m in manoeuvres])) for bw in bws}
+        ratio[man] = {pt: e / best for pt, e in error[man].items()}
+    worst = {pt: max(ratio[m][pt] for m in manoeuvres) for pt in pts}
+    mean_ratio = {pt: float(np.mean([ratio[m][pt] for m in manoeuvres])) for pt in pts}
     lowest = min(worst.values())
-    chosen = max(bw for bw in bws if worst[bw] <= lowest * (1.0 + TIE_FRAC))
-    return {"error": error, "ratio": ratio, "worst": worst, "mean_ratio": mean_ratio, "chosen_hz": chosen}
+    tied = [pt for pt in pts if worst[pt] <= lowest * (1.0 + TIE_FRAC)]
+    chosen = min(tied, key=lambda pt: pt[1] / pt[0])  # the smallest zeta / w: the shortest accelerometer memory
+    return {"error": error, "ratio": ratio, "worst": worst, "mean_ratio": mean_ratio, "chosen": chosen}
 
 
 def kalman_bandwidth(position_noise_m: float, pose_hz: float, accel_noise_mps2: float,
@@ -279,44 +298,65 @@ def _cell(values: list[float], scale: float, fmt: str) -> str:
     return fmt.format(float(a.mean())) + spread
 
 
+def _label(pt: Point, dampings: int) -> str:
+    return f"{pt[0]:g} Hz" + (f", ζ {pt[1]:g}" if dampings > 1 else "")
+
+
 def format_table(results: Sequence[dict[str, Any]], choice: dict[str, Any]) -> str:
     """Markdown: the criterion per manoeuvre (mm/s, ratio to the best), its worst and mean ratio, then the
     figures beside it (mean ± std over the seeds) and the failsafe / crash counts (summed over the seeds)."""
-    bws = sorted(choice["worst"])
-    head = "| | " + " | ".join(f"{bw:g} Hz" for bw in bws) + " |"
-    lines = [head, "|---" * (len(bws) + 1) + "|"]
+    pts = sorted(choice["worst"])
+    nz = len({pt[1] for pt in pts})
+    lines = ["| | " + " | ".join(_label(pt, nz) for pt in pts) + " |", "|---" * (len(pts) + 1) + "|"]
     for man, errs in choice["error"].items():
-        cells = [f"{errs[bw] * 1e3:.2f} ({choice['ratio'][man][bw]:.2f})" for bw in bws]
+        cells = [f"{errs[pt] * 1e3:.2f} ({choice['ratio'][man][pt]:.2f})" for pt in pts]
         lines.append(f"| v error RMS, {man} [mm/s] (ratio) | " + " | ".join(cells) + " |")
-    lines.append("| **worst ratio (the criterion)** | " + " | ".join(
-        ("**" if bw == choice["chosen_hz"] else "") + f"{choice['worst'][bw]:.2f}"
-        + ("**" if bw == choice["chosen_hz"] else "") for bw in bws) + " |")
-    lines.append("| mean ratio | " + " | ".join(f"{choice['mean_ratio'][bw]:.2f}" for bw in bws) + " |")
+    bold = {pt: "**" if pt == choice["chosen"] else "" for pt in pts}
+    lines.append("| **worst ratio (the criterion)** | "
+                 + " | ".join(f"{bold[pt]}{choice['worst'][pt]:.2f}{bold[pt]}" for pt in pts) + " |")
+    lines.append("| mean ratio | " + " | ".join(f"{choice['mean_ratio'][pt]:.2f}" for pt in pts) + " |")
     for man, metric, label, scale, fmt in SIDE:
         vals = per_point(results, metric)
-        if any((man, bw) in vals for bw in bws):
-            lines.append(f"| {label} | " + " | ".join(_cell(vals.get((man, bw), []), scale, fmt) for bw in bws)
+        if any((man, pt) in vals for pt in pts):
+            lines.append(f"| {label} | " + " | ".join(_cell(vals.get((man, pt), []), scale, fmt) for pt in pts)
                          + " |")
     for man, metric in COUNTS:
         vals = per_point(results, metric)
-        if any((man, bw) in vals for bw in bws):
+        if any((man, pt) in vals for pt in pts):
             lines.append(f"| {man}: {metric} (sum over seeds) | "
-                         + " | ".join(f"{int(sum(vals.get((man, bw), [])))}" for bw in bws) + " |")
+                         + " | ".join(f"{int(sum(vals.get((man, pt), [])))}" for pt in pts) + " |")
     return "\n".join(lines)
+
+
+def _json_choice(choice: dict[str, Any]) -> dict[str, Any]:
+    """The choice with its point keys as "BW/ZETA" strings (JSON keys are strings)."""
+    def key(pt: Point) -> str:
+        return f"{pt[0]:g}/{pt[1]:g}"
+
+    out: dict[str, Any] = {"chosen": key(choice["chosen"])}
+    for name in ("worst", "mean_ratio"):
+        out[name] = {key(pt): v for pt, v in choice[name].items()}
+    for name in ("error", "ratio"):
+        out[name] = {man: {key(pt): v for pt, v in d.items()} for man, d in choice[name].items()}
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sim.experiments.velocity_sweep", description=__doc__.split("\n")[0])
     ap.add_argument("--config", default="config/quad.yaml")
     ap.add_argument("--bandwidths", default=",".join(f"{b:g}" for b in BANDWIDTHS_HZ), help="Hz, comma-separated")
+    ap.add_argument("--dampings", default="", help="damping ratios, comma-separated (default: the configuration's)")
     ap.add_argument("--seeds", type=int, default=5, help="seeds 1..N")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--manoeuvres", default=",".join(MANOEUVRES))
     ap.add_argument("--json", default=None, help="write every flight's metrics and the choice here")
+    ap.add_argument("--results", nargs="+", default=None, metavar="JSON",
+                    help="tabulate the flights of earlier --json files (merged) instead of flying")
     args = ap.parse_args(argv)
     try:
         base = load_config(args.config)
         bws = [float(b) for b in args.bandwidths.split(",")]
+        zetas = [float(z) for z in args.dampings.split(",")] if args.dampings else [base.estimator.velocity_damping]
         mans = args.manoeuvres.split(",")
         unknown = [m for m in mans if m not in CASES]
         if unknown:
@@ -324,21 +364,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    results = run_sweep(base, bws, range(1, args.seeds + 1), args.jobs, mans, stream=sys.stderr)
+    if args.results:
+        results = [r for path in args.results for r in json.loads(Path(path).read_text())["results"]]
+    else:
+        points = [(bw, z) for bw in bws for z in zetas]
+        results = run_sweep(base, points, range(1, args.seeds + 1), args.jobs, mans, stream=sys.stderr)
     failed = [r for r in results if r["note"]]
     for r in failed:
         print(f"warning: {r['flight']}: {r['note']}", file=sys.stderr)
     choice = choose(results)
     print(format_table(results, choice))
     kal = config_kalman(base)
-    print(f"\nchosen: {choice['chosen_hz']:g} Hz (smallest worst ratio). Kalman design from the configured noise: "
+    bw, zeta = choice["chosen"]
+    print(f"\nchosen: {bw:g} Hz, damping {zeta:g} (smallest worst ratio). Kalman design from the configured noise: "
           f"{kal['discrete_hz']:.2f} Hz, damping {kal['discrete_damping']:.2f} (discrete; continuous "
           f"{kal['continuous_hz']:.2f} Hz, {kal['continuous_damping']:.2f})")
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump({"results": results, "choice": {k: (v if k == "chosen_hz" else {
-                str(a): ({str(bb): cc for bb, cc in b.items()} if isinstance(b, dict) else b) for a, b in v.items()})
-                for k, v in choice.items()}, "kalman": kal}, fh, indent=1)
+            json.dump({"results": results, "choice": _json_choice(choice), "kalman": kal}, fh, indent=1)
     return 1 if failed else 0
 
 
