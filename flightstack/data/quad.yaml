@@ -139,13 +139,14 @@ estimator:
   # accelerometer before the tilt correction.
   mocap_accel_cutoff_hz: 4.0
   # Velocity for the position loop: mocap position fused with the accelerometer (flightstack/estimate/velocity.py);
-  # below this bandwidth the velocity follows mocap, above it the accelerometer. Chosen by the observer's own
-  # accuracy on the true state (`python -m sim.experiments.velocity_sweep`, README "Reproducing the paper"): of
-  # 1 / 1.5 / 2 / 2.5 / 3 Hz, 2.5 Hz has the smallest worst ratio, over 8 manoeuvres x 5 seeds, of the RMS
-  # velocity error to the manoeuvre's best bandwidth (1.25; 3 Hz 1.43, 2 Hz 1.51). Lower suits mocap noise
-  # alone (the Kalman design from these noise levels: 1.4 Hz), higher an accelerometer bias and a fast force.
+  # below this bandwidth the velocity follows mocap, above it the accelerometer. Bandwidth and damping ratio
+  # (alpha = 2 zeta w T, beta = w^2 T) chosen by the observer's own accuracy on the true state (`python -m
+  # sim.experiments.velocity_sweep`, README "Reproducing the paper"): over 8 manoeuvres x 5 seeds, the smallest
+  # worst ratio of the RMS velocity error to the manoeuvre's best point of the sweep (1-3 Hz, zeta 0.7-1.4):
+  # 2.5 Hz, 0.7 (1.30; 2.5 Hz, 0.8: 1.37; 3 Hz, 0.8, the earlier setting: 1.43). Lower suits mocap noise alone
+  # (the Kalman design from these noise levels: 1.4 Hz, 0.69), higher an accelerometer bias and a fast force.
   velocity_bandwidth_hz: 2.5
-  velocity_damping: 0.8            # the observer's damping ratio zeta (alpha = 2 zeta w T, beta = w^2 T)
+  velocity_damping: 0.7
   mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
   mocap_gyro_bias_tau_s: 0.3       # ... with the IMU: the gyro less a bias learned against mocap (this tau)
   mocap_delay_compensation: false  # true: a pose corrects the velocity observer against its state at capture time
