@@ -101,3 +101,13 @@ def test_one_hover_flight_measures_the_observer_on_the_true_state() -> None:
     assert 0.5e-3 < m["vel_err_rms_mps"] < 10e-3
     assert m["failsafes"] == 0 and not m["crashed"]
     assert 0.0 < m["pulse_std_us"] < 20.0
+
+
+@pytest.mark.parametrize("args", [["--bandwidths", "x"], ["--dampings", "0,1"], ["--manoeuvres", "foo"],
+                                  ["--config", "/nonexistent.yaml"], ["--results", "README.md"]])
+def test_bad_input_is_one_line_and_exit_2(args: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    from sim.experiments.velocity_sweep import main
+
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err and "Traceback" not in err

@@ -15,7 +15,9 @@ run:
   step's takeover);
 - `measures.py`: what is measured on a flown case (on flightstack/tools/metrics.py's definitions), and the
   short, down-sampled trace for the plots;
-- `report.py`: the table beside the paper's, the reproduction targets, JSON, plots.
+- `report.py`: the table beside the paper's, the reproduction targets, JSON, plots;
+- `velocity_sweep.py` (apart from `experiment all`): the velocity observer's bandwidth and damping swept over the
+  manoeuvres and chosen by the observer's own true-state velocity error (`python -m sim.experiments.velocity_sweep`).
 
 A scenario's rows are {scenario, metric, controller, value, paper_value, seeds, mean, std, unit, values}.
 

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from flightstack.config import Config, load_config
+from flightstack.config import Config, ConfigError, load_config
 from flightstack.setpoints.missions import Mission, builtin_mission
 from sim.experiments.cases import Case, CaseResult, build_mission, case_config
 from sim.experiments.measures import Flown, measure, window
@@ -341,6 +341,30 @@ def _json_choice(choice: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _numbers(option: str, text: str) -> list[float]:
+    """Comma-separated positive numbers; ValueError naming the option otherwise."""
+    try:
+        out = [float(x) for x in text.split(",")]
+    except ValueError:
+        out = []
+    if not out or not all(math.isfinite(x) and x > 0.0 for x in out):
+        raise ValueError(f"{option} {text!r}: expected comma-separated numbers > 0")
+    return out
+
+
+def _load_results(path: str) -> list[dict[str, Any]]:
+    """The flights of an earlier --json file; ValueError naming the file if it is not one."""
+    try:
+        results = json.loads(Path(path).read_text())["results"]
+        for r in results:
+            point_of(r["flight"])
+            if "manoeuvre" not in r["flight"] or not isinstance(r["metrics"], dict):
+                raise KeyError("manoeuvre")
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{path}: not a velocity_sweep --json file ({type(exc).__name__}: {exc})") from None
+    return results
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sim.experiments.velocity_sweep", description=__doc__.split("\n")[0])
     ap.add_argument("--config", default="config/quad.yaml")
@@ -355,18 +379,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         base = load_config(args.config)
-        bws = [float(b) for b in args.bandwidths.split(",")]
-        zetas = [float(z) for z in args.dampings.split(",")] if args.dampings else [base.estimator.velocity_damping]
+        bws = _numbers("--bandwidths", args.bandwidths)
+        zetas = _numbers("--dampings", args.dampings) if args.dampings else [base.estimator.velocity_damping]
         mans = args.manoeuvres.split(",")
         unknown = [m for m in mans if m not in CASES]
         if unknown:
             raise ValueError(f"unknown manoeuvre {unknown[0]!r}: expected some of {', '.join(MANOEUVRES)}")
+        results = [r for path in args.results or () for r in _load_results(path)]
+    except ConfigError as exc:
+        print(f"error: {'; '.join(exc.problems)}", file=sys.stderr)
+        return 2
     except (OSError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if args.results:
-        results = [r for path in args.results for r in json.loads(Path(path).read_text())["results"]]
-    else:
+    if not args.results:
         points = [(bw, z) for bw in bws for z in zetas]
         results = run_sweep(base, points, range(1, args.seeds + 1), args.jobs, mans, stream=sys.stderr)
     failed = [r for r in results if r["note"]]
