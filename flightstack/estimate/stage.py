@@ -48,6 +48,9 @@ from flightstack.rotation import wrap_pi, yaw_of
 LATENCY_AGREE_S = 0.005  # a measured pose latency this close to the configured one does not replace it (s)
 LATENCY_REPORT_S = 0.002  # a flown latency that moved less than this since it was last said is not said again (s)
 MAX_LATENCY_S = 0.1  # the gyro history kept to carry a pose forward (a later pose is not fused, see heading())
+#: The newest pose is the position (trusted_position) while it arrived less than this many stream intervals ago: a
+#: 120 Hz stream's poses arrive every 8.3 ms, so 2.5 intervals is one pose missed and most of the next.
+POSE_CURRENT_PERIODS = 2.5
 _YAW_RATE_BASELINE_S = 0.25  # the pre-arm yaw rate: heading change over this much sender time (noise / 0.25 s)
 
 
@@ -56,7 +59,8 @@ class StateEstimator:
 
     __slots__ = ("ahrs", "observer", "fallback", "timeout_s", "pose_delay_s", "euler", "last_accel", "yaw_initialized",
                  "_accel_filters", "_accel_world", "_last_seq", "_last_sender_t", "_yaw", "mocap_yaw_rate_rads",
-                 "latency_s", "configured_latency_s", "latency_measured", "_latency_said", "gyro_delay_s", "_gyro_hist", "_ref", "_ref_seq", "accel_world_mps2")
+                 "latency_s", "configured_latency_s", "latency_measured", "_latency_said", "gyro_delay_s", "_gyro_hist", "_ref", "_ref_seq", "accel_world_mps2",
+                 "_current_s")
 
     def __init__(self, ahrs: MahonyEstimator, observer: VelocityObserver, fallback: MocapAttitude,
                  mocap_accel_cutoff_hz: float, mocap_timeout_s: float, gravity_mps2: float,
@@ -65,6 +69,7 @@ class StateEstimator:
         self.observer = observer
         self.fallback = fallback
         self.timeout_s = mocap_timeout_s
+        self._current_s = mocap_timeout_s  # the newest pose is the position while younger (trusted_position)
         # How long before its arrival a pose was captured (s): the Vehicle sets it from the measured latency when
         # estimator.mocap_delay_compensation is on; the observer then compares the pose with its state back then.
         self.pose_delay_s = 0.0
@@ -251,6 +256,8 @@ class StateEstimator:
             else:
                 obs.correct(pose.position_m, interval, self.pose_delay_s)  # type: ignore[union-attr]
                 corrected = True
+                current = POSE_CURRENT_PERIODS * interval
+                self._current_s = current if current < self.timeout_s else self.timeout_s
             self._last_seq = pose.seq  # type: ignore[union-attr]
             self._last_sender_t = pose.sender_t_s  # type: ignore[union-attr]
         elif not fresh:
@@ -268,11 +275,15 @@ class StateEstimator:
         return corrected
 
     def trusted_position(self, pose: Pose | None, now_s: float) -> Vec3:
-        """World NWU (m): the newest pose while fresh and inside the observer's gate, else the observer's
-        prediction (a short gap, a rejected glitch). The fence, the landings and the setpoint sources read this."""
+        """World NWU (m): the newest pose while current and inside the observer's gate, else the observer's
+        prediction (a gap, a rejected glitch). The position loop, the fence, the landings and the setpoint sources
+        read this. Current: arrived less than POSE_CURRENT_PERIODS stream intervals ago (the interval between the
+        last two poses; 21 ms for a 120 Hz stream), never more than mocap.timeout_s: a pose that stayed the newest
+        for longer is a gap, and the prediction is where the vehicle is now (at 1 m/s a 0.25 s old pose is 0.25 m
+        behind; flying on it cost the circle 0.044 m against 0.028 m on the prediction, 0.2 s gap, demo seed 1)."""
         if pose is None:
             return (0.0, 0.0, 0.0)
-        if now_s - pose.t_s < self.timeout_s and not self.observer.last_rejected:
+        if now_s - pose.t_s < self._current_s and not self.observer.last_rejected:
             return pose.position_m
         p = self.observer.p
         return (p[0], p[1], p[2])
