@@ -21,6 +21,7 @@ import select
 import socket
 import struct
 import time
+import unicodedata
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +47,25 @@ INBOX_MAX = 512
 _RCVBUF_BYTES = 4 * 1024 * 1024
 _MAGIC_V2, _MAGIC_V1 = 0xFD, 0xFE
 _STATUSTEXT_BYTES = 50  # STATUSTEXT.text; longer texts go out in chunks of this size (id, chunk_seq), 8 at most
+#: STATUSTEXT.text is a char array that the clients read as ASCII: pymavlink (MAVProxy, scripts) decodes it with
+#: ``decode("ascii", errors="replace")``, so a UTF-8 "µs" showed as two replacement characters, and a chunk
+#: boundary could cut a multi-byte character in two. The stack's texts are folded to ASCII before they are sent
+#: (the flight log keeps them as written): its units and symbols by this table, anything else by its Unicode
+#: decomposition (é -> e), then "?".
+_ASCII_FOLD = str.maketrans({
+    "µ": "u", "μ": "u", "°": " deg", "±": "+/-", "≤": "<=", "≥": ">=", "≠": "!=", "→": "->", "←": "<-",
+    "×": "x", "·": "*", "−": "-", "–": "-", "—": "-", "…": "...", "‘": "'", "’": "'", "“": '"', "”": '"',
+    "²": "^2", "³": "^3", "√": "sqrt", "∞": "inf", "≈": "~", "Δ": "d", "δ": "delta", "ε": "eps", "β": "beta",
+    "α": "alpha", "ω": "omega", "σ": "sigma", "ṡ": "sdot", "\u00a0": " ",
+})
+
+
+def ascii_text(text: str) -> bytes:
+    """`text` as the ASCII bytes a STATUSTEXT carries (see `_ASCII_FOLD`); control characters become spaces."""
+    folded = unicodedata.normalize("NFKD", text.translate(_ASCII_FOLD))
+    data = "".join(c for c in folded if not unicodedata.combining(c)).encode("ascii", "replace")
+    return bytes(b if 32 <= b < 127 else 32 for b in data)
+
 
 Dispatch = Callable[["Link", Any, float], None]
 
@@ -419,9 +439,10 @@ class Links:
             self.send(link, msg)
 
     def statustext(self, severity: int, text: str, link: Link | None = None) -> None:
-        """STATUSTEXT, chunked (id, chunk_seq) when longer than 50 bytes; to one link or to all."""
+        """STATUSTEXT, folded to ASCII (`ascii_text`), chunked (id, chunk_seq) when longer than 50 bytes; to one link
+        or to all."""
         size = _STATUSTEXT_BYTES
-        data = text.encode("utf-8", "replace")[:size * 8]
+        data = ascii_text(text)[:size * 8]
         if len(data) <= size:
             chunks, sid = [data], 0
         else:
