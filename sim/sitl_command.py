@@ -126,6 +126,20 @@ def _command_line_problems(args: Any, cfg: Config) -> tuple[int, list[str]]:
     return port, problems
 
 
+def _one_line(exc: BaseException) -> tuple[str, str]:
+    """(`Type: message at file:line` of the innermost frame, "the simulated world" if that frame is in `sim/`,
+    else "the flight code")."""
+    tb = exc.__traceback__
+    while tb is not None and tb.tb_next is not None:
+        tb = tb.tb_next
+    if tb is None:
+        return f"{type(exc).__name__}: {exc}", "the flight code"
+    path = Path(tb.tb_frame.f_code.co_filename).resolve()
+    in_world = Path(__file__).resolve().parent in path.parents
+    return (f"{type(exc).__name__}: {exc} at {path.name}:{tb.tb_lineno}",
+            "the simulated world" if in_world else "the flight code")
+
+
 def _fly(sitl: _sitl.Sitl, args: Any, cfg: Config) -> tuple[dict[str, Any], str | None] | int:
     """The flight of `flightstack sitl`, with the MAVLink links it opens: (summary, the flight code's error or
     None), or the exit code of a start-up that failed (outputs disarmed, everything closed)."""
@@ -151,17 +165,17 @@ def _fly(sitl: _sitl.Sitl, args: Any, cfg: Config) -> tuple[dict[str, Any], str 
                 " (in SITL, sim.imu noise and biases and sim.disturbance decide how still the vehicle is at rest)")
         code = startup_failure(exc, hint)
         return code if isinstance(exc, BindError) else EXIT_USAGE
-    except Exception as exc:  # noqa: BLE001 -- a bug in the flight code: said in one line, the summary follows
-        tb = exc.__traceback__
-        while tb is not None and tb.tb_next is not None:
-            tb = tb.tb_next
-        where = f" at {Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno}" if tb is not None else ""
-        error = f"{type(exc).__name__}: {exc}{where}"
-        print(f"error: the flight stopped on an exception in the flight code ({error}); motors disarmed",
-              file=sys.stderr)
-        sitl.run_on_s = sitl.world.run_on_until_rest()
+    except Exception as exc:  # noqa: BLE001 -- a bug in the flight code or the world: one line, the summary follows
+        error, where = _one_line(exc)
+        print(f"error: the flight stopped on an exception in {where} ({error}); motors disarmed", file=sys.stderr)
+        try:
+            sitl.run_on_s = sitl.world.run_on_until_rest()
+        except Exception as again:  # noqa: BLE001 -- the world's own state is what failed (a NaN in the plant)
+            print(f"error: the simulated world could not run on to rest ({_one_line(again)[0]}): the summary "
+                  "is of the moment it stopped", file=sys.stderr)
         summary = sitl.summary()
         summary["error"] = error
+        summary["error_in"] = where
         return summary, error
     finally:
         sitl.close_mavlink()

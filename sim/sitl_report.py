@@ -18,7 +18,7 @@ def _tail(items: list, label: str, lines: list[str]) -> list:
 def _verdict(s: dict[str, Any]) -> str:
     """The first words of the summary: how the flight ended, checked in this order."""
     if s.get("error"):
-        verdict = "FAILED (error in the flight code)"
+        verdict = f"FAILED (error in {s.get('error_in', 'the flight code')})"
     elif s.get("stopped_by_signal"):
         verdict = "STOPPED (signal)"
     elif s["ok"] and s.get("pilot_landed"):

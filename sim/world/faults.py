@@ -2,7 +2,7 @@
 
 Faults act on the world only (the emulated bus, the plant, the mocap emitter, the simulated clock), never on the
 flight code, so the stack meets them as it would on the Pi. T and DURATION are seconds of simulated time from
-the start of the flight loops.
+the start of the flight loops (finite, at most `MAX_FAULT_TIME_S`); a numeric ARG must lie in its kind's `ARG_RANGES`.
 
 | kind | effect | ARG |
 |---|---|---|
@@ -52,8 +52,27 @@ class Fault:
         return float("inf") if self.duration_s is None else self.t_s + self.duration_s
 
 
+#: The numeric ARG of each kind: (lowest, highest, what it is). Finite and bounded, so a typo or a NaN is refused
+#: before the flight instead of reaching the plant (a 1e300 m/s gust flew the vehicle out of float32's range and
+#: the emulated mocap bridge could not pack its position; a NaN torque stopped the emulated MPU-9250).
+ARG_RANGES: dict[str, tuple[float, float, str]] = {
+    "mocap-jump": (-1000.0, 1000.0, "the jump in metres"),
+    "mocap-spin": (-100.0, 100.0, "the heading rate in rad/s"),
+    "mocap-delay": (0.0, 5000.0, "the mocap delay in milliseconds"),
+    "mocap-restart": (0.0, 1e9, "the new time base in seconds"),
+    "motor-efficiency": (0.0, 1.0, "the fraction of motor 0's thrust left"),
+    "wind-gust": (-100.0, 100.0, "the gust speed in m/s"),
+    "loop-stall": (0.0, 60000.0, "the pause in milliseconds"),
+    "torque": (-100.0, 100.0, "the roll torque in N·m"),
+    "gyro-bias": (-100.0, 100.0, "the gyro bias in rad/s"),
+}
+#: T and DURATION at most (seconds): a flight is never longer; larger is a typo.
+MAX_FAULT_TIME_S = 1e7
+
+
 def parse_fault(spec: str) -> Fault:
-    """KIND@T[:DURATION[:ARG]], e.g. `mocap-loss@12:3`, `motor-efficiency@10::0.6`."""
+    """KIND@T[:DURATION[:ARG]], e.g. `mocap-loss@12:3`, `motor-efficiency@10::0.6`. Raises FaultSpecError with
+    what was expected: T and DURATION finite seconds (T >= 0, DURATION > 0), ARG in its kind's `ARG_RANGES`."""
     kind, sep, rest = spec.partition("@")
     if not sep or kind not in KINDS:
         raise FaultSpecError(f"--fault {spec!r}: expected KIND@T[:DURATION[:ARG]] with KIND one of "
@@ -64,19 +83,20 @@ def parse_fault(spec: str) -> Fault:
         duration = float(parts[1]) if len(parts) > 1 and parts[1] != "" else None
     except ValueError:
         raise FaultSpecError(f"--fault {spec!r}: T and DURATION must be numbers (seconds)") from None
-    if t < 0 or (duration is not None and duration <= 0):
-        raise FaultSpecError(f"--fault {spec!r}: expected T >= 0 and DURATION > 0")
+    if not (0.0 <= t <= MAX_FAULT_TIME_S and (duration is None or 0.0 < duration <= MAX_FAULT_TIME_S)):
+        raise FaultSpecError(f"--fault {spec!r}: expected T >= 0 and DURATION > 0, finite seconds "
+                             f"(at most {MAX_FAULT_TIME_S:g})")
     arg = parts[2] if len(parts) > 2 and parts[2] != "" else None
-    if kind in ("motor-efficiency", "wind-gust", "loop-stall", "torque", "gyro-bias", "mocap-restart",
-                "mocap-jump", "mocap-spin", "mocap-delay") and arg is not None:
+    if kind in ARG_RANGES and arg is not None:
+        low, high, what = ARG_RANGES[kind]
         try:
             value = float(arg)
         except ValueError:
-            raise FaultSpecError(f"--fault {spec!r}: ARG must be a number") from None
-        if kind == "mocap-restart" and not value >= 0.0:
-            raise FaultSpecError(f"--fault {spec!r}: ARG is the new time base in seconds, >= 0")
-        if kind == "mocap-delay" and not 0.0 <= value <= 5000.0:
-            raise FaultSpecError(f"--fault {spec!r}: ARG is the mocap delay in milliseconds, 0 to 5000")
+            raise FaultSpecError(f"--fault {spec!r}: ARG must be a number ({what})") from None
+        if not low <= value <= high:  # NaN fails both
+            raise FaultSpecError(f"--fault {spec!r}: ARG is {what}, {low:g} to {high:g}")
+    elif arg is not None and kind != "mocap-axes":
+        raise FaultSpecError(f"--fault {spec!r}: {kind} takes no ARG")
     if kind == "mocap-axes" and arg is not None and arg not in ("ned", "nwu", "zup", "yup"):
         raise FaultSpecError(f"--fault {spec!r}: ARG is an axis convention: ned, nwu, zup or yup")
     return Fault(kind, t, duration, arg)
