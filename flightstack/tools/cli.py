@@ -95,8 +95,10 @@ def cmd_gains_reach_time(args: argparse.Namespace, cfg: Config) -> int:
     gains = getattr(section.ftsmc, args.axis)
     for name in ("error_deg", "error_m"):
         value = getattr(args, name)
-        if value is not None and not math.isfinite(value):
-            print(f"error: --{name.replace('_', '-')}: expected a finite number, found {value}", file=sys.stderr)
+        limit = 180.0 if name == "error_deg" else 1000.0  # an angle error wraps at 180 deg; the room is not 1 km
+        if value is not None and not abs(value) <= limit:
+            print(f"error: --{name.replace('_', '-')}: expected a finite number within +/-{limit:g}, found {value}",
+                  file=sys.stderr)
             return EXIT_CONFIG
     if args.loop == "attitude":
         if args.error_deg is None:
@@ -127,7 +129,8 @@ def cmd_gains_reach_time(args: argparse.Namespace, cfg: Config) -> int:
     if bound is not None and not bound.holds:
         shown = f"cannot hold: {bound.reason}"
     else:
-        shown = f"{t:.2f} s" if math.isfinite(t) else "unbounded (beta >= 1: no finite-time guarantee)"
+        shown = (f"{t:.2f} s" if math.isfinite(t) else "unbounded (beta >= 1: no finite-time guarantee)"
+                 if gains.beta >= 1.0 else "unbounded")
     print(f"reach-time bound (15) for {args.loop}.{args.axis}, initial error {unit}: {shown}")
     source = "" if bound is None else " rad (|m g h_y / I| / K_I of (19), vehicle.com_torque_rads2)"
     print(f"  s0 = {s0:.4g}, delta = {delta:.4g}{source}, beta = {gains.beta:g}, K_D = {gains.kd:g}, "

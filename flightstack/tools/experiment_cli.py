@@ -18,6 +18,10 @@ from flightstack.config import Config
 from flightstack.tools.cli_common import add_config_options
 
 EXIT_TARGETS = 3  # `experiment --check`: a reproduction target was missed
+#: --seeds at most: `all` flies ~36 flights per seed (1000 seeds: ~1 h on 2 cores); more is a typo.
+MAX_SEEDS = 1000
+#: --jobs at most, per core: each job is a SITL process; thousands of them (a typo) would take the machine down.
+JOBS_PER_CORE = 4
 
 
 def register(subparsers: Any) -> None:
@@ -114,14 +118,19 @@ def cmd_experiment(args: argparse.Namespace, base: Config) -> int:
     except KeyError as exc:
         print(f"error: {exc.args[0]}", file=sys.stderr)
         return 2
-    if args.seeds < 1:
-        print("error: --seeds must be >= 1", file=sys.stderr)
+    if not 1 <= args.seeds <= MAX_SEEDS:
+        print(f"error: --seeds: expected 1..{MAX_SEEDS}, found {args.seeds}", file=sys.stderr)
+        return 2
+    if args.seed is not None and not 0 <= args.seed <= 2**32 - args.seeds:
+        print(f"error: --seed: expected 0..{2**32 - args.seeds} (the seeds are 32-bit), found {args.seed}",
+              file=sys.stderr)
         return 2
     if args.plots and Path(args.plots).exists() and not Path(args.plots).is_dir():
         print(f"error: --plots {args.plots}: expected a directory, found a file", file=sys.stderr)
         return 2
-    if args.jobs is not None and args.jobs < 1:
-        print(f"error: --jobs: expected >= 1, found {args.jobs}", file=sys.stderr)
+    max_jobs = JOBS_PER_CORE * (os.cpu_count() or 1)
+    if args.jobs is not None and not 1 <= args.jobs <= max_jobs:
+        print(f"error: --jobs: expected 1..{max_jobs} ({JOBS_PER_CORE} per core), found {args.jobs}", file=sys.stderr)
         return 2
     p = base.sim.plant
     if not any((p.com_roll_z, p.com_roll_y, p.com_pitch_z, p.com_pitch_x)):
