@@ -50,6 +50,8 @@ BAD = [
     ("experiment all --seeds 100000", "--seeds: expected 1..1000"),
     ("experiment all --jobs 9999", "--jobs: expected 1.."),
     ("experiment all --seed -3", "--seed: expected 0.."),
+    ("campaign config/campaigns/com-wind.yaml --workers 9999", "--workers: expected 1.."),
+    ("campaign config/campaigns/com-wind.yaml --dask-local 9999", "--dask-local: expected 1.."),
     ("sitl --lockstep --fault torque@3:1:nan", "-100 to 100"),
     ("sitl --lockstep --fault mocap-loss@3:nan", "finite seconds"),
     ("gains from-pid --kp1 1 --kp2 1 --ki 1 --kd 1 --beta 1.5", "--beta"),

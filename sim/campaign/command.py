@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
 EXIT_LOST, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
+#: --workers / --dask-local at most, per core of this machine (each is a local SITL process).
+WORKERS_PER_CORE = 4
 
 
 def _error(text: str) -> int:
@@ -31,6 +34,13 @@ def campaign_command(args: argparse.Namespace) -> int:
         value = getattr(args, opt)
         if value is not None and value < 1:
             return _error(f"--{opt.replace('_', '-')}: expected an integer >= 1, found {value}")
+    max_local = WORKERS_PER_CORE * (os.cpu_count() or 1)
+    for opt in ("workers", "dask_local"):
+        value = getattr(args, opt)
+        if value is not None and value > max_local:  # local processes: a typo must not fork thousands
+            return _error(f"--{opt.replace('_', '-')}: expected 1..{max_local} ({WORKERS_PER_CORE} per core on "
+                          f"this machine; more workers than that belong on a Dask cluster: --scheduler), "
+                          f"found {value}")
     try:
         camp = load_campaign(args.file)
     except CampaignError as exc:
