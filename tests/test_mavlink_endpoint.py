@@ -340,6 +340,7 @@ def test_arm_takeoff_offboard_setpoint_land_disarm_against_the_truth(rig):
 def test_force_disarm_and_commands_from_strangers(rig):
     """Force-disarm (p2 = 21196) always disarms; a system id outside gcs_system_ids may read but not command."""
     g = rig.gcs
+    wait_ready(g)  # run alone (or first) the vehicle has only just started: its pre-arm check is not yet healthy
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
     assert g.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196).result == M.MAV_RESULT_ACCEPTED
     assert not rig.sitl.stack.armed
