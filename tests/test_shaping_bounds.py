@@ -76,5 +76,5 @@ def test_the_position_loop_drops_an_acceleration_feed_forward_no_shaped_setpoint
         assert 0.0 < abs(out.pitch_rate_rads) < 0.1
         assert (out.roll_accel_rads2, out.pitch_accel_rads2) == (0.0, 0.0)
         _, _, ra, pa = ctrl._attitude_derivatives(*ctrl.u_virtual[:2], ctrl.u_virtual[2] + 9.81, ctrl.u1_mps2,
-                                                  out.roll_rad, 0.0, sp)
+                                                  out.roll_rad, 0.0, 1.0, sp.jerk_mps3, sp.snap_mps4)  # yaw 0
         assert not (abs(ra) <= FF_MAX_ACCEL_RADS2 and abs(pa) <= FF_MAX_ACCEL_RADS2)  # what the bound refused

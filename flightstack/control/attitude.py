@@ -83,7 +83,8 @@ class AttitudeController:
     flies without it (PidAxis.accel_feedforward stays off: the baseline is the paper's).
     """
 
-    __slots__ = ("kind", "axes", "_roll", "_pitch", "_yaw", "_gyro", "_z4", "_z5", "_z6", "_rate_sdot", "_prev_rates")
+    __slots__ = ("kind", "axes", "_roll", "_pitch", "_yaw", "_gyro", "_z4", "_z5", "_z6", "_nz", "_rate_sdot",
+                 "_prev_rates")
 
     def __init__(
         self,
@@ -116,6 +117,8 @@ class AttitudeController:
         self._z4 = (iyy - izz) / ixx
         self._z5 = (izz - ixx) / iyy
         self._z6 = (ixx - iyy) / izz
+        # -zeta's coefficients for update(): `-z4 * q * r` is `((-z4) * q) * r`, and negating is exact
+        self._nz = (-self._z4, -self._z5, -self._z6)
         # 'rate': the finite-time axes' s_dot differences the measured rate only (x_ddot_d of the setpoint given):
         # the setpoint's own rate, a 120 Hz staircase sampled at 200 Hz, is not differenced
         self._rate_sdot = sdot_source == "rate" and kind == "ftsmc"
@@ -133,9 +136,10 @@ class AttitudeController:
         phi, theta, psi = euler_rad
         p, q, r = euler_rate_rads
         if self._gyro:
-            f4 = -self._z4 * q * r  # -zeta4 (18)
-            f5 = -self._z5 * p * r  # -zeta5
-            f6 = -self._z6 * p * q  # -zeta6
+            n4, n5, n6 = self._nz
+            f4 = n4 * q * r  # -zeta4 (18)
+            f5 = n5 * p * r  # -zeta5
+            f6 = n6 * p * q  # -zeta6
         else:
             f4 = f5 = f6 = 0.0
         mp = mq = mr = math.nan

@@ -77,7 +77,16 @@ class AxisBase:
                 elif i < -i_max:
                     i = -i_max
                 self.s_int = i
-        return self._clamp(base + gain * i)
+        u = base + gain * i
+        # `_clamp` written out: this runs once per axis and tick (a call is a tenth of the whole)
+        if u > lim:
+            self.saturated = True
+            return lim
+        if u < -lim:
+            self.saturated = True
+            return -lim
+        self.saturated = False
+        return u
 
     def _clamp(self, u: float) -> float:
         lim = self.out_limit

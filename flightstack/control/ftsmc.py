@@ -51,6 +51,7 @@ class FtsmcAxis(AxisBase):
         "_band_k",
         "_rband",
         "_rband_k",
+        "_k",
     )
 
     def __init__(
@@ -74,6 +75,13 @@ class FtsmcAxis(AxisBase):
         self._rband_k = 0.5 * self._rband ** (self._e - 3.0) if self._rband > 0.0 else 0.0
         self._igain = self._c
         self._i_max = self.out_limit / self._c if self._c > 0.0 else 0.0
+        # The per-tick constants in one tuple, read with one attribute load and one unpack (update_error runs six
+        # times per position + attitude tick pair). Each is the same float update_error once formed per call:
+        # (b - 1), 3 (b - 1), (3 - b) B^2 of (4a)/(4b); (e - 1), (3 - e) B_r^2 and d B_r^(e-3)/2 of the reaching
+        # core (`d * k * (...)` is `(d * k) * (...)`, so the product taken here is the one taken there).
+        b, e, band, rb = self._b, self._e, self._band, self._rband
+        self._k = (self._a, b, band, self._band_k, b - 1.0, 3.0 * (b - 1.0), (3.0 - b) * (band * band), e, rb,
+                   e - 1.0, (3.0 - e) * (rb * rb), self._d, self._d * self._rband_k, self._kd, self._c)
 
     def update_error(
         self,
@@ -94,35 +102,29 @@ class FtsmcAxis(AxisBase):
 
         The fast path of the attitude and position loops (no message objects; the caller may wrap eps).
         """
-        a = self._a
-        b = self._b
-        band = self._band
+        a, b, band, band_k, bm1, bm1x3, c_band, e, rb, em1, c_rband, d, d_rk, kd, c = self._k
         ae = eps if eps >= 0.0 else -eps
         if ae >= band:
-            r = ae ** (b - 1.0)
+            r = ae ** bm1
             pd = b * r  # (4b)
             p = r * ae if eps >= 0.0 else -r * ae  # (4a)
         else:
-            k = self._band_k
             e2 = eps * eps
-            bb = band * band
-            p = k * ((b - 1.0) * e2 + (3.0 - b) * bb) * eps  # (4a)
-            pd = k * (3.0 * (b - 1.0) * e2 + (3.0 - b) * bb)  # (4b)
+            p = band_k * (bm1 * e2 + c_band) * eps  # (4a)
+            pd = band_k * (bm1x3 * e2 + c_band)  # (4b)
         s = eps_dot + a * p  # (4)
+        apd = a * pd * eps_dot  # a p'(eps) eps_dot, in s_dot (measured) and in (6)/(18)
         if x_ddot == x_ddot:  # measured (not NaN)
-            s_dot = self._deriv.update_known(s, x_ddot_d - x_ddot + a * pd * eps_dot, dt)
+            s_dot = self._deriv.update_known(s, x_ddot_d - x_ddot + apd, dt)
         else:
             s_dot = self._deriv.update(s, dt)
-        e = self._e
-        rb = self._rband
         if (s if s >= 0.0 else -s) >= rb:
-            reach = self._d * (s**e if s >= 0.0 else -((-s) ** e))  # d |s|^e sgn(s)  (5)
+            reach = d * (s**e if s >= 0.0 else -((-s) ** e))  # d |s|^e sgn(s)  (5)
         else:  # the cubic core of (4a) applied to s: a finite slope at s = 0 (FtsmcGains.reach_band)
-            rr = rb * rb
-            reach = self._d * self._rband_k * ((e - 1.0) * s * s + (3.0 - e) * rr) * s
+            reach = d_rk * (em1 * s * s + c_rband) * s
         # (6)/(18) without the integral term
-        base = x_ddot_d + self.drag * x_dot + a * pd * eps_dot + reach + self._kd * s_dot + feedforward
-        u = self._integrate_and_clamp(base, self._c, s, self._i_max, dt)  # (6)/(18)
+        base = x_ddot_d + self.drag * x_dot + apd + reach + kd * s_dot + feedforward
+        u = self._integrate_and_clamp(base, c, s, self._i_max, dt)  # (6)/(18)
         self.eps = eps
         self.eps_dot = eps_dot
         self.s = s

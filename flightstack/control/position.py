@@ -37,6 +37,7 @@ SDOT_SOURCES = ("difference", "accel")
 #: differenced noise.
 ACCEL_SDOT_TRIM_HZ = 0.1
 NO_ACCEL: Vec3 = (math.nan, math.nan, math.nan)  # no measured acceleration: the differenced s_dot
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
 
 
 class PositionController:
@@ -162,29 +163,7 @@ class PositionController:
         attitude estimate, less gravity; estimate/stage.py `accel_world_mps2`), NaN where there is none (the IMU
         not trusted). With sdot_source 'accel' the finite-time axes take s_dot from it; a NaN component falls back
         to the differenced s_dot for that tick."""
-        ux, uy, uz = self._virtual_controls(position_m, velocity_mps, sp, dt, accel_mps2)
-        tz = uz + self._g  # = cos(phi) cos(theta) U1 by (2)
-        if tz < 0.0:
-            tz = 0.0
-        ux, uy, tz, n, tilt_limited, thrust_limited = self._limit(ux, uy, tz)
-        psi = sp.yaw_rad
-        roll, pitch = _tilt_angles(ux, uy, tz, n, psi)
-        u1 = n
-        if u1 < self._u1_min:
-            u1 = self._u1_min
-            thrust_limited = True
-        self.tilt_limited = tilt_limited
-        self.thrust_limited = thrust_limited
-        self.u1_mps2 = u1
-        if self._shaped and not (tilt_limited or thrust_limited) and n > 0.0:
-            rr, pr, ra, pa = self._feedforward(ux, uy, tz, n, roll, psi, sp)
-            return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0, ra, pa)
-        return AttitudeSetpoint(t_s, roll, pitch, psi, u1)
-
-    def _virtual_controls(self, position_m: Vec3, velocity_mps: Vec3, sp: PositionSetpoint, dt: float,
-                          accel_mps2: Vec3) -> Vec3:
-        """The virtual controls (ux, uy, uz) of (6) per axis [m/s^2, world NWU] (x_ddot_d = sp.accel_mps2); also
-        kept as `u_virtual`."""
+        # (6) per axis, x_ddot_d = sp.accel_mps2 (the per-axis reads written out: this runs 120 times a second)
         px, py, pz = position_m
         vx, vy, vz = velocity_mps
         rx, ry, rz = sp.position_m
@@ -195,7 +174,44 @@ class PositionController:
         uy = self._y.update_error(ry - py, wy - vy, vy, ay, dt, 0.0, my)
         uz = self._z.update_error(rz - pz, wz - vz, vz, az, dt, 0.0, mz)
         self.u_virtual = (ux, uy, uz)
-        return ux, uy, uz
+        tz = uz + self._g  # = cos(phi) cos(theta) U1 by (2)
+        if tz < 0.0:
+            tz = 0.0
+        # `_limit` only when a limit is active: its tests, made here first, are the same floats
+        h2 = ux * ux + uy * uy
+        h_max = tz * self._tan_tilt
+        n2 = h2 + tz * tz
+        u1_max = self._u1_max
+        if h2 > h_max * h_max or n2 > u1_max * u1_max:
+            ux, uy, tz, n, tilt_limited, thrust_limited = self._limit(ux, uy, tz)
+        else:
+            n = math.sqrt(n2)  # (16), corrected
+            tilt_limited = thrust_limited = False
+        psi = sp.yaw_rad
+        sn, cs = math.sin(psi), math.cos(psi)
+        roll, pitch = _tilt_angles(ux, uy, tz, n, sn, cs)
+        u1 = n
+        if u1 < self._u1_min:
+            u1 = self._u1_min
+            thrust_limited = True
+        self.tilt_limited = tilt_limited
+        self.thrust_limited = thrust_limited
+        self.u1_mps2 = u1
+        jerk, snap = sp.jerk_mps3, sp.snap_mps4
+        # the feed-forward of the shaping: none without jerk and snap (a hold), where it would be 0
+        if self._shaped and not (tilt_limited or thrust_limited) and n > 0.0 and (jerk != _ZERO3 or snap != _ZERO3):
+            # SAFETY: a rate or an acceleration beyond what any shaped setpoint gives (or not finite) is dropped,
+            # not flown: the attitude loop adds it (times its gain, for the rate) to the torque as it is. The
+            # acceleration (from the snap) was once not fed at all: before every ramp lasted MIN_RAMP_S, a ground
+            # station flooding HOLD <-> RTL restarted a ramp every tick and the snap steps at each ramp start, fed,
+            # pushed the vehicle 0.95 m off its hold (tests/test_mavlink_attacks_sitl.py).
+            rr, pr, ra, pa = self._attitude_derivatives(ux, uy, tz, n, roll, sn, cs, jerk, snap)
+            if not (abs(rr) <= FF_MAX_RATE_RADS and abs(pr) <= FF_MAX_RATE_RADS):
+                return AttitudeSetpoint(t_s, roll, pitch, psi, u1)
+            if not (abs(ra) <= FF_MAX_ACCEL_RADS2 and abs(pa) <= FF_MAX_ACCEL_RADS2):
+                return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr)
+            return AttitudeSetpoint(t_s, roll, pitch, psi, u1, rr, pr, 0.0, ra, pa)
+        return AttitudeSetpoint(t_s, roll, pitch, psi, u1)
 
     def _limit(self, ux: float, uy: float, tz: float) -> tuple[float, float, float, float, bool, bool]:
         """The tilt limit, then the thrust limit, both keeping the vertical part tz first (altitude priority) [m/s^2]:
@@ -224,36 +240,19 @@ class PositionController:
             n = math.sqrt(n2)  # (16), corrected
         return ux, uy, tz, n, tilt_limited, thrust_limited
 
-    def _feedforward(self, ux: float, uy: float, tz: float, n: float, roll: float, psi: float,
-                     sp: PositionSetpoint) -> tuple[float, float, float, float]:
-        """(roll_rate, pitch_rate, roll_accel, pitch_accel) of (17) along the setpoint's shaping to feed [rad/s,
-        rad/s^2] (`_attitude_derivatives`), zero where dropped.
-
-        SAFETY: a rate or an acceleration beyond what any shaped setpoint gives (or not finite) is dropped, not
-        flown: the attitude loop adds it (times its gain, for the rate) to the torque as it is. The acceleration (from
-        the snap) was once not fed at all: before every ramp lasted MIN_RAMP_S, a ground station flooding HOLD <-> RTL
-        restarted a ramp every tick and the snap steps at each ramp start, fed, pushed the vehicle 0.95 m off its
-        hold (tests/test_mavlink_attacks_sitl.py)."""
-        rr, pr, ra, pa = self._attitude_derivatives(ux, uy, tz, n, roll, psi, sp)
-        if not (abs(rr) <= FF_MAX_RATE_RADS and abs(pr) <= FF_MAX_RATE_RADS):
-            return (0.0, 0.0, 0.0, 0.0)
-        if not (abs(ra) <= FF_MAX_ACCEL_RADS2 and abs(pa) <= FF_MAX_ACCEL_RADS2):
-            return (rr, pr, 0.0, 0.0)
-        return (rr, pr, ra, pa)
-
     @staticmethod
-    def _attitude_derivatives(ux: float, uy: float, tz: float, n: float, roll: float, psi: float,
-                              sp: PositionSetpoint) -> tuple[float, float, float, float]:
-        """(roll_rate, pitch_rate, roll_accel, pitch_accel) of (17) [rad/s, rad/s^2] along the setpoint's shaping:
-        the virtual controls move with the feed-forward x_ddot_d of (6), so their derivatives are taken as the
-        setpoint's jerk and snap (the feedback part's are unknown, and differencing it would pass the measurement
-        noise); yaw held. pitch = atan2(X, Z), roll = asin(Y / n) with X = ux cos psi + uy sin psi,
-        Y = ux sin psi - uy cos psi, Z = uz + g, n = |(X, Y, Z)|, differentiated twice."""
-        jx, jy, jz = sp.jerk_mps3
-        kx, ky, kz = sp.snap_mps4
+    def _attitude_derivatives(ux: float, uy: float, tz: float, n: float, roll: float, sn: float, cs: float,
+                              jerk: Vec3, snap: Vec3) -> tuple[float, float, float, float]:
+        """(roll_rate, pitch_rate, roll_accel, pitch_accel) of (17) [rad/s, rad/s^2] along the setpoint's shaping
+        (jerk [m/s^3], snap [m/s^4], world NWU) at yaw psi (sn = sin psi, cs = cos psi): the virtual controls move
+        with the feed-forward x_ddot_d of (6), so their derivatives are taken as the setpoint's jerk and snap (the
+        feedback part's are unknown, and differencing it would pass the measurement noise); yaw held.
+        pitch = atan2(X, Z), roll = asin(Y / n) with X = ux cos psi + uy sin psi, Y = ux sin psi - uy cos psi,
+        Z = uz + g, n = |(X, Y, Z)|, differentiated twice. Unbounded: `update` drops what exceeds FF_MAX_*."""
+        jx, jy, jz = jerk
+        kx, ky, kz = snap
         if not (jx or jy or jz or kx or ky or kz):
             return (0.0, 0.0, 0.0, 0.0)
-        sn, cs = math.sin(psi), math.cos(psi)
         x, y, z = ux * cs + uy * sn, ux * sn - uy * cs, tz
         xd, yd, zd = jx * cs + jy * sn, jx * sn - jy * cs, jz
         xdd, ydd, zdd = kx * cs + ky * sn, kx * sn - ky * cs, kz
@@ -292,11 +291,11 @@ class PositionController:
         self.axes[names.index(axis_name)].set_gains(gains)  # type: ignore[arg-type]
 
 
-def _tilt_angles(ux: float, uy: float, tz: float, n: float, psi: float) -> tuple[float, float]:
-    """(roll_d, pitch_d) of (17) [rad] from the limited virtual controls at yaw psi [rad]; level when n = 0."""
+def _tilt_angles(ux: float, uy: float, tz: float, n: float, sp_: float, cp_: float) -> tuple[float, float]:
+    """(roll_d, pitch_d) of (17) [rad] from the limited virtual controls at yaw psi (sp_ = sin psi, cp_ = cos psi);
+    level when n = 0."""
     if not n > 0.0:
         return 0.0, 0.0
-    sp_, cp_ = math.sin(psi), math.cos(psi)
     sr = (ux * sp_ - uy * cp_) / n
     if sr > 1.0:
         sr = 1.0

@@ -26,6 +26,8 @@ from flightstack.control.attitude import AttitudeController
 from flightstack.control.position import NO_ACCEL, PositionController
 from flightstack.messages import AttitudeSetpoint, AxisTrace, PositionSetpoint, Vec3
 
+_new = tuple.__new__  # builds a NamedTuple from a tuple of its fields (the traces)
+
 
 class Mailbox:
     """Latest-value mailbox between the loops: the reader never blocks and always gets the newest value."""
@@ -120,12 +122,19 @@ class Control:
 
     # -------------------------------------------------------------------------------------------- traces
 
+    # The traces are built twice per tick pair: tuple.__new__ straight, without the NamedTuple's generated __new__
+    # (a Python-level call that only forwards its fields to it); the same tuple of the same type.
+
     def attitude_traces(self) -> tuple[AxisTrace, AxisTrace, AxisTrace]:
+        """(roll, pitch, yaw) AxisTrace of the attitude controller's last update."""
         a, b, c = self.attitude_ctrl.axes
-        return (AxisTrace(a.eps, a.s, a.s_int, a.s_dot, a.u), AxisTrace(b.eps, b.s, b.s_int, b.s_dot, b.u),
-                AxisTrace(c.eps, c.s, c.s_int, c.s_dot, c.u))
+        return (_new(AxisTrace, (a.eps, a.s, a.s_int, a.s_dot, a.u)),
+                _new(AxisTrace, (b.eps, b.s, b.s_int, b.s_dot, b.u)),
+                _new(AxisTrace, (c.eps, c.s, c.s_int, c.s_dot, c.u)))
 
     def position_traces(self) -> tuple[AxisTrace, AxisTrace, AxisTrace]:
+        """(x, y, z) AxisTrace of the position controller's last update."""
         a, b, c = self.position_ctrl.axes
-        return (AxisTrace(a.eps, a.s, a.s_int, a.s_dot, a.u), AxisTrace(b.eps, b.s, b.s_int, b.s_dot, b.u),
-                AxisTrace(c.eps, c.s, c.s_int, c.s_dot, c.u))
+        return (_new(AxisTrace, (a.eps, a.s, a.s_int, a.s_dot, a.u)),
+                _new(AxisTrace, (b.eps, b.s, b.s_int, b.s_dot, b.u)),
+                _new(AxisTrace, (c.eps, c.s, c.s_int, c.s_dot, c.u)))
