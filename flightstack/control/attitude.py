@@ -15,7 +15,9 @@ from flightstack.control.gains import AsmcGains, FtsmcGains, PidGains
 from flightstack.control.kinds import CONTROLLER_KINDS
 from flightstack.control.pid import PidAxis
 from flightstack.messages import AttitudeSetpoint, Vec3
-from flightstack.rotation import wrap_pi
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi  # wrap_pi's (2.0 * math.pi), the same float
 
 AxisController = FtsmcAxis | PidAxis | AsmcAxis
 AxisGains = FtsmcGains | PidGains | AsmcGains
@@ -151,8 +153,9 @@ class AttitudeController:
         u2 = self._roll.update_error(sp.roll_rad - phi, sp.roll_rate_rads - p, p, sp.roll_accel_rads2, dt, f4, mp)
         u3 = self._pitch.update_error(sp.pitch_rad - theta, sp.pitch_rate_rads - q, q, sp.pitch_accel_rads2, dt, f5,
                                       mq)
-        u4 = self._yaw.update_error(wrap_pi(sp.yaw_rad - psi), sp.yaw_rate_rads - r, r, sp.yaw_accel_rads2, dt, f6,
-                                    mr)
+        # rotation.wrap_pi written out (the same three operations): the yaw error in [-pi, pi)
+        u4 = self._yaw.update_error((sp.yaw_rad - psi + _PI) % _TWO_PI - _PI, sp.yaw_rate_rads - r, r,
+                                    sp.yaw_accel_rads2, dt, f6, mr)
         return (u2, u3, u4)
 
     def reset(self) -> None:

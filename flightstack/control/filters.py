@@ -17,7 +17,7 @@ class FilteredDerivative:
     derivative kick. A call with dt <= 0 returns the previous output.
     """
 
-    __slots__ = ("cutoff_hz", "order", "_tau", "_prev", "_y", "_z", "_primed", "_tau_trim", "trim")
+    __slots__ = ("cutoff_hz", "order", "_tau", "_prev", "_y", "_z", "_primed", "_tau_trim", "_trimmed", "trim")
 
     def __init__(self, cutoff_hz: float, order: int = 1) -> None:
         if not (cutoff_hz > 0.0):
@@ -32,6 +32,7 @@ class FilteredDerivative:
         self._z = 0.0  # the first stage's output (order 2)
         self._primed = False
         self._tau_trim = math.inf  # update_known's trim: off
+        self._trimmed = False  # = self._tau_trim != math.inf, kept as a flag (read per call)
         self.trim = 0.0  # update_known: the low-passed (difference - known derivative) added to it
 
     def set_trim(self, trim_hz: float) -> None:
@@ -42,6 +43,7 @@ class FilteredDerivative:
         if not (trim_hz >= 0.0 and math.isfinite(trim_hz)):
             raise ValueError(f"trim_hz = {trim_hz!r}: must be finite and >= 0")
         self._tau_trim = 1.0 / (2.0 * math.pi * trim_hz) if trim_hz > 0.0 else math.inf
+        self._trimmed = self._tau_trim != math.inf
 
     @property
     def value(self) -> float:
@@ -75,7 +77,7 @@ class FilteredDerivative:
             self._prev = x
             self._primed = True
             return self._y
-        if self._tau_trim != math.inf and self._primed:
+        if self._trimmed and self._primed:
             b = self.trim
             b += dt / (self._tau_trim + dt) * ((x - self._prev) / dt - dx - b)
             self.trim = b

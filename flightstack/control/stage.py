@@ -90,10 +90,11 @@ class Control:
     # -------------------------------------------------------------------------------------------- attitude
 
     def attitude(self, euler_rad: Vec3, rates_rads: Vec3, dt: float, yaw_released: bool) -> tuple[float, float, float]:
-        u2, u3, u4 = self.attitude_ctrl.update(euler_rad, rates_rads, self.mailbox.value, dt)
+        """(U2, U3, U4) [rad/s^2] of (18) for the newest attitude setpoint; U4 = 0 with the yaw released."""
+        out = self.attitude_ctrl.update(euler_rad, rates_rads, self.mailbox.value, dt)
         if yaw_released:
-            u4 = 0.0  # authority lost: every motor's thrust goes to roll, pitch and collective (the yaw spins)
-        return u2, u3, u4
+            return (out[0], out[1], 0.0)  # authority lost: every motor's thrust to roll, pitch, collective
+        return out
 
     def sliding_s(self) -> tuple[float, ...]:
         """The sliding variables s of the finite-time roll and pitch axes, () for the other controllers."""

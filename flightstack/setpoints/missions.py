@@ -188,9 +188,13 @@ class ShapedMove:
         if t <= 0.0 or not self.moving:
             return _AT_REST
         t_acc = self.t_acc
-        if t < t_acc:
-            return self._ramp(t)
         speed = self.speed
+        if t < t_acc:
+            kt = self.k * t  # `_ramp(t)` written out (the same floats): most ticks of a move are on a ramp
+            c, sn = math.cos(kt), math.sin(kt)
+            return (speed * (0.5 * t * t / t_acc + (c - 1.0) / self.kk_period),
+                    speed * (t / t_acc - sn / self.k_period), self.speed_per_t * (1.0 - c), self.ak * sn,
+                    self.akk * c)
         if t < self.t_cruise_end:
             return (speed * (t - 0.5 * t_acc), speed, 0.0, 0.0, 0.0)
         left = self.t_cruise_end + t_acc - t
@@ -264,8 +268,9 @@ class Takeoff(Phase):
 
     def setpoint(self, t_s, view):
         h, vz, az, jz, sz = self.move.at(t_s - self.t0)
-        return PositionSetpoint((self.xy[0], self.xy[1], self.z0 + h), (0.0, 0.0, vz), (0.0, 0.0, az),
-                                yaw_rad=self.yaw, jerk_mps3=(0.0, 0.0, jz), snap_mps4=(0.0, 0.0, sz))
+        # positional arguments (position, velocity, accel, yaw, jerk, snap): a keyword call costs more per tick
+        return PositionSetpoint((self.xy[0], self.xy[1], self.z0 + h), (0.0, 0.0, vz), (0.0, 0.0, az), self.yaw,
+                                (0.0, 0.0, jz), (0.0, 0.0, sz))
 
     def done(self, t_s, view):
         return t_s - self.t0 >= self.duration and abs(view.position_m[2] - self.altitude_m) < 0.1
@@ -306,8 +311,8 @@ class GoTo(Phase):
         px, py, pz = self.p0
         dx, dy, dz = self.dir
         return PositionSetpoint((px + dx * s, py + dy * s, pz + dz * s), (dx * v, dy * v, dz * v),
-                                (dx * a, dy * a, dz * a), yaw_rad=self.yaw_sp, jerk_mps3=(dx * j, dy * j, dz * j),
-                                snap_mps4=(dx * sn, dy * sn, dz * sn))
+                                (dx * a, dy * a, dz * a), self.yaw_sp, (dx * j, dy * j, dz * j),
+                                (dx * sn, dy * sn, dz * sn))
 
     def done(self, t_s, view):
         if t_s - self.t0 < self.duration:
@@ -368,8 +373,8 @@ class Circle(Phase):
         s2, s1 = r * (dddw - 6.0 * w * w * dw), -r * (4.0 * w * ddw + 3.0 * dw * dw - w ** 4)
         jerk = (j1 * c - j2 * s, j1 * s + j2 * c, 0.0)
         snap = (s1 * c - s2 * s, s1 * s + s2 * c, 0.0)
-        return PositionSetpoint((self.c[0] + r * c, self.c[1] + r * s, self.c[2]), v, a, yaw_rad=self.yaw,
-                                jerk_mps3=jerk, snap_mps4=snap)
+        cx, cy, cz = self.c
+        return PositionSetpoint((cx + r * c, cy + r * s, cz), v, a, self.yaw, jerk, snap)
 
     @property
     def duration_s(self) -> float:
@@ -398,8 +403,9 @@ class Land(Phase):
 
     def setpoint(self, t_s, view):
         d, v, a, j, sn = self.move.at(t_s - self.t0)
-        return PositionSetpoint((self.p0[0], self.p0[1], self.p0[2] - d), (0.0, 0.0, -v), (0.0, 0.0, -a),
-                                yaw_rad=self.yaw, jerk_mps3=(0.0, 0.0, -j), snap_mps4=(0.0, 0.0, -sn))
+        x, y, z = self.p0
+        return PositionSetpoint((x, y, z - d), (0.0, 0.0, -v), (0.0, 0.0, -a), self.yaw, (0.0, 0.0, -j),
+                                (0.0, 0.0, -sn))
 
     def done(self, t_s, view):
         touching = view.position_m[2] < 0.05 and abs(view.velocity_mps[2]) < 0.15
@@ -499,17 +505,22 @@ class Mission:
         return phase.attitude(t_s) if isinstance(phase, AttitudeStep) else None
 
     def update(self, t_s: float, view: VehicleView) -> PositionSetpoint:
+        """The position setpoint at t_s [s] (world NWU), the phases advanced first while the current one is done."""
         if self._last is None:
             self._last = PositionSetpoint(view.position_m, yaw_rad=view.yaw_rad)
         if self.finished:
             return self._last
         if self.index < 0:
             self._advance(t_s, view)
-        while not self.finished and self.phases[self.index].done(t_s, view):
+            if self.finished:  # no phase at all
+                return self._last
+        phase = self.phases[self.index]  # the current phase read once (only _advance changes it)
+        while phase.done(t_s, view):
             self._advance(t_s, view)
-        if self.finished:
-            return self._last
-        sp = self.phases[self.index].setpoint(t_s, view)
+            if self.finished:
+                return self._last
+            phase = self.phases[self.index]
+        sp = phase.setpoint(t_s, view)
         self._last = sp
         return sp
 
