@@ -61,6 +61,10 @@ class Events(list):
     def since(self, seen: int) -> tuple[int, list[tuple[float, str]]]:
         return len(self), self[seen:]
 
+    @property
+    def total(self) -> int:  # events said since start (the runtime's EventLog.total)
+        return len(self)
+
 
 class Vehicle:
     """Kinematic stand-in for the runtime's Vehicle (its public surface the endpoint's VehicleView reads): follows each setpoint at up to 3 m/s, or, while the mission

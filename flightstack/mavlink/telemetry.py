@@ -5,10 +5,18 @@ dead to the ground station (QGroundControl reports the link lost after 3.5 s wit
 default and unrequested (QGroundControl's generic-firmware plugin never asks for them), at the rates of
 DEFAULT_STREAMS_HZ, which SET_MESSAGE_INTERVAL changes per link (interval in µs: -1 off, 0 the default).
 
+The schedule is absolute (a stream's next time is its last time plus its interval, so its long-run rate is exact)
+and starts every default stream at the same instant: their intervals (50 ms, 100 ms, 200 ms, 250 ms, 1 s, 2 s, 5 s)
+are all multiples of 50 ms, so the streams due at a tick are those of one 50 ms grid point and share one datagram
+(frames concatenated, as routers pack them: one system call instead of one per message). Against the former
+schedule, whose first sends were spread 7 ms apart, a message goes out up to ~0.1 s earlier in its period, once
+for all; HEARTBEAT, STATUSTEXT, COMMAND_ACK and the other replies are not streams and go out at once. A stream set
+by SET_MESSAGE_INTERVAL starts at the request (its first message at the next tick) and keeps that phase.
+
 Bounded: streams that fall due are queued (at most _OUTQ_MAX per link) and at most max_stream_sends_per_tick of
-them are sent per link and position tick, so a tick where many fall due spreads them over the next ticks instead of
-taking one long slot; a tick's share goes out in one datagram (frames concatenated, as routers pack them: one system
-call instead of one per message). A message built in a tick is shared by every link (framed per link).
+them are sent per link and position tick, so a tick where many fall due (the 1 s grid points: ~13) spreads them
+over the next ticks instead of taking one long slot. A message built in a tick is shared by every link (framed per
+link).
 """
 
 from __future__ import annotations
@@ -45,7 +53,12 @@ DEFAULT_STREAMS_HZ: dict[int, tuple[str, float]] = {
 }
 
 _OUTQ_MAX = 64  # queued telemetry per link; beyond it due streams are skipped (rates asked beyond capacity)
-_FIRST_SEND_SPREAD_S = 0.007  # the default streams' first sends, one after the other (s): spread over ticks
+#: A stream is due at a tick no earlier than this before its time (s). The default streams start together and their
+#: intervals are multiples of 50 ms, so their due times coincide on a 50 ms grid; accumulated as floats
+#: (0.05 + 0.05 + ... against 0.1 + 0.1 + ...) coinciding times differ by ~1e-15 s per second flown (~1e-8 s after
+#: an hour) and a tick landing exactly on them would otherwise send one stream now and the other a tick later, in
+#: a datagram of its own.
+_DUE_TOLERANCE_S = 1e-6
 
 
 def default_intervals(stream_rates_hz: Mapping[str, float] | None, mission_current: bool) -> dict[int, float | None]:
@@ -86,14 +99,15 @@ class Telemetry:
         self.heartbeats_sent = 0
 
     def start(self, now: float) -> None:
-        """At open (s): time_boot_ms counts from `now`; every link gets the default streams, their first sends
-        spread over the next ticks."""
+        """At open (s): time_boot_ms counts from `now`; every link gets the default streams, all first due at `now`
+        (the grid's origin: the streams whose intervals are multiples of each other stay due together, so they
+        share datagrams; the first ticks send the burst max_stream_sends_per_tick at a time)."""
         self._builder.t_boot_s = now
         for link in self._links.links:
             sched = link.streams
-            for i, (mid, interval) in enumerate(self._default_interval.items()):
+            for mid, interval in self._default_interval.items():
                 sched.interval_s[mid] = interval
-                sched.next_t[mid] = now + _FIRST_SEND_SPREAD_S * i
+                sched.next_t[mid] = now
             sched.next_due_s = -math.inf
 
     def forward_events(self) -> None:
@@ -130,7 +144,8 @@ class Telemetry:
         """Queue the streams that are due (absolute schedule), then send at most max_stream_sends_per_tick."""
         sched = link.streams
         q = sched.outq
-        if now < sched.next_due_s and not q:  # nothing due, nothing queued (most position ticks)
+        soon = now + _DUE_TOLERANCE_S  # due times up to this are due now (coinciding streams go together)
+        if soon < sched.next_due_s and not q:  # nothing due, nothing queued (most position ticks)
             return
         senders = self._builder.streams
         next_t = sched.next_t
@@ -139,7 +154,7 @@ class Telemetry:
             if interval is None:
                 continue
             due = next_t[mid]
-            if now < due:
+            if soon < due:
                 if due < earliest:
                     earliest = due
                 continue

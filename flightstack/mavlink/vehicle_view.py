@@ -26,7 +26,7 @@ class VehicleView:
     armed), so the endpoint hands it to the ground-station setpoint source where that expects the vehicle.
 
     Vehicle names used (nothing else of the vehicle is read): `cfg`, `now_s()`, `event(text)` and
-    `event.since(n)`, `add_reader(fileobj, handler)`, `loop_tasks` (their stats), `armed`, `ready`, `arm()`,
+    `event.since(n)` and `event.total`, `add_reader(fileobj, handler)`, `loop_tasks` (their stats), `armed`, `ready`, `arm()`,
     `disarm(reason)`, `kill(reason)`, `prearm_reasons()`, `last_prearm_reasons`, `failsafe`, `check_link(t, lost)`,
     `setpoint_source`, `setpoints` (can_take_over, take_over, scripted, resume: pilot authority), `position_m`,
     `velocity_mps`, `yaw_rad`, `pulses_us`, `snapshot`, `estimate.yaw_initialized`, `control.controller(loop)` (kind,
@@ -54,7 +54,10 @@ class VehicleView:
 
     def new_events(self) -> list[tuple[float, str]]:
         """The events (t_s, text) since the last call, oldest first (the vehicle keeps its last 1000)."""
-        self._events_seen, new = self._stack.event.since(self._events_seen)
+        log = self._stack.event
+        if log.total == self._events_seen:  # nothing new (most position ticks): no list built
+            return []
+        self._events_seen, new = log.since(self._events_seen)
         return new
 
     def add_reader(self, fileobj: Any, handler: Callable[[], None]) -> None:
