@@ -114,3 +114,21 @@ def test_the_cap_spreads_a_grid_points_burst_over_the_next_ticks_without_losing_
         for msg in msgs:
             counts[msg.mid] = counts.get(msg.mid, 0) + 1
     assert counts == {mid: round(hz * 10.0) for mid, (_, hz) in DEFAULT_STREAMS_HZ.items() if hz > 0.0}
+
+
+def test_every_encoder_the_builders_use_is_built_before_the_first_tick():
+    """builders._ENCODED lists each message the builders encode (built in the constructor, not in the loops'
+    first after-tick hooks): a builder that encodes a message missing from it would compile its encoder inside the
+    control loop again. The source is read for `_enc.<name>` and `enc.<name>`."""
+    import re
+    from pathlib import Path
+
+    from flightstack.mavlink import builders
+    from flightstack.mavlink.fastpack import Encoders
+
+    used = set(re.findall(r"\b_?enc\.([a-z0-9_]+)", Path(builders.__file__).read_text()))
+    assert len(used) > 10 and used <= set(builders._ENCODED), sorted(used - set(builders._ENCODED))
+    enc = Encoders()
+    for name in builders._ENCODED:
+        getattr(enc, name)
+    assert set(vars(enc)) == set(builders._ENCODED)  # each a real message of the dialect, kept on the object

@@ -38,6 +38,16 @@ _DEBUG_LOOPS = tuple((loop, conv, tuple(f"{tag0}_{tag}".encode() for _, tag in _
                                               ("position", "POS", frames.position_axes_ned)))
 
 
+#: The messages the builders encode (`fastpack.Encoders` names). Each encoder is compiled from its message class
+#: (inspect + exec: ~0.6 ms each here, ~6 ms on a Pi); at its first use that happened inside the endpoint's first
+#: after-tick hooks, where the default streams all fall due (~10 ms of the loops' time there). The constructor builds
+#: them.
+_ENCODED = ("attitude", "attitude_quaternion", "attitude_target", "autopilot_version", "available_modes",
+            "battery_status", "current_mode", "debug_vect", "extended_sys_state", "global_position_int", "heartbeat",
+            "highres_imu", "home_position", "local_position_ned", "mission_current", "odometry",
+            "position_target_local_ned", "servo_output_raw", "sys_status", "vfr_hud")
+
+
 class TelemetryBuilder:
     """Builds each telemetry message for the time `now` (s, the vehicle's clock). `streams` maps the message ids
     that can be streamed to their builder (one message, a list of them, or None: nothing to send). Each message
@@ -49,6 +59,8 @@ class TelemetryBuilder:
     def __init__(self, view: VehicleView, gcs: GcsMission | None, counters: EndpointCounters, *,
                  system_id: int, home: tuple[float, float, float], logging: bool):
         self._enc = Encoders()
+        for name in _ENCODED:  # built here, not in the control loop's first ticks (`_ENCODED`)
+            getattr(self._enc, name)
         self._view = view
         self._gcs = gcs
         self._counters = counters
