@@ -64,7 +64,8 @@ def _default_schedule(cap: int) -> tuple[Telemetry, _Links]:
 
     links = _Links()
     intervals = default_intervals(None, mission_current=True)
-    builder = SimpleNamespace(t_boot_s=0.0, streams={mid: (lambda now, m=mid: SimpleNamespace(mid=m, t=now)) for mid in intervals})
+    streams = {mid: (lambda now, m=mid: SimpleNamespace(mid=m, t=now)) for mid in intervals}
+    builder = SimpleNamespace(t_boot_s=0.0, streams=streams)
     tel = Telemetry(links, None, builder, default_interval=intervals, min_stream_interval_s=0.02,
                     max_stream_sends_per_tick=cap)
     return tel, links
