@@ -353,9 +353,10 @@ class TelemetryBuilder:
         groups = _DEBUG_ATTRS if self._debug_round == 0 else _DEBUG_ATTRS[:2]
         debug_vect = enc.debug_vect
         for loop, conv, names in _DEBUG_LOOPS:
-            axes = self._view.axes(loop)
+            a, b, c = self._view.axes(loop)
             for attr, name in zip(groups, names):
-                v = tuple(float(getattr(ax, attr)) for ax in axes)  # one of the named fields of every axis
+                # one of the named fields of every axis (written out: a generator per vector cost ~2 µs here)
+                v = (float(getattr(a, attr)), float(getattr(b, attr)), float(getattr(c, attr)))
                 if attr != "saturated":
                     v = conv(v)
                 out.append(debug_vect(name, t_us, v[0], v[1], v[2]))
