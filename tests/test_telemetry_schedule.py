@@ -72,13 +72,14 @@ def _default_schedule(cap: int) -> tuple[Telemetry, _Links]:
 
 
 def test_the_default_streams_keep_their_rates_and_share_datagrams_on_the_50_ms_grid():
-    """10 simulated s of 120 Hz position ticks, started at an instant that is not a grid point: every stream sends
-    exactly rate x 10 s messages (its long-run rate), each within a tick of its absolute schedule (start + k /
-    rate), and the streams due together leave in one datagram: ~23 datagrams a second for ~113 messages (the
-    schedule whose first sends were spread 7 ms apart took ~44 at 3 messages per datagram)."""
+    """10 simulated s of 120 Hz position ticks, started at an instant that is not a grid point, at the endpoint's
+    default cap of 3 per tick: every stream sends exactly rate x 10 s messages (its long-run rate), each at most 4
+    ticks after its absolute schedule (start + k / rate: the 1 s points' ~13 messages take 5 ticks), and the
+    streams due together share datagrams: 38 a second for ~99 messages (the schedule whose first sends were spread
+    7 ms apart took ~44 for ~113); at a cap of 8, 21."""
     from flightstack.mavlink.telemetry import DEFAULT_STREAMS_HZ
 
-    tel, links = _default_schedule(cap=8)
+    tel, links = _default_schedule(cap=3)
     t0_tick = 37  # the link opens at tick 37 (0.308 s)
     tel.start(t0_tick / 120)
     for k in range(t0_tick, t0_tick + 1200):
@@ -86,23 +87,28 @@ def test_the_default_streams_keep_their_rates_and_share_datagrams_on_the_50_ms_g
     t0 = t0_tick / 120
     sent: dict[int, list[float]] = {}
     for now, msgs in links.sent:
-        assert 1 <= len(msgs) <= 8
+        assert 1 <= len(msgs) <= 3
         for msg in msgs:
             assert msg.t <= now  # built when due (a spilled one waits in the queue)
             sent.setdefault(msg.mid, []).append(now)
     for mid, (name, hz) in DEFAULT_STREAMS_HZ.items():
         times = sent.get(mid, [])
         assert len(times) == round(hz * 10.0), (name, len(times))
-        for i, t in enumerate(times):  # on the absolute schedule: at most one tick late (a 1 s point's spill)
-            assert -1e-6 <= t - (t0 + i / hz) < 1 / 120 + 1e-6, (name, i, t)
+        for i, t in enumerate(times):  # on the absolute schedule, at most 4 ticks late (a 1 s point's spill)
+            assert -1e-6 <= t - (t0 + i / hz) < 4 / 120 + 1e-6, (name, i, t)
     messages = sum(len(m) for _, m in links.sent)
     assert messages == sum(round(hz * 10.0) for _, hz in DEFAULT_STREAMS_HZ.values())
-    assert len(links.sent) <= 25 * 10  # datagrams
+    assert len(links.sent) <= 38 * 10  # datagrams
+    tel, links = _default_schedule(cap=8)
+    tel.start(t0)
+    for k in range(t0_tick, t0_tick + 1200):
+        _tick(tel, links, k / 120)
+    assert len(links.sent) <= 21 * 10 and sum(len(m) for _, m in links.sent) == messages
 
 
 def test_the_cap_spreads_a_grid_points_burst_over_the_next_ticks_without_losing_a_message():
-    """At the cap of 3 per tick the 1 s grid points' ~13 messages take several ticks; none is lost or repeated
-    and each stream still sends rate x 10 s messages."""
+    """At the cap of 3 per tick the start's and the 1 s grid points' ~13 messages take several ticks; none is lost
+    or repeated and each stream still sends rate x 10 s messages."""
     from flightstack.mavlink.telemetry import DEFAULT_STREAMS_HZ
 
     tel, links = _default_schedule(cap=3)

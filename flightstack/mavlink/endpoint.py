@@ -124,7 +124,7 @@ class MavlinkEndpoint:
                  max_messages_per_tick: int = 20, home_lat_deg: float = 47.397742, home_lon_deg: float = 8.545594,
                  home_alt_m: float = 488.0, param_stream_hz: float = 100.0,
                  stream_rates_hz: dict[str, float] | None = None, min_stream_interval_s: float = 0.02,
-                 max_stream_sends_per_tick: int = 8, stranger_messages_per_tick: int = 2,
+                 max_stream_sends_per_tick: int = 3, stranger_messages_per_tick: int = 2,
                  tlog_path: str | Path | None = None, param_worker: str = "process",
                  signing_key: bytes | None = None, signing_state_path: str | Path | None = None,
                  signing_clock: Callable[[], float] | None = None, wall_speedup: float = 1.0):

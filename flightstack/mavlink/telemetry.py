@@ -14,9 +14,11 @@ for all; HEARTBEAT, STATUSTEXT, COMMAND_ACK and the other replies are not stream
 by SET_MESSAGE_INTERVAL starts at the request (its first message at the next tick) and keeps that phase.
 
 Bounded: streams that fall due are queued (at most _OUTQ_MAX per link) and at most max_stream_sends_per_tick of
-them are sent per link and position tick, so a tick where many fall due (the 1 s grid points: ~13) spreads them
-over the next ticks instead of taking one long slot. A message built in a tick is shared by every link (framed per
-link).
+them (the endpoint's default 3) are sent per link and position tick, so a tick where many fall due (the 1 s grid
+points: ~13) spreads them over the next ticks instead of taking one long slot: with two links and 8 per tick the
+real-time SITL's pre-arm timing check (no overrun in the last second) kept refusing on a loaded machine. With 3,
+the default streams take ~38 datagrams a second (~44 with the spread first sends; 21 at 8 per tick). A message
+built in a tick is shared by every link (framed per link).
 """
 
 from __future__ import annotations
