@@ -15,7 +15,9 @@ from flightstack.control.gains import AsmcGains, FtsmcGains, PidGains
 from flightstack.control.kinds import CONTROLLER_KINDS
 from flightstack.control.pid import PidAxis
 from flightstack.messages import AttitudeSetpoint, Vec3
-from flightstack.rotation import wrap_pi
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi  # wrap_pi's (2.0 * math.pi), the same float
 
 AxisController = FtsmcAxis | PidAxis | AsmcAxis
 AxisGains = FtsmcGains | PidGains | AsmcGains
@@ -83,7 +85,8 @@ class AttitudeController:
     flies without it (PidAxis.accel_feedforward stays off: the baseline is the paper's).
     """
 
-    __slots__ = ("kind", "axes", "_roll", "_pitch", "_yaw", "_gyro", "_z4", "_z5", "_z6", "_rate_sdot", "_prev_rates")
+    __slots__ = ("kind", "axes", "_roll", "_pitch", "_yaw", "_gyro", "_z4", "_z5", "_z6", "_nz", "_rate_sdot",
+                 "_prev_rates")
 
     def __init__(
         self,
@@ -116,6 +119,8 @@ class AttitudeController:
         self._z4 = (iyy - izz) / ixx
         self._z5 = (izz - ixx) / iyy
         self._z6 = (ixx - iyy) / izz
+        # -zeta's coefficients for update(): `-z4 * q * r` is `((-z4) * q) * r`, and negating is exact
+        self._nz = (-self._z4, -self._z5, -self._z6)
         # 'rate': the finite-time axes' s_dot differences the measured rate only (x_ddot_d of the setpoint given):
         # the setpoint's own rate, a 120 Hz staircase sampled at 200 Hz, is not differenced
         self._rate_sdot = sdot_source == "rate" and kind == "ftsmc"
@@ -133,9 +138,10 @@ class AttitudeController:
         phi, theta, psi = euler_rad
         p, q, r = euler_rate_rads
         if self._gyro:
-            f4 = -self._z4 * q * r  # -zeta4 (18)
-            f5 = -self._z5 * p * r  # -zeta5
-            f6 = -self._z6 * p * q  # -zeta6
+            n4, n5, n6 = self._nz
+            f4 = n4 * q * r  # -zeta4 (18)
+            f5 = n5 * p * r  # -zeta5
+            f6 = n6 * p * q  # -zeta6
         else:
             f4 = f5 = f6 = 0.0
         mp = mq = mr = math.nan
@@ -147,8 +153,9 @@ class AttitudeController:
         u2 = self._roll.update_error(sp.roll_rad - phi, sp.roll_rate_rads - p, p, sp.roll_accel_rads2, dt, f4, mp)
         u3 = self._pitch.update_error(sp.pitch_rad - theta, sp.pitch_rate_rads - q, q, sp.pitch_accel_rads2, dt, f5,
                                       mq)
-        u4 = self._yaw.update_error(wrap_pi(sp.yaw_rad - psi), sp.yaw_rate_rads - r, r, sp.yaw_accel_rads2, dt, f6,
-                                    mr)
+        # rotation.wrap_pi written out (the same three operations): the yaw error in [-pi, pi)
+        u4 = self._yaw.update_error((sp.yaw_rad - psi + _PI) % _TWO_PI - _PI, sp.yaw_rate_rads - r, r,
+                                    sp.yaw_accel_rads2, dt, f6, mr)
         return (u2, u3, u4)
 
     def reset(self) -> None:

@@ -26,6 +26,8 @@ from flightstack.control.attitude import AttitudeController
 from flightstack.control.position import NO_ACCEL, PositionController
 from flightstack.messages import AttitudeSetpoint, AxisTrace, PositionSetpoint, Vec3
 
+_new = tuple.__new__  # builds a NamedTuple from a tuple of its fields (the traces)
+
 
 class Mailbox:
     """Latest-value mailbox between the loops: the reader never blocks and always gets the newest value."""
@@ -88,10 +90,11 @@ class Control:
     # -------------------------------------------------------------------------------------------- attitude
 
     def attitude(self, euler_rad: Vec3, rates_rads: Vec3, dt: float, yaw_released: bool) -> tuple[float, float, float]:
-        u2, u3, u4 = self.attitude_ctrl.update(euler_rad, rates_rads, self.mailbox.value, dt)
+        """(U2, U3, U4) [rad/s^2] of (18) for the newest attitude setpoint; U4 = 0 with the yaw released."""
+        out = self.attitude_ctrl.update(euler_rad, rates_rads, self.mailbox.value, dt)
         if yaw_released:
-            u4 = 0.0  # authority lost: every motor's thrust goes to roll, pitch and collective (the yaw spins)
-        return u2, u3, u4
+            return (out[0], out[1], 0.0)  # authority lost: every motor's thrust to roll, pitch, collective
+        return out
 
     def sliding_s(self) -> tuple[float, ...]:
         """The sliding variables s of the finite-time roll and pitch axes, () for the other controllers."""
@@ -120,12 +123,19 @@ class Control:
 
     # -------------------------------------------------------------------------------------------- traces
 
+    # The traces are built twice per tick pair: tuple.__new__ straight, without the NamedTuple's generated __new__
+    # (a Python-level call that only forwards its fields to it); the same tuple of the same type.
+
     def attitude_traces(self) -> tuple[AxisTrace, AxisTrace, AxisTrace]:
+        """(roll, pitch, yaw) AxisTrace of the attitude controller's last update."""
         a, b, c = self.attitude_ctrl.axes
-        return (AxisTrace(a.eps, a.s, a.s_int, a.s_dot, a.u), AxisTrace(b.eps, b.s, b.s_int, b.s_dot, b.u),
-                AxisTrace(c.eps, c.s, c.s_int, c.s_dot, c.u))
+        return (_new(AxisTrace, (a.eps, a.s, a.s_int, a.s_dot, a.u)),
+                _new(AxisTrace, (b.eps, b.s, b.s_int, b.s_dot, b.u)),
+                _new(AxisTrace, (c.eps, c.s, c.s_int, c.s_dot, c.u)))
 
     def position_traces(self) -> tuple[AxisTrace, AxisTrace, AxisTrace]:
+        """(x, y, z) AxisTrace of the position controller's last update."""
         a, b, c = self.position_ctrl.axes
-        return (AxisTrace(a.eps, a.s, a.s_int, a.s_dot, a.u), AxisTrace(b.eps, b.s, b.s_int, b.s_dot, b.u),
-                AxisTrace(c.eps, c.s, c.s_int, c.s_dot, c.u))
+        return (_new(AxisTrace, (a.eps, a.s, a.s_int, a.s_dot, a.u)),
+                _new(AxisTrace, (b.eps, b.s, b.s_int, b.s_dot, b.u)),
+                _new(AxisTrace, (c.eps, c.s, c.s_int, c.s_dot, c.u)))
