@@ -663,6 +663,19 @@ def _session(steps: list, start_mode: str) -> None:
 _SESSION = (st.lists(_STEP, min_size=1, max_size=12), st.sampled_from([HOLD, OFFBOARD, "mission", "rtl"]))
 
 
+def test_a_position_target_with_an_outward_velocity_then_a_lost_stream_stays_inside_the_fence():
+    """Found by the property test below (hypothesis, a run's saved example): from near the fence's corner, an
+    offboard stream of a position 3 m east with a 1 m/s east velocity feed-forward (type_mask 3520) for 2 s, then
+    the stream stops. The feed-forward carried the carrot past the target box (0.3 m inside the fence), and the
+    HOLD's brake from its speed stopped beyond the fence: the last guard had to replace the setpoint. Now the
+    carrot stays in the target box and the brake stops inside the fence."""
+    sp = [M.MAVLink_set_position_target_local_ned_message(0, 1, 1, M.MAV_FRAME_LOCAL_NED, 3520, 0.0, 3.0, 0.0,
+                                                          0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
+    _session([(GCS, [M.MAVLink_param_request_list_message(0, 0)], 1, []),
+              (GCS, [M.MAVLink_heartbeat_message(0, 0, 0, 50593792, 0, 0)], 1, []),
+              (GCS, sp + [_set_mode(OFFBOARD)], 242, sp)], HOLD)
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(*_SESSION)
 def test_no_message_sequence_makes_a_setpoint_non_finite_or_outside_the_fence(steps, start_mode):

@@ -606,7 +606,7 @@ class GcsMission:
         if not _moving(start):
             self._hold_at(start)
             return
-        self._phase = Brake(self.limits.brake_accel_mps2)
+        self._phase = Brake(self.limits.brake_accel_mps2, self.fence)
         self._phase.start(self._t, view, start)  # type: ignore[arg-type]
         self._hold_sp = None
 
@@ -622,7 +622,7 @@ class GcsMission:
         if self.airborne and self._last is not None:
             start = self._last.position_m
             if _moving(self._last):  # brake first, then the carrot leaves from where the setpoint stopped
-                brake = Brake(self.limits.brake_accel_mps2)
+                brake = Brake(self.limits.brake_accel_mps2, self.fence)
                 brake.start(self._t, view, self._last)
                 start = brake.stop_m
         yaw = self._last.yaw_rad if self._last is not None and view.armed else view.yaw_rad
@@ -635,7 +635,7 @@ class GcsMission:
         brake_accel_mps2 except from rest."""
         last = self._last or PositionSetpoint(view.position_m, yaw_rad=view.yaw_rad)
         if _moving(last):
-            phases = [Brake(self.limits.brake_accel_mps2)] + list(phases)
+            phases = [Brake(self.limits.brake_accel_mps2, self.fence)] + list(phases)
         self._queue = list(phases[1:])
         self._phase = phases[0]
         self._phase.start(t_s, view, last)

@@ -50,11 +50,14 @@ class Brake(Phase):
 
     then at rest at p0 + u v0^2 / (2 a) (u = v0 / |v0|). Position and velocity start equal to the setpoint it
     takes over (`last`), so entering HOLD in motion makes no jump. A descent is not braked into the ground: z stays
-    at or above min(z0, 0) (the ground, or where a landing setpoint already was)."""
+    at or above min(z0, 0) (the ground, or where a landing setpoint already was). With a `box` (the fence) the
+    setpoint stops inside it: where the straight stop would leave the box, the deceleration is raised to stop at
+    its wall (at the wall already and moving out: at rest at once)."""
 
-    def __init__(self, decel_mps2: float):
+    def __init__(self, decel_mps2: float, box: Fence | None = None):
         super().__init__("brake")
         self.decel = decel_mps2
+        self.box = box
 
     def start(self, t_s, view, last):
         super().start(t_s, view, last)
@@ -63,12 +66,31 @@ class Brake(Phase):
         v = last.velocity_mps
         self.speed = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
         self.dir = tuple(c / self.speed for c in v) if self.speed > 1e-9 else (0.0, 0.0, 0.0)
-        self.duration = self.speed / self.decel
+        self.a = self.decel
+        room = self._room_m()
+        if self.speed * self.speed > 2.0 * self.a * room:  # the straight stop would leave the box
+            if room > 1e-6:
+                self.a = self.speed * self.speed / (2.0 * room)
+            else:
+                self.speed, self.dir = 0.0, (0.0, 0.0, 0.0)
+        self.duration = self.speed / self.a
+
+    def _room_m(self) -> float:
+        """How far (m) the setpoint can travel along its direction before a wall of the box (inf: no box)."""
+        box, room = self.box, math.inf
+        if box is None:
+            return room
+        for p0, u, lo, hi in zip(self.p0, self.dir, box.min_m, box.max_m):
+            if u > 0.0:
+                room = min(room, max(hi - p0, 0.0) / u)
+            elif u < 0.0:
+                room = min(room, max(p0 - lo, 0.0) / -u)
+        return room
 
     def setpoint(self, t_s, view):
         tau = min(max(t_s - self.t0, 0.0), self.duration)
-        s = self.speed * tau - 0.5 * self.decel * tau * tau
-        v = self.speed - self.decel * tau
+        s = self.speed * tau - 0.5 * self.a * tau * tau
+        v = self.speed - self.a * tau
         u = self.dir
         p = [p0 + c * s for p0, c in zip(self.p0, u)]
         vel = [c * v for c in u]
@@ -194,6 +216,12 @@ class OffboardFollower:
             floor = min(des[2], 0.0)  # taken over descending fast (attitude offboard): stop at the ground, not in it
             if c[2] < floor:
                 c[2], cv[2] = floor, max(cv[2], 0.0)
+            if box is not None:  # a velocity feed-forward pointing out of the box must not carry the carrot out
+                for i in range(3):
+                    if c[i] > box.max_m[i] and c[i] > des[i]:
+                        c[i], cv[i] = max(box.max_m[i], des[i]), min(cv[i], 0.0)
+                    elif c[i] < box.min_m[i] and c[i] < des[i]:
+                        c[i], cv[i] = min(box.min_m[i], des[i]), max(cv[i], 0.0)
         vel: Vec3 = (cv[0], cv[1], cv[2])
         e = wrap_pi(self._yaw_des - self._yaw_sp)
         r = max_yaw_rate_rads * dt
