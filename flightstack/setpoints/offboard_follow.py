@@ -217,11 +217,7 @@ class OffboardFollower:
             if c[2] < floor:
                 c[2], cv[2] = floor, max(cv[2], 0.0)
             if box is not None:  # a velocity feed-forward pointing out of the box must not carry the carrot out
-                for i in range(3):
-                    if c[i] > box.max_m[i] and c[i] > des[i]:
-                        c[i], cv[i] = max(box.max_m[i], des[i]), min(cv[i], 0.0)
-                    elif c[i] < box.min_m[i] and c[i] < des[i]:
-                        c[i], cv[i] = min(box.min_m[i], des[i]), max(cv[i], 0.0)
+                _keep_in(box, c, cv, des)
         vel: Vec3 = (cv[0], cv[1], cv[2])
         e = wrap_pi(self._yaw_des - self._yaw_sp)
         r = max_yaw_rate_rads * dt
@@ -261,3 +257,13 @@ class OffboardFollower:
             self._yaw_des = tgt.yaw_rad
         elif tgt.yaw_rate_rads is not None:
             self._yaw_des = wrap_pi(self._yaw_des + tgt.yaw_rate_rads * dt)
+
+
+def _keep_in(box: Fence, c: list[float], cv: list[float], des: list[float]) -> None:
+    """The carrot c (its velocity cv) back inside `box` on each axis where it left it beyond its destination des
+    (a destination outside the box is not pulled in): at the wall, its outward speed zeroed."""
+    for i in range(3):
+        if c[i] > box.max_m[i] and c[i] > des[i]:
+            c[i], cv[i] = max(box.max_m[i], des[i]), min(cv[i], 0.0)
+        elif c[i] < box.min_m[i] and c[i] < des[i]:
+            c[i], cv[i] = min(box.min_m[i], des[i]), max(cv[i], 0.0)
