@@ -68,6 +68,7 @@ _NAN3 = (math.nan, math.nan, math.nan)
 # IntFlag `|` costs ~1.4 µs here (a Pi ten times that), several per tick.
 _IMU_ACTUATORS = _IMU | ACTUATORS_BIT
 _BLIND_DESCENT = Action.BLIND_DESCENT
+_SOURCE_ESTIMATE = int(Source.ESTIMATE)  # what `attitude_source` says while the estimate is trusted
 _new = tuple.__new__  # the per-tick NamedTuples built without their generated __new__'s extra call
 
 
@@ -337,6 +338,10 @@ class Vehicle:
         st.last_refusal = ""
         self.control.reset_attitude()
         self.control.position_ctrl.reset()
+        loops = self.loops
+        # the overruns so far are the ground's (the pre-arm check judged the recent ones): the in-flight check
+        # counts from here, or a busy hour on the ground is a LOOP_OVERRUN at the first armed tick
+        self.supervisor.arming(loops.attitude_task.stats.overruns + loops.position_task.stats.overruns)
         st.armed = True
         self.event("armed")
         return True
@@ -369,7 +374,8 @@ class Vehicle:
             lateness_p99_us=recent.quantile(0.99), overruns_recent=recent.overruns,
             inside_geofence=pose is None or all(lo <= v <= hi for v, lo, hi in zip(
                 pose.position_m, sf.geofence_min_m, sf.geofence_max_m)),
-            mocap_latency_s=self.latency.latency_s)
+            mocap_latency_s=self.latency.latency_s,
+            mocap_stamped_latency_s=self.latency.stamps.latency_s if self.latency.stamps.stamped else math.nan)
 
     # ------------------------------------------------------------------------- setpoint sources' view of it
 
@@ -428,8 +434,11 @@ class Vehicle:
                 self.disarm(reason)
                 st.aborted = True
         imu_ok = sample is not None and finite and not _AND(mon.distrusted, _IMU)
-        rates = est.attitude(mon.attitude_from_mocap, sample, imu_ok, mocap_q, pose)  # control, on what is trusted
-        u2, u3, u4 = ctrl.attitude(est.euler, rates, dt, mon.yaw_released)
+        # control, on what is trusted (the monitor's attitude_from_mocap needs the estimate distrusted, and
+        # yaw_released is the actuators' bit: tested here, the property calls only when it matters)
+        d = mon.distrusted
+        rates = est.attitude(_AND(d, _ESTIMATE) != 0 and mon.attitude_from_mocap, sample, imu_ok, mocap_q, pose)
+        u2, u3, u4 = ctrl.attitude(est.euler, rates, dt, _AND(d, ACTUATORS_BIT) != 0)
         armed = st.armed
         out = self.actuate.update(ctrl.mailbox.value.u1_mps2, u2, u3, u4, armed)  # actuate
         if not armed:
@@ -443,8 +452,9 @@ class Vehicle:
     def _supervise_actuation(self, t: float, sample: Any, finite: bool, write_ok: bool, out: MotorOutput,
                              u2: float, u3: float, dt: float) -> None:
         sup, st = self.supervisor, self.state
-        sup.output(t, st.armed, write_ok)
-        if st.armed and sample is not None and finite and not _AND(sup.monitor.distrusted, _IMU_ACTUATORS):
+        if not (st.armed and sample is not None and finite and not _AND(sup.monitor.distrusted, _IMU_ACTUATORS)):
+            sup.output(t, st.armed, write_ok)
+        else:
             # body rates: the estimator's (bias-corrected gyro) while trusted, else the gyro less the bias learned
             # against mocap (estimate/mocap_attitude.py)
             if not _AND(sup.monitor.distrusted, _ESTIMATE):
@@ -455,8 +465,9 @@ class Vehicle:
             # the trusted height at the tick's time t (the `position_m` property reads the clock again: on the Pi a
             # few µs later, in SITL the same instant)
             height = self.estimate.trusted_position(self.mocap.latest, t)[2]
-            sup.authority_check(t, out.u, u2, u3, out.saturated, body, height, dt)
-            if sup.degraded is not st.tilt_degraded:
+            # output + authority_check (False: the output check just distrusted the actuators, no authority check)
+            if sup.actuation(t, write_ok, out.u, u2, u3, out.saturated, body, height, dt) and \
+                    sup.degraded is not st.tilt_degraded:
                 self._apply_tilt_limit()
 
     def _recheck_imu(self, t: float) -> None:
@@ -557,10 +568,14 @@ class Vehicle:
         ahrs = est.ahrs
         mon = self.supervisor.monitor
         t_s = self.loops.attitude_dt.last_t_s
+        u, thrust_n, pulses_us, saturated = out
+        # the attitude source: the estimate while it is trusted (its bit, without the property's call), else the
+        # monitor's verdict (the mocap attitude or none)
+        source = _SOURCE_ESTIMATE if not _AND(mon.distrusted, _ESTIMATE) else int(mon.attitude_source)
         a = _new(AttitudeTick, (t_s, est.euler, ahrs.rates_rads, ahrs.q, ctrl.mailbox.value, ctrl.attitude_traces(),
-                                out.u, out.thrust_n, out.pulses_us, out.saturated, est.last_accel,
+                                u, thrust_n, pulses_us, saturated, est.last_accel,
                                 sample.gyro_rads if sample is not None else prev.attitude.gyro_rads,
-                                imu.consecutive_failures, imu.failures, int(mon.attitude_source)))
+                                imu.consecutive_failures, imu.failures, source))
         self.snapshot = _new(Snapshot, ("attitude", t_s, self.state.armed, int(mon.state), int(mon.action), a,
                                         prev.position))
 

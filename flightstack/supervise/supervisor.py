@@ -26,9 +26,11 @@ import math
 from typing import Sequence
 
 from flightstack.messages import AttitudeSetpoint, Pose, Quat, Vec3
-from flightstack.rotation import angle_between, tilt_between, tilt_of
+from flightstack.rotation import angle_between
 from flightstack.sense.imu import ImuHealth
 from flightstack.supervise.descent import BlindDescent
+from flightstack.supervise.failsafe import ACTUATORS_BIT
+from flightstack.supervise.failsafe import ESTIMATE_BIT as _ESTIMATE
 from flightstack.supervise.failsafe import IMU_BIT as _IMU
 from flightstack.supervise.failsafe import MOCAP_BIT as _MOCAP
 from flightstack.supervise.failsafe import bits_and as _AND
@@ -37,8 +39,8 @@ from flightstack.supervise.failsafe import (Action, AuthorityMonitor, Failsafe, 
 
 # Enum members as module names for the per-tick checks (Source.X / Action.X go through the enum class, ~0.1 µs).
 # (the trust checks' bits and `&`: failsafe.py, bits_and)
-_SRC_NONE, _SRC_MOCAP = Source.NONE, Source.MOCAP
 _DISARM = Action.DISARM
+_IMU_ACTUATORS = _IMU | ACTUATORS_BIT
 _LATENCY = Failsafe.MOCAP_LATENCY
 
 
@@ -94,8 +96,12 @@ class Supervisor:
         """The IMU's health. True once, on the tick the attitude loop must restart on the mocap attitude."""
         m = self.monitor
         if armed and not _AND(m.distrusted, _IMU):  # m.trusts(_IMU) without the call (every attitude tick)
-            m.check_imu(t_s, imu.consecutive_failures, imu.same_samples, imu.finite, mocap_fresh)
-        if m.attitude_from_mocap and not self._on_mocap:
+            p = m.p  # check_imu acts only on one of these (its conditions, tested here first: a call fewer per tick)
+            if (imu.consecutive_failures >= p.imu_max_consecutive_failures or imu.same_samples >= p.imu_stuck_samples
+                    or not imu.finite):
+                m.check_imu(t_s, imu.consecutive_failures, imu.same_samples, imu.finite, mocap_fresh)
+        # attitude_from_mocap needs the estimate distrusted: tested first, the property only then
+        if _AND(m.distrusted, _ESTIMATE) and not self._on_mocap and m.attitude_from_mocap:
             self._on_mocap = True
             self.degraded = True
             return True
@@ -107,17 +113,10 @@ class Supervisor:
         if not armed:
             return None
         m = self.monitor
-        # tilt from the attitude the loop flies on (the estimate may be the thing that failed)
-        source = m.attitude_source
-        if source == _SRC_NONE:
-            tilt = 0.0  # nothing to measure it with; the monitor is disarming anyway
-        else:
-            tilt = tilt_of(mocap_q) if source == _SRC_MOCAP and mocap_q is not None else tilt_of(estimate_q)
-        m.check_attitude(t_s, tilt, tilt_between(estimate_q, mocap_q) if mocap_q is not None else None, innovation_m)
-        m.check_overruns(t_s, overruns_total - self._overruns_seen)
+        # the tilt of the attitude the loop flies on (the estimate may be the thing that failed), the estimate vs
+        # mocap, the overruns, the sliding variables: one call (FailsafeMonitor.check_flight)
+        m.check_flight(t_s, estimate_q, mocap_q, innovation_m, overruns_total - self._overruns_seen, sliding_s)
         self._overruns_seen = overruns_total
-        if sliding_s:
-            m.check_sliding(t_s, sliding_s)
         if m.action == _DISARM:
             return f"failsafe {m.state.name.lower()}"
         return None
@@ -127,6 +126,21 @@ class Supervisor:
         self._output_failures = 0 if write_ok else self._output_failures + 1
         if armed and self._output_failures >= self.output_max_failures:
             self.monitor.check_output(t_s, self._output_failures)
+
+    def actuation(self, t_s: float, write_ok: bool, achieved: Sequence[float], u2: float, u3: float,
+                  saturated: bool, body_rates_rads: Vec3, height_m: float, dt: float) -> bool:
+        """`output` (armed) and then `authority_check` of one armed attitude tick whose sample is finite and whose IMU
+        and actuators are trusted, in one call (the attitude tick's common case: the same checks in the same order,
+        a call fewer). False, and no authority check, when the output check just distrusted the IMU or the
+        actuators (as the caller's trust test made after `output` would have found)."""
+        self._output_failures = 0 if write_ok else self._output_failures + 1
+        if self._output_failures >= self.output_max_failures:
+            m = self.monitor
+            m.check_output(t_s, self._output_failures)
+            if _AND(m.distrusted, _IMU_ACTUATORS):
+                return False
+        self.authority_check(t_s, achieved, u2, u3, saturated, body_rates_rads, height_m, dt)
+        return True
 
     def authority_check(self, t_s: float, achieved: Sequence[float], u2: float, u3: float, saturated: bool,
                         body_rates_rads: Vec3, height_m: float, dt: float) -> None:
@@ -180,6 +194,11 @@ class Supervisor:
             d.start(t_s, height_m)
         cmd = d.update(t_s, velocity_mps, accel_mps2, yaw_rad)
         return AttitudeSetpoint(t_s, cmd.roll_rad, cmd.pitch_rad, yaw_rad, cmd.u1_mps2), cmd.touchdown
+
+    def arming(self, overruns_total: int) -> None:
+        """The vehicle arms now: the loops' overruns so far (overruns_total) happened on the ground, where the
+        pre-arm check judged them (its recent window); LOOP_OVERRUN counts the ones after this."""
+        self._overruns_seen = overruns_total
 
     def ground_reset(self) -> None:
         """Disarmed on the ground: every failsafe and detector cleared (the record stays)."""
