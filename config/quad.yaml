@@ -147,6 +147,10 @@ estimator:
   # (the Kalman design from these noise levels: 1.4 Hz, 0.69), higher an accelerometer bias and a fast force.
   velocity_bandwidth_hz: 2.5
   velocity_damping: 0.7
+  # An accelerometer-bias state in the observer (world frame; poles (w, zeta) and 1/tau): its time constant
+  # (0 = none, the second-order observer) and its bound per axis, so that a glitch cannot wind it up.
+  velocity_bias_tau_s: 0.0
+  velocity_bias_max_mps2: 1.0
   mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
   mocap_gyro_bias_tau_s: 0.3       # ... with the IMU: the gyro less a bias learned against mocap (this tau)
   mocap_delay_compensation: false  # true: a pose corrects the velocity observer against its state at capture time

@@ -23,11 +23,12 @@ LEVEL = (1.0, 0.0, 0.0, 0.0)  # identity quaternion (w, x, y, z)
 
 
 def _at_rest(bandwidth_hz: float, seconds: float, accel_bias: float = 0.0, pose_noise_m: float = 0.0,
-             seed: int = 1, damping: float = 0.8) -> list[float]:
+             seed: int = 1, damping: float = 0.8, bias_tau_s: float = 0.0,
+             obs: VelocityObserver | None = None) -> list[float]:
     """v_hat x (m/s) after each pose, for a vehicle at rest at the origin: the IMU at 200 Hz reads gravity (plus
     a bias on x), mocap at 120 Hz reads the origin (plus white noise on x)."""
     rng = random.Random(seed)
-    obs = VelocityObserver(bandwidth_hz, G, damping=damping)
+    obs = obs or VelocityObserver(bandwidth_hz, G, damping=damping, bias_tau_s=bias_tau_s)
     obs.reset((0.0, 0.0, 0.0))
     out: list[float] = []
     t_imu = t_pose = 0.0
@@ -85,3 +86,105 @@ def test_damping_comes_from_the_configuration_and_sets_the_bias_offset(tmp_path)
     assert "expected" in line and "found" in line
     with pytest.raises(ValueError, match="damping"):
         VelocityObserver(2.0, G, damping=0.0)
+
+
+# ----------------------------------------------------------------------------- the accelerometer-bias state
+
+
+@pytest.mark.parametrize("tau_s", [2.0, 5.0])
+def test_a_constant_bias_is_estimated_and_leaves_no_velocity_error(tau_s: float) -> None:
+    """With the bias state the 2 zeta b / w offset is gone: after ~10 tau the velocity error is below 1 % of it and
+    the world-frame bias estimate is the accelerometer's bias (the vehicle is level, so world = body here)."""
+    b, bw, zeta = 0.2, 2.0, 0.7
+    obs = VelocityObserver(bw, G, damping=zeta, bias_tau_s=tau_s)
+    v = _at_rest(bw, 10.0 * tau_s + 5.0, accel_bias=b, obs=obs)
+    offset = 2.0 * zeta * b / (2.0 * math.pi * bw)  # what the second-order observer keeps (22 mm/s)
+    assert abs(sum(v[-120:]) / 120) < 0.01 * offset
+    assert obs.bias_mps2[0] == pytest.approx(b, rel=1e-3)
+    assert abs(obs.bias_mps2[1]) < 1e-9 and abs(obs.bias_mps2[2]) < 1e-9
+    # it is learnt at about tau: after one tau, between 30 % and 90 % of the way (a real pole at 1/tau among the
+    # (w, zeta) pair, which the bias excites too)
+    early = VelocityObserver(bw, G, damping=zeta, bias_tau_s=tau_s)
+    _at_rest(bw, tau_s, accel_bias=b, obs=early)
+    assert 0.3 * b < early.bias_mps2[0] < 0.9 * b
+    obs.reset((0.0, 0.0, 0.0))  # a reset forgets it
+    assert obs.bias_mps2 == (0.0, 0.0, 0.0)
+
+
+def test_the_bias_estimate_is_bounded_so_a_glitch_cannot_wind_it_up() -> None:
+    """A 3 m/s^2 'bias' (beyond what the configured bound says an accelerometer can have), or a pose jump, leaves
+    b_hat at the bound, not beyond it; the velocity then keeps the second-order offset of what exceeds it."""
+    obs = VelocityObserver(2.0, G, damping=0.7, bias_tau_s=2.0, bias_max_mps2=0.5)
+    _at_rest(2.0, 30.0, accel_bias=3.0, obs=obs)
+    assert obs.bias_mps2[0] == 0.5
+    obs.reset((0.0, 0.0, 0.0))
+    obs.correct((-50.0, 50.0, 0.0), POSE_DT)  # a glitch: one pose 50 m away (no gate configured)
+    assert obs.bias_mps2[:2] == (0.5, -0.5)
+    with pytest.raises(ValueError, match="bias_tau_s"):
+        VelocityObserver(2.0, G, bias_tau_s=-1.0)
+    with pytest.raises(ValueError, match="bias_max"):
+        VelocityObserver(2.0, G, bias_tau_s=1.0, bias_max_mps2=0.0)
+
+
+def _second_order_reference(bw: float, zeta: float, stream: list[tuple[str, tuple, float]]) -> list[tuple]:
+    """The observer before the bias state (its equations restated here): p, v after each step of the stream."""
+    w = 2.0 * math.pi * bw
+    p, v = [0.0] * 3, [0.0] * 3
+    out = []
+    for kind, x, dt in stream:
+        if kind == "imu":
+            a = [x[0], x[1], x[2] - G]
+            for i in range(3):
+                p[i] += v[i] * dt + a[i] * (0.5 * dt * dt)
+                v[i] += a[i] * dt
+        else:
+            alpha, beta = min(1.0, 2.0 * zeta * w * dt), w * w * dt
+            for i in range(3):
+                e = x[i] - p[i]
+                p[i] += alpha * e
+                v[i] += beta * e
+        out.append((tuple(p), tuple(v)))
+    return out
+
+
+def test_bias_tau_zero_is_the_second_order_observer_bit_for_bit() -> None:
+    rng = random.Random(7)
+    stream = []
+    for _ in range(600):
+        stream.append(("imu", (rng.gauss(0, 1), rng.gauss(0, 1), G + rng.gauss(0, 1)), IMU_DT))
+        if rng.random() < 0.6:
+            stream.append(("pose", (rng.gauss(0, 0.1), rng.gauss(0, 0.1), rng.gauss(1, 0.1)), POSE_DT))
+    obs = VelocityObserver(2.5, G, damping=0.7, bias_tau_s=0.0, bias_max_mps2=0.01)
+    obs.reset((0.0, 0.0, 0.0))
+    got = []
+    for kind, x, dt in stream:
+        if kind == "imu":
+            obs.predict(x, LEVEL, dt)
+        else:
+            obs.correct(x, dt)
+        got.append((tuple(obs.p), tuple(obs.v)))
+    assert got == _second_order_reference(2.5, 0.7, stream)  # exact equality, not approx
+    assert obs.bias_mps2 == (0.0, 0.0, 0.0)
+    biased = VelocityObserver(2.5, G, damping=0.7, bias_tau_s=2.0)  # and the bias state does change the stream
+    biased.reset((0.0, 0.0, 0.0))
+    for kind, x, dt in stream:
+        biased.predict(x, LEVEL, dt) if kind == "imu" else biased.correct(x, dt)
+    assert biased.velocity_mps != obs.velocity_mps
+
+
+def test_the_bias_keys_reach_the_flight_observer_and_bad_values_are_refused(tmp_path) -> None:
+    import yaml
+
+    from flightstack.config import ConfigError, load_config
+    from flightstack.runtime.build import build_estimator
+
+    over = tmp_path / "bias.yaml"
+    over.write_text(yaml.safe_dump({"estimator": {"velocity_bias_tau_s": 4.0, "velocity_bias_max_mps2": 0.3}}))
+    obs = build_estimator(load_config(["config/quad.yaml", over])).observer
+    assert obs.bias_tau_s == 4.0 and obs.bias_max_mps2 == 0.3
+    for key, bad in (("velocity_bias_tau_s", -1.0), ("velocity_bias_max_mps2", 0.0)):
+        over.write_text(yaml.safe_dump({"estimator": {key: bad}}))
+        with pytest.raises(ConfigError) as ei:
+            load_config(["config/quad.yaml", over])
+        (line,) = ei.value.problems
+        assert line.startswith(str(over)) and f"estimator.{key}" in line and "expected" in line and "found" in line

@@ -21,9 +21,11 @@ from sim.experiments.velocity_sweep import (
 )
 
 
-def _result(manoeuvre: str, bw: float, seed: int, err: float, zeta: float = 0.8) -> dict:
-    return {"flight": {"manoeuvre": manoeuvre, "bandwidth_hz": bw, "seed": seed, "damping": zeta},
-            "metrics": {"vel_err_rms_mps": err}, "note": ""}
+def _result(manoeuvre: str, bw: float, seed: int, err: float, zeta: float = 0.8, tau: float | None = None) -> dict:
+    flight = {"manoeuvre": manoeuvre, "bandwidth_hz": bw, "seed": seed, "damping": zeta}
+    if tau is not None:  # an earlier file has no bias_tau_s: the point's tau reads 0 (no bias state)
+        flight["bias_tau_s"] = tau
+    return {"flight": flight, "metrics": {"vel_err_rms_mps": err}, "note": ""}
 
 
 def test_choice_is_the_smallest_worst_ratio_not_the_smallest_mean() -> None:
@@ -34,24 +36,39 @@ def test_choice_is_the_smallest_worst_ratio_not_the_smallest_mean() -> None:
              ("accel-bias", 1.0): 4.0, ("accel-bias", 2.0): 1.6, ("accel-bias", 3.0): 1.0}
     results = [_result(m, bw, s, e * 1e-3 * (1.0 + 0.01 * (s - 2))) for (m, bw), e in table.items() for s in (1, 2, 3)]
     c = choose(results)
-    assert c["chosen"] == (2.0, 0.8)
-    assert c["worst"][(1.0, 0.8)] == pytest.approx(4.0)
-    assert c["worst"][(2.0, 0.8)] == pytest.approx(1.6)
-    assert c["worst"][(3.0, 0.8)] == pytest.approx(1.8)
-    assert c["ratio"]["hover"][(2.0, 0.8)] == pytest.approx(1.2)
+    assert c["chosen"] == (2.0, 0.8, 0.0)
+    assert c["worst"][(1.0, 0.8, 0.0)] == pytest.approx(4.0)
+    assert c["worst"][(2.0, 0.8, 0.0)] == pytest.approx(1.6)
+    assert c["worst"][(3.0, 0.8, 0.0)] == pytest.approx(1.8)
+    assert c["ratio"]["hover"][(2.0, 0.8, 0.0)] == pytest.approx(1.2)
     text = format_table(results, c)
     assert "**1.60**" in text and "v error RMS, accel-bias" in text
 
 
 def test_a_tie_goes_to_the_shorter_accelerometer_memory_and_a_missing_point_is_refused() -> None:
     results = [_result("hover", 1.0, 1, 1.000e-3), _result("hover", 2.0, 1, 1.005e-3)]
-    assert choose(results)["chosen"] == (2.0, 0.8)  # zeta / w smaller at 2 Hz
+    assert choose(results)["chosen"] == (2.0, 0.8, 0.0)  # zeta / w smaller at 2 Hz
     tied = [_result("hover", 2.0, 1, 1.000e-3, zeta=1.4), _result("hover", 2.0, 1, 1.005e-3, zeta=0.7)]
-    assert choose(tied)["chosen"] == (2.0, 0.7)
+    assert choose(tied)["chosen"] == (2.0, 0.7, 0.0)
     assert choose([_result("hover", 2.0, 1, 1.0e-3, zeta=1.4), _result("hover", 2.0, 1, 1.2e-3, zeta=0.7)])[
-        "chosen"] == (2.0, 1.4)
+        "chosen"] == (2.0, 1.4, 0.0)
     with pytest.raises(ValueError, match="demo"):
         choose(results + [_result("demo", 1.0, 1, 1e-3)])
+
+
+def test_the_bias_time_constant_is_a_coordinate_of_the_point() -> None:
+    """A bias-state point is its own column (an earlier file's flights, without bias_tau_s, are tau 0); a tie at
+    the same zeta / w goes to no bias state, then to the slowest one."""
+    results = [_result("hover", 2.0, 1, 1.2e-3, zeta=0.7), _result("hover", 2.0, 1, 1.0e-3, zeta=0.7, tau=2.0),
+               _result("accel-bias", 2.0, 1, 30e-3, zeta=0.7), _result("accel-bias", 2.0, 1, 5e-3, zeta=0.7, tau=2.0)]
+    c = choose(results)
+    assert c["chosen"] == (2.0, 0.7, 2.0)
+    assert c["worst"][(2.0, 0.7, 0.0)] == pytest.approx(6.0)
+    assert "τ_b 2 s" in format_table(results, c)
+    tied = [_result("hover", 2.0, 1, 1.000e-3, zeta=0.7, tau=2.0), _result("hover", 2.0, 1, 1.005e-3, zeta=0.7),
+            _result("hover", 2.0, 1, 1.002e-3, zeta=0.7, tau=5.0)]
+    assert choose(tied)["chosen"] == (2.0, 0.7, 0.0)
+    assert choose(tied[:1] + tied[2:])["chosen"] == (2.0, 0.7, 5.0)
 
 
 def test_kalman_bandwidth_follows_the_noise_ratio() -> None:
@@ -88,6 +105,8 @@ def test_the_bias_flight_biases_the_accelerometer_and_the_bandwidth_reaches_the_
     assert cfg.estimator.velocity_damping == base.estimator.velocity_damping
     assert faults == []
     assert flight_setup(base, Flight("hover", 2.0, 1, damping=1.4))[0].estimator.velocity_damping == 1.4
+    assert cfg.estimator.velocity_bias_tau_s == base.estimator.velocity_bias_tau_s
+    assert flight_setup(base, Flight("hover", 2.0, 1, bias_tau_s=5.0))[0].estimator.velocity_bias_tau_s == 5.0
     cfg, mission, faults = flight_setup(base, Flight("mocap-loss", 2.0, 1))
     assert mission.name == "demo" and [f.kind for f in faults] == ["mocap-loss"]
 
@@ -103,7 +122,8 @@ def test_one_hover_flight_measures_the_observer_on_the_true_state() -> None:
     assert 0.0 < m["pulse_std_us"] < 20.0
 
 
-@pytest.mark.parametrize("args", [["--bandwidths", "x"], ["--dampings", "0,1"], ["--manoeuvres", "foo"],
+@pytest.mark.parametrize("args", [["--bandwidths", "x"], ["--dampings", "0,1"], ["--bias-taus", "-1"],
+                                  ["--bias-taus", "2,x"], ["--manoeuvres", "foo"],
                                   ["--config", "/nonexistent.yaml"], ["--results", "README.md"]])
 def test_bad_input_is_one_line_and_exit_2(args: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     from sim.experiments.velocity_sweep import main

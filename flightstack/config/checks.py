@@ -363,7 +363,8 @@ def _runtime_builds(cfg: Config) -> tuple[tuple[str, str, Any], ...]:
         ("estimator", "the attitude estimator", lambda: rt.build_ahrs(cfg)),
         ("estimator", "the velocity observer", lambda: (
             VelocityObserver(e.velocity_bandwidth_hz, g, damping=e.velocity_damping,
-                             gate_m=cfg.safety.mocap_innovation_m),
+                             gate_m=cfg.safety.mocap_innovation_m, bias_tau_s=e.velocity_bias_tau_s,
+                             bias_max_mps2=e.velocity_bias_max_mps2),
             FilteredDerivative(e.mocap_accel_cutoff_hz))),
         ("output", "the PCA9685 driver", lambda: Pca9685(
             None, cfg.pwm.address, sleep_s=_no_sleep, channels=[mo.channel for mo in cfg.vehicle.motors],

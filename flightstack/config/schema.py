@@ -356,6 +356,10 @@ class EstimatorConfig:
     mocap_accel_cutoff_hz: float = spec(lo=0.1, hi=250.0)
     velocity_bandwidth_hz: float = spec(lo=0.1, hi=30.0)
     velocity_damping: float = spec(default=0.8, lo=0.1, hi=5.0)
+    # the observer's accelerometer-bias state (world frame): its time constant, 0 = none (the second-order
+    # observer exactly), and its bound per axis, so that a glitch cannot wind it up
+    velocity_bias_tau_s: float = spec(default=0.0, lo=0.0, hi=100.0, unit="s")
+    velocity_bias_max_mps2: float = spec(default=1.0, lo=0.01, hi=5.0, unit="m/s^2")
     mocap_rate_cutoff_hz: float = spec(default=15.0, lo=1.0, hi=60.0, unit="Hz")  # flightstack.estimate.mocap_attitude
     mocap_gyro_bias_tau_s: float = spec(default=0.3, lo=0.02, hi=10.0, unit="s")
     # the mocap attitude fused while fresh (flightstack.estimate.stage); 0 = yaw only, tilt from the accelerometer

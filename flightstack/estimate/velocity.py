@@ -14,6 +14,16 @@ simulated world's true state, over the experiments' manoeuvres, is nowhere far f
 that manoeuvre (sim/experiments/velocity_sweep.py; the README's observer sweep). For white accelerometer noise
 alone (0.05 m/s^2 per 200 Hz sample, 0.5 mm per 120 Hz pose) the steady-state Kalman gain of this model is
 1.4 Hz with zeta 0.69-0.71.
+
+Optionally (bias_tau_s > 0; estimator.velocity_bias_tau_s) a third state per axis, the accelerometer bias b_hat
+[m/s^2] in the WORLD frame (NWU: the bias of R f - g e_z, which for a level-ish vehicle is the sensor-frame bias
+rotated by yaw; a yaw turn moves it, and the slow bias state follows at its time constant). The prediction then
+integrates a - b_hat, and the innovation e = p_mocap - p_hat drives b_hat by -gamma e. Gains by pole placement: the
+error dynamics keep the pair (w, zeta) and gain a real pole at 1/tau, (s^2 + 2 zeta w s + w^2)(s + 1/tau), i.e.
+l1 = 2 zeta w + 1/tau, l2 = w^2 + 2 zeta w / tau, l3 = w^2 / tau (alpha = l1 T, beta = l2 T, gamma = l3 T per
+correction interval T). A constant bias is then estimated with time constant ~tau and leaves no velocity offset
+(the 2 zeta b / w of the second-order observer). b_hat is clamped to +-bias_max_mps2 per axis so that a glitch
+cannot wind it up, and is zeroed by reset(). bias_tau_s = 0: no bias state, the second-order observer exactly.
 """
 
 from __future__ import annotations
@@ -29,16 +39,27 @@ class VelocityObserver:
 
     bandwidth_hz: crossover between mocap (below) and accelerometer (above); damping: of the error dynamics.
     Discrete gains: alpha = 2·zeta·w·T, beta = w²·T (per correction interval T, the sender's pose period).
+    bias_tau_s: the accelerometer-bias state's time constant [s] (0: no bias state); bias_max_mps2: its bound
+    per world axis [m/s^2] (module docstring).
     """
 
     __slots__ = ("_w", "_zeta", "g", "p", "v", "initialized", "corrections", "innovation_m", "gate_m", "rejected",
-                 "last_rejected", "_dv", "_dv_t")
+                 "last_rejected", "_dv", "_dv_t", "_lam", "bias_max_mps2", "b")
 
-    def __init__(self, bandwidth_hz: float, gravity_mps2: float, damping: float = 0.8, gate_m: float = math.inf):
+    def __init__(self, bandwidth_hz: float, gravity_mps2: float, damping: float = 0.8, gate_m: float = math.inf,
+                 bias_tau_s: float = 0.0, bias_max_mps2: float = 1.0):
         if not bandwidth_hz > 0.0:
             raise ValueError("bandwidth_hz must be > 0")
         if not damping > 0.0:
             raise ValueError("damping must be > 0")
+        if not bias_tau_s >= 0.0:
+            raise ValueError("bias_tau_s must be >= 0 (0: no bias state)")
+        if not bias_max_mps2 > 0.0:
+            raise ValueError("bias_max_mps2 must be > 0")
+        # the bias pole 1/tau [1/s]; 0 = no bias state (every bias term below is skipped, not multiplied by 0)
+        self._lam = 1.0 / bias_tau_s if bias_tau_s > 0.0 else 0.0
+        self.bias_max_mps2 = bias_max_mps2
+        self.b: list[float] = [0.0, 0.0, 0.0]  # accelerometer bias estimate, world NWU [m/s^2]
         self._w = 2.0 * math.pi * bandwidth_hz
         self._zeta = damping
         self.g = gravity_mps2
@@ -57,15 +78,22 @@ class VelocityObserver:
     def reset(self, position_m: Vec3, velocity_mps: Vec3 = (0.0, 0.0, 0.0)) -> None:
         self.p = list(position_m)
         self.v = list(velocity_mps)
+        self.b = [0.0, 0.0, 0.0]
         self.initialized = True
         self.last_rejected = False
 
     def predict(self, f_body: Vec3, q: Quat, dt: float) -> None:
-        """Integrate the world acceleration R f - g e_z over dt (f: specific force, body FLU)."""
+        """Integrate the world acceleration R f - g e_z (less the bias estimate, if any) over dt (f: specific
+        force, body FLU)."""
         if not self.initialized:
             return
         ax, ay, az = quat_rotate(q, f_body)
         az -= self.g
+        if self._lam:
+            b = self.b
+            ax -= b[0]
+            ay -= b[1]
+            az -= b[2]
         p, v = self.p, self.v
         h = 0.5 * dt * dt
         p[0] += v[0] * dt + ax * h
@@ -81,7 +109,7 @@ class VelocityObserver:
         self._dv_t += dt
 
     def take_mean_accel(self) -> Vec3:
-        """The mean world acceleration R f - g e_z (NWU, m/s^2) the predictions integrated since the previous call
+        """The mean world acceleration R f - g e_z less the bias estimate (NWU, m/s^2) the predictions integrated since the previous call
         (the IMU samples of one position tick: their mean is the true acceleration's over that interval, with the
         accelerometer noise averaged), then start a new interval. NaN when nothing was integrated (the IMU not
         trusted: the observer coasted)."""
@@ -113,9 +141,13 @@ class VelocityObserver:
         if not self.initialized:
             self.reset(position_m)
             return True
-        w = self._w
-        alpha = min(1.0, 2.0 * self._zeta * w * interval_s)
-        beta = w * w * interval_s
+        w, lam = self._w, self._lam
+        if lam:
+            alpha = min(1.0, (2.0 * self._zeta * w + lam) * interval_s)
+            beta = (w * w + 2.0 * self._zeta * w * lam) * interval_s
+        else:
+            alpha = min(1.0, 2.0 * self._zeta * w * interval_s)
+            beta = w * w * interval_s
         p, v = self.p, self.v
         if delay_s > 0.0:
             ref = (p[0] - v[0] * delay_s, p[1] - v[1] * delay_s, p[2] - v[2] * delay_s)
@@ -135,6 +167,12 @@ class VelocityObserver:
         v[1] += beta * ey
         p[2] += alpha * ez
         v[2] += beta * ez
+        if lam:
+            gamma = w * w * lam * interval_s
+            b, lim = self.b, self.bias_max_mps2
+            b[0] = max(-lim, min(lim, b[0] - gamma * ex))
+            b[1] = max(-lim, min(lim, b[1] - gamma * ey))
+            b[2] = max(-lim, min(lim, b[2] - gamma * ez))
         self.corrections += 1
         return True
 
@@ -142,6 +180,17 @@ class VelocityObserver:
     def damping(self) -> float:
         """The damping ratio zeta of the error dynamics (dimensionless)."""
         return self._zeta
+
+    @property
+    def bias_tau_s(self) -> float:
+        """The bias state's time constant [s] (0: no bias state)."""
+        return 1.0 / self._lam if self._lam else 0.0
+
+    @property
+    def bias_mps2(self) -> Vec3:
+        """The accelerometer-bias estimate, world NWU [m/s^2] (zeros without a bias state)."""
+        b = self.b
+        return (b[0], b[1], b[2])
 
     @property
     def velocity_mps(self) -> Vec3:

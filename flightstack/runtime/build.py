@@ -51,7 +51,8 @@ def build_estimator(cfg: Config) -> StateEstimator:
     e, g = cfg.estimator, cfg.vehicle.gravity_mps2
     ahrs = build_ahrs(cfg)
     observer = VelocityObserver(e.velocity_bandwidth_hz, g, damping=e.velocity_damping,
-                                gate_m=cfg.safety.mocap_innovation_m)
+                                gate_m=cfg.safety.mocap_innovation_m, bias_tau_s=e.velocity_bias_tau_s,
+                                bias_max_mps2=e.velocity_bias_max_mps2)
     return StateEstimator(ahrs, observer, MocapAttitude(e.mocap_rate_cutoff_hz, e.mocap_gyro_bias_tau_s),
                           e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g, e.mocap_latency_s, cfg.loops.attitude_hz,
                           gyro_delay_s(cfg))

@@ -1,6 +1,6 @@
 """The velocity observer's bandwidth, chosen by its own accuracy on the true state:
-`python -m sim.experiments.velocity_sweep [--bandwidths 1,1.5,2,2.5,3] [--dampings 0.8] [--seeds 5] [--jobs 2]
-[--json FILE]`.
+`python -m sim.experiments.velocity_sweep [--bandwidths 1,1.5,2,2.5,3] [--dampings 0.8] [--bias-taus 0,2,5]
+[--seeds 5] [--jobs 2] [--json FILE]`.
 
 The criterion, fixed before any output-noise figure of the sweep was looked at (the observer's job is the
 velocity, so it is judged on the velocity; the pulse std, the roll std and the tracking figures are printed beside
@@ -8,7 +8,7 @@ it and play no part in the choice):
 
 - per flight, the observer's error e = v_hat - v_true (world NWU, 3 axes) at every position tick (120 Hz) while
   the vehicle is airborne (true height > AIRBORNE_M), as an RMS of |e| (m/s);
-- per manoeuvre and point of the sweep (bandwidth, damping), the mean of that RMS over the seeds;
+- per manoeuvre and point of the sweep (bandwidth, damping, accelerometer-bias time constant), the mean of that RMS over the seeds;
 - per manoeuvre, each point's ratio to the manoeuvre's best point (1 = the best the sweep has for it);
 - the point chosen is the one whose *worst* ratio over the manoeuvres is smallest (minimax: no manoeuvre is
   flown on a velocity much worse than the sweep could have given it); ties within 1 % go to the smaller zeta / w
@@ -73,30 +73,35 @@ CASES: dict[str, Case | None] = {
 MANOEUVRES = tuple(CASES)
 
 
-Point = tuple[float, float]  # (bandwidth [Hz], damping ratio)
+Point = tuple[float, float, float]  # (bandwidth [Hz], damping ratio, bias time constant [s], 0 = no bias state)
 
 
 @dataclass(frozen=True)
 class Flight:
-    """One flight of the sweep: a manoeuvre at one observer bandwidth [Hz] and damping ratio, with one seed
-    (damping None: the configuration's)."""
+    """One flight of the sweep: a manoeuvre at one observer bandwidth [Hz], damping ratio and accelerometer-bias
+    time constant [s], with one seed (damping / bias_tau_s None: the configuration's)."""
 
     manoeuvre: str
     bandwidth_hz: float
     seed: int
     damping: float | None = None
+    bias_tau_s: float | None = None
 
 
-def with_observer(cfg: Config, bandwidth_hz: float, damping: float | None = None) -> Config:
-    """cfg with `estimator.velocity_bandwidth_hz` (and, if given, `velocity_damping`) set, nothing else changed."""
+def with_observer(cfg: Config, bandwidth_hz: float, damping: float | None = None,
+                  bias_tau_s: float | None = None) -> Config:
+    """cfg with `estimator.velocity_bandwidth_hz` (and, if given, `velocity_damping`, `velocity_bias_tau_s`) set,
+    nothing else changed."""
     zeta = cfg.estimator.velocity_damping if damping is None else damping
-    est = dataclasses.replace(cfg.estimator, velocity_bandwidth_hz=bandwidth_hz, velocity_damping=zeta)
+    tau = cfg.estimator.velocity_bias_tau_s if bias_tau_s is None else bias_tau_s
+    est = dataclasses.replace(cfg.estimator, velocity_bandwidth_hz=bandwidth_hz, velocity_damping=zeta,
+                              velocity_bias_tau_s=tau)
     return dataclasses.replace(cfg, estimator=est)
 
 
 def flight_setup(base: Config, flight: Flight) -> tuple[Config, Mission, list[Any]]:
     """The configuration, mission and faults of one flight."""
-    cfg = with_observer(base, flight.bandwidth_hz, flight.damping)
+    cfg = with_observer(base, flight.bandwidth_hz, flight.damping, flight.bias_tau_s)
     case = CASES[flight.manoeuvre]
     faults: list[Any] = []
     if case is None:
@@ -167,14 +172,21 @@ def _side_figures(m: dict[str, Any], flight: Flight, cfg: Config, mission: Missi
         m["loss_tracking_error_max_m"] = float(np.max(np.hypot(dx, dy)))
 
 
-def run_sweep(base: Config, points: Sequence[tuple[float, float | None]], seeds: Sequence[int], jobs: int = 1,
+def run_sweep(base: Config, points: Sequence[tuple[float, ...]], seeds: Sequence[int], jobs: int = 1,
               manoeuvres: Sequence[str] = MANOEUVRES, stream: Any = None) -> list[dict[str, Any]]:
-    """Fly every (manoeuvre, (bandwidth, damping), seed); one result dict per flight (see `fly`)."""
+    """Fly every (manoeuvre, (bandwidth, damping[, bias tau]), seed); one result dict per flight (see `fly`).
+    A damping or bias tau of None is the configuration's."""
     from sim.campaign.executors import Failure, LocalExecutor
 
-    own = base.estimator.velocity_damping
-    flights = [Flight(m, bw, s, own if zeta is None else zeta) for m in manoeuvres for bw, zeta in points
-               for s in seeds]
+    est = base.estimator
+    flights = []
+    for m in manoeuvres:
+        for pt in points:
+            bw, zeta = pt[0], pt[1]
+            tau = pt[2] if len(pt) > 2 else None
+            for s in seeds:
+                flights.append(Flight(m, bw, s, est.velocity_damping if zeta is None else zeta,
+                                      est.velocity_bias_tau_s if tau is None else tau))
     out = []
     for i, r in LocalExecutor(jobs).imap_unordered(fly, [(base, f) for f in flights]):
         if isinstance(r, Failure):
@@ -184,7 +196,7 @@ def run_sweep(base: Config, points: Sequence[tuple[float, float | None]], seeds:
             f = r["flight"]
             err = r["metrics"].get("vel_err_rms_mps", math.nan)
             print(f"[{len(out)}/{len(flights)}] {f['manoeuvre']} {f['bandwidth_hz']:g} Hz zeta {f['damping']:g} "
-                  f"seed {f['seed']}: "
+                  f"bias tau {f.get('bias_tau_s') or 0:g} s seed {f['seed']}: "
                   f"{err * 1e3:.2f} mm/s {r['note']}", file=stream, flush=True)
     return out
 
@@ -193,8 +205,9 @@ def run_sweep(base: Config, points: Sequence[tuple[float, float | None]], seeds:
 
 
 def point_of(flight: dict[str, Any]) -> Point:
-    """The (bandwidth, damping) of a flight record."""
-    return (float(flight["bandwidth_hz"]), float(flight["damping"]))
+    """The (bandwidth, damping, bias tau) of a flight record (an earlier file without bias_tau_s: 0, no bias
+    state, the only observer it could have flown)."""
+    return (float(flight["bandwidth_hz"]), float(flight["damping"]), float(flight.get("bias_tau_s") or 0.0))
 
 
 def per_point(results: Sequence[dict[str, Any]], metric: str) -> dict[tuple[str, Point], list[float]]:
@@ -228,7 +241,9 @@ def choose(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     mean_ratio = {pt: float(np.mean([ratio[m][pt] for m in manoeuvres])) for pt in pts}
     lowest = min(worst.values())
     tied = [pt for pt in pts if worst[pt] <= lowest * (1.0 + TIE_FRAC)]
-    chosen = min(tied, key=lambda pt: pt[1] / pt[0])  # the smallest zeta / w: the shortest accelerometer memory
+    # the smallest zeta / w: the shortest accelerometer memory; then the simpler observer (no bias state first,
+    # then the slowest one: the smallest 1 / tau)
+    chosen = min(tied, key=lambda pt: (pt[1] / pt[0], 1.0 / pt[2] if pt[2] else 0.0))
     return {"error": error, "ratio": ratio, "worst": worst, "mean_ratio": mean_ratio, "chosen": chosen}
 
 
@@ -299,7 +314,7 @@ def _cell(values: list[float], scale: float, fmt: str) -> str:
 
 
 def _label(pt: Point, dampings: int) -> str:
-    return f"{pt[0]:g} Hz" + (f", ζ {pt[1]:g}" if dampings > 1 else "")
+    return f"{pt[0]:g} Hz" + (f", ζ {pt[1]:g}" if dampings > 1 else "") + (f", τ_b {pt[2]:g} s" if pt[2] else "")
 
 
 def format_table(results: Sequence[dict[str, Any]], choice: dict[str, Any]) -> str:
@@ -329,9 +344,10 @@ def format_table(results: Sequence[dict[str, Any]], choice: dict[str, Any]) -> s
 
 
 def _json_choice(choice: dict[str, Any]) -> dict[str, Any]:
-    """The choice with its point keys as "BW/ZETA" strings (JSON keys are strings)."""
+    """The choice with its point keys as "BW/ZETA" (or "BW/ZETA/TAU" with a bias state) strings (JSON keys are
+    strings)."""
     def key(pt: Point) -> str:
-        return f"{pt[0]:g}/{pt[1]:g}"
+        return f"{pt[0]:g}/{pt[1]:g}" + (f"/{pt[2]:g}" if pt[2] else "")
 
     out: dict[str, Any] = {"chosen": key(choice["chosen"])}
     for name in ("worst", "mean_ratio"):
@@ -349,6 +365,17 @@ def _numbers(option: str, text: str) -> list[float]:
         out = []
     if not out or not all(math.isfinite(x) and x > 0.0 for x in out):
         raise ValueError(f"{option} {text!r}: expected comma-separated numbers > 0")
+    return out
+
+
+def _taus(text: str) -> list[float]:
+    """Comma-separated bias time constants >= 0 [s] (0: no bias state); ValueError naming the option otherwise."""
+    try:
+        out = [float(x) for x in text.split(",")]
+    except ValueError:
+        out = []
+    if not out or not all(math.isfinite(x) and x >= 0.0 for x in out):
+        raise ValueError(f"--bias-taus {text!r}: expected comma-separated numbers >= 0")
     return out
 
 
@@ -370,6 +397,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--config", default="config/quad.yaml")
     ap.add_argument("--bandwidths", default=",".join(f"{b:g}" for b in BANDWIDTHS_HZ), help="Hz, comma-separated")
     ap.add_argument("--dampings", default="", help="damping ratios, comma-separated (default: the configuration's)")
+    ap.add_argument("--bias-taus", default="",
+                    help="accelerometer-bias time constants [s], comma-separated, 0 = no bias state (default: the "
+                         "configuration's estimator.velocity_bias_tau_s)")
     ap.add_argument("--seeds", type=int, default=5, help="seeds 1..N")
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--manoeuvres", default=",".join(MANOEUVRES))
@@ -381,6 +411,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         base = load_config(args.config)
         bws = _numbers("--bandwidths", args.bandwidths)
         zetas = _numbers("--dampings", args.dampings) if args.dampings else [base.estimator.velocity_damping]
+        taus = _taus(args.bias_taus) if args.bias_taus else [base.estimator.velocity_bias_tau_s]
         mans = args.manoeuvres.split(",")
         unknown = [m for m in mans if m not in CASES]
         if unknown:
@@ -393,7 +424,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     if not args.results:
-        points = [(bw, z) for bw in bws for z in zetas]
+        points = [(bw, z, tau) for bw in bws for z in zetas for tau in taus]
         results = run_sweep(base, points, range(1, args.seeds + 1), args.jobs, mans, stream=sys.stderr)
     failed = [r for r in results if r["note"]]
     for r in failed:
@@ -401,8 +432,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     choice = choose(results)
     print(format_table(results, choice))
     kal = config_kalman(base)
-    bw, zeta = choice["chosen"]
-    print(f"\nchosen: {bw:g} Hz, damping {zeta:g} (smallest worst ratio). Kalman design from the configured noise: "
+    bw, zeta, tau = choice["chosen"]
+    print(f"\nchosen: {bw:g} Hz, damping {zeta:g}, bias tau {tau:g} s (smallest worst ratio). Kalman design from the configured noise: "
           f"{kal['discrete_hz']:.2f} Hz, damping {kal['discrete_damping']:.2f} (discrete; continuous "
           f"{kal['continuous_hz']:.2f} Hz, {kal['continuous_damping']:.2f})")
     if args.json:
