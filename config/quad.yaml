@@ -139,17 +139,19 @@ estimator:
   # accelerometer before the tilt correction.
   mocap_accel_cutoff_hz: 4.0
   # Velocity for the position loop: mocap position fused with the accelerometer (flightstack/estimate/velocity.py);
-  # below this bandwidth the velocity follows mocap, above it the accelerometer. Bandwidth and damping ratio
-  # (alpha = 2 zeta w T, beta = w^2 T) chosen by the observer's own accuracy on the true state (`python -m
-  # sim.experiments.velocity_sweep`, README "Reproducing the paper"): over 8 manoeuvres x 5 seeds, the smallest
-  # worst ratio of the RMS velocity error to the manoeuvre's best point of the sweep (1-3 Hz, zeta 0.7-1.4):
-  # 2.5 Hz, 0.7 (1.30; 2.5 Hz, 0.8: 1.37; 3 Hz, 0.8, the earlier setting: 1.43). Lower suits mocap noise alone
-  # (the Kalman design from these noise levels: 1.4 Hz, 0.69), higher an accelerometer bias and a fast force.
-  velocity_bandwidth_hz: 2.5
+  # below this bandwidth the velocity follows mocap, above it the accelerometer. Bandwidth, damping ratio and the
+  # accelerometer-bias state (world frame; error poles (w, zeta) and a real one at 1/tau; 0 = no bias state)
+  # chosen by the observer's own accuracy on the true state (`python -m sim.experiments.velocity_sweep`, README
+  # "Reproducing the paper"): over 8 manoeuvres x 5 seeds, the smallest worst ratio of the RMS velocity error to
+  # the manoeuvre's best point of the sweep (1-3 Hz, zeta 0.7-1.4, tau 0 / 2 / 5 s): 2 Hz, 0.7, tau 2 s (1.20,
+  # the gust's; 2.5 Hz, 0.7 without a bias state, the earlier setting: 4.72, its bias case). The bias state takes
+  # the 2 zeta b / w offset of an accelerometer bias off the velocity, which lets the bandwidth come down towards
+  # what mocap noise alone wants (the Kalman design from these noise levels: 1.4 Hz, 0.69).
+  velocity_bandwidth_hz: 2.0
   velocity_damping: 0.7
-  # An accelerometer-bias state in the observer (world frame; poles (w, zeta) and 1/tau): its time constant
-  # (0 = none, the second-order observer) and its bound per axis, so that a glitch cannot wind it up.
-  velocity_bias_tau_s: 0.0
+  # The bias state's time constant (0 = none, the second-order observer) and its bound per axis, so that a glitch
+  # cannot wind it up (1 m/s^2 [world, per axis]: five times the sweep's 0.2 m/s^2 bias case).
+  velocity_bias_tau_s: 2.0
   velocity_bias_max_mps2: 1.0
   mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
   mocap_gyro_bias_tau_s: 0.3       # ... with the IMU: the gyro less a bias learned against mocap (this tau)
