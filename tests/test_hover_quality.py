@@ -228,19 +228,28 @@ def _hover_offset_mm(cfg, hold_s: float = 22.0) -> np.ndarray:
 
 def test_an_accelerometer_bias_costs_the_accelerometer_s_dot_no_hover_offset(monkeypatch) -> None:
     """GIVEN an accelerometer bias of 0.2 m/s^2 per axis (near the world's limit of 0.25) WHEN the vehicle hovers
-    THEN the shipped accelerometer s_dot holds the same offset as differencing (within 1.5 mm; the offset itself,
-    ~15 mm, is the velocity observer's: a bias b shifts its velocity by 2 zeta b / w), because below
-    ACCEL_SDOT_TRIM_HZ s_dot is the difference's; without the trim the bias enters s_dot as -b and adds ~6 mm."""
+    THEN the shipped accelerometer s_dot holds the same offset as differencing (within 1.5 mm), and the offset
+    itself is small (the velocity observer's bias state learns the bias: no 2 zeta b / w velocity shift). Without
+    the observer's bias state the offset is the observer's (~15 mm) and the trim is what keeps s_dot from adding
+    to it: below ACCEL_SDOT_TRIM_HZ s_dot is the difference's; without the trim the bias enters s_dot as -b and
+    adds ~6 mm. With the bias state the measured acceleration is bias-corrected, so even untrimmed it adds
+    nothing."""
     import dataclasses
 
     import flightstack.control.position as position
 
     cfg = load_config([ROOT / "config" / "quad.yaml"])
+    assert cfg.estimator.velocity_bias_tau_s > 0.0
     cfg = dataclasses.replace(cfg, sim=dataclasses.replace(
         cfg.sim, imu=dataclasses.replace(cfg.sim.imu, accel_bias_mps2=(0.2, -0.2, 0.2))))
+    no_bias_state = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, velocity_bias_tau_s=0.0))
     shipped = _hover_offset_mm(cfg)
     differenced = _hover_offset_mm(with_position(cfg, sdot_source="difference"))
     assert np.abs(shipped - differenced).max() < 1.5, (shipped, differenced)
+    assert np.abs(shipped).max() < 3.0, shipped
+    old = _hover_offset_mm(no_bias_state)
+    assert np.abs(old).max() > 8.0, old  # the 2 zeta b / w offset the bias state removes
     monkeypatch.setattr(position, "ACCEL_SDOT_TRIM_HZ", 0.0)
-    untrimmed = _hover_offset_mm(cfg)
-    assert np.abs(untrimmed - differenced).max() > 4.0, (untrimmed, differenced)
+    untrimmed = _hover_offset_mm(no_bias_state)
+    assert np.abs(untrimmed - old).max() > 4.0, (untrimmed, old)
+    assert np.abs(_hover_offset_mm(cfg) - shipped).max() < 1.5

@@ -59,8 +59,10 @@ def test_replay_of_a_sitl_flight_is_bit_identical(tmp_path, case):
 
 def test_replay_with_changed_gains_differs_where_expected(tmp_path):
     path, _ = _fly(tmp_path, "hover", duration_s=4.0)
-    # attitude gains: the attitude loop's outputs change from the first armed tick on, the estimate does not
-    _, att, _ = _replay(path, {"control": {"attitude": {"ftsmc": {"roll": {"kp1": 60.0}}}}})
+    # attitude gains: the attitude loop's outputs change from the first armed tick on, the estimate does not.
+    # kp1 80 saturates the replayed motors within the 4 s hover; 60 did on the hover flown with the
+    # 2.5 Hz velocity observer without a bias state and no longer does on the one flown with the shipped observer
+    _, att, _ = _replay(path, {"control": {"attitude": {"ftsmc": {"roll": {"kp1": 80.0}}}}})
     assert att.differing > 0 and att.first[1] == "attitude" and att.first[2].startswith(("u", "axes"))
     assert "attitude.euler_rad" not in att.max_diff and "attitude.q_wxyz" not in att.max_diff  # open loop
     assert att.max_diff["attitude.pulses_us"] > 10.0
