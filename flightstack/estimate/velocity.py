@@ -9,9 +9,9 @@ World frame NWU; units SI.
 
 The bandwidth and damping trade two errors of v_hat: mocap position noise kicks it by beta = w^2 T times the noise
 at every pose (more at a higher bandwidth), an accelerometer bias b offsets it by 2 zeta b / w (more at a lower
-one). The shipped pair (estimator.velocity_bandwidth_hz, velocity_damping) is the one whose velocity error on the
-simulated world's true state, over the experiments' manoeuvres, is nowhere far from the best any swept pair gives
-that manoeuvre (sim/experiments/velocity_sweep.py; the README's observer sweep). For white accelerometer noise
+one; the bias state below removes that offset). The shipped point (estimator.velocity_bandwidth_hz,
+velocity_damping, velocity_bias_tau_s) is the one whose velocity error on the simulated world's true state, over
+the experiments' manoeuvres, is nowhere far from the best any swept point gives that manoeuvre (sim/experiments/velocity_sweep.py; the README's observer sweep). For white accelerometer noise
 alone (0.05 m/s^2 per 200 Hz sample, 0.5 mm per 120 Hz pose) the steady-state Kalman gain of this model is
 1.4 Hz with zeta 0.69-0.71.
 
