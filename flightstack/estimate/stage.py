@@ -43,7 +43,7 @@ from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.estimate.velocity import VelocityObserver
 from flightstack.messages import ImuSample, Pose, Quat, Vec3
-from flightstack.rotation import wrap_pi, yaw_of
+from flightstack.rotation import quat_mul, wrap_pi, yaw_of
 
 LATENCY_AGREE_S = 0.005  # a measured pose latency this close to the configured one does not replace it (s)
 LATENCY_REPORT_S = 0.002  # a flown latency that moved less than this since it was last said is not said again (s)
@@ -320,13 +320,7 @@ def _rotate_by(q: Quat, rate: Vec3, dt: float) -> Quat:
         half = 0.5 * n * dt
         s = math.sin(half) / n
         bw, bx, by, bz = math.cos(half), x * s, y * s, z * s
-    aw, ax, ay, az = q
-    return (
-        aw * bw - ax * bx - ay * by - az * bz,
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-    )
+    return quat_mul(q, (bw, bx, by, bz))
 
 
 _atan2, _asin, _sin, _cos = math.atan2, math.asin, math.sin, math.cos
