@@ -1,5 +1,7 @@
 """The controllers' per-tick fast paths are the law's formulas bit for bit: the finite-time axis (4)-(6) with its
-constants precomputed and a p'(eps) eps_dot formed once, and the attitude loop's inlined yaw wrap, against the
+constants precomputed, a p'(eps) eps_dot formed once, the s_dot filter step (FilteredDerivative.update /
+update_known) and the conditional integration with its clamps (AxisBase._integrate_and_clamp) written out, and the
+attitude loop's inlined yaw wrap, against the
 expressions they replaced, on random inputs (inside and outside both cubic cores, measured and differenced s_dot,
 near and at the output limit). Float arithmetic is not associative: a reordering would show here as a differing bit
 long before a flight digest moved."""
@@ -35,6 +37,10 @@ class _Reference:
         self.deriv = FilteredDerivative(cutoff_hz, order)
         self.s_int = 0.0
 
+    def reset(self) -> None:
+        self.deriv.reset()
+        self.s_int = 0.0
+
     def update_error(self, eps, eps_dot, x_dot, x_ddot_d, dt, feedforward, x_ddot):
         a, b, band = self.a, self.b, self.band
         ae = eps if eps >= 0.0 else -eps
@@ -68,7 +74,8 @@ class _Reference:
                 i = min(max(i, -self.i_max), self.i_max)
                 self.s_int = i
         u = base + self.c * i
-        return (self.lim if u > self.lim else (-self.lim if u < -self.lim else u)), s, s_dot
+        saturated = u > self.lim or u < -self.lim
+        return (self.lim if u > self.lim else (-self.lim if u < -self.lim else u)), s, s_dot, saturated
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -84,14 +91,17 @@ def test_the_finite_time_axis_is_its_formula_bit_for_bit(seed: int) -> None:
         fast.set_derivative_trim(0.1)
         ref.deriv.set_trim(0.1)
     for _ in range(3000):
+        if rng.random() < 0.01:  # the filter unprimed again: its first call goes through FilteredDerivative
+            fast.reset()
+            ref.reset()
         scale = 10.0 ** rng.uniform(-4, 1)  # from deep inside the cores to far outside them (and the limit)
         args = (rng.gauss(0, scale), rng.gauss(0, scale), rng.gauss(0, 1), rng.gauss(0, 2),
                 rng.choice((1 / 120, 0.005, 0.0, 0.0051)), rng.gauss(0, 0.5),
                 rng.gauss(0, 3) if rng.random() < 0.5 else math.nan)
-        u_ref, s_ref, sdot_ref = ref.update_error(*args)
+        u_ref, s_ref, sdot_ref, sat_ref = ref.update_error(*args)
         u = fast.update_error(*args)
-        assert (_bits(u), _bits(fast.s), _bits(fast.s_dot), _bits(fast.s_int)) == \
-            (_bits(u_ref), _bits(s_ref), _bits(sdot_ref), _bits(ref.s_int)), args
+        assert (_bits(u), _bits(fast.s), _bits(fast.s_dot), _bits(fast.s_int), fast.saturated) == \
+            (_bits(u_ref), _bits(s_ref), _bits(sdot_ref), _bits(ref.s_int), sat_ref), args
 
 
 def test_the_inlined_yaw_wrap_is_wrap_pi_bit_for_bit() -> None:

@@ -83,24 +83,14 @@ class FtsmcAxis(AxisBase):
         self._k = (self._a, b, band, self._band_k, b - 1.0, 3.0 * (b - 1.0), (3.0 - b) * (band * band), e, rb,
                    e - 1.0, (3.0 - e) * (rb * rb), self._d, self._d * self._rband_k, self._kd, self._c)
 
-    def update_error(
-        self,
-        eps: float,
-        eps_dot: float,
-        x_dot: float,
-        x_ddot_d: float,
-        dt: float,
-        feedforward: float = 0.0,
-        x_ddot: float = math.nan,
-    ) -> float:
+    def update_error(self, eps: float, eps_dot: float, x_dot: float, x_ddot_d: float, dt: float,
+                     feedforward: float = 0.0, x_ddot: float = math.nan) -> float:
         """Same as update() from eps = x_d - x, eps_dot = x_dot_d - x_dot, x_dot and x_ddot_d (plain floats).
 
         x_ddot: the measured acceleration of the axis [unit/s^2] (the position loop's accelerometer-derived world
         acceleration), or NaN. Given, s_dot is taken from it, s_dot = x_ddot_d - x_ddot + a p'(eps) eps_dot (the
         derivative of (4), the disturbance included since the accelerometer feels it), low-passed by the same
-        filter; NaN: s_dot is the filtered difference of s.
-
-        The fast path of the attitude and position loops (no message objects; the caller may wrap eps).
+        filter; NaN: s_dot is the filtered difference of s. The fast path of both loops (no message objects).
         """
         a, b, band, band_k, bm1, bm1x3, c_band, e, rb, em1, c_rband, d, d_rk, kd, c = self._k
         ae = eps if eps >= 0.0 else -eps
@@ -114,17 +104,49 @@ class FtsmcAxis(AxisBase):
             pd = band_k * (bm1x3 * e2 + c_band)  # (4b)
         s = eps_dot + a * p  # (4)
         apd = a * pd * eps_dot  # a p'(eps) eps_dot, in s_dot (measured) and in (6)/(18)
-        if x_ddot == x_ddot:  # measured (not NaN)
-            s_dot = self._deriv.update_known(s, x_ddot_d - x_ddot + apd, dt)
+        # s_dot: FilteredDerivative.update_known(s, x_ddot_d - x_ddot + apd, dt) (measured) or .update(s, dt) written
+        # out for their common call (dt > 0; primed or measured), the same expressions in the same order; else the call
+        f = self._deriv
+        measured = x_ddot == x_ddot  # not NaN
+        if dt > 0.0 and (measured or f._primed):
+            if measured:  # update_known: the derivative of (4) from the measured acceleration
+                dd = x_ddot_d - x_ddot + apd
+                if f._trimmed and f._primed:  # its low frequencies from the difference (set_trim)
+                    tb = f.trim
+                    tb += dt / (f._tau_trim + dt) * ((s - f._prev) / dt - dd - tb)
+                    f.trim = tb
+                    dd += tb
+                f._primed = True
+            else:  # update: the backward difference
+                dd = (s - f._prev) / dt
+            k = dt / (f._tau + dt)
+            if f.order == 2:  # the cascade's first stage
+                z = f._z
+                f._z = dd = z + k * (dd - z)
+            y = f._y
+            f._y = s_dot = y + k * (dd - y)
+            f._prev = s
         else:
-            s_dot = self._deriv.update(s, dt)
+            s_dot = f.update_known(s, x_ddot_d - x_ddot + apd, dt) if measured else f.update(s, dt)
         if (s if s >= 0.0 else -s) >= rb:
             reach = d * (s**e if s >= 0.0 else -((-s) ** e))  # d |s|^e sgn(s)  (5)
         else:  # the cubic core of (4a) applied to s: a finite slope at s = 0 (FtsmcGains.reach_band)
             reach = d_rk * (em1 * s * s + c_rband) * s
         # (6)/(18) without the integral term
         base = x_ddot_d + self.drag * x_dot + apd + reach + kd * s_dot + feedforward
-        u = self._integrate_and_clamp(base, c, s, self._i_max, dt)  # (6)/(18)
+        # + c int(s): AxisBase._integrate_and_clamp(base, c, s, self._i_max, dt) written out, the same expressions
+        i = self.s_int
+        lim = self.out_limit
+        if c > 0.0 and dt > 0.0:
+            u_old = base + c * i
+            if not ((u_old >= lim and s > 0.0) or (u_old <= -lim and s < 0.0)):  # conditional integration
+                i += s * dt
+                i_max = self._i_max
+                self.s_int = i = i_max if i > i_max else (-i_max if i < -i_max else i)
+        u = base + c * i
+        self.saturated = sat = u > lim or u < -lim
+        if sat:
+            u = lim if u > lim else -lim
         self.eps = eps
         self.eps_dot = eps_dot
         self.s = s
