@@ -1,7 +1,7 @@
 """The actuate stage's one-pass tick against the allocation and the thrust curve it inlines: the same floats.
 
 `Actuator.update` runs `Allocator.allocate`'s fast path and `ThrustCurve.pulses_from_thrusts` written out in one
-function (flightstack/actuate/stage.py). The flight digests hold whole flights to it; these hold every input class
+function, `QuadActuator.update` the same with its loops over the four motors written out (flightstack/actuate/stage.py). The flight digests hold whole flights to it; these hold every input class
 to it bit for bit (feasible, collective clamped up and down, saturated, out of range, NaN, a geometry with an
 unequal collective range), and the output gate."""
 
@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from flightstack.actuate.allocation import Allocator, MotorGeometry
-from flightstack.actuate.stage import Actuator
+from flightstack.actuate.stage import Actuator, QuadActuator, make_actuator
 from flightstack.actuate.thrust_curve import ThrustCurve
 from flightstack.config import load_layered
 from flightstack.config.build import build_allocator, build_thrust_curve
@@ -38,11 +38,12 @@ def _inputs(seed: int, n: int) -> list[tuple[float, float, float, float]]:
     return out
 
 
+@pytest.mark.parametrize("cls", [Actuator, QuadActuator])
 @pytest.mark.parametrize("armed", [True, False])
-def test_update_matches_allocate_and_curve_bit_for_bit(armed: bool) -> None:
+def test_update_matches_allocate_and_curve_bit_for_bit(armed: bool, cls: type) -> None:
     cfg = load_layered([str(ROOT / "config" / "quad.yaml")])
     alloc, curve = build_allocator(cfg), build_thrust_curve(cfg)
-    act = Actuator(alloc, curve, cfg.output.disarmed_pulse_us, cfg.vehicle.gravity_mps2)
+    act = cls(alloc, curve, cfg.output.disarmed_pulse_us, cfg.vehicle.gravity_mps2)
     kinds = {"feasible": 0, "clamped": 0, "saturated": 0}
     for u in _inputs(1, 3000):
         out = act.update(*u, armed)
@@ -64,6 +65,23 @@ def test_unequal_collective_range_goes_through_allocate() -> None:
     alloc = Allocator(motors, mass_kg=1.2, inertia_kgm2=(0.01, 0.012, 0.02), yaw_moment_m=0.016, thrust_max_n=5.4)
     assert alloc.fast_tables()[2] is None  # the offset geometry has no uniform range: the general path
     curve = ThrustCurve(5.4, 1100.0, 1900.0, 1000.0, 0.6)
-    act = Actuator(alloc, curve, 1000.0, 9.81)
+    act = make_actuator(alloc, curve, 1000.0, 9.81)
+    assert type(act) is Actuator
+    with pytest.raises(ValueError, match="uniform collective range"):
+        QuadActuator(alloc, curve, 1000.0, 9.81)
     for u in _inputs(2, 500):
         assert tuple(act.update(*u, True)) == _reference(alloc, curve, act.disarmed_pulses, u, True), u
+
+
+@pytest.mark.parametrize("frame", ["quad", "hexa_x"])
+def test_make_actuator_picks_the_written_out_quad_only_for_a_quad(frame: str) -> None:
+    layers = [str(ROOT / "config" / "quad.yaml")]
+    if frame != "quad":
+        layers.append(str(ROOT / "flightstack" / "data" / f"{frame}.yaml"))
+    cfg = load_layered(layers)
+    alloc, curve = build_allocator(cfg), build_thrust_curve(cfg)
+    act = make_actuator(alloc, curve, cfg.output.disarmed_pulse_us, cfg.vehicle.gravity_mps2)
+    assert type(act) is (QuadActuator if alloc.n_motors == 4 else Actuator)
+    ref = Actuator(alloc, curve, cfg.output.disarmed_pulse_us, cfg.vehicle.gravity_mps2)
+    for u in _inputs(3, 300):
+        assert tuple(act.update(*u, True)) == tuple(ref.update(*u, True)), u

@@ -92,5 +92,72 @@ class Actuator:
         return _new(MotorOutput, (result.achieved, result.thrust_n, pulses, result.saturated))
 
 
+class QuadActuator(Actuator):
+    """`Actuator` for four motors with a uniform collective range (the quad): its common tick's two loops over the
+    motors written out motor by motor, the same expressions in the same order (the sums of Lambda F from 0.0, left
+    to right; `min` / `max` of the same four values), so the same floats (tests/test_actuate.py holds it to
+    `allocate` + `pulses_from_thrusts` and to `Actuator`). No lists, no per-motor loop: ~600 -> ~250 bytecodes a
+    tick. Anything but the common tick goes through `Actuator.update` (the general path). `make_actuator` picks it."""
+
+    __slots__ = ("_quad",)
+
+    def __init__(self, allocator: Allocator, curve: ThrustCurve, disarmed_pulse_us: float, gravity_mps2: float):
+        super().__init__(allocator, curve, disarmed_pulse_us, gravity_mps2)
+        lims, cols, mu, rows, fmax, inv_mass = self._alloc
+        if len(cols) != 4 or mu is None:
+            raise ValueError("QuadActuator: needs four motors with a uniform collective range (use make_actuator)")
+        self._quad = (lims, cols, rows, mu, fmax, inv_mass, self._curve)
+
+    def update(self, u1: float, u2: float, u3: float, u4: float, armed: bool) -> MotorOutput:
+        """`Actuator.update` (the same results): U1 [m/s^2], U2..U4 [rad/s^2] -> MotorOutput (gated)."""
+        (l1, l2, l3, l4), cols, rows, mu, fmax, inv_mass, curve = self._quad
+        if -l1 <= u1 <= l1 and -l2 <= u2 <= l2 and -l3 <= u3 <= l3 and -l4 <= u4 <= l4:
+            (c02, c03, c04), (c12, c13, c14), (c22, c23, c24), (c32, c33, c34) = cols
+            w0 = u2 * c02 + u3 * c03 + u4 * c04  # (3b) without U1, in collective units
+            w1 = u2 * c12 + u3 * c13 + u4 * c14
+            w2 = u2 * c22 + u3 * c23 + u4 * c24
+            w3 = u2 * c32 + u3 * c33 + u4 * c34
+            lo = -min(w0, w1, w2, w3)
+            hi = mu - max(w0, w1, w2, w3)
+            if lo <= hi:  # roll, pitch and yaw fit together; only the collective may need to move
+                t = lo if u1 < lo else (hi if u1 > hi else u1)
+                (a0, r02, r03, r04), (a1, r12, r13, r14), (a2, r22, r23, r24), (a3, r32, r33, r34) = rows
+                f0 = a0 * (t + w0)  # allocation.py `_finish`: F clamped to [0, thrust_max_n]
+                f0 = (fmax if f0 > fmax else f0) if f0 > 0.0 else 0.0
+                f1 = a1 * (t + w1)
+                f1 = (fmax if f1 > fmax else f1) if f1 > 0.0 else 0.0
+                f2 = a2 * (t + w2)
+                f2 = (fmax if f2 > fmax else f2) if f2 > 0.0 else 0.0
+                f3 = a3 * (t + w3)
+                f3 = (fmax if f3 > fmax else f3) if f3 > 0.0 else 0.0
+                u = ((0.0 + f0 + f1 + f2 + f3) * inv_mass, 0.0 + r02 * f0 + r12 * f1 + r22 * f2 + r32 * f3,
+                     0.0 + r03 * f0 + r13 * f1 + r23 * f2 + r33 * f3, 0.0 + r04 * f0 + r14 * f1 + r24 * f2 + r34 * f3)
+                if not armed:  # SAFETY-CRITICAL output gate: motors get the disarmed pulse unless armed.
+                    return _new(MotorOutput, (u, (f0, f1, f2, f3), self.disarmed_pulses, t != u1))
+                # the thrust curve (`ThrustCurve.pulses_from_thrusts`): a = 2x / ((1-e) + sqrt((1-e)^2 + 4ex)),
+                # x = F / thrust_max in (0, 1); 1 at or above it, 0 at or below 0
+                pmin, span, inv, lin, lin2, four_e = curve
+                x0, x1, x2, x3 = f0 * inv, f1 * inv, f2 * inv, f3 * inv
+                pulses = (pmin + (1.0 if x0 >= 1.0 else (2.0 * x0 / (lin + _sqrt(lin2 + four_e * x0)) if x0 > 0.0
+                                                          else 0.0)) * span,
+                          pmin + (1.0 if x1 >= 1.0 else (2.0 * x1 / (lin + _sqrt(lin2 + four_e * x1)) if x1 > 0.0
+                                                          else 0.0)) * span,
+                          pmin + (1.0 if x2 >= 1.0 else (2.0 * x2 / (lin + _sqrt(lin2 + four_e * x2)) if x2 > 0.0
+                                                          else 0.0)) * span,
+                          pmin + (1.0 if x3 >= 1.0 else (2.0 * x3 / (lin + _sqrt(lin2 + four_e * x3)) if x3 > 0.0
+                                                          else 0.0)) * span)
+                return _new(MotorOutput, (u, (f0, f1, f2, f3), pulses, t != u1))
+        return Actuator.update(self, u1, u2, u3, u4, armed)
+
+
+def make_actuator(allocator: Allocator, curve: ThrustCurve, disarmed_pulse_us: float,
+                  gravity_mps2: float) -> Actuator:
+    """The actuate stage for this allocator: `QuadActuator` for a quad with a uniform collective range, else
+    `Actuator` (the same results either way)."""
+    if allocator.n_motors == 4 and allocator.fast_tables()[2] is not None:
+        return QuadActuator(allocator, curve, disarmed_pulse_us, gravity_mps2)
+    return Actuator(allocator, curve, disarmed_pulse_us, gravity_mps2)
+
+
 _new = tuple.__new__  # the NamedTuple built without its generated __new__'s extra call (once per attitude tick)
 _sqrt = math.sqrt
