@@ -75,7 +75,9 @@ class Control:
                 u1 = (self.position_ctrl.u_virtual[2] + self.gravity_mps2) / c
             roll_acc, pitch_acc = (override[5], override[6]) if len(override) > 6 else (0.0, 0.0)
             out = AttitudeSetpoint(t_s, roll, pitch, sp.yaw_rad, u1, roll_rate, pitch_rate, 0.0, roll_acc, pitch_acc)
-        self.mailbox.put(out)
+        mb = self.mailbox  # Mailbox.put written out (every position tick)
+        mb.value = out
+        mb.writes += 1
 
     def idle(self, t_s: float, yaw_rad: float, reset_position: bool = True) -> None:
         """Level, hover thrust: what the attitude loop is given when there is nothing to fly (disarmed, no pose)."""

@@ -72,22 +72,31 @@ _SOURCE_ESTIMATE = int(Source.ESTIMATE)  # what `attitude_source` says while the
 _new = tuple.__new__  # the per-tick NamedTuples built without their generated __new__'s extra call
 
 
-@dataclass(slots=True)  # slots: step() reads five attributes every tick
+@dataclass(slots=True)  # slots: step() reads its attributes every tick
 class DtClamp:
-    """dt from sample timestamps, clamped to [lo, hi] x nominal; every clamp is counted."""
+    """dt from sample timestamps, clamped to [lo, hi] x nominal; every clamp is counted.
+
+    nominal_s, lo and hi are fixed at construction: the bounds lo x nominal and hi x nominal [s] are formed then
+    (`lo_s`, `hi_s`: the same products step() once formed per tick)."""
 
     nominal_s: float
     lo: float = 0.5
     hi: float = 2.0
     clamps: int = 0
     last_t_s: float | None = None
+    lo_s: float = field(init=False)
+    hi_s: float = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.lo_s = self.lo * self.nominal_s
+        self.hi_s = self.hi * self.nominal_s
 
     def step(self, t_s: float) -> float:
         last, self.last_t_s = self.last_t_s, t_s
         if last is None:
             return self.nominal_s
         dt = t_s - last
-        lo, hi = self.lo * self.nominal_s, self.hi * self.nominal_s
+        lo, hi = self.lo_s, self.hi_s
         if dt < lo or dt > hi:
             self.clamps += 1
             return lo if dt < lo else hi
@@ -210,6 +219,9 @@ class Vehicle:
         self.snapshot = self._first_snapshot()
         # Read by both ticks, hoisted here (fixed for the vehicle's life: the configuration is not reloaded in flight).
         self._mocap_timeout_s = cfg.mocap.timeout_s
+        # The loops' statistics, read by every armed attitude tick (the overruns); each task keeps its stats object.
+        self._attitude_stats = attitude_task.stats
+        self._position_stats = position_task.stats
 
     # ------------------------------------------------------------------------------------------------ lifecycle
 
@@ -427,8 +439,7 @@ class Vehicle:
         if sup.degraded is not st.tilt_degraded:  # `_apply_tilt_limit`'s change test, without its call per tick
             self._apply_tilt_limit()
         if st.armed:
-            loops = self.loops
-            overruns = loops.attitude_task.stats.overruns + loops.position_task.stats.overruns
+            overruns = self._attitude_stats.overruns + self._position_stats.overruns
             reason = sup.flight(t, True, est.ahrs.q, mocap_q, est.observer.innovation_m, overruns, ctrl.sliding_s())
             if reason is not None:
                 self.disarm(reason)
