@@ -139,7 +139,15 @@ class Supervisor:
             m.check_output(t_s, self._output_failures)
             if _AND(m.distrusted, _IMU_ACTUATORS):
                 return False
-        self.authority_check(t_s, achieved, u2, u3, saturated, body_rates_rads, height_m, dt)
+        # `authority_check(t_s, achieved, u2, u3, saturated, body_rates_rads, height_m, dt)` written out (the same
+        # tests in the same order, a call fewer per armed tick; tests/test_supervise_fused.py holds the two together)
+        if height_m < self.ground_band_m:
+            self.authority.reset()
+            return True
+        lim_r, lim_p = self.u_limits
+        limited = saturated or abs(u2) >= 0.999 * lim_r or abs(u3) >= 0.999 * lim_p
+        if self.authority.update(achieved[1], achieved[2], body_rates_rads[0], body_rates_rads[1], limited, dt):
+            self._authority_lost(t_s)
         return True
 
     def authority_check(self, t_s: float, achieved: Sequence[float], u2: float, u3: float, saturated: bool,
@@ -152,12 +160,17 @@ class Supervisor:
         limited = saturated or abs(u2) >= 0.999 * lim_r or abs(u3) >= 0.999 * lim_p
         auth = self.authority
         if auth.update(achieved[1], achieved[2], body_rates_rads[0], body_rates_rads[1], limited, dt):
-            k = auth.suspect_motor()
-            rx, ry = auth.residual
-            self.degraded = True
-            self.monitor.check_authority(
-                t_s, True, f"angular acceleration {math.hypot(rx, ry):.1f} rad/s^2 short of the command while "
-                "saturated" + (f"; motor {k + 1} weakest" if k is not None else "") + ": landing with yaw released")
+            self._authority_lost(t_s)
+
+    def _authority_lost(self, t_s: float) -> None:
+        """The authority monitor's verdict: degraded, AUTHORITY_LOST (land with the yaw released)."""
+        auth = self.authority
+        k = auth.suspect_motor()
+        rx, ry = auth.residual
+        self.degraded = True
+        self.monitor.check_authority(
+            t_s, True, f"angular acceleration {math.hypot(rx, ry):.1f} rad/s^2 short of the command while "
+            "saturated" + (f"; motor {k + 1} weakest" if k is not None else "") + ": landing with yaw released")
 
     # ------------------------------------------------------------------------------------------- position tick
 
