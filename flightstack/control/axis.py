@@ -65,7 +65,8 @@ class AxisBase:
         """u = base + gain * int(integrand), clamped to +-out_limit; sets s_int and saturated.
 
         Anti-windup: conditional integration (the integral is held while the output is clamped and the integrand
-        would push it further) plus a clamp of the integral itself to +-i_max (gain * i_max = out_limit)."""
+        would push it further) plus a clamp of the integral itself to +-i_max (gain * i_max = out_limit).
+        FtsmcAxis.update_error writes this out (the same expressions; tests/test_control_fastpath_bits.py)."""
         i = self.s_int
         lim = self.out_limit
         if gain > 0.0 and dt > 0.0:

@@ -15,6 +15,10 @@ class FilteredDerivative:
     -20 dB/decade only. cutoff_hz = math.inf gives the raw backward difference (either order). The first call after
     construction or reset() only stores x and returns 0, so a controller that starts with a large error gets no
     derivative kick. A call with dt <= 0 returns the previous output.
+
+    `FtsmcAxis.update_error` (ftsmc.py) runs the common call of `update` and `update_known` written out on these
+    slots (a call fewer per axis and tick): a change to either method's arithmetic or state must be made there too
+    (tests/test_control_fastpath_bits.py holds the two to each other bit for bit).
     """
 
     __slots__ = ("cutoff_hz", "order", "_tau", "_prev", "_y", "_z", "_primed", "_tau_trim", "_trimmed", "trim")
