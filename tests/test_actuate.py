@@ -1,9 +1,10 @@
 """The actuate stage's one-pass tick against the allocation and the thrust curve it inlines: the same floats.
 
 `Actuator.update` runs `Allocator.allocate`'s fast path and `ThrustCurve.pulses_from_thrusts` written out in one
-function, `QuadActuator.update` the same with its loops over the four motors written out (flightstack/actuate/stage.py). The flight digests hold whole flights to it; these hold every input class
-to it bit for bit (feasible, collective clamped up and down, saturated, out of range, NaN, a geometry with an
-unequal collective range), and the output gate."""
+function, `QuadActuator.update` the same with its loops over the four motors written out
+(flightstack/actuate/stage.py). The flight digests hold whole flights to them; these hold every input class to both
+bit for bit (feasible, collective clamped up and down, saturated, out of range, NaN, a geometry with an unequal
+collective range), and the output gate."""
 
 from __future__ import annotations
 

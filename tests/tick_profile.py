@@ -83,15 +83,38 @@ attitude ticks: callgrind 341 k -> 325 k instructions per tick (-4.6 %; L1-i mis
 (-5.6 %; L1-i 3021 -> 2890, L1-d 3631 -> 3407, last level 1240 -> 1039); sys.setprofile: 202 -> 176 Python and C calls per tick; sys.settrace opcodes: 5262 ->
 4934 bytecodes of flight code per tick (6859 -> 6530 with the emulated chips' 1600).
 
-Where the rest goes (sys.settrace opcodes per attitude tick, this tree, of ~6500): the emulated PCA9685's write and
-pulse decode and the emulated bus ~1550 (sim/, not the Pi's); the attitude controller ~1000 (control/); the Mahony
-step and its mocap correction ~620 and the rest of the estimate stage ~710 (rotations whose operation order the
-flights depend on), the velocity observer ~250 (estimate/velocity.py); the allocation and thrust curve ~600 (four
-motors' (3b), clamp, Lambda F and curve in one pass); the supervisor ~600 (the authority monitor's two-stage
-filters ~230); the tick and snapshot glue ~420; the drivers ~370; the gyro-delay history ~115; the IMU health ~60.
-At ~10 ns a bytecode here the flight code alone is ~50 µs of the tick: 25 µs is out of reach for this code in
-CPython 3.11 without removing work the Pi path does, and the figure is a MISS (the emulated chips' ~20 µs of bus
-calls are the world's, counted in the figure all the same).
+Issue 14, the ticks' flight code in plain Python (fifth round): the finite-time axis with its s_dot filter step and
+its conditional integration written out (control/ftsmc.py: two calls fewer per axis and tick), the quad's allocation
+and thrust curve without lists or per-motor loops (actuate/stage.py `QuadActuator`), the authority check written
+into `Supervisor.actuation`, DtClamp's bounds formed at construction, the loop stats hoisted, the mailbox store
+written out. Counted by callgrind as above (3 simulated s of the demo, 1109 attitude / 666 position ticks; the same
+compiled world build, main's, in both trees; a count moves by ~0.1 k per tick between runs of one tree, the pose
+arrivals over loopback UDP moving a few delay-search lags), instructions per tick:
+
+    cut                                   attitude (compiled)   position (compiled)
+    base (4d3859e)                        257.3 k               162.7 k
+    update_error written out              255.8 k               161.4 k
+    QuadActuator                          250.2 k               (attitude only)
+    DtClamp, loop stats, mailbox          249.3 k               161.4 k
+    Supervisor.actuation                  249.0 k               (attitude only)
+    pure-Python world, base -> now        292.7 k -> 284.0 k    163.2 k -> 162.0 k
+
+-3.2 % compiled attitude (-3.0 % pure), -0.8 % position; sys.settrace: 59.8 -> 53.5 Python calls and 5761 -> 5565
+bytecodes per attitude tick (pure world, the emulated chips included), 58.1 -> 52.4 calls and 3068 -> 3040 bytecodes
+of flight code per position tick. On the wall clock the change is below this shared machine's noise at the load of
+the round (7-9 from other jobs): six alternating lockstep demos per tree gave tick medians of 79.0 / 54 µs (base)
+and 78.5 / 55 µs (now), a run-to-run spread of ~3 µs.
+
+Where the rest goes (sys.settrace opcodes per attitude tick, the pure-Python world, after the fifth round, of ~5570):
+the emulated PCA9685's write and pulse decode and the emulated bus ~1030 (sim/, not the Pi's); the attitude
+controller ~930 (control/: three finite-time axes ~250 each); the estimate stage's rotations and glue ~910
+(estimate/stage.py, rotation.py: operation orders the flights depend on) and the Mahony step with its mocap
+correction ~620; the tick and snapshot glue ~520; the allocation and thrust curve ~440 (`QuadActuator`); the
+supervisor ~380 (the authority monitor's two-stage filters ~140, run on about half the ticks); the drivers ~365; the
+velocity observer ~190 (estimate/velocity.py); the gyro-delay history ~115; the IMU health ~60. At ~10 ns a bytecode
+here the flight code alone is ~45 µs of the tick: 25 µs is out of reach for this code in CPython 3.11 without
+removing work the Pi path does, and the figure is a MISS (the emulated chips' bus calls are the world's, counted in
+the figure all the same).
 
 A tool, not a test: nothing here runs in the suite. The world is whatever build `sim.world` loads (the compiled one
 when built; FLIGHTSTACK_PURE_SIM=1 or --pure for the .py files).

@@ -164,7 +164,8 @@ def build_vehicle(cfg: Config, bus: Any, clock: Clock, setpoints: SetpointSource
         hardware=build_hardware(cfg, bus, clock, lambda: clock.now_ns() * 1e-9), mocap=mocap, signing_key=key,
         sense=ImuSense(), estimate=build_estimator(cfg), supervisor=build_supervisor(cfg, allocator, events),
         control=Control(build_attitude_controller(cfg), build_position_controller(cfg), cfg.vehicle.gravity_mps2),
-        actuate=make_actuator(allocator, build_thrust_curve(cfg), cfg.output.disarmed_pulse_us, cfg.vehicle.gravity_mps2),
+        actuate=make_actuator(allocator, build_thrust_curve(cfg), cfg.output.disarmed_pulse_us,
+                              cfg.vehicle.gravity_mps2),
         setpoints=SetpointSelector(setpoints, cfg.safety.blind_descent_mps),
         # the stamped delay starts from the configured one (behind the gyro, as the measurement is)
         latency=PoseLatencyEstimator(assumed_s=cfg.estimator.mocap_latency_s - gyro_delay_s(cfg)))
