@@ -95,6 +95,35 @@ def test_a_gain_change_validates_commits_and_persists_so_a_restart_sees_it(cfg, 
     assert (restarted.control.attitude.ftsmc.roll.kp1, restarted.control.position.ftsmc.z.ki) == (6.5, 0.2)
 
 
+def test_the_estimator_and_safety_keys_named_later_are_appended_settable_and_persist(cfg, tmp_path):
+    """GIVEN the table WHEN the estimator's observer keys, the mocap delay (PX4's EKF2_EV_DELAY) and the later
+    safety keys are looked up THEN they sit after every earlier parameter (a client's index -> name mapping of the
+    earlier table stays right), carry the YAML values, and a set validates against the loader's range, persists,
+    and a restart sees it; the boolean delay compensation is a 0/1 enum that refuses 2."""
+    base = tmp_path / "quad.yaml"
+    shutil.copy(QUAD, base)
+    cfg = load_config(base)
+    table = build_table(config_to_dict(cfg))
+    names = [p.name for p in table]
+    later = ["EST_TILT_GAIN", "EST_MOC_DELAY_S", "EST_VEL_ZETA", "EST_VEL_BTAU_S", "EST_VEL_BMAX", "EST_DELAY_COMP",
+             "SAF_PA_MOCLAT_S", "SAF_OUT_FAILS", "SAF_DEGR_TILT"]
+    assert min(names.index(n) for n in later) > names.index("MIS_OB_LAND_S")  # appended after the last earlier one
+    store = ParamStore(cfg, overlay_path_for(cfg))
+    assert store.value_by_name("EST_VEL_ZETA") == cfg.estimator.velocity_damping
+    assert store.value_by_name("EST_MOC_DELAY_S") == float32_shortest(cfg.estimator.mocap_latency_s)
+    assert store.value_by_name("EST_DELAY_COMP") == float(cfg.estimator.mocap_delay_compensation)
+    assert isinstance(store.set("EST_MOC_DELAY_S", 0.5), Rejection)  # the loader's 0-0.1 s
+    assert isinstance(store.set("EST_DELAY_COMP", 2.0), Rejection)
+    assert isinstance(store.set("SAF_OUT_FAILS", 2.5), Rejection)  # an integer
+    for name, value in (("EST_MOC_DELAY_S", 0.012), ("EST_DELAY_COMP", 1.0), ("EST_VEL_BTAU_S", 3.0),
+                        ("SAF_OUT_FAILS", 12.0)):
+        assert isinstance(store.set(name, value), ValidatedSet), name
+    store.save(store.snapshot()[1])
+    again = load_config_with_overlay([base])
+    assert (again.estimator.mocap_latency_s, again.estimator.mocap_delay_compensation,
+            again.estimator.velocity_bias_tau_s, again.safety.output_max_consecutive_failures) == (0.012, True, 3.0, 12)
+
+
 def test_the_overlay_keeps_keys_it_already_had(cfg, tmp_path):
     """GIVEN an overlay written by hand with an estimator gain WHEN a parameter is set THEN that key survives."""
     overlay = tmp_path / "params.yaml"

@@ -128,7 +128,7 @@ def build_table(data: dict[str, Any]) -> tuple[ParamSpec, ...]:
     Entries whose key is absent from `data` are skipped (a vehicle with fewer motors has fewer); the table for one configuration never changes while the vehicle runs."""
     t = [*_control_params(), *_estimator_and_output_params(), *_vehicle_params(len(data.get("vehicle", {})
                                                                                     .get("motors", ()))),
-         *_sensor_params(), *_safety_params(), *_mavlink_params()]
+         *_sensor_params(), *_safety_params(), *_mavlink_params(), *_later_params()]
     table = tuple(p for p in t if has_path(data, p.path))
     names = [p.name for p in table]
     assert len(set(names)) == len(names), "duplicate parameter names"
@@ -254,6 +254,26 @@ def _mavlink_params() -> list[ParamSpec]:
             ParamSpec("MIS_LND_SPD_MPS", ("mavlink", "land_speed_mps"), apply="live", unit="m/s"),
             ParamSpec("MIS_SPEED_MPS", ("mavlink", "cruise_speed_mps"), apply="live", unit="m/s"),
             ParamSpec("MIS_OB_LAND_S", ("mavlink", "offboard_loss_land_s"), apply="live", unit="s")]
+
+
+def _later_params() -> list[ParamSpec]:
+    """Keys named after the table above was published: appended, so that every earlier index stays the same."""
+    e, sa = ("estimator",), ("safety",)
+    t = [ParamSpec(name, e + (key,), unit=unit) for key, name, unit in (
+        ("mocap_tilt_gain", "EST_TILT_GAIN", "1/s"), ("accel_rate_ref_rads", "EST_RATE_REF", "rad/s"),
+        ("mocap_latency_s", "EST_MOC_DELAY_S", "s"), ("velocity_damping", "EST_VEL_ZETA", ""),
+        ("velocity_bias_tau_s", "EST_VEL_BTAU_S", "s"), ("velocity_bias_max_mps2", "EST_VEL_BMAX", "m/s^2"),
+        ("mocap_rate_cutoff_hz", "EST_MRATE_CUT", "Hz"), ("mocap_gyro_bias_tau_s", "EST_MGB_TAU_S", "s"))]
+    t.append(ParamSpec("EST_DELAY_COMP", e + ("mocap_delay_compensation",), "enum", "restart",
+                       ((0.0, False), (1.0, True))))
+    t += [ParamSpec(f"{short}_DFILT_ORD", ("control", loop, "derivative_filter_order"), "int")
+          for loop, short in (("attitude", "ATT"), ("position", "POS"))]
+    t.append(ParamSpec("SAF_PA_MOCLAT_S", sa + ("prearm", "max_mocap_latency_s"), unit="s"))
+    return t + [ParamSpec(name, sa + (key,), kind, unit=unit) for key, name, kind, unit in (
+        ("output_max_consecutive_failures", "SAF_OUT_FAILS", "int", ""),
+        ("mocap_innovation_time_s", "SAF_MOC_INNOV_S", "float", "s"),
+        ("mocap_max_rate_rads", "SAF_MOC_RATE", "float", "rad/s"),
+        ("degraded_max_tilt_deg", "SAF_DEGR_TILT", "float", "deg"))]
 
 
 # ----------------------------------------------------------------------------------------- the overlay rule
