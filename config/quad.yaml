@@ -224,6 +224,7 @@ safety:                            # pre-arm checks and failsafes (flightstack/s
   mocap_innovation_m: 0.3          # mocap this far from the inertial prediction ...
   mocap_innovation_time_s: 0.3     # ... for this long: mocap not trusted
   mocap_max_rate_rads: 20.0        # mocap attitude turning faster than this between poses: not trusted
+  mocap_heading_error_deg: 10.0    # mocap heading this far off the gyro's (10 s memory): not trusted
   mocap_latency_max_s: 0.05        # pose delay in flight above this -> MOCAP_LATENCY (README "Failsafes")
   degraded_max_tilt_deg: 15.0      # tilt limit of a failsafe landing on the mocap attitude or a weak motor
   authority:                       # loss of control authority (flightstack.supervise.failsafe.AuthorityMonitor) -> land

@@ -273,7 +273,8 @@ def _later_params() -> list[ParamSpec]:
         ("output_max_consecutive_failures", "SAF_OUT_FAILS", "int", ""),
         ("mocap_innovation_time_s", "SAF_MOC_INNOV_S", "float", "s"),
         ("mocap_max_rate_rads", "SAF_MOC_RATE", "float", "rad/s"),
-        ("degraded_max_tilt_deg", "SAF_DEGR_TILT", "float", "deg"))]
+        ("degraded_max_tilt_deg", "SAF_DEGR_TILT", "float", "deg"),
+        ("mocap_heading_error_deg", "SAF_MOC_HDG_DEG", "float", "deg"))]
 
 
 # ----------------------------------------------------------------------------------------- the overlay rule

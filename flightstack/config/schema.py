@@ -534,6 +534,10 @@ class SafetyConfig:
     mocap_latency_max_s: float = spec(default=0.05, lo=0.0, hi=1.0, lo_open=True, unit="s")
     output_max_consecutive_failures: int = spec(default=10, lo=1, hi=100)
     mocap_max_rate_rads: float = spec(default=20.0, lo=5.0, hi=500.0, unit="rad/s")
+    # the mocap heading against the gyro's, accumulated with a 10 s memory (flightstack/supervise/heading.py):
+    # above this -> MOCAP_INCONSISTENT. 2-90 deg: the slowest spin caught is this / 10 s.
+    mocap_heading_error_rad: float = spec(default=10.0 * DEG, yaml_key="mocap_heading_error_deg", scale=DEG,
+                                          lo=2.0 * DEG, hi=90.0 * DEG)
     degraded_max_tilt_rad: float = spec(default=15.0 * DEG, yaml_key="degraded_max_tilt_deg", scale=DEG,
                                         lo=2.0 * DEG, hi=45.0 * DEG)
     authority: AuthorityConfig = spec(default=AuthorityConfig())

@@ -112,7 +112,8 @@ def build_supervisor(cfg: Config, allocator: Allocator, say: Callable[[str], Non
     return Supervisor(monitor, authority, descent, prearm, normal_max_tilt_rad=cfg.control.position.max_tilt_rad,
                       degraded_max_tilt_rad=sf.degraded_max_tilt_rad,
                       u_limits_rads2=(att.torque_limit_nm / ixx, att.torque_limit_nm / iyy),
-                      ground_band_m=au.ground_band_m, output_max_failures=sf.output_max_consecutive_failures)
+                      ground_band_m=au.ground_band_m, output_max_failures=sf.output_max_consecutive_failures,
+                      heading_gap_s=cfg.mocap.timeout_s)
 
 
 def build_hardware(cfg: Config, bus: Any, clock: Clock, now_s: Callable[[], float]) -> Hardware:

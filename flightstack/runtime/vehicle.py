@@ -67,6 +67,7 @@ _NAN3 = (math.nan, math.nan, math.nan)
 # The ticks' trust checks use failsafe.py's plain-int bits and `bits_and` (imported above as _IMU, _AND, ...): an
 # IntFlag `|` costs ~1.4 µs here (a Pi ten times that), several per tick.
 _IMU_ACTUATORS = _IMU | ACTUATORS_BIT
+_IMU_ESTIMATE = _IMU | _ESTIMATE
 _BLIND_DESCENT = Action.BLIND_DESCENT
 _SOURCE_ESTIMATE = int(Source.ESTIMATE)  # what `attitude_source` says while the estimate is trusted
 _new = tuple.__new__  # the per-tick NamedTuples built without their generated __new__'s extra call
@@ -452,6 +453,11 @@ class Vehicle:
     def _supervise_actuation(self, t: float, sample: Any, finite: bool, write_ok: bool, out: MotorOutput,
                              u2: float, u3: float, dt: float) -> None:
         sup, st = self.supervisor, self.state
+        if st.armed and sample is not None and finite and not _AND(sup.monitor.distrusted, _IMU_ESTIMATE):
+            # the heading the gyro turned, for the mocap heading's check (supervise/heading.py), whatever the
+            # actuators' state: a landing with yaw released turns the vehicle, and mocap sees it turn
+            e = self.estimate.euler
+            sup.heading_gyro(sample.gyro_rads, e[0], e[1], dt)
         if not (st.armed and sample is not None and finite and not _AND(sup.monitor.distrusted, _IMU_ACTUATORS)):
             sup.output(t, st.armed, write_ok)
         else:
@@ -516,6 +522,7 @@ class Vehicle:
         age = t - pose.t_s if pose is not None else math.inf
         fresh = age < self._mocap_timeout_s
         if est.position(pose, fresh, st.armed, mocap.velocity_mps, mocap.velocity_valid, dt):  # estimate
+            sup.heading.latency_s = est.latency_s  # the heading check compares at capture time
             sup.pose(t, st.armed, pose, est.observer.innovation_m)  # supervise
         position_m = est.trusted_position(mocap.latest, t)  # the `position_m` property at the tick's time t
         sup.position(t, st.armed, age, pose is not None, position_m, latency.flight_s, latency.stamps.stamped)

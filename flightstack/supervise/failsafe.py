@@ -181,6 +181,8 @@ class SafetyParams:
     mocap_innovation_time_s: float
     mocap_max_rate_rads: float
     mocap_latency_max_s: float = 0.05
+    # the mocap heading's accumulated disagreement with the gyro above which mocap is blamed (rad; supervise/heading.py)
+    mocap_heading_error_rad: float = math.radians(10.0)
     # The reach-time bound's CoM torque (not under `safety:`: vehicle.com_torque_rads2 and the position loop's tilt
     # limit): ((m g h_z / Ixx, m g h_y / Ixx), (m g h_z / Iyy, m g h_x / Iyy)) [rad/s^2] for roll and pitch.
     sliding_com_rads2: tuple[tuple[float, float], ...] = ()
@@ -664,6 +666,15 @@ class FailsafeMonitor:
         if rate_rads > self.p.mocap_max_rate_rads:
             self._enter(Failsafe.MOCAP_INCONSISTENT, t_s,
                         f"mocap attitude jumped at {rate_rads:.0f} rad/s between poses: check the axis mapping")
+
+    def check_mocap_heading(self, t_s: float, disagreement_rad: float) -> None:
+        """The mocap heading turned away from the gyro's by more than `mocap_heading_error_rad` (accumulated with
+        a 10 s memory, supervise/heading.py): a heading the vehicle did not fly (a wrong or re-defined rigid body).
+        Mocap is blamed: the estimator's yaw, pulled towards it, is what the position loop turns its tilt by."""
+        if abs(disagreement_rad) > self.p.mocap_heading_error_rad:
+            self._enter(Failsafe.MOCAP_INCONSISTENT, t_s,
+                        f"mocap heading {math.degrees(disagreement_rad):+.0f} deg off the gyro's: mocap blamed "
+                        "(a wrong or re-defined rigid body?)")
 
     def check_authority(self, t_s: float, lost: bool, detail: str = "") -> None:
         if lost:

@@ -12,6 +12,7 @@ What it watches, tick by tick (the runtime calls these in this order; each reads
   health, and control authority (supervise/failsafe.py `AuthorityMonitor`: commanded vs measured angular
   acceleration while saturated).
 - `pose` and `position` (position tick): mocap positions the accelerometer cannot explain, mocap attitude jumps,
+  a mocap heading the gyro did not turn (supervise/heading.py, fed each armed attitude tick by `heading_gyro`),
   the mocap age, the geofence on the trusted position.
 - `descend` (position tick, BLIND_DESCENT): the blind descent's setpoint and its touchdown (supervise/descent.py).
 - `ground_reset` (disarmed on the ground): every failsafe and detector cleared.
@@ -30,6 +31,7 @@ from flightstack.rotation import angle_between
 from flightstack.sense.imu import ImuHealth
 from flightstack.supervise.descent import BlindDescent
 from flightstack.supervise.failsafe import ACTUATORS_BIT
+from flightstack.supervise.heading import HeadingCheck
 from flightstack.supervise.failsafe import ESTIMATE_BIT as _ESTIMATE
 from flightstack.supervise.failsafe import IMU_BIT as _IMU
 from flightstack.supervise.failsafe import MOCAP_BIT as _MOCAP
@@ -42,6 +44,7 @@ from flightstack.supervise.failsafe import (Action, AuthorityMonitor, Failsafe, 
 _DISARM = Action.DISARM
 _IMU_ACTUATORS = _IMU | ACTUATORS_BIT
 _LATENCY = Failsafe.MOCAP_LATENCY
+_IMU_ESTIMATE = _IMU | _ESTIMATE
 
 
 class Supervisor:
@@ -49,11 +52,12 @@ class Supervisor:
 
     __slots__ = ("monitor", "authority", "descent", "prearm_limits", "degraded_max_tilt_rad", "normal_max_tilt_rad",
                  "u_limits", "ground_band_m", "degraded", "_on_mocap", "_overruns_seen", "_rate_prev",
-                 "output_max_failures", "_output_failures")
+                 "output_max_failures", "_output_failures", "heading")
 
     def __init__(self, monitor: FailsafeMonitor, authority: AuthorityMonitor, descent: BlindDescent,
                  prearm_limits: PreArmLimits, *, normal_max_tilt_rad: float, degraded_max_tilt_rad: float,
-                 u_limits_rads2: tuple[float, float], ground_band_m: float, output_max_failures: int):
+                 u_limits_rads2: tuple[float, float], ground_band_m: float, output_max_failures: int,
+                 heading_gap_s: float = 0.25):
         self.monitor = monitor
         self.authority = authority
         self.descent = descent
@@ -68,6 +72,7 @@ class Supervisor:
         self._rate_prev: tuple[Quat, float] | None = None  # (q, sender t) of the previous pose
         self.output_max_failures = output_max_failures  # safety.output_max_consecutive_failures
         self._output_failures = 0
+        self.heading = HeadingCheck(heading_gap_s)  # the mocap heading against the gyro (heading_gap_s: mocap.timeout_s)
 
     # ----------------------------------------------------------------------------------------- what to fly on
 
@@ -172,6 +177,17 @@ class Supervisor:
         if prev is not None and pose.sender_t_s > prev[1]:
             m.check_mocap_rate(t_s, angle_between(prev[0], q) / (pose.sender_t_s - prev[1]))
         self._rate_prev = (q, pose.sender_t_s)
+        if _AND(m.distrusted, _IMU_ESTIMATE | _MOCAP):  # nothing left to compare the heading with (or mocap just went)
+            self.heading.reset()
+        else:
+            disagreement = self.heading.pose(q, pose.sender_t_s)
+            if disagreement is not None:
+                m.check_mocap_heading(t_s, disagreement)
+
+    def heading_gyro(self, gyro_rads: Vec3, roll_rad: float, pitch_rad: float, dt: float) -> None:
+        """An armed attitude tick's ground-calibrated gyro sample (finite, the IMU trusted) and the estimate's roll
+        and pitch: the heading the gyro turned, for `pose`'s comparison with the mocap heading."""
+        self.heading.gyro(gyro_rads, roll_rad, pitch_rad, dt)
 
     def position(self, t_s: float, armed: bool, mocap_age_s: float, have_pose: bool, position_m: Vec3,
                  latency_s: float = math.nan, latency_stamped: bool = False) -> None:
@@ -199,6 +215,7 @@ class Supervisor:
         """The vehicle arms now: the loops' overruns so far (overruns_total) happened on the ground, where the
         pre-arm check judged them (its recent window); LOOP_OVERRUN counts the ones after this."""
         self._overruns_seen = overruns_total
+        self.heading.reset()  # the gyro was not integrated on the ground: compare from the first armed pose on
 
     def ground_reset(self) -> None:
         """Disarmed on the ground: every failsafe and detector cleared (the record stays)."""
