@@ -10,7 +10,15 @@ Known limits, measured and kept visible here rather than hidden (README, failsaf
   the accelerometer of a multirotor reads thrust, not gravity — and the blind descent flies the wrong attitude;
 - the IMU lost, then the flight process frozen for 200 ms (i2c-nack / imu-stuck, then loop-stall): the attitude
   loop, flying on mocap alone, does not recover from the open-loop interval in 1 m;
-- a motor at 50 % and a 5 m/s gust: the landing touches down at the crash limit.
+- a motor at 50 % and a 5 m/s gust: the landing touches down at the crash limit;
+- the IMU lost, then the mocap poses 100 ms late (i2c-nack, then mocap-delay): the landing on the late mocap attitude
+  alone tips over at touchdown (1.3 m/s, 103 deg);
+- the mocap poses late, then a motor at 50 % (mocap-delay, then motor-efficiency): the blind descent touches down at
+  2.04 m/s; a wrong axis convention, then a bridge restart (mocap-axes, then mocap-restart): 2.03 m/s.
+
+A PCA9685 that refuses writes (pwm-nack) is OUTPUT_FAILED -> DISARM whatever else happens: the chip keeps its last
+pulses, so the disarmed pulse is written until it acknowledges one (README "Safety"); from 1 m that is a fall, and
+the pairs with it are held to the disarm and the disarmed pulse at exit, not to a soft landing.
 """
 
 from __future__ import annotations
@@ -28,10 +36,15 @@ from sim.sitl import Sitl
 ROOT = Path(__file__).resolve().parents[1]
 KINDS = ("mocap-loss", "mocap-axes", "i2c-nack", "imu-stuck", "gyro-bias", "motor-efficiency", "wind-gust",
          "torque", "loop-stall")
-NO_ATTITUDE = {(a, b) for a in ("i2c-nack", "imu-stuck", "gyro-bias") for b in ("mocap-loss", "mocap-axes")}
+#: every kind `--fault` offers (sim/world/faults.py): the slow matrix flies every ordered pair of them
+ALL_KINDS = KINDS + ("mocap-jump", "mocap-spin", "mocap-restart", "mocap-delay", "pwm-nack", "gcs-loss")
+#: faults after which mocap is blamed (not trusted any more)
+MOCAP_BLAMED = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-delay")
+NO_ATTITUDE = {(a, b) for a in ("i2c-nack", "imu-stuck", "gyro-bias") for b in MOCAP_BLAMED}
 NO_ATTITUDE |= {(b, a) for a, b in NO_ATTITUDE if a != "gyro-bias"}  # mocap first, then the IMU fails
-KNOWN_LIMITS = {("mocap-loss", "gyro-bias"), ("mocap-axes", "gyro-bias"), ("i2c-nack", "loop-stall"),
-                ("imu-stuck", "loop-stall"), ("motor-efficiency", "wind-gust")}
+KNOWN_LIMITS = {(m, "gyro-bias") for m in MOCAP_BLAMED} | {
+    ("i2c-nack", "loop-stall"), ("imu-stuck", "loop-stall"), ("motor-efficiency", "wind-gust"),
+    ("i2c-nack", "mocap-delay"), ("mocap-delay", "motor-efficiency"), ("mocap-axes", "mocap-restart")}
 # The issue's cases: each must now end in the right state.
 NAMED = [("mocap-axes", "i2c-nack"), ("gyro-bias", "mocap-loss"), ("i2c-nack", "mocap-axes"),
          ("mocap-loss", "torque"), ("gyro-bias", "torque")]
@@ -48,6 +61,9 @@ def fly(*faults: str, seed: int = 1):
 def check(pair: tuple[str, ...], s: dict) -> None:
     kinds = [f["failsafe"] for f in s["failsafes"]]
     assert not s["armed_at_end"], (pair, kinds)
+    if "pwm-nack" in pair:  # the module docstring: disarmed, the disarmed pulse written once the chip answers
+        assert "OUTPUT_FAILED" in kinds and max(s["outputs_at_exit_us"]) <= 1000.5, (pair, kinds)
+        return
     if not kinds:  # disturbances the loops rode out: the mission itself must have ended well
         assert s["ok"], (pair, s["touchdowns"])
         return
@@ -92,8 +108,18 @@ def test_a_motor_at_30_percent_does_the_least_damage_and_says_why():
     assert "authority lost" in said and "motor 1 weakest" in said and "yaw released" in said
 
 
+@pytest.mark.parametrize("pair", [("mocap-spin", "wind-gust"), ("torque", "mocap-spin"), ("mocap-spin", "i2c-nack")],
+                         ids="+".join)
+def test_a_mocap_heading_spin_with_a_second_fault_ends_in_the_right_state(pair):
+    # before the in-flight heading check each of these hit the ground at 3-6 m/s (the divergence check blamed the
+    # estimate and landed on the spinning mocap attitude); the third is NO_ATTITUDE: motors off, said why
+    _, s = fly(*pair)
+    check(pair, s)
+    assert s["failsafes"][0]["failsafe"] == "MOCAP_INCONSISTENT"
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("pair", list(itertools.permutations(KINDS, 2)), ids="+".join)
+@pytest.mark.parametrize("pair", list(itertools.permutations(ALL_KINDS, 2)), ids="+".join)
 def test_every_ordered_pair_of_faults(pair):
     _, s = fly(*pair)
     check(pair, s)
