@@ -479,7 +479,8 @@ class Sitl:
                                 # the one latency the fusion (and a compensating observer) flew on at the end
                                 "used_ms": round(self.stack.estimate.latency_s * 1e3, 2),
                                 "used": "measured" if self.stack.estimate.latency_measured else "configured"}
-        out["imu"] = {"failures": report.imu_failures, "consecutive_failures": report.imu_consecutive_failures}
+        out["imu"] = {"failures": report.imu_failures, "consecutive_failures": report.imu_consecutive_failures,
+                      "glitches": report.imu_glitches}
         out["dt_clamps"] = dict(report.dt_clamps)
         out["final_tilt_deg"] = round(math.degrees(tilt_of(plant.q_wxyz)), 2)
         pwm = world.pca.pulses_us(world.t_ns * 1e-9 + 0.01)  # what the emulated PCA9685 outputs after the exit

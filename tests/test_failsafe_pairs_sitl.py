@@ -37,11 +37,13 @@ ROOT = Path(__file__).resolve().parents[1]
 KINDS = ("mocap-loss", "mocap-axes", "i2c-nack", "imu-stuck", "gyro-bias", "motor-efficiency", "wind-gust",
          "torque", "loop-stall")
 #: every kind `--fault` offers (sim/world/faults.py): the slow matrix flies every ordered pair of them
-ALL_KINDS = KINDS + ("mocap-jump", "mocap-spin", "mocap-restart", "mocap-delay", "pwm-nack", "gcs-loss")
+ALL_KINDS = KINDS + ("mocap-jump", "mocap-spin", "mocap-restart", "mocap-delay", "pwm-nack", "gcs-loss", "imu-glitch")
 #: faults after which mocap is blamed (not trusted any more)
 MOCAP_BLAMED = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-delay")
-NO_ATTITUDE = {(a, b) for a in ("i2c-nack", "imu-stuck", "gyro-bias") for b in MOCAP_BLAMED}
-NO_ATTITUDE |= {(b, a) for a, b in NO_ATTITUDE if a != "gyro-bias"}  # mocap first, then the IMU fails
+# the IMU (or the estimate) gone first, then mocap blamed: a spin needs the gyro to be seen and is landed on, a late
+# mocap is landed on by design (README, MOCAP_LATENCY); mocap blamed first, then the IMU gone
+NO_ATTITUDE = {(a, b) for a in ("i2c-nack", "imu-stuck", "gyro-bias") for b in ("mocap-loss", "mocap-axes", "mocap-jump")}
+NO_ATTITUDE |= {(b, a) for a in ("i2c-nack", "imu-stuck") for b in MOCAP_BLAMED}
 KNOWN_LIMITS = {(m, "gyro-bias") for m in MOCAP_BLAMED} | {
     ("i2c-nack", "loop-stall"), ("imu-stuck", "loop-stall"), ("motor-efficiency", "wind-gust"),
     ("i2c-nack", "mocap-delay"), ("mocap-delay", "motor-efficiency"), ("mocap-axes", "mocap-restart")}
@@ -60,9 +62,12 @@ def fly(*faults: str, seed: int = 1):
 
 def check(pair: tuple[str, ...], s: dict) -> None:
     kinds = [f["failsafe"] for f in s["failsafes"]]
+    if tuple(pair[:2]) in KNOWN_LIMITS:  # the run may end at the impact (armed then): the exit path's pulse only
+        assert max(s["outputs_at_exit_us"]) <= 1000.5, (pair, kinds)
+        return
     assert not s["armed_at_end"], (pair, kinds)
-    if "pwm-nack" in pair:  # the module docstring: disarmed, the disarmed pulse written once the chip answers
-        assert "OUTPUT_FAILED" in kinds and max(s["outputs_at_exit_us"]) <= 1000.5, (pair, kinds)
+    if "pwm-nack" in pair:  # the module docstring: disarmed (the chip that refuses every write keeps its pulses)
+        assert "OUTPUT_FAILED" in kinds and any(f["action"] == "DISARM" for f in s["failsafes"]), (pair, kinds)
         return
     if not kinds:  # disturbances the loops rode out: the mission itself must have ended well
         assert s["ok"], (pair, s["touchdowns"])
@@ -70,8 +75,6 @@ def check(pair: tuple[str, ...], s: dict) -> None:
     if tuple(pair[:2]) in NO_ATTITUDE:
         assert kinds[-1] == "NO_ATTITUDE" and s["failsafes"][-1]["action"] == "DISARM", (pair, kinds)
         assert max(s["outputs_at_exit_us"]) <= 1000.5
-        return
-    if tuple(pair[:2]) in KNOWN_LIMITS:
         return
     assert not s["crashed"], (pair, kinds, s["crash_reason"], s["touchdowns"])
     assert "NO_ATTITUDE" not in kinds, (pair, kinds)

@@ -274,7 +274,9 @@ def _later_params() -> list[ParamSpec]:
         ("mocap_innovation_time_s", "SAF_MOC_INNOV_S", "float", "s"),
         ("mocap_max_rate_rads", "SAF_MOC_RATE", "float", "rad/s"),
         ("degraded_max_tilt_deg", "SAF_DEGR_TILT", "float", "deg"),
-        ("mocap_heading_error_deg", "SAF_MOC_HDG_DEG", "float", "deg"))]
+        ("mocap_heading_error_deg", "SAF_MOC_HDG_DEG", "float", "deg"))] + [
+        ParamSpec("IMU_GYR_STEP", ("imu", "max_gyro_step_rads"), unit="rad/s"),
+        ParamSpec("IMU_ACC_STEP", ("imu", "max_accel_step_mps2"), unit="m/s^2")]
 
 
 # ----------------------------------------------------------------------------------------- the overlay rule

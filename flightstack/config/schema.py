@@ -386,6 +386,10 @@ class ImuConfig:
                                                          lo=-math.pi, hi=math.pi)
     recheck_period_s: float = spec(lo=0.5, hi=3600.0)
     calibration_samples: int = spec(lo=10, hi=10000)
+    # A sample further from the last one used than this (any axis; times one plus the failed reads between them) is
+    # a glitch, not used (flightstack/sense/imu.py): 1-100 rad/s and 5-300 m/s^2 per sample.
+    max_gyro_step_rads: float = spec(default=10.0, lo=1.0, hi=100.0, unit="rad/s")
+    max_accel_step_mps2: float = spec(default=80.0, lo=5.0, hi=300.0, unit="m/s^2")
 
 
 @dataclass(frozen=True)

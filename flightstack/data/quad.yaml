@@ -166,6 +166,8 @@ imu:                               # MPU-9250 on I2C (0x68 with AD0 low, 0x69 hi
   mounting_rpy_deg: [0.0, 0.0, 0.0]  # sensor axes relative to the body FLU frame (ZYX roll, pitch, yaw)
   recheck_period_s: 5.0            # re-read the configuration registers this often
   calibration_samples: 400         # gyro-bias calibration at rest (2 s at 200 Hz)
+  max_gyro_step_rads: 10.0         # a sample this far from the last one used is a glitch (I2C has no checksum)
+  max_accel_step_mps2: 80.0        # ... for the accelerometer (8 g); flightstack/sense/imu.py
 
 pwm:                               # PCA9685 (0x40 with A5..A0 low); internal oscillator 25 MHz nominal
   bus: 1

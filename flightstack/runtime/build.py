@@ -163,7 +163,7 @@ def build_vehicle(cfg: Config, bus: Any, clock: Clock, setpoints: SetpointSource
     return Vehicle(
         cfg, clock, events, auto_arm,
         hardware=build_hardware(cfg, bus, clock, lambda: clock.now_ns() * 1e-9), mocap=mocap, signing_key=key,
-        sense=ImuSense(), estimate=build_estimator(cfg), supervisor=build_supervisor(cfg, allocator, events),
+        sense=ImuSense(cfg.imu.max_gyro_step_rads, cfg.imu.max_accel_step_mps2), estimate=build_estimator(cfg), supervisor=build_supervisor(cfg, allocator, events),
         control=Control(build_attitude_controller(cfg), build_position_controller(cfg), cfg.vehicle.gravity_mps2),
         actuate=Actuator(allocator, build_thrust_curve(cfg), cfg.output.disarmed_pulse_us, cfg.vehicle.gravity_mps2),
         setpoints=SetpointSelector(setpoints, cfg.safety.blind_descent_mps),

@@ -177,6 +177,7 @@ class VehicleReport:
     failsafes: tuple[tuple[float, str, str], ...]  # (t, failsafe, action)
     aborted: bool
     stop_requested: bool
+    imu_glitches: int = 0  # samples the sense stage did not use (sense/imu.py: physically impossible steps)
 
 
 class Vehicle:
@@ -408,6 +409,8 @@ class Vehicle:
         imu_dev = self.hw.imu
         sample = imu_dev.read(t)  # sense
         imu = self.sense.update(sample, imu_dev.consecutive_failures)
+        if not imu.sample_ok:
+            sample = None  # a glitch (sense/imu.py): the tick runs as if the read had failed
         finite = imu.finite
         if sample is not None:
             if finite:
@@ -622,7 +625,7 @@ class Vehicle:
             imu_consecutive_failures=hw.imu.consecutive_failures, imu_recheck_failures=self.state.recheck_failures,
             pwm_consecutive_failures=hw.pwm.consecutive_failures, events=tuple(self.event),
             failsafes=tuple(self.supervisor.monitor.history), aborted=self.state.aborted,
-            stop_requested=self.state.stop_requested)
+            stop_requested=self.state.stop_requested, imu_glitches=self.sense.glitches)
 
     # ------------------------------------------------------------------------------------------ public hooks
 

@@ -5,6 +5,19 @@ each read (a sample, or None when the read failed) into an `ImuHealth`: whether 
 how many reads in a row returned bit-identical data (a stuck sensor or a frozen bus returns the same bytes), and the
 failed reads since start. The failsafe monitor decides what follows (flightstack/supervise/failsafe.py: IMU_FAILED).
 
+**Glitches.** I2C has no checksum: a bit flipped on the wire (EMI from the motors' wires, a marginal pull-up) is
+read as data. A flipped high bit of a gyro register is ~1000-2000 deg/s for one sample; measured before this check
+(hover, seed 1, the sign bit of gyro x flipped in one read, `--fault imu-glitch`): the estimate jumped ~10 deg, the
+vehicle tilted to 8 deg and left its hold by 68 mm; three such reads in a row: ESTIMATOR_DIVERGED and a landing; the
+accelerometer's z sign bit for one read kicked the velocity observer by 0.8 m/s (72 mm off the hold). No vehicle can
+change its body rate by more than `imu.max_gyro_step_rads` (10 rad/s: 2000 rad/s^2 at 200 Hz, ten times what a
+small multirotor's torque gives) or its specific force by more than `imu.max_accel_step_mps2` (80 m/s^2, 8 g) from
+one sample to the next, so a sample that differs from the last one used by more (times one plus the failed reads
+between them) is not used: the tick runs as if the read had failed (the estimate and the observer coast over it) and
+`glitches` counts it. Since no real motion makes such a step, a jump that persists is not "accepted after a while":
+rejected samples in a row count as failed reads (`consecutive_failures`), and `safety.imu_max_consecutive_failures`
+of them (50 ms) are IMU_FAILED, the IMU's data no longer believable.
+
 Pure: a sample in, a health record out; no I/O.
 """
 
@@ -19,27 +32,56 @@ from flightstack.messages import ImuSample, Vec3
 class ImuHealth(NamedTuple):
     """One attitude tick's verdict on the IMU."""
 
-    sample_ok: bool  # this tick's read returned a sample
+    sample_ok: bool  # this tick's read returned a sample worth using (False: failed, or a glitch)
     finite: bool  # every value of it is finite (True without a sample: nothing non-finite was read)
-    consecutive_failures: int  # failed reads in a row (the driver's count)
+    consecutive_failures: int  # failed reads in a row (the driver's count, or the glitches in a row if more)
     same_samples: int  # reads in a row that returned exactly the previous sample
     failures: int  # failed reads since start
 
 
 class ImuSense:
-    """Counts what makes an IMU untrustworthy; `update` once per attitude tick."""
+    """Counts what makes an IMU untrustworthy; `update` once per attitude tick.
 
-    __slots__ = ("failures", "same_samples", "_last_accel", "_last_gyro")
+    max_gyro_step_rads / max_accel_step_mps2: the largest change of any gyro / accelerometer axis from one sample to
+    the next that a vehicle can make (module docstring, "Glitches")."""
 
-    def __init__(self) -> None:
+    __slots__ = ("failures", "same_samples", "_last_accel", "_last_gyro", "max_gyro_step", "max_accel_step",
+                 "glitches", "_glitch_run", "_ref", "_missed")
+
+    def __init__(self, max_gyro_step_rads: float = 10.0, max_accel_step_mps2: float = 80.0) -> None:
         self.failures = 0
         self.same_samples = 0
         self._last_accel: Vec3 = (0.0, 0.0, 0.0)
         self._last_gyro: Vec3 = (0.0, 0.0, 0.0)
+        self.max_gyro_step = max_gyro_step_rads
+        self.max_accel_step = max_accel_step_mps2
+        self.glitches = 0  # samples not used since start
+        self._glitch_run = 0  # ... in a row
+        self._ref: ImuSample | None = None  # the last sample used
+        self._missed = 0  # failed reads since it (each allows one more sample's worth of motion)
+
+    def _glitch(self, sample: ImuSample) -> bool:
+        """True: this finite sample moved further from the last one used than a vehicle can (module docstring)."""
+        ref = self._ref
+        if ref is not None:
+            k = 1 + self._missed
+            g, s = self.max_gyro_step * k, self.max_accel_step * k
+            (ax, ay, az), (gx, gy, gz) = sample.accel_mps2, sample.gyro_rads
+            (bx, by, bz), (hx, hy, hz) = ref.accel_mps2, ref.gyro_rads
+            if (abs(gx - hx) > g or abs(gy - hy) > g or abs(gz - hz) > g
+                    or abs(ax - bx) > s or abs(ay - by) > s or abs(az - bz) > s):
+                self.glitches += 1
+                self._glitch_run += 1
+                return True
+        self._ref = sample
+        self._missed = 0
+        self._glitch_run = 0
+        return False
 
     def update(self, sample: ImuSample | None, consecutive_failures: int) -> ImuHealth:
         if sample is None:
             self.failures += 1
+            self._missed += 1
             return ImuHealth(False, True, consecutive_failures, self.same_samples, self.failures)
         accel, gyro = sample.accel_mps2, sample.gyro_rads
         ax, ay, az = accel
@@ -51,6 +93,10 @@ class ImuSense:
             self.same_samples = 0
         self._last_gyro = gyro
         self._last_accel = accel
+        if finite and self._glitch(sample):
+            run = self._glitch_run
+            return _new(ImuHealth, (False, True, run if run > consecutive_failures else consecutive_failures,
+                                    self.same_samples, self.failures))
         return _new(ImuHealth, (True, finite, consecutive_failures, self.same_samples, self.failures))
 
 

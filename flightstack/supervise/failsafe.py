@@ -572,7 +572,7 @@ class FailsafeMonitor:
                   mocap_fresh: bool = True) -> None:
         reason = None
         if consecutive_failures >= self.p.imu_max_consecutive_failures:
-            reason = f"{consecutive_failures} consecutive I2C failures"
+            reason = f"{consecutive_failures} consecutive failed or implausible reads (I2C errors, glitches)"
         elif same_samples >= self.p.imu_stuck_samples:
             reason = f"data stuck for {same_samples} samples"
         elif not finite:

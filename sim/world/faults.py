@@ -15,6 +15,7 @@ the start of the flight loops (finite, at most `MAX_FAULT_TIME_S`); a numeric AR
 | i2c-nack | the MPU-9250 NACKs (errno 121) for DURATION | |
 | pwm-nack | the PCA9685 NACKs (errno 121) for DURATION: the motor writes fail | |
 | imu-stuck | the MPU-9250 returns the same bytes for DURATION | |
+| imu-glitch | the next ARG burst reads of the MPU-9250 come back with the sign bits of gyro x and accel z flipped on the wire (I2C has no checksum: -2000 deg/s, about -15 g) | reads (default 1) |
 | motor-efficiency | motor 0 gives ARG of its thrust from T on (a damaged prop) | fraction (default 0.5) |
 | wind-gust | a gust of ARG m/s along +x for DURATION (force through the plant's drag) | speed (default 5) |
 | loop-stall | the flight process is paused ARG ms at T (the world runs on) | ms (default 200) |
@@ -32,7 +33,7 @@ import time
 from dataclasses import dataclass
 
 KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-restart", "mocap-delay", "i2c-nack",
-         "pwm-nack", "imu-stuck",
+         "pwm-nack", "imu-stuck", "imu-glitch",
          "motor-efficiency", "wind-gust", "loop-stall", "torque", "gcs-loss", "gyro-bias")
 
 
@@ -63,6 +64,7 @@ ARG_RANGES: dict[str, tuple[float, float, str]] = {
     "motor-efficiency": (0.0, 1.0, "the fraction of motor 0's thrust left"),
     "wind-gust": (-100.0, 100.0, "the gust speed in m/s"),
     "loop-stall": (0.0, 60000.0, "the pause in milliseconds"),
+    "imu-glitch": (1.0, 100000.0, "the number of corrupted reads"),
     "torque": (-100.0, 100.0, "the roll torque in N·m"),
     "gyro-bias": (-100.0, 100.0, "the gyro bias in rad/s"),
 }
@@ -160,6 +162,10 @@ class FaultInjector:
             bus.inject_nack(self.pwm_address, writes)
         elif f.kind == "imu-stuck":
             bus.set_stuck(self.imu_address, True)
+        elif f.kind == "imu-glitch":
+            # the driver's 15-byte burst from INT_STATUS (0x3A): byte 5 is ACCEL_ZOUT_H, byte 9 GYRO_XOUT_H
+            reads = int(float(f.arg or 1.0))
+            bus.inject_bitflips(self.imu_address, reads, ((9, 0x80), (5, 0x80)))
         elif f.kind == "motor-efficiency":
             plant.set_motor_efficiency(0, float(f.arg or 0.5))
         elif f.kind == "wind-gust":

@@ -77,6 +77,7 @@ class EmulatedBus:
         self._devices: dict[int, I2CDevice] = {}
         self._faults: dict[int, deque[int]] = {}
         self._stuck: set[int] = set()
+        self._flips: dict[int, deque[tuple[tuple[int, int], ...]]] = {}  # by address, per read: (byte index, XOR mask)s
         self._last_reads: dict[int, list[int]] = {}  # by (address << 24 | register << 16 | length)
         self._pointer: dict[int, int] = {}  # register pointer per address, for i2c_rdwr reads
         self._closed = False
@@ -112,11 +113,23 @@ class EmulatedBus:
         """The next `count` transactions to `address` time out: OSError(110 ETIMEDOUT)."""
         self.inject_error(address, errno.ETIMEDOUT, count)
 
+    def inject_bitflips(self, address: int, count: int, flips: tuple[tuple[int, int], ...]) -> None:
+        """The next `count` reads from `address` come back with byte `index` of the data XORed with `mask` for
+        each (index, mask) of `flips` (bits flipped on the wire: I2C has no checksum, so the master reads them as
+        data). A byte beyond a shorter read is left out."""
+        for index, mask in flips:
+            _check_byte(mask, "mask")
+            if index < 0:
+                raise ValueError(f"byte index must be >= 0, got {index}")
+        self._flips.setdefault(address, deque()).extend([flips] * count)
+
     def clear_faults(self, address: int | None = None) -> None:
         if address is None:
             self._faults.clear()
+            self._flips.clear()
         else:
             self._faults.pop(address, None)
+            self._flips.pop(address, None)
 
     def set_stuck(self, address: int, stuck: bool) -> None:
         """While stuck, every read from `address` returns the bytes the same (register, length) read
@@ -250,6 +263,13 @@ class EmulatedBus:
                 self._log("read", address, register, (), exc.errno)
                 raise
             self._last_reads[key] = data
+        if self._flips:
+            flips = self._flips.get(address)
+            if flips:
+                data = list(data)  # (not the stuck copy)
+                for index, mask in flips.popleft():
+                    if index < len(data):
+                        data[index] ^= mask
         self._pointer[address] = (register + n) & 0xFF
         if self.record:
             self._log("read", address, register, data, None)
