@@ -467,6 +467,9 @@ class Sitl:
             for st in out["loops"].values():
                 st["lateness"] = self.clock.timing
         out["mocap"] = dataclasses.asdict(report.mocap_counters)
+        # poses whose attitude was too far from the estimate to be fused, and the attitude jumps forgiven as outliers
+        out["mocap"]["attitude_outliers"] = self.stack.estimate.attitude_outliers
+        out["mocap"]["outliers_forgiven"] = self.stack.supervisor.mocap_outliers
         lat = self.stack.latency
         emitted_s = getattr(world.emitter, "latency_s", self.cfg.sim.mocap.latency_s)  # at the end (a fault steps it)
         flight_s = lat.flight_s

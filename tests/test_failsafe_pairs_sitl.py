@@ -37,7 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 KINDS = ("mocap-loss", "mocap-axes", "i2c-nack", "imu-stuck", "gyro-bias", "motor-efficiency", "wind-gust",
          "torque", "loop-stall")
 #: every kind `--fault` offers (sim/world/faults.py): the slow matrix flies every ordered pair of them
-ALL_KINDS = KINDS + ("mocap-jump", "mocap-spin", "mocap-restart", "mocap-delay", "pwm-nack", "gcs-loss", "imu-glitch")
+ALL_KINDS = KINDS + ("mocap-jump", "mocap-spin", "mocap-flip", "mocap-restart", "mocap-delay", "pwm-nack", "gcs-loss", "imu-glitch")
 #: faults after which mocap is blamed (not trusted any more)
 MOCAP_BLAMED = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-delay")
 # the IMU (or the estimate) gone first, then mocap blamed: a spin needs the gyro to be seen and is landed on, a late

@@ -255,6 +255,11 @@ def _check_safety(cfg: Config, report: Report) -> None:
     if sf.sliding_band >= sf.sliding_trigger:
         report("safety.sliding_band", f"< safety.sliding_trigger ({sf.sliding_trigger:g})", f"{sf.sliding_band:g}",
                involves=("safety.sliding_trigger",))
+    gate = cfg.estimator.mocap_attitude_gate_rad
+    if gate < sf.estimator_divergence_rad:
+        report("estimator.mocap_attitude_gate_deg", f">= safety.estimator_divergence_deg "
+               f"({math.degrees(sf.estimator_divergence_rad):g}): a drifting estimate must be caught before mocap is "
+               "no longer fused", f"{math.degrees(gate):g}", involves=("safety.estimator_divergence_deg",))
     if sf.mocap_ride_through_s < m.timeout_s:
         report("safety.mocap_ride_through_s", f">= mocap.timeout_s ({m.timeout_s:g})",
                f"{sf.mocap_ride_through_s:g}", involves=("mocap.timeout_s",))

@@ -276,7 +276,8 @@ def _later_params() -> list[ParamSpec]:
         ("degraded_max_tilt_deg", "SAF_DEGR_TILT", "float", "deg"),
         ("mocap_heading_error_deg", "SAF_MOC_HDG_DEG", "float", "deg"))] + [
         ParamSpec("IMU_GYR_STEP", ("imu", "max_gyro_step_rads"), unit="rad/s"),
-        ParamSpec("IMU_ACC_STEP", ("imu", "max_accel_step_mps2"), unit="m/s^2")]
+        ParamSpec("IMU_ACC_STEP", ("imu", "max_accel_step_mps2"), unit="m/s^2"),
+        ParamSpec("EST_ATT_GATE", ("estimator", "mocap_attitude_gate_deg"), unit="deg")]
 
 
 # ----------------------------------------------------------------------------------------- the overlay rule

@@ -43,7 +43,7 @@ from flightstack.estimate.attitude import MahonyEstimator
 from flightstack.estimate.mocap_attitude import MocapAttitude
 from flightstack.estimate.velocity import VelocityObserver
 from flightstack.messages import ImuSample, Pose, Quat, Vec3
-from flightstack.rotation import quat_mul, wrap_pi, yaw_of
+from flightstack.rotation import angle_between, quat_mul, wrap_pi, yaw_of
 
 LATENCY_AGREE_S = 0.005  # a measured pose latency this close to the configured one does not replace it (s)
 LATENCY_REPORT_S = 0.002  # a flown latency that moved less than this since it was last said is not said again (s)
@@ -60,7 +60,7 @@ class StateEstimator:
     __slots__ = ("ahrs", "observer", "fallback", "timeout_s", "pose_delay_s", "euler", "last_accel", "yaw_initialized",
                  "_accel_filters", "_accel_world", "_last_seq", "_last_sender_t", "_yaw", "mocap_yaw_rate_rads",
                  "latency_s", "configured_latency_s", "latency_measured", "_latency_said", "gyro_delay_s", "_gyro_hist", "_ref", "_ref_seq", "accel_world_mps2",
-                 "_current_s")
+                 "_current_s", "attitude_gate_rad", "attitude_outliers")
 
     def __init__(self, ahrs: MahonyEstimator, observer: VelocityObserver, fallback: MocapAttitude,
                  mocap_accel_cutoff_hz: float, mocap_timeout_s: float, gravity_mps2: float,
@@ -70,6 +70,10 @@ class StateEstimator:
         self.fallback = fallback
         self.timeout_s = mocap_timeout_s
         self._current_s = mocap_timeout_s  # the newest pose is the position while younger (trusted_position)
+        # a pose whose attitude, carried to now, is further than this from the estimate is not fused (rad;
+        # estimator.mocap_attitude_gate_deg): a lone outlier frame must not kick the estimate. Counted.
+        self.attitude_gate_rad = math.pi
+        self.attitude_outliers = 0
         # How long before its arrival a pose was captured (s): the Vehicle sets it from the measured latency when
         # estimator.mocap_delay_compensation is on; the observer then compares the pose with its state back then.
         self.pose_delay_s = 0.0
@@ -185,7 +189,13 @@ class StateEstimator:
         elif self.ahrs.mocap_tilt_gain > 0.0:
             if pose.seq != self._ref_seq:  # type: ignore[union-attr]
                 self._ref_seq = pose.seq  # type: ignore[union-attr]
-                self._ref = self._carry_forward(q, pose.t_s - self.latency_s)  # type: ignore[union-attr]
+                ref = self._carry_forward(q, pose.t_s - self.latency_s)  # type: ignore[union-attr]
+                if ref is not None and angle_between(ref, self.ahrs.q) > self.attitude_gate_rad:
+                    # an outlier (a marker swap, a flipped frame): the last good pose, carried on by the gyro,
+                    # keeps correcting; the divergence check still compares the estimate with every pose
+                    self.attitude_outliers += 1
+                else:
+                    self._ref = ref
         else:
             self.ahrs.correct_yaw(yaw_of(q), dt)
         return q

@@ -53,9 +53,11 @@ def build_estimator(cfg: Config) -> StateEstimator:
     observer = VelocityObserver(e.velocity_bandwidth_hz, g, damping=e.velocity_damping,
                                 gate_m=cfg.safety.mocap_innovation_m, bias_tau_s=e.velocity_bias_tau_s,
                                 bias_max_mps2=e.velocity_bias_max_mps2)
-    return StateEstimator(ahrs, observer, MocapAttitude(e.mocap_rate_cutoff_hz, e.mocap_gyro_bias_tau_s),
-                          e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g, e.mocap_latency_s, cfg.loops.attitude_hz,
-                          gyro_delay_s(cfg))
+    est = StateEstimator(ahrs, observer, MocapAttitude(e.mocap_rate_cutoff_hz, e.mocap_gyro_bias_tau_s),
+                         e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g, e.mocap_latency_s, cfg.loops.attitude_hz,
+                         gyro_delay_s(cfg))
+    est.attitude_gate_rad = e.mocap_attitude_gate_rad
+    return est
 
 
 def gyro_delay_s(cfg: Config) -> float:
@@ -113,7 +115,7 @@ def build_supervisor(cfg: Config, allocator: Allocator, say: Callable[[str], Non
                       degraded_max_tilt_rad=sf.degraded_max_tilt_rad,
                       u_limits_rads2=(att.torque_limit_nm / ixx, att.torque_limit_nm / iyy),
                       ground_band_m=au.ground_band_m, output_max_failures=sf.output_max_consecutive_failures,
-                      heading_gap_s=cfg.mocap.timeout_s)
+                      heading_gap_s=cfg.mocap.timeout_s, attitude_gate_rad=cfg.estimator.mocap_attitude_gate_rad)
 
 
 def build_hardware(cfg: Config, bus: Any, clock: Clock, now_s: Callable[[], float]) -> Hardware:

@@ -48,7 +48,7 @@ from flightstack.estimate.stage import StateEstimator
 from flightstack.estimate.latency import PoseLatencyEstimator
 from flightstack.io.mocap import MocapReceiver
 from flightstack.messages import AttitudeTick, AxisTrace, PositionSetpoint, PositionTick, Snapshot, Vec3
-from flightstack.rotation import tilt_of
+from flightstack.rotation import angle_between, tilt_of
 from flightstack.runtime.scheduler import Clock, Scheduler, Task, TaskStats
 from flightstack.sense.imu import ImuSense
 from flightstack.setpoints.selector import SetpointSelector
@@ -202,6 +202,7 @@ class Vehicle:
         # The mocap pose delay measured against the gyro: fed here, read by the pre-arm check and the snapshot.
         self.latency = latency
         self._latency_seq = -1  # the last pose fed to it
+        self._pose_off: float | None = None  # that pose's attitude against the trusted estimate's (rad; None: no estimate)
         self._compensate_delay = cfg.estimator.mocap_delay_compensation
         self.state = FlightState(auto_arm)
         position_task = Task("position", cfg.loops.position_hz, self.position_tick)
@@ -517,7 +518,12 @@ class Vehicle:
         latency = self.latency
         if pose is not None and pose.seq != self._latency_seq:
             self._latency_seq = pose.seq
-            latency.add_pose(pose.t_s, pose.q_wxyz, pose.sender_t_s)
+            # the pose's attitude against the trusted estimate's: a lone outlier frame (estimator.mocap_attitude_gate_deg)
+            # is fed neither to the delay search nor to the heading check, and is told from a lasting jump (supervisor)
+            off = None if _AND(sup.monitor.distrusted, _IMU_ESTIMATE) else angle_between(pose.q_wxyz, est.ahrs.q)
+            self._pose_off = off
+            if off is None or off <= est.attitude_gate_rad:
+                latency.add_pose(pose.t_s, pose.q_wxyz, pose.sender_t_s)
         latency.update(t)  # a few lags of the delay search per tick
         if est.use_latency(latency.trusted_s, self._compensate_delay):  # one latency: measured or configured
             self.event(f"mocap latency: flying on {est.latency_s * 1e3:.1f} ms "
@@ -526,7 +532,7 @@ class Vehicle:
         fresh = age < self._mocap_timeout_s
         if est.position(pose, fresh, st.armed, mocap.velocity_mps, mocap.velocity_valid, dt):  # estimate
             sup.heading.latency_s = est.latency_s  # the heading check compares at capture time
-            sup.pose(t, st.armed, pose, est.observer.innovation_m)  # supervise
+            sup.pose(t, st.armed, pose, est.observer.innovation_m, self._pose_off)  # supervise
         position_m = est.trusted_position(mocap.latest, t)  # the `position_m` property at the tick's time t
         sup.position(t, st.armed, age, pose is not None, position_m, latency.flight_s, latency.stamps.stamped)
         setpoints = self.setpoints

@@ -148,6 +148,9 @@ HISTORY_MAX = 1000
 #: the pose delay must stay above safety.mocap_latency_max_s this long (s) before MOCAP_LATENCY (a stamped delay is
 #: already the floor of 0.1-0.2 s of poses, flightstack/estimate/latency.py: a burst of late poses is not a delay)
 MOCAP_LATENCY_HOLD_S = 0.2
+#: the mocap heading's disagreement with the gyro must last this long (s): one outlier frame's heading, taken back by
+#: the next pose, is not a rigid body that turned (supervise/heading.py)
+MOCAP_HEADING_HOLD_S = 0.05
 
 #: failsafes that end by themselves when their condition clears (all others latch until disarmed on the ground)
 CLEARS_BY_ITSELF = frozenset({Failsafe.MOCAP_GAP, Failsafe.LINK_LOST})
@@ -440,6 +443,7 @@ class FailsafeMonitor:
         self._tip = Detector(params.tipover_time_s)
         self._diverged = Detector(params.estimator_divergence_time_s)
         self._innovation = Detector(params.mocap_innovation_time_s)
+        self._heading = Detector(MOCAP_HEADING_HOLD_S)
         self._overrun_times: deque[float] = deque()
         self._link_lost_since: float | None = None
         self._late = _LateState()
@@ -541,6 +545,7 @@ class FailsafeMonitor:
         self._tip.reset()
         self._diverged.reset()
         self._innovation.reset()
+        self._heading.reset()
         self._overrun_times.clear()
         self._link_lost_since = None
         self._late.reset()
@@ -669,9 +674,10 @@ class FailsafeMonitor:
 
     def check_mocap_heading(self, t_s: float, disagreement_rad: float) -> None:
         """The mocap heading turned away from the gyro's by more than `mocap_heading_error_rad` (accumulated with
-        a 10 s memory, supervise/heading.py): a heading the vehicle did not fly (a wrong or re-defined rigid body).
+        a 10 s memory, supervise/heading.py) for MOCAP_HEADING_HOLD_S: a heading the vehicle did not fly (a wrong or
+        re-defined rigid body).
         Mocap is blamed: the estimator's yaw, pulled towards it, is what the position loop turns its tilt by."""
-        if abs(disagreement_rad) > self.p.mocap_heading_error_rad:
+        if self._heading.update(abs(disagreement_rad) > self.p.mocap_heading_error_rad, t_s):
             self._enter(Failsafe.MOCAP_INCONSISTENT, t_s,
                         f"mocap heading {math.degrees(disagreement_rad):+.0f} deg off the gyro's: mocap blamed "
                         "(a wrong or re-defined rigid body?)")

@@ -45,6 +45,12 @@ _DISARM = Action.DISARM
 _IMU_ACTUATORS = _IMU | ACTUATORS_BIT
 _LATENCY = Failsafe.MOCAP_LATENCY
 _IMU_ESTIMATE = _IMU | _ESTIMATE
+#: how long a mocap attitude jump is judged before mocap is no longer trusted (s): shorter than the estimator-divergence
+#: hold (0.1 s), so that a lasting jump is blamed on mocap before the divergence check could blame the estimate
+MOCAP_JUMP_HOLD_S = 0.05
+#: a pose within this of the estimate's attitude (rad) is "back with the estimate" after a jump: the two agree to
+#: ~0.1-1 deg in flight (noise, the pose latency times the body rate), a jump that lasts does not come back
+MOCAP_OUTLIER_BACK_RAD = math.radians(3.0)
 
 
 class Supervisor:
@@ -52,12 +58,12 @@ class Supervisor:
 
     __slots__ = ("monitor", "authority", "descent", "prearm_limits", "degraded_max_tilt_rad", "normal_max_tilt_rad",
                  "u_limits", "ground_band_m", "degraded", "_on_mocap", "_overruns_seen", "_rate_prev",
-                 "output_max_failures", "_output_failures", "heading")
+                 "output_max_failures", "_output_failures", "heading", "attitude_gate_rad", "_jump", "mocap_outliers")
 
     def __init__(self, monitor: FailsafeMonitor, authority: AuthorityMonitor, descent: BlindDescent,
                  prearm_limits: PreArmLimits, *, normal_max_tilt_rad: float, degraded_max_tilt_rad: float,
                  u_limits_rads2: tuple[float, float], ground_band_m: float, output_max_failures: int,
-                 heading_gap_s: float = 0.25):
+                 heading_gap_s: float = 0.25, attitude_gate_rad: float = math.pi):
         self.monitor = monitor
         self.authority = authority
         self.descent = descent
@@ -73,6 +79,11 @@ class Supervisor:
         self.output_max_failures = output_max_failures  # safety.output_max_consecutive_failures
         self._output_failures = 0
         self.heading = HeadingCheck(heading_gap_s)  # the mocap heading against the gyro (heading_gap_s: mocap.timeout_s)
+        # A mocap attitude jump (faster than safety.mocap_max_rate_rads between two poses) with the estimate trusted:
+        # (t, rate) of the jump while it is being judged (`pose`), and the lone outliers forgiven since start.
+        self.attitude_gate_rad = attitude_gate_rad  # estimator.mocap_attitude_gate_deg: a pose this far off is an outlier
+        self._jump: tuple[float, float] | None = None
+        self.mocap_outliers = 0
 
     # ----------------------------------------------------------------------------------------- what to fly on
 
@@ -166,8 +177,18 @@ class Supervisor:
 
     # ------------------------------------------------------------------------------------------- position tick
 
-    def pose(self, t_s: float, armed: bool, pose: Pose, innovation_m: float) -> None:
-        """A pose that corrected the observer: positions the accelerometer cannot explain, attitude jumps."""
+    def pose(self, t_s: float, armed: bool, pose: Pose, innovation_m: float,
+             attitude_off_rad: float | None = None) -> None:
+        """A pose that corrected the observer: positions the accelerometer cannot explain, attitude jumps, the
+        heading against the gyro. attitude_off_rad: the pose's attitude against the trusted estimate's (rad; None
+        when the estimate is not trusted).
+
+        An attitude jump between two poses faster than any vehicle turns is mocap's fault. With a trusted estimate to
+        compare with, a lone outlier frame (a marker swap) is told from a lasting change: the jump is judged for
+        MOCAP_JUMP_HOLD_S, and if a pose within that time agrees with the estimate again (within
+        MOCAP_OUTLIER_BACK_RAD) it was an outlier, counted in `mocap_outliers` and forgiven (the estimate did not
+        fuse it if it was further than its gate, `attitude_gate_rad`: estimate/stage.py); else mocap is not trusted.
+        Without a trusted estimate every jump distrusts mocap, as does any jump with a fresh one it never returns to."""
         m = self.monitor
         if not (armed and m.trusts(_MOCAP)):
             return
@@ -175,11 +196,23 @@ class Supervisor:
         q = pose.q_wxyz
         prev = self._rate_prev
         if prev is not None and pose.sender_t_s > prev[1]:
-            m.check_mocap_rate(t_s, angle_between(prev[0], q) / (pose.sender_t_s - prev[1]))
+            rate = angle_between(prev[0], q) / (pose.sender_t_s - prev[1])
+            if attitude_off_rad is None:
+                m.check_mocap_rate(t_s, rate)
+            elif rate > m.p.mocap_max_rate_rads and self._jump is None:
+                self._jump = (t_s, rate)
         self._rate_prev = (q, pose.sender_t_s)
-        if _AND(m.distrusted, _IMU_ESTIMATE | _MOCAP):  # nothing left to compare the heading with (or mocap just went)
-            self.heading.reset()
-        else:
+        jump = self._jump
+        if jump is not None:
+            if attitude_off_rad is not None and attitude_off_rad <= MOCAP_OUTLIER_BACK_RAD:
+                self._jump = None  # back with the estimate: an outlier
+                self.mocap_outliers += 1
+            elif attitude_off_rad is None or t_s - jump[0] >= MOCAP_JUMP_HOLD_S:
+                self._jump = None
+                m.check_mocap_rate(t_s, jump[1])
+        if _AND(m.distrusted, _IMU_ESTIMATE | _MOCAP) or attitude_off_rad is None:  # nothing to compare the heading
+            self.heading.reset()  # with (or mocap just went)
+        elif self._jump is None:  # (a jump being judged is not a heading; a heading that drifts away is)
             disagreement = self.heading.pose(q, pose.sender_t_s)
             if disagreement is not None:
                 m.check_mocap_heading(t_s, disagreement)
@@ -216,6 +249,7 @@ class Supervisor:
         pre-arm check judged them (its recent window); LOOP_OVERRUN counts the ones after this."""
         self._overruns_seen = overruns_total
         self.heading.reset()  # the gyro was not integrated on the ground: compare from the first armed pose on
+        self._jump = None
 
     def ground_reset(self) -> None:
         """Disarmed on the ground: every failsafe and detector cleared (the record stays)."""

@@ -11,6 +11,7 @@ the start of the flight loops (finite, at most `MAX_FAULT_TIME_S`); a numeric AR
 | mocap-jump | the poses jump ARG metres along +x for DURATION (a reflection, a swapped marker) | metres (default 5) |
 | mocap-spin | the poses' heading turns at ARG rad/s for DURATION while the vehicle does not (a wrong rigid body) | rad/s (default 0.5) |
 | mocap-delay | the poses' capture-to-send delay becomes ARG ms for DURATION (default: for good), then the configured one again | ms (default 100) |
+| mocap-flip | the poses' attitude is turned by ARG degrees about the body x axis for DURATION (default 1/120 s: one 120 Hz frame), the position is not (markers swapped for a frame) | degrees (default 180) |
 | mocap-restart | the mocap bridge restarts at T: silent for DURATION (default 0), then its timestamps count from ARG s (a new time base) | seconds (default 0) |
 | i2c-nack | the MPU-9250 NACKs (errno 121) for DURATION | |
 | pwm-nack | the PCA9685 NACKs (errno 121) for DURATION: the motor writes fail | |
@@ -29,10 +30,11 @@ still checks its samples for non-finite values.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
-KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-restart", "mocap-delay", "i2c-nack",
+KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-flip", "mocap-restart", "mocap-delay", "i2c-nack",
          "pwm-nack", "imu-stuck", "imu-glitch",
          "motor-efficiency", "wind-gust", "loop-stall", "torque", "gcs-loss", "gyro-bias")
 
@@ -59,6 +61,7 @@ class Fault:
 ARG_RANGES: dict[str, tuple[float, float, str]] = {
     "mocap-jump": (-1000.0, 1000.0, "the jump in metres"),
     "mocap-spin": (-100.0, 100.0, "the heading rate in rad/s"),
+    "mocap-flip": (-360.0, 360.0, "the flip in degrees"),
     "mocap-delay": (0.0, 5000.0, "the mocap delay in milliseconds"),
     "mocap-restart": (0.0, 1e9, "the new time base in seconds"),
     "motor-efficiency": (0.0, 1.0, "the fraction of motor 0's thrust left"),
@@ -99,6 +102,8 @@ def parse_fault(spec: str) -> Fault:
             raise FaultSpecError(f"--fault {spec!r}: ARG is {what}, {low:g} to {high:g}")
     elif arg is not None and kind != "mocap-axes":
         raise FaultSpecError(f"--fault {spec!r}: {kind} takes no ARG")
+    if kind == "mocap-flip" and duration is None:
+        duration = 1.0 / 120.0  # one 120 Hz frame
     if kind == "mocap-axes" and arg is not None and arg not in ("ned", "nwu", "zup", "yup"):
         raise FaultSpecError(f"--fault {spec!r}: ARG is an axis convention: ned, nwu, zup or yup")
     return Fault(kind, t, duration, arg)
@@ -142,6 +147,9 @@ class FaultInjector:
             world.emitter.offset_m = (float(f.arg or 5.0), 0.0, 0.0)
         elif f.kind == "mocap-spin":
             world.emitter.spin = (float(f.arg or 0.5), world.t_ns * 1e-9)
+        elif f.kind == "mocap-flip":
+            half = 0.5 * math.radians(float(f.arg or 180.0))
+            world.emitter.flip = (math.cos(half), math.sin(half), 0.0, 0.0)
         elif f.kind == "mocap-delay":
             if self._delay_before_s is None:
                 self._delay_before_s = world.emitter.latency_s
@@ -198,6 +206,8 @@ class FaultInjector:
             world.emitter.offset_m = (0.0, 0.0, 0.0)
         elif f.kind == "mocap-spin":
             world.emitter.spin = None
+        elif f.kind == "mocap-flip":
+            world.emitter.flip = None
         elif f.kind == "mocap-delay" and self._delay_before_s is not None:
             world.emitter.set_latency(self._delay_before_s)
             self._delay_before_s = None

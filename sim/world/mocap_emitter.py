@@ -125,6 +125,8 @@ class MocapEmitter:
 
         self.offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # a glitch added to the position (faults)
         self.spin: tuple[float, float] | None = None  # (rad/s, since s): the reported heading turns (faults)
+        # a rotation (w, x, y, z) applied to the reported attitude in the body frame: an outlier frame (faults)
+        self.flip: tuple[float, float, float, float] | None = None
         self.captures = 0  # capture instants reached
         self.dropped = 0  # lost to dropout_prob
         self.paused = 0  # skipped by pause()
@@ -276,6 +278,8 @@ class MocapEmitter:
             rate, t0 = self.spin
             half = 0.5 * rate * (t_capture_s - t0)
             q_noisy = quat_mul((math.cos(half), 0.0, 0.0, math.sin(half)), q_noisy)
+        if self.flip is not None:  # markers swapped for a frame or more: the attitude flips, the position does not
+            q_noisy = quat_mul(q_noisy, self.flip)
         # from_stack(self._axes, p_noisy, q_noisy) (flightstack.io.mocap_format) written out: C^T, the same sums
         (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self._axes.matrix
         px, py, pz = p_noisy
