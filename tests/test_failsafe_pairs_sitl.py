@@ -14,7 +14,7 @@ Known limits, measured and kept visible here rather than hidden (README, failsaf
 - the IMU lost, then the mocap poses 100 ms late (i2c-nack, then mocap-delay): the landing on the late mocap attitude
   alone tips over at touchdown (1.3 m/s, 103 deg);
 - the mocap poses late, then a motor at 50 % (mocap-delay, then motor-efficiency): the blind descent touches down at
-  2.04 m/s; a wrong axis convention, then a bridge restart (mocap-axes, then mocap-restart): 2.03 m/s.
+  2.04 m/s.
 
 A PCA9685 that refuses writes (pwm-nack) is OUTPUT_FAILED -> DISARM whatever else happens: the chip keeps its last
 pulses, so the disarmed pulse is written until it acknowledges one (README "Safety"); from 1 m that is a fall, and
@@ -46,7 +46,7 @@ NO_ATTITUDE = {(a, b) for a in ("i2c-nack", "imu-stuck", "gyro-bias") for b in (
 NO_ATTITUDE |= {(b, a) for a in ("i2c-nack", "imu-stuck") for b in MOCAP_BLAMED}
 KNOWN_LIMITS = {(m, "gyro-bias") for m in MOCAP_BLAMED} | {
     ("i2c-nack", "loop-stall"), ("imu-stuck", "loop-stall"), ("motor-efficiency", "wind-gust"),
-    ("i2c-nack", "mocap-delay"), ("mocap-delay", "motor-efficiency"), ("mocap-axes", "mocap-restart")}
+    ("i2c-nack", "mocap-delay"), ("mocap-delay", "motor-efficiency")}
 # The cases: each must now end in the right state.
 NAMED = [("mocap-axes", "i2c-nack"), ("gyro-bias", "mocap-loss"), ("i2c-nack", "mocap-axes"),
          ("mocap-loss", "torque"), ("gyro-bias", "torque")]

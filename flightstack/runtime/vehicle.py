@@ -530,7 +530,10 @@ class Vehicle:
                        f"({'measured against the gyro' if est.latency_measured else 'estimator.mocap_latency_s'})")
         age = t - pose.t_s if pose is not None else math.inf
         fresh = age < self._mocap_timeout_s
-        if est.position(pose, fresh, st.armed, mocap.velocity_mps, mocap.velocity_valid, dt):  # estimate
+        # Mocap declared bad (MOCAP_INCONSISTENT, ...) while it still streams corrects nothing: the observer coasts on
+        # the accelerometer, as the blind descent expects, and the tilt correction gets no mocap acceleration.
+        if est.position(pose, fresh and not _AND(sup.monitor.distrusted, _MOCAP), st.armed, mocap.velocity_mps,
+                        mocap.velocity_valid, dt):  # estimate
             sup.heading.latency_s = est.latency_s  # the heading check compares at capture time
             sup.pose(t, st.armed, pose, est.observer.innovation_m, self._pose_off)  # supervise
         position_m = est.trusted_position(mocap.latest, t)  # the `position_m` property at the tick's time t
