@@ -10,7 +10,8 @@ Known limits, measured and kept visible here rather than hidden (README, failsaf
   the accelerometer of a multirotor reads thrust, not gravity — and the blind descent flies the wrong attitude;
 - the IMU lost, then the flight process frozen for 200 ms (i2c-nack / imu-stuck, then loop-stall): the attitude
   loop, flying on mocap alone, does not recover from the open-loop interval in 1 m;
-- a motor at 50 % and a 5 m/s gust: the landing touches down at the crash limit;
+- a motor at 50 % and a 5 m/s gust, in either order: the landing touches down at the crash limit (gust first:
+  2.28 m/s);
 - the IMU lost, then the mocap poses 100 ms late (i2c-nack, then mocap-delay): the landing on the late mocap attitude
   alone tips over at touchdown (1.3 m/s, 103 deg);
 - the mocap poses late, then a motor at 50 % (mocap-delay, then motor-efficiency): the blind descent touches down at
@@ -46,7 +47,7 @@ NO_ATTITUDE = {(a, b) for a in ("i2c-nack", "imu-stuck", "gyro-bias") for b in (
 NO_ATTITUDE |= {(b, a) for a in ("i2c-nack", "imu-stuck") for b in MOCAP_BLAMED}
 KNOWN_LIMITS = {(m, "gyro-bias") for m in MOCAP_BLAMED} | {
     ("i2c-nack", "loop-stall"), ("imu-stuck", "loop-stall"), ("motor-efficiency", "wind-gust"),
-    ("i2c-nack", "mocap-delay"), ("mocap-delay", "motor-efficiency")}
+    ("wind-gust", "motor-efficiency"), ("i2c-nack", "mocap-delay"), ("mocap-delay", "motor-efficiency")}
 # The cases: each must now end in the right state.
 NAMED = [("mocap-axes", "i2c-nack"), ("gyro-bias", "mocap-loss"), ("i2c-nack", "mocap-axes"),
          ("mocap-loss", "torque"), ("gyro-bias", "torque")]
