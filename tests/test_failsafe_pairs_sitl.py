@@ -43,7 +43,9 @@ ALL_KINDS = KINDS + ("mocap-jump", "mocap-spin", "mocap-flip", "mocap-restart", 
 MOCAP_BLAMED = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-delay")
 # the IMU (or the estimate) gone first, then mocap blamed: a spin needs the gyro to be seen and is landed on, a late
 # mocap is landed on by design (README, MOCAP_LATENCY); mocap blamed first, then the IMU gone
-NO_ATTITUDE = {(a, b) for a in ("i2c-nack", "imu-stuck", "gyro-bias") for b in ("mocap-loss", "mocap-axes", "mocap-jump")}
+# (a flipped frame too: with no trusted estimate to tell an outlier from a lasting flip, every jump distrusts mocap)
+NO_ATTITUDE = {(a, b) for a in ("i2c-nack", "imu-stuck", "gyro-bias")
+               for b in ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-flip")}
 NO_ATTITUDE |= {(b, a) for a in ("i2c-nack", "imu-stuck") for b in MOCAP_BLAMED}
 KNOWN_LIMITS = {(m, "gyro-bias") for m in MOCAP_BLAMED} | {
     ("i2c-nack", "loop-stall"), ("imu-stuck", "loop-stall"), ("motor-efficiency", "wind-gust"),
