@@ -24,12 +24,12 @@ def fly(*faults: str):
     return Sitl(cfg, builtin_mission("hover"), seed=1, faults=[parse_fault(f) for f in faults]).run(timeout_s=60.0)
 
 
-@pytest.mark.parametrize("fault, not_fused", [("mocap-flip@6", 1), ("mocap-flip@6:0.02", 2), ("mocap-flip@6::12", 0)])
+@pytest.mark.parametrize("fault, not_fused", [("mocap-flip@6", 1), ("mocap-flip@6:0.02", 2), ("mocap-flip@6::12", 1)])
 def test_a_lone_outlier_frame_is_forgiven_and_the_hover_goes_on(fault, not_fused):
     s = fly(fault)
     assert s["failsafes"] == [] and s["ok"], s["failsafes"]
     assert s["mocap"]["outliers_forgiven"] >= 1
-    assert s["mocap"]["attitude_outliers"] == not_fused  # beyond the 20 deg gate: not fused; 12 deg: fused, brief
+    assert s["mocap"]["attitude_outliers"] == not_fused  # beyond the 10 deg gate: not fused
     assert s["tracking_error"]["hold"]["max_m"] < 0.01 and s["max_tilt_deg"] < 1.0
 
 
@@ -41,7 +41,7 @@ def test_a_flip_that_lasts_is_mocap_inconsistent_within_the_jump_hold_and_a_soft
     assert first["failsafe"] == "MOCAP_INCONSISTENT" and "jumped" in first["why"]
     assert first["t_s"] - onset < 0.1  # before the estimator-divergence hold could blame the estimate
     assert not s["crashed"] and s["touchdowns"][0]["speed_mps"] < 1.0
-    assert s["max_tilt_deg"] < 3.5
+    assert s["max_tilt_deg"] < 1.0  # the flipped poses not fused (a 20 deg gate fused the 12 deg flip: 2.8 deg)
 
 
 def test_the_fusion_gate_may_not_be_below_the_divergence_threshold(tmp_path):

@@ -372,7 +372,7 @@ class EstimatorConfig:
     # A pose whose attitude is further than this from the estimate (carried to the capture time) is not fused: a lone
     # outlier frame (a marker swap) must not kick the estimate. 10-180 deg, and at least
     # safety.estimator_divergence_deg, so that an estimate that drifted past it is still caught (flightstack/estimate/stage.py).
-    mocap_attitude_gate_rad: float = spec(default=20.0 * DEG, yaml_key="mocap_attitude_gate_deg", scale=DEG,
+    mocap_attitude_gate_rad: float = spec(default=10.0 * DEG, yaml_key="mocap_attitude_gate_deg", scale=DEG,
                                           lo=10.0 * DEG, hi=180.0 * DEG)
 
 

@@ -156,7 +156,7 @@ estimator:
   mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
   mocap_gyro_bias_tau_s: 0.3       # ... with the IMU: the gyro less a bias learned against mocap (this tau)
   mocap_delay_compensation: false  # true: a pose corrects the velocity observer against its state at capture time
-  mocap_attitude_gate_deg: 20.0    # a pose this far from the estimate's attitude is not fused (a lone outlier frame)
+  mocap_attitude_gate_deg: 10.0    # a pose this far from the estimate's attitude is not fused (a lone outlier frame)
 
 imu:                               # MPU-9250 on I2C (0x68 with AD0 low, 0x69 high)
   bus: 1

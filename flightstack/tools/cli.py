@@ -232,8 +232,9 @@ def cmd_run(args: argparse.Namespace, cfg: Config) -> int:
 
 
 #: `sitl --fault` kinds, for --help (sim/world/faults.py KINDS; the parser may not import sim: a test compares)
-FAULT_KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-restart", "mocap-delay", "i2c-nack",
-               "pwm-nack", "imu-stuck", "gyro-bias", "motor-efficiency", "wind-gust", "loop-stall", "torque", "gcs-loss")
+FAULT_KINDS = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-flip", "mocap-restart", "mocap-delay",
+               "i2c-nack", "pwm-nack", "imu-stuck", "imu-glitch", "gyro-bias", "motor-efficiency", "wind-gust",
+               "loop-stall", "torque", "gcs-loss")
 
 #: The exit codes of every subcommand (also in the README, "Exit codes").
 EXIT_CODES_TEXT = """exit codes:
