@@ -461,7 +461,7 @@ class Vehicle:
             # the heading the gyro turned, for the mocap heading's check (supervise/heading.py), whatever the
             # actuators' state: a landing with yaw released turns the vehicle, and mocap sees it turn
             e = self.estimate.euler
-            sup.heading_gyro(sample.gyro_rads, e[0], e[1], dt)
+            sup.heading.gyro(sample.gyro_rads, e[0], e[1], dt)
         if not (st.armed and sample is not None and finite and not _AND(sup.monitor.distrusted, _IMU_ACTUATORS)):
             sup.output(t, st.armed, write_ok)
         else:

@@ -12,7 +12,8 @@ What it watches, tick by tick (the runtime calls these in this order; each reads
   health, and control authority (supervise/failsafe.py `AuthorityMonitor`: commanded vs measured angular
   acceleration while saturated).
 - `pose` and `position` (position tick): mocap positions the accelerometer cannot explain, mocap attitude jumps,
-  a mocap heading the gyro did not turn (supervise/heading.py, fed each armed attitude tick by `heading_gyro`),
+  a mocap heading the gyro did not turn (supervise/heading.py: `heading.gyro` each armed attitude tick with a
+  trusted, finite sample),
   the mocap age, the geofence on the trusted position.
 - `descend` (position tick, BLIND_DESCENT): the blind descent's setpoint and its touchdown (supervise/descent.py).
 - `ground_reset` (disarmed on the ground): every failsafe and detector cleared.
@@ -216,11 +217,6 @@ class Supervisor:
             disagreement = self.heading.pose(q, pose.sender_t_s)
             if disagreement is not None:
                 m.check_mocap_heading(t_s, disagreement)
-
-    def heading_gyro(self, gyro_rads: Vec3, roll_rad: float, pitch_rad: float, dt: float) -> None:
-        """An armed attitude tick's ground-calibrated gyro sample (finite, the IMU trusted) and the estimate's roll
-        and pitch: the heading the gyro turned, for `pose`'s comparison with the mocap heading."""
-        self.heading.gyro(gyro_rads, roll_rad, pitch_rad, dt)
 
     def position(self, t_s: float, armed: bool, mocap_age_s: float, have_pose: bool, position_m: Vec3,
                  latency_s: float = math.nan, latency_stamped: bool = False) -> None:
