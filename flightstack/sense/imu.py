@@ -46,7 +46,7 @@ class ImuSense:
     the next that a vehicle can make (module docstring, "Glitches")."""
 
     __slots__ = ("failures", "same_samples", "_last_accel", "_last_gyro", "max_gyro_step", "max_accel_step",
-                 "glitches", "_glitch_run", "_ref", "_missed")
+                 "glitches", "_glitch_run", "_ref", "_gstep", "_astep")
 
     def __init__(self, max_gyro_step_rads: float = 10.0, max_accel_step_mps2: float = 80.0) -> None:
         self.failures = 0
@@ -57,31 +57,17 @@ class ImuSense:
         self.max_accel_step = max_accel_step_mps2
         self.glitches = 0  # samples not used since start
         self._glitch_run = 0  # ... in a row
-        self._ref: ImuSample | None = None  # the last sample used
-        self._missed = 0  # failed reads since it (each allows one more sample's worth of motion)
-
-    def _glitch(self, sample: ImuSample) -> bool:
-        """True: this finite sample moved further from the last one used than a vehicle can (module docstring)."""
-        ref = self._ref
-        if ref is not None:
-            k = 1 + self._missed
-            g, s = self.max_gyro_step * k, self.max_accel_step * k
-            (ax, ay, az), (gx, gy, gz) = sample.accel_mps2, sample.gyro_rads
-            (bx, by, bz), (hx, hy, hz) = ref.accel_mps2, ref.gyro_rads
-            if (abs(gx - hx) > g or abs(gy - hy) > g or abs(gz - hz) > g
-                    or abs(ax - bx) > s or abs(ay - by) > s or abs(az - bz) > s):
-                self.glitches += 1
-                self._glitch_run += 1
-                return True
-        self._ref = sample
-        self._missed = 0
-        self._glitch_run = 0
-        return False
+        # the last sample used as (ax, ay, az, gx, gy, gz), and the steps allowed from it (one sample's worth more
+        # for every failed read since)
+        self._ref: tuple[float, float, float, float, float, float] | None = None
+        self._gstep = max_gyro_step_rads
+        self._astep = max_accel_step_mps2
 
     def update(self, sample: ImuSample | None, consecutive_failures: int) -> ImuHealth:
         if sample is None:
             self.failures += 1
-            self._missed += 1
+            self._gstep += self.max_gyro_step
+            self._astep += self.max_accel_step
             return ImuHealth(False, True, consecutive_failures, self.same_samples, self.failures)
         accel, gyro = sample.accel_mps2, sample.gyro_rads
         ax, ay, az = accel
@@ -93,10 +79,21 @@ class ImuSense:
             self.same_samples = 0
         self._last_gyro = gyro
         self._last_accel = accel
-        if finite and self._glitch(sample):
-            run = self._glitch_run
-            return _new(ImuHealth, (False, True, run if run > consecutive_failures else consecutive_failures,
-                                    self.same_samples, self.failures))
+        if finite:
+            r = self._ref
+            if r is not None:
+                g, a = self._gstep, self._astep
+                if (abs(gx - r[3]) > g or abs(gy - r[4]) > g or abs(gz - r[5]) > g
+                        or abs(ax - r[0]) > a or abs(ay - r[1]) > a or abs(az - r[2]) > a):
+                    # a glitch (module docstring): not used, and counted as a failed read in a row
+                    self.glitches += 1
+                    run = self._glitch_run = self._glitch_run + 1
+                    return _new(ImuHealth, (False, True, run if run > consecutive_failures else consecutive_failures,
+                                            self.same_samples, self.failures))
+                if g != self.max_gyro_step or a != self.max_accel_step:
+                    self._gstep, self._astep = self.max_gyro_step, self.max_accel_step
+            self._ref = (ax, ay, az, gx, gy, gz)
+            self._glitch_run = 0
         return _new(ImuHealth, (True, finite, consecutive_failures, self.same_samples, self.failures))
 
 
