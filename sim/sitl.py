@@ -467,6 +467,9 @@ class Sitl:
             for st in out["loops"].values():
                 st["lateness"] = self.clock.timing
         out["mocap"] = dataclasses.asdict(report.mocap_counters)
+        # poses whose attitude was too far from the estimate to be fused, and the attitude jumps forgiven as outliers
+        out["mocap"]["attitude_outliers"] = self.stack.estimate.attitude_outliers
+        out["mocap"]["outliers_forgiven"] = self.stack.supervisor.mocap_outliers
         lat = self.stack.latency
         emitted_s = getattr(world.emitter, "latency_s", self.cfg.sim.mocap.latency_s)  # at the end (a fault steps it)
         flight_s = lat.flight_s
@@ -479,7 +482,8 @@ class Sitl:
                                 # the one latency the fusion (and a compensating observer) flew on at the end
                                 "used_ms": round(self.stack.estimate.latency_s * 1e3, 2),
                                 "used": "measured" if self.stack.estimate.latency_measured else "configured"}
-        out["imu"] = {"failures": report.imu_failures, "consecutive_failures": report.imu_consecutive_failures}
+        out["imu"] = {"failures": report.imu_failures, "consecutive_failures": report.imu_consecutive_failures,
+                      "glitches": report.imu_glitches}
         out["dt_clamps"] = dict(report.dt_clamps)
         out["final_tilt_deg"] = round(math.degrees(tilt_of(plant.q_wxyz)), 2)
         pwm = world.pca.pulses_us(world.t_ns * 1e-9 + 0.01)  # what the emulated PCA9685 outputs after the exit

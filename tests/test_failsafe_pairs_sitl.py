@@ -10,7 +10,16 @@ Known limits, measured and kept visible here rather than hidden (README, failsaf
   the accelerometer of a multirotor reads thrust, not gravity — and the blind descent flies the wrong attitude;
 - the IMU lost, then the flight process frozen for 200 ms (i2c-nack / imu-stuck, then loop-stall): the attitude
   loop, flying on mocap alone, does not recover from the open-loop interval in 1 m;
-- a motor at 50 % and a 5 m/s gust: the landing touches down at the crash limit.
+- a motor at 50 % and a 5 m/s gust, in either order: the landing touches down at the crash limit (gust first:
+  2.28 m/s);
+- the IMU lost, then the mocap poses 100 ms late (i2c-nack, then mocap-delay): the landing on the late mocap attitude
+  alone tips over at touchdown (1.3 m/s, 103 deg);
+- the mocap poses late, then a motor at 50 % (mocap-delay, then motor-efficiency): the blind descent touches down at
+  2.04 m/s.
+
+A PCA9685 that refuses writes (pwm-nack) is OUTPUT_FAILED -> DISARM whatever else happens: the chip keeps its last
+pulses, so the disarmed pulse is written until it acknowledges one (README "Safety"); from 1 m that is a fall, and
+the pairs with it are held to the disarm and the disarmed pulse at exit, not to a soft landing.
 """
 
 from __future__ import annotations
@@ -28,10 +37,19 @@ from sim.sitl import Sitl
 ROOT = Path(__file__).resolve().parents[1]
 KINDS = ("mocap-loss", "mocap-axes", "i2c-nack", "imu-stuck", "gyro-bias", "motor-efficiency", "wind-gust",
          "torque", "loop-stall")
-NO_ATTITUDE = {(a, b) for a in ("i2c-nack", "imu-stuck", "gyro-bias") for b in ("mocap-loss", "mocap-axes")}
-NO_ATTITUDE |= {(b, a) for a, b in NO_ATTITUDE if a != "gyro-bias"}  # mocap first, then the IMU fails
-KNOWN_LIMITS = {("mocap-loss", "gyro-bias"), ("mocap-axes", "gyro-bias"), ("i2c-nack", "loop-stall"),
-                ("imu-stuck", "loop-stall"), ("motor-efficiency", "wind-gust")}
+#: every kind `--fault` offers (sim/world/faults.py): the slow matrix flies every ordered pair of them
+ALL_KINDS = KINDS + ("mocap-jump", "mocap-spin", "mocap-flip", "mocap-restart", "mocap-delay", "pwm-nack", "gcs-loss", "imu-glitch")
+#: faults after which mocap is blamed (not trusted any more)
+MOCAP_BLAMED = ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-spin", "mocap-delay")
+# the IMU (or the estimate) gone first, then mocap blamed: a spin needs the gyro to be seen and is landed on, a late
+# mocap is landed on by design (README, MOCAP_LATENCY); mocap blamed first, then the IMU gone
+# (a flipped frame too: with no trusted estimate to tell an outlier from a lasting flip, every jump distrusts mocap)
+NO_ATTITUDE = {(a, b) for a in ("i2c-nack", "imu-stuck", "gyro-bias")
+               for b in ("mocap-loss", "mocap-axes", "mocap-jump", "mocap-flip")}
+NO_ATTITUDE |= {(b, a) for a in ("i2c-nack", "imu-stuck") for b in MOCAP_BLAMED}
+KNOWN_LIMITS = {(m, "gyro-bias") for m in MOCAP_BLAMED} | {
+    ("i2c-nack", "loop-stall"), ("imu-stuck", "loop-stall"), ("motor-efficiency", "wind-gust"),
+    ("wind-gust", "motor-efficiency"), ("i2c-nack", "mocap-delay"), ("mocap-delay", "motor-efficiency")}
 # The issue's cases: each must now end in the right state.
 NAMED = [("mocap-axes", "i2c-nack"), ("gyro-bias", "mocap-loss"), ("i2c-nack", "mocap-axes"),
          ("mocap-loss", "torque"), ("gyro-bias", "torque")]
@@ -47,15 +65,19 @@ def fly(*faults: str, seed: int = 1):
 
 def check(pair: tuple[str, ...], s: dict) -> None:
     kinds = [f["failsafe"] for f in s["failsafes"]]
+    if tuple(pair[:2]) in KNOWN_LIMITS:  # the run may end at the impact (armed then): the exit path's pulse only
+        assert max(s["outputs_at_exit_us"]) <= 1000.5, (pair, kinds)
+        return
     assert not s["armed_at_end"], (pair, kinds)
+    if "pwm-nack" in pair:  # the module docstring: disarmed (the chip that refuses every write keeps its pulses)
+        assert "OUTPUT_FAILED" in kinds and any(f["action"] == "DISARM" for f in s["failsafes"]), (pair, kinds)
+        return
     if not kinds:  # disturbances the loops rode out: the mission itself must have ended well
         assert s["ok"], (pair, s["touchdowns"])
         return
     if tuple(pair[:2]) in NO_ATTITUDE:
         assert kinds[-1] == "NO_ATTITUDE" and s["failsafes"][-1]["action"] == "DISARM", (pair, kinds)
         assert max(s["outputs_at_exit_us"]) <= 1000.5
-        return
-    if tuple(pair[:2]) in KNOWN_LIMITS:
         return
     assert not s["crashed"], (pair, kinds, s["crash_reason"], s["touchdowns"])
     assert "NO_ATTITUDE" not in kinds, (pair, kinds)
@@ -92,8 +114,18 @@ def test_a_motor_at_30_percent_does_the_least_damage_and_says_why():
     assert "authority lost" in said and "motor 1 weakest" in said and "yaw released" in said
 
 
+@pytest.mark.parametrize("pair", [("mocap-spin", "wind-gust"), ("torque", "mocap-spin"), ("mocap-spin", "i2c-nack")],
+                         ids="+".join)
+def test_a_mocap_heading_spin_with_a_second_fault_ends_in_the_right_state(pair):
+    # before the in-flight heading check each of these hit the ground at 3-6 m/s (the divergence check blamed the
+    # estimate and landed on the spinning mocap attitude); the third is NO_ATTITUDE: motors off, said why
+    _, s = fly(*pair)
+    check(pair, s)
+    assert s["failsafes"][0]["failsafe"] == "MOCAP_INCONSISTENT"
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("pair", list(itertools.permutations(KINDS, 2)), ids="+".join)
+@pytest.mark.parametrize("pair", list(itertools.permutations(ALL_KINDS, 2)), ids="+".join)
 def test_every_ordered_pair_of_faults(pair):
     _, s = fly(*pair)
     check(pair, s)

@@ -369,6 +369,11 @@ class EstimatorConfig:
     # Compare each pose with the observer's state at its capture time, the pose delay measured against the gyro
     # (flightstack/estimate/latency.py) earlier, instead of with the state now.
     mocap_delay_compensation: bool = spec(default=False)
+    # A pose whose attitude is further than this from the estimate (carried to the capture time) is not fused: a lone
+    # outlier frame (a marker swap) must not kick the estimate. 10-180 deg, and at least
+    # safety.estimator_divergence_deg, so that an estimate that drifted past it is still caught (flightstack/estimate/stage.py).
+    mocap_attitude_gate_rad: float = spec(default=10.0 * DEG, yaml_key="mocap_attitude_gate_deg", scale=DEG,
+                                          lo=10.0 * DEG, hi=180.0 * DEG)
 
 
 @dataclass(frozen=True)
@@ -386,6 +391,10 @@ class ImuConfig:
                                                          lo=-math.pi, hi=math.pi)
     recheck_period_s: float = spec(lo=0.5, hi=3600.0)
     calibration_samples: int = spec(lo=10, hi=10000)
+    # A sample further from the last one used than this (any axis; times one plus the failed reads between them) is
+    # a glitch, not used (flightstack/sense/imu.py): 1-100 rad/s and 5-300 m/s^2 per sample.
+    max_gyro_step_rads: float = spec(default=10.0, lo=1.0, hi=100.0, unit="rad/s")
+    max_accel_step_mps2: float = spec(default=80.0, lo=5.0, hi=300.0, unit="m/s^2")
 
 
 @dataclass(frozen=True)
@@ -534,6 +543,10 @@ class SafetyConfig:
     mocap_latency_max_s: float = spec(default=0.05, lo=0.0, hi=1.0, lo_open=True, unit="s")
     output_max_consecutive_failures: int = spec(default=10, lo=1, hi=100)
     mocap_max_rate_rads: float = spec(default=20.0, lo=5.0, hi=500.0, unit="rad/s")
+    # the mocap heading against the gyro's, accumulated with a 10 s memory (flightstack/supervise/heading.py):
+    # above this -> MOCAP_INCONSISTENT. 2-90 deg: the slowest spin caught is this / 10 s.
+    mocap_heading_error_rad: float = spec(default=10.0 * DEG, yaml_key="mocap_heading_error_deg", scale=DEG,
+                                          lo=2.0 * DEG, hi=90.0 * DEG)
     degraded_max_tilt_rad: float = spec(default=15.0 * DEG, yaml_key="degraded_max_tilt_deg", scale=DEG,
                                         lo=2.0 * DEG, hi=45.0 * DEG)
     authority: AuthorityConfig = spec(default=AuthorityConfig())

@@ -156,6 +156,7 @@ estimator:
   mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
   mocap_gyro_bias_tau_s: 0.3       # ... with the IMU: the gyro less a bias learned against mocap (this tau)
   mocap_delay_compensation: false  # true: a pose corrects the velocity observer against its state at capture time
+  mocap_attitude_gate_deg: 10.0    # a pose this far from the estimate's attitude is not fused (a lone outlier frame)
 
 imu:                               # MPU-9250 on I2C (0x68 with AD0 low, 0x69 high)
   bus: 1
@@ -166,6 +167,8 @@ imu:                               # MPU-9250 on I2C (0x68 with AD0 low, 0x69 hi
   mounting_rpy_deg: [0.0, 0.0, 0.0]  # sensor axes relative to the body FLU frame (ZYX roll, pitch, yaw)
   recheck_period_s: 5.0            # re-read the configuration registers this often
   calibration_samples: 400         # gyro-bias calibration at rest (2 s at 200 Hz)
+  max_gyro_step_rads: 10.0         # a sample this far from the last one used is a glitch (I2C has no checksum)
+  max_accel_step_mps2: 80.0        # ... for the accelerometer (8 g); flightstack/sense/imu.py
 
 pwm:                               # PCA9685 (0x40 with A5..A0 low); internal oscillator 25 MHz nominal
   bus: 1
@@ -224,6 +227,7 @@ safety:                            # pre-arm checks and failsafes (flightstack/s
   mocap_innovation_m: 0.3          # mocap this far from the inertial prediction ...
   mocap_innovation_time_s: 0.3     # ... for this long: mocap not trusted
   mocap_max_rate_rads: 20.0        # mocap attitude turning faster than this between poses: not trusted
+  mocap_heading_error_deg: 10.0    # mocap heading this far off the gyro's (10 s memory): not trusted
   mocap_latency_max_s: 0.05        # pose delay in flight above this -> MOCAP_LATENCY (README "Failsafes")
   degraded_max_tilt_deg: 15.0      # tilt limit of a failsafe landing on the mocap attitude or a weak motor
   authority:                       # loss of control authority (flightstack.supervise.failsafe.AuthorityMonitor) -> land

@@ -48,7 +48,7 @@ from flightstack.estimate.stage import StateEstimator
 from flightstack.estimate.latency import PoseLatencyEstimator
 from flightstack.io.mocap import MocapReceiver
 from flightstack.messages import AttitudeTick, AxisTrace, PositionSetpoint, PositionTick, Snapshot, Vec3
-from flightstack.rotation import tilt_of
+from flightstack.rotation import angle_between, tilt_of
 from flightstack.runtime.scheduler import Clock, Scheduler, Task, TaskStats
 from flightstack.sense.imu import ImuSense
 from flightstack.setpoints.selector import SetpointSelector
@@ -67,6 +67,7 @@ _NAN3 = (math.nan, math.nan, math.nan)
 # The ticks' trust checks use failsafe.py's plain-int bits and `bits_and` (imported above as _IMU, _AND, ...): an
 # IntFlag `|` costs ~1.4 µs here (a Pi ten times that), several per tick.
 _IMU_ACTUATORS = _IMU | ACTUATORS_BIT
+_IMU_ESTIMATE = _IMU | _ESTIMATE
 _BLIND_DESCENT = Action.BLIND_DESCENT
 _SOURCE_ESTIMATE = int(Source.ESTIMATE)  # what `attitude_source` says while the estimate is trusted
 _new = tuple.__new__  # the per-tick NamedTuples built without their generated __new__'s extra call
@@ -185,6 +186,7 @@ class VehicleReport:
     failsafes: tuple[tuple[float, str, str], ...]  # (t, failsafe, action)
     aborted: bool
     stop_requested: bool
+    imu_glitches: int = 0  # samples the sense stage did not use (sense/imu.py: physically impossible steps)
 
 
 class Vehicle:
@@ -209,6 +211,7 @@ class Vehicle:
         # The mocap pose delay measured against the gyro: fed here, read by the pre-arm check and the snapshot.
         self.latency = latency
         self._latency_seq = -1  # the last pose fed to it
+        self._pose_off: float | None = None  # that pose's attitude against the trusted estimate's (rad; None: no estimate)
         self._compensate_delay = cfg.estimator.mocap_delay_compensation
         self.state = FlightState(auto_arm)
         position_task = Task("position", cfg.loops.position_hz, self.position_tick)
@@ -419,6 +422,8 @@ class Vehicle:
         imu_dev = self.hw.imu
         sample = imu_dev.read(t)  # sense
         imu = self.sense.update(sample, imu_dev.consecutive_failures)
+        if not imu.sample_ok:
+            sample = None  # a glitch (sense/imu.py): the tick runs as if the read had failed
         finite = imu.finite
         if sample is not None:
             if finite:
@@ -463,6 +468,11 @@ class Vehicle:
     def _supervise_actuation(self, t: float, sample: Any, finite: bool, write_ok: bool, out: MotorOutput,
                              u2: float, u3: float, dt: float) -> None:
         sup, st = self.supervisor, self.state
+        if st.armed and sample is not None and finite and not _AND(sup.monitor.distrusted, _IMU_ESTIMATE):
+            # the heading the gyro turned, for the mocap heading's check (supervise/heading.py), whatever the
+            # actuators' state: a landing with yaw released turns the vehicle, and mocap sees it turn
+            e = self.estimate.euler
+            sup.heading.gyro(sample.gyro_rads, e[0], e[1], dt)
         if not (st.armed and sample is not None and finite and not _AND(sup.monitor.distrusted, _IMU_ACTUATORS)):
             sup.output(t, st.armed, write_ok)
         else:
@@ -519,15 +529,24 @@ class Vehicle:
         latency = self.latency
         if pose is not None and pose.seq != self._latency_seq:
             self._latency_seq = pose.seq
-            latency.add_pose(pose.t_s, pose.q_wxyz, pose.sender_t_s)
+            # the pose's attitude against the trusted estimate's: a lone outlier frame (estimator.mocap_attitude_gate_deg)
+            # is fed neither to the delay search nor to the heading check, and is told from a lasting jump (supervisor)
+            off = None if _AND(sup.monitor.distrusted, _IMU_ESTIMATE) else angle_between(pose.q_wxyz, est.ahrs.q)
+            self._pose_off = off
+            if off is None or off <= est.attitude_gate_rad:
+                latency.add_pose(pose.t_s, pose.q_wxyz, pose.sender_t_s)
         latency.update(t)  # a few lags of the delay search per tick
         if est.use_latency(latency.trusted_s, self._compensate_delay):  # one latency: measured or configured
             self.event(f"mocap latency: flying on {est.latency_s * 1e3:.1f} ms "
                        f"({'measured against the gyro' if est.latency_measured else 'estimator.mocap_latency_s'})")
         age = t - pose.t_s if pose is not None else math.inf
         fresh = age < self._mocap_timeout_s
-        if est.position(pose, fresh, st.armed, mocap.velocity_mps, mocap.velocity_valid, dt):  # estimate
-            sup.pose(t, st.armed, pose, est.observer.innovation_m)  # supervise
+        # Mocap declared bad (MOCAP_INCONSISTENT, ...) while it still streams corrects nothing: the observer coasts on
+        # the accelerometer, as the blind descent expects, and the tilt correction gets no mocap acceleration.
+        if est.position(pose, fresh and not _AND(sup.monitor.distrusted, _MOCAP), st.armed, mocap.velocity_mps,
+                        mocap.velocity_valid, dt):  # estimate
+            sup.heading.latency_s = est.latency_s  # the heading check compares at capture time
+            sup.pose(t, st.armed, pose, est.observer.innovation_m, self._pose_off)  # supervise
         position_m = est.trusted_position(mocap.latest, t)  # the `position_m` property at the tick's time t
         sup.position(t, st.armed, age, pose is not None, position_m, latency.flight_s, latency.stamps.stamped)
         setpoints = self.setpoints
@@ -626,7 +645,7 @@ class Vehicle:
             imu_consecutive_failures=hw.imu.consecutive_failures, imu_recheck_failures=self.state.recheck_failures,
             pwm_consecutive_failures=hw.pwm.consecutive_failures, events=tuple(self.event),
             failsafes=tuple(self.supervisor.monitor.history), aborted=self.state.aborted,
-            stop_requested=self.state.stop_requested)
+            stop_requested=self.state.stop_requested, imu_glitches=self.sense.glitches)
 
     # ------------------------------------------------------------------------------------------ public hooks
 
