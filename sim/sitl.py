@@ -279,7 +279,6 @@ class Sitl:
         faults, hooks, disarms, plant = self.faults, self.hooks, self.disarms, world.plant
         fault_t0 = t0 if self.fault_clock == "loops" else 0.0
         inputs = self.inputs
-        from flightstack.io.inputs import tick_outputs, tick_record
         wall_ns = time.monotonic_ns
         self._was_armed = stack.armed
 
@@ -289,7 +288,7 @@ class Sitl:
                 hook(task)
             rec.on_tick(task, stack, world)
             if inputs is not None:
-                inputs.tick(stack.snapshot.loop, tick_outputs(tick_record(stack.snapshot)))
+                inputs.snapshot(stack.snapshot)  # = inputs.tick(loop, tick_outputs(tick_record(snapshot)))
             if log is not None:
                 snap = stack.snapshot
                 if snap.loop == "attitude":

@@ -20,6 +20,11 @@ Format (little-endian): the line ``FSINPUTS 1\\n``, a u32 length and that many b
 ``C`` u32 ticks before it, u16 length, JSON [method, argument] (a command to the vehicle between ticks);
 ``E`` f64 the stack time the flight ended at.
 Records are buffered and written with `os.write` every 64 kB and at close: a crash loses at most the last 64 kB.
+
+Cost: this runs after every tick of a recorded flight (a SITL flight with `--log`) and on every I2C read, so the
+hot records are packed with precompiled structs: `InputRecorder.snapshot` packs a tick's record in one struct call
+through a flattener compiled per record class (`_Flattener`; the bytes those of `tick(loop, tick_outputs(...))`),
+and a read's or a mocap datagram's header and data go into the buffer without intermediate concatenations.
 """
 
 from __future__ import annotations
@@ -43,6 +48,10 @@ _MOCAP = struct.Struct("<d4sHH")
 _TICK = struct.Struct("<H")
 _END = struct.Struct("<d")
 _COMMAND = struct.Struct("<IH")
+_READ_OK = struct.Struct("<cBBHB")
+_MOCAP_HEAD = struct.Struct("<cd4sHH")  # an "R" record's kind byte and header, ok = 1
+_KIND = {"attitude": b"A", "position": b"P"}
+_NUMBER = (bool, int, float)
 
 
 class TickRecord(NamedTuple):
@@ -108,6 +117,38 @@ def _flatten_items(v: tuple, out: list[float]) -> None:
             append(float(x))
 
 
+def _leaf_exprs(v: Any, expr: str) -> list[str]:
+    """The expressions of `v`'s numeric leaves, depth first, as `_flatten` visits them (`expr` names `v`): a tuple
+    of numbers is one splat, a number its expression, anything else (a string, a dataclass) nothing."""
+    if isinstance(v, _NUMBER):
+        return [expr]
+    if not isinstance(v, tuple):
+        return []
+    if all(isinstance(x, _NUMBER) for x in v):
+        return [f"*{expr}"] if v else []
+    out: list[str] = []
+    for i, x in enumerate(v):
+        out += _leaf_exprs(x, f"{expr}[{i}]")
+    return out
+
+
+class _Flattener:
+    """The numbers of one record class's ticks (`tick_outputs` of a TickRecord), as the arguments of one struct
+    pack: a function of the loop's record compiled from the first record seen, whose shape (which fields are
+    numbers, tuples or neither) its NamedTuple fixes. The struct's item count checks the length on every call; a
+    record of another shape (a tuple's length changed, a field of another kind) makes the pack or the splat raise,
+    and that record takes the generic path (`tick_outputs`)."""
+
+    __slots__ = ("leaves", "pack", "n")
+
+    def __init__(self, tick: Any) -> None:
+        exprs = _leaf_exprs(tick, "t")
+        # compiled once per record class from the record's own structure (indices and splats only)
+        self.leaves = eval(f"lambda t: ({', '.join(exprs)},)" if exprs else "lambda t: ()")  # noqa: S307
+        self.n = 3 + len(self.leaves(tick))  # armed, failsafe, action, then the record's numbers
+        self.pack = struct.Struct(f"<cH{self.n}d").pack
+
+
 class InputRecorder:
     """Writes `BASE.inputs.bin` (see the module docstring). `bus(real)` wraps the I2C bus the drivers use,
     `mocap(now_s, datagram, addr)` is the mocap receiver's tap, `tick(snapshot)` runs after every tick."""
@@ -119,6 +160,7 @@ class InputRecorder:
         self.header = header  # written at open(): set it before
         self.records = 0
         self.ticks = 0
+        self._flatteners: dict[type, _Flattener] = {}  # per tick record class (`snapshot`)
 
     def retarget(self, base: str | Path) -> None:
         """Write to BASE.inputs.bin instead (before `open`): the flight log's name is chosen when it opens."""
@@ -148,16 +190,46 @@ class InputRecorder:
     def read(self, address: int, register: int, data: Sequence[int] | None, errno_: int = 0) -> None:
         if data is None:
             self._add(b"R" + _READ.pack(address, register, 0, 0) + _ERRNO.pack(errno_))
-        else:
-            self._add(b"R" + _READ.pack(address, register, len(data), 1) + bytes(data))
+            return
+        buf = self._buf  # the header, then the bytes (a successful read: every IMU sample)
+        buf += _READ_OK.pack(b"R", address, register, len(data), 1)
+        buf += bytes(data)
+        self.records += 1
+        if len(buf) >= _FLUSH_BYTES and self._fd is not None:
+            self._flush()
 
     def mocap(self, now_s: float, datagram: bytes | memoryview, addr: tuple[str, int]) -> None:
-        self._add(b"M" + _MOCAP.pack(now_s, socket.inet_aton(addr[0]), addr[1], len(datagram)) + bytes(datagram))
+        buf = self._buf  # the header, then the datagram (every mocap datagram read)
+        buf += _MOCAP_HEAD.pack(b"M", now_s, socket.inet_aton(addr[0]), addr[1], len(datagram))
+        buf += datagram
+        self.records += 1
+        if len(buf) >= _FLUSH_BYTES and self._fd is not None:
+            self._flush()
 
     def tick(self, loop: str, outputs: Sequence[float]) -> None:
         self.ticks += 1
         self._add((b"A" if loop == "attitude" else b"P") + _TICK.pack(len(outputs))
                   + struct.pack(f"<{len(outputs)}d", *outputs))
+
+    def snapshot(self, snap: Any) -> None:
+        """After a tick: its record from the vehicle's Snapshot, the same bytes as
+        ``tick(snap.loop, tick_outputs(tick_record(snap)))`` in one struct pack (`_Flattener`)."""
+        loop = snap.loop
+        rec = snap.attitude if loop == "attitude" else snap.position
+        flat = self._flatteners.get(type(rec))
+        if flat is None:
+            flat = self._flatteners[type(rec)] = _Flattener(rec)
+        try:
+            data = flat.pack(_KIND[loop], flat.n, snap.armed, snap.failsafe, snap.action, *flat.leaves(rec))
+        except (struct.error, TypeError, IndexError):  # a record of another shape: the generic path
+            self.tick(loop, tick_outputs(tick_record(snap)))
+            return
+        self.ticks += 1
+        buf = self._buf
+        buf += data
+        self.records += 1
+        if len(buf) >= _FLUSH_BYTES and self._fd is not None:
+            self._flush()
 
     def command(self, name: str, arg: str) -> None:
         """A command given to the vehicle between ticks (e.g. the SITL's `request_landing` at its time-out), after
