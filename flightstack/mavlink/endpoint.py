@@ -232,7 +232,8 @@ class MavlinkEndpoint:
             return
         now = self._view.now_s()
         self._links.read_tick(now)
-        self._signing.tick(now)
+        if self._signing.state is not None:  # signing on (open() sets it)
+            self._signing.tick(now)
         self._params.poll(now)
         self._missions.outputs(now)
         self._telemetry.forward_events()

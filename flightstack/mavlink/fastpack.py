@@ -55,6 +55,10 @@ def _crc16(data: bytes, crc: int = 0xFFFF) -> int:
     return x.crc
 
 
+#: `_crc16` itself where fastcrc is installed (its mcrf4xx takes the same arguments): no Python frame per CRC.
+_crc16_fn: Callable[[bytes, int], int] = _mcrf4xx if _mcrf4xx is not None else _crc16
+
+
 def payload_packer(cls: type) -> Callable[[Any], bytes]:
     """A function msg -> the full (unstripped) payload of a pymavlink message class, the same expression its
     generated `pack` evaluates: the class's struct over its fields in wire order (`ordered_fieldnames`), a
@@ -105,7 +109,7 @@ class Packed:
         mid = self.msgid
         payload = self.payload
         body = _HEADER.pack(253, len(payload), 0, 0, seq, system, component, mid & 0xFFFF, mid >> 16) + payload
-        return body + _CRC.pack(_crc16(body[1:] + _EXTRA_BYTE[self.crc_extra]))
+        return body + _CRC.pack(_crc16_fn(body[1:] + _EXTRA_BYTE[self.crc_extra], 0xFFFF))
 
     def to_message(self) -> Any:
         """The same message as pymavlink's own object (its class, its field values): the unsigned frame decoded by
@@ -234,9 +238,13 @@ class Framer:
             return [self.send(mav, msg) for msg in msgs]
         seq, system, component = mav.seq, mav.srcSystem, mav.srcComponent
         frames = []
+        header, crc_pack, crc16, extra_byte = _HEADER.pack, _CRC.pack, _crc16_fn, _EXTRA_BYTE
         for msg in msgs:
-            if type(msg) is Packed:
-                frames.append(msg.frame(seq, system, component))
+            if type(msg) is Packed:  # Packed.frame written out (the telemetry's frames: one call fewer each)
+                mid = msg.msgid
+                payload = msg.payload
+                body = header(253, len(payload), 0, 0, seq, system, component, mid & 0xFFFF, mid >> 16) + payload
+                frames.append(body + crc_pack(crc16(body[1:] + extra_byte[msg.crc_extra], 0xFFFF)))
             elif self.packer(type(msg)) is not None:
                 frames.append(self.frame_v2(msg, seq, system, component))
             else:  # a hand-written message class packs itself: the batch one `send` each (nothing written yet)

@@ -264,7 +264,8 @@ class Links:
             if used >= budget:
                 c.budget_exhausted += 1
                 break
-        c.max_per_tick = max(c.max_per_tick, used)
+        if used > c.max_per_tick:
+            c.max_per_tick = used
 
     def read(self, link: Link, budget: int, now: float) -> int:
         """Handle up to `budget` units of input from one link (a decoded message or a rejected frame is one unit);
@@ -285,7 +286,7 @@ class Links:
         if datagram:
             if link.poller.poll(0):
                 self._prefilter(link)
-            if not link.inbox and not link.strangers and mav.buf_len() == 0:
+            if not link.inbox and not link.strangers and len(mav.buf) == mav.buf_index:  # = mav.buf_len() == 0
                 return 0  # nothing arrived, nothing waiting (most position ticks)
         while handled < budget:
             msg = mav.parse_char(b"") if mav.buf_len() > 0 else None

@@ -147,7 +147,10 @@ class Telemetry:
         sched = link.streams
         q = sched.outq
         soon = now + _DUE_TOLERANCE_S  # due times up to this are due now (coinciding streams go together)
-        if soon < sched.next_due_s and not q:  # nothing due, nothing queued (most position ticks)
+        if soon < sched.next_due_s:  # nothing due (most position ticks): at most the queue's next share
+            n = min(self.max_stream_sends_per_tick, len(q))
+            if n > 0:
+                self._links.send_many(link, [q.popleft() for _ in range(n)])
             return
         senders = self._builder.streams
         next_t = sched.next_t
