@@ -253,6 +253,11 @@ class RecordingBus:
     def __init__(self, real: Any, recorder: InputRecorder) -> None:
         self._real = real
         self._rec = recorder
+        # the writes (every attitude tick's PWM block) go to the real bus's own methods, not through __getattr__
+        for name in ("write_byte_data", "write_i2c_block_data"):
+            method = getattr(real, name, None)
+            if method is not None:
+                setattr(self, name, method)
 
     def read_byte_data(self, i2c_addr: int, register: int, *args: Any) -> int:
         try:
