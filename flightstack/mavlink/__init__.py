@@ -22,15 +22,23 @@ sender check and the dispatch), `telemetry` and `builders` (heartbeat, stream sc
 from __future__ import annotations
 
 import os
+from typing import Any
 
 os.environ["MAVLINK20"] = "1"
 os.environ.setdefault("MAVLINK_DIALECT", "development")
 
-from pymavlink import mavutil
-
-mavutil.set_dialect("development")  # in case mavutil was imported earlier with other settings
-
-#: The dialect module every part of this package encodes and decodes with (MAVLink 2 framing).
-mavlink = mavutil.mavlink
-
 __all__ = ["mavlink", "mavutil"]
+
+
+def __getattr__(name: str) -> Any:
+    """`mavlink` (the dialect module every part of this package encodes and decodes with, MAVLink 2 framing) and
+    `mavutil`, imported at their first use: pymavlink's import and its dialect (~0.35 s of CPU here) are not paid
+    by what needs none of it (the parameter worker process: `worker`, `params`, `signing`). The environment above
+    is set at the package's import, so a pymavlink imported later by anyone frames MAVLink 2 in this dialect."""
+    if name not in __all__:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    from pymavlink import mavutil
+
+    mavutil.set_dialect("development")  # in case mavutil was imported earlier with other settings
+    globals().update(mavutil=mavutil, mavlink=mavutil.mavlink)
+    return globals()[name]
