@@ -72,7 +72,7 @@ from pathlib import Path
 from typing import Any, Self
 
 import numpy as np
-from flightstack.messages import Snapshot
+from flightstack.messages import AxisTrace, Snapshot
 
 FORMAT = "flightstack-log"
 VERSION = 1
@@ -85,6 +85,11 @@ _ATT_AXES = ("roll", "pitch", "yaw")
 _POS_AXES = ("x", "y", "z")
 
 Column = tuple[str, str]  # (name, unit)
+
+#: The rows take an axis trace's first four fields as one slice (`attitude_row`, `position_row`): this order.
+_AXIS_TRACE_HEAD = ("eps", "s", "s_int", "s_dot")
+if AxisTrace._fields[:4] != _AXIS_TRACE_HEAD:
+    raise ImportError(f"flightlog: AxisTrace fields {AxisTrace._fields} do not start with {_AXIS_TRACE_HEAD}")
 
 
 class LogError(ValueError):
@@ -271,15 +276,13 @@ class FlightLogWriter:
         off = self._att_off
         a = snap.attitude
         t = a.t_s
-        roll, pitch, yaw = a.euler_rad
-        p, q, r = a.body_rates_rads
         sp = a.setpoint
         ta, tb, tc = a.axes
-        u = a.u
-        self._att_pack(self._att_buf, off, t, snap.armed, snap.failsafe,
-                       roll, pitch, yaw, p, q, r, sp.roll_rad, sp.pitch_rad, sp.yaw_rad, sp.u1_mps2,
-                       ta.eps, ta.s, ta.s_int, ta.s_dot, tb.eps, tb.s, tb.s_int, tb.s_dot, tc.eps, tc.s, tc.s_int,
-                       tc.s_dot, ta.u, tb.u, tc.u, u[0], u[1], u[2], u[3], *a.thrust_n, *a.pulses_us,
+        # the record's tuples splatted (AxisTrace[:4] = eps, s, s_int, s_dot: _AXIS_TRACE_HEAD); the struct's item
+        # count checks the total, every row
+        self._att_pack(self._att_buf, off, t, snap.armed, snap.failsafe, *a.euler_rad, *a.body_rates_rads,
+                       sp.roll_rad, sp.pitch_rad, sp.yaw_rad, sp.u1_mps2, *ta[:4], *tb[:4], *tc[:4],
+                       ta.u, tb.u, tc.u, *a.u, *a.thrust_n, *a.pulses_us,
                        a.saturated, task.last_lateness_us, task.last_compute_us, *extra)
         self._att_off = off = off + self._att_size
         if t >= self._next_flush_t or off >= self._att_cap:
@@ -290,16 +293,11 @@ class FlightLogWriter:
         off = self._pos_off
         ps = snap.position
         t = ps.t_s
-        x, y, z = ps.pose_position_m
-        vx, vy, vz = ps.velocity_mps
         sp = ps.setpoint
-        spx, spy, spz = sp.position_m
-        svx, svy, svz = sp.velocity_mps
         ta, tb, tc = ps.axes
-        ux, uy, uz = ps.virtual_u_mps2
-        self._pos_pack(self._pos_buf, off, t, snap.armed, x, y, z, ps.pose_age_s, vx, vy, vz, spx, spy, spz, svx,
-                       svy, svz, sp.yaw_rad, ta.eps, ta.s, ta.s_int, ta.s_dot, tb.eps, tb.s, tb.s_int, tb.s_dot,
-                       tc.eps, tc.s, tc.s_int, tc.s_dot, ux, uy, uz, ps.u1_mps2, ps.tilt_limited,
+        self._pos_pack(self._pos_buf, off, t, snap.armed, *ps.pose_position_m, ps.pose_age_s, *ps.velocity_mps,
+                       *sp.position_m, *sp.velocity_mps, sp.yaw_rad, *ta[:4], *tb[:4], *tc[:4],
+                       *ps.virtual_u_mps2, ps.u1_mps2, ps.tilt_limited,
                        ps.thrust_limited, task.last_lateness_us, task.last_compute_us, *extra)
         self._pos_off = off = off + self._pos_size
         if t >= self._next_flush_t or off >= self._pos_cap:
