@@ -79,3 +79,16 @@ def test_tlog_records_are_timestamped_raw_frames_that_mavlogdump_reads(tmp_path)
                          text=True, timeout=60, check=False, env={**os.environ, "MAVLINK20": "1"})
     assert out.returncode == 0, out.stderr
     assert "HEARTBEAT" in out.stdout and "hello tlog" in out.stdout
+
+
+def test_the_worker_process_starts_without_pymavlink():
+    """The worker's operations (params, signing) import no pymavlink: flightstack.mavlink loads it at the first use
+    of `mavlink` / `mavutil`, and the child pays none of its import; the package's environment is set regardless."""
+    root = str(Path(__file__).resolve().parents[1])
+    code = ("import os, sys; import flightstack.mavlink.worker as w; w._ops(); "
+            "assert os.environ['MAVLINK20'] == '1', 'MAVLINK20'; "
+            "print(sorted(m for m in sys.modules if m.startswith('pymavlink')))")
+    out = subprocess.run([sys.executable, "-c", code], env={**os.environ, "PYTHONPATH": root}, cwd=root,
+                         capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout
+    assert M.WIRE_PROTOCOL_VERSION == "2.0"  # the vehicle's side: MAVLink 2 framing, as before
