@@ -188,3 +188,90 @@ def test_the_bias_keys_reach_the_flight_observer_and_bad_values_are_refused(tmp_
             load_config(["config/quad.yaml", over])
         (line,) = ei.value.problems
         assert line.startswith(str(over)) and f"estimator.{key}" in line and "expected" in line and "found" in line
+
+
+
+def _stepped_force_rms_error(tau_s: float, lag_s: float, seed: int = 1, seconds: float = 6.0) -> float:
+    """RMS of v_hat - v [m/s] at the 200 Hz samples after the first 2 s, for a world acceleration redrawn every
+    1/120 s (the random wind's steps, uniform in +-8 m/s^2) seen through a first-order low-pass of time constant
+    tau_s run at 1 kHz (the MPU-9250's internal rate; exact for an input held over each millisecond) and read every
+    5 ms, the observer (1.5 Hz, zeta 0.7) corrected by noise-free poses at 120 Hz."""
+    rng = random.Random(seed)
+    k = 1.0 - math.exp(-1e-3 / tau_s)
+    y = v = p = force = 0.0
+    next_step_ms, next_pose_ms = 0.0, 1000.0 / 120.0
+    obs = VelocityObserver(1.5, G, damping=0.7, accel_lag_s=lag_s)
+    obs.reset((0.0, 0.0, 0.0))
+    sq, n = 0.0, 0
+    for ms in range(1, int(seconds * 1000) + 1):
+        if ms - 1 >= next_step_ms:  # the force steps on a 1/120 s grid, between the 5 ms reads
+            force = rng.uniform(-8.0, 8.0)
+            next_step_ms += 1000.0 / 120.0
+        y += k * (force - y)
+        p += v * 1e-3 + 0.5 * force * 1e-6
+        v += force * 1e-3
+        if ms % 5 == 0:
+            obs.predict((y, 0.0, G), LEVEL, IMU_DT)
+            if ms > 2000:
+                sq += (obs.v[0] - v) ** 2
+                n += 1
+        if ms >= next_pose_ms:
+            next_pose_ms += 1000.0 / 120.0
+            obs.correct((p, 0.0, 0.0), POSE_DT)
+    return math.sqrt(sq / n)
+
+
+def test_the_lag_rule_integrates_a_stepped_force_through_the_chips_low_pass() -> None:
+    # GIVEN a force stepping every 1/120 s seen through a 21.2 Hz low-pass (A_DLPF_CFG 4, tau 7.5 ms) at 1 kHz
+    tau = 1.0 / (2.0 * math.pi * 21.2)
+    # THEN the lag rule (trapezoid of the samples plus tau times their change) follows the true velocity within
+    # ~5 mm/s RMS, while the rectangle rule on the same samples is ~17 mm/s off (it lags by tau - T/2)
+    lagged, rect = _stepped_force_rms_error(tau, tau), _stepped_force_rms_error(tau, 0.0)
+    assert lagged < 6e-3
+    assert rect > 14e-3
+    # AND at the shipped 44.8 Hz (A_DLPF_CFG 3, tau 3.55 ms) it is still the better rule
+    tau3 = 1.0 / (2.0 * math.pi * 44.8)
+    assert _stepped_force_rms_error(tau3, tau3) < 0.95 * _stepped_force_rms_error(tau3, 0.0)
+
+
+def test_the_lag_rule_starts_afresh_after_a_reset_or_a_coast_and_checks_its_argument() -> None:
+    # GIVEN an observer with the lag rule that has integrated a steady 2 m/s^2
+    obs = VelocityObserver(2.0, G, damping=0.7, accel_lag_s=0.01)
+    obs.reset((0.0, 0.0, 0.0))
+    for _ in range(10):
+        obs.predict((2.0, 0.0, G), LEVEL, IMU_DT)
+    assert obs.v[0] == pytest.approx(2.0 * 10 * IMU_DT)
+    # WHEN the IMU drops out (coast) and comes back reading 0
+    obs.coast(IMU_DT)
+    v = obs.v[0]
+    obs.predict((0.0, 0.0, G), LEVEL, IMU_DT)
+    # THEN the sample before the gap is not taken as this one's predecessor (no tau * -2 m/s^2 jump, no trapezoid
+    # with it): the step adds nothing
+    assert obs.v[0] == v
+    # AND a reset forgets it too
+    obs.predict((3.0, 0.0, G), LEVEL, IMU_DT)
+    obs.reset((0.0, 0.0, 0.0))
+    obs.predict((0.0, 0.0, G), LEVEL, IMU_DT)
+    assert obs.v[0] == 0.0
+    for bad in (-1e-3, 1.0, math.nan):
+        with pytest.raises(ValueError, match="accel_lag_s"):
+            VelocityObserver(2.0, G, accel_lag_s=bad)
+
+
+def test_the_lag_compensation_key_sets_the_observer_from_the_accelerometer_filter(tmp_path) -> None:
+    import yaml
+
+    from flightstack.config import ConfigError, load_config
+    from flightstack.runtime.build import build_estimator
+
+    over = tmp_path / "lag.yaml"
+    for dlpf, on, lag in ((3, True, 1.0 / (2.0 * math.pi * 44.8)), (4, True, 1.0 / (2.0 * math.pi * 21.2)),
+                          (3, False, 0.0)):
+        over.write_text(yaml.safe_dump({"imu": {"accel_dlpf_cfg": dlpf},
+                                        "estimator": {"velocity_accel_lag_compensation": on}}))
+        assert build_estimator(load_config(["config/quad.yaml", over])).observer.accel_lag_s == pytest.approx(lag)
+    over.write_text(yaml.safe_dump({"imu": {"accel_dlpf_cfg": 8}}))
+    with pytest.raises(ConfigError) as ei:
+        load_config(["config/quad.yaml", over])
+    (line,) = ei.value.problems
+    assert "imu.accel_dlpf_cfg" in line and "expected" in line

@@ -372,7 +372,7 @@ def _runtime_builds(cfg: Config) -> tuple[tuple[str, str, Any], ...]:
             disarmed_pulse_us=cfg.output.disarmed_pulse_us)),
         ("imu", "the MPU-9250 driver", lambda: Mpu9250(
             None, cfg.imu.address, sleep_s=_no_sleep, now_s=_zero_time, dlpf_cfg=cfg.imu.dlpf_cfg,
-            gyro_fs_dps=cfg.imu.gyro_fs_dps, accel_fs_g=cfg.imu.accel_fs_g,
+            accel_dlpf_cfg=cfg.imu.accel_dlpf_cfg, gyro_fs_dps=cfg.imu.gyro_fs_dps, accel_fs_g=cfg.imu.accel_fs_g,
             sample_rate_hz=int(round(cfg.loops.attitude_hz)), mounting=rt.mounting_matrix(cfg.imu.mounting_rpy_rad))),
         ("mocap", "the mocap receiver", lambda: MocapReceiver(
             m.port, bind_address=m.bind_address, allowlist=m.allowlist, axes=m.axes,

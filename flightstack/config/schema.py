@@ -369,12 +369,18 @@ class EstimatorConfig:
     # Compare each pose with the observer's state at its capture time, the pose delay measured against the gyro
     # (flightstack/estimate/latency.py) earlier, instead of with the state now.
     mocap_delay_compensation: bool = spec(default=False)
+    # The velocity observer integrates the accelerometer as the output of a first-order low-pass at the configured
+    # imu.accel_dlpf_cfg bandwidth (its time constant 1/(2 pi f) compensated: flightstack/estimate/velocity.py);
+    # false: each sample taken as the acceleration over the step before it (the rectangle rule)
+    velocity_accel_lag_compensation: bool = spec(default=False)
 
 
 @dataclass(frozen=True)
 class ImuConfig:
     """MPU-9250 on I2C. address: 0x68 (AD0 low) or 0x69 (AD0 high), the only two the chip answers on.
-    dlpf_cfg: 1..6 (SMPLRT_DIV divides the rate only for 0 < DLPF_CFG < 7). recheck_period_s: 0.5–3600 s (each
+    dlpf_cfg: 1..6 (SMPLRT_DIV divides the rate only for 0 < DLPF_CFG < 7). accel_dlpf_cfg: the accelerometer's
+    A_DLPF_CFG 0..7 (ACCEL_CONFIG2; 2 = 99 Hz, 3 = 44.8 Hz, 4 = 21.2 Hz, drivers/mpu9250_registers.py
+    ACCEL_DLPF_BW_HZ), filtered at the chip's 1 kHz internal rate. recheck_period_s: 0.5–3600 s (each
     re-check costs bus time in a tick). calibration_samples: 10–10 000 (start-up waits for them: 50 s at 200 Hz)."""
 
     bus: int = spec(lo=0, hi=99)
@@ -386,6 +392,7 @@ class ImuConfig:
                                                          lo=-math.pi, hi=math.pi)
     recheck_period_s: float = spec(lo=0.5, hi=3600.0)
     calibration_samples: int = spec(lo=10, hi=10000)
+    accel_dlpf_cfg: int = spec(default=2, lo=0, hi=7)  # A_DLPF_CFG (2: 99 Hz, what DLPF_CFG 2 has beside it)
 
 
 @dataclass(frozen=True)

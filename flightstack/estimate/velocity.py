@@ -24,6 +24,18 @@ l1 = 2 zeta w + 1/tau, l2 = w^2 + 2 zeta w / tau, l3 = w^2 / tau (alpha = l1 T, 
 correction interval T). A constant bias is then estimated with time constant ~tau and leaves no velocity offset
 (the 2 zeta b / w of the second-order observer). b_hat is clamped to +-bias_max_mps2 per axis so that a glitch
 cannot wind it up, and is zeroed by reset(). bias_tau_s = 0: no bias state, the second-order observer exactly.
+
+Optionally (accel_lag_s = tau > 0; estimator.velocity_accel_lag_compensation, tau from imu.accel_dlpf_cfg) the
+samples are taken as what they are, the output y of the accelerometer's first-order low-pass y = x / (1 + tau s),
+filtered at the chip's 1 kHz internal rate and read at 200 Hz. The integral of the force x over a step is then
+the integral of y plus tau times y's change over it; the integral of y, a smooth signal when tau is not far below
+the 5 ms step, is the trapezoid of the step's two samples. The velocity increment of a step is therefore
+dt (y0 + y1) / 2 + tau (y1 - y0) (less b_hat dt), exact for a force that steps anywhere inside the step as far as
+the trapezoid is. Without it (tau = 0) each sample is taken as the acceleration over the step before it (the
+rectangle rule, exactly the earlier equations): a force that steps between two reads is integrated from the read
+after the step, up to 5 ms late (the random wind redraws its force every 1/120 s), and a low-pass's delay tau is
+not taken back. The first sample after a reset or a coast has no predecessor: its change counts as 0.
+(tests/test_velocity_observer.py; README "Reproducing the paper", the observer's subsection.)
 """
 
 from __future__ import annotations
@@ -44,10 +56,10 @@ class VelocityObserver:
     """
 
     __slots__ = ("_w", "_zeta", "g", "p", "v", "initialized", "corrections", "innovation_m", "gate_m", "rejected",
-                 "last_rejected", "_dv", "_dv_t", "_lam", "bias_max_mps2", "b")
+                 "last_rejected", "_dv", "_dv_t", "_lam", "bias_max_mps2", "b", "accel_lag_s", "_y")
 
     def __init__(self, bandwidth_hz: float, gravity_mps2: float, damping: float = 0.8, gate_m: float = math.inf,
-                 bias_tau_s: float = 0.0, bias_max_mps2: float = 1.0):
+                 bias_tau_s: float = 0.0, bias_max_mps2: float = 1.0, accel_lag_s: float = 0.0):
         if not bandwidth_hz > 0.0:
             raise ValueError("bandwidth_hz must be > 0")
         if not damping > 0.0:
@@ -56,6 +68,11 @@ class VelocityObserver:
             raise ValueError("bias_tau_s must be >= 0 (0: no bias state)")
         if not bias_max_mps2 > 0.0:
             raise ValueError("bias_max_mps2 must be > 0")
+        if not 0.0 <= accel_lag_s < 1.0:
+            raise ValueError("accel_lag_s must be >= 0 and < 1 s (0: point samples, the rectangle rule)")
+        self.accel_lag_s = accel_lag_s
+        # the previous sample's world acceleration R f - g e_z (before the bias), for the lag rule; None: none yet
+        self._y: tuple[float, float, float] | None = None
         # the bias pole 1/tau [1/s]; 0 = no bias state (every bias term below is skipped, not multiplied by 0)
         self._lam = 1.0 / bias_tau_s if bias_tau_s > 0.0 else 0.0
         self.bias_max_mps2 = bias_max_mps2
@@ -79,6 +96,7 @@ class VelocityObserver:
         self.p = list(position_m)
         self.v = list(velocity_mps)
         self.b = [0.0, 0.0, 0.0]
+        self._y = None
         self.initialized = True
         self.last_rejected = False
 
@@ -89,6 +107,9 @@ class VelocityObserver:
             return
         ax, ay, az = quat_rotate(q, f_body)
         az -= self.g
+        if self.accel_lag_s:
+            self._predict_lagged(ax, ay, az, dt)
+            return
         if self._lam:
             b = self.b
             ax -= b[0]
@@ -108,6 +129,37 @@ class VelocityObserver:
         dv[2] += az * dt
         self._dv_t += dt
 
+    def _predict_lagged(self, ax: float, ay: float, az: float, dt: float) -> None:
+        """`predict` for an accelerometer behind a first-order low-pass y = x / (1 + tau s) (tau = accel_lag_s):
+        the velocity increment over the step is the integral of x, the integral of y (the trapezoid of this
+        sample and the previous one) plus tau times y's change, less the bias estimate over dt; the first sample
+        after a reset or a coast has no previous one (its change counts as 0)."""
+        y0 = self._y
+        if y0 is None:
+            y0 = (ax, ay, az)
+        self._y = (ax, ay, az)
+        lag, hdt = self.accel_lag_s, 0.5 * dt
+        dx = hdt * (y0[0] + ax) + lag * (ax - y0[0])
+        dy = hdt * (y0[1] + ay) + lag * (ay - y0[1])
+        dz = hdt * (y0[2] + az) + lag * (az - y0[2])
+        if self._lam:
+            b = self.b
+            dx -= b[0] * dt
+            dy -= b[1] * dt
+            dz -= b[2] * dt
+        p, v = self.p, self.v
+        p[0] += (v[0] + 0.5 * dx) * dt
+        p[1] += (v[1] + 0.5 * dy) * dt
+        p[2] += (v[2] + 0.5 * dz) * dt
+        v[0] += dx
+        v[1] += dy
+        v[2] += dz
+        dv = self._dv
+        dv[0] += dx
+        dv[1] += dy
+        dv[2] += dz
+        self._dv_t += dt
+
     def take_mean_accel(self) -> Vec3:
         """The mean world acceleration R f - g e_z less the bias estimate (NWU, m/s^2) the predictions integrated since the previous call
         (the IMU samples of one position tick: their mean is the true acceleration's over that interval, with the
@@ -124,7 +176,9 @@ class VelocityObserver:
         return out
 
     def coast(self, dt: float) -> None:
-        """No accelerometer (IMU failed): propagate at constant velocity."""
+        """No accelerometer (IMU failed): propagate at constant velocity (the next sample starts the lag rule
+        afresh)."""
+        self._y = None
         if self.initialized:
             p, v = self.p, self.v
             p[0] += v[0] * dt

@@ -16,7 +16,7 @@ import sys
 from typing import Any, Callable
 
 from drivers.mpu9250 import Mpu9250
-from drivers.mpu9250_registers import GYRO_DLPF_BW_HZ
+from drivers.mpu9250_registers import ACCEL_DLPF_BW_HZ, GYRO_DLPF_BW_HZ
 from drivers.pca9685 import Pca9685
 from flightstack.actuate.allocation import Allocator
 from flightstack.actuate.stage import Actuator
@@ -52,7 +52,8 @@ def build_estimator(cfg: Config) -> StateEstimator:
     ahrs = build_ahrs(cfg)
     observer = VelocityObserver(e.velocity_bandwidth_hz, g, damping=e.velocity_damping,
                                 gate_m=cfg.safety.mocap_innovation_m, bias_tau_s=e.velocity_bias_tau_s,
-                                bias_max_mps2=e.velocity_bias_max_mps2)
+                                bias_max_mps2=e.velocity_bias_max_mps2,
+                                accel_lag_s=accel_lag_s(cfg) if e.velocity_accel_lag_compensation else 0.0)
     return StateEstimator(ahrs, observer, MocapAttitude(e.mocap_rate_cutoff_hz, e.mocap_gyro_bias_tau_s),
                           e.mocap_accel_cutoff_hz, cfg.mocap.timeout_s, g, e.mocap_latency_s, cfg.loops.attitude_hz,
                           gyro_delay_s(cfg))
@@ -62,6 +63,14 @@ def gyro_delay_s(cfg: Config) -> float:
     """The gyro's own low-pass delay (s) as the first-order delay 1/(2 pi f) of the configured DLPF bandwidth
     (imu.dlpf_cfg): what the pose latency measured against the gyro lacks (flightstack/estimate/stage.py)."""
     return 1.0 / (2.0 * math.pi * GYRO_DLPF_BW_HZ[cfg.imu.dlpf_cfg])
+
+
+def accel_lag_s(cfg: Config) -> float:
+    """The accelerometer's low-pass time constant (s), 1/(2 pi f) of the configured A_DLPF_CFG bandwidth
+    (imu.accel_dlpf_cfg; 3.55 ms at 44.8 Hz): what the velocity observer compensates when
+    estimator.velocity_accel_lag_compensation is on. The emulated chip's filter is this first-order one; the real
+    chip's delay is longer by ~1.3 ms (datasheet: 4.88 ms at 44.8 Hz), which the compensation does not include."""
+    return 1.0 / (2.0 * math.pi * ACCEL_DLPF_BW_HZ[cfg.imu.accel_dlpf_cfg])
 
 
 #: SafetyParams fields that are not keys of `safety:` (set from elsewhere in the configuration)
@@ -118,7 +127,7 @@ def build_supervisor(cfg: Config, allocator: Allocator, say: Callable[[str], Non
 def build_hardware(cfg: Config, bus: Any, clock: Clock, now_s: Callable[[], float]) -> Hardware:
     """The chips behind the bus (constructors write nothing) and the mocap receiver (no socket yet)."""
     imu = Mpu9250(bus, cfg.imu.address, sleep_s=clock.sleep, now_s=now_s, dlpf_cfg=cfg.imu.dlpf_cfg,
-                  gyro_fs_dps=cfg.imu.gyro_fs_dps, accel_fs_g=cfg.imu.accel_fs_g,
+                  accel_dlpf_cfg=cfg.imu.accel_dlpf_cfg, gyro_fs_dps=cfg.imu.gyro_fs_dps, accel_fs_g=cfg.imu.accel_fs_g,
                   sample_rate_hz=int(round(cfg.loops.attitude_hz)), mounting=mounting_matrix(cfg.imu.mounting_rpy_rad))
     pwm = Pca9685(bus, cfg.pwm.address, sleep_s=clock.sleep, channels=[m.channel for m in cfg.vehicle.motors],
                   pwm_rate_hz=cfg.output.pwm_rate_hz, oscillator_hz=cfg.pwm.oscillator_hz,

@@ -214,7 +214,7 @@ def selftest(bus: Any, cfg: Any, clock: Any, seconds: float = 10.0, *,
             report.part = part[0]
             imu_check.detail = part[0]
             imu = Mpu9250(bus, cfg.imu.address, sleep_s=clock.sleep, now_s=now_s, dlpf_cfg=cfg.imu.dlpf_cfg,
-                          gyro_fs_dps=cfg.imu.gyro_fs_dps, accel_fs_g=cfg.imu.accel_fs_g,
+                          accel_dlpf_cfg=cfg.imu.accel_dlpf_cfg, gyro_fs_dps=cfg.imu.gyro_fs_dps, accel_fs_g=cfg.imu.accel_fs_g,
                           sample_rate_hz=round(rate))
             try:
                 imu.open()
