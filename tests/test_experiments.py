@@ -188,7 +188,9 @@ def test_noise_makes_the_asmc_gain_grow(cfg):
     assert not noisy.note and not quiet.note
     assert noisy.metrics["k_hat_rate_rads2_per_s"] > 10.0 * max(quiet.metrics["k_hat_rate_rads2_per_s"], 1e-3)
     assert 0.15 < noisy.metrics["rate_noise_var_rad2s2"] < 0.3
-    assert 1e-4 < noisy.metrics["roll_noise_var_rad2"] < 1.5e-3  # Fig. 6b: 5e-4 rad^2
+    # Fig. 6b: 5e-4 rad^2 (the paper's angle measurement); the estimate's is ~ the rate noise's density / (2 k), 0.396^2
+    # * 5 ms / 10 = 7.8e-5 rad^2 (the package docstring)
+    assert 5e-5 < noisy.metrics["roll_noise_var_rad2"] < 1.5e-3
     assert noisy.metrics["u2_rms_nm"] > 5.0 * quiet.metrics["u2_rms_nm"]
 
 

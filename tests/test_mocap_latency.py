@@ -96,16 +96,18 @@ def _flight(latency_s: float, mission: str = "roll-sine", seed: int = 1, **overr
 @pytest.mark.parametrize("latency_s", [0.005, 0.02, 0.05])
 def test_sitl_latency_measured_within_2_ms(latency_s):
     """The roll-sine mission (a 10 deg, 2 Hz roll for 5 s) with the emulated mocap's latency at 5, 20, 50 ms:
-    the delay measured against the gyro in flight is within 2 ms of it (the residual is the emulated gyro's own
-    low-pass delay, ~1 ms: the estimate is the delay behind the gyro). The attitude fusion is told the latency
+    the delay measured against the gyro in flight is within 2 ms of it less the gyro's own low-pass delay (the
+    estimate is the delay behind the gyro; the emulated chip filters at 1 kHz, so its gyro lags by about the
+    first-order 1/(2 pi f), 1.7 ms at 92 Hz, which `use_latency` adds back). The attitude fusion is told the latency
     (estimator.mocap_latency_s), as a lab sets it from this measurement: with the shipped 4 ms against a real 50 ms
     the estimate lags the 2 Hz roll by ~1.3 deg RMS and the estimator-divergence failsafe lands the vehicle."""
     sitl, s = _flight(latency_s, estimator={"mocap_latency_s": latency_s})
     assert s["ok"], s
     ml = s["mocap_latency"]
     assert ml["estimates"] >= 3
-    assert ml["ms"] == pytest.approx(latency_s * 1e3, abs=2.0)
-    assert sitl.stack.snapshot.position.mocap_latency_s == pytest.approx(latency_s, abs=0.002)
+    assert ml["ms"] == pytest.approx((latency_s - sitl.stack.estimate.gyro_delay_s) * 1e3, abs=2.0)
+    assert sitl.stack.snapshot.position.mocap_latency_s == pytest.approx(latency_s - sitl.stack.estimate.gyro_delay_s,
+                                                                         abs=0.002)
 
 
 def test_a_50_ms_link_is_flown_on_the_measured_latency_and_does_not_trip_the_divergence_check():

@@ -28,15 +28,22 @@ def cfg():
 
 
 class SamplingImu:
-    """The emulated MPU-9250 with a world that is always one sample ahead: each burst read sees a new sample
-    (at rest, level), as a chip sampling at the loop rate would."""
+    """The emulated MPU-9250 with a world that is always one output sample ahead: before each burst read the chip
+    gets the internal samples (1 kHz, at rest, level) up to its next output instant after the previous one and
+    after now, so each read sees a new sample, as a chip sampling at the loop rate would."""
 
     def __init__(self, mpu: Mpu9250Sim, g: float):
         self.mpu, self.g = mpu, g
+        self._ms = 0  # the last internal sample's time [ms]
 
     def read(self, reg: int, n: int) -> list[int]:
         if reg == R.INT_STATUS and n == R.BURST_LENGTH:
-            self.mpu.sample(time.monotonic(), (0.0, 0.0, self.g), (0.0, 0.0, 0.0))
+            step = self.mpu.decimation
+            start = max(self._ms, int(time.monotonic() * 1000.0))
+            out_ms = (start // step + 1) * step  # the next output instant (a multiple of the output period)
+            for ms in range(max(self._ms + 1, out_ms - step + 1), out_ms + 1):
+                self.mpu.sample(ms * 1e-3, (0.0, 0.0, self.g), (0.0, 0.0, 0.0))
+            self._ms = out_ms
         return self.mpu.read(reg, n)
 
     def write(self, reg: int, data: list[int]) -> None:

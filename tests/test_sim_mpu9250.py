@@ -179,7 +179,10 @@ def test_sample_rate_follows_dlpf_fchoice_and_divider():
     # register map: 1 kHz/(1+SMPLRT_DIV) only when FCHOICE_B = 00 and 0 < DLPF_CFG < 7
     _, sim, bus = make()
     configure(bus, dlpf=2, div=4)
-    assert sim.sample_period_s == pytest.approx(0.005)
+    assert sim.sample_rate_hz == pytest.approx(200.0)
+    # the chip samples and filters at 1 kHz; every 5th internal sample is output
+    assert sim.sample_period_s == pytest.approx(0.001)
+    assert sim.decimation == 5
     configure(bus, dlpf=0, div=4)
     assert sim.sample_rate_hz == 8000.0
     configure(bus, dlpf=7, div=4)
@@ -187,6 +190,27 @@ def test_sample_rate_follows_dlpf_fchoice_and_divider():
     configure(bus, dlpf=2, div=4)
     bus.write_byte_data(ADDR, 0x1B, 0x18 | 0x01)  # FCHOICE_B = 01
     assert sim.sample_rate_hz == 32000.0
+
+
+def test_divider_outputs_every_nth_internal_sample_of_the_filter_running_at_1khz():
+    # GIVEN DLPF_CFG = 2, A_DLPF_CFG = 4 (accel 21.2 Hz), SMPLRT_DIV = 4: 200 Hz out, 1 kHz inside
+    _, sim, bus = make()
+    configure(bus, dlpf=2, div=4)
+    bus.write_byte_data(ADDR, 0x1D, 4)
+    sim.sample(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # an output sample (world time a multiple of 5 ms)
+    bus.read_byte_data(ADDR, 0x3A)  # clears RAW_DATA_RDY
+    # WHEN a 1 g step is in the internal samples from 1 ms after that output sample on (between two outputs)
+    for k in range(1, 5):
+        sim.sample(k * 0.001, (G, 0.0, 0.0), (0.0, 0.0, 0.0))
+        # THEN the internal samples change neither the data registers nor RAW_DATA_RDY
+        assert data(bus)[0] == 0
+        assert bus.read_byte_data(ADDR, 0x3A) & 0x01 == 0
+    sim.sample(0.005, (G, 0.0, 0.0), (0.0, 0.0, 0.0))
+    # AND the next output has filtered it over the five 1 ms intervals (each internal sample's input held over the
+    # interval before it), not seen it as one sample at 200 Hz
+    expected = 1.0 - math.exp(-2.0 * math.pi * 21.2 * 0.005)
+    assert bus.read_byte_data(ADDR, 0x3A) & 0x01 == 1
+    assert data(bus)[0] / 2048.0 == pytest.approx(expected, abs=2e-3)
 
 
 def test_dlpf_step_reaches_63_percent_after_one_time_constant():
@@ -300,7 +324,12 @@ def test_a_configuration_written_between_samples_takes_effect_at_the_next_sample
     # WHEN the full scale, the DLPF and the divider are changed between two samples
     configure(bus, gyro_fs_sel=0, accel_fs_sel=0, dlpf=1, div=4)
     sim.sample(3e-3, (0.0, 0.0, G), w)
-    # THEN the next sample is scaled by the new sensitivities and the sample period is the new one
+    sim.sample(4e-3, (0.0, 0.0, G), w)
+    # THEN the internal samples output nothing (the full-scale-2000 count stays) ...
+    assert data(bus)[4] == round(100.0 * 16.4)
+    sim.sample(5e-3, (0.0, 0.0, G), w)
+    # AND the next output sample is scaled by the new sensitivities and the sample period is the new one
     ax, ay, az, _, gx, gy, gz = data(bus)
     assert (gx, az) == (round(100.0 * 131.0), 16384)
-    assert sim.sample_period_s == pytest.approx(5e-3)
+    assert sim.sample_rate_hz == pytest.approx(200.0)
+    assert sim.sample_period_s == pytest.approx(1e-3)  # the internal rate; every 5th sample is output

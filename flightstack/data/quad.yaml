@@ -146,7 +146,9 @@ estimator:
   # the manoeuvre's best point of the sweep (1-3 Hz, zeta 0.7-1.4, tau 0 / 2 / 5 s): 2 Hz, 0.7, tau 2 s (1.20,
   # the gust's; 2.5 Hz, 0.7 without a bias state, the earlier setting: 4.72, its bias case). The bias state takes
   # the 2 zeta b / w offset of an accelerometer bias off the velocity, which lets the bandwidth come down towards
-  # what mocap noise alone wants (the Kalman design from these noise levels: 1.4 Hz, 0.69).
+  # what mocap noise alone wants (the Kalman design from these noise levels: 1.4 Hz, 0.69). Swept again with the
+  # chip filtering at 1 kHz and the observer's lag rule (accel_dlpf_cfg 3, below; 1-3 Hz, 0.7, tau 2 s): 2 Hz
+  # again (1.10, now the bias case's; the random wind 27.5 mm/s, no longer the case that wants a high bandwidth).
   velocity_bandwidth_hz: 2.0
   velocity_damping: 0.7
   # The bias state's time constant (0 = none, the second-order observer) and its bound per axis, so that a glitch
@@ -156,11 +158,17 @@ estimator:
   mocap_rate_cutoff_hz: 15.0       # mocap-attitude fallback without the IMU: differenced rates low-passed here
   mocap_gyro_bias_tau_s: 0.3       # ... with the IMU: the gyro less a bias learned against mocap (this tau)
   mocap_delay_compensation: false  # true: a pose corrects the velocity observer against its state at capture time
+  # true: the observer integrates the accelerometer as the output of its first-order low-pass (imu.accel_dlpf_cfg),
+  # the integral of the force being that of the samples (trapezoid) plus tau times their change, tau = 1/(2 pi f)
+  velocity_accel_lag_compensation: true
 
 imu:                               # MPU-9250 on I2C (0x68 with AD0 low, 0x69 high)
   bus: 1
   address: 0x68
   dlpf_cfg: 2                      # 92 Hz gyro / 99 Hz accel, the lowest-delay setting that anti-aliases 200 Hz
+  # Accelerometer A_DLPF_CFG: 3 = 44.8 Hz (tau 3.55 ms; datasheet delay 4.88 ms), filtered at the chip's 1 kHz: the
+  # 200 Hz samples then integrate a force that steps between them (the observer compensates tau)
+  accel_dlpf_cfg: 3
   gyro_fs_dps: 2000
   accel_fs_g: 16
   mounting_rpy_deg: [0.0, 0.0, 0.0]  # sensor axes relative to the body FLU frame (ZYX roll, pitch, yaw)

@@ -46,8 +46,11 @@ Choices the paper leaves open, stated once here (each is a constant of cases.py 
   calibration on the ground would refuse such a noisy "still" sensor, and vibration comes with the spinning
   rotors). The roll noise is what the estimator makes of it: a complementary filter of gain k integrates
   white rate noise of standard deviation sg at 200 Hz into an angle error of variance ~ sg^2 dt / (2 k).
-  NOISE_GYRO_RADS = sqrt(0.22) = 0.469 rad/s matches the paper's rate variance; with the mocap tilt gain of 5 /s
-  the angle variance is ~1.1e-4 rad^2, below the paper's 5e-4. The scenario reports both variances as measured
+  NOISE_GYRO_RADS = sqrt(0.22 / 1.406) = 0.396 rad/s per output sample matches the paper's rate variance in the
+  samples read (the chip draws it per 1 kHz internal sample with that density, and its 92 Hz DLPF passes 1.406
+  times the variance; sqrt(0.22) = 0.469 when the emulation sampled at 200 Hz only); with the mocap tilt gain of 5 /s
+  the angle variance is ~ the density 0.396^2 * 5 ms / (2 * 5) = 7.8e-5 rad^2 (1.1e-4 with 0.469 at 200 Hz), below the
+  paper's 5e-4. The scenario reports both variances as measured
   (estimate - truth in the window).
 - Random wind (Fig. 6c: "random disturbance bounded by the maximum of 12 N ... to simulate windy weather"): a
   horizontal force of bound WIND_FORCE_N with the base configuration's spectrum (sim.disturbance.

@@ -36,7 +36,10 @@ ROLL_LEAD_S = 1.5  # held at -30 deg this long before the level command (the fix
 ROLL_AFTER_S = 5.0  # observed after the level command
 POS_STEP_M = 0.5  # Table 3 position step (x)
 POS_AFTER_S = 10.0  # the PID creeps back into the 1 cm band late
-NOISE_GYRO_RADS = 0.469  # sqrt(0.22): Fig. 6b rate-noise variance 0.22 (rad/s)^2; see the package docstring
+# Fig. 6b rate-noise variance 0.22 (rad/s)^2 in the samples the stack reads: sqrt(0.22 / 1.406), the emulated chip
+# drawing sigma * sqrt(5) per 1 kHz internal sample through its 92 Hz DLPF (k = 1 - exp(-2 pi 92 / 1000) = 0.439:
+# output variance 5 sigma^2 k / (2 - k) = 1.406 sigma^2); see the package docstring
+NOISE_GYRO_RADS = 0.396
 NOISE_HOLD_S = 8.0
 WIND_FORCE_N = 12.0  # Fig. 6c: random disturbance bounded by 12 N
 WIND_HOLD_S = 20.0

@@ -9,11 +9,23 @@ Modelled (register map RM-MPU-9250A-00, product specification PS-MPU-9250A-01):
   is the datasheet's typical "start-up time for register read/write" (11 ms, PS-MPU-9250A-01 §3.4.2). The
   driver waits 100 ms (the maximum), so it never sees the NACK.
 - PWR_MGMT_1.SLEEP (bit 6): `sample()` is ignored: data freezes and INT_STATUS.RAW_DATA_RDY is not set.
-- Sample rate: 1 kHz/(1 + SMPLRT_DIV) when FCHOICE_B = 00 and 0 < DLPF_CFG < 7; 8 kHz for DLPF_CFG 0 or 7;
-  32 kHz when FCHOICE_B != 00 (§1.3). `sample_period_s` tells the world when to call `sample()`.
+- Sample rate: the chip samples and filters at its internal rate, 1 kHz when FCHOICE_B = 00 and 0 < DLPF_CFG < 7
+  (the accelerometer's rate with ACCEL_FCHOICE_B = 0, register map ACCEL_CONFIG 2), 8 kHz for DLPF_CFG 0 or 7,
+  32 kHz when FCHOICE_B != 00 (§1.3); SMPLRT_DIV divides the internal rate into the output data rate,
+  1 kHz/(1 + SMPLRT_DIV) ("divides the internal sample rate to generate the sample rate that controls sensor data
+  output rate", register map §4.4): the data registers and RAW_DATA_RDY are updated every (1 + SMPLRT_DIV)-th
+  internal sample, those at world times that are multiples of the output period (the divider's phase against
+  the stack's ticks is not modelled: the output samples lie on the same world-time grid as when the chip was
+  sampled at the output rate alone, where the 200 Hz ticks read them). `sample_period_s` is the internal period:
+  when the world calls `sample()` (it calls at most at 1 kHz); `sample_rate_hz` the output data rate.
+  So the DLPF is the anti-aliasing filter it is on the chip: at 200 Hz out, a force that steps between two output
+  samples is seen through the filter from the millisecond it stepped, not at the next output sample.
 - DLPF: a first-order low-pass at the bandwidth of the §1.3 table (gyro by DLPF_CFG / FCHOICE_B, accel by
   A_DLPF_CFG / ACCEL_FCHOICE_B), discretised exactly for the interval between `sample()` calls.
   The real filter's group delay (3.9 ms at DLPF_CFG=2) is longer than a first-order filter's; not modelled.
+- Noise: white, drawn per internal sample with the density of the configured per-output-sample standard
+  deviation (sigma * sqrt(1 + SMPLRT_DIV) per internal sample: sigma^2 / ODR = sigma_i^2 / 1 kHz), so that the
+  noise an integral of the output sees (its low-frequency density) is the configured one at any divider.
 - Scale: the selected full scale's LSB/g and LSB/(deg/s) (§1.4), rounding to the nearest count, saturating
   at -32768..32767; stored big-endian at 0x3B..0x48 (AX AY AZ TEMP GX GY GZ); TEMP_OUT = (T - 21)*333.87.
 - INT_STATUS bit 0 is set by each sample (whatever INT_ENABLE says) and cleared by any read that covers 0x3A
@@ -76,8 +88,8 @@ class Mpu9250Sim:
 
     now_s: the world clock (s); used for the post-reset NACK window.
     rng: the world's numpy Generator (the only source of noise).
-    accel_noise_mps2, gyro_noise_rads: standard deviation of the white noise added to each sample, per axis,
-        in the sensor frame, *before* the DLPF (m/s^2, rad/s).
+    accel_noise_mps2, gyro_noise_rads: standard deviation of the white noise per output sample, per axis, in the
+        sensor frame, *before* the DLPF (m/s^2, rad/s); drawn per internal sample with the same density (above).
     accel_bias_mps2, gyro_bias_rads: constant biases in the sensor frame (m/s^2, rad/s).
     mounting: rotation matrix rows M with sensor = M . body (a proper rotation).
     temp_c: die temperature (degC); may be changed at any time through the attribute.
@@ -130,7 +142,10 @@ class Mpu9250Sim:
         # register bytes instead of re-decoding them through the register tables every sample. The DLPF's gains
         # are kept for the last interval (the same expression of the same floats: the same gains).
         self._config_key = -1
-        self._period_s = 0.0
+        self._period_s = 0.0  # the internal sample period (s)
+        self._decimation = 1  # internal samples per output sample (1 + SMPLRT_DIV, or 1)
+        self._noise_scale = 1.0  # sqrt(_decimation): the per-internal-sample noise of a per-output sigma
+        self._internal_hz = 1.0  # the internal sample rate (Hz)
         self._accel_bw_hz = 0.0
         self._gyro_bw_hz = 0.0
         self._accel_counts = 0.0  # counts per m/s^2
@@ -177,10 +192,24 @@ class Mpu9250Sim:
         return R.INTERNAL_RATE_HZ / (1 + self.regs[R.SMPLRT_DIV])
 
     @property
+    def internal_rate_hz(self) -> float:
+        """The rate (Hz) the chip samples and filters at (§1.3): 1 kHz when SMPLRT_DIV divides it, else the ODR."""
+        if self.regs[R.GYRO_CONFIG] & R.GYRO_CONFIG_FCHOICE_B_MASK:
+            return R.GYRO_FCHOICE_B_RATE_HZ
+        return R.GYRO_DLPF_RATE_HZ[self.regs[R.CONFIG] & R.CONFIG_DLPF_CFG_MASK]
+
+    @property
     def sample_period_s(self) -> float:
-        """Interval (s) at which the world should call `sample()`."""
+        """Interval (s) at which the world should call `sample()`: the internal sample period (the data registers
+        change every `decimation`-th call)."""
         self._decoded()
         return self._period_s
+
+    @property
+    def decimation(self) -> int:
+        """Internal samples per output sample: 1 + SMPLRT_DIV where it divides (0 < DLPF_CFG < 7), else 1."""
+        self._decoded()
+        return self._decimation
 
     def _decoded(self) -> None:
         """Decode the configuration registers again if any of them changed since they were last decoded."""
@@ -190,7 +219,11 @@ class Mpu9250Sim:
         if key == self._config_key:
             return
         self._config_key = key
-        self._period_s = 1.0 / self.sample_rate_hz
+        internal = self.internal_rate_hz
+        self._period_s = 1.0 / internal
+        self._decimation = max(1, int(round(internal / self.sample_rate_hz)))
+        self._noise_scale = math.sqrt(self._decimation)
+        self._internal_hz = internal
         self._accel_bw_hz = self.accel_bandwidth_hz
         self._gyro_bw_hz = self.gyro_bandwidth_hz
         self._accel_counts = self.accel_lsb_per_g / _G
@@ -246,7 +279,8 @@ class Mpu9250Sim:
                 n = self._noise = self._rng.standard_normal(6 * _NOISE_BLOCK).tolist()
                 i = 0
             self._noise_i = i + 6
-            sa, sg = self.accel_noise_mps2, self.gyro_noise_rads
+            scale = self._noise_scale
+            sa, sg = self.accel_noise_mps2 * scale, self.gyro_noise_rads * scale
             ax += sa * n[i]
             ay += sa * n[i + 1]
             az += sa * n[i + 2]
@@ -286,6 +320,9 @@ class Mpu9250Sim:
         self._fgy = fgy
         self._fgz = fgz
         self._last_sample_t_s = t_s
+        decimation = self._decimation
+        if decimation > 1 and int(round(t_s * self._internal_hz)) % decimation:
+            return  # an internal sample: filtered, not output
         self.samples_taken += 1
 
         if not self.stuck:
