@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from typing import Any, Protocol
 
 from drivers import pca9685_registers as pca
+from drivers.mpu9250_registers import ACCEL_DLPF_BW_HZ
 from flightstack.config.errors import describe, short
 from flightstack.config.schema import (IMU_RATES_HZ, LINK_SCHEMES, MAX_LINKS, MAX_MOTORS, MIN_ARM_M, MIN_BAND,
                                        PULSE_SPAN_MIN_US, TAKEOFF_BOX_MAX_M, TAKEOFF_BOX_MIN_M, Config)
@@ -364,7 +365,9 @@ def _runtime_builds(cfg: Config) -> tuple[tuple[str, str, Any], ...]:
         ("estimator", "the velocity observer", lambda: (
             VelocityObserver(e.velocity_bandwidth_hz, g, damping=e.velocity_damping,
                              gate_m=cfg.safety.mocap_innovation_m, bias_tau_s=e.velocity_bias_tau_s,
-                             bias_max_mps2=e.velocity_bias_max_mps2),
+                             bias_max_mps2=e.velocity_bias_max_mps2,
+                             accel_lag_s=1.0 / (2.0 * math.pi * ACCEL_DLPF_BW_HZ[cfg.imu.accel_dlpf_cfg])
+                             if e.velocity_accel_lag_compensation else 0.0),
             FilteredDerivative(e.mocap_accel_cutoff_hz))),
         ("output", "the PCA9685 driver", lambda: Pca9685(
             None, cfg.pwm.address, sleep_s=_no_sleep, channels=[mo.channel for mo in cfg.vehicle.motors],
