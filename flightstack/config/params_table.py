@@ -277,7 +277,10 @@ def _later_params() -> list[ParamSpec]:
         ("mocap_heading_error_deg", "SAF_MOC_HDG_DEG", "float", "deg"))] + [
         ParamSpec("IMU_GYR_STEP", ("imu", "max_gyro_step_rads"), unit="rad/s"),
         ParamSpec("IMU_ACC_STEP", ("imu", "max_accel_step_mps2"), unit="m/s^2"),
-        ParamSpec("EST_ATT_GATE", ("estimator", "mocap_attitude_gate_deg"), unit="deg")]
+        ParamSpec("EST_ATT_GATE", ("estimator", "mocap_attitude_gate_deg"), unit="deg"),
+        ParamSpec("IMU_ACC_DLPF", ("imu", "accel_dlpf_cfg"), "int", "locked"),
+        ParamSpec("EST_VEL_ACCLAG", ("estimator", "velocity_accel_lag_compensation"), "enum", "restart",
+                  ((0.0, False), (1.0, True)))]
 
 
 # ----------------------------------------------------------------------------------------- the overlay rule

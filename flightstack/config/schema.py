@@ -374,12 +374,18 @@ class EstimatorConfig:
     # safety.estimator_divergence_deg, so that an estimate that drifted past it is still caught (flightstack/estimate/stage.py).
     mocap_attitude_gate_rad: float = spec(default=10.0 * DEG, yaml_key="mocap_attitude_gate_deg", scale=DEG,
                                           lo=10.0 * DEG, hi=180.0 * DEG)
+    # The velocity observer integrates the accelerometer as the output of a first-order low-pass at the configured
+    # imu.accel_dlpf_cfg bandwidth (its time constant 1/(2 pi f) compensated: flightstack/estimate/velocity.py);
+    # false: each sample taken as the acceleration over the step before it (the rectangle rule)
+    velocity_accel_lag_compensation: bool = spec(default=False)
 
 
 @dataclass(frozen=True)
 class ImuConfig:
     """MPU-9250 on I2C. address: 0x68 (AD0 low) or 0x69 (AD0 high), the only two the chip answers on.
-    dlpf_cfg: 1..6 (SMPLRT_DIV divides the rate only for 0 < DLPF_CFG < 7). recheck_period_s: 0.5–3600 s (each
+    dlpf_cfg: 1..6 (SMPLRT_DIV divides the rate only for 0 < DLPF_CFG < 7). accel_dlpf_cfg: the accelerometer's
+    A_DLPF_CFG 0..7 (ACCEL_CONFIG2; 2 = 99 Hz, 3 = 44.8 Hz, 4 = 21.2 Hz, drivers/mpu9250_registers.py
+    ACCEL_DLPF_BW_HZ), filtered at the chip's 1 kHz internal rate. recheck_period_s: 0.5–3600 s (each
     re-check costs bus time in a tick). calibration_samples: 10–10 000 (start-up waits for them: 50 s at 200 Hz)."""
 
     bus: int = spec(lo=0, hi=99)
@@ -395,6 +401,7 @@ class ImuConfig:
     # a glitch, not used (flightstack/sense/imu.py): 1-100 rad/s and 5-300 m/s^2 per sample.
     max_gyro_step_rads: float = spec(default=10.0, lo=1.0, hi=100.0, unit="rad/s")
     max_accel_step_mps2: float = spec(default=80.0, lo=5.0, hi=300.0, unit="m/s^2")
+    accel_dlpf_cfg: int = spec(default=2, lo=0, hi=7)  # A_DLPF_CFG (2: 99 Hz, what DLPF_CFG 2 has beside it)
 
 
 @dataclass(frozen=True)
