@@ -105,3 +105,26 @@ def test_a_vehicle_spinning_with_yaw_released_is_not_blamed_on_mocap():
     # a motor at 30 %: AUTHORITY_LOST lands with yaw released and the vehicle spins; mocap sees what the gyro sees
     s = fly("motor-efficiency@6::0.3")
     assert [f["failsafe"] for f in s["failsafes"]] == ["AUTHORITY_LOST"]
+
+
+@pytest.mark.parametrize("sigma", [0.005, 0.47])
+def test_a_noisy_gyro_raises_the_limit_instead_of_blaming_mocap(sigma):
+    # white rate noise sigma (rad/s per 200 Hz sample; 0.47: the Fig. 6b experiments' gyro), no spin: the noise's own
+    # random walk stays under the noise floor, and the floor is sigma's 5 x sqrt(tau dt / 2) (0.37 rad for 0.47;
+    # before the floor, that noise reached 11 deg in a 10 s roll-step experiment and blamed mocap)
+    rng = np.random.default_rng(7)
+    chk = HeadingCheck(gap_s=0.25)
+    worst, t, next_pose = 0.0, 0.0, 0.0
+    while t < 60.0:
+        chk.gyro((0.0, 0.0, sigma * rng.standard_normal()), 0.0, 0.0, TICK_DT)
+        t += TICK_DT
+        if t >= next_pose:
+            d = chk.pose(euler_to_quat(0.0, 0.0, 0.0), t)
+            if d is not None and t > 5.0:  # after the noise estimate settled
+                worst = max(worst, abs(d) / max(math.radians(10.0), chk.noise_floor_rad))
+            next_pose += POSE_DT
+    expected = 5.0 * sigma * math.sqrt(HEADING_MEMORY_S * TICK_DT / 2.0)
+    assert chk.noise_floor_rad == pytest.approx(expected, rel=0.1)
+    assert worst < 1.0
+    if sigma < 0.01:
+        assert chk.noise_floor_rad < math.radians(1.0)  # a real MPU-9250's noise leaves the 10 deg limit in charge

@@ -672,12 +672,13 @@ class FailsafeMonitor:
             self._enter(Failsafe.MOCAP_INCONSISTENT, t_s,
                         f"mocap attitude jumped at {rate_rads:.0f} rad/s between poses: check the axis mapping")
 
-    def check_mocap_heading(self, t_s: float, disagreement_rad: float) -> None:
+    def check_mocap_heading(self, t_s: float, disagreement_rad: float, noise_floor_rad: float = 0.0) -> None:
         """The mocap heading turned away from the gyro's by more than `mocap_heading_error_rad` (accumulated with
         a 10 s memory, supervise/heading.py) for MOCAP_HEADING_HOLD_S: a heading the vehicle did not fly (a wrong or
-        re-defined rigid body).
+        re-defined rigid body). noise_floor_rad: the limit is at least this (the gyro noise's own random walk).
         Mocap is blamed: the estimator's yaw, pulled towards it, is what the position loop turns its tilt by."""
-        if self._heading.update(abs(disagreement_rad) > self.p.mocap_heading_error_rad, t_s):
+        lim = self.p.mocap_heading_error_rad
+        if self._heading.update(abs(disagreement_rad) > (lim if lim > noise_floor_rad else noise_floor_rad), t_s):
             self._enter(Failsafe.MOCAP_INCONSISTENT, t_s,
                         f"mocap heading {math.degrees(disagreement_rad):+.0f} deg off the gyro's: mocap blamed "
                         "(a wrong or re-defined rigid body?)")

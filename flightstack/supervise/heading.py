@@ -23,6 +23,12 @@ the vehicle descends on the IMU estimate. The slowest spin caught is error / tau
 caught after ~0.35 s (10 deg of it). A gyro whose z axis drifted by more than that after the ground calibration
 would be blamed on mocap: the MPU-9250's in-run drift is far below 1 deg/s, a wrong rigid body is not.
 
+A noisy gyro's own random walk is not a spin: the limit is at least NOISE_SIGMAS standard deviations of it
+(`noise_floor_rad`, from a running estimate of the heading rate's noise, half the mean square of its sample-to-sample
+change). The emulated chip's noise leaves it far below 10 deg; the Fig. 6b experiments' gyro noise (0.47 rad/s per
+sample) raises it to ~21 deg — before the floor that noise alone reached 11 deg in a 10 s roll-step flight (seed 2)
+and blamed mocap. The slowest spin caught grows with the floor (a spin must outrun the gyro's own drift).
+
 Only compared while both are trusted and the vehicle is armed with fresh, consecutive poses (a gap longer than
 `mocap.timeout_s` restarts the comparison; a rejected pose is not used); with either source already distrusted
 there is nothing left to compare.
@@ -36,6 +42,11 @@ from flightstack.messages import Quat, Vec3
 
 #: Memory of the accumulated heading disagreement [s] (module docstring).
 HEADING_MEMORY_S = 10.0
+#: The gyro's own noise integrates into the disagreement as a random walk, std sigma sqrt(tau dt / 2) for white
+#: rate noise sigma at step dt under the memory tau; the limit is at least this many of those std (`noise_floor_rad`)
+NOISE_SIGMAS = 5.0
+#: time constant of the running estimate of the heading rate's noise variance [s]
+NOISE_TAU_S = 2.0
 
 
 def _yaw_of(q: Quat) -> float:
@@ -49,7 +60,7 @@ class HeadingCheck:
     `pose` returns the accumulated disagreement D (rad; + when mocap turns further left than the gyro) or None
     when it only (re)started the comparison."""
 
-    __slots__ = ("gap_s", "gyro_yaw", "gyro_yaw_rate", "latency_s", "disagreement", "_prev")
+    __slots__ = ("gap_s", "gyro_yaw", "gyro_yaw_rate", "latency_s", "disagreement", "_prev", "_noise_var", "_dt")
 
     def __init__(self, gap_s: float):
         self.gap_s = gap_s  # poses further apart than this (sender time, s) restart the comparison
@@ -58,6 +69,8 @@ class HeadingCheck:
         self.latency_s = 0.0  # capture to arrival of a pose (s): set by the runtime to the latency it flies on
         self.disagreement = 0.0
         self._prev: tuple[float, float, float] | None = None  # (mocap yaw, gyro_yaw, sender t) of the last pose
+        self._noise_var = 0.0  # running estimate of the heading rate's white-noise variance ((rad/s)^2)
+        self._dt = 0.005  # running mean of the gyro steps (s)
 
     def reset(self) -> None:
         self.disagreement = 0.0
@@ -68,8 +81,17 @@ class HeadingCheck:
         if c < 0.1:  # near +-90 deg of pitch the heading is not defined: no multirotor flies there
             c = 0.1
         rate = (gyro_rads[1] * math.sin(roll_rad) + gyro_rads[2] * math.cos(roll_rad)) / c
+        step = rate - self.gyro_yaw_rate
+        k = dt / NOISE_TAU_S if dt < NOISE_TAU_S else 1.0
+        self._noise_var += k * (0.5 * step * step - self._noise_var)
+        self._dt += k * (dt - self._dt)
         self.gyro_yaw_rate = rate
         self.gyro_yaw += rate * dt
+
+    @property
+    def noise_floor_rad(self) -> float:
+        """NOISE_SIGMAS standard deviations of the gyro noise's random walk in the disagreement (rad)."""
+        return NOISE_SIGMAS * math.sqrt(self._noise_var * HEADING_MEMORY_S * self._dt * 0.5)
 
     def pose(self, q: Quat, sender_t_s: float) -> float | None:
         yaw = _yaw_of(q)

@@ -229,7 +229,7 @@ class Supervisor:
         elif self._jump is None:  # (a jump being judged is not a heading; a heading that drifts away is)
             disagreement = self.heading.pose(q, pose.sender_t_s)
             if disagreement is not None:
-                m.check_mocap_heading(t_s, disagreement)
+                m.check_mocap_heading(t_s, disagreement, self.heading.noise_floor_rad)
 
     def position(self, t_s: float, armed: bool, mocap_age_s: float, have_pose: bool, position_m: Vec3,
                  latency_s: float = math.nan, latency_stamped: bool = False) -> None:
