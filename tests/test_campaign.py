@@ -116,17 +116,11 @@ def test_flights_are_the_same_on_a_dask_local_cluster(local_run, tmp_path, capsy
     assert os.getpid() not in {int(r["timing"]["worker"].rsplit(":", 1)[1]) for r in dask_records}
 
 
-def test_an_interrupted_campaign_resumes_to_the_same_result(tmp_path):
+def test_an_interrupted_campaign_resumes_to_the_same_result(local_run, tmp_path):
     """GIVEN `flightstack campaign` stopped by Ctrl-C (SIGINT) after its first record, and a record torn by a
     crash mid-write WHEN the same command runs again THEN it flies only the runs missing, and the records equal
-    those of an uninterrupted campaign (none lost, none twice).
-
-    Six seeds (12 runs, ~0.4 s each): with the tiny campaign's 4 runs the whole campaign once finished between two
-    of this test's 50 ms polls on a busy machine (CI: exit 0, "4 flown now"), so the signal came after the end."""
-    (tmp_path / "c").mkdir()
-    path = write_campaign(tmp_path / "c", seeds=6)
-    records = campaign_records(path, tmp_path / "reference", LocalExecutor(1))
-    total = len(records)
+    those of an uninterrupted campaign (none lost, none twice)."""
+    path, records = local_run
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "flightstack", "campaign", str(path), "--out", str(out), "--workers", "1",
            "--no-plots", "--quiet"]
@@ -142,17 +136,17 @@ def test_an_interrupted_campaign_resumes_to_the_same_result(tmp_path):
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "resumes" in err
     held = len(results.read_text().splitlines()) - 1
-    assert 1 <= held < total
+    assert 1 <= held < 4
     with open(results, "a") as f:
         f.write('{"run_id": "cut sho')  # the machine went down mid-write
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    assert f"{total - held} flown now, {held} held before" in done.stderr
+    assert f"{4 - held} flown now, {held} held before" in done.stderr
     camp = load_campaign(path)
     store = ResultStore(out, camp.name, fingerprint(camp))
     assert store.torn == 0  # repaired on the resume
     assert plain(ordered(camp, store)) == plain(records)
-    assert len(results.read_text().splitlines()) == 1 + total
+    assert len(results.read_text().splitlines()) == 1 + 4
 
 
 def _die_once(item: tuple[str, int]) -> int:
