@@ -124,6 +124,8 @@ def test_an_interrupted_campaign_resumes_to_the_same_result(local_run, tmp_path)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "flightstack", "campaign", str(path), "--out", str(out), "--workers", "1",
            "--no-plots", "--quiet"]
+    # (the child may inherit SIGINT ignored — a test run started as a background job of a non-interactive shell —:
+    # the command installs its own handler, so the signal still stops it; before, it ran to its end, exit 0)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     results = out / "results.jsonl"
     deadline = time.monotonic() + 60

@@ -11,7 +11,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +105,11 @@ def _run(camp: Any, args: argparse.Namespace) -> int:
         print(f"campaign {camp.name}: {camp.n_cells} cells x {len(camp.seeds)} seeds on {executor.name}, "
               f"results in {store.path}" + (f" ({len(store.records)} held: resumed)" if store.records else ""),
               file=sys.stderr)
+        if threading.current_thread() is threading.main_thread():
+            # Ctrl-C / SIGINT stops the campaign (exit 130, the records kept) even when the command was started with
+            # SIGINT ignored (a background job of a non-interactive shell: `flightstack campaign ... &`), where Python
+            # installs no handler of its own and the campaign ran on to its end
+            signal.signal(signal.SIGINT, signal.default_int_handler)
         try:
             logs = str(out / "logs") if camp.log else None  # log: true in the file: DIR/logs/RUN_ID/
             outcome = run_campaign(camp, executor, store, progress=not args.quiet, limit=args.limit, log_dir=logs)
