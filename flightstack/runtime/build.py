@@ -124,7 +124,7 @@ def build_supervisor(cfg: Config, allocator: Allocator, say: Callable[[str], Non
                       degraded_max_tilt_rad=sf.degraded_max_tilt_rad,
                       u_limits_rads2=(att.torque_limit_nm / ixx, att.torque_limit_nm / iyy),
                       ground_band_m=au.ground_band_m, output_max_failures=sf.output_max_consecutive_failures,
-                      heading_gap_s=cfg.mocap.timeout_s, attitude_gate_rad=cfg.estimator.mocap_attitude_gate_rad)
+                      heading_gap_s=cfg.mocap.timeout_s)
 
 
 def build_hardware(cfg: Config, bus: Any, clock: Clock, now_s: Callable[[], float]) -> Hardware:

@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 
 from flightstack.messages import Quat, Vec3
+from flightstack.rotation import wrap_pi, yaw_of
 
 #: Memory of the accumulated heading disagreement [s] (module docstring).
 HEADING_MEMORY_S = 10.0
@@ -47,11 +48,6 @@ HEADING_MEMORY_S = 10.0
 NOISE_SIGMAS = 5.0
 #: time constant of the running estimate of the heading rate's noise variance [s]
 NOISE_TAU_S = 2.0
-
-
-def _yaw_of(q: Quat) -> float:
-    w, x, y, z = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 class HeadingCheck:
@@ -94,7 +90,7 @@ class HeadingCheck:
         return NOISE_SIGMAS * math.sqrt(self._noise_var * HEADING_MEMORY_S * self._dt * 0.5)
 
     def pose(self, q: Quat, sender_t_s: float) -> float | None:
-        yaw = _yaw_of(q)
+        yaw = yaw_of(q)
         prev = self._prev
         g = self.gyro_yaw - self.gyro_yaw_rate * self.latency_s  # the gyro's heading when the pose was captured
         self._prev = (yaw, g, sender_t_s)
@@ -104,7 +100,6 @@ class HeadingCheck:
         if not 0.0 < h <= self.gap_s:
             self.disagreement = 0.0
             return None
-        d = yaw - prev[0]
-        d = (d + math.pi) % (2.0 * math.pi) - math.pi  # wrapped to [-pi, pi)
+        d = wrap_pi(yaw - prev[0])
         self.disagreement = self.disagreement * math.exp(-h / HEADING_MEMORY_S) + d - (g - prev[1])
         return self.disagreement

@@ -59,12 +59,12 @@ class Supervisor:
 
     __slots__ = ("monitor", "authority", "descent", "prearm_limits", "degraded_max_tilt_rad", "normal_max_tilt_rad",
                  "u_limits", "ground_band_m", "degraded", "_on_mocap", "_overruns_seen", "_rate_prev",
-                 "output_max_failures", "_output_failures", "heading", "attitude_gate_rad", "_jump", "mocap_outliers")
+                 "output_max_failures", "_output_failures", "heading", "_jump", "mocap_outliers")
 
     def __init__(self, monitor: FailsafeMonitor, authority: AuthorityMonitor, descent: BlindDescent,
                  prearm_limits: PreArmLimits, *, normal_max_tilt_rad: float, degraded_max_tilt_rad: float,
                  u_limits_rads2: tuple[float, float], ground_band_m: float, output_max_failures: int,
-                 heading_gap_s: float = 0.25, attitude_gate_rad: float = math.pi):
+                 heading_gap_s: float = 0.25):
         self.monitor = monitor
         self.authority = authority
         self.descent = descent
@@ -82,7 +82,6 @@ class Supervisor:
         self.heading = HeadingCheck(heading_gap_s)  # the mocap heading against the gyro (heading_gap_s: mocap.timeout_s)
         # A mocap attitude jump (faster than safety.mocap_max_rate_rads between two poses) with the estimate trusted:
         # (t, rate) of the jump while it is being judged (`pose`), and the lone outliers forgiven since start.
-        self.attitude_gate_rad = attitude_gate_rad  # estimator.mocap_attitude_gate_deg: a pose this far off is an outlier
         self._jump: tuple[float, float] | None = None
         self.mocap_outliers = 0
 
@@ -201,8 +200,8 @@ class Supervisor:
         compare with, a lone outlier frame (a marker swap) is told from a lasting change: the jump is judged for
         MOCAP_JUMP_HOLD_S, and if a pose within that time agrees with the estimate again (within
         MOCAP_OUTLIER_BACK_RAD) it was an outlier, counted in `mocap_outliers` and forgiven (the estimate did not
-        fuse it if it was further than its gate, `attitude_gate_rad`: estimate/stage.py); else mocap is not trusted.
-        Without a trusted estimate every jump distrusts mocap, as does any jump with a fresh one it never returns to."""
+        fuse it if it was further than estimator.mocap_attitude_gate_deg: estimate/stage.py); else mocap is not
+        trusted. Without a trusted estimate every jump distrusts mocap."""
         m = self.monitor
         if not (armed and m.trusts(_MOCAP)):
             return
